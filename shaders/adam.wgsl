@@ -1,0 +1,48 @@
+// Adam, fused: one dispatch per parameter tensor, matching torch.optim.Adam
+// (amsgrad = False, maximize = False, the single-tensor path):
+//   g  = grad + weight_decay * param                  (L2 penalty, as PyTorch's Adam)
+//   m  = lerp(m, g, 1 - beta1)                        (exp_avg.lerp_)
+//   v  = beta2 * v + (1 - beta2) * g * g              (exp_avg_sq.mul_.addcmul_)
+//   param -= (lr / bc1) * m / (sqrt(v) / sqrt(bc2) + eps)
+// with bc1 = 1 - beta1^step, bc2 = 1 - beta2^step computed on the CPU in f64.
+//
+// Threading: one thread per element.
+// Bindings: 0 = Params, 1 = grad (read), 2 = param, 3 = m, 4 = v (read_write).
+
+struct Params {
+    n: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+    lr: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    weight_decay: f32,
+    step_size: f32,          // lr / bc1
+    bias_correction2_sqrt: f32,
+    _pad3: f32,
+}
+
+override WG: u32 = 64u;
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> grad: array<f32>;
+@group(0) @binding(2) var<storage, read_write> param: array<f32>;
+@group(0) @binding(3) var<storage, read_write> m: array<f32>;
+@group(0) @binding(4) var<storage, read_write> v: array<f32>;
+
+@compute @workgroup_size(WG)
+fn step(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    if (i >= p.n) { return; }
+    var g = grad[i];
+    if (p.weight_decay != 0.0) { g = g + p.weight_decay * param[i]; }
+    let mi = m[i] + (1.0 - p.beta1) * (g - m[i]);
+    let vi = p.beta2 * v[i] + (1.0 - p.beta2) * g * g;
+    m[i] = mi;
+    v[i] = vi;
+    let denom = sqrt(vi) / p.bias_correction2_sqrt + p.eps;
+    param[i] = param[i] - p.step_size * (mi / denom);
+}

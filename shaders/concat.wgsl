@@ -1,0 +1,50 @@
+// Concatenation along dimension 1 of tensors viewed as [outer, cols] (for NCHW, dim 1 is
+// the channel axis and each image's channels are one contiguous block), and its backward.
+// torch.cat(xs, dim=1).
+//
+// insert:  dst[o, offset + j] = src[o, j]           (forward, one call per input)
+// extract: dst[o, j] (+)= src[o, offset + j]        (backward: the slice of the gradient)
+// Threading: one thread per element of the smaller tensor.
+// Bindings: 0 = Params, 1 = src (read), 2 = dst (read_write).
+
+struct Params {
+    outer: u32,
+    part_cols: u32,
+    whole_cols: u32,
+    offset: u32,
+    accumulate: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+override WG: u32 = 64u;
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<f32>;
+
+fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.y * nwg.x + wid.x) * WG + lid;
+}
+
+@compute @workgroup_size(WG)
+fn insert(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.outer * p.part_cols) { return; }
+    let o = e / p.part_cols;
+    let j = e % p.part_cols;
+    dst[o * p.whole_cols + p.offset + j] = src[e];
+}
+
+@compute @workgroup_size(WG)
+fn extract(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.outer * p.part_cols) { return; }
+    let o = e / p.part_cols;
+    let j = e % p.part_cols;
+    let v = src[o * p.whole_cols + p.offset + j];
+    if (p.accumulate != 0u) { dst[e] = dst[e] + v; } else { dst[e] = v; }
+}

@@ -1,0 +1,88 @@
+//! Headless adapter selection and device creation with the adapter's own limits.
+
+use crate::error::{Error, Result};
+
+/// Environment variable that picks an adapter by a substring of its name (CI and the CLI).
+pub const ADAPTER_ENV: &str = "RELMOBNET_ADAPTER";
+
+/// How to install a software adapter when none is found.
+pub const INSTALL_HINT: &str = "No GPU adapter found. On Debian or Ubuntu install Mesa's software Vulkan driver \
+(lavapipe): `bash scripts/install_lavapipe.sh` (on Debian 12 it adds bookworm-backports and runs \
+`apt-get install -t bookworm-backports mesa-vulkan-drivers libvulkan1`; elsewhere \
+`apt-get install mesa-vulkan-drivers libvulkan1`).";
+
+/// Options for opening a device.
+#[derive(Clone, Debug, Default)]
+pub struct GpuOptions {
+    /// Choose the adapter whose name contains this substring (case-insensitive).
+    /// `None` falls back to `RELMOBNET_ADAPTER`, then to the preference order
+    /// discrete GPU, integrated GPU, virtual GPU, software (CPU) adapter.
+    pub adapter_name: Option<String>,
+    /// Request `wgpu::Limits::default()` and no optional features instead of the adapter's
+    /// own limits: what a browser or a conservative GPU would offer (portability testing).
+    pub portable_limits: bool,
+}
+
+fn preference(device_type: wgpu::DeviceType) -> u8 {
+    match device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    }
+}
+
+/// Picks an adapter headlessly: by name when asked, else by device-type preference.
+pub(crate) fn select_adapter(
+    instance: &wgpu::Instance,
+    options: &GpuOptions,
+) -> Result<wgpu::Adapter> {
+    let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    let wanted = options
+        .adapter_name
+        .clone()
+        .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()));
+    if adapters.is_empty() {
+        return Err(Error::NoAdapter(INSTALL_HINT.to_string()));
+    }
+    if let Some(wanted) = wanted {
+        let needle = wanted.to_lowercase();
+        let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+        return adapters
+            .into_iter()
+            .find(|a| a.get_info().name.to_lowercase().contains(&needle))
+            .ok_or_else(|| {
+                Error::NoAdapter(format!(
+                    "no adapter name contains {wanted:?} (from --adapter or {ADAPTER_ENV}); available: {}",
+                    names.join(", ")
+                ))
+            });
+    }
+    let mut adapters = adapters;
+    adapters.sort_by_key(|a| {
+        let info = a.get_info();
+        // Vulkan first where a device has several backends: it is the best-tested path.
+        let backend_rank = if info.backend == wgpu::Backend::Vulkan { 0 } else { 1 };
+        (preference(info.device_type), backend_rank)
+    });
+    Ok(adapters.remove(0))
+}
+
+/// The features the engine uses when the adapter offers them.
+pub(crate) fn wanted_features(adapter: &wgpu::Adapter, portable: bool) -> wgpu::Features {
+    if portable {
+        return wgpu::Features::empty();
+    }
+    let optional = wgpu::Features::SUBGROUP | wgpu::Features::TIMESTAMP_QUERY;
+    adapter.features() & optional
+}
+
+/// The limits to request: the adapter's own, or WebGPU's defaults in portable mode.
+pub(crate) fn wanted_limits(adapter: &wgpu::Adapter, portable: bool) -> wgpu::Limits {
+    if portable {
+        wgpu::Limits::default()
+    } else {
+        adapter.limits()
+    }
+}

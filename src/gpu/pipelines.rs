@@ -1,0 +1,138 @@
+//! Typed kernel registry and the pipeline cache.
+//!
+//! A [`KernelSpec`] names a WGSL family (one file in `shaders/`), an entry point and the
+//! binding table of that entry point. Binding 0 is always the family's `Params` uniform;
+//! bindings 1.. are storage buffers, read-only or read-write. Each (spec, override
+//! constants) pair is compiled once; layouts are explicit, one per entry point.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+
+/// How a storage binding is accessed by the shader.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Access {
+    /// `var<storage, read>`
+    Read,
+    /// `var<storage, read_write>`
+    ReadWrite,
+}
+
+/// One compute entry point of one shader family.
+#[derive(Clone, Copy, Debug)]
+pub struct KernelSpec {
+    /// Family name: the shader file stem, e.g. `"elementwise"`.
+    pub family: &'static str,
+    /// WGSL source of the family (embedded with `include_str!`).
+    pub source: &'static str,
+    /// Entry point name, e.g. `"relu_forward"`.
+    pub entry: &'static str,
+    /// Storage bindings 1.. in order.
+    pub storage: &'static [Access],
+}
+
+/// Cache key: family, entry point and override constants (name, value bits).
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+struct PipelineKey {
+    family: &'static str,
+    entry: &'static str,
+    overrides: Vec<(&'static str, u64)>,
+}
+
+/// A compiled pipeline with its bind-group layout.
+pub(crate) struct CachedPipeline {
+    pub(crate) pipeline: wgpu::ComputePipeline,
+    pub(crate) layout: wgpu::BindGroupLayout,
+}
+
+#[derive(Default)]
+pub(crate) struct PipelineCache {
+    modules: HashMap<&'static str, wgpu::ShaderModule>,
+    pipelines: HashMap<PipelineKey, Arc<CachedPipeline>>,
+    /// How many pipelines were compiled (a test proves each is built once).
+    pub(crate) compiled: u64,
+}
+
+pub(crate) fn pop_scope(device: &wgpu::Device, scope: wgpu::ErrorScopeGuard, context: impl FnOnce() -> String) -> Result<()> {
+    let _ = device;
+    match pollster::block_on(scope.pop()) {
+        None => Ok(()),
+        Some(e) => Err(Error::Wgpu { context: context(), message: e.to_string() }),
+    }
+}
+
+impl PipelineCache {
+    pub(crate) fn get(
+        &mut self,
+        device: &wgpu::Device,
+        spec: &KernelSpec,
+        overrides: &[(&'static str, f64)],
+    ) -> Result<Arc<CachedPipeline>> {
+        let key = PipelineKey {
+            family: spec.family,
+            entry: spec.entry,
+            overrides: overrides.iter().map(|&(n, v)| (n, v.to_bits())).collect(),
+        };
+        if let Some(p) = self.pipelines.get(&key) {
+            return Ok(p.clone());
+        }
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = self.modules.entry(spec.family).or_insert_with(|| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(spec.family),
+                source: wgpu::ShaderSource::Wgsl(spec.source.into()),
+            })
+        });
+        let mut entries = vec![wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        }];
+        for (i, access) in spec.storage.iter().enumerate() {
+            entries.push(wgpu::BindGroupLayoutEntry {
+                binding: i as u32 + 1,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Storage { read_only: *access == Access::Read },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            });
+        }
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some(spec.entry),
+            entries: &entries,
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(spec.entry),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(spec.entry),
+            layout: Some(&pipeline_layout),
+            module,
+            entry_point: Some(spec.entry),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: overrides,
+                // Kernels initialise the workgroup memory they read.
+                zero_initialize_workgroup_memory: false,
+            },
+            cache: None,
+        });
+        pop_scope(device, scope, || format!("building pipeline {}::{} {:?}", spec.family, spec.entry, overrides))?;
+        self.compiled += 1;
+        let cached = Arc::new(CachedPipeline { pipeline, layout });
+        self.pipelines.insert(key, cached.clone());
+        Ok(cached)
+    }
+}
+
+

@@ -1,0 +1,21 @@
+//! RelMobNet: relative camera pose regression (a siamese MobileNetV3-Large) on a
+//! from-scratch tensor engine with hand-written WGSL kernels on wgpu.
+//!
+//! Layers, from the ground up: [`gpu`] (device, pool, pipelines, recording), [`Tensor`]
+//! and [`autograd`], [`ops`] (one module per kernel family, each with an f64 CPU
+//! reference), and [`optim`].
+
+pub mod autograd;
+pub mod error;
+pub mod gpu;
+pub mod ops;
+pub mod optim;
+pub mod rng;
+pub mod tensor;
+
+pub use error::{Error, Result};
+pub use gpu::{Gpu, GpuOptions};
+pub use tensor::{Shape, Tensor};
+
+/// The `wgpu` this engine is built with; a host application must use the same version.
+pub use wgpu;

@@ -1,0 +1,36 @@
+//! Ops: one module per kernel family. Each checks shapes, launches its WGSL kernels,
+//! records the autograd node whose backward sits beside the forward, and carries a
+//! `reference` CPU implementation in f64 for tests and benchmarks.
+
+pub mod elementwise;
+pub mod loss;
+pub mod matmul;
+pub mod norm;
+pub mod reduce;
+pub mod concat;
+
+use crate::gpu::{Access, KernelSpec};
+
+pub(crate) const R: Access = Access::Read;
+pub(crate) const RW: Access = Access::ReadWrite;
+
+/// Workgroups needed for `n` items at `per_group` items each.
+pub(crate) fn groups_for(n: usize, per_group: usize) -> u32 {
+    n.div_ceil(per_group).max(1) as u32
+}
+
+pub(crate) const fn kernel(family: &'static str, source: &'static str, entry: &'static str, storage: &'static [Access]) -> KernelSpec {
+    KernelSpec { family, source, entry, storage }
+}
+
+/// All shader families and their sources (the naga validation test walks this list and
+/// checks that it covers every file in `shaders/`).
+pub const SHADERS: &[(&str, &str)] = &[
+    ("elementwise", elementwise::SHADER),
+    ("matmul", matmul::SHADER),
+    ("reduce", reduce::SHADER),
+    ("norm", norm::SHADER),
+    ("concat", concat::SHADER),
+    ("loss", loss::SHADER),
+    ("adam", crate::optim::SHADER),
+];

@@ -1,0 +1,138 @@
+//! Adam with PyTorch's semantics (`torch.optim.Adam`, amsgrad off), one fused dispatch per
+//! parameter tensor. The optimizer state (exp_avg, exp_avg_sq) lives on the GPU.
+
+use std::collections::HashMap;
+
+use crate::autograd::Grads;
+use crate::error::{Error, Result};
+use crate::gpu::{grid, KernelSpec};
+use crate::ops::{groups_for, kernel, R, RW};
+use crate::tensor::Tensor;
+
+pub const SHADER: &str = include_str!("../shaders/adam.wgsl");
+
+/// Mirrors `Params` in adam.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub n: u32,
+    pub _pad0: [u32; 3],
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    pub weight_decay: f32,
+    pub step_size: f32,
+    pub bias_correction2_sqrt: f32,
+    pub _pad1: f32,
+}
+
+pub const STEP: KernelSpec = kernel("adam", SHADER, "step", &[R, RW, RW, RW]);
+
+/// Adam hyperparameters; the defaults are PyTorch's with the paper's lr = 1e-3.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        AdamConfig { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
+    }
+}
+
+/// Per-parameter state.
+pub struct AdamState {
+    pub exp_avg: Tensor,
+    pub exp_avg_sq: Tensor,
+}
+
+/// The optimizer. Parameters are identified by tensor identity.
+pub struct Adam {
+    pub config: AdamConfig,
+    /// Steps taken (PyTorch keeps one per parameter; all parameters step together here).
+    pub step: u64,
+    state: HashMap<u64, AdamState>,
+}
+
+impl Adam {
+    pub fn new(config: AdamConfig) -> Result<Adam> {
+        let c = &config;
+        if !(c.lr >= 0.0) || !(0.0..1.0).contains(&c.beta1) || !(0.0..1.0).contains(&c.beta2) || !(c.eps >= 0.0) || !(c.weight_decay >= 0.0) {
+            return Err(Error::InvalidArgument(format!("Adam hyperparameters out of range: {c:?}")));
+        }
+        Ok(Adam { config, step: 0, state: HashMap::new() })
+    }
+
+    /// State of one parameter, if it has stepped.
+    pub fn state(&self, param: &Tensor) -> Option<&AdamState> {
+        self.state.get(&param.id())
+    }
+
+    /// Replaces the state of a parameter (resuming from a checkpoint).
+    pub fn set_state(&mut self, param: &Tensor, state: AdamState) {
+        self.state.insert(param.id(), state);
+    }
+
+    /// One update of every parameter that has a gradient in `grads` (others are skipped,
+    /// as PyTorch skips parameters whose .grad is None). Records the dispatches only.
+    pub fn step(&mut self, params: &[&Tensor], grads: &Grads) -> Result<()> {
+        self.step += 1;
+        let c = self.config;
+        let t = self.step as i32;
+        let bc1 = 1.0 - c.beta1.powi(t);
+        let bc2 = 1.0 - c.beta2.powi(t);
+        for p in params {
+            let Some(g) = grads.get(p) else { continue };
+            if g.dims() != p.dims() {
+                return Err(Error::shape("adam", format!("gradient {} for parameter {}", g.shape(), p.shape())));
+            }
+            if !self.state.contains_key(&p.id()) {
+                let s = AdamState { exp_avg: Tensor::zeros(p.gpu(), p.shape().clone())?, exp_avg_sq: Tensor::zeros(p.gpu(), p.shape().clone())? };
+                self.state.insert(p.id(), s);
+            }
+            let s = &self.state[&p.id()];
+            let params = Params {
+                n: p.numel() as u32,
+                _pad0: [0; 3],
+                lr: c.lr as f32,
+                beta1: c.beta1 as f32,
+                beta2: c.beta2 as f32,
+                eps: c.eps as f32,
+                weight_decay: c.weight_decay as f32,
+                step_size: (c.lr / bc1) as f32,
+                bias_correction2_sqrt: bc2.sqrt() as f32,
+                _pad1: 0.0,
+            };
+            p.gpu().dispatch(
+                &STEP,
+                &[("WG", 64.0)],
+                &params,
+                &[g.binding(), p.binding(), s.exp_avg.binding(), s.exp_avg_sq.binding()],
+                grid(groups_for(p.numel(), 64)),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+pub mod reference {
+    use super::AdamConfig;
+
+    /// One PyTorch Adam step in f64 on flat arrays; `step` counts from 1.
+    pub fn adam_step(c: &AdamConfig, step: u64, param: &mut [f64], grad: &[f64], m: &mut [f64], v: &mut [f64]) {
+        let bc1 = 1.0 - c.beta1.powi(step as i32);
+        let bc2 = 1.0 - c.beta2.powi(step as i32);
+        for i in 0..param.len() {
+            let g = grad[i] + c.weight_decay * param[i];
+            m[i] += (1.0 - c.beta1) * (g - m[i]);
+            v[i] = c.beta2 * v[i] + (1.0 - c.beta2) * g * g;
+            let denom = v[i].sqrt() / bc2.sqrt() + c.eps;
+            param[i] -= c.lr / bc1 * m[i] / denom;
+        }
+    }
+}
