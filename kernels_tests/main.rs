@@ -1,1 +1,16 @@
+//! Kernel tests: every kernel against an f64 CPU reference on fresh random inputs at
+//! awkward sizes, with outputs poisoned (NaN) so unwritten elements fail, and gradient checks.
+//! One binary, one GPU (see common/mod.rs).
 
+mod common;
+
+mod adam;
+mod concat;
+mod elementwise;
+mod loss;
+mod matmul;
+mod mlp;
+mod norm;
+mod reduce;
+mod runtime;
+mod shaders;

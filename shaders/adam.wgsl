@@ -14,9 +14,9 @@ struct Params {
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
-    lr: f32,
-    beta1: f32,
     beta2: f32,
+    one_minus_beta1: f32,    // computed in f64, as PyTorch passes 1 - beta1 as a double
+    one_minus_beta2: f32,
     eps: f32,
     weight_decay: f32,
     step_size: f32,          // lr / bc1
@@ -39,8 +39,8 @@ fn step(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if (i >= p.n) { return; }
     var g = grad[i];
     if (p.weight_decay != 0.0) { g = g + p.weight_decay * param[i]; }
-    let mi = m[i] + (1.0 - p.beta1) * (g - m[i]);
-    let vi = p.beta2 * v[i] + (1.0 - p.beta2) * g * g;
+    let mi = m[i] + p.one_minus_beta1 * (g - m[i]);
+    let vi = p.beta2 * v[i] + p.one_minus_beta2 * g * g;
     m[i] = mi;
     v[i] = vi;
     let denom = sqrt(vi) / p.bias_correction2_sqrt + p.eps;

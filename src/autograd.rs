@@ -8,11 +8,40 @@
 //! gradient buffer is not shared. Intermediate gradients are dropped as soon as their node
 //! has run; only leaf gradients are returned, in [`Grads`].
 
+use std::cell::Cell;
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
+
+thread_local! {
+    /// Whether ops on this thread record autograd nodes (as PyTorch, the mode is per thread).
+    static GRAD_ENABLED: Cell<bool> = const { Cell::new(true) };
+}
+
+/// Whether ops on this thread record autograd nodes.
+pub fn grad_enabled() -> bool {
+    GRAD_ENABLED.with(|g| g.get())
+}
+
+/// Inference mode: until the guard drops, ops on this thread record no autograd nodes.
+pub fn no_grad() -> NoGradGuard {
+    NoGradGuard {
+        previous: GRAD_ENABLED.with(|g| g.replace(false)),
+    }
+}
+
+/// Restores the previous autograd mode on drop.
+pub struct NoGradGuard {
+    previous: bool,
+}
+
+impl Drop for NoGradGuard {
+    fn drop(&mut self) {
+        GRAD_ENABLED.with(|g| g.set(self.previous));
+    }
+}
 
 /// A backward rule. It sits next to its forward op in `ops/`.
 pub trait Backward: Send + Sync {
@@ -20,7 +49,8 @@ pub trait Backward: Send + Sync {
     fn name(&self) -> &'static str;
     /// Adds the gradients of `inputs` (the node's inputs, in forward order) to `grads`,
     /// given the gradient of the output. Inputs that do not require gradients are skipped.
-    fn backward(&self, inputs: &[Tensor], grad_output: &Tensor, grads: &mut GradSink) -> Result<()>;
+    fn backward(&self, inputs: &[Tensor], grad_output: &Tensor, grads: &mut GradSink)
+        -> Result<()>;
 }
 
 /// A recorded op: its rule and its inputs.
@@ -31,16 +61,23 @@ pub struct Node {
 
 /// Attaches a node to `output` if gradients are enabled and any input requires them.
 /// `make` runs only then, so ops build their saved state only when needed.
-pub(crate) fn record(output: Tensor, inputs: &[&Tensor], make: impl FnOnce() -> Box<dyn Backward>) -> Tensor {
-    if !output.gpu().grad_enabled() || !inputs.iter().any(|t| t.requires_grad()) {
+pub(crate) fn record(
+    output: Tensor,
+    inputs: &[&Tensor],
+    make: impl FnOnce() -> Box<dyn Backward>,
+) -> Tensor {
+    if !grad_enabled() || !inputs.iter().any(|t| t.requires_grad()) {
         return output;
     }
-    let node = Arc::new(Node { op: make(), inputs: inputs.iter().map(|t| (*t).clone()).collect() });
+    let node = Arc::new(Node {
+        op: make(),
+        inputs: inputs.iter().map(|t| (*t).clone()).collect(),
+    });
     output.with_node(node)
 }
 
 /// Gradients of leaf tensors (parameters), by tensor identity.
-#[derive(Default)]
+#[derive(Default, Debug)]
 pub struct Grads {
     map: HashMap<u64, Tensor>,
 }
@@ -79,7 +116,7 @@ impl Grads {
                     crate::ops::elementwise::add_assign(&g, &existing)?;
                     g
                 } else {
-                    let _ng = existing.gpu().no_grad();
+                    let _ng = no_grad();
                     crate::ops::elementwise::add(&existing, &g)?
                 };
                 self.map.insert(id, sum);
@@ -106,9 +143,15 @@ impl GradSink {
             return Ok(());
         }
         if g.dims() != input.dims() {
-            return Err(Error::Autograd(format!("gradient of shape {} for a tensor of shape {}", g.shape(), input.shape())));
+            return Err(Error::Autograd(format!(
+                "gradient of shape {} for a tensor of shape {}",
+                g.shape(),
+                input.shape()
+            )));
         }
-        let mut grads = Grads { map: std::mem::take(&mut self.map) };
+        let mut grads = Grads {
+            map: std::mem::take(&mut self.map),
+        };
         let r = grads.add(input.id(), g);
         self.map = grads.map;
         r
@@ -117,7 +160,11 @@ impl GradSink {
     /// Lets a kernel with an `accumulate` flag add straight into the existing gradient of
     /// `input`. `write(Some(existing))` must add into `existing` in place and return `None`;
     /// `write(None)` returns a fresh gradient.
-    pub fn accumulate_with(&mut self, input: &Tensor, write: impl FnOnce(Option<&Tensor>) -> Result<Option<Tensor>>) -> Result<()> {
+    pub fn accumulate_with(
+        &mut self,
+        input: &Tensor,
+        write: impl FnOnce(Option<&Tensor>) -> Result<Option<Tensor>>,
+    ) -> Result<()> {
         if !input.requires_grad() {
             return Ok(());
         }
@@ -132,7 +179,8 @@ impl GradSink {
                 if let Some(e) = other {
                     self.map.insert(input.id(), e);
                 }
-                let fresh = write(None)?.ok_or_else(|| Error::Autograd("backward rule returned no gradient".into()))?;
+                let fresh = write(None)?
+                    .ok_or_else(|| Error::Autograd("backward rule returned no gradient".into()))?;
                 self.accumulate(input, fresh)
             }
         }
@@ -192,23 +240,40 @@ impl Tensor {
     /// micro-batches).
     pub fn backward_into(&self, grads: &mut Grads) -> Result<()> {
         if self.numel() != 1 {
-            return Err(Error::Autograd(format!("backward() needs a scalar loss, got shape {}", self.shape())));
+            return Err(Error::Autograd(format!(
+                "backward() needs a scalar loss, got shape {}",
+                self.shape()
+            )));
         }
         if !self.requires_grad() {
-            return Err(Error::Autograd("backward() on a tensor that does not require gradients".into()));
+            return Err(Error::Autograd(
+                "backward() on a tensor that does not require gradients".into(),
+            ));
         }
-        let _no_grad = self.gpu().no_grad();
+        let _no_grad = no_grad();
         let order = reverse_topological(self);
-        let mut sink = GradSink { map: HashMap::new() };
-        sink.map.insert(self.id(), Tensor::full(self.gpu(), self.shape().clone(), 1.0)?);
+        let mut sink = GradSink {
+            map: HashMap::new(),
+        };
+        sink.map.insert(
+            self.id(),
+            Tensor::full(self.gpu(), self.shape().clone(), 1.0)?,
+        );
         for t in order {
-            let Some(g) = sink.map.remove(&t.id()) else { continue };
+            let Some(g) = sink.map.remove(&t.id()) else {
+                continue;
+            };
             match t.node() {
                 Some(node) => {
-                    node.op.backward(&node.inputs, &g, &mut sink).map_err(|e| match e {
-                        Error::Shape { op, detail } => Error::Shape { op, detail: format!("{detail} (in the backward of {})", node.op.name()) },
-                        other => other,
-                    })?;
+                    node.op
+                        .backward(&node.inputs, &g, &mut sink)
+                        .map_err(|e| match e {
+                            Error::Shape { op, detail } => Error::Shape {
+                                op,
+                                detail: format!("{detail} (in the backward of {})", node.op.name()),
+                            },
+                            other => other,
+                        })?;
                 }
                 None => grads.add(t.id(), g)?,
             }

@@ -17,9 +17,9 @@ pub const SHADER: &str = include_str!("../shaders/adam.wgsl");
 pub struct Params {
     pub n: u32,
     pub _pad0: [u32; 3],
-    pub lr: f32,
-    pub beta1: f32,
     pub beta2: f32,
+    pub one_minus_beta1: f32,
+    pub one_minus_beta2: f32,
     pub eps: f32,
     pub weight_decay: f32,
     pub step_size: f32,
@@ -41,7 +41,13 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        AdamConfig { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
+        AdamConfig {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
     }
 }
 
@@ -62,10 +68,21 @@ pub struct Adam {
 impl Adam {
     pub fn new(config: AdamConfig) -> Result<Adam> {
         let c = &config;
-        if !(c.lr >= 0.0) || !(0.0..1.0).contains(&c.beta1) || !(0.0..1.0).contains(&c.beta2) || !(c.eps >= 0.0) || !(c.weight_decay >= 0.0) {
-            return Err(Error::InvalidArgument(format!("Adam hyperparameters out of range: {c:?}")));
+        if !(c.lr >= 0.0)
+            || !(0.0..1.0).contains(&c.beta1)
+            || !(0.0..1.0).contains(&c.beta2)
+            || !(c.eps >= 0.0)
+            || !(c.weight_decay >= 0.0)
+        {
+            return Err(Error::InvalidArgument(format!(
+                "Adam hyperparameters out of range: {c:?}"
+            )));
         }
-        Ok(Adam { config, step: 0, state: HashMap::new() })
+        Ok(Adam {
+            config,
+            step: 0,
+            state: HashMap::new(),
+        })
     }
 
     /// State of one parameter, if it has stepped.
@@ -89,19 +106,28 @@ impl Adam {
         for p in params {
             let Some(g) = grads.get(p) else { continue };
             if g.dims() != p.dims() {
-                return Err(Error::shape("adam", format!("gradient {} for parameter {}", g.shape(), p.shape())));
+                return Err(Error::shape(
+                    "adam",
+                    format!("gradient {} for parameter {}", g.shape(), p.shape()),
+                ));
             }
             if !self.state.contains_key(&p.id()) {
-                let s = AdamState { exp_avg: Tensor::zeros(p.gpu(), p.shape().clone())?, exp_avg_sq: Tensor::zeros(p.gpu(), p.shape().clone())? };
+                // Uploaded zeros: the state lives as long as the optimizer, so it is taken from
+                // the upload buffers rather than from the kernel outputs a training step recycles.
+                let zeros = vec![0.0f32; p.numel()];
+                let s = AdamState {
+                    exp_avg: Tensor::from_slice(p.gpu(), &zeros, p.shape().clone())?,
+                    exp_avg_sq: Tensor::from_slice(p.gpu(), &zeros, p.shape().clone())?,
+                };
                 self.state.insert(p.id(), s);
             }
             let s = &self.state[&p.id()];
             let params = Params {
                 n: p.numel() as u32,
                 _pad0: [0; 3],
-                lr: c.lr as f32,
-                beta1: c.beta1 as f32,
                 beta2: c.beta2 as f32,
+                one_minus_beta1: (1.0 - c.beta1) as f32,
+                one_minus_beta2: (1.0 - c.beta2) as f32,
                 eps: c.eps as f32,
                 weight_decay: c.weight_decay as f32,
                 step_size: (c.lr / bc1) as f32,
@@ -112,7 +138,12 @@ impl Adam {
                 &STEP,
                 &[("WG", 64.0)],
                 &params,
-                &[g.binding(), p.binding(), s.exp_avg.binding(), s.exp_avg_sq.binding()],
+                &[
+                    g.binding(),
+                    p.binding(),
+                    s.exp_avg.binding(),
+                    s.exp_avg_sq.binding(),
+                ],
                 grid(groups_for(p.numel(), 64)),
             )?;
         }
@@ -124,7 +155,14 @@ pub mod reference {
     use super::AdamConfig;
 
     /// One PyTorch Adam step in f64 on flat arrays; `step` counts from 1.
-    pub fn adam_step(c: &AdamConfig, step: u64, param: &mut [f64], grad: &[f64], m: &mut [f64], v: &mut [f64]) {
+    pub fn adam_step(
+        c: &AdamConfig,
+        step: u64,
+        param: &mut [f64],
+        grad: &[f64],
+        m: &mut [f64],
+        v: &mut [f64],
+    ) {
         let bc1 = 1.0 - c.beta1.powi(step as i32);
         let bc2 = 1.0 - c.beta2.powi(step as i32);
         for i in 0..param.len() {

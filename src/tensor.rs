@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use crate::autograd::Node;
 use crate::error::{Error, Result};
-use crate::gpu::{Binding, BufferKind, FirstWriter, Gpu, PooledBuffer};
+use crate::gpu::{Binding, BufferKind, Gpu, PooledBuffer};
 
 /// Dimensions, outermost first (N, C, H, W for images).
 #[derive(Clone, PartialEq, Eq, Hash)]
@@ -100,29 +100,55 @@ pub struct Tensor {
 
 impl fmt::Debug for Tensor {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "Tensor(#{} {}{})", self.inner.id, self.inner.shape, if self.requires_grad() { ", grad" } else { "" })
+        write!(
+            f,
+            "Tensor(#{} {}{})",
+            self.inner.id,
+            self.inner.shape,
+            if self.requires_grad() { ", grad" } else { "" }
+        )
     }
 }
 
 impl Tensor {
-    fn assemble(gpu: &Gpu, storage: Arc<Storage>, shape: Shape, requires_grad: bool, node: Option<Arc<Node>>) -> Tensor {
+    fn assemble(
+        gpu: &Gpu,
+        storage: Arc<Storage>,
+        shape: Shape,
+        requires_grad: bool,
+        node: Option<Arc<Node>>,
+    ) -> Tensor {
         Tensor {
-            inner: Arc::new(TensorInner { id: gpu.next_tensor_id(), gpu: gpu.clone(), storage, shape, requires_grad, node }),
+            inner: Arc::new(TensorInner {
+                id: gpu.next_tensor_id(),
+                gpu: gpu.clone(),
+                storage,
+                shape,
+                requires_grad,
+                node,
+            }),
         }
     }
 
-    fn pooled(gpu: &Gpu, shape: &Shape, writer: FirstWriter) -> Result<Arc<Storage>> {
+    fn pooled(gpu: &Gpu, shape: &Shape, kind: BufferKind) -> Result<Arc<Storage>> {
         let bytes = (shape.numel() as u64 * 4).max(16);
-        Ok(Arc::new(Storage::Pooled(gpu.alloc(BufferKind::Storage, bytes, writer)?)))
+        Ok(Arc::new(Storage::Pooled(gpu.alloc(kind, bytes)?)))
     }
 
     /// Uploads `data` as a tensor of `shape`.
     pub fn from_slice(gpu: &Gpu, data: &[f32], shape: impl Into<Shape>) -> Result<Tensor> {
         let shape = shape.into();
         if data.len() != shape.numel() {
-            return Err(Error::shape("Tensor::from_slice", format!("{} values for shape {shape} ({} elements)", data.len(), shape.numel())));
+            return Err(Error::shape(
+                "Tensor::from_slice",
+                format!(
+                    "{} values for shape {shape} ({} elements)",
+                    data.len(),
+                    shape.numel()
+                ),
+            ));
         }
-        let storage = Tensor::pooled(gpu, &shape, FirstWriter::Host)?;
+        let storage = Tensor::pooled(gpu, &shape, BufferKind::Upload)?;
         if !data.is_empty() {
             gpu.write_bytes(storage.buffer(), 0, bytemuck::cast_slice(data));
         }
@@ -141,7 +167,7 @@ impl Tensor {
     }
 
     fn uninit_raw(gpu: &Gpu, shape: Shape) -> Result<Tensor> {
-        let storage = Tensor::pooled(gpu, &shape, FirstWriter::Gpu)?;
+        let storage = Tensor::pooled(gpu, &shape, BufferKind::Storage)?;
         Ok(Tensor::assemble(gpu, storage, shape, false, None))
     }
 
@@ -158,10 +184,18 @@ impl Tensor {
     /// Wraps a host application's buffer in place (no copy). The buffer needs STORAGE usage
     /// (and COPY_SRC for `to_vec`); `offset` must be a multiple of the device's
     /// `min_storage_buffer_offset_alignment`, and `offset + 4·numel` must fit in the buffer.
-    pub fn from_buffer(gpu: &Gpu, buffer: wgpu::Buffer, offset: u64, shape: impl Into<Shape>) -> Result<Tensor> {
+    pub fn from_buffer(
+        gpu: &Gpu,
+        buffer: wgpu::Buffer,
+        offset: u64,
+        shape: impl Into<Shape>,
+    ) -> Result<Tensor> {
         let shape = shape.into();
         if !buffer.usage().contains(wgpu::BufferUsages::STORAGE) {
-            return Err(Error::InvalidArgument(format!("Tensor::from_buffer: the buffer has usage {:?}, which lacks STORAGE", buffer.usage())));
+            return Err(Error::InvalidArgument(format!(
+                "Tensor::from_buffer: the buffer has usage {:?}, which lacks STORAGE",
+                buffer.usage()
+            )));
         }
         let align = gpu.limits().min_storage_buffer_offset_alignment as u64;
         if offset % align != 0 {
@@ -177,7 +211,13 @@ impl Tensor {
                 buffer.size()
             )));
         }
-        Ok(Tensor::assemble(gpu, Arc::new(Storage::External { buffer, offset }), shape, false, None))
+        Ok(Tensor::assemble(
+            gpu,
+            Arc::new(Storage::External { buffer, offset }),
+            shape,
+            false,
+            None,
+        ))
     }
 
     /// The wgpu buffer that holds this tensor and the byte offset of its first element.
@@ -187,19 +227,30 @@ impl Tensor {
 
     /// The binding of this tensor's elements.
     pub fn binding(&self) -> Binding<'_> {
-        Binding { buffer: self.inner.storage.buffer(), offset: self.inner.storage.offset(), size: (self.numel() as u64 * 4).max(4) }
+        Binding {
+            buffer: self.inner.storage.buffer(),
+            offset: self.inner.storage.offset(),
+            size: (self.numel() as u64 * 4).max(4),
+        }
     }
 
     /// Downloads the elements (submits pending work and waits for it).
     pub fn to_vec(&self) -> Result<Vec<f32>> {
-        let bytes = self.inner.gpu.read_bytes(self.inner.storage.buffer(), self.inner.storage.offset(), self.numel() as u64 * 4)?;
+        let bytes = self.inner.gpu.read_bytes(
+            self.inner.storage.buffer(),
+            self.inner.storage.offset(),
+            self.numel() as u64 * 4,
+        )?;
         Ok(bytemuck::pod_collect_to_vec(&bytes))
     }
 
     /// The single value of a one-element tensor.
     pub fn item(&self) -> Result<f32> {
         if self.numel() != 1 {
-            return Err(Error::shape("Tensor::item", format!("expected one element, got shape {}", self.shape())));
+            return Err(Error::shape(
+                "Tensor::item",
+                format!("expected one element, got shape {}", self.shape()),
+            ));
         }
         Ok(self.to_vec()?[0])
     }
@@ -228,12 +279,24 @@ impl Tensor {
 
     /// A leaf that requires gradients (a parameter), sharing these elements.
     pub fn requires_grad_leaf(&self) -> Tensor {
-        Tensor::assemble(self.gpu(), self.inner.storage.clone(), self.shape().clone(), true, None)
+        Tensor::assemble(
+            self.gpu(),
+            self.inner.storage.clone(),
+            self.shape().clone(),
+            true,
+            None,
+        )
     }
 
     /// The same elements, cut off from the graph.
     pub fn detach(&self) -> Tensor {
-        Tensor::assemble(self.gpu(), self.inner.storage.clone(), self.shape().clone(), false, None)
+        Tensor::assemble(
+            self.gpu(),
+            self.inner.storage.clone(),
+            self.shape().clone(),
+            false,
+            None,
+        )
     }
 
     /// The same elements under another shape with the same element count (no copy).
@@ -241,10 +304,15 @@ impl Tensor {
     pub fn reshape(&self, shape: impl Into<Shape>) -> Result<Tensor> {
         let shape = shape.into();
         if shape.numel() != self.numel() {
-            return Err(Error::shape("reshape", format!("cannot view {} as {shape}", self.shape())));
+            return Err(Error::shape(
+                "reshape",
+                format!("cannot view {} as {shape}", self.shape()),
+            ));
         }
         let out = Tensor::assemble(self.gpu(), self.inner.storage.clone(), shape, false, None);
-        Ok(crate::autograd::record(out, &[self], || Box::new(crate::autograd::ReshapeBackward)))
+        Ok(crate::autograd::record(out, &[self], || {
+            Box::new(crate::autograd::ReshapeBackward)
+        }))
     }
 
     pub(crate) fn node(&self) -> Option<&Arc<Node>> {
@@ -259,21 +327,33 @@ impl Tensor {
     /// Checks that both tensors live on the same context.
     pub(crate) fn check_same_gpu(&self, other: &Tensor, op: &'static str) -> Result<()> {
         if !self.gpu().same(other.gpu()) {
-            return Err(Error::InvalidArgument(format!("{op}: tensors from two different GPU contexts")));
+            return Err(Error::InvalidArgument(format!(
+                "{op}: tensors from two different GPU contexts"
+            )));
         }
         Ok(())
     }
 
     pub(crate) fn with_node(self, node: Arc<Node>) -> Tensor {
-        let inner = Arc::try_unwrap(self.inner).unwrap_or_else(|_| panic!("with_node on a shared tensor"));
-        Tensor { inner: Arc::new(TensorInner { requires_grad: true, node: Some(node), ..inner }) }
+        let inner =
+            Arc::try_unwrap(self.inner).unwrap_or_else(|_| panic!("with_node on a shared tensor"));
+        Tensor {
+            inner: Arc::new(TensorInner {
+                requires_grad: true,
+                node: Some(node),
+                ..inner
+            }),
+        }
     }
 }
 
 /// Checks that `t` has exactly the dims `want`, naming both shapes otherwise.
 pub(crate) fn expect_shape(op: &'static str, what: &str, t: &Tensor, want: &[usize]) -> Result<()> {
     if t.dims() != want {
-        return Err(Error::shape(op, format!("{what} has shape {}, expected {:?}", t.shape(), want)));
+        return Err(Error::shape(
+            op,
+            format!("{what} has shape {}, expected {:?}", t.shape(), want),
+        ));
     }
     Ok(())
 }

@@ -6,7 +6,8 @@ use crate::error::{Error, Result};
 pub const ADAPTER_ENV: &str = "RELMOBNET_ADAPTER";
 
 /// How to install a software adapter when none is found.
-pub const INSTALL_HINT: &str = "No GPU adapter found. On Debian or Ubuntu install Mesa's software Vulkan driver \
+pub const INSTALL_HINT: &str =
+    "No GPU adapter found. On Debian or Ubuntu install Mesa's software Vulkan driver \
 (lavapipe): `bash scripts/install_lavapipe.sh` (on Debian 12 it adds bookworm-backports and runs \
 `apt-get install -t bookworm-backports mesa-vulkan-drivers libvulkan1`; elsewhere \
 `apt-get install mesa-vulkan-drivers libvulkan1`).";
@@ -63,7 +64,11 @@ pub(crate) fn select_adapter(
     adapters.sort_by_key(|a| {
         let info = a.get_info();
         // Vulkan first where a device has several backends: it is the best-tested path.
-        let backend_rank = if info.backend == wgpu::Backend::Vulkan { 0 } else { 1 };
+        let backend_rank = if info.backend == wgpu::Backend::Vulkan {
+            0
+        } else {
+            1
+        };
         (preference(info.device_type), backend_rank)
     });
     Ok(adapters.remove(0))

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 
 pub use adapter::{GpuOptions, ADAPTER_ENV, INSTALL_HINT};
 pub use pipelines::{Access, KernelSpec};
-pub use pool::{size_class, BufferKind, FirstWriter, PoolStats};
+pub use pool::{size_class, BufferKind, PoolStats};
 pub use recorder::RecorderStats;
 
 pub(crate) use pool::PooledBuffer;
@@ -56,7 +56,6 @@ struct GpuInner {
     pipelines: Mutex<PipelineCache>,
     recorder: Mutex<Recorder>,
     next_tensor_id: AtomicU64,
-    grad_enabled: AtomicBool,
     poison_outputs: AtomicBool,
     /// Uncaptured errors and device loss of a device we created ourselves.
     fault: Arc<Mutex<Option<String>>>,
@@ -144,7 +143,6 @@ impl Gpu {
                 limits,
                 features,
                 next_tensor_id: AtomicU64::new(1),
-                grad_enabled: AtomicBool::new(true),
                 poison_outputs: AtomicBool::new(false),
                 fault,
             }),
@@ -175,7 +173,10 @@ impl Gpu {
     /// "name (backend, driver driver_info)", or "host device" for [`Gpu::from_device`].
     pub fn describe(&self) -> String {
         match &self.inner.adapter_info {
-            Some(i) => format!("{} ({:?}, {} {})", i.name, i.backend, i.driver, i.driver_info),
+            Some(i) => format!(
+                "{} ({:?}, {} {})",
+                i.name, i.backend, i.driver, i.driver_info
+            ),
             None => "host-provided device".to_string(),
         }
     }
@@ -187,17 +188,6 @@ impl Gpu {
 
     pub(crate) fn next_tensor_id(&self) -> u64 {
         self.inner.next_tensor_id.fetch_add(1, Ordering::Relaxed)
-    }
-
-    /// Whether ops record autograd nodes (see [`Gpu::no_grad`]).
-    pub fn grad_enabled(&self) -> bool {
-        self.inner.grad_enabled.load(Ordering::Relaxed)
-    }
-
-    /// Inference mode: until the guard drops, ops on this context record no autograd nodes.
-    pub fn no_grad(&self) -> NoGradGuard {
-        let previous = self.inner.grad_enabled.swap(false, Ordering::Relaxed);
-        NoGradGuard { gpu: self.clone(), previous }
     }
 
     /// Testing aid: when on, every kernel output buffer is filled with NaN before the kernel
@@ -228,7 +218,7 @@ impl Gpu {
         self.inner.pool.lock().unwrap().trim();
     }
 
-    pub(crate) fn alloc(&self, kind: BufferKind, bytes: u64, writer: FirstWriter) -> Result<PooledBuffer> {
+    pub(crate) fn alloc(&self, kind: BufferKind, bytes: u64) -> Result<PooledBuffer> {
         let max = self.inner.limits.max_buffer_size;
         if bytes > max {
             return Err(Error::Limit(format!(
@@ -236,7 +226,7 @@ impl Gpu {
                 self.describe()
             )));
         }
-        Ok(PooledBuffer::new(&self.inner.pool, kind, bytes, writer))
+        Ok(PooledBuffer::new(&self.inner.pool, kind, bytes))
     }
 
     fn check_fault(&self) -> Result<()> {
@@ -244,7 +234,10 @@ impl Gpu {
             if msg.starts_with("device lost") {
                 return Err(Error::DeviceLost(format!("{msg} on {}", self.describe())));
             }
-            return Err(Error::Wgpu { context: "an earlier GPU command".into(), message: msg });
+            return Err(Error::Wgpu {
+                context: "an earlier GPU command".into(),
+                message: msg,
+            });
         }
         Ok(())
     }
@@ -298,9 +291,16 @@ impl Gpu {
             return Ok(());
         }
         let device = &self.inner.device;
-        let cached = self.inner.pipelines.lock().unwrap().get(device, spec, overrides)?;
+        let cached = self
+            .inner
+            .pipelines
+            .lock()
+            .unwrap()
+            .get(device, spec, overrides)?;
         let mut rec = self.inner.recorder.lock().unwrap();
-        let (params_buffer, params_offset) = rec.params.push(&self.inner.pool, bytemuck::bytes_of(params));
+        let (params_buffer, params_offset) = rec
+            .params
+            .push(&self.inner.pool, bytemuck::bytes_of(params));
         let mut entries = Vec::with_capacity(buffers.len() + 1);
         entries.push(wgpu::BindGroupEntry {
             binding: 0,
@@ -326,21 +326,35 @@ impl Gpu {
             layout: &cached.layout,
             entries: &entries,
         });
-        pop_scope(device, scope, || format!("binding {}::{}", spec.family, spec.entry))?;
+        pop_scope(device, scope, || {
+            format!("binding {}::{}", spec.family, spec.entry)
+        })?;
         rec.stats.bind_groups_created += 1;
         rec.stats.dispatches += 1;
         let pass = rec.pass(device);
         pass.set_pipeline(&cached.pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
         pass.dispatch_workgroups(workgroups.0, workgroups.1, workgroups.2);
+        drop(rec);
+        self.inner.pool.lock().unwrap().mark_pending();
         Ok(())
     }
 
     /// Records a buffer-to-buffer copy (ends the current compute pass).
-    pub fn copy(&self, src: &wgpu::Buffer, src_offset: u64, dst: &wgpu::Buffer, dst_offset: u64, bytes: u64) {
+    pub fn copy(
+        &self,
+        src: &wgpu::Buffer,
+        src_offset: u64,
+        dst: &wgpu::Buffer,
+        dst_offset: u64,
+        bytes: u64,
+    ) {
         let mut rec = self.inner.recorder.lock().unwrap();
         rec.stats.copies += 1;
-        rec.encoder(&self.inner.device).copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
+        rec.encoder(&self.inner.device)
+            .copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
+        drop(rec);
+        self.inner.pool.lock().unwrap().mark_pending();
     }
 
     /// Hands the pending commands to the caller instead of submitting them, so a host can
@@ -382,8 +396,13 @@ impl Gpu {
     pub fn wait(&self, index: Option<wgpu::SubmissionIndex>) -> Result<()> {
         self.inner
             .device
-            .poll(wgpu::PollType::Wait { submission_index: index, timeout: None })
-            .map_err(|e| Error::DeviceLost(format!("waiting for the GPU on {}: {e}", self.describe())))?;
+            .poll(wgpu::PollType::Wait {
+                submission_index: index,
+                timeout: None,
+            })
+            .map_err(|e| {
+                Error::DeviceLost(format!("waiting for the GPU on {}: {e}", self.describe()))
+            })?;
         self.check_fault()
     }
 
@@ -400,22 +419,32 @@ impl Gpu {
         if padded == 0 {
             return Ok(Vec::new());
         }
-        let staging = self.alloc(BufferKind::Readback, padded, FirstWriter::Gpu)?;
+        let staging = self.alloc(BufferKind::Readback, padded)?;
         self.copy(buffer, offset, &staging.buffer, 0, padded);
         let index = self.submit()?;
         let (tx, rx) = std::sync::mpsc::channel();
-        staging.buffer.map_async(wgpu::MapMode::Read, 0..padded, move |r| {
-            let _ = tx.send(r);
-        });
+        staging
+            .buffer
+            .map_async(wgpu::MapMode::Read, 0..padded, move |r| {
+                let _ = tx.send(r);
+            });
         self.wait(index)?;
         rx.recv()
             .map_err(|_| Error::DeviceLost("readback callback never ran".into()))?
-            .map_err(|e| Error::DeviceLost(format!("mapping a readback buffer on {}: {e}", self.describe())))?;
+            .map_err(|e| {
+                Error::DeviceLost(format!(
+                    "mapping a readback buffer on {}: {e}",
+                    self.describe()
+                ))
+            })?;
         let data = {
             let view = staging
                 .buffer
                 .get_mapped_range(0..padded)
-                .map_err(|e| Error::Wgpu { context: "reading back".into(), message: e.to_string() })?;
+                .map_err(|e| Error::Wgpu {
+                    context: "reading back".into(),
+                    message: e.to_string(),
+                })?;
             view[..bytes as usize].to_vec()
         };
         staging.buffer.unmap();
@@ -426,17 +455,5 @@ impl Gpu {
     /// (the write lands before every command of the next submit); pooled uploads guarantee it.
     pub(crate) fn write_bytes(&self, buffer: &wgpu::Buffer, offset: u64, data: &[u8]) {
         self.inner.queue.write_buffer(buffer, offset, data);
-    }
-}
-
-/// Restores the previous autograd mode on drop.
-pub struct NoGradGuard {
-    gpu: Gpu,
-    previous: bool,
-}
-
-impl Drop for NoGradGuard {
-    fn drop(&mut self) {
-        self.gpu.inner.grad_enabled.store(self.previous, Ordering::Relaxed);
     }
 }

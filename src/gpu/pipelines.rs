@@ -54,11 +54,18 @@ pub(crate) struct PipelineCache {
     pub(crate) compiled: u64,
 }
 
-pub(crate) fn pop_scope(device: &wgpu::Device, scope: wgpu::ErrorScopeGuard, context: impl FnOnce() -> String) -> Result<()> {
+pub(crate) fn pop_scope(
+    device: &wgpu::Device,
+    scope: wgpu::ErrorScopeGuard,
+    context: impl FnOnce() -> String,
+) -> Result<()> {
     let _ = device;
     match pollster::block_on(scope.pop()) {
         None => Ok(()),
-        Some(e) => Err(Error::Wgpu { context: context(), message: e.to_string() }),
+        Some(e) => Err(Error::Wgpu {
+            context: context(),
+            message: e.to_string(),
+        }),
     }
 }
 
@@ -99,7 +106,9 @@ impl PipelineCache {
                 binding: i as u32 + 1,
                 visibility: wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: *access == Access::Read },
+                    ty: wgpu::BufferBindingType::Storage {
+                        read_only: *access == Access::Read,
+                    },
                     has_dynamic_offset: false,
                     min_binding_size: None,
                 },
@@ -127,12 +136,15 @@ impl PipelineCache {
             },
             cache: None,
         });
-        pop_scope(device, scope, || format!("building pipeline {}::{} {:?}", spec.family, spec.entry, overrides))?;
+        pop_scope(device, scope, || {
+            format!(
+                "building pipeline {}::{} {:?}",
+                spec.family, spec.entry, overrides
+            )
+        })?;
         self.compiled += 1;
         let cached = Arc::new(CachedPipeline { pipeline, layout });
         self.pipelines.insert(key, cached.clone());
         Ok(cached)
     }
 }
-
-

@@ -1,10 +1,12 @@
 //! Buffer pool: reuses freed buffers by size class, and counts every real allocation.
 //!
-//! A buffer returns to the pool when the last tensor that uses it drops. Freed storage
-//! buffers may be reused at once for *GPU-written* outputs (commands in one encoder run in
-//! order, and wgpu inserts the barriers), but not for host uploads until the commands that
-//! may still read them are submitted: `queue.write_buffer` lands before every command of the
-//! next submit, so it would overwrite data that earlier pending commands still read.
+//! A buffer returns to the pool when the last tensor that uses it drops. Kernel outputs
+//! (`Storage`) may reuse a freed buffer at once: commands in one encoder run in order and
+//! wgpu inserts the barriers. Uploads (`Upload`) are different: `queue.write_buffer` lands
+//! before every command of the next submit, so an upload buffer freed while unsubmitted
+//! commands may still read it waits for that submit. Keeping the two kinds apart makes the
+//! set of buffers a repeated step needs identical from the second step on, so a steady
+//! training loop allocates nothing.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -12,8 +14,10 @@ use std::sync::{Arc, Mutex};
 /// What a pooled buffer is used for; each kind has its own usage flags and free lists.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum BufferKind {
-    /// Tensor storage: STORAGE | COPY_SRC | COPY_DST.
+    /// Tensor storage written by kernels: STORAGE | COPY_SRC | COPY_DST.
     Storage,
+    /// Tensor storage written by the host (`queue.write_buffer`): same usage.
+    Upload,
     /// Kernel parameters: UNIFORM | COPY_DST.
     Uniform,
     /// Readback staging: MAP_READ | COPY_DST.
@@ -24,7 +28,7 @@ impl BufferKind {
     fn usage(self) -> wgpu::BufferUsages {
         use wgpu::BufferUsages as U;
         match self {
-            BufferKind::Storage => U::STORAGE | U::COPY_SRC | U::COPY_DST,
+            BufferKind::Storage | BufferKind::Upload => U::STORAGE | U::COPY_SRC | U::COPY_DST,
             BufferKind::Uniform => U::UNIFORM | U::COPY_DST,
             BufferKind::Readback => U::MAP_READ | U::COPY_DST,
         }
@@ -33,25 +37,17 @@ impl BufferKind {
     fn label(self) -> &'static str {
         match self {
             BufferKind::Storage => "relmobnet storage",
+            BufferKind::Upload => "relmobnet upload",
             BufferKind::Uniform => "relmobnet params",
             BufferKind::Readback => "relmobnet readback",
         }
     }
 }
 
-/// Who writes the buffer first after it is handed out.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FirstWriter {
-    /// A kernel or copy recorded in the pending encoder.
-    Gpu,
-    /// `queue.write_buffer` (an upload), which runs before all pending commands.
-    Host,
-}
-
 /// Counters of the pool, for tests and benchmarks.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct PoolStats {
-    /// Storage buffers created since the device was opened.
+    /// Storage buffers (kernel outputs and uploads) created since the device was opened.
     pub storage_allocations: u64,
     /// Uniform (parameter) buffers created.
     pub uniform_allocations: u64,
@@ -88,45 +84,45 @@ type Key = (BufferKind, u64);
 
 pub(crate) struct BufferPool {
     device: wgpu::Device,
-    /// Reusable for anything.
+    /// Ready for reuse.
     free: HashMap<Key, Vec<wgpu::Buffer>>,
-    /// Freed since the last submit: reusable only for GPU-written outputs.
+    /// Upload buffers freed while commands were pending: reusable after the next submit.
     recently_freed: HashMap<Key, Vec<wgpu::Buffer>>,
+    /// Whether commands are recorded and not yet submitted (they may read freed buffers).
+    pending_commands: bool,
     stats: PoolStats,
 }
 
 impl BufferPool {
     pub(crate) fn new(device: wgpu::Device) -> Self {
-        BufferPool { device, free: HashMap::new(), recently_freed: HashMap::new(), stats: PoolStats::default() }
+        BufferPool {
+            device,
+            free: HashMap::new(),
+            recently_freed: HashMap::new(),
+            pending_commands: false,
+            stats: PoolStats::default(),
+        }
     }
 
     pub(crate) fn stats(&self) -> PoolStats {
         self.stats
     }
 
-    fn take(&mut self, key: Key, writer: FirstWriter) -> Option<wgpu::Buffer> {
-        if writer == FirstWriter::Gpu {
-            if let Some(b) = self.recently_freed.get_mut(&key).and_then(Vec::pop) {
-                return Some(b);
-            }
-        }
-        self.free.get_mut(&key).and_then(Vec::pop)
-    }
-
     /// Hands out a buffer of at least `bytes`; returns it with its size class.
-    pub(crate) fn acquire(&mut self, kind: BufferKind, bytes: u64, writer: FirstWriter) -> (wgpu::Buffer, u64) {
+    pub(crate) fn acquire(&mut self, kind: BufferKind, bytes: u64) -> (wgpu::Buffer, u64) {
         let class = size_class(bytes);
         let key = (kind, class);
-        let buffer = match self.take(key, writer) {
+        let buffer = match self.free.get_mut(&key).and_then(Vec::pop) {
             Some(b) => b,
             None => {
                 match kind {
-                    BufferKind::Storage => self.stats.storage_allocations += 1,
+                    BufferKind::Storage | BufferKind::Upload => self.stats.storage_allocations += 1,
                     BufferKind::Uniform => self.stats.uniform_allocations += 1,
                     BufferKind::Readback => self.stats.readback_allocations += 1,
                 }
                 self.stats.pool_bytes += class;
-                self.stats.high_water_bytes = self.stats.high_water_bytes.max(self.stats.pool_bytes);
+                self.stats.high_water_bytes =
+                    self.stats.high_water_bytes.max(self.stats.pool_bytes);
                 self.device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some(kind.label()),
                     size: class,
@@ -139,15 +135,27 @@ impl BufferPool {
         (buffer, class)
     }
 
-    /// Takes a buffer back. Storage buffers wait for the next submit before uploads may use them.
+    /// Records that unsubmitted commands exist.
+    pub(crate) fn mark_pending(&mut self) {
+        self.pending_commands = true;
+    }
+
+    /// Takes a buffer back. While unsubmitted commands exist, an upload buffer waits for the
+    /// next submit (submitted work is ordered before any later upload).
     pub(crate) fn release(&mut self, kind: BufferKind, class: u64, buffer: wgpu::Buffer) {
         self.stats.live_bytes -= class;
-        let list = if kind == BufferKind::Storage { &mut self.recently_freed } else { &mut self.free };
+        let deferred = kind == BufferKind::Upload && self.pending_commands;
+        let list = if deferred {
+            &mut self.recently_freed
+        } else {
+            &mut self.free
+        };
         list.entry((kind, class)).or_default().push(buffer);
     }
 
     /// Called after a submit: every freed buffer is now safe for uploads too.
     pub(crate) fn after_submit(&mut self) {
+        self.pending_commands = false;
         for (key, mut list) in self.recently_freed.drain() {
             self.free.entry(key).or_default().append(&mut list);
         }
@@ -173,9 +181,14 @@ pub(crate) struct PooledBuffer {
 }
 
 impl PooledBuffer {
-    pub(crate) fn new(pool: &Arc<Mutex<BufferPool>>, kind: BufferKind, bytes: u64, writer: FirstWriter) -> Self {
-        let (buffer, class) = pool.lock().unwrap().acquire(kind, bytes, writer);
-        PooledBuffer { buffer, kind, class, pool: pool.clone() }
+    pub(crate) fn new(pool: &Arc<Mutex<BufferPool>>, kind: BufferKind, bytes: u64) -> Self {
+        let (buffer, class) = pool.lock().unwrap().acquire(kind, bytes);
+        PooledBuffer {
+            buffer,
+            kind,
+            class,
+            pool: pool.clone(),
+        }
     }
 }
 
@@ -206,7 +219,10 @@ mod tests {
         assert_eq!(size_class(4097), 4608);
         for bytes in [5000u64, 123_457, 9_999_999, 1 << 27] {
             let c = size_class(bytes);
-            assert!(c >= bytes && (c - bytes) as f64 <= bytes as f64 * 0.125, "{bytes} -> {c}");
+            assert!(
+                c >= bytes && (c - bytes) as f64 <= bytes as f64 * 0.125,
+                "{bytes} -> {c}"
+            );
         }
     }
 }

@@ -25,9 +25,31 @@ pub const EXTRACT: KernelSpec = kernel("concat", SHADER, "extract", &[R, RW]);
 
 const WG: usize = 64;
 
-fn launch(spec: &KernelSpec, src: &Tensor, dst: &Tensor, outer: usize, part: usize, whole: usize, offset: usize, acc: bool) -> Result<()> {
-    let params = Params { outer: outer as u32, part_cols: part as u32, whole_cols: whole as u32, offset: offset as u32, accumulate: acc as u32, _pad: [0; 3] };
-    src.gpu().dispatch(spec, &[("WG", WG as f64)], &params, &[src.binding(), dst.binding()], grid(groups_for(outer * part, WG)))
+fn launch(
+    spec: &KernelSpec,
+    src: &Tensor,
+    dst: &Tensor,
+    outer: usize,
+    part: usize,
+    whole: usize,
+    offset: usize,
+    acc: bool,
+) -> Result<()> {
+    let params = Params {
+        outer: outer as u32,
+        part_cols: part as u32,
+        whole_cols: whole as u32,
+        offset: offset as u32,
+        accumulate: acc as u32,
+        _pad: [0; 3],
+    };
+    src.gpu().dispatch(
+        spec,
+        &[("WG", WG as f64)],
+        &params,
+        &[src.binding(), dst.binding()],
+        grid(groups_for(outer * part, WG)),
+    )
 }
 
 struct ConcatBackward {
@@ -44,7 +66,9 @@ impl Backward for ConcatBackward {
         let mut offset = 0;
         for (x, &part) in inputs.iter().zip(&self.parts) {
             grads.accumulate_with(x, |into| match into {
-                Some(d) => launch(&EXTRACT, g, d, self.outer, part, self.whole, offset, true).map(|_| None),
+                Some(d) => {
+                    launch(&EXTRACT, g, d, self.outer, part, self.whole, offset, true).map(|_| None)
+                }
                 None => {
                     let d = Tensor::uninit(x.gpu(), x.shape().clone())?;
                     launch(&EXTRACT, g, &d, self.outer, part, self.whole, offset, false)?;
@@ -59,17 +83,29 @@ impl Backward for ConcatBackward {
 
 /// `torch.cat(xs, dim=1)`: all inputs agree in every dimension but the second.
 pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
-    let first = xs.first().ok_or_else(|| Error::InvalidArgument("concat of no tensors".into()))?;
+    let first = xs
+        .first()
+        .ok_or_else(|| Error::InvalidArgument("concat of no tensors".into()))?;
     let d0 = first.dims();
     if d0.len() < 2 {
-        return Err(Error::shape("concat", format!("tensors need at least 2 dimensions, got {}", first.shape())));
+        return Err(Error::shape(
+            "concat",
+            format!("tensors need at least 2 dimensions, got {}", first.shape()),
+        ));
     }
     let mut channels = 0;
     for x in xs {
         first.check_same_gpu(x, "concat")?;
         let d = x.dims();
         if d.len() != d0.len() || d[0] != d0[0] || d[2..] != d0[2..] {
-            return Err(Error::shape("concat", format!("{} and {} differ outside dimension 1", first.shape(), x.shape())));
+            return Err(Error::shape(
+                "concat",
+                format!(
+                    "{} and {} differ outside dimension 1",
+                    first.shape(),
+                    x.shape()
+                ),
+            ));
         }
         channels += d[1];
     }
@@ -84,5 +120,11 @@ pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
         launch(&INSERT, x, &out, outer, part, whole, offset, false)?;
         offset += part;
     }
-    Ok(record(out, xs, || Box::new(ConcatBackward { parts, whole, outer })))
+    Ok(record(out, xs, || {
+        Box::new(ConcatBackward {
+            parts,
+            whole,
+            outer,
+        })
+    }))
 }

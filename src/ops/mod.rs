@@ -2,12 +2,12 @@
 //! records the autograd node whose backward sits beside the forward, and carries a
 //! `reference` CPU implementation in f64 for tests and benchmarks.
 
+pub mod concat;
 pub mod elementwise;
 pub mod loss;
 pub mod matmul;
 pub mod norm;
 pub mod reduce;
-pub mod concat;
 
 use crate::gpu::{Access, KernelSpec};
 
@@ -19,8 +19,18 @@ pub(crate) fn groups_for(n: usize, per_group: usize) -> u32 {
     n.div_ceil(per_group).max(1) as u32
 }
 
-pub(crate) const fn kernel(family: &'static str, source: &'static str, entry: &'static str, storage: &'static [Access]) -> KernelSpec {
-    KernelSpec { family, source, entry, storage }
+pub(crate) const fn kernel(
+    family: &'static str,
+    source: &'static str,
+    entry: &'static str,
+    storage: &'static [Access],
+) -> KernelSpec {
+    KernelSpec {
+        family,
+        source,
+        entry,
+        storage,
+    }
 }
 
 /// All shader families and their sources (the naga validation test walks this list and

@@ -35,26 +35,86 @@ const SERIAL_BELOW: usize = 256;
 
 /// Sums `x` viewed as [outer, reduce, inner] over the middle axis into `dst` [outer, inner]
 /// (or adds into it), multiplying by `scale`.
-pub fn sum_axis_kernel(x: &Tensor, outer: usize, reduce: usize, inner: usize, scale: f32, dst: &Tensor, accumulate: bool) -> Result<()> {
+pub fn sum_axis_kernel(
+    x: &Tensor,
+    outer: usize,
+    reduce: usize,
+    inner: usize,
+    scale: f32,
+    dst: &Tensor,
+    accumulate: bool,
+) -> Result<()> {
     let gpu = x.gpu();
     if reduce <= SERIAL_BELOW {
-        let params = Params { outer: outer as u32, reduce: reduce as u32, inner: inner as u32, chunk: 0, chunks: 1, accumulate: accumulate as u32, scale, _pad: 0 };
-        return gpu.dispatch(&SUM_SERIAL, &[("WG", WG as f64)], &params, &[x.binding(), dst.binding()], grid(groups_for(outer * inner, WG as usize)));
+        let params = Params {
+            outer: outer as u32,
+            reduce: reduce as u32,
+            inner: inner as u32,
+            chunk: 0,
+            chunks: 1,
+            accumulate: accumulate as u32,
+            scale,
+            _pad: 0,
+        };
+        return gpu.dispatch(
+            &SUM_SERIAL,
+            &[("WG", WG as f64)],
+            &params,
+            &[x.binding(), dst.binding()],
+            grid(groups_for(outer * inner, WG as usize)),
+        );
     }
     let chunks = reduce.div_ceil(CHUNK);
     if chunks == 1 {
-        let params = Params { outer: outer as u32, reduce: reduce as u32, inner: inner as u32, chunk: CHUNK as u32, chunks: 1, accumulate: accumulate as u32, scale, _pad: 0 };
-        return gpu.dispatch(&SUM_TREE, &[("WG", WG as f64)], &params, &[x.binding(), dst.binding()], grid((outer * inner) as u32));
+        let params = Params {
+            outer: outer as u32,
+            reduce: reduce as u32,
+            inner: inner as u32,
+            chunk: CHUNK as u32,
+            chunks: 1,
+            accumulate: accumulate as u32,
+            scale,
+            _pad: 0,
+        };
+        return gpu.dispatch(
+            &SUM_TREE,
+            &[("WG", WG as f64)],
+            &params,
+            &[x.binding(), dst.binding()],
+            grid((outer * inner) as u32),
+        );
     }
     // Partial sums [outer, chunks, inner], then reduce the chunk axis.
     let partial = Tensor::uninit(gpu, [outer, chunks, inner])?;
-    let params = Params { outer: outer as u32, reduce: reduce as u32, inner: inner as u32, chunk: CHUNK as u32, chunks: chunks as u32, accumulate: 0, scale: 1.0, _pad: 0 };
-    gpu.dispatch(&SUM_TREE, &[("WG", WG as f64)], &params, &[x.binding(), partial.binding()], grid((outer * chunks * inner) as u32))?;
+    let params = Params {
+        outer: outer as u32,
+        reduce: reduce as u32,
+        inner: inner as u32,
+        chunk: CHUNK as u32,
+        chunks: chunks as u32,
+        accumulate: 0,
+        scale: 1.0,
+        _pad: 0,
+    };
+    gpu.dispatch(
+        &SUM_TREE,
+        &[("WG", WG as f64)],
+        &params,
+        &[x.binding(), partial.binding()],
+        grid((outer * chunks * inner) as u32),
+    )?;
     sum_axis_kernel(&partial, outer, chunks, inner, scale, dst, accumulate)
 }
 
 /// The same, into a fresh [outer·inner] tensor or added into `into`.
-pub fn sum_axis_into(x: &Tensor, outer: usize, reduce: usize, inner: usize, scale: f32, into: Option<&Tensor>) -> Result<Option<Tensor>> {
+pub fn sum_axis_into(
+    x: &Tensor,
+    outer: usize,
+    reduce: usize,
+    inner: usize,
+    scale: f32,
+    into: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
     match into {
         Some(d) => sum_axis_kernel(x, outer, reduce, inner, scale, d, true).map(|_| None),
         None => {
@@ -66,10 +126,33 @@ pub fn sum_axis_into(x: &Tensor, outer: usize, reduce: usize, inner: usize, scal
 }
 
 /// dst (+)= scale · broadcast(src) for the [outer, reduce, inner] view.
-pub fn broadcast_kernel(src: &Tensor, outer: usize, reduce: usize, inner: usize, scale: f32, dst: &Tensor, accumulate: bool) -> Result<()> {
-    let params = Params { outer: outer as u32, reduce: reduce as u32, inner: inner as u32, chunk: 0, chunks: 1, accumulate: accumulate as u32, scale, _pad: 0 };
+pub fn broadcast_kernel(
+    src: &Tensor,
+    outer: usize,
+    reduce: usize,
+    inner: usize,
+    scale: f32,
+    dst: &Tensor,
+    accumulate: bool,
+) -> Result<()> {
+    let params = Params {
+        outer: outer as u32,
+        reduce: reduce as u32,
+        inner: inner as u32,
+        chunk: 0,
+        chunks: 1,
+        accumulate: accumulate as u32,
+        scale,
+        _pad: 0,
+    };
     let n = outer * reduce * inner;
-    src.gpu().dispatch(&BROADCAST, &[("WG", WG as f64)], &params, &[src.binding(), dst.binding()], grid(groups_for(n, WG as usize)))
+    src.gpu().dispatch(
+        &BROADCAST,
+        &[("WG", WG as f64)],
+        &params,
+        &[src.binding(), dst.binding()],
+        grid(groups_for(n, WG as usize)),
+    )
 }
 
 struct SumBackward {
@@ -85,20 +168,45 @@ impl Backward for SumBackward {
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let x = &inputs[0];
         grads.accumulate_with(x, |into| match into {
-            Some(d) => broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, d, true).map(|_| None),
+            Some(d) => {
+                broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, d, true)
+                    .map(|_| None)
+            }
             None => {
                 let d = Tensor::uninit(x.gpu(), x.shape().clone())?;
-                broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, &d, false)?;
+                broadcast_kernel(
+                    g,
+                    self.outer,
+                    self.reduce,
+                    self.inner,
+                    self.scale,
+                    &d,
+                    false,
+                )?;
                 Ok(Some(d))
             }
         })
     }
 }
 
-fn reduce_op(x: &Tensor, outer: usize, reduce: usize, inner: usize, scale: f32, out_shape: Shape) -> Result<Tensor> {
+fn reduce_op(
+    x: &Tensor,
+    outer: usize,
+    reduce: usize,
+    inner: usize,
+    scale: f32,
+    out_shape: Shape,
+) -> Result<Tensor> {
     let out = Tensor::uninit(x.gpu(), out_shape)?;
     sum_axis_kernel(x, outer, reduce, inner, scale, &out, false)?;
-    Ok(record(out, &[x], || Box::new(SumBackward { outer, reduce, inner, scale })))
+    Ok(record(out, &[x], || {
+        Box::new(SumBackward {
+            outer,
+            reduce,
+            inner,
+            scale,
+        })
+    }))
 }
 
 /// Sum of all elements, as a one-element tensor of shape [1].
@@ -108,13 +216,23 @@ pub fn sum(x: &Tensor) -> Result<Tensor> {
 
 /// Mean of all elements, shape [1].
 pub fn mean(x: &Tensor) -> Result<Tensor> {
-    reduce_op(x, 1, x.numel(), 1, 1.0 / x.numel().max(1) as f32, Shape::new(&[1]))
+    reduce_op(
+        x,
+        1,
+        x.numel(),
+        1,
+        1.0 / x.numel().max(1) as f32,
+        Shape::new(&[1]),
+    )
 }
 
 fn axis_view(x: &Tensor, axis: usize) -> Result<(usize, usize, usize, Shape)> {
     let d = x.dims();
     if axis >= d.len() {
-        return Err(crate::Error::shape("sum_axis", format!("axis {axis} out of range for shape {}", x.shape())));
+        return Err(crate::Error::shape(
+            "sum_axis",
+            format!("axis {axis} out of range for shape {}", x.shape()),
+        ));
     }
     let outer: usize = d[..axis].iter().product();
     let inner: usize = d[axis + 1..].iter().product();

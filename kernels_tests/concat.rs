@@ -1,0 +1,64 @@
+//! Concatenation along dimension 1 (features and NCHW channels) and its backward.
+//! Pure copies: results must be exact.
+
+use relmobnet::ops::{concat, elementwise, reduce};
+
+use crate::common::*;
+
+#[test]
+fn concat_features_and_channels_forward_and_backward() {
+    let mut rng = rng("concat");
+    for (sa, sb) in [
+        (vec![1usize, 1usize], vec![1usize, 2usize]),
+        (vec![3, 960], vec![3, 960]),
+        (vec![2, 3, 5, 7], vec![2, 1, 5, 7]),
+        (vec![65, 7], vec![65, 3]),
+    ] {
+        let a = rng.uniform_vec(sa.iter().product(), -1.0, 1.0);
+        let b = rng.uniform_vec(sb.iter().product(), -1.0, 1.0);
+        let at = upload(&a, &sa).requires_grad_leaf();
+        let bt = upload(&b, &sb).requires_grad_leaf();
+        let c = concat::concat(&[&at, &bt]).unwrap();
+        let outer = sa[0];
+        let (pa, pb) = (a.len() / outer, b.len() / outer);
+        let mut want = Vec::new();
+        for o in 0..outer {
+            want.extend(a[o * pa..(o + 1) * pa].iter().map(|&v| v as f64));
+            want.extend(b[o * pb..(o + 1) * pb].iter().map(|&v| v as f64));
+        }
+        assert_eq!(c.dims()[1], sa[1] + sb[1]);
+        assert_close("concat", &c.to_vec().unwrap(), &want, 0.0, 0.0);
+        // loss = Σ w ∘ concat(a, b): the gradients are the matching slices of w.
+        let w = rng.uniform_vec(c.numel(), -1.0, 1.0);
+        let loss = reduce::sum(&elementwise::mul(&c, &upload(&w, c.dims())).unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        let (mut da, mut db) = (Vec::new(), Vec::new());
+        for o in 0..outer {
+            let row = &w[o * (pa + pb)..(o + 1) * (pa + pb)];
+            da.extend(row[..pa].iter().map(|&v| v as f64));
+            db.extend(row[pa..].iter().map(|&v| v as f64));
+        }
+        assert_close(
+            "d concat a",
+            &grads.get(&at).unwrap().to_vec().unwrap(),
+            &da,
+            0.0,
+            0.0,
+        );
+        assert_close(
+            "d concat b",
+            &grads.get(&bt).unwrap().to_vec().unwrap(),
+            &db,
+            0.0,
+            0.0,
+        );
+    }
+}
+
+#[test]
+fn concat_rejects_mismatched_shapes() {
+    let a = upload(&[0.0; 6], &[2, 3]);
+    let b = upload(&[0.0; 6], &[3, 2]);
+    let e = concat::concat(&[&a, &b]).unwrap_err().to_string();
+    assert!(e.contains("[2, 3]") && e.contains("[3, 2]"), "{e}");
+}

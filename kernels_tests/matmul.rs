@@ -1,0 +1,258 @@
+//! GEMM (naive and tiled, all transpose combinations, batched, bias, accumulate), matmul and
+//! linear with their gradients. Tolerance: each output is a K-term f32 dot product; with
+//! K ≤ 150 and inputs in [-1, 1] the rounding error is ≈ K·2⁻²⁴·|terms| ≲ 1e-5 relative, so
+//! rel L2 2e-6 and max abs 1e-4 (outputs up to ≈10).
+
+use relmobnet::ops::matmul::{self, reference, Bias, Gemm, GemmKernel};
+use relmobnet::ops::reduce;
+use relmobnet::Tensor;
+
+use crate::common::*;
+
+const SHAPES: &[(usize, usize, usize)] = &[
+    (1, 1, 1),
+    (7, 13, 5),
+    (65, 67, 33),
+    (130, 9, 70),
+    (3, 150, 129),
+];
+
+#[test]
+fn gemm_variants_match_reference() {
+    let mut rng = rng("gemm_variants");
+    for &(m, n, k) in SHAPES {
+        for (trans_a, trans_b) in [(false, false), (true, false), (false, true), (true, true)] {
+            let a = rng.uniform_vec(m * k, -1.0, 1.0);
+            let b = rng.uniform_vec(k * n, -1.0, 1.0);
+            let want = reference::gemm(&f64s(&a), &f64s(&b), m, n, k, trans_a, trans_b);
+            let (at, bt) = (upload(&a, &[m * k]), upload(&b, &[k * n]));
+            for which in [GemmKernel::Naive, GemmKernel::Tiled] {
+                let c = Tensor::full(gpu(), [m * n], f32::NAN).unwrap();
+                Gemm::new(m, n, k, trans_a, trans_b)
+                    .run(&at, &bt, Bias::None, &c, false, which)
+                    .unwrap();
+                assert_close(
+                    &format!("{which:?} {m}x{n}x{k} tA={trans_a} tB={trans_b}"),
+                    &c.to_vec().unwrap(),
+                    &want,
+                    2e-6,
+                    1e-4,
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn gemm_batched_with_bias_and_accumulate() {
+    let mut rng = rng("gemm_batched");
+    let (m, n, k, batch) = (19, 71, 23, 3);
+    // A shared by all batches (stride 0), as a convolution weight; B and C per batch.
+    let a = rng.uniform_vec(m * k, -1.0, 1.0);
+    let b = rng.uniform_vec(batch * k * n, -1.0, 1.0);
+    let bias_row = rng.uniform_vec(m, -1.0, 1.0);
+    let bias_col = rng.uniform_vec(n, -1.0, 1.0);
+    let start = rng.uniform_vec(batch * m * n, -1.0, 1.0);
+    let (at, bt) = (upload(&a, &[m * k]), upload(&b, &[batch * k * n]));
+    let (brt, bct) = (upload(&bias_row, &[m]), upload(&bias_col, &[n]));
+    let g = Gemm {
+        m,
+        n,
+        k,
+        batch,
+        trans_a: false,
+        trans_b: false,
+        a_batch_stride: 0,
+        b_batch_stride: k * n,
+        c_batch_stride: m * n,
+    };
+    for which in [GemmKernel::Naive, GemmKernel::Tiled] {
+        for (mode, bias) in [(1, Bias::PerColumn(&bct)), (2, Bias::PerRow(&brt))] {
+            let c = upload(&start, &[batch * m * n]);
+            g.run(&at, &bt, bias, &c, true, which).unwrap();
+            let mut want = Vec::new();
+            for bi in 0..batch {
+                let prod = reference::gemm(
+                    &f64s(&a),
+                    &f64s(&b[bi * k * n..(bi + 1) * k * n]),
+                    m,
+                    n,
+                    k,
+                    false,
+                    false,
+                );
+                for i in 0..m {
+                    for j in 0..n {
+                        let bias = if mode == 1 { bias_col[j] } else { bias_row[i] } as f64;
+                        want.push(prod[i * n + j] + bias + start[(bi * m + i) * n + j] as f64);
+                    }
+                }
+            }
+            assert_close(
+                &format!("{which:?} batched bias mode {mode}"),
+                &c.to_vec().unwrap(),
+                &want,
+                2e-6,
+                1e-4,
+            );
+        }
+    }
+}
+
+#[test]
+fn gemm_rejects_operands_too_small() {
+    let a = upload(&[0.0; 6], &[2, 3]);
+    let c = upload(&[0.0; 4], &[2, 2]);
+    let e = Gemm::new(2, 2, 4, false, false)
+        .run(&a, &a, Bias::None, &c, false, GemmKernel::Tiled)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("[2, 3]"), "{e}");
+}
+
+#[test]
+fn matmul_forward_and_gradients() {
+    let mut rng = rng("matmul_grad");
+    for &(m, n, k) in &[(1usize, 1usize, 1usize), (9, 70, 13), (66, 5, 65)] {
+        let a = rng.uniform_vec(m * k, -1.0, 1.0);
+        let b = rng.uniform_vec(k * n, -1.0, 1.0);
+        let w = rng.uniform_vec(m * n, -1.0, 1.0);
+        let at = upload(&a, &[m, k]).requires_grad_leaf();
+        let bt = upload(&b, &[k, n]).requires_grad_leaf();
+        let c = matmul::matmul(&at, &bt).unwrap();
+        assert_close(
+            "matmul",
+            &c.to_vec().unwrap(),
+            &reference::gemm(&f64s(&a), &f64s(&b), m, n, k, false, false),
+            2e-6,
+            1e-4,
+        );
+        // loss = Σ w ∘ (A·B): dA = W·Bᵀ, dB = Aᵀ·W.
+        let wt = upload(&w, &[m, n]);
+        let loss = reduce::sum(&relmobnet::ops::elementwise::mul(&c, &wt).unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        let da = reference::gemm(&f64s(&w), &f64s(&b), m, k, n, false, true);
+        let db = reference::gemm(&f64s(&a), &f64s(&w), k, n, m, true, false);
+        assert_close(
+            "dA",
+            &grads.get(&at).unwrap().to_vec().unwrap(),
+            &da,
+            2e-6,
+            1e-4,
+        );
+        assert_close(
+            "dB",
+            &grads.get(&bt).unwrap().to_vec().unwrap(),
+            &db,
+            2e-6,
+            1e-4,
+        );
+    }
+}
+
+/// f64 loss Σ w ∘ linear(x) for the finite-difference check.
+fn linear_loss(
+    x: &[f64],
+    wt: &[f64],
+    b: &[f64],
+    w: &[f64],
+    batch: usize,
+    fin: usize,
+    fout: usize,
+) -> f64 {
+    reference::linear(x, wt, Some(b), batch, fin, fout)
+        .iter()
+        .zip(w)
+        .map(|(y, w)| y * w)
+        .sum()
+}
+
+#[test]
+fn linear_forward_and_gradients_match_reference_and_finite_differences() {
+    let mut rng = rng("linear");
+    for &(batch, fin, fout) in &[
+        (1usize, 1usize, 1usize),
+        (3, 7, 5),
+        (16, 67, 129),
+        (2, 1920, 4),
+    ] {
+        let x = rng.uniform_vec(batch * fin, -1.0, 1.0);
+        let wt = rng.uniform_vec(fout * fin, -0.5, 0.5);
+        let b = rng.uniform_vec(fout, -1.0, 1.0);
+        let w = rng.uniform_vec(batch * fout, -1.0, 1.0);
+        let xt = upload(&x, &[batch, fin]).requires_grad_leaf();
+        let wtt = upload(&wt, &[fout, fin]).requires_grad_leaf();
+        let bt = upload(&b, &[fout]).requires_grad_leaf();
+        let y = matmul::linear(&xt, &wtt, Some(&bt)).unwrap();
+        let want = reference::linear(&f64s(&x), &f64s(&wt), Some(&f64s(&b)), batch, fin, fout);
+        assert_close(
+            &format!("linear {batch}x{fin}->{fout}"),
+            &y.to_vec().unwrap(),
+            &want,
+            2e-6,
+            2e-4,
+        );
+
+        let loss = reduce::sum(
+            &relmobnet::ops::elementwise::mul(&y, &upload(&w, &[batch, fout])).unwrap(),
+        )
+        .unwrap();
+        let grads = loss.backward().unwrap();
+        let (x64, wt64, b64, w64) = (f64s(&x), f64s(&wt), f64s(&b), f64s(&w));
+        // Analytic f64 gradients.
+        let dx = reference::gemm(&w64, &wt64, batch, fin, fout, false, false);
+        let dwt = reference::gemm(&w64, &x64, fout, fin, batch, true, false);
+        let db = relmobnet::ops::reduce::reference::sum_axis(&w64, 1, batch, fout);
+        assert_close(
+            "linear dx",
+            &grads.get(&xt).unwrap().to_vec().unwrap(),
+            &dx,
+            2e-6,
+            1e-4,
+        );
+        assert_close(
+            "linear dW",
+            &grads.get(&wtt).unwrap().to_vec().unwrap(),
+            &dwt,
+            2e-6,
+            1e-4,
+        );
+        assert_close(
+            "linear db",
+            &grads.get(&bt).unwrap().to_vec().unwrap(),
+            &db,
+            2e-6,
+            1e-4,
+        );
+        // The analytic references agree with finite differences (tiny case only).
+        if batch * fin <= 21 {
+            let fd_x = finite_diff(
+                |xv| linear_loss(xv, &wt64, &b64, &w64, batch, fin, fout),
+                &x64,
+                1e-6,
+            );
+            assert_close_f64("fd dx", &fd_x, &dx, 1e-7);
+            let fd_w = finite_diff(
+                |wv| linear_loss(&x64, wv, &b64, &w64, batch, fin, fout),
+                &wt64,
+                1e-6,
+            );
+            assert_close_f64("fd dW", &fd_w, &dwt, 1e-7);
+            let fd_b = finite_diff(
+                |bv| linear_loss(&x64, &wt64, bv, &w64, batch, fin, fout),
+                &b64,
+                1e-6,
+            );
+            assert_close_f64("fd db", &fd_b, &db, 1e-7);
+        }
+    }
+}
+
+#[test]
+fn linear_rejects_mismatched_features() {
+    let x = upload(&[0.0; 6], &[2, 3]);
+    let w = upload(&[0.0; 8], &[2, 4]);
+    let e = matmul::linear(&x, &w, None).unwrap_err().to_string();
+    assert!(e.contains("[2, 3]") && e.contains("[2, 4]"), "{e}");
+    let _ = reduce::sum(&x);
+}
