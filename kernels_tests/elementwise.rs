@@ -233,3 +233,11 @@ fn shape_mismatch_names_both_shapes() {
     let e = elementwise::add(&a, &b).unwrap_err().to_string();
     assert!(e.contains("[2, 3]") && e.contains("[3, 2]"), "{e}");
 }
+
+#[test]
+fn fma_peak_kernel_writes_every_thread() {
+    // Its arithmetic is irrelevant; it must run and write one finite value per thread.
+    let out = relmobnet::Tensor::full(gpu(), [131], f32::NAN).unwrap();
+    relmobnet::ops::peak::fma_peak(&out, 131, 10).unwrap();
+    assert!(out.to_vec().unwrap().iter().all(|v| v.is_finite()));
+}

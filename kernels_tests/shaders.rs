@@ -15,6 +15,7 @@ fn rust_params_size(family: &str) -> usize {
         "concat" => size_of::<relmobnet::ops::concat::Params>(),
         "loss" => size_of::<relmobnet::ops::loss::Params>(),
         "adam" => size_of::<relmobnet::optim::Params>(),
+        "fma_peak" => size_of::<relmobnet::ops::peak::Params>(),
         other => panic!("shader family {other} has no Params size registered in this test"),
     }
 }

@@ -7,6 +7,7 @@ pub mod elementwise;
 pub mod loss;
 pub mod matmul;
 pub mod norm;
+pub mod peak;
 pub mod reduce;
 
 use crate::gpu::{Access, KernelSpec};
@@ -43,4 +44,5 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("concat", concat::SHADER),
     ("loss", loss::SHADER),
     ("adam", crate::optim::SHADER),
+    ("fma_peak", peak::SHADER),
 ];
