@@ -63,7 +63,9 @@ struct Gemms {
 }
 
 fn gemm_operands(m: usize, k: usize, n: usize) -> Gemms {
-    Gemms { a: random(m * k, 1), b: random(k * n, 2), c: random(m * n, 3), g: Gemm::new(m, n, k, false, false) }
+    // A K-major ([K, M], the layout the fast kernel wants; pointwise convolutions pre-transpose
+    // their small weight), B [K, N].
+    Gemms { a: random(m * k, 1), b: random(k * n, 2), c: random(m * n, 3), g: Gemm::new(m, n, k, true, false) }
 }
 
 fn run_gemm(o: &Gemms, which: GemmKernel) {
@@ -76,7 +78,7 @@ fn bench_gemm(c: &mut Criterion) {
         group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3));
         group.throughput(Throughput::Elements((2 * m * n * k) as u64));
         let o = gemm_operands(m, k, n);
-        for which in [GemmKernel::Naive, GemmKernel::Tiled] {
+        for which in [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::Tiled] {
             group.bench_function(BenchmarkId::from_parameter(format!("{which:?}").to_lowercase()), |bench| {
                 bench.iter_custom(|iters| timed(iters, || run_gemm(&o, which)))
             });
@@ -97,12 +99,19 @@ fn bench_elementwise(c: &mut Criterion) {
     for per_thread in [1u32, 4] {
         for act in [Activation::Relu, Activation::Hardswish] {
             group.bench_function(format!("{}_forward/per_thread_{per_thread}", act.name()), |bench| {
-                bench.iter_custom(|iters| timed(iters, || drop(elementwise::activation_with(&x, act, Launch { per_thread }).unwrap())))
+                bench.iter_custom(|iters| {
+                    timed(iters, || drop(elementwise::activation_with(&x, act, Launch { per_thread }).unwrap()))
+                })
             });
         }
         group.bench_function(format!("hardswish_backward/per_thread_{per_thread}"), |bench| {
             bench.iter_custom(|iters| {
-                timed(iters, || drop(elementwise::activation_backward(&x, &gy, Activation::Hardswish, None, Launch { per_thread }).unwrap()))
+                timed(iters, || {
+                    drop(
+                        elementwise::activation_backward(&x, &gy, Activation::Hardswish, None, Launch { per_thread })
+                            .unwrap(),
+                    )
+                })
             })
         });
     }
@@ -117,7 +126,9 @@ fn bench_peak(c: &mut Criterion) {
     let mut group = c.benchmark_group("fma_peak");
     group.sample_size(10).measurement_time(Duration::from_secs(3));
     group.throughput(Throughput::Elements(peak::flops(PEAK_THREADS, PEAK_ITERS) as u64));
-    group.bench_function("8_vec4_chains", |bench| bench.iter_custom(|iters| timed(iters, || peak::fma_peak(&out, PEAK_THREADS, PEAK_ITERS).unwrap())));
+    group.bench_function("8_vec4_chains", |bench| {
+        bench.iter_custom(|iters| timed(iters, || peak::fma_peak(&out, PEAK_THREADS, PEAK_ITERS).unwrap()))
+    });
     group.finish();
 }
 
@@ -128,13 +139,21 @@ fn summary() {
     let peak_gflops = peak::flops(PEAK_THREADS, PEAK_ITERS) / peak_s / 1e9;
     println!("\nsummary on {}", gpu().describe());
     println!("fma_peak: {peak_gflops:.1} GFLOP/s");
-    println!("{:<22} {:>10} {:>10} {:>9} {:>12}", "gemm shape", "naive", "tiled", "speed-up", "tiled/peak");
+    println!(
+        "{:<22} {:>10} {:>10} {:>10} {:>9} {:>12}",
+        "gemm shape", "naive", "scalar", "tiled", "speed-up", "tiled/peak"
+    );
     for &(name, m, k, n) in GEMM_SHAPES {
         let o = gemm_operands(m, k, n);
         let flops = (2 * m * n * k) as f64;
         let naive = flops / best_seconds(2, || run_gemm(&o, GemmKernel::Naive)) / 1e9;
+        let scalar = flops / best_seconds(3, || run_gemm(&o, GemmKernel::TiledScalar)) / 1e9;
         let tiled = flops / best_seconds(3, || run_gemm(&o, GemmKernel::Tiled)) / 1e9;
-        println!("{name:<22} {naive:>8.2} G {tiled:>8.2} G {:>8.1}x {:>11.0}%", tiled / naive, 100.0 * tiled / peak_gflops);
+        println!(
+            "{name:<22} {naive:>8.2} G {scalar:>8.2} G {tiled:>8.2} G {:>8.1}x {:>11.0}%",
+            tiled / naive,
+            100.0 * tiled / peak_gflops
+        );
     }
 }
 

@@ -17,10 +17,17 @@ fn main() -> relmobnet::Result<()> {
     let x = rng.uniform_vec(batch * fin, -1.0, 1.0);
     // Targets from a fixed random teacher with a nonlinearity.
     let teacher = rng.uniform_vec(fout * fin, -0.5, 0.5);
-    let y: Vec<f32> = matmul::reference::linear(&x.iter().map(|&v| v as f64).collect::<Vec<_>>(), &teacher.iter().map(|&v| v as f64).collect::<Vec<_>>(), None, batch, fin, fout)
-        .iter()
-        .map(|v| (2.0 * v.sin()) as f32)
-        .collect();
+    let y: Vec<f32> = matmul::reference::linear(
+        &x.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+        &teacher.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+        None,
+        batch,
+        fin,
+        fout,
+    )
+    .iter()
+    .map(|v| (2.0 * v.sin()) as f32)
+    .collect();
     let leaf = |v: Vec<f32>, s: &[usize]| Tensor::from_slice(&gpu, &v, s.to_vec()).map(|t| t.requires_grad_leaf());
     let params = [
         leaf(rng.uniform_vec(hidden * fin, -0.25, 0.25), &[hidden, fin])?,

@@ -14,10 +14,7 @@ fn adam_matches_reference_over_several_steps() {
     let mut rng = rng("adam");
     for &n in &[1usize, 63, 65, 1000] {
         for wd in [0.0, 0.01] {
-            let config = AdamConfig {
-                weight_decay: wd,
-                ..AdamConfig::default()
-            };
+            let config = AdamConfig { weight_decay: wd, ..AdamConfig::default() };
             let p0 = rng.uniform_vec(n, -1.0, 1.0);
             let p = upload(&p0, &[n]).requires_grad_leaf();
             let mut adam = Adam::new(config).unwrap();
@@ -31,36 +28,16 @@ fn adam_matches_reference_over_several_steps() {
                 adam.step(&[&p], &grads).unwrap();
                 reference::adam_step(&config, step, &mut pr, &f64s(&g), &mut m, &mut v);
             }
-            assert_close(
-                &format!("adam n={n} wd={wd}"),
-                &p.to_vec().unwrap(),
-                &pr,
-                1e-6,
-                1e-6,
-            );
+            assert_close(&format!("adam n={n} wd={wd}"), &p.to_vec().unwrap(), &pr, 1e-6, 1e-6);
             let state = adam.state(&p).unwrap();
             assert_close("exp_avg", &state.exp_avg.to_vec().unwrap(), &m, 1e-6, 1e-6);
-            assert_close(
-                "exp_avg_sq",
-                &state.exp_avg_sq.to_vec().unwrap(),
-                &v,
-                1e-5,
-                1e-6,
-            );
+            assert_close("exp_avg_sq", &state.exp_avg_sq.to_vec().unwrap(), &v, 1e-5, 1e-6);
         }
     }
 }
 
 #[test]
 fn adam_rejects_bad_hyperparameters() {
-    assert!(Adam::new(AdamConfig {
-        lr: -1.0,
-        ..AdamConfig::default()
-    })
-    .is_err());
-    assert!(Adam::new(AdamConfig {
-        beta1: 1.0,
-        ..AdamConfig::default()
-    })
-    .is_err());
+    assert!(Adam::new(AdamConfig { lr: -1.0, ..AdamConfig::default() }).is_err());
+    assert!(Adam::new(AdamConfig { beta1: 1.0, ..AdamConfig::default() }).is_err());
 }

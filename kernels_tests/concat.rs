@@ -38,20 +38,8 @@ fn concat_features_and_channels_forward_and_backward() {
             da.extend(row[..pa].iter().map(|&v| v as f64));
             db.extend(row[pa..].iter().map(|&v| v as f64));
         }
-        assert_close(
-            "d concat a",
-            &grads.get(&at).unwrap().to_vec().unwrap(),
-            &da,
-            0.0,
-            0.0,
-        );
-        assert_close(
-            "d concat b",
-            &grads.get(&bt).unwrap().to_vec().unwrap(),
-            &db,
-            0.0,
-            0.0,
-        );
+        assert_close("d concat a", &grads.get(&at).unwrap().to_vec().unwrap(), &da, 0.0, 0.0);
+        assert_close("d concat b", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, 0.0, 0.0);
     }
 }
 

@@ -10,11 +10,7 @@ use relmobnet::ops::reduce;
 use crate::common::*;
 
 const SIZES: &[usize] = &[1, 3, 63, 64, 65, 257, 4099];
-const ACTS: [Activation; 3] = [
-    Activation::Relu,
-    Activation::Hardswish,
-    Activation::Hardsigmoid,
-];
+const ACTS: [Activation; 3] = [Activation::Relu, Activation::Hardswish, Activation::Hardsigmoid];
 
 /// Random values in [-5, 5] with the kinks (-3, 0, 3) placed at fixed positions.
 fn inputs_with_kinks(rng: &mut relmobnet::rng::Rng, n: usize) -> Vec<f32> {
@@ -35,21 +31,9 @@ fn activations_forward_match_reference() {
         let xt = upload(&x, &[n]);
         for act in ACTS {
             for per_thread in [1, 4] {
-                let y = elementwise::activation_with(&xt, act, Launch { per_thread })
-                    .unwrap()
-                    .to_vec()
-                    .unwrap();
-                let want: Vec<f64> = x
-                    .iter()
-                    .map(|&v| reference::activation(v as f64, act))
-                    .collect();
-                assert_close(
-                    &format!("{act:?} n={n} per_thread={per_thread}"),
-                    &y,
-                    &want,
-                    1e-6,
-                    1e-5,
-                );
+                let y = elementwise::activation_with(&xt, act, Launch { per_thread }).unwrap().to_vec().unwrap();
+                let want: Vec<f64> = x.iter().map(|&v| reference::activation(v as f64, act)).collect();
+                assert_close(&format!("{act:?} n={n} per_thread={per_thread}"), &y, &want, 1e-6, 1e-5);
             }
         }
     }
@@ -64,46 +48,19 @@ fn activations_backward_match_pytorch_gradients_including_kinks() {
         let start = rng.uniform_vec(n, -1.0, 1.0);
         let (xt, gyt) = (upload(&x, &[n]), upload(&gy, &[n]));
         for act in ACTS {
-            let grad: Vec<f64> = x
-                .iter()
-                .zip(&gy)
-                .map(|(&v, &g)| g as f64 * reference::activation_grad(v as f64, act))
-                .collect();
+            let grad: Vec<f64> =
+                x.iter().zip(&gy).map(|(&v, &g)| g as f64 * reference::activation_grad(v as f64, act)).collect();
             for per_thread in [1, 4] {
                 let gx =
-                    elementwise::activation_backward(&xt, &gyt, act, None, Launch { per_thread })
-                        .unwrap()
-                        .unwrap();
-                assert_close(
-                    &format!("{act:?}' n={n}"),
-                    &gx.to_vec().unwrap(),
-                    &grad,
-                    1e-6,
-                    1e-5,
-                );
+                    elementwise::activation_backward(&xt, &gyt, act, None, Launch { per_thread }).unwrap().unwrap();
+                assert_close(&format!("{act:?}' n={n}"), &gx.to_vec().unwrap(), &grad, 1e-6, 1e-5);
                 // Accumulating path: starts from known values, adds the gradient.
                 let acc = upload(&start, &[n]);
-                assert!(elementwise::activation_backward(
-                    &xt,
-                    &gyt,
-                    act,
-                    Some(&acc),
-                    Launch { per_thread }
-                )
-                .unwrap()
-                .is_none());
-                let want: Vec<f64> = grad
-                    .iter()
-                    .zip(&start)
-                    .map(|(g, s)| g + *s as f64)
-                    .collect();
-                assert_close(
-                    &format!("{act:?}' accumulate n={n}"),
-                    &acc.to_vec().unwrap(),
-                    &want,
-                    1e-6,
-                    1e-5,
-                );
+                assert!(elementwise::activation_backward(&xt, &gyt, act, Some(&acc), Launch { per_thread })
+                    .unwrap()
+                    .is_none());
+                let want: Vec<f64> = grad.iter().zip(&start).map(|(g, s)| g + *s as f64).collect();
+                assert_close(&format!("{act:?}' accumulate n={n}"), &acc.to_vec().unwrap(), &want, 1e-6, 1e-5);
             }
         }
     }
@@ -119,13 +76,9 @@ fn activation_reference_gradients_match_finite_differences() {
             if [-3.0f64, 0.0, 3.0].iter().any(|k| (x - k).abs() < 1e-3) {
                 x += 0.01;
             }
-            let fd = (reference::activation(x + 1e-6, act) - reference::activation(x - 1e-6, act))
-                / 2e-6;
+            let fd = (reference::activation(x + 1e-6, act) - reference::activation(x - 1e-6, act)) / 2e-6;
             let an = reference::activation_grad(x, act);
-            assert!(
-                (fd - an).abs() < 1e-6,
-                "{act:?} at {x}: finite difference {fd} vs analytic {an}"
-            );
+            assert!((fd - an).abs() < 1e-6, "{act:?} at {x}: finite difference {fd} vs analytic {an}");
         }
     }
 }
@@ -139,17 +92,8 @@ fn activation_autograd_uses_the_backward_kernel() {
         let xt = upload(&x, &[n]).requires_grad_leaf();
         let loss = reduce::sum(&elementwise::activation(&xt, act).unwrap()).unwrap();
         let grads = loss.backward().unwrap();
-        let want: Vec<f64> = x
-            .iter()
-            .map(|&v| reference::activation_grad(v as f64, act))
-            .collect();
-        assert_close(
-            &format!("d sum({act:?}) / dx"),
-            &grads.get(&xt).unwrap().to_vec().unwrap(),
-            &want,
-            1e-6,
-            1e-6,
-        );
+        let want: Vec<f64> = x.iter().map(|&v| reference::activation_grad(v as f64, act)).collect();
+        assert_close(&format!("d sum({act:?}) / dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &want, 1e-6, 1e-6);
     }
 }
 
@@ -179,13 +123,7 @@ fn add_mul_scale_forward_and_backward() {
             1e-6,
             1e-5,
         );
-        assert_close(
-            "scale",
-            &scaled.to_vec().unwrap(),
-            &a64.iter().map(|x| -2.5 * x).collect::<Vec<_>>(),
-            1e-6,
-            1e-5,
-        );
+        assert_close("scale", &scaled.to_vec().unwrap(), &a64.iter().map(|x| -2.5 * x).collect::<Vec<_>>(), 1e-6, 1e-5);
 
         // loss = Σ (a + b) + Σ a·b + Σ (-2.5 a): da = 1 + b - 2.5, db = 1 + a.
         let total = elementwise::add(
@@ -196,20 +134,8 @@ fn add_mul_scale_forward_and_backward() {
         let grads: Grads = total.backward().unwrap();
         let da: Vec<f64> = b64.iter().map(|y| 1.0 + y - 2.5).collect();
         let db: Vec<f64> = a64.iter().map(|x| 1.0 + x).collect();
-        assert_close(
-            "d/da",
-            &grads.get(&at).unwrap().to_vec().unwrap(),
-            &da,
-            1e-6,
-            1e-5,
-        );
-        assert_close(
-            "d/db",
-            &grads.get(&bt).unwrap().to_vec().unwrap(),
-            &db,
-            1e-6,
-            1e-5,
-        );
+        assert_close("d/da", &grads.get(&at).unwrap().to_vec().unwrap(), &da, 1e-6, 1e-5);
+        assert_close("d/db", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, 1e-6, 1e-5);
     }
 }
 

@@ -9,13 +9,11 @@ use relmobnet::Tensor;
 
 use crate::common::*;
 
-const SHAPES: &[(usize, usize, usize)] = &[
-    (1, 1, 1),
-    (7, 13, 5),
-    (65, 67, 33),
-    (130, 9, 70),
-    (3, 150, 129),
-];
+/// (m, n, k): odd sizes for the scalar kernels, and multiples of 4 (with ragged tiles) that
+/// take the vec4 kernel when A is K-major.
+const SHAPES: &[(usize, usize, usize)] =
+    &[(1, 1, 1), (7, 13, 5), (65, 67, 33), (130, 9, 70), (3, 150, 129), (4, 4, 1), (68, 132, 7), (8, 260, 65), (132, 20, 3)];
+const KERNELS: [GemmKernel; 3] = [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::Tiled];
 
 #[test]
 fn gemm_variants_match_reference() {
@@ -26,11 +24,11 @@ fn gemm_variants_match_reference() {
             let b = rng.uniform_vec(k * n, -1.0, 1.0);
             let want = reference::gemm(&f64s(&a), &f64s(&b), m, n, k, trans_a, trans_b);
             let (at, bt) = (upload(&a, &[m * k]), upload(&b, &[k * n]));
-            for which in [GemmKernel::Naive, GemmKernel::Tiled] {
+            let fast = Gemm::new(m, n, k, trans_a, trans_b).vec4_compatible(&at, &bt, &at);
+            assert_eq!(fast, trans_a && !trans_b && m % 4 == 0 && n % 4 == 0, "vec4 path selection for {m}x{n}x{k}");
+            for which in KERNELS {
                 let c = Tensor::full(gpu(), [m * n], f32::NAN).unwrap();
-                Gemm::new(m, n, k, trans_a, trans_b)
-                    .run(&at, &bt, Bias::None, &c, false, which)
-                    .unwrap();
+                Gemm::new(m, n, k, trans_a, trans_b).run(&at, &bt, Bias::None, &c, false, which).unwrap();
                 assert_close(
                     &format!("{which:?} {m}x{n}x{k} tA={trans_a} tB={trans_b}"),
                     &c.to_vec().unwrap(),
@@ -46,7 +44,12 @@ fn gemm_variants_match_reference() {
 #[test]
 fn gemm_batched_with_bias_and_accumulate() {
     let mut rng = rng("gemm_batched");
-    let (m, n, k, batch) = (19, 71, 23, 3);
+    for (m, n, k, batch, trans_a) in [(19, 71, 23, 3, false), (20, 72, 23, 3, true)] {
+        batched_case(&mut rng, m, n, k, batch, trans_a);
+    }
+}
+
+fn batched_case(rng: &mut relmobnet::rng::Rng, m: usize, n: usize, k: usize, batch: usize, trans_a: bool) {
     // A shared by all batches (stride 0), as a convolution weight; B and C per batch.
     let a = rng.uniform_vec(m * k, -1.0, 1.0);
     let b = rng.uniform_vec(batch * k * n, -1.0, 1.0);
@@ -72,15 +75,7 @@ fn gemm_batched_with_bias_and_accumulate() {
             g.run(&at, &bt, bias, &c, true, which).unwrap();
             let mut want = Vec::new();
             for bi in 0..batch {
-                let prod = reference::gemm(
-                    &f64s(&a),
-                    &f64s(&b[bi * k * n..(bi + 1) * k * n]),
-                    m,
-                    n,
-                    k,
-                    false,
-                    false,
-                );
+                let prod = reference::gemm(&f64s(&a), &f64s(&b[bi * k * n..(bi + 1) * k * n]), m, n, k, false, false);
                 for i in 0..m {
                     for j in 0..n {
                         let bias = if mode == 1 { bias_col[j] } else { bias_row[i] } as f64;
@@ -88,13 +83,7 @@ fn gemm_batched_with_bias_and_accumulate() {
                     }
                 }
             }
-            assert_close(
-                &format!("{which:?} batched bias mode {mode}"),
-                &c.to_vec().unwrap(),
-                &want,
-                2e-6,
-                1e-4,
-            );
+            assert_close(&format!("{which:?} batched bias mode {mode}"), &c.to_vec().unwrap(), &want, 2e-6, 1e-4);
         }
     }
 }
@@ -103,10 +92,8 @@ fn gemm_batched_with_bias_and_accumulate() {
 fn gemm_rejects_operands_too_small() {
     let a = upload(&[0.0; 6], &[2, 3]);
     let c = upload(&[0.0; 4], &[2, 2]);
-    let e = Gemm::new(2, 2, 4, false, false)
-        .run(&a, &a, Bias::None, &c, false, GemmKernel::Tiled)
-        .unwrap_err()
-        .to_string();
+    let e =
+        Gemm::new(2, 2, 4, false, false).run(&a, &a, Bias::None, &c, false, GemmKernel::Tiled).unwrap_err().to_string();
     assert!(e.contains("[2, 3]"), "{e}");
 }
 
@@ -133,49 +120,20 @@ fn matmul_forward_and_gradients() {
         let grads = loss.backward().unwrap();
         let da = reference::gemm(&f64s(&w), &f64s(&b), m, k, n, false, true);
         let db = reference::gemm(&f64s(&a), &f64s(&w), k, n, m, true, false);
-        assert_close(
-            "dA",
-            &grads.get(&at).unwrap().to_vec().unwrap(),
-            &da,
-            2e-6,
-            1e-4,
-        );
-        assert_close(
-            "dB",
-            &grads.get(&bt).unwrap().to_vec().unwrap(),
-            &db,
-            2e-6,
-            1e-4,
-        );
+        assert_close("dA", &grads.get(&at).unwrap().to_vec().unwrap(), &da, 2e-6, 1e-4);
+        assert_close("dB", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, 2e-6, 1e-4);
     }
 }
 
 /// f64 loss Σ w ∘ linear(x) for the finite-difference check.
-fn linear_loss(
-    x: &[f64],
-    wt: &[f64],
-    b: &[f64],
-    w: &[f64],
-    batch: usize,
-    fin: usize,
-    fout: usize,
-) -> f64 {
-    reference::linear(x, wt, Some(b), batch, fin, fout)
-        .iter()
-        .zip(w)
-        .map(|(y, w)| y * w)
-        .sum()
+fn linear_loss(x: &[f64], wt: &[f64], b: &[f64], w: &[f64], batch: usize, fin: usize, fout: usize) -> f64 {
+    reference::linear(x, wt, Some(b), batch, fin, fout).iter().zip(w).map(|(y, w)| y * w).sum()
 }
 
 #[test]
 fn linear_forward_and_gradients_match_reference_and_finite_differences() {
     let mut rng = rng("linear");
-    for &(batch, fin, fout) in &[
-        (1usize, 1usize, 1usize),
-        (3, 7, 5),
-        (16, 67, 129),
-        (2, 1920, 4),
-    ] {
+    for &(batch, fin, fout) in &[(1usize, 1usize, 1usize), (3, 7, 5), (16, 67, 129), (2, 1920, 4)] {
         let x = rng.uniform_vec(batch * fin, -1.0, 1.0);
         let wt = rng.uniform_vec(fout * fin, -0.5, 0.5);
         let b = rng.uniform_vec(fout, -1.0, 1.0);
@@ -185,64 +143,25 @@ fn linear_forward_and_gradients_match_reference_and_finite_differences() {
         let bt = upload(&b, &[fout]).requires_grad_leaf();
         let y = matmul::linear(&xt, &wtt, Some(&bt)).unwrap();
         let want = reference::linear(&f64s(&x), &f64s(&wt), Some(&f64s(&b)), batch, fin, fout);
-        assert_close(
-            &format!("linear {batch}x{fin}->{fout}"),
-            &y.to_vec().unwrap(),
-            &want,
-            2e-6,
-            2e-4,
-        );
+        assert_close(&format!("linear {batch}x{fin}->{fout}"), &y.to_vec().unwrap(), &want, 2e-6, 2e-4);
 
-        let loss = reduce::sum(
-            &relmobnet::ops::elementwise::mul(&y, &upload(&w, &[batch, fout])).unwrap(),
-        )
-        .unwrap();
+        let loss = reduce::sum(&relmobnet::ops::elementwise::mul(&y, &upload(&w, &[batch, fout])).unwrap()).unwrap();
         let grads = loss.backward().unwrap();
         let (x64, wt64, b64, w64) = (f64s(&x), f64s(&wt), f64s(&b), f64s(&w));
         // Analytic f64 gradients.
         let dx = reference::gemm(&w64, &wt64, batch, fin, fout, false, false);
         let dwt = reference::gemm(&w64, &x64, fout, fin, batch, true, false);
         let db = relmobnet::ops::reduce::reference::sum_axis(&w64, 1, batch, fout);
-        assert_close(
-            "linear dx",
-            &grads.get(&xt).unwrap().to_vec().unwrap(),
-            &dx,
-            2e-6,
-            1e-4,
-        );
-        assert_close(
-            "linear dW",
-            &grads.get(&wtt).unwrap().to_vec().unwrap(),
-            &dwt,
-            2e-6,
-            1e-4,
-        );
-        assert_close(
-            "linear db",
-            &grads.get(&bt).unwrap().to_vec().unwrap(),
-            &db,
-            2e-6,
-            1e-4,
-        );
+        assert_close("linear dx", &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 2e-6, 1e-4);
+        assert_close("linear dW", &grads.get(&wtt).unwrap().to_vec().unwrap(), &dwt, 2e-6, 1e-4);
+        assert_close("linear db", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, 2e-6, 1e-4);
         // The analytic references agree with finite differences (tiny case only).
         if batch * fin <= 21 {
-            let fd_x = finite_diff(
-                |xv| linear_loss(xv, &wt64, &b64, &w64, batch, fin, fout),
-                &x64,
-                1e-6,
-            );
+            let fd_x = finite_diff(|xv| linear_loss(xv, &wt64, &b64, &w64, batch, fin, fout), &x64, 1e-6);
             assert_close_f64("fd dx", &fd_x, &dx, 1e-7);
-            let fd_w = finite_diff(
-                |wv| linear_loss(&x64, wv, &b64, &w64, batch, fin, fout),
-                &wt64,
-                1e-6,
-            );
+            let fd_w = finite_diff(|wv| linear_loss(&x64, wv, &b64, &w64, batch, fin, fout), &wt64, 1e-6);
             assert_close_f64("fd dW", &fd_w, &dwt, 1e-7);
-            let fd_b = finite_diff(
-                |bv| linear_loss(&x64, &wt64, bv, &w64, batch, fin, fout),
-                &b64,
-                1e-6,
-            );
+            let fd_b = finite_diff(|bv| linear_loss(&x64, &wt64, bv, &w64, batch, fin, fout), &b64, 1e-6);
             assert_close_f64("fd db", &fd_b, &db, 1e-7);
         }
     }

@@ -41,11 +41,7 @@ impl CpuMlp {
         let g_w2 = gemm(&g_out, &h, FOUT, HIDDEN, BATCH, true, false);
         let g_b2 = reduce::reference::sum_axis(&g_out, 1, BATCH, FOUT);
         let g_h = gemm(&g_out, &self.w2, BATCH, HIDDEN, FOUT, false, false);
-        let g_pre: Vec<f64> = g_h
-            .iter()
-            .zip(&pre)
-            .map(|(g, p)| if *p > 0.0 { *g } else { 0.0 })
-            .collect();
+        let g_pre: Vec<f64> = g_h.iter().zip(&pre).map(|(g, p)| if *p > 0.0 { *g } else { 0.0 }).collect();
         let g_w1 = gemm(&g_pre, x, HIDDEN, FIN, BATCH, true, false);
         let g_b1 = reduce::reference::sum_axis(&g_pre, 1, BATCH, HIDDEN);
         (loss, [g_w1, g_b1, g_w2, g_b2])
@@ -72,34 +68,19 @@ fn mlp_training_lowers_the_loss_tenfold_and_tracks_the_cpu_reference() {
         rng.uniform_vec(FOUT, -0.1, 0.1),
     ];
     let shapes: [&[usize]; 4] = [&[HIDDEN, FIN], &[HIDDEN], &[FOUT, HIDDEN], &[FOUT]];
-    let params: Vec<Tensor> = init
-        .iter()
-        .zip(shapes)
-        .map(|(v, s)| upload(v, s).requires_grad_leaf())
-        .collect();
-    let mut cpu = CpuMlp {
-        w1: f64s(&init[0]),
-        b1: f64s(&init[1]),
-        w2: f64s(&init[2]),
-        b2: f64s(&init[3]),
-    };
-    let config = AdamConfig {
-        lr: 1e-2,
-        ..AdamConfig::default()
-    };
+    let params: Vec<Tensor> = init.iter().zip(shapes).map(|(v, s)| upload(v, s).requires_grad_leaf()).collect();
+    let mut cpu = CpuMlp { w1: f64s(&init[0]), b1: f64s(&init[1]), w2: f64s(&init[2]), b2: f64s(&init[3]) };
+    let config = AdamConfig { lr: 1e-2, ..AdamConfig::default() };
     let mut adam = Adam::new(config).unwrap();
-    let mut moments: Vec<(Vec<f64>, Vec<f64>)> = init
-        .iter()
-        .map(|v| (vec![0.0; v.len()], vec![0.0; v.len()]))
-        .collect();
+    let mut moments: Vec<(Vec<f64>, Vec<f64>)> =
+        init.iter().map(|v| (vec![0.0; v.len()], vec![0.0; v.len()])).collect();
 
     let xt = upload(&x, &[BATCH, FIN]);
     let yt = upload(&y32, &[BATCH, FOUT]);
     let x64 = f64s(&x);
     let mut losses = Vec::new();
     for step in 1..=300u64 {
-        let h =
-            elementwise::relu(&matmul::linear(&xt, &params[0], Some(&params[1])).unwrap()).unwrap();
+        let h = elementwise::relu(&matmul::linear(&xt, &params[0], Some(&params[1])).unwrap()).unwrap();
         let out = matmul::linear(&h, &params[2], Some(&params[3])).unwrap();
         let diff = elementwise::add(&out, &elementwise::scale(&yt, -1.0).unwrap()).unwrap();
         let loss = reduce::mean(&elementwise::mul(&diff, &diff).unwrap()).unwrap();
@@ -110,11 +91,7 @@ fn mlp_training_lowers_the_loss_tenfold_and_tracks_the_cpu_reference() {
 
         let (cpu_loss, cpu_grads) = cpu.loss_and_grads(&x64, &y);
         let cpu_params = [&mut cpu.w1, &mut cpu.b1, &mut cpu.w2, &mut cpu.b2];
-        for ((p, gr), (m, v)) in cpu_params
-            .into_iter()
-            .zip(cpu_grads.iter())
-            .zip(moments.iter_mut())
-        {
+        for ((p, gr), (m, v)) in cpu_params.into_iter().zip(cpu_grads.iter()).zip(moments.iter_mut()) {
             adam_ref::adam_step(&config, step, p, gr, m, v);
         }
         assert!(
@@ -124,27 +101,8 @@ fn mlp_training_lowers_the_loss_tenfold_and_tracks_the_cpu_reference() {
         losses.push(gpu_loss);
     }
     let (first, last) = (losses[0], *losses.last().unwrap());
-    eprintln!(
-        "MLP loss: step 1 {first:.5}, step 100 {:.5}, step 300 {last:.6} on {}",
-        losses[99],
-        g.describe()
-    );
-    assert!(
-        last * 10.0 <= first,
-        "loss fell from {first} to {last}: less than tenfold"
-    );
-    assert_close(
-        "final W1",
-        &params[0].to_vec().unwrap(),
-        &cpu.w1,
-        1e-2,
-        1e-2,
-    );
-    assert_close(
-        "final W2",
-        &params[2].to_vec().unwrap(),
-        &cpu.w2,
-        1e-2,
-        1e-2,
-    );
+    eprintln!("MLP loss: step 1 {first:.5}, step 100 {:.5}, step 300 {last:.6} on {}", losses[99], g.describe());
+    assert!(last * 10.0 <= first, "loss fell from {first} to {last}: less than tenfold");
+    assert_close("final W1", &params[0].to_vec().unwrap(), &cpu.w1, 1e-2, 1e-2);
+    assert_close("final W2", &params[2].to_vec().unwrap(), &cpu.w2, 1e-2, 1e-2);
 }

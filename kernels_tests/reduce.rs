@@ -33,14 +33,9 @@ fn sum_and_mean_of_all_elements() {
 #[test]
 fn sum_over_one_axis() {
     let mut rng = rng("sum_axis");
-    for &(outer, red, inner) in &[
-        (1usize, 1usize, 1usize),
-        (3, 7, 5),
-        (2, 300, 3),
-        (5, 9000, 1),
-        (1, 16, 1920),
-        (7, 5000, 2),
-    ] {
+    for &(outer, red, inner) in
+        &[(1usize, 1usize, 1usize), (3, 7, 5), (2, 300, 3), (5, 9000, 1), (1, 16, 1920), (7, 5000, 2)]
+    {
         let x = rng.uniform_vec(outer * red * inner, 0.0, 1.0);
         let xt = upload(&x, &[outer, red, inner]);
         let want = reference::sum_axis(&f64s(&x), outer, red, inner);
@@ -68,9 +63,7 @@ fn reduction_backward_broadcasts_the_gradient() {
     let xt = upload(&x, &[outer, red, inner]).requires_grad_leaf();
     // loss = Σ w ∘ mean_axis(x, 1): dx[q, r, i] = w[q, i] / red.
     let m = reduce::mean_axis(&xt, 1).unwrap();
-    let loss =
-        reduce::sum(&relmobnet::ops::elementwise::mul(&m, &upload(&w, &[outer, inner])).unwrap())
-            .unwrap();
+    let loss = reduce::sum(&relmobnet::ops::elementwise::mul(&m, &upload(&w, &[outer, inner])).unwrap()).unwrap();
     let grads = loss.backward().unwrap();
     let mut want = Vec::new();
     for q in 0..outer {
@@ -80,13 +73,7 @@ fn reduction_backward_broadcasts_the_gradient() {
             }
         }
     }
-    assert_close(
-        "d mean_axis",
-        &grads.get(&xt).unwrap().to_vec().unwrap(),
-        &want,
-        1e-6,
-        1e-7,
-    );
+    assert_close("d mean_axis", &grads.get(&xt).unwrap().to_vec().unwrap(), &want, 1e-6, 1e-7);
 }
 
 #[test]
@@ -96,10 +83,6 @@ fn reductions_are_deterministic() {
     let xt = upload(&x, &[123_457]);
     let first = reduce::sum(&xt).unwrap().to_vec().unwrap();
     for _ in 0..3 {
-        assert_eq!(
-            reduce::sum(&xt).unwrap().to_vec().unwrap(),
-            first,
-            "same input, same bits"
-        );
+        assert_eq!(reduce::sum(&xt).unwrap().to_vec().unwrap(), first, "same input, same bits");
     }
 }

@@ -13,9 +13,8 @@ use crate::common::*;
 /// A device built by the test itself, as a host application would.
 fn host_device() -> (wgpu::Device, wgpu::Queue) {
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
-    let adapter =
-        pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
-            .unwrap_or_else(|e| panic!("no adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+        .unwrap_or_else(|e| panic!("no adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
     pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         label: Some("host"),
         required_limits: adapter.limits(),
@@ -33,11 +32,7 @@ struct Mlp {
 
 impl Mlp {
     fn new(gpu: &Gpu, rng: &mut Rng, fin: usize, hidden: usize) -> Mlp {
-        let leaf = |v: Vec<f32>, s: &[usize]| {
-            Tensor::from_slice(gpu, &v, s.to_vec())
-                .unwrap()
-                .requires_grad_leaf()
-        };
+        let leaf = |v: Vec<f32>, s: &[usize]| Tensor::from_slice(gpu, &v, s.to_vec()).unwrap().requires_grad_leaf();
         Mlp {
             w1: leaf(rng.uniform_vec(hidden * fin, -0.3, 0.3), &[hidden, fin]),
             b1: leaf(rng.uniform_vec(hidden, -0.1, 0.1), &[hidden]),
@@ -54,17 +49,11 @@ impl Mlp {
         let y = matmul::linear(&h, &self.w2, Some(&self.b2)).unwrap();
         // Split [B, 7] into t [B, 3] and q [B, 4] by two more linear maps with fixed selectors.
         let batch = x.dims()[0];
-        let sel_t: Vec<f32> = (0..3 * 7)
-            .map(|i| if i / 7 == i % 7 { 1.0 } else { 0.0 })
-            .collect();
-        let sel_q: Vec<f32> = (0..4 * 7)
-            .map(|i| if i % 7 == i / 7 + 3 { 1.0 } else { 0.0 })
-            .collect();
+        let sel_t: Vec<f32> = (0..3 * 7).map(|i| if i / 7 == i % 7 { 1.0 } else { 0.0 }).collect();
+        let sel_q: Vec<f32> = (0..4 * 7).map(|i| if i % 7 == i / 7 + 3 { 1.0 } else { 0.0 }).collect();
         let gpu = x.gpu();
-        let th =
-            matmul::linear(&y, &Tensor::from_slice(gpu, &sel_t, [3, 7]).unwrap(), None).unwrap();
-        let qh =
-            matmul::linear(&y, &Tensor::from_slice(gpu, &sel_q, [4, 7]).unwrap(), None).unwrap();
+        let th = matmul::linear(&y, &Tensor::from_slice(gpu, &sel_t, [3, 7]).unwrap(), None).unwrap();
+        let qh = matmul::linear(&y, &Tensor::from_slice(gpu, &sel_q, [4, 7]).unwrap(), None).unwrap();
         assert_eq!(th.dims(), &[batch, 3]);
         loss::pose_loss(&th, &qh, t, q).unwrap()
     }
@@ -104,23 +93,10 @@ fn repeated_training_step_allocates_nothing_after_the_first() {
     let first = after_first.unwrap();
     let last = gpu.pool_stats();
     eprintln!("pool after step 1: {first:?}\npool after step 5: {last:?}\nbind groups per step: {bind_groups:?}");
-    assert_eq!(
-        last.storage_allocations, first.storage_allocations,
-        "storage buffers created after the first step"
-    );
-    assert_eq!(
-        last.uniform_allocations, first.uniform_allocations,
-        "uniform buffers created after the first step"
-    );
-    assert_eq!(
-        last.readback_allocations, first.readback_allocations,
-        "staging buffers created after the first step"
-    );
-    assert_eq!(
-        gpu.pipelines_compiled(),
-        compiled_after_first,
-        "each pipeline is built once"
-    );
+    assert_eq!(last.storage_allocations, first.storage_allocations, "storage buffers created after the first step");
+    assert_eq!(last.uniform_allocations, first.uniform_allocations, "uniform buffers created after the first step");
+    assert_eq!(last.readback_allocations, first.readback_allocations, "staging buffers created after the first step");
+    assert_eq!(gpu.pipelines_compiled(), compiled_after_first, "each pipeline is built once");
     assert!(
         bind_groups.windows(2).skip(1).all(|w| w[0] == w[1]),
         "bind groups per step should be constant: {bind_groups:?}"
@@ -132,32 +108,19 @@ fn host_device_runs_kernels() {
     let (device, queue) = host_device();
     let gpu = Gpu::from_device(device, queue);
     let x = Tensor::from_slice(&gpu, &[-1.0, 0.5, 4.0], [3]).unwrap();
-    assert_eq!(
-        elementwise::relu(&x).unwrap().to_vec().unwrap(),
-        vec![0.0, 0.5, 4.0]
-    );
+    assert_eq!(elementwise::relu(&x).unwrap().to_vec().unwrap(), vec![0.0, 0.5, 4.0]);
     assert_eq!(gpu.describe(), "host-provided device");
 }
 
 #[test]
 fn adapter_by_name() {
     let name = gpu().adapter_info().unwrap().name.clone();
-    let again = Gpu::with_options(&GpuOptions {
-        adapter_name: Some(name.clone()),
-        ..Default::default()
-    })
-    .unwrap();
+    let again = Gpu::with_options(&GpuOptions { adapter_name: Some(name.clone()), ..Default::default() }).unwrap();
     assert_eq!(again.adapter_info().unwrap().name, name);
-    let e = Gpu::with_options(&GpuOptions {
-        adapter_name: Some("no-such-adapter-xyz".into()),
-        ..Default::default()
-    })
-    .unwrap_err()
-    .to_string();
-    assert!(
-        e.contains("no-such-adapter-xyz") && e.contains(&name),
-        "{e}"
-    );
+    let e = Gpu::with_options(&GpuOptions { adapter_name: Some("no-such-adapter-xyz".into()), ..Default::default() })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no-such-adapter-xyz") && e.contains(&name), "{e}");
 }
 
 #[test]
@@ -166,9 +129,7 @@ fn own_device_requests_the_adapter_limits() {
     // lavapipe and real GPUs offer more than WebGPU's default 128 MiB binding size or 256 MiB buffers.
     let defaults = wgpu::Limits::default();
     assert!(gpu.limits().max_buffer_size >= defaults.max_buffer_size);
-    assert!(
-        gpu.limits().max_storage_buffer_binding_size >= defaults.max_storage_buffer_binding_size
-    );
+    assert!(gpu.limits().max_storage_buffer_binding_size >= defaults.max_storage_buffer_binding_size);
 }
 
 #[test]
@@ -185,20 +146,9 @@ fn a_tensor_used_twice_accumulates_both_gradients() {
     let loss = reduce::sum(&elementwise::add(&y1, &y2).unwrap()).unwrap();
     let grads = loss.backward().unwrap();
     // dW[o, i] = Σ_b 3 x[b, i]
-    let want: Vec<f64> = (0..20)
-        .map(|e| (0..3).map(|b| 3.0 * x[b * 4 + e % 4] as f64).sum())
-        .collect();
-    assert_close(
-        "shared weight gradient",
-        &grads.get(&wt).unwrap().to_vec().unwrap(),
-        &want,
-        1e-6,
-        1e-5,
-    );
-    assert!(
-        grads.get(&xt).is_none(),
-        "an input that needs no gradient gets none"
-    );
+    let want: Vec<f64> = (0..20).map(|e| (0..3).map(|b| 3.0 * x[b * 4 + e % 4] as f64).sum()).collect();
+    assert_close("shared weight gradient", &grads.get(&wt).unwrap().to_vec().unwrap(), &want, 1e-6, 1e-5);
+    assert!(grads.get(&xt).is_none(), "an input that needs no gradient gets none");
 }
 
 #[test]
@@ -207,10 +157,7 @@ fn gradients_accumulate_over_micro_batches() {
     let x = rng.uniform_vec(6 * 4, -1.0, 1.0);
     let w = rng.uniform_vec(3 * 4, -1.0, 1.0);
     let wt = upload(&w, &[3, 4]).requires_grad_leaf();
-    let full = reduce::sum(&matmul::linear(&upload(&x, &[6, 4]), &wt, None).unwrap())
-        .unwrap()
-        .backward()
-        .unwrap();
+    let full = reduce::sum(&matmul::linear(&upload(&x, &[6, 4]), &wt, None).unwrap()).unwrap().backward().unwrap();
     let mut acc = Grads::new();
     for half in x.chunks(12) {
         reduce::sum(&matmul::linear(&upload(half, &[3, 4]), &wt, None).unwrap())
@@ -219,13 +166,7 @@ fn gradients_accumulate_over_micro_batches() {
             .unwrap();
     }
     let want = f64s(&full.get(&wt).unwrap().to_vec().unwrap());
-    assert_close(
-        "micro-batch sum",
-        &acc.get(&wt).unwrap().to_vec().unwrap(),
-        &want,
-        1e-6,
-        1e-6,
-    );
+    assert_close("micro-batch sum", &acc.get(&wt).unwrap().to_vec().unwrap(), &want, 1e-6, 1e-6);
 }
 
 #[test]
@@ -240,16 +181,8 @@ fn inference_mode_records_nothing() {
         assert!(!y.requires_grad(), "no node under no_grad");
         assert!(reduce::sum(&y).unwrap().backward().is_err());
     }
-    let plain = matmul::linear(
-        &x,
-        &x.reshape([2, 1]).unwrap().reshape([1, 2]).unwrap(),
-        None,
-    )
-    .unwrap();
-    assert!(
-        !plain.requires_grad(),
-        "no node when no input requires gradients"
-    );
+    let plain = matmul::linear(&x, &x.reshape([2, 1]).unwrap().reshape([1, 2]).unwrap(), None).unwrap();
+    assert!(!plain.requires_grad(), "no node when no input requires gradients");
 }
 
 #[test]
@@ -268,21 +201,15 @@ fn wrapping_host_buffers_is_checked() {
     let storage = device.create_buffer(&wgpu::BufferDescriptor {
         label: None,
         size: 4 * 64 + align,
-        usage: wgpu::BufferUsages::STORAGE
-            | wgpu::BufferUsages::COPY_SRC
-            | wgpu::BufferUsages::COPY_DST,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
     let t = Tensor::from_buffer(g, storage.clone(), align, [64]).unwrap();
     elementwise::fill(&t, 2.0).unwrap();
     assert_eq!(t.to_vec().unwrap(), vec![2.0; 64]);
-    let e = Tensor::from_buffer(g, storage.clone(), 4, [8])
-        .unwrap_err()
-        .to_string();
+    let e = Tensor::from_buffer(g, storage.clone(), 4, [8]).unwrap_err().to_string();
     assert!(e.contains("min_storage_buffer_offset_alignment"), "{e}");
-    let e = Tensor::from_buffer(g, storage, 0, [65 + align as usize])
-        .unwrap_err()
-        .to_string();
+    let e = Tensor::from_buffer(g, storage, 0, [65 + align as usize]).unwrap_err().to_string();
     assert!(e.contains("needs") && e.contains("bytes"), "{e}");
     let uniform = device.create_buffer(&wgpu::BufferDescriptor {
         label: None,
@@ -290,9 +217,7 @@ fn wrapping_host_buffers_is_checked() {
         usage: wgpu::BufferUsages::UNIFORM,
         mapped_at_creation: false,
     });
-    let e = Tensor::from_buffer(g, uniform, 0, [4])
-        .unwrap_err()
-        .to_string();
+    let e = Tensor::from_buffer(g, uniform, 0, [4]).unwrap_err().to_string();
     assert!(e.contains("STORAGE"), "{e}");
 }
 
@@ -302,25 +227,10 @@ fn wgpu_validation_errors_are_results() {
     let t = upload(&[0.0; 4], &[4]);
     let (buffer, _) = t.buffer();
     // A binding past the end of its buffer is a wgpu validation error, caught by a scope.
-    let bad = Binding {
-        buffer,
-        offset: 0,
-        size: buffer.size() + 256,
-    };
-    let params = relmobnet::ops::elementwise::Params {
-        n: 4,
-        accumulate: 0,
-        alpha: 0.0,
-        _pad: 0,
-    };
+    let bad = Binding { buffer, offset: 0, size: buffer.size() + 256 };
+    let params = relmobnet::ops::elementwise::Params { n: 4, accumulate: 0, alpha: 0.0, _pad: 0 };
     let e = g
-        .dispatch(
-            &relmobnet::ops::elementwise::FILL,
-            &[("WG", 64.0), ("PER_THREAD", 1.0)],
-            &params,
-            &[bad],
-            (1, 1, 1),
-        )
+        .dispatch(&relmobnet::ops::elementwise::FILL, &[("WG", 64.0), ("PER_THREAD", 1.0)], &params, &[bad], (1, 1, 1))
         .unwrap_err();
     assert!(matches!(e, relmobnet::Error::Wgpu { .. }), "{e}");
 }
@@ -332,8 +242,7 @@ fn bindings_beyond_the_device_limit_are_refused_with_the_limit_named() {
     let n = (limit / 4) as usize + 16;
     let e = Tensor::zeros(g, [n]).unwrap_err().to_string();
     assert!(
-        (e.contains("max_storage_buffer_binding_size") || e.contains("max_buffer_size"))
-            && e.contains(&g.describe()),
+        (e.contains("max_storage_buffer_binding_size") || e.contains("max_buffer_size")) && e.contains(&g.describe()),
         "{e}"
     );
 }

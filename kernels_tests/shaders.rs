@@ -31,29 +31,20 @@ fn every_shader_file_is_registered_and_validates() {
         .map(|n| n.trim_end_matches(".wgsl").to_string())
         .collect();
     let registered: BTreeSet<String> = SHADERS.iter().map(|(n, _)| n.to_string()).collect();
-    assert_eq!(
-        on_disk, registered,
-        "shaders/ and ops::SHADERS must list the same families"
-    );
+    assert_eq!(on_disk, registered, "shaders/ and ops::SHADERS must list the same families");
 
     for (family, source) in SHADERS {
         let module = naga::front::wgsl::parse_str(source)
             .unwrap_or_else(|e| panic!("{family}.wgsl: {}", e.emit_to_string(source)));
-        let mut validator = naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::all(),
-        );
-        validator
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{family}.wgsl: {}", e.emit_to_string(source)));
+        let mut validator =
+            naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all());
+        validator.validate(&module).unwrap_or_else(|e| panic!("{family}.wgsl: {}", e.emit_to_string(source)));
         let params = module
             .types
             .iter()
             .find(|(_, t)| t.name.as_deref() == Some("Params"))
             .unwrap_or_else(|| panic!("{family}.wgsl has no struct Params"));
-        let naga::TypeInner::Struct { span, .. } = params.1.inner else {
-            panic!("{family}: Params is not a struct")
-        };
+        let naga::TypeInner::Struct { span, .. } = params.1.inner else { panic!("{family}: Params is not a struct") };
         assert_eq!(
             span as usize,
             rust_params_size(family),

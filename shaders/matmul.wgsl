@@ -8,11 +8,17 @@
 //   Batch b of each operand starts at b * *_batch_stride elements (0 shares one matrix).
 //
 // Entry points:
-//   gemm_naive  one thread per output element, workgroup of 64 along n, direct loads: the baseline.
-//   gemm_tiled  register tiling: each thread computes a TM×TN = 8×8 block with 16 vec4
-//               accumulators; workgroup 8×8 threads = a 64×64 block of C. Loads outside the
-//               matrix are clamped to the last row/column (their products only feed outputs
-//               that are never stored), so the inner loop has no branches.
+//   gemm_naive   one thread per output element, workgroup of 64 along n, direct loads: the
+//                baseline.
+//   gemm_tiled_scalar  any layout: each thread computes an 8×8 block of C with 16 vec4
+//                accumulators from scalar loads; workgroup 8×8 threads = a 64×64 block.
+//   gemm_tiled   the fast path, for A stored K-major ([K, M], TRANS_A) and B stored [K, N],
+//                with M, N, the batch strides and the offsets multiples of 4: every load is
+//                a vec4, each thread computes an 8×16 block (32 vec4 accumulators held in
+//                named variables, which lavapipe keeps in registers where arrays spill), and
+//                stores are vec4. Per k: 2 + 4 vec4 loads feed 32 vec4 FMAs.
+// In the tiled kernels loads outside the matrix are clamped to the last row/column (their
+// products only feed outputs that are never stored), so the inner loops have no branches.
 // Bindings: 0 = Params, 1 = A, 2 = B, 3 = bias (any buffer when bias_mode = 0), 4 = C.
 
 struct Params {
@@ -38,6 +44,11 @@ override TRANS_B: bool = false;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> c: array<f32>;
+// The same bindings seen as vec4 by gemm_tiled.
+@group(0) @binding(1) var<storage, read> a4: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> b4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> bias4: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> c4: array<vec4<f32>>;
 
 fn load_a(base: u32, row: u32, kk: u32) -> f32 {
     if (TRANS_A) { return a[base + kk * p.m + row]; }
@@ -77,7 +88,7 @@ const TM: u32 = 8u;
 const TN: u32 = 8u;
 
 @compute @workgroup_size(8, 8)
-fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+fn gemm_tiled_scalar(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let col0 = (wid.x * 8u + lid.x) * TN;
     let row0 = (wid.y * 8u + lid.y) * TM;
     let batch = wid.z;
@@ -115,4 +126,78 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
             epilogue(batch, row, col, acc[2u * i + j / 4u][j % 4u]);
         }
     }
+}
+
+// Stores columns col0 .. col0 + 15 of one row of C from four vec4 accumulators.
+fn store_row16(batch: u32, row: u32, col0: u32, v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
+    if (row >= p.m) { return; }
+    let base4 = (batch * p.c_batch_stride + row * p.n + col0) / 4u;
+    let vs = array<vec4<f32>, 4>(v0, v1, v2, v3);
+    for (var j = 0u; j < 4u; j++) {
+        if (col0 + 4u * j >= p.n) { return; }
+        var r = vs[j];
+        if (p.bias_mode == 1u) { r += bias4[col0 / 4u + j]; }
+        if (p.bias_mode == 2u) { r += vec4<f32>(bias4[row / 4u][row % 4u]); }
+        if (p.accumulate != 0u) { r += c4[base4 + j]; }
+        c4[base4 + j] = r;
+    }
+}
+
+@compute @workgroup_size(8, 8)
+fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let col0 = (wid.x * 8u + lid.x) * 16u;
+    let row0 = (wid.y * 8u + lid.y) * 8u;
+    let batch = wid.z;
+    let m4 = p.m / 4u;
+    let n4 = p.n / 4u;
+    let abase = batch * p.a_batch_stride / 4u;
+    let bbase = batch * p.b_batch_stride / 4u;
+    // vec4 indices of the two A row groups and the four B column groups (clamped).
+    let ra0 = min(row0 / 4u, m4 - 1u);
+    let ra1 = min(row0 / 4u + 1u, m4 - 1u);
+    let cb0 = min(col0 / 4u, n4 - 1u);
+    let cb1 = min(col0 / 4u + 1u, n4 - 1u);
+    let cb2 = min(col0 / 4u + 2u, n4 - 1u);
+    let cb3 = min(col0 / 4u + 3u, n4 - 1u);
+    // c<row>_<column group>
+    var c0_0 = vec4<f32>(0.0); var c0_1 = vec4<f32>(0.0); var c0_2 = vec4<f32>(0.0); var c0_3 = vec4<f32>(0.0);
+    var c1_0 = vec4<f32>(0.0); var c1_1 = vec4<f32>(0.0); var c1_2 = vec4<f32>(0.0); var c1_3 = vec4<f32>(0.0);
+    var c2_0 = vec4<f32>(0.0); var c2_1 = vec4<f32>(0.0); var c2_2 = vec4<f32>(0.0); var c2_3 = vec4<f32>(0.0);
+    var c3_0 = vec4<f32>(0.0); var c3_1 = vec4<f32>(0.0); var c3_2 = vec4<f32>(0.0); var c3_3 = vec4<f32>(0.0);
+    var c4_0 = vec4<f32>(0.0); var c4_1 = vec4<f32>(0.0); var c4_2 = vec4<f32>(0.0); var c4_3 = vec4<f32>(0.0);
+    var c5_0 = vec4<f32>(0.0); var c5_1 = vec4<f32>(0.0); var c5_2 = vec4<f32>(0.0); var c5_3 = vec4<f32>(0.0);
+    var c6_0 = vec4<f32>(0.0); var c6_1 = vec4<f32>(0.0); var c6_2 = vec4<f32>(0.0); var c6_3 = vec4<f32>(0.0);
+    var c7_0 = vec4<f32>(0.0); var c7_1 = vec4<f32>(0.0); var c7_2 = vec4<f32>(0.0); var c7_3 = vec4<f32>(0.0);
+    for (var k = 0u; k < p.k; k++) {
+        let b0 = b4[bbase + k * n4 + cb0];
+        let b1 = b4[bbase + k * n4 + cb1];
+        let b2 = b4[bbase + k * n4 + cb2];
+        let b3 = b4[bbase + k * n4 + cb3];
+        let a0 = a4[abase + k * m4 + ra0];
+        let a1 = a4[abase + k * m4 + ra1];
+        var s = vec4<f32>(a0.x);
+        c0_0 = fma(s, b0, c0_0); c0_1 = fma(s, b1, c0_1); c0_2 = fma(s, b2, c0_2); c0_3 = fma(s, b3, c0_3);
+        s = vec4<f32>(a0.y);
+        c1_0 = fma(s, b0, c1_0); c1_1 = fma(s, b1, c1_1); c1_2 = fma(s, b2, c1_2); c1_3 = fma(s, b3, c1_3);
+        s = vec4<f32>(a0.z);
+        c2_0 = fma(s, b0, c2_0); c2_1 = fma(s, b1, c2_1); c2_2 = fma(s, b2, c2_2); c2_3 = fma(s, b3, c2_3);
+        s = vec4<f32>(a0.w);
+        c3_0 = fma(s, b0, c3_0); c3_1 = fma(s, b1, c3_1); c3_2 = fma(s, b2, c3_2); c3_3 = fma(s, b3, c3_3);
+        s = vec4<f32>(a1.x);
+        c4_0 = fma(s, b0, c4_0); c4_1 = fma(s, b1, c4_1); c4_2 = fma(s, b2, c4_2); c4_3 = fma(s, b3, c4_3);
+        s = vec4<f32>(a1.y);
+        c5_0 = fma(s, b0, c5_0); c5_1 = fma(s, b1, c5_1); c5_2 = fma(s, b2, c5_2); c5_3 = fma(s, b3, c5_3);
+        s = vec4<f32>(a1.z);
+        c6_0 = fma(s, b0, c6_0); c6_1 = fma(s, b1, c6_1); c6_2 = fma(s, b2, c6_2); c6_3 = fma(s, b3, c6_3);
+        s = vec4<f32>(a1.w);
+        c7_0 = fma(s, b0, c7_0); c7_1 = fma(s, b1, c7_1); c7_2 = fma(s, b2, c7_2); c7_3 = fma(s, b3, c7_3);
+    }
+    store_row16(batch, row0, col0, c0_0, c0_1, c0_2, c0_3);
+    store_row16(batch, row0 + 1u, col0, c1_0, c1_1, c1_2, c1_3);
+    store_row16(batch, row0 + 2u, col0, c2_0, c2_1, c2_2, c2_3);
+    store_row16(batch, row0 + 3u, col0, c3_0, c3_1, c3_2, c3_3);
+    store_row16(batch, row0 + 4u, col0, c4_0, c4_1, c4_2, c4_3);
+    store_row16(batch, row0 + 5u, col0, c5_0, c5_1, c5_2, c5_3);
+    store_row16(batch, row0 + 6u, col0, c6_0, c6_1, c6_2, c6_3);
+    store_row16(batch, row0 + 7u, col0, c7_0, c7_1, c7_2, c7_3);
 }

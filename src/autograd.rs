@@ -27,9 +27,7 @@ pub fn grad_enabled() -> bool {
 
 /// Inference mode: until the guard drops, ops on this thread record no autograd nodes.
 pub fn no_grad() -> NoGradGuard {
-    NoGradGuard {
-        previous: GRAD_ENABLED.with(|g| g.replace(false)),
-    }
+    NoGradGuard { previous: GRAD_ENABLED.with(|g| g.replace(false)) }
 }
 
 /// Restores the previous autograd mode on drop.
@@ -49,8 +47,7 @@ pub trait Backward: Send + Sync {
     fn name(&self) -> &'static str;
     /// Adds the gradients of `inputs` (the node's inputs, in forward order) to `grads`,
     /// given the gradient of the output. Inputs that do not require gradients are skipped.
-    fn backward(&self, inputs: &[Tensor], grad_output: &Tensor, grads: &mut GradSink)
-        -> Result<()>;
+    fn backward(&self, inputs: &[Tensor], grad_output: &Tensor, grads: &mut GradSink) -> Result<()>;
 }
 
 /// A recorded op: its rule and its inputs.
@@ -61,18 +58,11 @@ pub struct Node {
 
 /// Attaches a node to `output` if gradients are enabled and any input requires them.
 /// `make` runs only then, so ops build their saved state only when needed.
-pub(crate) fn record(
-    output: Tensor,
-    inputs: &[&Tensor],
-    make: impl FnOnce() -> Box<dyn Backward>,
-) -> Tensor {
+pub(crate) fn record(output: Tensor, inputs: &[&Tensor], make: impl FnOnce() -> Box<dyn Backward>) -> Tensor {
     if !grad_enabled() || !inputs.iter().any(|t| t.requires_grad()) {
         return output;
     }
-    let node = Arc::new(Node {
-        op: make(),
-        inputs: inputs.iter().map(|t| (*t).clone()).collect(),
-    });
+    let node = Arc::new(Node { op: make(), inputs: inputs.iter().map(|t| (*t).clone()).collect() });
     output.with_node(node)
 }
 
@@ -149,9 +139,7 @@ impl GradSink {
                 input.shape()
             )));
         }
-        let mut grads = Grads {
-            map: std::mem::take(&mut self.map),
-        };
+        let mut grads = Grads { map: std::mem::take(&mut self.map) };
         let r = grads.add(input.id(), g);
         self.map = grads.map;
         r
@@ -179,8 +167,7 @@ impl GradSink {
                 if let Some(e) = other {
                     self.map.insert(input.id(), e);
                 }
-                let fresh = write(None)?
-                    .ok_or_else(|| Error::Autograd("backward rule returned no gradient".into()))?;
+                let fresh = write(None)?.ok_or_else(|| Error::Autograd("backward rule returned no gradient".into()))?;
                 self.accumulate(input, fresh)
             }
         }
@@ -240,40 +227,27 @@ impl Tensor {
     /// micro-batches).
     pub fn backward_into(&self, grads: &mut Grads) -> Result<()> {
         if self.numel() != 1 {
-            return Err(Error::Autograd(format!(
-                "backward() needs a scalar loss, got shape {}",
-                self.shape()
-            )));
+            return Err(Error::Autograd(format!("backward() needs a scalar loss, got shape {}", self.shape())));
         }
         if !self.requires_grad() {
-            return Err(Error::Autograd(
-                "backward() on a tensor that does not require gradients".into(),
-            ));
+            return Err(Error::Autograd("backward() on a tensor that does not require gradients".into()));
         }
         let _no_grad = no_grad();
         let order = reverse_topological(self);
-        let mut sink = GradSink {
-            map: HashMap::new(),
-        };
-        sink.map.insert(
-            self.id(),
-            Tensor::full(self.gpu(), self.shape().clone(), 1.0)?,
-        );
+        let mut sink = GradSink { map: HashMap::new() };
+        sink.map.insert(self.id(), Tensor::full(self.gpu(), self.shape().clone(), 1.0)?);
         for t in order {
             let Some(g) = sink.map.remove(&t.id()) else {
                 continue;
             };
             match t.node() {
                 Some(node) => {
-                    node.op
-                        .backward(&node.inputs, &g, &mut sink)
-                        .map_err(|e| match e {
-                            Error::Shape { op, detail } => Error::Shape {
-                                op,
-                                detail: format!("{detail} (in the backward of {})", node.op.name()),
-                            },
-                            other => other,
-                        })?;
+                    node.op.backward(&node.inputs, &g, &mut sink).map_err(|e| match e {
+                        Error::Shape { op, detail } => {
+                            Error::Shape { op, detail: format!("{detail} (in the backward of {})", node.op.name()) }
+                        }
+                        other => other,
+                    })?;
                 }
                 None => grads.add(t.id(), g)?,
             }

@@ -41,13 +41,7 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        AdamConfig {
-            lr: 1e-3,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay: 0.0,
-        }
+        AdamConfig { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
     }
 }
 
@@ -74,15 +68,9 @@ impl Adam {
             || !(c.eps >= 0.0)
             || !(c.weight_decay >= 0.0)
         {
-            return Err(Error::InvalidArgument(format!(
-                "Adam hyperparameters out of range: {c:?}"
-            )));
+            return Err(Error::InvalidArgument(format!("Adam hyperparameters out of range: {c:?}")));
         }
-        Ok(Adam {
-            config,
-            step: 0,
-            state: HashMap::new(),
-        })
+        Ok(Adam { config, step: 0, state: HashMap::new() })
     }
 
     /// State of one parameter, if it has stepped.
@@ -106,10 +94,7 @@ impl Adam {
         for p in params {
             let Some(g) = grads.get(p) else { continue };
             if g.dims() != p.dims() {
-                return Err(Error::shape(
-                    "adam",
-                    format!("gradient {} for parameter {}", g.shape(), p.shape()),
-                ));
+                return Err(Error::shape("adam", format!("gradient {} for parameter {}", g.shape(), p.shape())));
             }
             if !self.state.contains_key(&p.id()) {
                 // Uploaded zeros: the state lives as long as the optimizer, so it is taken from
@@ -138,12 +123,7 @@ impl Adam {
                 &STEP,
                 &[("WG", 64.0)],
                 &params,
-                &[
-                    g.binding(),
-                    p.binding(),
-                    s.exp_avg.binding(),
-                    s.exp_avg_sq.binding(),
-                ],
+                &[g.binding(), p.binding(), s.exp_avg.binding(), s.exp_avg_sq.binding()],
                 grid(groups_for(p.numel(), 64)),
             )?;
         }
@@ -155,14 +135,7 @@ pub mod reference {
     use super::AdamConfig;
 
     /// One PyTorch Adam step in f64 on flat arrays; `step` counts from 1.
-    pub fn adam_step(
-        c: &AdamConfig,
-        step: u64,
-        param: &mut [f64],
-        grad: &[f64],
-        m: &mut [f64],
-        v: &mut [f64],
-    ) {
+    pub fn adam_step(c: &AdamConfig, step: u64, param: &mut [f64], grad: &[f64], m: &mut [f64], v: &mut [f64]) {
         let bc1 = 1.0 - c.beta1.powi(step as i32);
         let bc2 = 1.0 - c.beta2.powi(step as i32);
         for i in 0..param.len() {

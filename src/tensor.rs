@@ -100,13 +100,7 @@ pub struct Tensor {
 
 impl fmt::Debug for Tensor {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "Tensor(#{} {}{})",
-            self.inner.id,
-            self.inner.shape,
-            if self.requires_grad() { ", grad" } else { "" }
-        )
+        write!(f, "Tensor(#{} {}{})", self.inner.id, self.inner.shape, if self.requires_grad() { ", grad" } else { "" })
     }
 }
 
@@ -141,11 +135,7 @@ impl Tensor {
         if data.len() != shape.numel() {
             return Err(Error::shape(
                 "Tensor::from_slice",
-                format!(
-                    "{} values for shape {shape} ({} elements)",
-                    data.len(),
-                    shape.numel()
-                ),
+                format!("{} values for shape {shape} ({} elements)", data.len(), shape.numel()),
             ));
         }
         let storage = Tensor::pooled(gpu, &shape, BufferKind::Upload)?;
@@ -184,12 +174,7 @@ impl Tensor {
     /// Wraps a host application's buffer in place (no copy). The buffer needs STORAGE usage
     /// (and COPY_SRC for `to_vec`); `offset` must be a multiple of the device's
     /// `min_storage_buffer_offset_alignment`, and `offset + 4·numel` must fit in the buffer.
-    pub fn from_buffer(
-        gpu: &Gpu,
-        buffer: wgpu::Buffer,
-        offset: u64,
-        shape: impl Into<Shape>,
-    ) -> Result<Tensor> {
+    pub fn from_buffer(gpu: &Gpu, buffer: wgpu::Buffer, offset: u64, shape: impl Into<Shape>) -> Result<Tensor> {
         let shape = shape.into();
         if !buffer.usage().contains(wgpu::BufferUsages::STORAGE) {
             return Err(Error::InvalidArgument(format!(
@@ -211,13 +196,7 @@ impl Tensor {
                 buffer.size()
             )));
         }
-        Ok(Tensor::assemble(
-            gpu,
-            Arc::new(Storage::External { buffer, offset }),
-            shape,
-            false,
-            None,
-        ))
+        Ok(Tensor::assemble(gpu, Arc::new(Storage::External { buffer, offset }), shape, false, None))
     }
 
     /// The wgpu buffer that holds this tensor and the byte offset of its first element.
@@ -247,10 +226,7 @@ impl Tensor {
     /// The single value of a one-element tensor.
     pub fn item(&self) -> Result<f32> {
         if self.numel() != 1 {
-            return Err(Error::shape(
-                "Tensor::item",
-                format!("expected one element, got shape {}", self.shape()),
-            ));
+            return Err(Error::shape("Tensor::item", format!("expected one element, got shape {}", self.shape())));
         }
         Ok(self.to_vec()?[0])
     }
@@ -279,24 +255,12 @@ impl Tensor {
 
     /// A leaf that requires gradients (a parameter), sharing these elements.
     pub fn requires_grad_leaf(&self) -> Tensor {
-        Tensor::assemble(
-            self.gpu(),
-            self.inner.storage.clone(),
-            self.shape().clone(),
-            true,
-            None,
-        )
+        Tensor::assemble(self.gpu(), self.inner.storage.clone(), self.shape().clone(), true, None)
     }
 
     /// The same elements, cut off from the graph.
     pub fn detach(&self) -> Tensor {
-        Tensor::assemble(
-            self.gpu(),
-            self.inner.storage.clone(),
-            self.shape().clone(),
-            false,
-            None,
-        )
+        Tensor::assemble(self.gpu(), self.inner.storage.clone(), self.shape().clone(), false, None)
     }
 
     /// The same elements under another shape with the same element count (no copy).
@@ -304,15 +268,10 @@ impl Tensor {
     pub fn reshape(&self, shape: impl Into<Shape>) -> Result<Tensor> {
         let shape = shape.into();
         if shape.numel() != self.numel() {
-            return Err(Error::shape(
-                "reshape",
-                format!("cannot view {} as {shape}", self.shape()),
-            ));
+            return Err(Error::shape("reshape", format!("cannot view {} as {shape}", self.shape())));
         }
         let out = Tensor::assemble(self.gpu(), self.inner.storage.clone(), shape, false, None);
-        Ok(crate::autograd::record(out, &[self], || {
-            Box::new(crate::autograd::ReshapeBackward)
-        }))
+        Ok(crate::autograd::record(out, &[self], || Box::new(crate::autograd::ReshapeBackward)))
     }
 
     pub(crate) fn node(&self) -> Option<&Arc<Node>> {
@@ -327,33 +286,21 @@ impl Tensor {
     /// Checks that both tensors live on the same context.
     pub(crate) fn check_same_gpu(&self, other: &Tensor, op: &'static str) -> Result<()> {
         if !self.gpu().same(other.gpu()) {
-            return Err(Error::InvalidArgument(format!(
-                "{op}: tensors from two different GPU contexts"
-            )));
+            return Err(Error::InvalidArgument(format!("{op}: tensors from two different GPU contexts")));
         }
         Ok(())
     }
 
     pub(crate) fn with_node(self, node: Arc<Node>) -> Tensor {
-        let inner =
-            Arc::try_unwrap(self.inner).unwrap_or_else(|_| panic!("with_node on a shared tensor"));
-        Tensor {
-            inner: Arc::new(TensorInner {
-                requires_grad: true,
-                node: Some(node),
-                ..inner
-            }),
-        }
+        let inner = Arc::try_unwrap(self.inner).unwrap_or_else(|_| panic!("with_node on a shared tensor"));
+        Tensor { inner: Arc::new(TensorInner { requires_grad: true, node: Some(node), ..inner }) }
     }
 }
 
 /// Checks that `t` has exactly the dims `want`, naming both shapes otherwise.
 pub(crate) fn expect_shape(op: &'static str, what: &str, t: &Tensor, want: &[usize]) -> Result<()> {
     if t.dims() != want {
-        return Err(Error::shape(
-            op,
-            format!("{what} has shape {}, expected {:?}", t.shape(), want),
-        ));
+        return Err(Error::shape(op, format!("{what} has shape {}, expected {:?}", t.shape(), want)));
     }
     Ok(())
 }

@@ -13,12 +13,8 @@ use relmobnet::{Gpu, Tensor};
 pub fn gpu() -> &'static Gpu {
     static GPU: OnceLock<Gpu> = OnceLock::new();
     GPU.get_or_init(|| {
-        let gpu = Gpu::new().unwrap_or_else(|e| {
-            panic!(
-                "cannot open a GPU adapter: {e}\n{}",
-                relmobnet::gpu::INSTALL_HINT
-            )
-        });
+        let gpu =
+            Gpu::new().unwrap_or_else(|e| panic!("cannot open a GPU adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
         eprintln!("kernel tests run on: {}", gpu.describe());
         gpu.set_poison_outputs(true);
         gpu
@@ -27,15 +23,9 @@ pub fn gpu() -> &'static Gpu {
 
 /// A fresh seed per run (printed, so a failure can be replayed with RELMOBNET_TEST_SEED).
 pub fn rng(test: &str) -> Rng {
-    let seed = std::env::var("RELMOBNET_TEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| {
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .unwrap()
-                .as_nanos() as u64
-        });
+    let seed = std::env::var("RELMOBNET_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+    });
     eprintln!("{test}: seed {seed}");
     Rng::new(seed)
 }
@@ -51,21 +41,12 @@ pub fn f64s(v: &[f32]) -> Vec<f64> {
 /// Asserts that `got` matches `want` within a relative L2 error and a max absolute error,
 /// naming the worst element. NaN anywhere fails.
 pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel_l2: f64, max_abs: f64) {
-    assert_eq!(
-        got.len(),
-        want.len(),
-        "{what}: {} values, expected {}",
-        got.len(),
-        want.len()
-    );
+    assert_eq!(got.len(), want.len(), "{what}: {} values, expected {}", got.len(), want.len());
     let mut err2 = 0.0;
     let mut ref2 = 0.0;
     let mut worst = (0usize, 0.0f64);
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
-        assert!(
-            g.is_finite(),
-            "{what}: element {i} is {g} (expected {w}): unwritten or non-finite"
-        );
+        assert!(g.is_finite(), "{what}: element {i} is {g} (expected {w}): unwritten or non-finite");
         let d = (g as f64 - w).abs();
         err2 += d * d;
         ref2 += w * w;
@@ -73,11 +54,7 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel_l2: f64, max_abs:
             worst = (i, d);
         }
     }
-    let rel = if ref2 > 0.0 {
-        (err2 / ref2).sqrt()
-    } else {
-        err2.sqrt()
-    };
+    let rel = if ref2 > 0.0 { (err2 / ref2).sqrt() } else { err2.sqrt() };
     assert!(
         rel <= rel_l2 && worst.1 <= max_abs,
         "{what}: relative L2 error {rel:.3e} (limit {rel_l2:.1e}), max abs error {:.3e} at element {} (got {}, expected {}; limit {max_abs:.1e})",
@@ -108,9 +85,6 @@ pub fn finite_diff(f: impl Fn(&[f64]) -> f64, x: &[f64], eps: f64) -> Vec<f64> {
 pub fn assert_close_f64(what: &str, got: &[f64], want: &[f64], tol: f64) {
     assert_eq!(got.len(), want.len(), "{what}: length");
     for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!(
-            (g - w).abs() <= tol * (1.0 + w.abs()),
-            "{what}: element {i}: {g} vs {w} (tol {tol:.1e})"
-        );
+        assert!((g - w).abs() <= tol * (1.0 + w.abs()), "{what}: element {i}: {g} vs {w} (tol {tol:.1e})");
     }
 }

@@ -6,8 +6,7 @@ use crate::error::{Error, Result};
 pub const ADAPTER_ENV: &str = "RELMOBNET_ADAPTER";
 
 /// How to install a software adapter when none is found.
-pub const INSTALL_HINT: &str =
-    "No GPU adapter found. On Debian or Ubuntu install Mesa's software Vulkan driver \
+pub const INSTALL_HINT: &str = "No GPU adapter found. On Debian or Ubuntu install Mesa's software Vulkan driver \
 (lavapipe): `bash scripts/install_lavapipe.sh` (on Debian 12 it adds bookworm-backports and runs \
 `apt-get install -t bookworm-backports mesa-vulkan-drivers libvulkan1`; elsewhere \
 `apt-get install mesa-vulkan-drivers libvulkan1`).";
@@ -35,40 +34,27 @@ fn preference(device_type: wgpu::DeviceType) -> u8 {
 }
 
 /// Picks an adapter headlessly: by name when asked, else by device-type preference.
-pub(crate) fn select_adapter(
-    instance: &wgpu::Instance,
-    options: &GpuOptions,
-) -> Result<wgpu::Adapter> {
+pub(crate) fn select_adapter(instance: &wgpu::Instance, options: &GpuOptions) -> Result<wgpu::Adapter> {
     let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
-    let wanted = options
-        .adapter_name
-        .clone()
-        .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()));
+    let wanted = options.adapter_name.clone().or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()));
     if adapters.is_empty() {
         return Err(Error::NoAdapter(INSTALL_HINT.to_string()));
     }
     if let Some(wanted) = wanted {
         let needle = wanted.to_lowercase();
         let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
-        return adapters
-            .into_iter()
-            .find(|a| a.get_info().name.to_lowercase().contains(&needle))
-            .ok_or_else(|| {
-                Error::NoAdapter(format!(
-                    "no adapter name contains {wanted:?} (from --adapter or {ADAPTER_ENV}); available: {}",
-                    names.join(", ")
-                ))
-            });
+        return adapters.into_iter().find(|a| a.get_info().name.to_lowercase().contains(&needle)).ok_or_else(|| {
+            Error::NoAdapter(format!(
+                "no adapter name contains {wanted:?} (from --adapter or {ADAPTER_ENV}); available: {}",
+                names.join(", ")
+            ))
+        });
     }
     let mut adapters = adapters;
     adapters.sort_by_key(|a| {
         let info = a.get_info();
         // Vulkan first where a device has several backends: it is the best-tested path.
-        let backend_rank = if info.backend == wgpu::Backend::Vulkan {
-            0
-        } else {
-            1
-        };
+        let backend_rank = if info.backend == wgpu::Backend::Vulkan { 0 } else { 1 };
         (preference(info.device_type), backend_rank)
     });
     Ok(adapters.remove(0))

@@ -173,10 +173,7 @@ impl Gpu {
     /// "name (backend, driver driver_info)", or "host device" for [`Gpu::from_device`].
     pub fn describe(&self) -> String {
         match &self.inner.adapter_info {
-            Some(i) => format!(
-                "{} ({:?}, {} {})",
-                i.name, i.backend, i.driver, i.driver_info
-            ),
+            Some(i) => format!("{} ({:?}, {} {})", i.name, i.backend, i.driver, i.driver_info),
             None => "host-provided device".to_string(),
         }
     }
@@ -234,10 +231,7 @@ impl Gpu {
             if msg.starts_with("device lost") {
                 return Err(Error::DeviceLost(format!("{msg} on {}", self.describe())));
             }
-            return Err(Error::Wgpu {
-                context: "an earlier GPU command".into(),
-                message: msg,
-            });
+            return Err(Error::Wgpu { context: "an earlier GPU command".into(), message: msg });
         }
         Ok(())
     }
@@ -291,16 +285,9 @@ impl Gpu {
             return Ok(());
         }
         let device = &self.inner.device;
-        let cached = self
-            .inner
-            .pipelines
-            .lock()
-            .unwrap()
-            .get(device, spec, overrides)?;
+        let cached = self.inner.pipelines.lock().unwrap().get(device, spec, overrides)?;
         let mut rec = self.inner.recorder.lock().unwrap();
-        let (params_buffer, params_offset) = rec
-            .params
-            .push(&self.inner.pool, bytemuck::bytes_of(params));
+        let (params_buffer, params_offset) = rec.params.push(&self.inner.pool, bytemuck::bytes_of(params));
         let mut entries = Vec::with_capacity(buffers.len() + 1);
         entries.push(wgpu::BindGroupEntry {
             binding: 0,
@@ -326,9 +313,7 @@ impl Gpu {
             layout: &cached.layout,
             entries: &entries,
         });
-        pop_scope(device, scope, || {
-            format!("binding {}::{}", spec.family, spec.entry)
-        })?;
+        pop_scope(device, scope, || format!("binding {}::{}", spec.family, spec.entry))?;
         rec.stats.bind_groups_created += 1;
         rec.stats.dispatches += 1;
         let pass = rec.pass(device);
@@ -341,18 +326,10 @@ impl Gpu {
     }
 
     /// Records a buffer-to-buffer copy (ends the current compute pass).
-    pub fn copy(
-        &self,
-        src: &wgpu::Buffer,
-        src_offset: u64,
-        dst: &wgpu::Buffer,
-        dst_offset: u64,
-        bytes: u64,
-    ) {
+    pub fn copy(&self, src: &wgpu::Buffer, src_offset: u64, dst: &wgpu::Buffer, dst_offset: u64, bytes: u64) {
         let mut rec = self.inner.recorder.lock().unwrap();
         rec.stats.copies += 1;
-        rec.encoder(&self.inner.device)
-            .copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
+        rec.encoder(&self.inner.device).copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
         drop(rec);
         self.inner.pool.lock().unwrap().mark_pending();
     }
@@ -396,13 +373,8 @@ impl Gpu {
     pub fn wait(&self, index: Option<wgpu::SubmissionIndex>) -> Result<()> {
         self.inner
             .device
-            .poll(wgpu::PollType::Wait {
-                submission_index: index,
-                timeout: None,
-            })
-            .map_err(|e| {
-                Error::DeviceLost(format!("waiting for the GPU on {}: {e}", self.describe()))
-            })?;
+            .poll(wgpu::PollType::Wait { submission_index: index, timeout: None })
+            .map_err(|e| Error::DeviceLost(format!("waiting for the GPU on {}: {e}", self.describe())))?;
         self.check_fault()
     }
 
@@ -423,28 +395,18 @@ impl Gpu {
         self.copy(buffer, offset, &staging.buffer, 0, padded);
         let index = self.submit()?;
         let (tx, rx) = std::sync::mpsc::channel();
-        staging
-            .buffer
-            .map_async(wgpu::MapMode::Read, 0..padded, move |r| {
-                let _ = tx.send(r);
-            });
+        staging.buffer.map_async(wgpu::MapMode::Read, 0..padded, move |r| {
+            let _ = tx.send(r);
+        });
         self.wait(index)?;
         rx.recv()
             .map_err(|_| Error::DeviceLost("readback callback never ran".into()))?
-            .map_err(|e| {
-                Error::DeviceLost(format!(
-                    "mapping a readback buffer on {}: {e}",
-                    self.describe()
-                ))
-            })?;
+            .map_err(|e| Error::DeviceLost(format!("mapping a readback buffer on {}: {e}", self.describe())))?;
         let data = {
             let view = staging
                 .buffer
                 .get_mapped_range(0..padded)
-                .map_err(|e| Error::Wgpu {
-                    context: "reading back".into(),
-                    message: e.to_string(),
-                })?;
+                .map_err(|e| Error::Wgpu { context: "reading back".into(), message: e.to_string() })?;
             view[..bytes as usize].to_vec()
         };
         staging.buffer.unmap();

@@ -62,10 +62,7 @@ pub(crate) fn pop_scope(
     let _ = device;
     match pollster::block_on(scope.pop()) {
         None => Ok(()),
-        Some(e) => Err(Error::Wgpu {
-            context: context(),
-            message: e.to_string(),
-        }),
+        Some(e) => Err(Error::Wgpu { context: context(), message: e.to_string() }),
     }
 }
 
@@ -106,19 +103,15 @@ impl PipelineCache {
                 binding: i as u32 + 1,
                 visibility: wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage {
-                        read_only: *access == Access::Read,
-                    },
+                    ty: wgpu::BufferBindingType::Storage { read_only: *access == Access::Read },
                     has_dynamic_offset: false,
                     min_binding_size: None,
                 },
                 count: None,
             });
         }
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some(spec.entry),
-            entries: &entries,
-        });
+        let layout = device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(spec.entry), entries: &entries });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some(spec.entry),
             bind_group_layouts: &[Some(&layout)],
@@ -136,12 +129,7 @@ impl PipelineCache {
             },
             cache: None,
         });
-        pop_scope(device, scope, || {
-            format!(
-                "building pipeline {}::{} {:?}",
-                spec.family, spec.entry, overrides
-            )
-        })?;
+        pop_scope(device, scope, || format!("building pipeline {}::{} {:?}", spec.family, spec.entry, overrides))?;
         self.compiled += 1;
         let cached = Arc::new(CachedPipeline { pipeline, layout });
         self.pipelines.insert(key, cached.clone());

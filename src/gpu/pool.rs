@@ -121,8 +121,7 @@ impl BufferPool {
                     BufferKind::Readback => self.stats.readback_allocations += 1,
                 }
                 self.stats.pool_bytes += class;
-                self.stats.high_water_bytes =
-                    self.stats.high_water_bytes.max(self.stats.pool_bytes);
+                self.stats.high_water_bytes = self.stats.high_water_bytes.max(self.stats.pool_bytes);
                 self.device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some(kind.label()),
                     size: class,
@@ -145,11 +144,7 @@ impl BufferPool {
     pub(crate) fn release(&mut self, kind: BufferKind, class: u64, buffer: wgpu::Buffer) {
         self.stats.live_bytes -= class;
         let deferred = kind == BufferKind::Upload && self.pending_commands;
-        let list = if deferred {
-            &mut self.recently_freed
-        } else {
-            &mut self.free
-        };
+        let list = if deferred { &mut self.recently_freed } else { &mut self.free };
         list.entry((kind, class)).or_default().push(buffer);
     }
 
@@ -183,12 +178,7 @@ pub(crate) struct PooledBuffer {
 impl PooledBuffer {
     pub(crate) fn new(pool: &Arc<Mutex<BufferPool>>, kind: BufferKind, bytes: u64) -> Self {
         let (buffer, class) = pool.lock().unwrap().acquire(kind, bytes);
-        PooledBuffer {
-            buffer,
-            kind,
-            class,
-            pool: pool.clone(),
-        }
+        PooledBuffer { buffer, kind, class, pool: pool.clone() }
     }
 }
 
@@ -219,10 +209,7 @@ mod tests {
         assert_eq!(size_class(4097), 4608);
         for bytes in [5000u64, 123_457, 9_999_999, 1 << 27] {
             let c = size_class(bytes);
-            assert!(
-                c >= bytes && (c - bytes) as f64 <= bytes as f64 * 0.125,
-                "{bytes} -> {c}"
-            );
+            assert!(c >= bytes && (c - bytes) as f64 <= bytes as f64 * 0.125, "{bytes} -> {c}");
         }
     }
 }

@@ -33,32 +33,17 @@ pub(crate) struct ParamsArena {
 
 impl ParamsArena {
     pub(crate) fn new(align: u64) -> Self {
-        ParamsArena {
-            align: align.max(16),
-            chunks: Vec::new(),
-            current: 0,
-        }
+        ParamsArena { align: align.max(16), chunks: Vec::new(), current: 0 }
     }
 
     /// Reserves a slot for `data`; returns its buffer and offset.
-    pub(crate) fn push(
-        &mut self,
-        pool: &Arc<Mutex<BufferPool>>,
-        data: &[u8],
-    ) -> (wgpu::Buffer, u64) {
+    pub(crate) fn push(&mut self, pool: &Arc<Mutex<BufferPool>>, data: &[u8]) -> (wgpu::Buffer, u64) {
         let need = (data.len() as u64).div_ceil(self.align) * self.align;
-        assert!(
-            need <= PARAMS_CHUNK_BYTES,
-            "kernel params of {} bytes exceed a chunk",
-            data.len()
-        );
+        assert!(need <= PARAMS_CHUNK_BYTES, "kernel params of {} bytes exceed a chunk", data.len());
         loop {
             if self.current == self.chunks.len() {
                 let buffer = PooledBuffer::new(pool, BufferKind::Uniform, PARAMS_CHUNK_BYTES);
-                self.chunks.push(ParamsChunk {
-                    buffer,
-                    bytes: Vec::with_capacity(PARAMS_CHUNK_BYTES as usize),
-                });
+                self.chunks.push(ParamsChunk { buffer, bytes: Vec::with_capacity(PARAMS_CHUNK_BYTES as usize) });
             }
             let chunk = &mut self.chunks[self.current];
             let offset = chunk.bytes.len() as u64;
@@ -97,20 +82,13 @@ pub(crate) struct Recorder {
 
 impl Recorder {
     pub(crate) fn new(uniform_align: u64) -> Self {
-        Recorder {
-            encoder: None,
-            pass: None,
-            params: ParamsArena::new(uniform_align),
-            stats: RecorderStats::default(),
-        }
+        Recorder { encoder: None, pass: None, params: ParamsArena::new(uniform_align), stats: RecorderStats::default() }
     }
 
     pub(crate) fn encoder(&mut self, device: &wgpu::Device) -> &mut wgpu::CommandEncoder {
         self.pass = None;
         self.encoder.get_or_insert_with(|| {
-            device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("relmobnet"),
-            })
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("relmobnet") })
         })
     }
 
@@ -118,10 +96,7 @@ impl Recorder {
         if self.pass.is_none() {
             let encoder = self.encoder(device);
             let pass = encoder
-                .begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("relmobnet"),
-                    timestamp_writes: None,
-                })
+                .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("relmobnet"), timestamp_writes: None })
                 .forget_lifetime();
             self.pass = Some(pass);
             self.stats.compute_passes += 1;

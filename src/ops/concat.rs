@@ -66,9 +66,7 @@ impl Backward for ConcatBackward {
         let mut offset = 0;
         for (x, &part) in inputs.iter().zip(&self.parts) {
             grads.accumulate_with(x, |into| match into {
-                Some(d) => {
-                    launch(&EXTRACT, g, d, self.outer, part, self.whole, offset, true).map(|_| None)
-                }
+                Some(d) => launch(&EXTRACT, g, d, self.outer, part, self.whole, offset, true).map(|_| None),
                 None => {
                     let d = Tensor::uninit(x.gpu(), x.shape().clone())?;
                     launch(&EXTRACT, g, &d, self.outer, part, self.whole, offset, false)?;
@@ -83,15 +81,10 @@ impl Backward for ConcatBackward {
 
 /// `torch.cat(xs, dim=1)`: all inputs agree in every dimension but the second.
 pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
-    let first = xs
-        .first()
-        .ok_or_else(|| Error::InvalidArgument("concat of no tensors".into()))?;
+    let first = xs.first().ok_or_else(|| Error::InvalidArgument("concat of no tensors".into()))?;
     let d0 = first.dims();
     if d0.len() < 2 {
-        return Err(Error::shape(
-            "concat",
-            format!("tensors need at least 2 dimensions, got {}", first.shape()),
-        ));
+        return Err(Error::shape("concat", format!("tensors need at least 2 dimensions, got {}", first.shape())));
     }
     let mut channels = 0;
     for x in xs {
@@ -100,11 +93,7 @@ pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
         if d.len() != d0.len() || d[0] != d0[0] || d[2..] != d0[2..] {
             return Err(Error::shape(
                 "concat",
-                format!(
-                    "{} and {} differ outside dimension 1",
-                    first.shape(),
-                    x.shape()
-                ),
+                format!("{} and {} differ outside dimension 1", first.shape(), x.shape()),
             ));
         }
         channels += d[1];
@@ -120,11 +109,5 @@ pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
         launch(&INSERT, x, &out, outer, part, whole, offset, false)?;
         offset += part;
     }
-    Ok(record(out, xs, || {
-        Box::new(ConcatBackward {
-            parts,
-            whole,
-            outer,
-        })
-    }))
+    Ok(record(out, xs, || Box::new(ConcatBackward { parts, whole, outer })))
 }

@@ -54,34 +54,16 @@ pub fn launch(
     how: Launch,
 ) -> Result<()> {
     let gpu = tensors[0].gpu();
-    let params = Params {
-        n: n as u32,
-        accumulate: accumulate as u32,
-        alpha,
-        _pad: 0,
-    };
+    let params = Params { n: n as u32, accumulate: accumulate as u32, alpha, _pad: 0 };
     let bindings: Vec<_> = tensors.iter().map(|t| t.binding()).collect();
     let groups = groups_for(n, (WG * how.per_thread) as usize);
-    gpu.dispatch(
-        spec,
-        &[("WG", WG as f64), ("PER_THREAD", how.per_thread as f64)],
-        &params,
-        &bindings,
-        grid(groups),
-    )
+    gpu.dispatch(spec, &[("WG", WG as f64), ("PER_THREAD", how.per_thread as f64)], &params, &bindings, grid(groups))
 }
 
 fn same_shape(op: &'static str, a: &Tensor, b: &Tensor) -> Result<()> {
     a.check_same_gpu(b, op)?;
     if a.dims() != b.dims() {
-        return Err(Error::shape(
-            op,
-            format!(
-                "left operand {} and right operand {} differ",
-                a.shape(),
-                b.shape()
-            ),
-        ));
+        return Err(Error::shape(op, format!("left operand {} and right operand {} differ", a.shape(), b.shape())));
     }
     Ok(())
 }
@@ -94,14 +76,7 @@ pub fn fill(t: &Tensor, value: f32) -> Result<()> {
 /// `dst += alpha * src` in place (no autograd; used for gradient accumulation).
 pub fn axpy_assign(dst: &Tensor, src: &Tensor, alpha: f32) -> Result<()> {
     same_shape("add_assign", dst, src)?;
-    launch(
-        &ADD_ASSIGN,
-        &[src, dst],
-        dst.numel(),
-        false,
-        alpha,
-        Launch::default(),
-    )
+    launch(&ADD_ASSIGN, &[src, dst], dst.numel(), false, alpha, Launch::default())
 }
 
 /// `dst += src` in place.
@@ -124,27 +99,13 @@ impl Backward for AddBackward {
 pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     same_shape("add", a, b)?;
     let out = Tensor::uninit(a.gpu(), a.shape().clone())?;
-    launch(
-        &ADD,
-        &[a, b, &out],
-        a.numel(),
-        false,
-        0.0,
-        Launch::default(),
-    )?;
+    launch(&ADD, &[a, b, &out], a.numel(), false, 0.0, Launch::default())?;
     Ok(record(out, &[a, b], || Box::new(AddBackward)))
 }
 
 /// `out (+)= a * b`, the raw kernel.
 fn mul_kernel(a: &Tensor, b: &Tensor, out: &Tensor, accumulate: bool) -> Result<()> {
-    launch(
-        &MUL,
-        &[a, b, out],
-        a.numel(),
-        accumulate,
-        0.0,
-        Launch::default(),
-    )
+    launch(&MUL, &[a, b, out], a.numel(), accumulate, 0.0, Launch::default())
 }
 
 struct MulBackward;
@@ -194,14 +155,7 @@ impl Backward for ScaleBackward {
 /// `alpha * x`.
 pub fn scale(x: &Tensor, alpha: f32) -> Result<Tensor> {
     let out = Tensor::uninit(x.gpu(), x.shape().clone())?;
-    launch(
-        &SCALE,
-        &[x, &out],
-        x.numel(),
-        false,
-        alpha,
-        Launch::default(),
-    )?;
+    launch(&SCALE, &[x, &out], x.numel(), false, alpha, Launch::default())?;
     Ok(record(out, &[x], || Box::new(ScaleBackward(alpha))))
 }
 
@@ -244,9 +198,7 @@ impl Backward for ActivationBackward {
     }
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let x = &inputs[0];
-        grads.accumulate_with(x, |existing| {
-            activation_backward(x, g, self.0, existing, Launch::default())
-        })
+        grads.accumulate_with(x, |existing| activation_backward(x, g, self.0, existing, Launch::default()))
     }
 }
 
@@ -285,26 +237,12 @@ pub fn activation_backward(
     match accumulate_into {
         Some(gx) => {
             same_shape(act.name(), x, gx)?;
-            launch(
-                &act.backward_spec(),
-                &[x, gy, gx],
-                x.numel(),
-                true,
-                0.0,
-                how,
-            )?;
+            launch(&act.backward_spec(), &[x, gy, gx], x.numel(), true, 0.0, how)?;
             Ok(None)
         }
         None => {
             let gx = Tensor::uninit(x.gpu(), x.shape().clone())?;
-            launch(
-                &act.backward_spec(),
-                &[x, gy, &gx],
-                x.numel(),
-                false,
-                0.0,
-                how,
-            )?;
+            launch(&act.backward_spec(), &[x, gy, &gx], x.numel(), false, 0.0, how)?;
             Ok(Some(gx))
         }
     }

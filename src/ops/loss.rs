@@ -33,24 +33,12 @@ impl Backward for DistancesBackward {
         let batch = t_hat.dims()[0];
         let gt = Tensor::uninit(g.gpu(), [batch, 3])?;
         let gq = Tensor::uninit(g.gpu(), [batch, 4])?;
-        let params = Params {
-            batch: batch as u32,
-            accumulate: 0,
-            _pad: [0; 2],
-        };
+        let params = Params { batch: batch as u32, accumulate: 0, _pad: [0; 2] };
         g.gpu().dispatch(
             &BACKWARD,
             &[("WG", WG as f64)],
             &params,
-            &[
-                t_hat.binding(),
-                q_hat.binding(),
-                t.binding(),
-                q.binding(),
-                g.binding(),
-                gt.binding(),
-                gq.binding(),
-            ],
+            &[t_hat.binding(), q_hat.binding(), t.binding(), q.binding(), g.binding(), gt.binding(), gq.binding()],
             grid(groups_for(batch, WG)),
         )?;
         grads.accumulate(t_hat, gt)?;
@@ -69,27 +57,15 @@ pub fn pose_distances(t_hat: &Tensor, q_hat: &Tensor, t: &Tensor, q: &Tensor) ->
         t_hat.check_same_gpu(other, "pose_loss")?;
     }
     let out = Tensor::uninit(t_hat.gpu(), [batch, 2])?;
-    let params = Params {
-        batch: batch as u32,
-        accumulate: 0,
-        _pad: [0; 2],
-    };
+    let params = Params { batch: batch as u32, accumulate: 0, _pad: [0; 2] };
     t_hat.gpu().dispatch(
         &FORWARD,
         &[("WG", WG as f64)],
         &params,
-        &[
-            t_hat.binding(),
-            q_hat.binding(),
-            t.binding(),
-            q.binding(),
-            out.binding(),
-        ],
+        &[t_hat.binding(), q_hat.binding(), t.binding(), q.binding(), out.binding()],
         grid(groups_for(batch, WG)),
     )?;
-    Ok(record(out, &[t_hat, q_hat, t, q], || {
-        Box::new(DistancesBackward)
-    }))
+    Ok(record(out, &[t_hat, q_hat, t, q], || Box::new(DistancesBackward)))
 }
 
 /// The loss: Σᵢ (‖t̂ᵢ − tᵢ‖₂ + ‖q̂ᵢ − qᵢ‖₂), shape [1].
@@ -99,32 +75,17 @@ pub fn pose_loss(t_hat: &Tensor, q_hat: &Tensor, t: &Tensor, q: &Tensor) -> Resu
 
 pub mod reference {
     /// Per-pair (d_t, d_q).
-    pub fn pose_distances(
-        t_hat: &[f64],
-        q_hat: &[f64],
-        t: &[f64],
-        q: &[f64],
-        batch: usize,
-    ) -> Vec<[f64; 2]> {
+    pub fn pose_distances(t_hat: &[f64], q_hat: &[f64], t: &[f64], q: &[f64], batch: usize) -> Vec<[f64; 2]> {
         (0..batch)
             .map(|i| {
-                let dt = (0..3)
-                    .map(|c| (t_hat[3 * i + c] - t[3 * i + c]).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                let dq = (0..4)
-                    .map(|c| (q_hat[4 * i + c] - q[4 * i + c]).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
+                let dt = (0..3).map(|c| (t_hat[3 * i + c] - t[3 * i + c]).powi(2)).sum::<f64>().sqrt();
+                let dq = (0..4).map(|c| (q_hat[4 * i + c] - q[4 * i + c]).powi(2)).sum::<f64>().sqrt();
                 [dt, dq]
             })
             .collect()
     }
 
     pub fn pose_loss(t_hat: &[f64], q_hat: &[f64], t: &[f64], q: &[f64], batch: usize) -> f64 {
-        pose_distances(t_hat, q_hat, t, q, batch)
-            .iter()
-            .map(|d| d[0] + d[1])
-            .sum()
+        pose_distances(t_hat, q_hat, t, q, batch).iter().map(|d| d[0] + d[1]).sum()
     }
 }

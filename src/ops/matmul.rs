@@ -25,16 +25,20 @@ pub struct Params {
 }
 
 pub const GEMM_NAIVE: KernelSpec = kernel("matmul", SHADER, "gemm_naive", &[R, R, R, RW]);
-pub const GEMM_TILED: KernelSpec = kernel("matmul", SHADER, "gemm_tiled", &[R, R, R, RW]);
+pub const GEMM_TILED_SCALAR: KernelSpec = kernel("matmul", SHADER, "gemm_tiled_scalar", &[R, R, R, RW]);
+pub const GEMM_TILED_VEC4: KernelSpec = kernel("matmul", SHADER, "gemm_tiled", &[R, R, R, RW]);
 
 /// Which GEMM kernel to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum GemmKernel {
     /// One thread per output: the baseline.
     Naive,
-    /// 8×8 register tiles per thread, 64×64 per workgroup.
+    /// Register tiles: the vec4 kernel (8×16 per thread) when the layout allows it (see
+    /// [`Gemm::vec4_compatible`]), else the scalar-load kernel (8×8 per thread).
     #[default]
     Tiled,
+    /// Always the scalar-load tiled kernel (tests and benchmarks).
+    TiledScalar,
 }
 
 /// Where the bias goes.
@@ -64,17 +68,23 @@ pub struct Gemm {
 impl Gemm {
     /// A single (unbatched) product of op(A) [m, k] and op(B) [k, n].
     pub fn new(m: usize, n: usize, k: usize, trans_a: bool, trans_b: bool) -> Gemm {
-        Gemm {
-            m,
-            n,
-            k,
-            batch: 1,
-            trans_a,
-            trans_b,
-            a_batch_stride: 0,
-            b_batch_stride: 0,
-            c_batch_stride: m * n,
-        }
+        Gemm { m, n, k, batch: 1, trans_a, trans_b, a_batch_stride: 0, b_batch_stride: 0, c_batch_stride: m * n }
+    }
+
+    /// Whether the vec4 kernel applies: A stored K-major ([K, M]), B stored [K, N], every row
+    /// and batch start on a 16-byte boundary.
+    pub fn vec4_compatible(&self, a: &Tensor, b: &Tensor, c: &Tensor) -> bool {
+        let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
+        self.trans_a
+            && !self.trans_b
+            && self.m % 4 == 0
+            && self.n % 4 == 0
+            && self.a_batch_stride % 4 == 0
+            && self.b_batch_stride % 4 == 0
+            && self.c_batch_stride % 4 == 0
+            && aligned(a)
+            && aligned(b)
+            && aligned(c)
     }
 
     /// Records C (+)= op(A)·op(B) (+ bias). Element counts are checked against the strides.
@@ -102,11 +112,7 @@ impl Gemm {
             if t.numel() < n {
                 return Err(Error::shape(
                     "gemm",
-                    format!(
-                        "{name} has shape {} ({} elements), the product needs {n}",
-                        t.shape(),
-                        t.numel()
-                    ),
+                    format!("{name} has shape {} ({} elements), the product needs {n}", t.shape(), t.numel()),
                 ));
             }
         }
@@ -125,13 +131,8 @@ impl Gemm {
             return Ok(());
         }
         let max_u32 = u32::MAX as usize;
-        if [a.numel(), b.numel(), c.numel()]
-            .iter()
-            .any(|&n| n > max_u32)
-        {
-            return Err(Error::Limit(
-                "gemm: operands above 2^32 elements are not supported".into(),
-            ));
+        if [a.numel(), b.numel(), c.numel()].iter().any(|&n| n > max_u32) {
+            return Err(Error::Limit("gemm: operands above 2^32 elements are not supported".into()));
         }
         let params = Params {
             m: self.m as u32,
@@ -145,51 +146,30 @@ impl Gemm {
             bias_mode,
             _pad: [0; 3],
         };
-        let overrides = [
-            ("TRANS_A", self.trans_a as u32 as f64),
-            ("TRANS_B", self.trans_b as u32 as f64),
-        ];
+        let overrides = [("TRANS_A", self.trans_a as u32 as f64), ("TRANS_B", self.trans_b as u32 as f64)];
+        let batch = self.batch as u32;
+        let vec4 = which == GemmKernel::Tiled && self.vec4_compatible(a, b, c);
         let (spec, groups) = match which {
-            GemmKernel::Naive => (
-                GEMM_NAIVE,
-                (self.n.div_ceil(64) as u32, self.m as u32, self.batch as u32),
-            ),
-            GemmKernel::Tiled => (
-                GEMM_TILED,
-                (
-                    self.n.div_ceil(64) as u32,
-                    self.m.div_ceil(64) as u32,
-                    self.batch as u32,
-                ),
-            ),
+            GemmKernel::Naive => (GEMM_NAIVE, (self.n.div_ceil(64) as u32, self.m as u32, batch)),
+            _ if vec4 => (GEMM_TILED_VEC4, (self.n.div_ceil(128) as u32, self.m.div_ceil(64) as u32, batch)),
+            _ => (GEMM_TILED_SCALAR, (self.n.div_ceil(64) as u32, self.m.div_ceil(64) as u32, batch)),
         };
         let gpu = a.gpu();
-        gpu.dispatch(
-            &spec,
-            &overrides,
-            &params,
-            &[a.binding(), b.binding(), bias_t.binding(), c.binding()],
-            groups,
-        )
+        gpu.dispatch(&spec, &overrides, &params, &[a.binding(), b.binding(), bias_t.binding(), c.binding()], groups)
     }
 }
 
 fn dims2(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
     match t.dims() {
         [r, c] => Ok((*r, *c)),
-        _ => Err(Error::shape(
-            op,
-            format!("{what} must be a matrix, got shape {}", t.shape()),
-        )),
+        _ => Err(Error::shape(op, format!("{what} must be a matrix, got shape {}", t.shape()))),
     }
 }
 
 /// Writes (or adds) op(A)·op(B) into a fresh tensor or into `into`.
 fn product(a: &Tensor, b: &Tensor, g: Gemm, into: Option<&Tensor>) -> Result<Option<Tensor>> {
     match into {
-        Some(c) => g
-            .run(a, b, Bias::None, c, true, GemmKernel::Tiled)
-            .map(|_| None),
+        Some(c) => g.run(a, b, Bias::None, c, true, GemmKernel::Tiled).map(|_| None),
         None => {
             let c = Tensor::uninit(a.gpu(), [g.m, g.n])?;
             g.run(a, b, Bias::None, &c, false, GemmKernel::Tiled)?;
@@ -208,13 +188,9 @@ impl Backward for MatmulBackward {
         let (m, k) = (a.dims()[0], a.dims()[1]);
         let n = b.dims()[1];
         // dA [m, k] = g [m, n] · Bᵀ  (B stored [k, n] = [N', K'] of this product: trans_b)
-        grads.accumulate_with(a, |into| {
-            product(g, b, Gemm::new(m, k, n, false, true), into)
-        })?;
+        grads.accumulate_with(a, |into| product(g, b, Gemm::new(m, k, n, false, true), into))?;
         // dB [k, n] = Aᵀ · g  (A stored [m, k] = [K', M']: trans_a)
-        grads.accumulate_with(b, |into| {
-            product(a, g, Gemm::new(k, n, m, true, false), into)
-        })
+        grads.accumulate_with(b, |into| product(a, g, Gemm::new(k, n, m, true, false), into))
     }
 }
 
@@ -226,11 +202,7 @@ pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     if k != k2 {
         return Err(Error::shape(
             "matmul",
-            format!(
-                "left operand {} and right operand {} do not chain",
-                a.shape(),
-                b.shape()
-            ),
+            format!("left operand {} and right operand {} do not chain", a.shape(), b.shape()),
         ));
     }
     let out = product(a, b, Gemm::new(m, n, k, false, false), None)?.unwrap();
@@ -249,18 +221,12 @@ impl Backward for LinearBackward {
         let (batch, fin) = (x.dims()[0], x.dims()[1]);
         let fout = w.dims()[0];
         // dx [B, in] = g [B, out] · W [out, in]
-        grads.accumulate_with(x, |into| {
-            product(g, w, Gemm::new(batch, fin, fout, false, false), into)
-        })?;
+        grads.accumulate_with(x, |into| product(g, w, Gemm::new(batch, fin, fout, false, false), into))?;
         // dW [out, in] = gᵀ · x  (g stored [B, out] = [K', M']: trans_a)
-        grads.accumulate_with(w, |into| {
-            product(g, x, Gemm::new(fout, fin, batch, true, false), into)
-        })?;
+        grads.accumulate_with(w, |into| product(g, x, Gemm::new(fout, fin, batch, true, false), into))?;
         if self.has_bias {
             let b = &inputs[2];
-            grads.accumulate_with(b, |into| {
-                reduce::sum_axis_into(g, 1, batch, fout, 1.0, into)
-            })?;
+            grads.accumulate_with(b, |into| reduce::sum_axis_into(g, 1, batch, fout, 1.0, into))?;
         }
         Ok(())
     }
@@ -274,11 +240,7 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     if fin != win {
         return Err(Error::shape(
             "linear",
-            format!(
-                "input {} has {fin} features but weight {} expects {win}",
-                x.shape(),
-                w.shape()
-            ),
+            format!("input {} has {fin} features but weight {} expects {win}", x.shape(), w.shape()),
         ));
     }
     let out = Tensor::uninit(x.gpu(), [batch, fout])?;
@@ -294,41 +256,21 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     if let Some(b) = b {
         inputs.push(b);
     }
-    Ok(record(out, &inputs, || {
-        Box::new(LinearBackward {
-            has_bias: b.is_some(),
-        })
-    }))
+    Ok(record(out, &inputs, || Box::new(LinearBackward { has_bias: b.is_some() })))
 }
 
 /// f64 references.
 pub mod reference {
     /// C = op(A)·op(B) for row-major matrices (see matmul.wgsl for the layouts).
     #[allow(clippy::too_many_arguments)]
-    pub fn gemm(
-        a: &[f64],
-        b: &[f64],
-        m: usize,
-        n: usize,
-        k: usize,
-        trans_a: bool,
-        trans_b: bool,
-    ) -> Vec<f64> {
+    pub fn gemm(a: &[f64], b: &[f64], m: usize, n: usize, k: usize, trans_a: bool, trans_b: bool) -> Vec<f64> {
         let mut c = vec![0.0; m * n];
         for i in 0..m {
             for j in 0..n {
                 let mut s = 0.0;
                 for kk in 0..k {
-                    let av = if trans_a {
-                        a[kk * m + i]
-                    } else {
-                        a[i * k + kk]
-                    };
-                    let bv = if trans_b {
-                        b[j * k + kk]
-                    } else {
-                        b[kk * n + j]
-                    };
+                    let av = if trans_a { a[kk * m + i] } else { a[i * k + kk] };
+                    let bv = if trans_b { b[j * k + kk] } else { b[kk * n + j] };
                     s += av * bv;
                 }
                 c[i * n + j] = s;
@@ -338,14 +280,7 @@ pub mod reference {
     }
 
     /// y = x·Wᵀ + b.
-    pub fn linear(
-        x: &[f64],
-        w: &[f64],
-        b: Option<&[f64]>,
-        batch: usize,
-        fin: usize,
-        fout: usize,
-    ) -> Vec<f64> {
+    pub fn linear(x: &[f64], w: &[f64], b: Option<&[f64]>, batch: usize, fin: usize, fout: usize) -> Vec<f64> {
         let mut y = gemm(x, w, batch, fout, fin, false, true);
         if let Some(b) = b {
             for r in 0..batch {

@@ -26,12 +26,7 @@ pub(crate) const fn kernel(
     entry: &'static str,
     storage: &'static [Access],
 ) -> KernelSpec {
-    KernelSpec {
-        family,
-        source,
-        entry,
-        storage,
-    }
+    KernelSpec { family, source, entry, storage }
 }
 
 /// All shader families and their sources (the naga validation test walks this list and

@@ -26,10 +26,7 @@ const WG: usize = 64;
 fn rows_cols(x: &Tensor) -> Result<(usize, usize)> {
     match x.dims() {
         [r, c] => Ok((*r, *c)),
-        _ => Err(Error::shape(
-            "l2norm_rows",
-            format!("expected a matrix [rows, cols], got {}", x.shape()),
-        )),
+        _ => Err(Error::shape("l2norm_rows", format!("expected a matrix [rows, cols], got {}", x.shape()))),
     }
 }
 
@@ -48,12 +45,7 @@ impl Backward for L2NormBackward {
 pub fn l2norm_rows(x: &Tensor) -> Result<Tensor> {
     let (rows, cols) = rows_cols(x)?;
     let out = Tensor::uninit(x.gpu(), [rows])?;
-    let params = Params {
-        rows: rows as u32,
-        cols: cols as u32,
-        accumulate: 0,
-        _pad: 0,
-    };
+    let params = Params { rows: rows as u32, cols: cols as u32, accumulate: 0, _pad: 0 };
     x.gpu().dispatch(
         &FORWARD,
         &[("WG", WG as f64)],
@@ -65,20 +57,11 @@ pub fn l2norm_rows(x: &Tensor) -> Result<Tensor> {
 }
 
 /// The backward kernel: gx = g[r] · x / ‖x_r‖ (0 where the norm is 0).
-pub fn l2norm_rows_backward(
-    x: &Tensor,
-    g: &Tensor,
-    into: Option<&Tensor>,
-) -> Result<Option<Tensor>> {
+pub fn l2norm_rows_backward(x: &Tensor, g: &Tensor, into: Option<&Tensor>) -> Result<Option<Tensor>> {
     let (rows, cols) = rows_cols(x)?;
     crate::tensor::expect_shape("l2norm_rows", "gradient", g, &[rows])?;
     let run = |gx: &Tensor, acc: bool| {
-        let params = Params {
-            rows: rows as u32,
-            cols: cols as u32,
-            accumulate: acc as u32,
-            _pad: 0,
-        };
+        let params = Params { rows: rows as u32, cols: cols as u32, accumulate: acc as u32, _pad: 0 };
         x.gpu().dispatch(
             &BACKWARD,
             &[("WG", WG as f64)],
@@ -99,14 +82,6 @@ pub fn l2norm_rows_backward(
 
 pub mod reference {
     pub fn l2norm_rows(x: &[f64], rows: usize, cols: usize) -> Vec<f64> {
-        (0..rows)
-            .map(|r| {
-                x[r * cols..(r + 1) * cols]
-                    .iter()
-                    .map(|v| v * v)
-                    .sum::<f64>()
-                    .sqrt()
-            })
-            .collect()
+        (0..rows).map(|r| x[r * cols..(r + 1) * cols].iter().map(|v| v * v).sum::<f64>().sqrt()).collect()
     }
 }

@@ -168,45 +168,20 @@ impl Backward for SumBackward {
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let x = &inputs[0];
         grads.accumulate_with(x, |into| match into {
-            Some(d) => {
-                broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, d, true)
-                    .map(|_| None)
-            }
+            Some(d) => broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, d, true).map(|_| None),
             None => {
                 let d = Tensor::uninit(x.gpu(), x.shape().clone())?;
-                broadcast_kernel(
-                    g,
-                    self.outer,
-                    self.reduce,
-                    self.inner,
-                    self.scale,
-                    &d,
-                    false,
-                )?;
+                broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, &d, false)?;
                 Ok(Some(d))
             }
         })
     }
 }
 
-fn reduce_op(
-    x: &Tensor,
-    outer: usize,
-    reduce: usize,
-    inner: usize,
-    scale: f32,
-    out_shape: Shape,
-) -> Result<Tensor> {
+fn reduce_op(x: &Tensor, outer: usize, reduce: usize, inner: usize, scale: f32, out_shape: Shape) -> Result<Tensor> {
     let out = Tensor::uninit(x.gpu(), out_shape)?;
     sum_axis_kernel(x, outer, reduce, inner, scale, &out, false)?;
-    Ok(record(out, &[x], || {
-        Box::new(SumBackward {
-            outer,
-            reduce,
-            inner,
-            scale,
-        })
-    }))
+    Ok(record(out, &[x], || Box::new(SumBackward { outer, reduce, inner, scale })))
 }
 
 /// Sum of all elements, as a one-element tensor of shape [1].
@@ -216,23 +191,13 @@ pub fn sum(x: &Tensor) -> Result<Tensor> {
 
 /// Mean of all elements, shape [1].
 pub fn mean(x: &Tensor) -> Result<Tensor> {
-    reduce_op(
-        x,
-        1,
-        x.numel(),
-        1,
-        1.0 / x.numel().max(1) as f32,
-        Shape::new(&[1]),
-    )
+    reduce_op(x, 1, x.numel(), 1, 1.0 / x.numel().max(1) as f32, Shape::new(&[1]))
 }
 
 fn axis_view(x: &Tensor, axis: usize) -> Result<(usize, usize, usize, Shape)> {
     let d = x.dims();
     if axis >= d.len() {
-        return Err(crate::Error::shape(
-            "sum_axis",
-            format!("axis {axis} out of range for shape {}", x.shape()),
-        ));
+        return Err(crate::Error::shape("sum_axis", format!("axis {axis} out of range for shape {}", x.shape())));
     }
     let outer: usize = d[..axis].iter().product();
     let inner: usize = d[axis + 1..].iter().product();
