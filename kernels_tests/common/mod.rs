@@ -15,7 +15,9 @@ pub fn gpu() -> &'static Gpu {
     GPU.get_or_init(|| {
         let gpu =
             Gpu::new().unwrap_or_else(|e| panic!("cannot open a GPU adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
-        eprintln!("kernel tests run on: {}", gpu.describe());
+        // Written to the raw stderr handle so it shows even though the harness captures output.
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), "kernel tests run on: {}", gpu.describe());
         gpu.set_poison_outputs(true);
         gpu
     })
