@@ -11,8 +11,17 @@ use crate::common::*;
 
 /// (m, n, k): odd sizes for the scalar kernels, and multiples of 4 (with ragged tiles) that
 /// take the vec4 kernel when A is K-major.
-const SHAPES: &[(usize, usize, usize)] =
-    &[(1, 1, 1), (7, 13, 5), (65, 67, 33), (130, 9, 70), (3, 150, 129), (4, 4, 1), (68, 132, 7), (8, 260, 65), (132, 20, 3)];
+const SHAPES: &[(usize, usize, usize)] = &[
+    (1, 1, 1),
+    (7, 13, 5),
+    (65, 67, 33),
+    (130, 9, 70),
+    (3, 150, 129),
+    (4, 4, 1),
+    (68, 132, 7),
+    (8, 260, 65),
+    (132, 20, 3),
+];
 const KERNELS: [GemmKernel; 3] = [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::Tiled];
 
 #[test]
