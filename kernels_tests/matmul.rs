@@ -1,7 +1,8 @@
 //! GEMM (naive and tiled, all transpose combinations, batched, bias, accumulate), matmul and
-//! linear with their gradients. Tolerance: each output is a K-term f32 dot product; with
-//! K ≤ 150 and inputs in [-1, 1] the rounding error is ≈ K·2⁻²⁴·|terms| ≲ 1e-5 relative, so
-//! rel L2 2e-6 and max abs 1e-4 (outputs up to ≈10).
+//! linear with their gradients. Tolerance: each output is a K-term f32 dot product of
+//! random-sign terms in [-1, 1]; its rounding error grows like √K·2⁻²⁴ (worst case K·2⁻²⁴)
+//! relative to the terms. For K ≤ 150 we allow rel L2 2e-6 and max abs 1e-4 (outputs up
+//! to ≈10); for larger K, `dot_tolerance` scales the limit with K.
 
 use relmobnet::ops::matmul::{self, reference, Bias, Gemm, GemmKernel};
 use relmobnet::ops::reduce;
@@ -134,6 +135,12 @@ fn matmul_forward_and_gradients() {
     }
 }
 
+/// Relative L2 limit for K-term dot products: 2e-6, or 4e-8·K beyond K = 50 (below the
+/// worst case K·2⁻²⁴ ≈ 6e-8·K, far above the typical √K growth).
+fn dot_tolerance(k: usize) -> f64 {
+    (4e-8 * k as f64).max(2e-6)
+}
+
 /// f64 loss Σ w ∘ linear(x) for the finite-difference check.
 fn linear_loss(x: &[f64], wt: &[f64], b: &[f64], w: &[f64], batch: usize, fin: usize, fout: usize) -> f64 {
     reference::linear(x, wt, Some(b), batch, fin, fout).iter().zip(w).map(|(y, w)| y * w).sum()
@@ -152,7 +159,7 @@ fn linear_forward_and_gradients_match_reference_and_finite_differences() {
         let bt = upload(&b, &[fout]).requires_grad_leaf();
         let y = matmul::linear(&xt, &wtt, Some(&bt)).unwrap();
         let want = reference::linear(&f64s(&x), &f64s(&wt), Some(&f64s(&b)), batch, fin, fout);
-        assert_close(&format!("linear {batch}x{fin}->{fout}"), &y.to_vec().unwrap(), &want, 2e-6, 2e-4);
+        assert_close(&format!("linear {batch}x{fin}->{fout}"), &y.to_vec().unwrap(), &want, dot_tolerance(fin), 2e-4);
 
         let loss = reduce::sum(&relmobnet::ops::elementwise::mul(&y, &upload(&w, &[batch, fout])).unwrap()).unwrap();
         let grads = loss.backward().unwrap();
@@ -161,8 +168,8 @@ fn linear_forward_and_gradients_match_reference_and_finite_differences() {
         let dx = reference::gemm(&w64, &wt64, batch, fin, fout, false, false);
         let dwt = reference::gemm(&w64, &x64, fout, fin, batch, true, false);
         let db = relmobnet::ops::reduce::reference::sum_axis(&w64, 1, batch, fout);
-        assert_close("linear dx", &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 2e-6, 1e-4);
-        assert_close("linear dW", &grads.get(&wtt).unwrap().to_vec().unwrap(), &dwt, 2e-6, 1e-4);
+        assert_close("linear dx", &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, dot_tolerance(fout), 1e-4);
+        assert_close("linear dW", &grads.get(&wtt).unwrap().to_vec().unwrap(), &dwt, dot_tolerance(batch), 1e-4);
         assert_close("linear db", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, 2e-6, 1e-4);
         // The analytic references agree with finite differences (tiny case only).
         if batch * fin <= 21 {

@@ -287,6 +287,9 @@ impl Gpu {
         let device = &self.inner.device;
         let cached = self.inner.pipelines.lock().unwrap().get(device, spec, overrides)?;
         let mut rec = self.inner.recorder.lock().unwrap();
+        // Before recording, under the recorder lock: from now until the next submit, freed
+        // upload buffers may still be read by pending commands (lock order: recorder, pool).
+        self.inner.pool.lock().unwrap().mark_pending();
         let (params_buffer, params_offset) = rec.params.push(&self.inner.pool, bytemuck::bytes_of(params));
         let mut entries = Vec::with_capacity(buffers.len() + 1);
         entries.push(wgpu::BindGroupEntry {
@@ -320,18 +323,15 @@ impl Gpu {
         pass.set_pipeline(&cached.pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
         pass.dispatch_workgroups(workgroups.0, workgroups.1, workgroups.2);
-        drop(rec);
-        self.inner.pool.lock().unwrap().mark_pending();
         Ok(())
     }
 
     /// Records a buffer-to-buffer copy (ends the current compute pass).
     pub fn copy(&self, src: &wgpu::Buffer, src_offset: u64, dst: &wgpu::Buffer, dst_offset: u64, bytes: u64) {
         let mut rec = self.inner.recorder.lock().unwrap();
+        self.inner.pool.lock().unwrap().mark_pending();
         rec.stats.copies += 1;
         rec.encoder(&self.inner.device).copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
-        drop(rec);
-        self.inner.pool.lock().unwrap().mark_pending();
     }
 
     /// Hands the pending commands to the caller instead of submitting them, so a host can
@@ -340,6 +340,7 @@ impl Gpu {
         let mut rec = self.inner.recorder.lock().unwrap();
         let cb = rec.finish(&self.inner.queue);
         self.inner.pool.lock().unwrap().after_submit();
+        drop(rec);
         cb
     }
 
@@ -350,15 +351,18 @@ impl Gpu {
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let index = {
             let mut rec = self.inner.recorder.lock().unwrap();
-            match rec.finish(&self.inner.queue) {
+            let index = match rec.finish(&self.inner.queue) {
                 Some(cb) => {
                     rec.stats.submits += 1;
                     Some(self.inner.queue.submit(Some(cb)))
                 }
                 None => None,
-            }
+            };
+            // Still under the recorder lock, so no command recorded after this submit can
+            // read a buffer that this call releases for uploads.
+            self.inner.pool.lock().unwrap().after_submit();
+            index
         };
-        self.inner.pool.lock().unwrap().after_submit();
         pop_scope(device, scope, || "submitting recorded commands".to_string())?;
         self.check_fault()?;
         Ok(index)
