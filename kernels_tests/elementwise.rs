@@ -134,8 +134,10 @@ fn add_mul_scale_forward_and_backward() {
         let grads: Grads = total.backward().unwrap();
         let da: Vec<f64> = b64.iter().map(|y| 1.0 + y - 2.5).collect();
         let db: Vec<f64> = a64.iter().map(|x| 1.0 + x).collect();
-        assert_close("d/da", &grads.get(&at).unwrap().to_vec().unwrap(), &da, 1e-6, 1e-5);
-        assert_close("d/db", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, 1e-6, 1e-5);
+        // Each gradient is a sum of O(1) contributions that may cancel to near zero, so only
+        // the absolute error is meaningful: a few ulp of terms of magnitude ≤ 4.
+        assert_close("d/da", &grads.get(&at).unwrap().to_vec().unwrap(), &da, f64::INFINITY, 2e-6);
+        assert_close("d/db", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, f64::INFINITY, 2e-6);
     }
 }
 
