@@ -41,7 +41,9 @@ pub fn f64s(v: &[f32]) -> Vec<f64> {
 }
 
 /// Asserts that `got` matches `want` within a relative L2 error and a max absolute error,
-/// naming the worst element. NaN anywhere fails.
+/// naming the worst element. NaN anywhere fails. The relative error's denominator has a
+/// floor of 1e-3·√n, so a result that happens to cancel to nearly zero (one element, say)
+/// is judged by its absolute error rather than by a relative error that means nothing.
 pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel_l2: f64, max_abs: f64) {
     assert_eq!(got.len(), want.len(), "{what}: {} values, expected {}", got.len(), want.len());
     let mut err2 = 0.0;
@@ -56,7 +58,8 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel_l2: f64, max_abs:
             worst = (i, d);
         }
     }
-    let rel = if ref2 > 0.0 { (err2 / ref2).sqrt() } else { err2.sqrt() };
+    let floor = 1e-3 * (want.len() as f64).sqrt();
+    let rel = err2.sqrt() / ref2.sqrt().max(floor);
     assert!(
         rel <= rel_l2 && worst.1 <= max_abs,
         "{what}: relative L2 error {rel:.3e} (limit {rel_l2:.1e}), max abs error {:.3e} at element {} (got {}, expected {}; limit {max_abs:.1e})",
