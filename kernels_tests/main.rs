@@ -5,12 +5,16 @@
 mod common;
 
 mod adam;
-mod concat;
+mod batchnorm;
+mod conv;
 mod elementwise;
+mod layout;
 mod loss;
 mod matmul;
 mod mlp;
 mod norm;
+mod pool;
 mod reduce;
 mod runtime;
 mod shaders;
+mod squeeze_excite;

@@ -73,19 +73,20 @@ fn batched_case(rng: &mut relmobnet::rng::Rng, m: usize, n: usize, k: usize, bat
         n,
         k,
         batch,
-        trans_a: false,
+        trans_a,
         trans_b: false,
         a_batch_stride: 0,
         b_batch_stride: k * n,
         c_batch_stride: m * n,
+        sum_batches: false,
     };
-    for which in [GemmKernel::Naive, GemmKernel::Tiled] {
+    for which in KERNELS {
         for (mode, bias) in [(1, Bias::PerColumn(&bct)), (2, Bias::PerRow(&brt))] {
             let c = upload(&start, &[batch * m * n]);
             g.run(&at, &bt, bias, &c, true, which).unwrap();
             let mut want = Vec::new();
             for bi in 0..batch {
-                let prod = reference::gemm(&f64s(&a), &f64s(&b[bi * k * n..(bi + 1) * k * n]), m, n, k, false, false);
+                let prod = reference::gemm(&f64s(&a), &f64s(&b[bi * k * n..(bi + 1) * k * n]), m, n, k, trans_a, false);
                 for i in 0..m {
                     for j in 0..n {
                         let bias = if mode == 1 { bias_col[j] } else { bias_row[i] } as f64;
@@ -93,7 +94,58 @@ fn batched_case(rng: &mut relmobnet::rng::Rng, m: usize, n: usize, k: usize, bat
                     }
                 }
             }
-            assert_close(&format!("{which:?} batched bias mode {mode}"), &c.to_vec().unwrap(), &want, 2e-6, 1e-4);
+            let label = format!("{which:?} batched {m}x{n}x{k} tA={trans_a} bias mode {mode}");
+            assert_close(&label, &c.to_vec().unwrap(), &want, 2e-6, 1e-4);
+        }
+    }
+}
+
+#[test]
+fn gemm_summed_over_batches() {
+    // The pointwise-convolution weight gradient: dW = Σ_n G[n]·X[n]ᵀ with G [M, K], X [N', K].
+    let mut rng = rng("gemm_sum_batches");
+    for &(m, n, k, batch) in &[(5usize, 7usize, 9usize, 3usize), (72, 24, 130, 4)] {
+        let a = rng.uniform_vec(batch * m * k, -1.0, 1.0);
+        let b = rng.uniform_vec(batch * n * k, -1.0, 1.0);
+        let start = rng.uniform_vec(m * n, -1.0, 1.0);
+        let (at, bt) = (upload(&a, &[batch * m * k]), upload(&b, &[batch * n * k]));
+        let mut want: Vec<f64> = start.iter().map(|&v| v as f64).collect();
+        for bi in 0..batch {
+            let prod = reference::gemm(
+                &f64s(&a[bi * m * k..(bi + 1) * m * k]),
+                &f64s(&b[bi * n * k..(bi + 1) * n * k]),
+                m,
+                n,
+                k,
+                false,
+                true,
+            );
+            for (w, p) in want.iter_mut().zip(prod) {
+                *w += p;
+            }
+        }
+        let g = Gemm {
+            m,
+            n,
+            k,
+            batch,
+            trans_a: false,
+            trans_b: true,
+            a_batch_stride: m * k,
+            b_batch_stride: n * k,
+            c_batch_stride: 0,
+            sum_batches: true,
+        };
+        for which in KERNELS {
+            let c = upload(&start, &[m * n]);
+            g.run(&at, &bt, Bias::None, &c, true, which).unwrap();
+            assert_close(
+                &format!("{which:?} summed {m}x{n}x{k}x{batch}"),
+                &c.to_vec().unwrap(),
+                &want,
+                dot_tolerance(k * batch),
+                1e-4,
+            );
         }
     }
 }
@@ -133,12 +185,6 @@ fn matmul_forward_and_gradients() {
         assert_close("dA", &grads.get(&at).unwrap().to_vec().unwrap(), &da, 2e-6, 1e-4);
         assert_close("dB", &grads.get(&bt).unwrap().to_vec().unwrap(), &db, 2e-6, 1e-4);
     }
-}
-
-/// Relative L2 limit for K-term dot products: 2e-6, or 4e-8·K beyond K = 50 (below the
-/// worst case K·2⁻²⁴ ≈ 6e-8·K, far above the typical √K growth).
-fn dot_tolerance(k: usize) -> f64 {
-    (4e-8 * k as f64).max(2e-6)
 }
 
 /// f64 loss Σ w ∘ linear(x) for the finite-difference check.

@@ -12,10 +12,15 @@ fn rust_params_size(family: &str) -> usize {
         "matmul" => size_of::<relmobnet::ops::matmul::Params>(),
         "reduce" => size_of::<relmobnet::ops::reduce::Params>(),
         "norm" => size_of::<relmobnet::ops::norm::Params>(),
-        "concat" => size_of::<relmobnet::ops::concat::Params>(),
+        "layout" => size_of::<relmobnet::ops::layout::Params>(),
         "loss" => size_of::<relmobnet::ops::loss::Params>(),
         "adam" => size_of::<relmobnet::optim::Params>(),
         "fma_peak" => size_of::<relmobnet::ops::peak::Params>(),
+        "conv_dense" => size_of::<relmobnet::ops::conv_dense::Params>(),
+        "conv_depthwise" => size_of::<relmobnet::ops::conv_depthwise::Params>(),
+        "batchnorm" => size_of::<relmobnet::ops::batchnorm::Params>(),
+        "pool" => size_of::<relmobnet::ops::pool::Params>(),
+        "squeeze_excite" => size_of::<relmobnet::ops::squeeze_excite::Params>(),
         other => panic!("shader family {other} has no Params size registered in this test"),
     }
 }

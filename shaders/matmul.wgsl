@@ -6,6 +6,8 @@
 //   op(B) is [K, N]: stored [K, N] row-major, or [N, K] when TRANS_B.
 //   bias_mode: 0 none, 1 one value per column n (linear), 2 one value per row m (convolution).
 //   Batch b of each operand starts at b * *_batch_stride elements (0 shares one matrix).
+//   sum_batches = 1 (naive and scalar-tiled kernels): C = Σ_b op(A[b])·op(B[b]), one C for
+//   all batches (the weight gradient of a pointwise convolution, summed over images).
 //
 // Entry points:
 //   gemm_naive   one thread per output element, workgroup of 64 along n, direct loads: the
@@ -31,7 +33,7 @@ struct Params {
     c_batch_stride: u32,
     accumulate: u32,
     bias_mode: u32,
-    _pad0: u32,
+    sum_batches: u32,
     _pad1: u32,
     _pad2: u32,
 }
@@ -75,11 +77,15 @@ fn gemm_naive(@builtin(global_invocation_id) gid: vec3<u32>) {
     let row = gid.y;
     let batch = gid.z;
     if (col >= p.n || row >= p.m) { return; }
-    let abase = batch * p.a_batch_stride;
-    let bbase = batch * p.b_batch_stride;
+    let first = select(batch, 0u, p.sum_batches != 0u);
+    let last = select(batch + 1u, p.batch, p.sum_batches != 0u);
     var acc = 0.0;
-    for (var kk = 0u; kk < p.k; kk++) {
-        acc += load_a(abase, row, kk) * load_b(bbase, kk, col);
+    for (var bb = first; bb < last; bb++) {
+        let abase = bb * p.a_batch_stride;
+        let bbase = bb * p.b_batch_stride;
+        for (var kk = 0u; kk < p.k; kk++) {
+            acc += load_a(abase, row, kk) * load_b(bbase, kk, col);
+        }
     }
     epilogue(batch, row, col, acc);
 }
@@ -92,9 +98,8 @@ fn gemm_tiled_scalar(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoc
     let col0 = (wid.x * 8u + lid.x) * TN;
     let row0 = (wid.y * 8u + lid.y) * TM;
     let batch = wid.z;
-    let abase = batch * p.a_batch_stride;
-    let bbase = batch * p.b_batch_stride;
-    // Uniform per workgroup: the whole tile may be outside C on a ragged edge.
+    let first = select(batch, 0u, p.sum_batches != 0u);
+    let last = select(batch + 1u, p.batch, p.sum_batches != 0u);
     let last_row = p.m - 1u;
     let last_col = p.n - 1u;
     var rows: array<u32, 8>;
@@ -105,15 +110,19 @@ fn gemm_tiled_scalar(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoc
     var acc: array<vec4<f32>, 16>;
     for (var i = 0u; i < 16u; i++) { acc[i] = vec4<f32>(0.0); }
 
-    for (var kk = 0u; kk < p.k; kk++) {
-        let b0 = vec4<f32>(load_b(bbase, kk, cols[0]), load_b(bbase, kk, cols[1]),
-                           load_b(bbase, kk, cols[2]), load_b(bbase, kk, cols[3]));
-        let b1 = vec4<f32>(load_b(bbase, kk, cols[4]), load_b(bbase, kk, cols[5]),
-                           load_b(bbase, kk, cols[6]), load_b(bbase, kk, cols[7]));
-        for (var i = 0u; i < TM; i++) {
-            let av = load_a(abase, rows[i], kk);
-            acc[2u * i] = fma(vec4<f32>(av), b0, acc[2u * i]);
-            acc[2u * i + 1u] = fma(vec4<f32>(av), b1, acc[2u * i + 1u]);
+    for (var bb = first; bb < last; bb++) {
+        let abase = bb * p.a_batch_stride;
+        let bbase = bb * p.b_batch_stride;
+        for (var kk = 0u; kk < p.k; kk++) {
+            let b0 = vec4<f32>(load_b(bbase, kk, cols[0]), load_b(bbase, kk, cols[1]),
+                               load_b(bbase, kk, cols[2]), load_b(bbase, kk, cols[3]));
+            let b1 = vec4<f32>(load_b(bbase, kk, cols[4]), load_b(bbase, kk, cols[5]),
+                               load_b(bbase, kk, cols[6]), load_b(bbase, kk, cols[7]));
+            for (var i = 0u; i < TM; i++) {
+                let av = load_a(abase, rows[i], kk);
+                acc[2u * i] = fma(vec4<f32>(av), b0, acc[2u * i]);
+                acc[2u * i + 1u] = fma(vec4<f32>(av), b1, acc[2u * i + 1u]);
+            }
         }
     }
 

@@ -41,9 +41,10 @@ pub fn f64s(v: &[f32]) -> Vec<f64> {
 }
 
 /// Asserts that `got` matches `want` within a relative L2 error and a max absolute error,
-/// naming the worst element. NaN anywhere fails. The relative error's denominator has a
-/// floor of 1e-3·√n, so a result that happens to cancel to nearly zero (one element, say)
-/// is judged by its absolute error rather than by a relative error that means nothing.
+/// naming the worst element. NaN anywhere fails. The tests draw inputs of unit scale, so
+/// the relative error's denominator has a floor of 1e-2·√n: a result that cancels to
+/// nearly zero (one element, say, or a batch-norm gradient over two values) is judged by
+/// its error against the unit scale rather than by a relative error that means nothing.
 pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel_l2: f64, max_abs: f64) {
     assert_eq!(got.len(), want.len(), "{what}: {} values, expected {}", got.len(), want.len());
     let mut err2 = 0.0;
@@ -58,7 +59,7 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel_l2: f64, max_abs:
             worst = (i, d);
         }
     }
-    let floor = 1e-3 * (want.len() as f64).sqrt();
+    let floor = 1e-2 * (want.len() as f64).sqrt();
     let rel = err2.sqrt() / ref2.sqrt().max(floor);
     assert!(
         rel <= rel_l2 && worst.1 <= max_abs,
@@ -92,4 +93,10 @@ pub fn assert_close_f64(what: &str, got: &[f64], want: &[f64], tol: f64) {
     for (i, (g, w)) in got.iter().zip(want).enumerate() {
         assert!((g - w).abs() <= tol * (1.0 + w.abs()), "{what}: element {i}: {g} vs {w} (tol {tol:.1e})");
     }
+}
+
+/// Relative L2 limit for sums of K f32 products of random sign: 2e-6, or 4e-8·K beyond
+/// K = 50 (below the worst case K·2⁻²⁴ ≈ 6e-8·K, far above the typical √K growth).
+pub fn dot_tolerance(k: usize) -> f64 {
+    (4e-8 * k as f64).max(2e-6)
 }

@@ -21,7 +21,8 @@ pub struct Params {
     pub c_batch_stride: u32,
     pub accumulate: u32,
     pub bias_mode: u32,
-    pub _pad: [u32; 3],
+    pub sum_batches: u32,
+    pub _pad: [u32; 2],
 }
 
 pub const GEMM_NAIVE: KernelSpec = kernel("matmul", SHADER, "gemm_naive", &[R, R, R, RW]);
@@ -63,12 +64,26 @@ pub struct Gemm {
     pub a_batch_stride: usize,
     pub b_batch_stride: usize,
     pub c_batch_stride: usize,
+    /// C = Σ_b op(A[b])·op(B[b]) into a single C (not supported by the vec4 kernel, which
+    /// then falls back to the scalar-tiled one).
+    pub sum_batches: bool,
 }
 
 impl Gemm {
     /// A single (unbatched) product of op(A) [m, k] and op(B) [k, n].
     pub fn new(m: usize, n: usize, k: usize, trans_a: bool, trans_b: bool) -> Gemm {
-        Gemm { m, n, k, batch: 1, trans_a, trans_b, a_batch_stride: 0, b_batch_stride: 0, c_batch_stride: m * n }
+        Gemm {
+            m,
+            n,
+            k,
+            batch: 1,
+            trans_a,
+            trans_b,
+            a_batch_stride: 0,
+            b_batch_stride: 0,
+            c_batch_stride: m * n,
+            sum_batches: false,
+        }
     }
 
     /// Whether the vec4 kernel applies: A stored K-major ([K, M]), B stored [K, N], every row
@@ -77,6 +92,7 @@ impl Gemm {
         let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
         self.trans_a
             && !self.trans_b
+            && !self.sum_batches
             && self.m % 4 == 0
             && self.n % 4 == 0
             && self.a_batch_stride % 4 == 0
@@ -107,7 +123,7 @@ impl Gemm {
         for (name, t, n) in [
             ("A", a, need(self.a_batch_stride, self.m * self.k)),
             ("B", b, need(self.b_batch_stride, self.k * self.n)),
-            ("C", c, need(self.c_batch_stride, self.m * self.n)),
+            ("C", c, if self.sum_batches { self.m * self.n } else { need(self.c_batch_stride, self.m * self.n) }),
         ] {
             if t.numel() < n {
                 return Err(Error::shape(
@@ -144,10 +160,11 @@ impl Gemm {
             c_batch_stride: self.c_batch_stride as u32,
             accumulate: accumulate as u32,
             bias_mode,
-            _pad: [0; 3],
+            sum_batches: self.sum_batches as u32,
+            _pad: [0; 2],
         };
         let overrides = [("TRANS_A", self.trans_a as u32 as f64), ("TRANS_B", self.trans_b as u32 as f64)];
-        let batch = self.batch as u32;
+        let batch = if self.sum_batches { 1 } else { self.batch as u32 };
         let vec4 = which == GemmKernel::Tiled && self.vec4_compatible(a, b, c);
         let (spec, groups) = match which {
             GemmKernel::Naive => (GEMM_NAIVE, (self.n.div_ceil(64) as u32, self.m as u32, batch)),

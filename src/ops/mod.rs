@@ -2,13 +2,19 @@
 //! records the autograd node whose backward sits beside the forward, and carries a
 //! `reference` CPU implementation in f64 for tests and benchmarks.
 
-pub mod concat;
+pub mod batchnorm;
+pub mod conv;
+pub mod conv_dense;
+pub mod conv_depthwise;
 pub mod elementwise;
+pub mod layout;
 pub mod loss;
 pub mod matmul;
 pub mod norm;
 pub mod peak;
+pub mod pool;
 pub mod reduce;
+pub mod squeeze_excite;
 
 use crate::gpu::{Access, KernelSpec};
 
@@ -36,8 +42,13 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("matmul", matmul::SHADER),
     ("reduce", reduce::SHADER),
     ("norm", norm::SHADER),
-    ("concat", concat::SHADER),
+    ("layout", layout::SHADER),
     ("loss", loss::SHADER),
     ("adam", crate::optim::SHADER),
     ("fma_peak", peak::SHADER),
+    ("conv_dense", conv_dense::SHADER),
+    ("conv_depthwise", conv_depthwise::SHADER),
+    ("batchnorm", batchnorm::SHADER),
+    ("pool", pool::SHADER),
+    ("squeeze_excite", squeeze_excite::SHADER),
 ];

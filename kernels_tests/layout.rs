@@ -1,7 +1,7 @@
 //! Concatenation along dimension 1 (features and NCHW channels) and its backward.
 //! Pure copies: results must be exact.
 
-use relmobnet::ops::{concat, elementwise, reduce};
+use relmobnet::ops::{elementwise, layout, reduce};
 
 use crate::common::*;
 
@@ -18,7 +18,7 @@ fn concat_features_and_channels_forward_and_backward() {
         let b = rng.uniform_vec(sb.iter().product(), -1.0, 1.0);
         let at = upload(&a, &sa).requires_grad_leaf();
         let bt = upload(&b, &sb).requires_grad_leaf();
-        let c = concat::concat(&[&at, &bt]).unwrap();
+        let c = layout::concat(&[&at, &bt]).unwrap();
         let outer = sa[0];
         let (pa, pb) = (a.len() / outer, b.len() / outer);
         let mut want = Vec::new();
@@ -47,6 +47,18 @@ fn concat_features_and_channels_forward_and_backward() {
 fn concat_rejects_mismatched_shapes() {
     let a = upload(&[0.0; 6], &[2, 3]);
     let b = upload(&[0.0; 6], &[3, 2]);
-    let e = concat::concat(&[&a, &b]).unwrap_err().to_string();
+    let e = layout::concat(&[&a, &b]).unwrap_err().to_string();
     assert!(e.contains("[2, 3]") && e.contains("[3, 2]"), "{e}");
+}
+
+#[test]
+fn transpose_matches_reference() {
+    let mut rng = rng("transpose");
+    for &(r, c) in &[(1usize, 1usize), (3, 7), (65, 130), (960, 5)] {
+        let x = rng.uniform_vec(r * c, -1.0, 1.0);
+        let t = layout::transpose2d(&upload(&x, &[r, c])).unwrap();
+        assert_eq!(t.dims(), &[c, r]);
+        let want: Vec<f64> = (0..c * r).map(|e| x[(e % r) * c + e / r] as f64).collect();
+        assert_close("transpose", &t.to_vec().unwrap(), &want, 0.0, 0.0);
+    }
 }

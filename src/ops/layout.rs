@@ -1,4 +1,5 @@
-//! Concatenation along dimension 1 (features of a [B, F] matrix, channels of NCHW).
+//! Layout changes: concatenation along dimension 1 (features of a [B, F] matrix, channels of
+//! NCHW) and 2-D transposition.
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
@@ -6,9 +7,9 @@ use crate::gpu::{grid, KernelSpec};
 use crate::ops::{groups_for, kernel, R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/concat.wgsl");
+pub const SHADER: &str = include_str!("../../shaders/layout.wgsl");
 
-/// Mirrors `Params` in concat.wgsl.
+/// Mirrors `Params` in layout.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
@@ -20,8 +21,9 @@ pub struct Params {
     pub _pad: [u32; 3],
 }
 
-pub const INSERT: KernelSpec = kernel("concat", SHADER, "insert", &[R, RW]);
-pub const EXTRACT: KernelSpec = kernel("concat", SHADER, "extract", &[R, RW]);
+pub const INSERT: KernelSpec = kernel("layout", SHADER, "insert", &[R, RW]);
+pub const EXTRACT: KernelSpec = kernel("layout", SHADER, "extract", &[R, RW]);
+pub const TRANSPOSE: KernelSpec = kernel("layout", SHADER, "transpose", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -110,4 +112,16 @@ pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
         offset += part;
     }
     Ok(record(out, xs, || Box::new(ConcatBackward { parts, whole, outer })))
+}
+
+/// Transposes a [rows, cols] matrix into a new [cols, rows] tensor (no autograd: used on
+/// weights inside ops whose backward handles the layout itself).
+pub fn transpose2d(x: &Tensor) -> Result<Tensor> {
+    let (rows, cols) = match x.dims() {
+        [r, c] => (*r, *c),
+        _ => return Err(Error::shape("transpose2d", format!("expected a matrix, got {}", x.shape()))),
+    };
+    let out = Tensor::uninit(x.gpu(), [cols, rows])?;
+    launch(&TRANSPOSE, x, &out, rows, cols, 0, 0, false)?;
+    Ok(out)
 }

@@ -1,9 +1,12 @@
-// Concatenation along dimension 1 of tensors viewed as [outer, cols] (for NCHW, dim 1 is
-// the channel axis and each image's channels are one contiguous block), and its backward.
-// torch.cat(xs, dim=1).
+// Layout changes: concatenation along dimension 1 and 2-D transposition.
 //
-// insert:  dst[o, offset + j] = src[o, j]           (forward, one call per input)
-// extract: dst[o, j] (+)= src[o, offset + j]        (backward: the slice of the gradient)
+// Concatenation (torch.cat(xs, dim=1)) of tensors viewed as [outer, cols] (for NCHW, dim 1
+// is the channel axis and each image's channels are one contiguous block):
+//   insert:    dst[o, offset + j] = src[o, j]           (forward, one call per input)
+//   extract:   dst[o, j] (+)= src[o, offset + j]        (backward: the slice of the gradient)
+// Transposition of a row-major [outer, part_cols] matrix into [part_cols, outer]
+// (the GEMM's fast path wants its left operand K-major):
+//   transpose: dst[j, o] = src[o, j]
 // Threading: one thread per element of the smaller tensor.
 // Bindings: 0 = Params, 1 = src (read), 2 = dst (read_write).
 
@@ -47,4 +50,15 @@ fn extract(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     let j = e % p.part_cols;
     let v = src[o * p.whole_cols + p.offset + j];
     if (p.accumulate != 0u) { dst[e] = dst[e] + v; } else { dst[e] = v; }
+}
+
+@compute @workgroup_size(WG)
+fn transpose(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.outer * p.part_cols) { return; }
+    // e enumerates dst: row j of dst (column j of src), column o.
+    let j = e / p.outer;
+    let o = e % p.outer;
+    dst[e] = src[o * p.part_cols + j];
 }

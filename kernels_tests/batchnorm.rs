@@ -1,0 +1,128 @@
+//! BatchNorm2d: training forward (batch statistics, running-statistics update with momentum
+//! and the unbiased variance), evaluation forward, backward in both modes, on large
+//! channels (N·H·W far beyond one workgroup) and on inputs with a large mean.
+//! Tolerances: normalised outputs are O(1) and each is a few f32 operations on statistics
+//! that are sums of M terms: rel L2 1e-5; gradients sum M terms: `dot_tolerance(M)`.
+
+use relmobnet::ops::batchnorm::{self, reference, BatchNormMode};
+use relmobnet::ops::{elementwise, reduce};
+
+use crate::common::*;
+
+const EPS: f64 = 1e-3;
+const MOMENTUM: f32 = 0.01;
+
+fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmobnet::rng::Rng) {
+    let hw = h * w;
+    let x: Vec<f32> = (0..n * c * hw).map(|_| (offset + rng.range(-2.0, 2.0)) as f32).collect();
+    let gamma = rng.uniform_vec(c, 0.5, 1.5);
+    let beta = rng.uniform_vec(c, -0.5, 0.5);
+    let rm0 = rng.uniform_vec(c, -0.1, 0.1);
+    let rv0 = rng.uniform_vec(c, 0.5, 1.5);
+    let xt = upload(&x, &[n, c, h, w]).requires_grad_leaf();
+    let gt = upload(&gamma, &[c]).requires_grad_leaf();
+    let bt = upload(&beta, &[c]).requires_grad_leaf();
+    let (rm, rv) = (upload(&rm0, &[c]), upload(&rv0, &[c]));
+    let label = format!("bn {n}x{c}x{h}x{w} offset {offset}");
+
+    let y = batchnorm::batch_norm(
+        &xt,
+        &gt,
+        &bt,
+        &rm,
+        &rv,
+        BatchNormMode::Train { factor: MOMENTUM, update_running: true },
+        EPS as f32,
+    )
+    .unwrap();
+    let x64 = f64s(&x);
+    let st = reference::stats(&x64, n, c, hw);
+    let want = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
+    // With a large mean, x itself carries f32 rounding of ≈ offset·2⁻²⁴; relative to the
+    // O(1) deviations that is offset·6e-8.
+    let tol = 1e-5 + offset * 1e-7;
+    assert_close(&format!("{label} train forward"), &y.to_vec().unwrap(), &want, tol, 10.0 * tol);
+    let m = (n * hw) as f64;
+    let want_rm: Vec<f64> =
+        rm0.iter().zip(&st).map(|(r, s)| (1.0 - MOMENTUM as f64) * *r as f64 + MOMENTUM as f64 * s.0).collect();
+    let want_rv: Vec<f64> = rv0
+        .iter()
+        .zip(&st)
+        .map(|(r, s)| (1.0 - MOMENTUM as f64) * *r as f64 + MOMENTUM as f64 * s.1 * m / (m - 1.0))
+        .collect();
+    assert_close(&format!("{label} running_mean"), &rm.to_vec().unwrap(), &want_rm, 1e-5, 1e-5 * offset.max(1.0));
+    assert_close(&format!("{label} running_var (unbiased)"), &rv.to_vec().unwrap(), &want_rv, 1e-5, 1e-5);
+
+    let dy = rng.uniform_vec(x.len(), -1.0, 1.0);
+    let loss = reduce::sum(&elementwise::mul(&y, &upload(&dy, &[n, c, h, w])).unwrap()).unwrap();
+    let grads = loss.backward().unwrap();
+    let (dx, dgamma, dbeta) = reference::backward_train(&x64, &f64s(&dy), &f64s(&gamma), n, c, hw, EPS);
+    let gtol = dot_tolerance(n * hw) + offset * 1e-7;
+    assert_close(&format!("{label} dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 10.0 * gtol, 1e-4);
+    assert_close(&format!("{label} dgamma"), &grads.get(&gt).unwrap().to_vec().unwrap(), &dgamma, gtol, 1e-2);
+    assert_close(&format!("{label} dbeta"), &grads.get(&bt).unwrap().to_vec().unwrap(), &dbeta, gtol, 1e-2);
+
+    // Evaluation mode: the running statistics, which must stay as they are.
+    let before = (rm.to_vec().unwrap(), rv.to_vec().unwrap());
+    let ye = batchnorm::batch_norm(&xt, &gt, &bt, &rm, &rv, BatchNormMode::Eval, EPS as f32).unwrap();
+    let run_stats: Vec<(f64, f64)> = before.0.iter().zip(&before.1).map(|(a, b)| (*a as f64, *b as f64)).collect();
+    let want_e = reference::normalize(&x64, &run_stats, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
+    assert_close(&format!("{label} eval forward"), &ye.to_vec().unwrap(), &want_e, 1e-5, 1e-5 * (offset + 1.0) * 10.0);
+    assert_eq!((rm.to_vec().unwrap(), rv.to_vec().unwrap()), before, "eval mode must not touch the running statistics");
+    let loss = reduce::sum(&elementwise::mul(&ye, &upload(&dy, &[n, c, h, w])).unwrap()).unwrap();
+    let grads = loss.backward().unwrap();
+    let dx_eval: Vec<f64> = dy
+        .iter()
+        .enumerate()
+        .map(|(e, g)| *g as f64 * gamma[(e / hw) % c] as f64 / (run_stats[(e / hw) % c].1 + EPS).sqrt())
+        .collect();
+    assert_close(&format!("{label} eval dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx_eval, 1e-5, 1e-5);
+}
+
+#[test]
+fn batchnorm_small_and_odd_sizes() {
+    let mut rng = rng("batchnorm_small");
+    run_case(1, 1, 1, 2, 0.0, &mut rng);
+    run_case(3, 7, 5, 3, 0.0, &mut rng);
+    run_case(1, 72, 9, 15, 0.0, &mut rng);
+    run_case(3, 120, 4, 5, 0.0, &mut rng);
+}
+
+#[test]
+fn batchnorm_reduces_far_beyond_one_workgroup() {
+    let mut rng = rng("batchnorm_large");
+    run_case(8, 3, 135, 240, 0.0, &mut rng);
+}
+
+#[test]
+fn batchnorm_is_sound_with_a_large_mean() {
+    // E[x²] − E[x]² in f32 would lose every digit of the variance here.
+    let mut rng = rng("batchnorm_offset");
+    run_case(2, 3, 33, 31, 1000.0, &mut rng);
+}
+
+#[test]
+fn batchnorm_reference_gradient_matches_finite_differences() {
+    let mut rng = rng("batchnorm_fd");
+    let (n, c, hw) = (2, 2, 3);
+    let x: Vec<f64> = (0..n * c * hw).map(|_| rng.range(-1.0, 1.0)).collect();
+    let gamma = vec![0.7, 1.3];
+    let beta = vec![0.1, -0.2];
+    let dy: Vec<f64> = (0..x.len()).map(|_| rng.range(-1.0, 1.0)).collect();
+    let loss = |xv: &[f64]| {
+        let st = reference::stats(xv, n, c, hw);
+        reference::normalize(xv, &st, &gamma, &beta, c, hw, EPS).iter().zip(&dy).map(|(a, b)| a * b).sum::<f64>()
+    };
+    let (dx, _, _) = reference::backward_train(&x, &dy, &gamma, n, c, hw, EPS);
+    assert_close_f64("fd bn dx", &finite_diff(loss, &x, 1e-6), &dx, 1e-6);
+}
+
+#[test]
+fn batchnorm_training_needs_more_than_one_value() {
+    let x = upload(&[1.0, 2.0], &[1, 2, 1, 1]);
+    let p = upload(&[1.0, 1.0], &[2]);
+    let e =
+        batchnorm::batch_norm(&x, &p, &p, &p, &p, BatchNormMode::Train { factor: 0.1, update_running: false }, 1e-3)
+            .unwrap_err();
+    assert!(e.to_string().contains("more than 1 value"), "{e}");
+}

@@ -1,0 +1,215 @@
+//! conv2d on all three paths (pointwise GEMM, depthwise, dense), forward and every backward,
+//! against the f64 reference; the direct and tiled forward variants; accumulate paths;
+//! finite differences of the reference. Tolerance: `dot_tolerance(K)` with K the number of
+//! products in one output (Cin/groups·k² for y and dx, N·OH·OW for dw).
+
+use relmobnet::ops::conv::{self, reference, Conv2dConfig, ConvPath, ConvShape};
+use relmobnet::ops::{conv_dense, conv_depthwise, elementwise, reduce};
+use relmobnet::Tensor;
+
+use crate::common::*;
+
+struct Case {
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+    groups: usize,
+    bias: bool,
+}
+
+fn check(case: &Case, rng: &mut relmobnet::rng::Rng) {
+    let Case { n, cin, cout, h, w, k, stride, pad, groups, bias } = *case;
+    let cfg = Conv2dConfig { stride, padding: pad, groups };
+    let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
+    let wt = rng.uniform_vec(cout * (cin / groups) * k * k, -0.5, 0.5);
+    let b = rng.uniform_vec(cout, -1.0, 1.0);
+    let xt = upload(&x, &[n, cin, h, w]).requires_grad_leaf();
+    let wtt = upload(&wt, &[cout, cin / groups, k, k]).requires_grad_leaf();
+    let bt = upload(&b, &[cout]).requires_grad_leaf();
+    let y = conv::conv2d(&xt, &wtt, bias.then_some(&bt), cfg).unwrap();
+    let s = ConvShape::new(&xt, &wtt, bias.then_some(&bt), cfg).unwrap();
+    let label = format!("{:?} n={n} {cin}->{cout} {h}x{w} k={k} s={stride} p={pad} g={groups}", s.path);
+    assert_eq!(y.dims(), &s.output_dims());
+    let (x64, w64, b64) = (f64s(&x), f64s(&wt), f64s(&b));
+    let want = reference::conv2d(&x64, &w64, bias.then_some(&b64[..]), &s);
+    let taps = cin / groups * k * k;
+    assert_close(&format!("{label} forward"), &y.to_vec().unwrap(), &want, dot_tolerance(taps), 1e-4);
+
+    let dy = rng.uniform_vec(y.numel(), -1.0, 1.0);
+    let loss = reduce::sum(&elementwise::mul(&y, &upload(&dy, y.dims())).unwrap()).unwrap();
+    let grads = loss.backward().unwrap();
+    let (dx, dw, db) = reference::conv2d_backward(&x64, &w64, &f64s(&dy), &s);
+    assert_close(
+        &format!("{label} dx"),
+        &grads.get(&xt).unwrap().to_vec().unwrap(),
+        &dx,
+        dot_tolerance(cout / groups * k * k),
+        1e-4,
+    );
+    let positions = n * s.oh * s.ow;
+    assert_close(
+        &format!("{label} dw"),
+        &grads.get(&wtt).unwrap().to_vec().unwrap(),
+        &dw,
+        dot_tolerance(positions),
+        1e-3,
+    );
+    if bias {
+        assert_close(
+            &format!("{label} db"),
+            &grads.get(&bt).unwrap().to_vec().unwrap(),
+            &db,
+            dot_tolerance(positions),
+            1e-3,
+        );
+    }
+}
+
+#[test]
+fn depthwise_conv_forward_and_backward() {
+    let mut rng = rng("conv_depthwise");
+    for &(n, c, h, w, k, stride) in &[
+        (1, 1, 1, 1, 3, 1),
+        (1, 7, 9, 13, 3, 1),
+        (3, 7, 17, 19, 3, 2),
+        (3, 72, 11, 13, 5, 2),
+        (1, 120, 9, 15, 5, 1),
+        (2, 16, 35, 30, 3, 2),
+    ] {
+        check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
+    }
+    check(&Case { n: 3, cin: 7, cout: 7, h: 10, w: 11, k: 3, stride: 1, pad: 1, groups: 7, bias: true }, &mut rng);
+}
+
+#[test]
+fn dense_conv_forward_and_backward() {
+    let mut rng = rng("conv_dense");
+    // The stem (3 → 16, 3×3, stride 2, pad 1) at odd sizes (135 → 68), and other dense cases.
+    check(&Case { n: 1, cin: 3, cout: 16, h: 135, w: 41, k: 3, stride: 2, pad: 1, groups: 1, bias: false }, &mut rng);
+    check(&Case { n: 3, cin: 3, cout: 16, h: 17, w: 23, k: 3, stride: 2, pad: 1, groups: 1, bias: true }, &mut rng);
+    check(&Case { n: 2, cin: 5, cout: 7, h: 8, w: 9, k: 5, stride: 1, pad: 2, groups: 1, bias: true }, &mut rng);
+    check(&Case { n: 1, cin: 2, cout: 3, h: 6, w: 6, k: 3, stride: 3, pad: 0, groups: 1, bias: false }, &mut rng);
+}
+
+#[test]
+fn pointwise_conv_forward_and_backward() {
+    let mut rng = rng("conv_pointwise");
+    for &(n, cin, cout, h, w) in
+        &[(1, 1, 1, 1, 1), (3, 7, 5, 9, 15), (2, 40, 120, 6, 10), (1, 120, 72, 17, 19), (3, 16, 24, 4, 5)]
+    {
+        check(&Case { n, cin, cout, h, w, k: 1, stride: 1, pad: 0, groups: 1, bias: false }, &mut rng);
+    }
+    check(&Case { n: 3, cin: 12, cout: 8, h: 5, w: 7, k: 1, stride: 1, pad: 0, groups: 1, bias: true }, &mut rng);
+}
+
+#[test]
+fn conv_paths_are_chosen_by_shape() {
+    let x = upload(&[0.0; 2 * 8 * 5 * 5], &[2, 8, 5, 5]);
+    let path =
+        |w: &[usize], cfg| ConvShape::new(&x, &upload(&vec![0.0; w.iter().product()], w), None, cfg).unwrap().path;
+    assert_eq!(path(&[4, 8, 1, 1], Conv2dConfig::default()), ConvPath::Pointwise);
+    assert_eq!(path(&[8, 1, 3, 3], Conv2dConfig { stride: 2, padding: 1, groups: 8 }), ConvPath::Depthwise);
+    assert_eq!(path(&[4, 8, 3, 3], Conv2dConfig { stride: 1, padding: 1, groups: 1 }), ConvPath::Dense);
+    assert_eq!(path(&[4, 8, 1, 1], Conv2dConfig { stride: 2, padding: 0, groups: 1 }), ConvPath::Dense);
+    let e =
+        ConvShape::new(&x, &upload(&[0.0; 36], &[4, 1, 3, 3]), None, Conv2dConfig { stride: 1, padding: 1, groups: 1 })
+            .unwrap_err();
+    assert!(e.to_string().contains("[2, 8, 5, 5]") && e.to_string().contains("[4, 1, 3, 3]"), "{e}");
+    assert_eq!(conv::output_size(135, 3, 2, 1).unwrap(), 68);
+    assert_eq!(conv::output_size(9, 5, 1, 2).unwrap(), 9);
+}
+
+#[test]
+fn direct_and_tiled_forward_variants_agree_with_reference() {
+    let mut rng = rng("conv_variants");
+    let x = rng.uniform_vec(2 * 9 * 13 * 14, -1.0, 1.0);
+    let xt = upload(&x, &[2, 9, 13, 14]);
+    for &(k, stride) in &[(3usize, 1usize), (3, 2), (5, 1), (5, 2)] {
+        let cfg = Conv2dConfig { stride, padding: k / 2, groups: 9 };
+        let w = rng.uniform_vec(9 * k * k, -0.5, 0.5);
+        let wt = upload(&w, &[9, 1, k, k]);
+        let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
+        let want = reference::conv2d(&f64s(&x), &f64s(&w), None, &s);
+        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled] {
+            let y = conv_depthwise::forward(&xt, &wt, None, &s, v).unwrap();
+            assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
+        }
+    }
+    let w = rng.uniform_vec(11 * 9 * 9, -0.5, 0.5);
+    let wt = upload(&w, &[11, 9, 3, 3]);
+    let b = rng.uniform_vec(11, -1.0, 1.0);
+    let bt = upload(&b, &[11]);
+    let cfg = Conv2dConfig { stride: 2, padding: 1, groups: 1 };
+    let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
+    let want = reference::conv2d(&f64s(&x), &f64s(&w), Some(&f64s(&b)), &s);
+    for v in [conv_dense::Variant::Direct, conv_dense::Variant::Tiled] {
+        let y = conv_dense::forward(&xt, &wt, Some(&bt), &s, v).unwrap();
+        assert_close(&format!("dense {v:?}"), &y.to_vec().unwrap(), &want, dot_tolerance(81), 1e-4);
+    }
+}
+
+#[test]
+fn backward_kernels_accumulate_into_existing_gradients() {
+    let mut rng = rng("conv_accumulate");
+    for (groups, cout, k) in [(6usize, 6usize, 3usize), (1, 4, 3), (1, 4, 1)] {
+        let (n, cin, h, w) = (2, 6, 7, 9);
+        let stride = if k == 1 { 1 } else { 2 };
+        let cfg = Conv2dConfig { stride, padding: k / 2, groups };
+        let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
+        let wv = rng.uniform_vec(cout * cin / groups * k * k, -0.5, 0.5);
+        let (xt, wt) = (upload(&x, &[n, cin, h, w]), upload(&wv, &[cout, cin / groups, k, k]));
+        let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
+        let dy = rng.uniform_vec(n * cout * s.oh * s.ow, -1.0, 1.0);
+        let gt = upload(&dy, &s.output_dims());
+        let (dx, dw, _) = reference::conv2d_backward(&f64s(&x), &f64s(&wv), &f64s(&dy), &s);
+        let start_x = rng.uniform_vec(x.len(), -1.0, 1.0);
+        let start_w = rng.uniform_vec(wv.len(), -1.0, 1.0);
+        let acc_x = upload(&start_x, &[n, cin, h, w]);
+        let acc_w = upload(&start_w, wt.dims());
+        let (rx, rw) = match s.path {
+            ConvPath::Depthwise => (
+                conv_depthwise::backward_input(&gt, &wt, &s, Some(&acc_x)),
+                conv_depthwise::backward_weight(&gt, &xt, &s, Some(&acc_w)),
+            ),
+            ConvPath::Dense => (
+                conv_dense::backward_input(&gt, &wt, &s, Some(&acc_x)),
+                conv_dense::backward_weight(&gt, &xt, &s, Some(&acc_w)),
+            ),
+            ConvPath::Pointwise => (
+                conv::pointwise_backward_input(&gt, &wt, &s, Some(&acc_x)),
+                conv::pointwise_backward_weight(&gt, &xt, &s, Some(&acc_w)),
+            ),
+        };
+        assert!(rx.unwrap().is_none() && rw.unwrap().is_none());
+        let want_x: Vec<f64> = dx.iter().zip(&start_x).map(|(d, s)| d + *s as f64).collect();
+        let want_w: Vec<f64> = dw.iter().zip(&start_w).map(|(d, s)| d + *s as f64).collect();
+        assert_close(&format!("{:?} accumulated dx", s.path), &acc_x.to_vec().unwrap(), &want_x, 1e-5, 1e-4);
+        assert_close(&format!("{:?} accumulated dw", s.path), &acc_w.to_vec().unwrap(), &want_w, 1e-5, 1e-3);
+    }
+}
+
+#[test]
+fn conv_reference_gradients_match_finite_differences() {
+    let mut rng = rng("conv_fd");
+    for (groups, cout, k, stride) in [(1usize, 3usize, 3usize, 2usize), (2, 2, 3, 1), (1, 2, 1, 1)] {
+        let (n, cin, h, w) = (1, 2, 5, 4);
+        let cfg = Conv2dConfig { stride, padding: k / 2, groups };
+        let x: Vec<f64> = (0..n * cin * h * w).map(|_| rng.range(-1.0, 1.0)).collect();
+        let wv: Vec<f64> = (0..cout * cin / groups * k * k).map(|_| rng.range(-1.0, 1.0)).collect();
+        let xt = Tensor::from_slice(gpu(), &vec![0.0; x.len()], [n, cin, h, w]).unwrap();
+        let wt = Tensor::from_slice(gpu(), &vec![0.0; wv.len()], [cout, cin / groups, k, k]).unwrap();
+        let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
+        let dy: Vec<f64> = (0..n * cout * s.oh * s.ow).map(|_| rng.range(-1.0, 1.0)).collect();
+        let loss = |xv: &[f64], wv: &[f64]| {
+            reference::conv2d(xv, wv, None, &s).iter().zip(&dy).map(|(a, b)| a * b).sum::<f64>()
+        };
+        let (dx, dw, _) = reference::conv2d_backward(&x, &wv, &dy, &s);
+        assert_close_f64("fd dx", &finite_diff(|v| loss(v, &wv), &x, 1e-6), &dx, 1e-7);
+        assert_close_f64("fd dw", &finite_diff(|v| loss(&x, v), &wv, 1e-6), &dw, 1e-7);
+    }
+}

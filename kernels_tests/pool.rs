@@ -1,0 +1,65 @@
+//! AdaptiveAvgPool2d with PyTorch's (possibly overlapping) bins, forward and backward.
+//! Tolerance: a mean of at most H·W f32 values: rel L2 1e-6.
+
+use relmobnet::ops::pool::{self, reference};
+use relmobnet::ops::{elementwise, reduce};
+
+use crate::common::*;
+
+/// Gradient of Σ dy ∘ pool(x): each bin spreads dy / area over its inputs.
+fn pool_backward(dy: &[f64], planes: usize, h: usize, w: usize, oh: usize, ow: usize) -> Vec<f64> {
+    let mut dx = vec![0.0; planes * h * w];
+    for p in 0..planes {
+        for oy in 0..oh {
+            let (y0, y1) = (oy * h / oh, ((oy + 1) * h).div_ceil(oh));
+            for ox in 0..ow {
+                let (x0, x1) = (ox * w / ow, ((ox + 1) * w).div_ceil(ow));
+                let share = dy[(p * oh + oy) * ow + ox] / ((y1 - y0) * (x1 - x0)) as f64;
+                for iy in y0..y1 {
+                    for ix in x0..x1 {
+                        dx[(p * h + iy) * w + ix] += share;
+                    }
+                }
+            }
+        }
+    }
+    dx
+}
+
+#[test]
+fn adaptive_avg_pool_forward_and_backward() {
+    let mut rng = rng("pool");
+    for &(n, c, h, w, oh, ow) in &[
+        (1, 1, 1, 1, 1, 1),
+        (2, 3, 7, 11, 1, 1),
+        (2, 3, 7, 11, 3, 5),
+        (1, 7, 4, 4, 5, 3),
+        (3, 120, 9, 15, 1, 1),
+        (1, 2, 10, 13, 4, 6),
+    ] {
+        let x = rng.uniform_vec(n * c * h * w, -1.0, 1.0);
+        let xt = upload(&x, &[n, c, h, w]).requires_grad_leaf();
+        let y = pool::adaptive_avg_pool2d(&xt, oh, ow).unwrap();
+        assert_eq!(y.dims(), &[n, c, oh, ow]);
+        let want = reference::adaptive_avg_pool2d(&f64s(&x), n * c, h, w, oh, ow);
+        let label = format!("pool {n}x{c}x{h}x{w} -> {oh}x{ow}");
+        assert_close(&label, &y.to_vec().unwrap(), &want, 1e-6, 1e-6);
+        let dy = rng.uniform_vec(y.numel(), -1.0, 1.0);
+        let loss = reduce::sum(&elementwise::mul(&y, &upload(&dy, y.dims())).unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        let dx = pool_backward(&f64s(&dy), n * c, h, w, oh, ow);
+        assert_close(&format!("{label} backward"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 1e-6, 1e-6);
+        // The analytic backward agrees with finite differences of the reference.
+        if x.len() <= 200 {
+            let dy64 = f64s(&dy);
+            let f = |v: &[f64]| {
+                reference::adaptive_avg_pool2d(v, n * c, h, w, oh, ow)
+                    .iter()
+                    .zip(&dy64)
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
+            };
+            assert_close_f64("fd pool", &finite_diff(f, &f64s(&x), 1e-6), &dx, 1e-7);
+        }
+    }
+}

@@ -1,0 +1,195 @@
+// BatchNorm2d (torch.nn.BatchNorm2d, affine, track_running_stats), NCHW f32, per channel c
+// over the M = N·H·W values of that channel.
+//
+// Training: mean = Σx / M, var = Σ(x − mean)² / M (biased; two passes over x, so a large
+// mean does not cancel as in E[x²] − E[x]²), y = (x − mean)·invstd·γ + β with
+// invstd = 1/sqrt(var + eps); running_mean ← (1 − f)·running_mean + f·mean and
+// running_var ← (1 − f)·running_var + f·var·M/(M − 1) (unbiased), f = momentum (or 1/t for
+// the cumulative average). Evaluation: mean and var are the running statistics.
+// Backward (xhat = (x − mean)·invstd, sums over the channel):
+//   dβ = Σ g,  dγ = Σ g·xhat,
+//   training:   dx = γ·invstd·(g − dβ/M − xhat·dγ/M)
+//   evaluation: dx = γ·invstd·g
+// `saved` holds (mean, invstd) per channel; `sums` holds (Σ g, Σ g·xhat).
+//
+// Threading: the reductions (`stats`, `backward_reduce`) run one workgroup per channel:
+// each thread walks a strided share of the channel's values, then a fixed-order tree in
+// workgroup memory combines them (deterministic, any M). `eval_stats` is one thread per
+// channel; `normalize` and `backward_input` one thread per element.
+// Bindings:
+//   stats:           1 = x, 2 = saved (rw), 3 = running_mean (rw), 4 = running_var (rw)
+//   eval_stats:      1 = running_mean, 2 = running_var, 3 = saved (rw)
+//   normalize:       1 = x, 2 = saved, 3 = gamma, 4 = beta, 5 = y (rw)
+//   backward_reduce: 1 = g, 2 = x, 3 = saved, 4 = sums (rw), 5 = dgamma (rw), 6 = dbeta (rw)
+//   backward_input:  1 = g, 2 = x, 3 = saved, 4 = sums, 5 = gamma, 6 = dx (rw)
+
+struct Params {
+    n: u32,
+    c: u32,
+    hw: u32,
+    update_running: u32,
+    eps: f32,
+    factor: f32,           // running-statistics update weight
+    training: u32,
+    accumulate_params: u32, // add into dgamma / dbeta
+    accumulate_input: u32,  // add into dx
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+override WG: u32 = 64u;
+
+@group(0) @binding(0) var<uniform> p: Params;
+
+@group(0) @binding(1) var<storage, read> x_s: array<f32>;
+@group(0) @binding(2) var<storage, read_write> saved_s: array<f32>;
+@group(0) @binding(3) var<storage, read_write> running_mean_s: array<f32>;
+@group(0) @binding(4) var<storage, read_write> running_var_s: array<f32>;
+
+@group(0) @binding(1) var<storage, read> running_mean_e: array<f32>;
+@group(0) @binding(2) var<storage, read> running_var_e: array<f32>;
+@group(0) @binding(3) var<storage, read_write> saved_e: array<f32>;
+
+@group(0) @binding(2) var<storage, read> saved: array<f32>;
+@group(0) @binding(3) var<storage, read> gamma_n: array<f32>;
+@group(0) @binding(4) var<storage, read> beta_n: array<f32>;
+@group(0) @binding(5) var<storage, read_write> y_n: array<f32>;
+
+@group(0) @binding(1) var<storage, read> g: array<f32>;
+@group(0) @binding(2) var<storage, read> x_b: array<f32>;
+@group(0) @binding(3) var<storage, read> saved_b: array<f32>;
+@group(0) @binding(4) var<storage, read_write> sums_rw: array<f32>;
+@group(0) @binding(5) var<storage, read_write> dgamma: array<f32>;
+@group(0) @binding(6) var<storage, read_write> dbeta: array<f32>;
+
+@group(0) @binding(4) var<storage, read> sums: array<f32>;
+@group(0) @binding(5) var<storage, read> gamma_b: array<f32>;
+@group(0) @binding(6) var<storage, read_write> dx: array<f32>;
+
+var<workgroup> part_a: array<f32, WG>;
+var<workgroup> part_b: array<f32, WG>;
+
+fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.y * nwg.x + wid.x) * WG + lid;
+}
+
+// Tree-sums part_a (and part_b) over the workgroup; every thread must call it.
+fn tree_sum(lid: u32) {
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
+        if (lid < stride) {
+            part_a[lid] = part_a[lid] + part_a[lid + stride];
+            part_b[lid] = part_b[lid] + part_b[lid + stride];
+        }
+        workgroupBarrier();
+    }
+}
+
+@compute @workgroup_size(WG)
+fn stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+         @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    // Uniform per workgroup, so the barriers in tree_sum stay uniform.
+    if (c >= p.c) { return; }
+    let m = f32(p.n * p.hw);
+    var s = 0.0;
+    for (var n = 0u; n < p.n; n++) {
+        let base = (n * p.c + c) * p.hw;
+        for (var i = lid; i < p.hw; i += WG) { s += x_s[base + i]; }
+    }
+    part_a[lid] = s;
+    part_b[lid] = 0.0;
+    tree_sum(lid);
+    let mean = part_a[0] / m;
+    workgroupBarrier();
+    var q = 0.0;
+    for (var n = 0u; n < p.n; n++) {
+        let base = (n * p.c + c) * p.hw;
+        for (var i = lid; i < p.hw; i += WG) {
+            let d = x_s[base + i] - mean;
+            q += d * d;
+        }
+    }
+    part_a[lid] = q;
+    tree_sum(lid);
+    if (lid == 0u) {
+        let var_biased = part_a[0] / m;
+        saved_s[2u * c] = mean;
+        saved_s[2u * c + 1u] = 1.0 / sqrt(var_biased + p.eps);
+        if (p.update_running != 0u) {
+            let unbiased = var_biased * m / max(m - 1.0, 1.0);
+            running_mean_s[c] = (1.0 - p.factor) * running_mean_s[c] + p.factor * mean;
+            running_var_s[c] = (1.0 - p.factor) * running_var_s[c] + p.factor * unbiased;
+        }
+    }
+}
+
+@compute @workgroup_size(WG)
+fn eval_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) lid: u32) {
+    let c = linear_index(wid, nwg, lid);
+    if (c >= p.c) { return; }
+    saved_e[2u * c] = running_mean_e[c];
+    saved_e[2u * c + 1u] = 1.0 / sqrt(running_var_e[c] + p.eps);
+}
+
+@compute @workgroup_size(WG)
+fn normalize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.c * p.hw) { return; }
+    let c = (e / p.hw) % p.c;
+    y_n[e] = (x_s[e] - saved[2u * c]) * saved[2u * c + 1u] * gamma_n[c] + beta_n[c];
+}
+
+@compute @workgroup_size(WG)
+fn backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; }
+    let mean = saved_b[2u * c];
+    let invstd = saved_b[2u * c + 1u];
+    var sg = 0.0;
+    var sgx = 0.0;
+    for (var n = 0u; n < p.n; n++) {
+        let base = (n * p.c + c) * p.hw;
+        for (var i = lid; i < p.hw; i += WG) {
+            let gv = g[base + i];
+            sg += gv;
+            sgx += gv * (x_b[base + i] - mean) * invstd;
+        }
+    }
+    part_a[lid] = sg;
+    part_b[lid] = sgx;
+    tree_sum(lid);
+    if (lid == 0u) {
+        sums_rw[2u * c] = part_a[0];
+        sums_rw[2u * c + 1u] = part_b[0];
+        if (p.accumulate_params != 0u) {
+            dbeta[c] = dbeta[c] + part_a[0];
+            dgamma[c] = dgamma[c] + part_b[0];
+        } else {
+            dbeta[c] = part_a[0];
+            dgamma[c] = part_b[0];
+        }
+    }
+}
+
+@compute @workgroup_size(WG)
+fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.c * p.hw) { return; }
+    let c = (e / p.hw) % p.c;
+    let mean = saved_b[2u * c];
+    let invstd = saved_b[2u * c + 1u];
+    var v = g[e];
+    if (p.training != 0u) {
+        let m = f32(p.n * p.hw);
+        let xhat = (x_b[e] - mean) * invstd;
+        v = v - sums[2u * c] / m - xhat * sums[2u * c + 1u] / m;
+    }
+    v = v * gamma_b[c] * invstd;
+    if (p.accumulate_input != 0u) { dx[e] = dx[e] + v; } else { dx[e] = v; }
+}

@@ -1,0 +1,196 @@
+// Dense 2-D convolution (torch.nn.Conv2d, groups = 1, weight [Cout, Cin, k, k]), NCHW f32,
+// any kernel size, stride and zero padding; output size floor((in + 2·pad − k) / stride) + 1.
+// In MobileNetV3 this is the stem (3 → 16, 3×3, stride 2); 1×1 convolutions go to the GEMM.
+//
+// Entry points:
+//   forward          one thread per output element: the baseline.
+//   forward_tiled    one thread per output position and 8 output channels: each input tap
+//                    is loaded once and used for 8 channels (Cin·k·k loads for 8·Cin·k·k FMAs).
+//   backward_input   dx as a gather over the outputs that read each input (no atomics).
+//   backward_weight  dw: one workgroup per (co, ci); each thread sums the k·k products over a
+//                    strided share of the N·OH·OW positions, then a fixed-order tree.
+// Bindings: forward:          0 = Params, 1 = x, 2 = w, 3 = bias (any buffer if has_bias = 0), 4 = y
+//           backward_input:   0 = Params, 1 = g (dy), 2 = w, 3 = dx
+//           backward_weight:  0 = Params, 1 = g (dy), 2 = x, 3 = dw
+
+struct Params {
+    n: u32,
+    cin: u32,
+    h: u32,
+    w: u32,
+    cout: u32,
+    oh: u32,
+    ow: u32,
+    k: u32,
+    stride: u32,
+    pad: u32,
+    has_bias: u32,
+    accumulate: u32,
+}
+
+override WG: u32 = 64u;
+const MAX_TAPS: u32 = 49u;  // kernels up to 7×7 in backward_weight
+const CO_TILE: u32 = 8u;
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> wt: array<f32>;
+@group(0) @binding(3) var<storage, read> bias: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> g: array<f32>;
+@group(0) @binding(2) var<storage, read> x_for_w: array<f32>;
+@group(0) @binding(3) var<storage, read_write> grad_out: array<f32>;
+
+var<workgroup> partial: array<f32, 3136>; // WG (≤ 64) × MAX_TAPS
+
+fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.y * nwg.x + wid.x) * WG + lid;
+}
+
+fn w_index(co: u32, ci: u32, ky: u32, kx: u32) -> u32 {
+    return ((co * p.cin + ci) * p.k + ky) * p.k + kx;
+}
+
+@compute @workgroup_size(WG)
+fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.cout * p.oh * p.ow) { return; }
+    let ox = e % p.ow;
+    let oy = (e / p.ow) % p.oh;
+    let co = (e / (p.ow * p.oh)) % p.cout;
+    let n = e / (p.ow * p.oh * p.cout);
+    var acc = 0.0;
+    if (p.has_bias != 0u) { acc = bias[co]; }
+    for (var ci = 0u; ci < p.cin; ci++) {
+        let x0 = (n * p.cin + ci) * p.h * p.w;
+        for (var ky = 0u; ky < p.k; ky++) {
+            let iy = i32(oy * p.stride + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            for (var kx = 0u; kx < p.k; kx++) {
+                let ix = i32(ox * p.stride + kx) - i32(p.pad);
+                if (ix < 0 || ix >= i32(p.w)) { continue; }
+                acc += x[x0 + u32(iy) * p.w + u32(ix)] * wt[w_index(co, ci, ky, kx)];
+            }
+        }
+    }
+    y[e] = acc;
+}
+
+@compute @workgroup_size(WG)
+fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_index) lid: u32) {
+    let groups = (p.cout + CO_TILE - 1u) / CO_TILE;
+    let t = linear_index(wid, nwg, lid);
+    if (t >= p.n * groups * p.oh * p.ow) { return; }
+    let pos = t % (p.oh * p.ow);
+    let ox = pos % p.ow;
+    let oy = pos / p.ow;
+    let co0 = ((t / (p.oh * p.ow)) % groups) * CO_TILE;
+    let n = t / (p.oh * p.ow * groups);
+    var lo = vec4<f32>(0.0);
+    var hi = vec4<f32>(0.0);
+    // Output channels past cout read channel cout − 1's weights; their sums are never stored.
+    var cos: array<u32, 8>;
+    for (var j = 0u; j < CO_TILE; j++) { cos[j] = min(co0 + j, p.cout - 1u); }
+    for (var ci = 0u; ci < p.cin; ci++) {
+        let x0 = (n * p.cin + ci) * p.h * p.w;
+        for (var ky = 0u; ky < p.k; ky++) {
+            let iy = i32(oy * p.stride + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            for (var kx = 0u; kx < p.k; kx++) {
+                let ix = i32(ox * p.stride + kx) - i32(p.pad);
+                if (ix < 0 || ix >= i32(p.w)) { continue; }
+                let xv = x[x0 + u32(iy) * p.w + u32(ix)];
+                lo += xv * vec4<f32>(wt[w_index(cos[0], ci, ky, kx)], wt[w_index(cos[1], ci, ky, kx)],
+                                     wt[w_index(cos[2], ci, ky, kx)], wt[w_index(cos[3], ci, ky, kx)]);
+                hi += xv * vec4<f32>(wt[w_index(cos[4], ci, ky, kx)], wt[w_index(cos[5], ci, ky, kx)],
+                                     wt[w_index(cos[6], ci, ky, kx)], wt[w_index(cos[7], ci, ky, kx)]);
+            }
+        }
+    }
+    for (var j = 0u; j < CO_TILE; j++) {
+        let co = co0 + j;
+        if (co >= p.cout) { break; }
+        var v = select(hi[j - 4u], lo[j], j < 4u);
+        if (p.has_bias != 0u) { v += bias[co]; }
+        y[((n * p.cout + co) * p.oh + oy) * p.ow + ox] = v;
+    }
+}
+
+// dx[n, ci, iy, ix] = Σ_co Σ_{ky,kx} dy[n, co, oy, ox] · w[co, ci, ky, kx] over oy·s − pad + ky = iy.
+@compute @workgroup_size(WG)
+fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.cin * p.h * p.w) { return; }
+    let ix = e % p.w;
+    let iy = (e / p.w) % p.h;
+    let ci = (e / (p.w * p.h)) % p.cin;
+    let n = e / (p.w * p.h * p.cin);
+    var acc = 0.0;
+    for (var ky = 0u; ky < p.k; ky++) {
+        let ny = i32(iy + p.pad) - i32(ky);
+        if (ny < 0 || ny % i32(p.stride) != 0) { continue; }
+        let oy = u32(ny) / p.stride;
+        if (oy >= p.oh) { continue; }
+        for (var kx = 0u; kx < p.k; kx++) {
+            let nx = i32(ix + p.pad) - i32(kx);
+            if (nx < 0 || nx % i32(p.stride) != 0) { continue; }
+            let ox = u32(nx) / p.stride;
+            if (ox >= p.ow) { continue; }
+            for (var co = 0u; co < p.cout; co++) {
+                acc += g[((n * p.cout + co) * p.oh + oy) * p.ow + ox] * wt[w_index(co, ci, ky, kx)];
+            }
+        }
+    }
+    if (p.accumulate != 0u) { grad_out[e] = grad_out[e] + acc; } else { grad_out[e] = acc; }
+}
+
+// dw[co, ci, ky, kx] = Σ_{n, oy, ox} dy[n, co, oy, ox] · x[n, ci, oy·s − pad + ky, ox·s − pad + kx].
+@compute @workgroup_size(WG)
+fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) lid: u32) {
+    let pair = wid.y * nwg.x + wid.x;
+    // Uniform across the workgroup: the barriers below stay uniform.
+    if (pair >= p.cout * p.cin) { return; }
+    let co = pair / p.cin;
+    let ci = pair % p.cin;
+    let taps = p.k * p.k;
+    var acc: array<f32, MAX_TAPS>;
+    for (var t = 0u; t < MAX_TAPS; t++) { acc[t] = 0.0; }
+    let plane = p.oh * p.ow;
+    for (var n = 0u; n < p.n; n++) {
+        let g0 = (n * p.cout + co) * plane;
+        let x0 = (n * p.cin + ci) * p.h * p.w;
+        for (var j = lid; j < plane; j += WG) {
+            let ox = j % p.ow;
+            let oy = j / p.ow;
+            let gv = g[g0 + j];
+            for (var ky = 0u; ky < p.k; ky++) {
+                let iy = i32(oy * p.stride + ky) - i32(p.pad);
+                if (iy < 0 || iy >= i32(p.h)) { continue; }
+                for (var kx = 0u; kx < p.k; kx++) {
+                    let ix = i32(ox * p.stride + kx) - i32(p.pad);
+                    if (ix < 0 || ix >= i32(p.w)) { continue; }
+                    acc[ky * p.k + kx] += gv * x_for_w[x0 + u32(iy) * p.w + u32(ix)];
+                }
+            }
+        }
+    }
+    for (var t = 0u; t < taps; t++) { partial[t * WG + lid] = acc[t]; }
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
+        if (lid < stride) {
+            for (var t = 0u; t < taps; t++) {
+                partial[t * WG + lid] = partial[t * WG + lid] + partial[t * WG + lid + stride];
+            }
+        }
+        workgroupBarrier();
+    }
+    for (var t = lid; t < taps; t += WG) {
+        let o = pair * taps + t;
+        let v = partial[t * WG];
+        if (p.accumulate != 0u) { grad_out[o] = grad_out[o] + v; } else { grad_out[o] = v; }
+    }
+}

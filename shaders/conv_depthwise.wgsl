@@ -1,0 +1,188 @@
+// Depthwise 2-D convolution (torch.nn.Conv2d with groups = in_channels = out_channels,
+// weight [C, 1, k, k]), NCHW f32, any kernel size, stride and zero padding; output size
+// floor((in + 2·pad − k) / stride) + 1 as PyTorch.
+//
+// Entry points:
+//   forward          one thread per output element, direct loads: the baseline.
+//   forward_tiled    one thread per 4 consecutive outputs of a row: each input row window
+//                    (3·stride + k values) is loaded once into registers and reused by the 4
+//                    outputs, and the k·k weights once for all 4.
+//   backward_input   dx as a gather over the outputs that read each input (no atomics).
+//   backward_weight  dw: one workgroup per channel; each thread sums the k·k products over a
+//                    strided share of the N·OH·OW output positions, then a fixed-order tree
+//                    in workgroup memory combines the threads (deterministic).
+// Bindings: forward:          0 = Params, 1 = x, 2 = w, 3 = bias (any buffer if has_bias = 0), 4 = y
+//           backward_input:   0 = Params, 1 = g (dy), 2 = w, 3 = dx
+//           backward_weight:  0 = Params, 1 = g (dy), 2 = x, 3 = dw
+// With accumulate = 1 the backward kernels add into dx / dw instead of overwriting them.
+
+struct Params {
+    n: u32,
+    c: u32,
+    h: u32,
+    w: u32,
+    oh: u32,
+    ow: u32,
+    k: u32,
+    stride: u32,
+    pad: u32,
+    has_bias: u32,
+    accumulate: u32,
+    _pad: u32,
+}
+
+override WG: u32 = 64u;
+const MAX_TAPS: u32 = 25u;   // kernels up to 5×5 in backward_weight
+const TILE: u32 = 4u;        // outputs per thread in forward_tiled
+const MAX_WINDOW: u32 = 16u; // (TILE − 1)·stride + k for stride ≤ 2, k ≤ 7... checked by the launcher
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> wt: array<f32>;
+@group(0) @binding(3) var<storage, read> bias: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+// backward views
+@group(0) @binding(1) var<storage, read> g: array<f32>;
+@group(0) @binding(2) var<storage, read> x_for_w: array<f32>;
+@group(0) @binding(3) var<storage, read_write> grad_out: array<f32>;
+
+var<workgroup> partial: array<f32, 1600>; // WG (≤ 64) × MAX_TAPS
+
+fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.y * nwg.x + wid.x) * WG + lid;
+}
+
+@compute @workgroup_size(WG)
+fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.c * p.oh * p.ow) { return; }
+    let ox = e % p.ow;
+    let oy = (e / p.ow) % p.oh;
+    let nc = e / (p.ow * p.oh);
+    let c = nc % p.c;
+    var acc = 0.0;
+    if (p.has_bias != 0u) { acc = bias[c]; }
+    let x0 = nc * p.h * p.w;
+    for (var ky = 0u; ky < p.k; ky++) {
+        let iy = i32(oy * p.stride + ky) - i32(p.pad);
+        if (iy < 0 || iy >= i32(p.h)) { continue; }
+        for (var kx = 0u; kx < p.k; kx++) {
+            let ix = i32(ox * p.stride + kx) - i32(p.pad);
+            if (ix < 0 || ix >= i32(p.w)) { continue; }
+            acc += x[x0 + u32(iy) * p.w + u32(ix)] * wt[(c * p.k + ky) * p.k + kx];
+        }
+    }
+    y[e] = acc;
+}
+
+@compute @workgroup_size(WG)
+fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_index) lid: u32) {
+    let tiles_per_row = (p.ow + TILE - 1u) / TILE;
+    let t = linear_index(wid, nwg, lid);
+    if (t >= p.n * p.c * p.oh * tiles_per_row) { return; }
+    let ox0 = (t % tiles_per_row) * TILE;
+    let oy = (t / tiles_per_row) % p.oh;
+    let nc = t / (tiles_per_row * p.oh);
+    let c = nc % p.c;
+    var acc = vec4<f32>(0.0);
+    if (p.has_bias != 0u) { acc = vec4<f32>(bias[c]); }
+    let x0 = nc * p.h * p.w;
+    let span = (TILE - 1u) * p.stride + p.k;
+    let ix0 = i32(ox0 * p.stride) - i32(p.pad);
+    for (var ky = 0u; ky < p.k; ky++) {
+        let iy = i32(oy * p.stride + ky) - i32(p.pad);
+        if (iy < 0 || iy >= i32(p.h)) { continue; }
+        let row = x0 + u32(iy) * p.w;
+        // The input window of this row, zero outside the image.
+        var win: array<f32, MAX_WINDOW>;
+        for (var j = 0u; j < span; j++) {
+            let ix = ix0 + i32(j);
+            let inside = ix >= 0 && ix < i32(p.w);
+            win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
+        }
+        for (var kx = 0u; kx < p.k; kx++) {
+            let wv = wt[(c * p.k + ky) * p.k + kx];
+            acc += wv * vec4<f32>(win[kx], win[p.stride + kx], win[2u * p.stride + kx], win[3u * p.stride + kx]);
+        }
+    }
+    let y0 = (nc * p.oh + oy) * p.ow + ox0;
+    for (var j = 0u; j < TILE; j++) {
+        if (ox0 + j < p.ow) { y[y0 + j] = acc[j]; }
+    }
+}
+
+// dx[n, c, iy, ix] = Σ_{ky,kx} dy[n, c, oy, ox] · w[c, ky, kx] over oy·s − pad + ky = iy (same for x).
+@compute @workgroup_size(WG)
+fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.c * p.h * p.w) { return; }
+    let ix = e % p.w;
+    let iy = (e / p.w) % p.h;
+    let nc = e / (p.w * p.h);
+    let c = nc % p.c;
+    let g0 = nc * p.oh * p.ow;
+    var acc = 0.0;
+    for (var ky = 0u; ky < p.k; ky++) {
+        let ny = i32(iy + p.pad) - i32(ky);
+        if (ny < 0 || ny % i32(p.stride) != 0) { continue; }
+        let oy = u32(ny) / p.stride;
+        if (oy >= p.oh) { continue; }
+        for (var kx = 0u; kx < p.k; kx++) {
+            let nx = i32(ix + p.pad) - i32(kx);
+            if (nx < 0 || nx % i32(p.stride) != 0) { continue; }
+            let ox = u32(nx) / p.stride;
+            if (ox >= p.ow) { continue; }
+            acc += g[g0 + oy * p.ow + ox] * wt[(c * p.k + ky) * p.k + kx];
+        }
+    }
+    if (p.accumulate != 0u) { grad_out[e] = grad_out[e] + acc; } else { grad_out[e] = acc; }
+}
+
+// dw[c, ky, kx] = Σ_{n, oy, ox} dy[n, c, oy, ox] · x[n, c, oy·s − pad + ky, ox·s − pad + kx].
+@compute @workgroup_size(WG)
+fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    // c is uniform across the workgroup, so returning here keeps the barriers uniform.
+    if (c >= p.c) { return; }
+    let taps = p.k * p.k;
+    var acc: array<f32, MAX_TAPS>;
+    for (var t = 0u; t < MAX_TAPS; t++) { acc[t] = 0.0; }
+    let plane = p.oh * p.ow;
+    for (var n = 0u; n < p.n; n++) {
+        let g0 = (n * p.c + c) * plane;
+        let x0 = (n * p.c + c) * p.h * p.w;
+        for (var j = lid; j < plane; j += WG) {
+            let ox = j % p.ow;
+            let oy = j / p.ow;
+            let gv = g[g0 + j];
+            for (var ky = 0u; ky < p.k; ky++) {
+                let iy = i32(oy * p.stride + ky) - i32(p.pad);
+                if (iy < 0 || iy >= i32(p.h)) { continue; }
+                for (var kx = 0u; kx < p.k; kx++) {
+                    let ix = i32(ox * p.stride + kx) - i32(p.pad);
+                    if (ix < 0 || ix >= i32(p.w)) { continue; }
+                    acc[ky * p.k + kx] += gv * x_for_w[x0 + u32(iy) * p.w + u32(ix)];
+                }
+            }
+        }
+    }
+    for (var t = 0u; t < taps; t++) { partial[t * WG + lid] = acc[t]; }
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
+        if (lid < stride) {
+            for (var t = 0u; t < taps; t++) {
+                partial[t * WG + lid] = partial[t * WG + lid] + partial[t * WG + lid + stride];
+            }
+        }
+        workgroupBarrier();
+    }
+    if (lid < taps) {
+        let o = c * taps + lid;
+        let v = partial[lid * WG];
+        if (p.accumulate != 0u) { grad_out[o] = grad_out[o] + v; } else { grad_out[o] = v; }
+    }
+}

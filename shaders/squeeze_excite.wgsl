@@ -1,0 +1,73 @@
+// The channel-wise multiply of squeeze-excite (torchvision's SqueezeExcitation ends with
+// `scale * input`): y[n, c, h, w] = x[n, c, h, w] · s[n, c]. The rest of the block (global
+// average pool, fc1 + ReLU, fc2 + hard-sigmoid) is composed from the pool, linear and
+// elementwise kernels.
+// Backward: dx = dy · s (broadcast), ds[n, c] = Σ_hw dy · x.
+//
+// Threading: forward and backward_input one thread per element; backward_scale one
+// workgroup per (n, c) plane with a fixed-order tree (deterministic).
+// Bindings: forward:         1 = x, 2 = s, 3 = y (rw)
+//           backward_input:  1 = dy, 2 = s, 3 = dx (rw)
+//           backward_scale:  1 = dy, 2 = x, 3 = ds (rw)
+
+struct Params {
+    planes: u32,   // N·C
+    hw: u32,
+    accumulate: u32,
+    _pad: u32,
+}
+
+override WG: u32 = 64u;
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> a: array<f32>;
+@group(0) @binding(2) var<storage, read> b: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+var<workgroup> partial: array<f32, WG>;
+
+fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.y * nwg.x + wid.x) * WG + lid;
+}
+
+// forward: a = x, b = s;  backward_input: a = dy, b = s.
+fn scaled(e: u32) -> f32 {
+    return a[e] * b[e / p.hw];
+}
+
+@compute @workgroup_size(WG)
+fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.planes * p.hw) { return; }
+    out[e] = scaled(e);
+}
+
+@compute @workgroup_size(WG)
+fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.planes * p.hw) { return; }
+    if (p.accumulate != 0u) { out[e] = out[e] + scaled(e); } else { out[e] = scaled(e); }
+}
+
+// a = dy, b = x: ds[plane] = Σ_i dy[plane, i] · x[plane, i].
+@compute @workgroup_size(WG)
+fn backward_scale(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let plane = wid.y * nwg.x + wid.x;
+    // Uniform per workgroup: the barriers stay uniform.
+    if (plane >= p.planes) { return; }
+    var acc = 0.0;
+    let base = plane * p.hw;
+    for (var i = lid; i < p.hw; i += WG) { acc += a[base + i] * b[base + i]; }
+    partial[lid] = acc;
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
+        if (lid < stride) { partial[lid] = partial[lid] + partial[lid + stride]; }
+        workgroupBarrier();
+    }
+    if (lid == 0u) {
+        if (p.accumulate != 0u) { out[plane] = out[plane] + partial[0]; } else { out[plane] = partial[0]; }
+    }
+}

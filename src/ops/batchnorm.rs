@@ -1,0 +1,259 @@
+//! BatchNorm2d with PyTorch's semantics: training mode normalises with the biased batch
+//! variance (two passes, no E[x²] − E[x]² cancellation) and updates the running mean and the
+//! unbiased running variance; evaluation mode uses the running statistics. Backward in both.
+
+use crate::autograd::{record, Backward, GradSink};
+use crate::error::{Error, Result};
+use crate::gpu::{grid, KernelSpec};
+use crate::ops::{groups_for, kernel, R, RW};
+use crate::tensor::{expect_shape, Tensor};
+
+pub const SHADER: &str = include_str!("../../shaders/batchnorm.wgsl");
+
+/// Mirrors `Params` in batchnorm.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub n: u32,
+    pub c: u32,
+    pub hw: u32,
+    pub update_running: u32,
+    pub eps: f32,
+    pub factor: f32,
+    pub training: u32,
+    pub accumulate_params: u32,
+    pub accumulate_input: u32,
+    pub _pad: [u32; 3],
+}
+
+pub const STATS: KernelSpec = kernel("batchnorm", SHADER, "stats", &[R, RW, RW, RW]);
+pub const EVAL_STATS: KernelSpec = kernel("batchnorm", SHADER, "eval_stats", &[R, R, RW]);
+pub const NORMALIZE: KernelSpec = kernel("batchnorm", SHADER, "normalize", &[R, R, R, R, RW]);
+pub const BACKWARD_REDUCE: KernelSpec = kernel("batchnorm", SHADER, "backward_reduce", &[R, R, R, RW, RW, RW]);
+pub const BACKWARD_INPUT: KernelSpec = kernel("batchnorm", SHADER, "backward_input", &[R, R, R, R, R, RW]);
+
+const WG: usize = 64;
+
+/// Training or evaluation behaviour.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BatchNormMode {
+    /// Batch statistics; the running statistics move by `factor` (PyTorch's momentum, or
+    /// 1 / num_batches_tracked for the cumulative average) when `update_running`.
+    Train { factor: f32, update_running: bool },
+    /// Running statistics.
+    Eval,
+}
+
+struct Dims {
+    n: usize,
+    c: usize,
+    hw: usize,
+}
+
+fn dims(x: &Tensor) -> Result<Dims> {
+    match x.dims() {
+        [n, c, h, w] => Ok(Dims { n: *n, c: *c, hw: h * w }),
+        [n, c] => Ok(Dims { n: *n, c: *c, hw: 1 }),
+        _ => Err(Error::shape("batch_norm", format!("input must be [N, C, H, W] or [N, C], got {}", x.shape()))),
+    }
+}
+
+fn base_params(d: &Dims, eps: f32) -> Params {
+    Params {
+        n: d.n as u32,
+        c: d.c as u32,
+        hw: d.hw as u32,
+        update_running: 0,
+        eps,
+        factor: 0.0,
+        training: 0,
+        accumulate_params: 0,
+        accumulate_input: 0,
+        _pad: [0; 3],
+    }
+}
+
+fn overrides() -> [(&'static str, f64); 1] {
+    [("WG", WG as f64)]
+}
+
+struct BatchNormBackward {
+    /// (mean, invstd) per channel as used by the forward.
+    saved: Tensor,
+    training: bool,
+    eps: f32,
+}
+
+impl Backward for BatchNormBackward {
+    fn name(&self) -> &'static str {
+        "batch_norm"
+    }
+    fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
+        let (x, gamma, beta) = (&inputs[0], &inputs[1], &inputs[2]);
+        let d = dims(x)?;
+        let gpu = x.gpu();
+        let sums = Tensor::uninit(gpu, [d.c, 2])?;
+        let dgamma = Tensor::uninit(gpu, [d.c])?;
+        let dbeta = Tensor::uninit(gpu, [d.c])?;
+        let mut p = base_params(&d, self.eps);
+        p.training = self.training as u32;
+        gpu.dispatch(
+            &BACKWARD_REDUCE,
+            &overrides(),
+            &p,
+            &[g.binding(), x.binding(), self.saved.binding(), sums.binding(), dgamma.binding(), dbeta.binding()],
+            grid(d.c as u32),
+        )?;
+        grads.accumulate_with(x, |into| {
+            let fresh = match into {
+                Some(_) => None,
+                None => Some(Tensor::uninit(gpu, x.shape().clone())?),
+            };
+            let dx = into.or(fresh.as_ref()).unwrap();
+            let mut p = p;
+            p.accumulate_input = into.is_some() as u32;
+            gpu.dispatch(
+                &BACKWARD_INPUT,
+                &overrides(),
+                &p,
+                &[g.binding(), x.binding(), self.saved.binding(), sums.binding(), gamma.binding(), dx.binding()],
+                grid(groups_for(d.n * d.c * d.hw, WG)),
+            )?;
+            Ok(fresh)
+        })?;
+        grads.accumulate(gamma, dgamma)?;
+        grads.accumulate(beta, dbeta)
+    }
+}
+
+/// `torch.nn.functional.batch_norm` on x [N, C, H, W] (or [N, C]) with affine γ, β [C] and
+/// running statistics [C], which training mode updates in place (when asked).
+#[allow(clippy::too_many_arguments)]
+pub fn batch_norm(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &Tensor,
+    running_var: &Tensor,
+    mode: BatchNormMode,
+    eps: f32,
+) -> Result<Tensor> {
+    let d = dims(x)?;
+    for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
+        x.check_same_gpu(t, "batch_norm")?;
+        expect_shape("batch_norm", what, t, &[d.c])?;
+    }
+    let gpu = x.gpu();
+    let saved = Tensor::uninit(gpu, [d.c, 2])?;
+    let mut p = base_params(&d, eps);
+    let training = match mode {
+        BatchNormMode::Train { factor, update_running } => {
+            if d.n * d.hw < 2 {
+                return Err(Error::InvalidArgument(format!(
+                    "batch_norm: expected more than 1 value per channel when training, got input of shape {}",
+                    x.shape()
+                )));
+            }
+            p.factor = factor;
+            p.update_running = update_running as u32;
+            p.training = 1;
+            gpu.dispatch(
+                &STATS,
+                &overrides(),
+                &p,
+                &[x.binding(), saved.binding(), running_mean.binding(), running_var.binding()],
+                grid(d.c as u32),
+            )?;
+            true
+        }
+        BatchNormMode::Eval => {
+            gpu.dispatch(
+                &EVAL_STATS,
+                &overrides(),
+                &p,
+                &[running_mean.binding(), running_var.binding(), saved.binding()],
+                grid(groups_for(d.c, WG)),
+            )?;
+            false
+        }
+    };
+    let y = Tensor::uninit(gpu, x.shape().clone())?;
+    gpu.dispatch(
+        &NORMALIZE,
+        &overrides(),
+        &p,
+        &[x.binding(), saved.binding(), gamma.binding(), beta.binding(), y.binding()],
+        grid(groups_for(d.n * d.c * d.hw, WG)),
+    )?;
+    Ok(record(y, &[x, gamma, beta], || Box::new(BatchNormBackward { saved, training, eps })))
+}
+
+/// f64 references.
+pub mod reference {
+    /// Per-channel (mean, biased var) of x [N, C, HW].
+    pub fn stats(x: &[f64], n: usize, c: usize, hw: usize) -> Vec<(f64, f64)> {
+        (0..c)
+            .map(|ch| {
+                let vals: Vec<f64> =
+                    (0..n).flat_map(|i| x[(i * c + ch) * hw..(i * c + ch + 1) * hw].iter().copied()).collect();
+                let m = vals.iter().sum::<f64>() / vals.len() as f64;
+                let v = vals.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / vals.len() as f64;
+                (m, v)
+            })
+            .collect()
+    }
+
+    /// y = (x − mean)/sqrt(var + eps)·γ + β with the given per-channel (mean, var).
+    pub fn normalize(
+        x: &[f64],
+        stats: &[(f64, f64)],
+        gamma: &[f64],
+        beta: &[f64],
+        c: usize,
+        hw: usize,
+        eps: f64,
+    ) -> Vec<f64> {
+        x.iter()
+            .enumerate()
+            .map(|(e, v)| {
+                let ch = (e / hw) % c;
+                (v - stats[ch].0) / (stats[ch].1 + eps).sqrt() * gamma[ch] + beta[ch]
+            })
+            .collect()
+    }
+
+    /// Training-mode gradients (dx, dγ, dβ) of Σ dy ∘ batch_norm(x).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_train(
+        x: &[f64],
+        dy: &[f64],
+        gamma: &[f64],
+        n: usize,
+        c: usize,
+        hw: usize,
+        eps: f64,
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let st = stats(x, n, c, hw);
+        let m = (n * hw) as f64;
+        let mut dgamma = vec![0.0; c];
+        let mut dbeta = vec![0.0; c];
+        for (e, (&xv, &g)) in x.iter().zip(dy).enumerate() {
+            let ch = (e / hw) % c;
+            let xhat = (xv - st[ch].0) / (st[ch].1 + eps).sqrt();
+            dbeta[ch] += g;
+            dgamma[ch] += g * xhat;
+        }
+        let dx = x
+            .iter()
+            .zip(dy)
+            .enumerate()
+            .map(|(e, (&xv, &g))| {
+                let ch = (e / hw) % c;
+                let invstd = 1.0 / (st[ch].1 + eps).sqrt();
+                let xhat = (xv - st[ch].0) * invstd;
+                gamma[ch] * invstd * (g - dbeta[ch] / m - xhat * dgamma[ch] / m)
+            })
+            .collect();
+        (dx, dgamma, dbeta)
+    }
+}

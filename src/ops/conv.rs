@@ -1,0 +1,324 @@
+//! `conv2d` as torch.nn.functional.conv2d (NCHW, zero padding, square kernels), dispatched by
+//! shape to one of three kernels: pointwise 1×1 (the GEMM, batched over images), depthwise
+//! (groups = channels) and dense (groups = 1, e.g. the stem). Each path has its backward.
+
+use crate::autograd::{record, Backward, GradSink};
+use crate::error::{Error, Result};
+use crate::ops::matmul::{Bias, Gemm, GemmKernel};
+use crate::ops::{conv_dense, conv_depthwise, layout, reduce};
+use crate::tensor::Tensor;
+
+/// Stride, zero padding and groups of a convolution (square kernels, as in MobileNetV3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dConfig {
+    pub stride: usize,
+    pub padding: usize,
+    pub groups: usize,
+}
+
+impl Default for Conv2dConfig {
+    fn default() -> Self {
+        Conv2dConfig { stride: 1, padding: 0, groups: 1 }
+    }
+}
+
+/// Which kernel a convolution runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvPath {
+    Pointwise,
+    Depthwise,
+    Dense,
+}
+
+/// PyTorch's output size: ⌊(in + 2·pad − k) / stride⌋ + 1.
+pub fn output_size(input: usize, kernel: usize, stride: usize, padding: usize) -> Result<usize> {
+    if stride == 0 {
+        return Err(Error::InvalidArgument("convolution stride must be at least 1".into()));
+    }
+    let padded = input + 2 * padding;
+    if padded < kernel {
+        return Err(Error::shape(
+            "conv2d",
+            format!("input size {input} with padding {padding} is smaller than the kernel {kernel}"),
+        ));
+    }
+    Ok((padded - kernel) / stride + 1)
+}
+
+/// Checked dimensions of one convolution.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvShape {
+    pub n: usize,
+    pub cin: usize,
+    pub h: usize,
+    pub w: usize,
+    pub cout: usize,
+    pub k: usize,
+    pub oh: usize,
+    pub ow: usize,
+    pub cfg: Conv2dConfig,
+    pub path: ConvPath,
+}
+
+impl ConvShape {
+    /// Validates x [N, Cin, H, W], weight [Cout, Cin/groups, k, k] and bias [Cout].
+    pub fn new(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<ConvShape> {
+        let (n, cin, h, wd) = match x.dims() {
+            [n, c, h, w] => (*n, *c, *h, *w),
+            _ => return Err(Error::shape("conv2d", format!("input must be [N, C, H, W], got {}", x.shape()))),
+        };
+        let (cout, wcin, kh, kw) = match w.dims() {
+            [a, b, c, d] => (*a, *b, *c, *d),
+            _ => {
+                return Err(Error::shape(
+                    "conv2d",
+                    format!("weight must be [Cout, Cin/groups, k, k], got {}", w.shape()),
+                ))
+            }
+        };
+        if kh != kw {
+            return Err(Error::shape("conv2d", format!("only square kernels are supported, weight {}", w.shape())));
+        }
+        let g = cfg.groups;
+        if g == 0 || cin % g != 0 || cout % g != 0 || wcin * g != cin {
+            return Err(Error::shape(
+                "conv2d",
+                format!(
+                    "input {} and weight {} do not fit groups = {g} (weight dim 1 must be Cin / groups)",
+                    x.shape(),
+                    w.shape()
+                ),
+            ));
+        }
+        let path = if g == 1 && kh == 1 && cfg.stride == 1 && cfg.padding == 0 {
+            ConvPath::Pointwise
+        } else if g == 1 {
+            ConvPath::Dense
+        } else if g == cin && cout == cin {
+            ConvPath::Depthwise
+        } else {
+            return Err(Error::InvalidArgument(format!(
+                "conv2d: groups = {g} with {cin} input and {cout} output channels is neither dense nor depthwise"
+            )));
+        };
+        if let Some(b) = bias {
+            if b.dims() != [cout] {
+                return Err(Error::shape("conv2d", format!("bias {} for {cout} output channels", b.shape())));
+            }
+        }
+        let oh = output_size(h, kh, cfg.stride, cfg.padding)?;
+        let ow = output_size(wd, kh, cfg.stride, cfg.padding)?;
+        Ok(ConvShape { n, cin, h, w: wd, cout, k: kh, oh, ow, cfg, path })
+    }
+
+    pub fn output_dims(&self) -> [usize; 4] {
+        [self.n, self.cout, self.oh, self.ow]
+    }
+}
+
+/// Pointwise forward: Y[n] = W·X[n] (+ bias) as one batched GEMM with the weight K-major.
+fn pointwise_forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape) -> Result<Tensor> {
+    let hw = s.h * s.w;
+    let y = Tensor::uninit(x.gpu(), s.output_dims())?;
+    let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
+    let g = Gemm {
+        m: s.cout,
+        n: hw,
+        k: s.cin,
+        batch: s.n,
+        trans_a: true,
+        trans_b: false,
+        a_batch_stride: 0,
+        b_batch_stride: s.cin * hw,
+        c_batch_stride: s.cout * hw,
+        sum_batches: false,
+    };
+    g.run(&wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, GemmKernel::Tiled)?;
+    Ok(y)
+}
+
+/// Pointwise dX[n] = Wᵀ·G[n] (W [Cout, Cin] is already K-major for this product).
+pub fn pointwise_backward_input(
+    g: &Tensor,
+    w: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    let hw = s.h * s.w;
+    let gemm = Gemm {
+        m: s.cin,
+        n: hw,
+        k: s.cout,
+        batch: s.n,
+        trans_a: true,
+        trans_b: false,
+        a_batch_stride: 0,
+        b_batch_stride: s.cout * hw,
+        c_batch_stride: s.cin * hw,
+        sum_batches: false,
+    };
+    match into {
+        Some(dx) => gemm.run(w, g, Bias::None, dx, true, GemmKernel::Tiled).map(|_| None),
+        None => {
+            let dx = Tensor::uninit(g.gpu(), [s.n, s.cin, s.h, s.w])?;
+            gemm.run(w, g, Bias::None, &dx, false, GemmKernel::Tiled)?;
+            Ok(Some(dx))
+        }
+    }
+}
+
+/// Pointwise dW = Σ_n G[n]·X[n]ᵀ, one GEMM summed over the images.
+pub fn pointwise_backward_weight(
+    g: &Tensor,
+    x: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    let hw = s.h * s.w;
+    let gemm = Gemm {
+        m: s.cout,
+        n: s.cin,
+        k: hw,
+        batch: s.n,
+        trans_a: false,
+        trans_b: true,
+        a_batch_stride: s.cout * hw,
+        b_batch_stride: s.cin * hw,
+        c_batch_stride: 0,
+        sum_batches: true,
+    };
+    match into {
+        Some(dw) => gemm.run(g, x, Bias::None, dw, true, GemmKernel::Tiled).map(|_| None),
+        None => {
+            let dw = Tensor::uninit(g.gpu(), [s.cout, s.cin, 1, 1])?;
+            gemm.run(g, x, Bias::None, &dw, false, GemmKernel::Tiled)?;
+            Ok(Some(dw))
+        }
+    }
+}
+
+/// Bias gradient of any convolution: Σ over images and positions, per output channel.
+pub fn bias_backward(g: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
+    // Sum the positions of each (n, c) plane, then the images.
+    let per_plane = reduce::sum_axis_into(g, s.n * s.cout, s.oh * s.ow, 1, 1.0, None)?.unwrap();
+    reduce::sum_axis_into(&per_plane, 1, s.n, s.cout, 1.0, into)
+}
+
+struct Conv2dBackward {
+    shape: ConvShape,
+    has_bias: bool,
+}
+
+impl Backward for Conv2dBackward {
+    fn name(&self) -> &'static str {
+        "conv2d"
+    }
+    fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
+        let (x, w) = (&inputs[0], &inputs[1]);
+        let s = &self.shape;
+        grads.accumulate_with(x, |into| match s.path {
+            ConvPath::Pointwise => pointwise_backward_input(g, w, s, into),
+            ConvPath::Depthwise => conv_depthwise::backward_input(g, w, s, into),
+            ConvPath::Dense => conv_dense::backward_input(g, w, s, into),
+        })?;
+        grads.accumulate_with(w, |into| match s.path {
+            ConvPath::Pointwise => pointwise_backward_weight(g, x, s, into),
+            ConvPath::Depthwise => conv_depthwise::backward_weight(g, x, s, into),
+            ConvPath::Dense => conv_dense::backward_weight(g, x, s, into),
+        })?;
+        if self.has_bias {
+            grads.accumulate_with(&inputs[2], |into| bias_backward(g, s, into))?;
+        }
+        Ok(())
+    }
+}
+
+/// 2-D convolution: x [N, Cin, H, W], weight [Cout, Cin/groups, k, k], optional bias [Cout].
+pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<Tensor> {
+    x.check_same_gpu(w, "conv2d")?;
+    let s = ConvShape::new(x, w, bias, cfg)?;
+    let y = match s.path {
+        ConvPath::Pointwise => pointwise_forward(x, w, bias, &s)?,
+        ConvPath::Depthwise => conv_depthwise::forward(x, w, bias, &s, conv_depthwise::Variant::Tiled)?,
+        ConvPath::Dense => conv_dense::forward(x, w, bias, &s, conv_dense::Variant::Tiled)?,
+    };
+    let mut inputs = vec![x, w];
+    if let Some(b) = bias {
+        inputs.push(b);
+    }
+    Ok(record(y, &inputs, || Box::new(Conv2dBackward { shape: s, has_bias: bias.is_some() })))
+}
+
+/// f64 reference of conv2d (any groups), for tests and benchmarks.
+pub mod reference {
+    use super::ConvShape;
+
+    pub fn conv2d(x: &[f64], w: &[f64], bias: Option<&[f64]>, s: &ConvShape) -> Vec<f64> {
+        let g = s.cfg.groups;
+        let (cin_g, cout_g) = (s.cin / g, s.cout / g);
+        let mut y = vec![0.0; s.n * s.cout * s.oh * s.ow];
+        for n in 0..s.n {
+            for co in 0..s.cout {
+                let grp = co / cout_g;
+                for oy in 0..s.oh {
+                    for ox in 0..s.ow {
+                        let mut acc = bias.map_or(0.0, |b| b[co]);
+                        for cig in 0..cin_g {
+                            let ci = grp * cin_g + cig;
+                            for ky in 0..s.k {
+                                for kx in 0..s.k {
+                                    let iy = (oy * s.cfg.stride + ky) as isize - s.cfg.padding as isize;
+                                    let ix = (ox * s.cfg.stride + kx) as isize - s.cfg.padding as isize;
+                                    if iy < 0 || ix < 0 || iy >= s.h as isize || ix >= s.w as isize {
+                                        continue;
+                                    }
+                                    let xv = x[((n * s.cin + ci) * s.h + iy as usize) * s.w + ix as usize];
+                                    acc += xv * w[((co * cin_g + cig) * s.k + ky) * s.k + kx];
+                                }
+                            }
+                        }
+                        y[((n * s.cout + co) * s.oh + oy) * s.ow + ox] = acc;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    /// Gradients (dx, dw, db) of Σ dy ∘ conv2d(x, w, b).
+    pub fn conv2d_backward(x: &[f64], w: &[f64], dy: &[f64], s: &ConvShape) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let g = s.cfg.groups;
+        let (cin_g, cout_g) = (s.cin / g, s.cout / g);
+        let mut dx = vec![0.0; x.len()];
+        let mut dw = vec![0.0; w.len()];
+        let mut db = vec![0.0; s.cout];
+        for n in 0..s.n {
+            for co in 0..s.cout {
+                let grp = co / cout_g;
+                for oy in 0..s.oh {
+                    for ox in 0..s.ow {
+                        let gv = dy[((n * s.cout + co) * s.oh + oy) * s.ow + ox];
+                        db[co] += gv;
+                        for cig in 0..cin_g {
+                            let ci = grp * cin_g + cig;
+                            for ky in 0..s.k {
+                                for kx in 0..s.k {
+                                    let iy = (oy * s.cfg.stride + ky) as isize - s.cfg.padding as isize;
+                                    let ix = (ox * s.cfg.stride + kx) as isize - s.cfg.padding as isize;
+                                    if iy < 0 || ix < 0 || iy >= s.h as isize || ix >= s.w as isize {
+                                        continue;
+                                    }
+                                    let xi = ((n * s.cin + ci) * s.h + iy as usize) * s.w + ix as usize;
+                                    let wi = ((co * cin_g + cig) * s.k + ky) * s.k + kx;
+                                    dx[xi] += gv * w[wi];
+                                    dw[wi] += gv * x[xi];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        (dx, dw, db)
+    }
+}

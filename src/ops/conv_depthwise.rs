@@ -1,0 +1,134 @@
+//! Depthwise convolution kernels (groups = channels): direct and row-tiled forward, gather
+//! input gradient, per-channel weight gradient. Called by `conv::conv2d`.
+
+use crate::error::Result;
+use crate::gpu::{grid, Binding, KernelSpec};
+use crate::ops::conv::ConvShape;
+use crate::ops::{groups_for, kernel, R, RW};
+use crate::tensor::Tensor;
+
+pub const SHADER: &str = include_str!("../../shaders/conv_depthwise.wgsl");
+
+/// Mirrors `Params` in conv_depthwise.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub n: u32,
+    pub c: u32,
+    pub h: u32,
+    pub w: u32,
+    pub oh: u32,
+    pub ow: u32,
+    pub k: u32,
+    pub stride: u32,
+    pub pad: u32,
+    pub has_bias: u32,
+    pub accumulate: u32,
+    pub _pad: u32,
+}
+
+pub const FORWARD: KernelSpec = kernel("conv_depthwise", SHADER, "forward", &[R, R, R, RW]);
+pub const FORWARD_TILED: KernelSpec = kernel("conv_depthwise", SHADER, "forward_tiled", &[R, R, R, RW]);
+pub const BACKWARD_INPUT: KernelSpec = kernel("conv_depthwise", SHADER, "backward_input", &[R, R, RW]);
+pub const BACKWARD_WEIGHT: KernelSpec = kernel("conv_depthwise", SHADER, "backward_weight", &[R, R, RW]);
+
+const WG: usize = 64;
+/// Must match TILE and MAX_WINDOW in the shader.
+const TILE: usize = 4;
+const MAX_WINDOW: usize = 16;
+/// Largest kernel of backward_weight (MAX_TAPS = 25).
+const MAX_TAPS: usize = 25;
+
+/// Forward kernel variant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Variant {
+    /// One thread per output.
+    Direct,
+    /// Four outputs of a row per thread, the input window reused from registers.
+    Tiled,
+}
+
+fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
+    Params {
+        n: s.n as u32,
+        c: s.cin as u32,
+        h: s.h as u32,
+        w: s.w as u32,
+        oh: s.oh as u32,
+        ow: s.ow as u32,
+        k: s.k as u32,
+        stride: s.cfg.stride as u32,
+        pad: s.cfg.padding as u32,
+        has_bias: has_bias as u32,
+        accumulate: accumulate as u32,
+        _pad: 0,
+    }
+}
+
+fn overrides() -> [(&'static str, f64); 1] {
+    [("WG", WG as f64)]
+}
+
+/// y = depthwise(x, w) (+ bias); the tiled variant falls back to direct for windows that do
+/// not fit its registers.
+pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, variant: Variant) -> Result<Tensor> {
+    let y = Tensor::uninit(x.gpu(), s.output_dims())?;
+    let b: Binding = bias.unwrap_or(w).binding();
+    let p = params(s, bias.is_some(), false);
+    let tiled = variant == Variant::Tiled && (TILE - 1) * s.cfg.stride + s.k <= MAX_WINDOW;
+    let (spec, threads) = if tiled {
+        (FORWARD_TILED, s.n * s.cin * s.oh * s.ow.div_ceil(TILE))
+    } else {
+        (FORWARD, s.n * s.cin * s.oh * s.ow)
+    };
+    x.gpu().dispatch(
+        &spec,
+        &overrides(),
+        &p,
+        &[x.binding(), w.binding(), b, y.binding()],
+        grid(groups_for(threads, WG)),
+    )?;
+    Ok(y)
+}
+
+/// dx (gather), into a new tensor or added into `into`.
+pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
+    let fresh = match into {
+        Some(_) => None,
+        None => Some(Tensor::uninit(g.gpu(), [s.n, s.cin, s.h, s.w])?),
+    };
+    let dx = into.or(fresh.as_ref()).unwrap();
+    let p = params(s, false, into.is_some());
+    g.gpu().dispatch(
+        &BACKWARD_INPUT,
+        &overrides(),
+        &p,
+        &[g.binding(), w.binding(), dx.binding()],
+        grid(groups_for(s.n * s.cin * s.h * s.w, WG)),
+    )?;
+    Ok(fresh)
+}
+
+/// dw (one workgroup per channel), into a new tensor or added into `into`.
+pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
+    if s.k * s.k > MAX_TAPS {
+        return Err(crate::Error::InvalidArgument(format!(
+            "depthwise weight gradient supports kernels up to 5×5, got {}×{}",
+            s.k, s.k
+        )));
+    }
+    let fresh = match into {
+        Some(_) => None,
+        None => Some(Tensor::uninit(g.gpu(), [s.cin, 1, s.k, s.k])?),
+    };
+    let dw = into.or(fresh.as_ref()).unwrap();
+    let p = params(s, false, into.is_some());
+    g.gpu().dispatch(
+        &BACKWARD_WEIGHT,
+        &overrides(),
+        &p,
+        &[g.binding(), x.binding(), dw.binding()],
+        grid(s.cin as u32),
+    )?;
+    Ok(fresh)
+}

@@ -1,0 +1,108 @@
+//! AdaptiveAvgPool2d (PyTorch's bins, any output size) with backward.
+
+use crate::autograd::{record, Backward, GradSink};
+use crate::error::{Error, Result};
+use crate::gpu::{grid, KernelSpec};
+use crate::ops::{groups_for, kernel, R, RW};
+use crate::tensor::Tensor;
+
+pub const SHADER: &str = include_str!("../../shaders/pool.wgsl");
+
+/// Mirrors `Params` in pool.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub planes: u32,
+    pub h: u32,
+    pub w: u32,
+    pub oh: u32,
+    pub ow: u32,
+    pub accumulate: u32,
+    pub _pad: [u32; 2],
+}
+
+pub const FORWARD: KernelSpec = kernel("pool", SHADER, "forward", &[R, RW]);
+pub const BACKWARD: KernelSpec = kernel("pool", SHADER, "backward", &[R, RW]);
+
+const WG: usize = 64;
+
+struct PoolBackward {
+    params: Params,
+}
+
+impl Backward for PoolBackward {
+    fn name(&self) -> &'static str {
+        "adaptive_avg_pool2d"
+    }
+    fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
+        let x = &inputs[0];
+        grads.accumulate_with(x, |into| {
+            let fresh = match into {
+                Some(_) => None,
+                None => Some(Tensor::uninit(x.gpu(), x.shape().clone())?),
+            };
+            let dx = into.or(fresh.as_ref()).unwrap();
+            let p = Params { accumulate: into.is_some() as u32, ..self.params };
+            x.gpu().dispatch(
+                &BACKWARD,
+                &[("WG", WG as f64)],
+                &p,
+                &[g.binding(), dx.binding()],
+                grid(groups_for(x.numel(), WG)),
+            )?;
+            Ok(fresh)
+        })
+    }
+}
+
+/// `torch.nn.functional.adaptive_avg_pool2d(x, (oh, ow))` on x [N, C, H, W].
+pub fn adaptive_avg_pool2d(x: &Tensor, oh: usize, ow: usize) -> Result<Tensor> {
+    let [n, c, h, w] = match x.dims() {
+        [n, c, h, w] => [*n, *c, *h, *w],
+        _ => return Err(Error::shape("adaptive_avg_pool2d", format!("input must be [N, C, H, W], got {}", x.shape()))),
+    };
+    if oh == 0 || ow == 0 || h == 0 || w == 0 {
+        return Err(Error::InvalidArgument(format!("adaptive_avg_pool2d: output {oh}×{ow} from input {}", x.shape())));
+    }
+    let params = Params {
+        planes: (n * c) as u32,
+        h: h as u32,
+        w: w as u32,
+        oh: oh as u32,
+        ow: ow as u32,
+        accumulate: 0,
+        _pad: [0; 2],
+    };
+    let y = Tensor::uninit(x.gpu(), [n, c, oh, ow])?;
+    x.gpu().dispatch(
+        &FORWARD,
+        &[("WG", WG as f64)],
+        &params,
+        &[x.binding(), y.binding()],
+        grid(groups_for(y.numel(), WG)),
+    )?;
+    Ok(record(y, &[x], || Box::new(PoolBackward { params })))
+}
+
+pub mod reference {
+    /// Adaptive average pooling of [planes, h, w] to [planes, oh, ow].
+    pub fn adaptive_avg_pool2d(x: &[f64], planes: usize, h: usize, w: usize, oh: usize, ow: usize) -> Vec<f64> {
+        let mut y = Vec::with_capacity(planes * oh * ow);
+        for p in 0..planes {
+            for oy in 0..oh {
+                let (y0, y1) = (oy * h / oh, ((oy + 1) * h).div_ceil(oh));
+                for ox in 0..ow {
+                    let (x0, x1) = (ox * w / ow, ((ox + 1) * w).div_ceil(ow));
+                    let mut s = 0.0;
+                    for iy in y0..y1 {
+                        for ix in x0..x1 {
+                            s += x[(p * h + iy) * w + ix];
+                        }
+                    }
+                    y.push(s / ((y1 - y0) * (x1 - x0)) as f64);
+                }
+            }
+        }
+        y
+    }
+}

@@ -1,0 +1,110 @@
+//! Squeeze-excite as torchvision's `SqueezeExcitation` (with its MobileNetV3 settings:
+//! ReLU, then hard-sigmoid): s = hardsigmoid(fc2(relu(fc1(avgpool(x))))), y = x · s.
+//! fc1 and fc2 are 1×1 convolutions on a 1×1 map, i.e. linear layers; the block is composed
+//! from the pool, linear and elementwise kernels plus the channel-wise multiply here.
+
+use crate::autograd::{record, Backward, GradSink};
+use crate::error::{Error, Result};
+use crate::gpu::{grid, KernelSpec};
+use crate::ops::{elementwise, groups_for, kernel, matmul, pool, R, RW};
+use crate::tensor::Tensor;
+
+pub const SHADER: &str = include_str!("../../shaders/squeeze_excite.wgsl");
+
+/// Mirrors `Params` in squeeze_excite.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub planes: u32,
+    pub hw: u32,
+    pub accumulate: u32,
+    pub _pad: u32,
+}
+
+pub const SCALE_FORWARD: KernelSpec = kernel("squeeze_excite", SHADER, "forward", &[R, R, RW]);
+pub const SCALE_BACKWARD_INPUT: KernelSpec = kernel("squeeze_excite", SHADER, "backward_input", &[R, R, RW]);
+pub const SCALE_BACKWARD_SCALE: KernelSpec = kernel("squeeze_excite", SHADER, "backward_scale", &[R, R, RW]);
+
+const WG: usize = 64;
+
+fn plane_dims(x: &Tensor) -> Result<(usize, usize, usize)> {
+    match x.dims() {
+        [n, c, h, w] => Ok((*n, *c, h * w)),
+        _ => Err(Error::shape("scale_channels", format!("input must be [N, C, H, W], got {}", x.shape()))),
+    }
+}
+
+struct ScaleBackward;
+
+impl Backward for ScaleBackward {
+    fn name(&self) -> &'static str {
+        "scale_channels"
+    }
+    fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
+        let (x, s) = (&inputs[0], &inputs[1]);
+        let (n, c, hw) = plane_dims(x)?;
+        let gpu = x.gpu();
+        let run = |spec: &KernelSpec, a: &Tensor, b: &Tensor, out: &Tensor, acc: bool, groups: u32| {
+            let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: acc as u32, _pad: 0 };
+            gpu.dispatch(spec, &[("WG", WG as f64)], &p, &[a.binding(), b.binding(), out.binding()], grid(groups))
+        };
+        grads.accumulate_with(x, |into| {
+            let fresh = match into {
+                Some(_) => None,
+                None => Some(Tensor::uninit(gpu, x.shape().clone())?),
+            };
+            run(
+                &SCALE_BACKWARD_INPUT,
+                g,
+                s,
+                into.or(fresh.as_ref()).unwrap(),
+                into.is_some(),
+                groups_for(n * c * hw, WG),
+            )?;
+            Ok(fresh)
+        })?;
+        grads.accumulate_with(s, |into| {
+            let fresh = match into {
+                Some(_) => None,
+                None => Some(Tensor::uninit(gpu, s.shape().clone())?),
+            };
+            run(&SCALE_BACKWARD_SCALE, g, x, into.or(fresh.as_ref()).unwrap(), into.is_some(), (n * c) as u32)?;
+            Ok(fresh)
+        })
+    }
+}
+
+/// y[n, c, h, w] = x[n, c, h, w] · s[n, c].
+pub fn scale_channels(x: &Tensor, s: &Tensor) -> Result<Tensor> {
+    x.check_same_gpu(s, "scale_channels")?;
+    let (n, c, hw) = plane_dims(x)?;
+    if s.numel() != n * c || s.dims()[0] != n {
+        return Err(Error::shape(
+            "scale_channels",
+            format!("scale {} for input {} (expected [{n}, {c}])", s.shape(), x.shape()),
+        ));
+    }
+    let y = Tensor::uninit(x.gpu(), x.shape().clone())?;
+    let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: 0, _pad: 0 };
+    x.gpu().dispatch(
+        &SCALE_FORWARD,
+        &[("WG", WG as f64)],
+        &p,
+        &[x.binding(), s.binding(), y.binding()],
+        grid(groups_for(y.numel(), WG)),
+    )?;
+    Ok(record(y, &[x, s], || Box::new(ScaleBackward)))
+}
+
+/// The whole block: fc1 weight [S, C] (or torchvision's [S, C, 1, 1]), bias [S]; fc2 weight
+/// [C, S] (or [C, S, 1, 1]), bias [C].
+pub fn squeeze_excite(x: &Tensor, fc1_w: &Tensor, fc1_b: &Tensor, fc2_w: &Tensor, fc2_b: &Tensor) -> Result<Tensor> {
+    let (n, c, _) = plane_dims(x)?;
+    let squeeze = fc1_w.dims()[0];
+    let w1 = fc1_w.reshape([squeeze, fc1_w.numel() / squeeze.max(1)])?;
+    let w2 = fc2_w.reshape([fc2_w.dims()[0], fc2_w.numel() / fc2_w.dims()[0].max(1)])?;
+    let pooled = pool::adaptive_avg_pool2d(x, 1, 1)?.reshape([n, c])?;
+    let hidden = elementwise::relu(&matmul::linear(&pooled, &w1, Some(fc1_b))?)?;
+    let scale = elementwise::hardsigmoid(&matmul::linear(&hidden, &w2, Some(fc2_b))?)?;
+    scale_channels(x, &scale)
+}
