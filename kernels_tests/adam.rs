@@ -43,3 +43,22 @@ fn adam_rejects_bad_hyperparameters() {
     assert!(Adam::new(AdamConfig { lr: -1.0, ..AdamConfig::default() }).is_err());
     assert!(Adam::new(AdamConfig { beta1: 1.0, ..AdamConfig::default() }).is_err());
 }
+
+#[test]
+fn adam_matches_pytorch_on_pytorch_gradients() {
+    // PyTorch's Adam applied to given gradients (including tiny, zero and large ones) for
+    // three steps. The update is ≈ lr·sign-like for tiny gradients, so compare parameters
+    // with an absolute tolerance of 1e-6 (lr = 1e-3: a 0.1 % error in one step's size).
+    let f = crate::common::Fixture::load("adam");
+    for wd in ["0.0", "0.01"] {
+        let config = AdamConfig { weight_decay: wd.parse().unwrap(), ..AdamConfig::default() };
+        let p = f.tensor(&format!("wd{wd}_param_0")).requires_grad_leaf();
+        let mut adam = Adam::new(config).unwrap();
+        for step in 1..=3 {
+            let g = f.tensor(&format!("wd{wd}_grad_{step}"));
+            let loss = reduce::sum(&elementwise::mul(&p, &g).unwrap()).unwrap();
+            adam.step(&[&p], &loss.backward().unwrap()).unwrap();
+            assert_close(&format!("Adam wd={wd} step {step}"), &p.to_vec().unwrap(), &f.f64(&format!("wd{wd}_param_{step}")), 1e-6, 1e-6);
+        }
+    }
+}

@@ -213,3 +213,33 @@ fn conv_reference_gradients_match_finite_differences() {
         assert_close_f64("fd dw", &finite_diff(|v| loss(&x, v), &wv, 1e-6), &dw, 1e-7);
     }
 }
+
+#[test]
+fn conv_matches_pytorch_fixtures() {
+    for name in [
+        "conv_dense_stem",
+        "conv_dense_bias",
+        "conv_depthwise_k3_s1",
+        "conv_depthwise_k3_s2",
+        "conv_depthwise_k5_s1",
+        "conv_depthwise_k5_s2",
+        "conv_pointwise",
+    ] {
+        let f = Fixture::load(name);
+        let cfg_v = f.values("config");
+        let cfg = Conv2dConfig { stride: cfg_v[0] as usize, padding: cfg_v[1] as usize, groups: cfg_v[2] as usize };
+        let x = f.tensor("input").requires_grad_leaf();
+        let w = f.tensor("weight").requires_grad_leaf();
+        let b = f.has("bias").then(|| f.tensor("bias").requires_grad_leaf());
+        let y = conv::conv2d(&x, &w, b.as_ref(), cfg).unwrap();
+        assert_eq!(y.dims(), f.shape("output"), "{name}: output shape");
+        assert_close(&format!("{name} output"), &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-4);
+        let loss = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        assert_close(&format!("{name} grad_input"), &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-5, 1e-4);
+        assert_close(&format!("{name} grad_weight"), &grads.get(&w).unwrap().to_vec().unwrap(), &f.f64("grad_weight"), 1e-5, 1e-3);
+        if let Some(b) = &b {
+            assert_close(&format!("{name} grad_bias"), &grads.get(b).unwrap().to_vec().unwrap(), &f.f64("grad_bias"), 1e-5, 1e-3);
+        }
+    }
+}

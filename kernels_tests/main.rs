@@ -8,6 +8,7 @@ mod adam;
 mod batchnorm;
 mod conv;
 mod elementwise;
+mod fixtures;
 mod layout;
 mod loss;
 mod matmul;

@@ -63,3 +63,15 @@ fn adaptive_avg_pool_forward_and_backward() {
         }
     }
 }
+
+#[test]
+fn adaptive_avg_pool_matches_pytorch_fixtures() {
+    for (name, oh, ow) in [("adaptive_avg_pool_1", 1, 1), ("adaptive_avg_pool_3x5", 3, 5)] {
+        let f = Fixture::load(name);
+        let x = f.tensor("input").requires_grad_leaf();
+        let y = pool::adaptive_avg_pool2d(&x, oh, ow).unwrap();
+        assert_close(name, &y.to_vec().unwrap(), &f.f64("output"), 1e-6, 1e-6);
+        let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
+        assert_close(&format!("{name} grad_input"), &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-6, 1e-6);
+    }
+}

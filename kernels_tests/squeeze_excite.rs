@@ -96,3 +96,17 @@ fn squeeze_excite_block_matches_reference_and_finite_differences() {
         assert_close(what, &grads.get(tensor).unwrap().to_vec().unwrap(), &fd, 1e-4, 1e-4);
     }
 }
+
+#[test]
+fn squeeze_excite_matches_torchvision_fixture() {
+    let f = Fixture::load("squeeze_excite");
+    let t = |k: &str| f.tensor(k).requires_grad_leaf();
+    let (x, w1, b1, w2, b2) = (t("input"), t("fc1.weight"), t("fc1.bias"), t("fc2.weight"), t("fc2.bias"));
+    assert_eq!(w1.dims(), &[8, 24, 1, 1], "torchvision stores fc1 as a 1×1 convolution");
+    let y = squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap();
+    assert_close("SqueezeExcitation output", &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-5);
+    let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
+    for (key, tensor) in [("grad_input", &x), ("grad_fc1.weight", &w1), ("grad_fc1.bias", &b1), ("grad_fc2.weight", &w2), ("grad_fc2.bias", &b2)] {
+        assert_close(&format!("SqueezeExcitation {key}"), &grads.get(tensor).unwrap().to_vec().unwrap(), &f.f64(key), 1e-5, 1e-4);
+    }
+}

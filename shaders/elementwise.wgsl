@@ -2,8 +2,9 @@
 //
 // Matches PyTorch:
 //   relu(x)        = max(x, 0);              d/dx = 1 if x > 0 else 0 (0 at the kink)
-//   hardswish(x)   = x * relu6(x + 3) / 6;   d/dx = 0 if x < -3, x/3 + 1/2 if x <= 3, else 1
-//                                            (so -1/2 at x = -3 and 3/2 at x = 3, as PyTorch)
+//   hardswish(x)   = x * relu6(x + 3) / 6;   d/dx = 0 if x <= -3, x/3 + 1/2 if x < 3, else 1
+//                                            (0 at x = -3 and 1 at x = 3, as PyTorch 2.x: the
+//                                            kinks take the outer slope; checked by a fixture)
 //   hardsigmoid(x) = relu6(x + 3) / 6;       d/dx = 1/6 if -3 < x < 3 else 0
 // plus add, mul, scale, fill and the in-place accumulate dst += alpha * src.
 //
@@ -154,7 +155,7 @@ fn hardswish_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
         if (i < p.n) {
             let x = in0[i];
             var d = 1.0;
-            if (x < -3.0) { d = 0.0; } else if (x <= 3.0) { d = x / 3.0 + 0.5; }
+            if (x <= -3.0) { d = 0.0; } else if (x < 3.0) { d = x / 3.0 + 0.5; }
             store_grad(i, in1[i] * d);
         }
     }

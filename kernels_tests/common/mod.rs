@@ -100,3 +100,53 @@ pub fn assert_close_f64(what: &str, got: &[f64], want: &[f64], tol: f64) {
 pub fn dot_tolerance(k: usize) -> f64 {
     (4e-8 * k as f64).max(2e-6)
 }
+
+/// A PyTorch fixture from kernels_tests/fixtures (written by tools/make_fixtures.py).
+pub struct Fixture {
+    pub name: String,
+    tensors: std::collections::HashMap<String, (Vec<usize>, Vec<f32>)>,
+    pub metadata: std::collections::HashMap<String, String>,
+}
+
+impl Fixture {
+    pub fn load(name: &str) -> Fixture {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels_tests/fixtures").join(format!("{name}.safetensors"));
+        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (regenerate with tools/make_fixtures.py)", path.display()));
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let tensors = st
+            .tensors()
+            .into_iter()
+            .map(|(k, v)| {
+                assert_eq!(v.dtype(), safetensors::Dtype::F32, "{name}/{k}: fixtures are f32");
+                (k, (v.shape().to_vec(), bytemuck::pod_collect_to_vec(v.data())))
+            })
+            .collect();
+        Fixture { name: name.to_string(), tensors, metadata: meta.metadata().clone().unwrap_or_default() }
+    }
+
+    pub fn values(&self, key: &str) -> &[f32] {
+        &self.tensors.get(key).unwrap_or_else(|| panic!("fixture {} has no {key}", self.name)).1
+    }
+
+    pub fn shape(&self, key: &str) -> &[usize] {
+        &self.tensors.get(key).unwrap_or_else(|| panic!("fixture {} has no {key}", self.name)).0
+    }
+
+    pub fn f64(&self, key: &str) -> Vec<f64> {
+        f64s(self.values(key))
+    }
+
+    /// Uploads one tensor with its shape.
+    pub fn tensor(&self, key: &str) -> Tensor {
+        upload(self.values(key), self.shape(key))
+    }
+
+    pub fn has(&self, key: &str) -> bool {
+        self.tensors.contains_key(key)
+    }
+
+    pub fn keys(&self) -> Vec<&str> {
+        self.tensors.keys().map(|k| k.as_str()).collect()
+    }
+}

@@ -271,9 +271,9 @@ pub mod reference {
                 }
             }
             Activation::Hardswish => {
-                if x < -3.0 {
+                if x <= -3.0 {
                     0.0
-                } else if x <= 3.0 {
+                } else if x < 3.0 {
                     x / 3.0 + 0.5
                 } else {
                     1.0

@@ -1,0 +1,22 @@
+//! The PyTorch fixtures themselves: present, f32, and stamped with the torch and torchvision
+//! versions that made them (tools/make_fixtures.py).
+
+use crate::common::Fixture;
+
+#[test]
+fn every_fixture_records_the_pytorch_versions_that_made_it() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels_tests/fixtures");
+    let mut count = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
+        let Some(stem) = name.strip_suffix(".safetensors") else { continue };
+        let f = Fixture::load(stem);
+        for key in ["torch", "torchvision"] {
+            let v = f.metadata.get(key).unwrap_or_else(|| panic!("{name} lacks the {key} version"));
+            assert!(v.chars().next().is_some_and(|c| c.is_ascii_digit()), "{name}: {key} version {v:?}");
+        }
+        assert!(!f.keys().is_empty());
+        count += 1;
+    }
+    assert!(count >= 16, "expected the committed fixtures, found {count}");
+}
