@@ -1,6 +1,7 @@
 //! Kernel benchmarks on the real MobileNetV3-Large shapes (270×480 input, batch 8), with the
 //! simple and the fast variant of each family side by side, and the FMA-peak kernel as the
-//! ceiling. Every timed iteration records its launches, submits and waits for the device.
+//! ceiling. Throughput is FLOP (as "elements") for the convolutions and GEMMs, bytes read
+//! and written for the memory-bound families. Every timed iteration records its launches, submits and waits for the device.
 //!
 //! `cargo bench --bench kernels` (add a filter such as `gemm` to run one family). After
 //! criterion's report a summary prints each kernel's GFLOP/s and its share of the peak,
@@ -157,11 +158,182 @@ fn summary() {
     }
 }
 
+// ---- MobileNetV3-Large layers at 270×480, batch 8 ----
+
+use relmobnet::ops::batchnorm::{self, BatchNormMode};
+use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
+use relmobnet::ops::{conv_dense, conv_depthwise, squeeze_excite};
+
+fn layer_group<'a>(c: &'a mut Criterion, name: &str, flops: usize) -> criterion::BenchmarkGroup<'a, criterion::measurement::WallTime> {
+    let mut group = c.benchmark_group(name);
+    group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+    group.throughput(Throughput::Elements(flops as u64));
+    group
+}
+
+struct ConvBench {
+    x: Tensor,
+    w: Tensor,
+    dy: Tensor,
+    s: ConvShape,
+}
+
+fn conv_bench(n: usize, cin: usize, cout: usize, h: usize, w: usize, k: usize, stride: usize, groups: usize) -> ConvBench {
+    let x = random(n * cin * h * w, 11).reshape([n, cin, h, w]).unwrap();
+    let wt = random(cout * cin / groups * k * k, 12).reshape([cout, cin / groups, k, k]).unwrap();
+    let s = ConvShape::new(&x, &wt, None, Conv2dConfig { stride, padding: k / 2, groups }).unwrap();
+    let dy = random(s.n * s.cout * s.oh * s.ow, 13).reshape(s.output_dims()).unwrap();
+    ConvBench { x, w: wt, dy, s }
+}
+
+impl ConvBench {
+    /// MACs × 2 of the forward.
+    fn flops(&self) -> usize {
+        2 * self.s.n * self.s.cout * self.s.oh * self.s.ow * (self.s.cin / self.s.cfg.groups) * self.s.k * self.s.k
+    }
+}
+
+fn bench_depthwise(c: &mut Criterion) {
+    // (name, N, C, H, W, k, stride): features.1, .2, .3, .4 and the 5×5 of features.13-15.
+    let shapes = [
+        ("k3_s1_c16_135x240", 8, 16, 135, 240, 3, 1),
+        ("k3_s2_c64_135x240", 8, 64, 135, 240, 3, 2),
+        ("k3_s1_c72_68x120", 8, 72, 68, 120, 3, 1),
+        ("k5_s2_c72_68x120", 8, 72, 68, 120, 5, 2),
+        ("k5_s1_c960_9x15", 8, 960, 9, 15, 5, 1),
+    ];
+    for (name, n, ch, h, w, k, stride) in shapes {
+        let b = conv_bench(n, ch, ch, h, w, k, stride, ch);
+        let mut group = layer_group(c, &format!("conv_depthwise/{name}"), b.flops());
+        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled] {
+            let label = format!("{v:?}").to_lowercase();
+            group.bench_function(format!("forward/{label}"), |bench| {
+                bench.iter_custom(|iters| timed(iters, || drop(conv_depthwise::forward(&b.x, &b.w, None, &b.s, v).unwrap())))
+            });
+        }
+        group.bench_function("forward_backward/tiled", |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    drop(conv_depthwise::forward(&b.x, &b.w, None, &b.s, conv_depthwise::Variant::Tiled).unwrap());
+                    drop(conv_depthwise::backward_input(&b.dy, &b.w, &b.s, None).unwrap());
+                    drop(conv_depthwise::backward_weight(&b.dy, &b.x, &b.s, None).unwrap());
+                })
+            })
+        });
+        group.finish();
+    }
+}
+
+fn bench_stem(c: &mut Criterion) {
+    let b = conv_bench(8, 3, 16, 270, 480, 3, 2, 1);
+    let mut group = layer_group(c, "conv_dense/stem_3to16_270x480", b.flops());
+    for v in [conv_dense::Variant::Direct, conv_dense::Variant::Tiled] {
+        let label = format!("{v:?}").to_lowercase();
+        group.bench_function(format!("forward/{label}"), |bench| {
+            bench.iter_custom(|iters| timed(iters, || drop(conv_dense::forward(&b.x, &b.w, None, &b.s, v).unwrap())))
+        });
+    }
+    // The input image needs no gradient: the stem's backward is the weight gradient only.
+    group.bench_function("forward_backward/tiled", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                drop(conv_dense::forward(&b.x, &b.w, None, &b.s, conv_dense::Variant::Tiled).unwrap());
+                drop(conv_dense::backward_weight(&b.dy, &b.x, &b.s, None).unwrap());
+            })
+        })
+    });
+    group.finish();
+}
+
+fn bench_pointwise(c: &mut Criterion) {
+    for (name, cin, cout, h, w) in [("40to120_34x60", 40, 120, 34, 60), ("160to960_9x15", 160, 960, 9, 15)] {
+        let b = conv_bench(8, cin, cout, h, w, 1, 1, 1);
+        let mut group = layer_group(c, &format!("conv_pointwise/{name}"), b.flops());
+        for which in [GemmKernel::Naive, GemmKernel::Tiled] {
+            let label = format!("{which:?}").to_lowercase();
+            group.bench_function(format!("forward/{label}"), |bench| {
+                bench.iter_custom(|iters| timed(iters, || drop(conv::pointwise_forward(&b.x, &b.w, None, &b.s, which).unwrap())))
+            });
+        }
+        group.bench_function("forward_backward/tiled", |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    drop(conv::pointwise_forward(&b.x, &b.w, None, &b.s, GemmKernel::Tiled).unwrap());
+                    drop(conv::pointwise_backward_input(&b.dy, &b.w, &b.s, None).unwrap());
+                    drop(conv::pointwise_backward_weight(&b.dy, &b.x, &b.s, None).unwrap());
+                })
+            })
+        });
+        group.finish();
+    }
+}
+
+fn bench_batchnorm(c: &mut Criterion) {
+    for (name, ch, h, w) in [("c64_135x240", 64, 135, 240), ("c120_34x60", 120, 34, 60)] {
+        let x = random(8 * ch * h * w, 21).reshape([8, ch, h, w]).unwrap();
+        let gamma = random(ch, 22).requires_grad_leaf();
+        let beta = random(ch, 23).requires_grad_leaf();
+        let (rm, rv) = (Tensor::zeros(gpu(), [ch]).unwrap(), Tensor::full(gpu(), [ch], 1.0).unwrap());
+        let dy = random(x.numel(), 24).reshape(x.dims().to_vec()).unwrap();
+        let mut group = c.benchmark_group(format!("batchnorm/{name}"));
+        group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+        group.throughput(Throughput::Bytes((x.numel() * 4 * 2) as u64));
+        let mode = BatchNormMode::Train { factor: 0.01, update_running: true };
+        group.bench_function("train_forward", |bench| {
+            bench.iter_custom(|iters| timed(iters, || drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap())))
+        });
+        group.bench_function("eval_forward", |bench| {
+            bench.iter_custom(|iters| timed(iters, || drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, BatchNormMode::Eval, 1e-3).unwrap())))
+        });
+        let xg = x.requires_grad_leaf();
+        group.bench_function("train_forward_backward", |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    let y = batchnorm::batch_norm(&xg, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap();
+                    let loss = relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap();
+                    drop(loss.backward().unwrap());
+                })
+            })
+        });
+        group.finish();
+    }
+}
+
+fn bench_squeeze_excite(c: &mut Criterion) {
+    let (n, ch, h, w, sq) = (8, 120, 34, 60, 32);
+    let x = random(n * ch * h * w, 31).reshape([n, ch, h, w]).unwrap().requires_grad_leaf();
+    let w1 = random(sq * ch, 32).reshape([sq, ch, 1, 1]).unwrap().requires_grad_leaf();
+    let b1 = random(sq, 33).requires_grad_leaf();
+    let w2 = random(ch * sq, 34).reshape([ch, sq, 1, 1]).unwrap().requires_grad_leaf();
+    let b2 = random(ch, 35).requires_grad_leaf();
+    let dy = random(x.numel(), 36).reshape(x.dims().to_vec()).unwrap();
+    let mut group = c.benchmark_group("squeeze_excite/c120_34x60");
+    group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+    group.throughput(Throughput::Bytes((x.numel() * 4 * 3) as u64));
+    group.bench_function("forward", |bench| {
+        bench.iter_custom(|iters| timed(iters, || drop(squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap())))
+    });
+    group.bench_function("forward_backward", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let y = squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap();
+                drop(relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap().backward().unwrap());
+            })
+        })
+    });
+    group.finish();
+}
+
 fn main() {
     let mut c = Criterion::default().configure_from_args();
     bench_peak(&mut c);
     bench_gemm(&mut c);
     bench_elementwise(&mut c);
+    bench_stem(&mut c);
+    bench_depthwise(&mut c);
+    bench_pointwise(&mut c);
+    bench_batchnorm(&mut c);
+    bench_squeeze_excite(&mut c);
     c.final_summary();
     if std::env::args().all(|a| a != "--list") {
         summary();

@@ -117,7 +117,7 @@ impl ConvShape {
 }
 
 /// Pointwise forward: Y[n] = W·X[n] (+ bias) as one batched GEMM with the weight K-major.
-fn pointwise_forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape) -> Result<Tensor> {
+pub fn pointwise_forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, which: GemmKernel) -> Result<Tensor> {
     let hw = s.h * s.w;
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
@@ -133,7 +133,7 @@ fn pointwise_forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShap
         c_batch_stride: s.cout * hw,
         sum_batches: false,
     };
-    g.run(&wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, GemmKernel::Tiled)?;
+    g.run(&wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which)?;
     Ok(y)
 }
 
@@ -238,7 +238,7 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) 
     x.check_same_gpu(w, "conv2d")?;
     let s = ConvShape::new(x, w, bias, cfg)?;
     let y = match s.path {
-        ConvPath::Pointwise => pointwise_forward(x, w, bias, &s)?,
+        ConvPath::Pointwise => pointwise_forward(x, w, bias, &s, GemmKernel::Tiled)?,
         ConvPath::Depthwise => conv_depthwise::forward(x, w, bias, &s, conv_depthwise::Variant::Tiled)?,
         ConvPath::Dense => conv_dense::forward(x, w, bias, &s, conv_dense::Variant::Tiled)?,
     };
