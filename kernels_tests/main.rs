@@ -13,6 +13,7 @@ mod layout;
 mod loss;
 mod matmul;
 mod mlp;
+mod model;
 mod norm;
 mod pool;
 mod reduce;

@@ -2,7 +2,7 @@
 //
 // Concatenation (torch.cat(xs, dim=1)) of tensors viewed as [outer, cols] (for NCHW, dim 1
 // is the channel axis and each image's channels are one contiguous block):
-//   insert:    dst[o, offset + j] = src[o, j]           (forward, one call per input)
+//   insert:    dst[o, offset + j] (+)= src[o, j]        (forward, one call per input)
 //   extract:   dst[o, j] (+)= src[o, offset + j]        (backward: the slice of the gradient)
 // Transposition of a row-major [outer, part_cols] matrix into [part_cols, outer]
 // (the GEMM's fast path wants its left operand K-major):
@@ -38,7 +38,8 @@ fn insert(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     if (e >= p.outer * p.part_cols) { return; }
     let o = e / p.part_cols;
     let j = e % p.part_cols;
-    dst[o * p.whole_cols + p.offset + j] = src[e];
+    let d = o * p.whole_cols + p.offset + j;
+    if (p.accumulate != 0u) { dst[d] = dst[d] + src[e]; } else { dst[d] = src[e]; }
 }
 
 @compute @workgroup_size(WG)

@@ -125,3 +125,72 @@ pub fn transpose2d(x: &Tensor) -> Result<Tensor> {
     launch(&TRANSPOSE, x, &out, rows, cols, 0, 0, false)?;
     Ok(out)
 }
+
+/// `torch.cat(xs, dim=0)`: stacks batches (all dims but the first must agree).
+pub fn concat_batch(xs: &[&Tensor]) -> Result<Tensor> {
+    let first = xs.first().ok_or_else(|| Error::InvalidArgument("concat_batch of no tensors".into()))?;
+    let rest = &first.dims()[1..];
+    let mut batch = 0;
+    for x in xs {
+        first.check_same_gpu(x, "concat_batch")?;
+        if x.dims().is_empty() || &x.dims()[1..] != rest {
+            return Err(Error::shape("concat_batch", format!("{} and {} differ outside dimension 0", first.shape(), x.shape())));
+        }
+        batch += x.dims()[0];
+    }
+    let mut shape = first.dims().to_vec();
+    shape[0] = batch;
+    let out = Tensor::uninit(first.gpu(), shape)?;
+    let whole = out.numel();
+    let parts: Vec<usize> = xs.iter().map(|x| x.numel()).collect();
+    let mut offset = 0;
+    for (x, &part) in xs.iter().zip(&parts) {
+        launch(&INSERT, x, &out, 1, part, whole, offset, false)?;
+        offset += part;
+    }
+    Ok(record(out, xs, || Box::new(ConcatBackward { parts, whole, outer: 1 })))
+}
+
+struct SliceRowsBackward {
+    start: usize,
+    rows: usize,
+}
+
+impl Backward for SliceRowsBackward {
+    fn name(&self) -> &'static str {
+        "slice_rows"
+    }
+    fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
+        let x = &inputs[0];
+        let row = x.numel() / x.dims()[0].max(1);
+        let (part, offset) = (self.rows * row, self.start * row);
+        grads.accumulate_with(x, |into| match into {
+            Some(d) => launch(&INSERT, g, d, 1, part, x.numel(), offset, true).map(|_| None),
+            None => {
+                let d = Tensor::zeros(x.gpu(), x.shape().clone())?;
+                launch(&INSERT, g, &d, 1, part, x.numel(), offset, false)?;
+                Ok(Some(d))
+            }
+        })
+    }
+}
+
+/// Rows `start .. start + rows` of x along dimension 0 (a copy).
+pub fn slice_rows(x: &Tensor, start: usize, rows: usize) -> Result<Tensor> {
+    let n = x.dims().first().copied().unwrap_or(0);
+    if start + rows > n {
+        return Err(Error::shape("slice_rows", format!("rows {start}..{} of {}", start + rows, x.shape())));
+    }
+    let row = x.numel() / n.max(1);
+    let mut shape = x.dims().to_vec();
+    shape[0] = rows;
+    let out = Tensor::uninit(x.gpu(), shape)?;
+    launch(&EXTRACT, x, &out, 1, rows * row, x.numel(), start * row, false)?;
+    Ok(record(out, &[x], || Box::new(SliceRowsBackward { start, rows })))
+}
+
+/// (x[..rows], x[rows..]) along dimension 0.
+pub fn split_rows(x: &Tensor, rows: usize) -> Result<(Tensor, Tensor)> {
+    let n = x.dims().first().copied().unwrap_or(0);
+    Ok((slice_rows(x, 0, rows)?, slice_rows(x, rows, n.saturating_sub(rows))?))
+}

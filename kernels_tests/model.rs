@@ -1,0 +1,172 @@
+//! RelMobNet against torchvision's MobileNetV3-Large with the pose heads (fixtures from
+//! tools/make_model_fixtures.py): state_dict names and shapes, eval-mode outputs and
+//! features (rel L2 < 1e-4), train-mode outputs, loss, every parameter gradient and the
+//! input gradients (rel L2 < 1e-3), and the running statistics after the step; plus the
+//! siamese weight sharing. Both sides compute in f32; the gap is summation order, which
+//! grows through ~50 layers but stays far below these limits.
+
+use std::sync::atomic::Ordering;
+
+use relmobnet::nn::{Mode, Module, RelMobNet, Slot};
+use relmobnet::ops::{layout, loss, pool};
+use relmobnet::Tensor;
+
+use crate::common::*;
+
+fn splitmix64(z: u64) -> u64 {
+    let mut z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The fixture weights: the same formula as `fixture_value` in tools/make_model_fixtures.py.
+fn fixture_value(index: usize, name: &str, shape: &[usize]) -> Vec<f32> {
+    let n: usize = shape.iter().product();
+    (0..n as u64)
+        .map(|i| {
+            let z = splitmix64(i ^ ((index as u64) << 32));
+            let u = (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            let v = if name.ends_with("running_mean") {
+                0.1 * u
+            } else if name.ends_with("running_var") {
+                1.0 + 0.5 * u
+            } else if shape.len() == 4 {
+                u * 3f64.sqrt() * (2.0 / (shape[0] * shape[2] * shape[3]) as f64).sqrt()
+            } else if shape.len() == 2 {
+                u / (shape[1] as f64).sqrt()
+            } else if name.starts_with("t_head") || name.starts_with("q_head") {
+                0.05 * u
+            } else if name.contains(".fc") {
+                0.1 * u
+            } else if name.ends_with("weight") {
+                1.0 + 0.2 * u
+            } else {
+                0.1 * u
+            };
+            v as f32
+        })
+        .collect()
+}
+
+fn fixture_model() -> RelMobNet {
+    let mut model = RelMobNet::new(gpu(), 1).unwrap();
+    let mut index = 0;
+    model.visit("", &mut |name, slot| {
+        match slot {
+            Slot::Param(t) => *t = upload(&fixture_value(index, &name, t.dims()), t.dims()).requires_grad_leaf(),
+            Slot::Buffer(t) => *t = upload(&fixture_value(index, &name, t.dims()), t.dims()),
+            Slot::Counter(c) => c.store(0, Ordering::Relaxed),
+        }
+        index += 1;
+    });
+    model
+}
+
+#[test]
+fn state_dict_names_and_shapes_match_torchvision() {
+    let want = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/kernels_tests/fixtures/relmobnet_state_dict.txt")).unwrap();
+    let mut model = RelMobNet::new(gpu(), 1).unwrap();
+    let mut got = String::new();
+    model.visit("", &mut |name, slot| {
+        let line = match slot {
+            Slot::Param(t) | Slot::Buffer(t) => format!("{name} {:?} float32\n", t.dims()),
+            Slot::Counter(_) => format!("{name} [] int64\n"),
+        };
+        got.push_str(&line);
+    });
+    for (i, (g, w)) in got.lines().zip(want.lines()).enumerate() {
+        assert_eq!(g, w, "state_dict entry {i}");
+    }
+    assert_eq!(got.lines().count(), want.lines().count(), "number of state_dict entries");
+}
+
+fn check_fixture(name: &str, with_param_grads: bool) {
+    let f = Fixture::load(name);
+    let mut model = fixture_model();
+    let (x1, x2) = (f.tensor("input1"), f.tensor("input2"));
+    {
+        let _g = relmobnet::autograd::no_grad();
+        let out = model.forward(&x1, &x2, Mode::Eval).unwrap();
+        assert_close(&format!("{name} eval features"), &out.features.to_vec().unwrap(), &f.f64("eval.features"), 1e-4, 1e-3);
+        assert_close(&format!("{name} eval t"), &out.translation.to_vec().unwrap(), &f.f64("eval.t"), 1e-4, 1e-3);
+        assert_close(&format!("{name} eval q"), &out.rotation.to_vec().unwrap(), &f.f64("eval.q"), 1e-4, 1e-3);
+    }
+    let x1g = x1.requires_grad_leaf();
+    let x2g = x2.requires_grad_leaf();
+    let out = model.forward(&x1g, &x2g, Mode::Train).unwrap();
+    assert_close(&format!("{name} train t"), &out.translation.to_vec().unwrap(), &f.f64("train.t"), 1e-3, 1e-2);
+    assert_close(&format!("{name} train q"), &out.rotation.to_vec().unwrap(), &f.f64("train.q"), 1e-3, 1e-2);
+    let l = loss::pose_loss(&out.translation, &out.rotation, &f.tensor("target_t"), &f.tensor("target_q")).unwrap();
+    assert_close(&format!("{name} loss"), &l.to_vec().unwrap(), &f.f64("train.loss"), 1e-3, 1e-2);
+    let grads = l.backward().unwrap();
+    assert_close(&format!("{name} grad input1"), &grads.get(&x1g).unwrap().to_vec().unwrap(), &f.f64("grad.input1"), 1e-3, 1e-2);
+    assert_close(&format!("{name} grad input2"), &grads.get(&x2g).unwrap().to_vec().unwrap(), &f.f64("grad.input2"), 1e-3, 1e-2);
+    let mut checked = 0;
+    let mut slots = Vec::new();
+    model.visit("", &mut |n, slot| slots.push((n, slot)));
+    for (n, slot) in slots {
+        match slot {
+            Slot::Param(t) if with_param_grads => {
+                let g = grads.get(t).unwrap_or_else(|| panic!("{n} received no gradient"));
+                // Gradients of near-zero magnitude (e.g. the last block's BN bias) are compared
+                // against the unit floor of assert_close.
+                assert_close(&format!("{name} grad {n}"), &g.to_vec().unwrap(), &f.f64(&format!("grad.{n}")), 1e-3, 1e-2);
+                checked += 1;
+            }
+            Slot::Buffer(t) => {
+                assert_close(&format!("{name} {n} after the step"), &t.to_vec().unwrap(), &f.f64(&format!("after.{n}")), 1e-4, 1e-4);
+            }
+            Slot::Counter(c) => assert_eq!(c.load(Ordering::Relaxed) as f32, f.values(&format!("after.{n}"))[0], "{n}"),
+            _ => {}
+        }
+    }
+    if with_param_grads {
+        let in_fixture = f.keys().iter().filter(|k| k.starts_with("grad.") && !k.starts_with("grad.input")).count();
+        assert_eq!(checked, in_fixture, "every parameter gradient of the fixture is compared");
+        assert!(checked >= 170, "MobileNetV3-Large features and the heads have ~178 parameters, compared {checked}");
+    }
+}
+
+#[test]
+fn matches_torchvision_at_64x96() {
+    check_fixture("relmobnet_64x96", true);
+}
+
+#[test]
+fn matches_torchvision_at_odd_size_65x97() {
+    check_fixture("relmobnet_65x97", false);
+}
+
+#[test]
+fn both_images_share_one_set_of_weights() {
+    // In eval mode the images do not interact through batch statistics, so the gradient of
+    // a backbone weight is the sum of what image 1 and image 2 contribute on their own.
+    let mut rng = rng("siamese_sharing");
+    let model = fixture_model();
+    let x1 = upload(&rng.uniform_vec(3 * 40 * 48, -1.0, 1.0), &[1, 3, 40, 48]);
+    let x2 = upload(&rng.uniform_vec(3 * 40 * 48, -1.0, 1.0), &[1, 3, 40, 48]);
+    let t = upload(&[0.3, -0.2, 0.9], &[1, 3]);
+    let q = upload(&[0.9, 0.1, -0.3, 0.2], &[1, 4]);
+    let weight = model.features.blocks[3].depthwise.conv.weight.clone();
+    let pooled = |x: &Tensor, track: bool| {
+        let _g = (!track).then(relmobnet::autograd::no_grad);
+        let f = model.features.forward(x, Mode::Eval).unwrap();
+        pool::adaptive_avg_pool2d(&f, 1, 1).unwrap().reshape([1, 960]).unwrap()
+    };
+    let head_loss = |f1: &Tensor, f2: &Tensor| {
+        let feat = layout::concat(&[f1, f2]).unwrap();
+        let th = model.t_head.fc2.forward(&relmobnet::ops::elementwise::relu(&model.t_head.fc1.forward(&feat).unwrap()).unwrap()).unwrap();
+        let qh = model.q_head.fc2.forward(&relmobnet::ops::elementwise::relu(&model.q_head.fc1.forward(&feat).unwrap()).unwrap()).unwrap();
+        loss::pose_loss(&th, &qh, &t, &q).unwrap()
+    };
+    let both = head_loss(&pooled(&x1, true), &pooled(&x2, true)).backward().unwrap();
+    let only1 = head_loss(&pooled(&x1, true), &pooled(&x2, false)).backward().unwrap();
+    let only2 = head_loss(&pooled(&x1, false), &pooled(&x2, true)).backward().unwrap();
+    let full = f64s(&both.get(&weight).unwrap().to_vec().unwrap());
+    let sum: Vec<f64> = only1.get(&weight).unwrap().to_vec().unwrap().iter().zip(only2.get(&weight).unwrap().to_vec().unwrap()).map(|(a, b)| (*a + b) as f64).collect();
+    assert_close("shared backbone weight gradient", &full.iter().map(|&v| v as f32).collect::<Vec<_>>(), &sum, 1e-5, 1e-5);
+    // And the full model's forward uses the same weights for both images.
+    let out = model.forward(&x1, &x1, Mode::Eval).unwrap().features.to_vec().unwrap();
+    assert_eq!(out[..960], out[960..], "identical images give identical halves of the features");
+}

@@ -1,0 +1,166 @@
+//! The leaf layers: Conv2d, BatchNorm2d, Linear, and Conv2d + BatchNorm2d + activation
+//! (torchvision's `Conv2dNormActivation`).
+
+use std::sync::atomic::{AtomicI64, Ordering};
+
+use super::{join, Mode, Module, Slot};
+use crate::error::Result;
+use crate::gpu::Gpu;
+use crate::ops::batchnorm::{self, BatchNormMode};
+use crate::ops::conv::{self, Conv2dConfig};
+use crate::ops::elementwise::{self, Activation};
+use crate::ops::matmul;
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+fn param(gpu: &Gpu, values: Vec<f32>, shape: &[usize]) -> Result<Tensor> {
+    Ok(Tensor::from_slice(gpu, &values, shape.to_vec())?.requires_grad_leaf())
+}
+
+/// torch.nn.Conv2d with square kernels and zero padding.
+pub struct Conv2d {
+    pub weight: Tensor,
+    pub bias: Option<Tensor>,
+    pub config: Conv2dConfig,
+}
+
+impl Conv2d {
+    /// torchvision's MobileNetV3 initialisation: weight ~ N(0, 2 / fan_out) with
+    /// fan_out = out_channels · k² (`kaiming_normal_(mode="fan_out")`), bias zero.
+    pub fn new(gpu: &Gpu, rng: &mut Rng, cin: usize, cout: usize, k: usize, config: Conv2dConfig, bias: bool) -> Result<Conv2d> {
+        let std = (2.0 / (cout * k * k) as f64).sqrt();
+        let weight = param(gpu, rng.normal_vec(cout * cin / config.groups * k * k, std), &[cout, cin / config.groups, k, k])?;
+        let bias = if bias { Some(param(gpu, vec![0.0; cout], &[cout])?) } else { None };
+        Ok(Conv2d { weight, bias, config })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        conv::conv2d(x, &self.weight, self.bias.as_ref(), self.config)
+    }
+}
+
+impl Module for Conv2d {
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        f(join(prefix, "weight"), Slot::Param(&mut self.weight));
+        if let Some(b) = &mut self.bias {
+            f(join(prefix, "bias"), Slot::Param(b));
+        }
+    }
+}
+
+/// torch.nn.BatchNorm2d (affine, tracking running statistics).
+pub struct BatchNorm2d {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub running_mean: Tensor,
+    pub running_var: Tensor,
+    pub num_batches_tracked: AtomicI64,
+    pub eps: f32,
+    /// PyTorch's momentum; `None` is the cumulative average (factor 1 / num_batches_tracked).
+    pub momentum: Option<f32>,
+}
+
+impl BatchNorm2d {
+    /// Weight 1, bias 0, running mean 0, running variance 1 (PyTorch and torchvision).
+    pub fn new(gpu: &Gpu, channels: usize, eps: f32, momentum: Option<f32>) -> Result<BatchNorm2d> {
+        Ok(BatchNorm2d {
+            weight: param(gpu, vec![1.0; channels], &[channels])?,
+            bias: param(gpu, vec![0.0; channels], &[channels])?,
+            running_mean: Tensor::from_slice(gpu, &vec![0.0; channels], [channels])?,
+            running_var: Tensor::from_slice(gpu, &vec![1.0; channels], [channels])?,
+            num_batches_tracked: AtomicI64::new(0),
+            eps,
+            momentum,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        let bn_mode = match mode {
+            Mode::Train => {
+                let tracked = self.num_batches_tracked.fetch_add(1, Ordering::Relaxed) + 1;
+                let factor = self.momentum.unwrap_or(1.0 / tracked as f32);
+                BatchNormMode::Train { factor, update_running: true }
+            }
+            Mode::Eval => BatchNormMode::Eval,
+        };
+        batchnorm::batch_norm(x, &self.weight, &self.bias, &self.running_mean, &self.running_var, bn_mode, self.eps)
+    }
+}
+
+impl Module for BatchNorm2d {
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        f(join(prefix, "weight"), Slot::Param(&mut self.weight));
+        f(join(prefix, "bias"), Slot::Param(&mut self.bias));
+        f(join(prefix, "running_mean"), Slot::Buffer(&mut self.running_mean));
+        f(join(prefix, "running_var"), Slot::Buffer(&mut self.running_var));
+        f(join(prefix, "num_batches_tracked"), Slot::Counter(&self.num_batches_tracked));
+    }
+}
+
+/// torch.nn.Linear: y = x·Wᵀ + b, W [out, in].
+pub struct Linear {
+    pub weight: Tensor,
+    pub bias: Tensor,
+}
+
+impl Linear {
+    /// PyTorch's default `nn.Linear` initialisation: weight and bias ~ U(−1/√in, 1/√in)
+    /// (`kaiming_uniform_(a=√5)` reduces to that bound).
+    pub fn new(gpu: &Gpu, rng: &mut Rng, fin: usize, fout: usize) -> Result<Linear> {
+        let bound = 1.0 / (fin as f64).sqrt();
+        Ok(Linear {
+            weight: param(gpu, rng.uniform_vec(fout * fin, -bound, bound), &[fout, fin])?,
+            bias: param(gpu, rng.uniform_vec(fout, -bound, bound), &[fout])?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        matmul::linear(x, &self.weight, Some(&self.bias))
+    }
+}
+
+impl Module for Linear {
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        f(join(prefix, "weight"), Slot::Param(&mut self.weight));
+        f(join(prefix, "bias"), Slot::Param(&mut self.bias));
+    }
+}
+
+/// torchvision's `Conv2dNormActivation`: Conv2d (no bias) → BatchNorm2d → activation,
+/// named `0` (conv) and `1` (norm).
+pub struct ConvBnAct {
+    pub conv: Conv2d,
+    pub bn: BatchNorm2d,
+    pub activation: Option<Activation>,
+}
+
+/// MobileNetV3's BatchNorm settings.
+pub const BN_EPS: f32 = 0.001;
+pub const BN_MOMENTUM: f32 = 0.01;
+
+impl ConvBnAct {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(gpu: &Gpu, rng: &mut Rng, cin: usize, cout: usize, k: usize, stride: usize, groups: usize, activation: Option<Activation>) -> Result<ConvBnAct> {
+        let config = Conv2dConfig { stride, padding: (k - 1) / 2, groups };
+        Ok(ConvBnAct {
+            conv: Conv2d::new(gpu, rng, cin, cout, k, config, false)?,
+            bn: BatchNorm2d::new(gpu, cout, BN_EPS, Some(BN_MOMENTUM))?,
+            activation,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        let y = self.bn.forward(&self.conv.forward(x)?, mode)?;
+        match self.activation {
+            Some(a) => elementwise::activation(&y, a),
+            None => Ok(y),
+        }
+    }
+}
+
+impl Module for ConvBnAct {
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        self.conv.visit(&join(prefix, "0"), f);
+        self.bn.visit(&join(prefix, "1"), f);
+    }
+}

@@ -1,0 +1,223 @@
+//! MobileNetV3-Large `features`, exactly as torchvision's `mobilenet_v3_large().features`
+//! (width 1.0, no dilation): the stem, fifteen inverted-residual blocks, and the 1×1 conv
+//! 160 → 960. Any input of at least 32×32 works; the aspect ratio is kept.
+
+use super::layers::{ConvBnAct, BN_EPS};
+use super::{join, Mode, Module, Slot};
+use crate::error::{Error, Result};
+use crate::gpu::Gpu;
+use crate::ops::elementwise::{self, Activation};
+use crate::ops::squeeze_excite;
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+/// One row of torchvision's `bneck_conf` table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockConfig {
+    pub input: usize,
+    pub kernel: usize,
+    pub expanded: usize,
+    pub output: usize,
+    pub squeeze_excite: bool,
+    /// Hard-swish ("HS") or ReLU ("RE").
+    pub hardswish: bool,
+    pub stride: usize,
+}
+
+const fn b(input: usize, kernel: usize, expanded: usize, output: usize, se: bool, hs: bool, stride: usize) -> BlockConfig {
+    BlockConfig { input, kernel, expanded, output, squeeze_excite: se, hardswish: hs, stride }
+}
+
+/// torchvision's `_mobilenet_v3_conf("mobilenet_v3_large")` inverted-residual settings.
+pub const MOBILENET_V3_LARGE: [BlockConfig; 15] = [
+    b(16, 3, 16, 16, false, false, 1),
+    b(16, 3, 64, 24, false, false, 2),
+    b(24, 3, 72, 24, false, false, 1),
+    b(24, 5, 72, 40, true, false, 2),
+    b(40, 5, 120, 40, true, false, 1),
+    b(40, 5, 120, 40, true, false, 1),
+    b(40, 3, 240, 80, false, true, 2),
+    b(80, 3, 200, 80, false, true, 1),
+    b(80, 3, 184, 80, false, true, 1),
+    b(80, 3, 184, 80, false, true, 1),
+    b(80, 3, 480, 112, true, true, 1),
+    b(112, 3, 672, 112, true, true, 1),
+    b(112, 5, 672, 160, true, true, 2),
+    b(160, 5, 960, 160, true, true, 1),
+    b(160, 5, 960, 160, true, true, 1),
+];
+
+/// Channels of the last feature map.
+pub const LAST_CHANNELS: usize = 960;
+
+/// torchvision's `_make_divisible(v, 8)`: round to a multiple of 8, never more than 10 % down.
+pub fn make_divisible(v: f64, divisor: usize) -> usize {
+    let d = divisor as f64;
+    let mut new_v = (d).max(((v + d / 2.0) / d).floor() * d);
+    if new_v < 0.9 * v {
+        new_v += d;
+    }
+    new_v as usize
+}
+
+/// The squeeze-excite part of a block: fc1 [S, C, 1, 1] + bias, fc2 [C, S, 1, 1] + bias.
+pub struct SqueezeExcite {
+    pub fc1: super::Conv2d,
+    pub fc2: super::Conv2d,
+}
+
+impl Module for SqueezeExcite {
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        self.fc1.visit(&join(prefix, "fc1"), f);
+        self.fc2.visit(&join(prefix, "fc2"), f);
+    }
+}
+
+/// torchvision's `InvertedResidual`: [expand 1×1] → depthwise k×k → [squeeze-excite] →
+/// project 1×1 (no activation), with a residual add when stride is 1 and channels match.
+pub struct InvertedResidual {
+    pub config: BlockConfig,
+    pub expand: Option<ConvBnAct>,
+    pub depthwise: ConvBnAct,
+    pub se: Option<SqueezeExcite>,
+    pub project: ConvBnAct,
+}
+
+impl InvertedResidual {
+    pub fn new(gpu: &Gpu, rng: &mut Rng, c: BlockConfig) -> Result<InvertedResidual> {
+        let act = if c.hardswish { Activation::Hardswish } else { Activation::Relu };
+        let expand = if c.expanded != c.input { Some(ConvBnAct::new(gpu, rng, c.input, c.expanded, 1, 1, 1, Some(act))?) } else { None };
+        let depthwise = ConvBnAct::new(gpu, rng, c.expanded, c.expanded, c.kernel, c.stride, c.expanded, Some(act))?;
+        let se = if c.squeeze_excite {
+            let squeeze = make_divisible(c.expanded as f64 / 4.0, 8);
+            let one = crate::ops::conv::Conv2dConfig::default();
+            Some(SqueezeExcite {
+                fc1: super::Conv2d::new(gpu, rng, c.expanded, squeeze, 1, one, true)?,
+                fc2: super::Conv2d::new(gpu, rng, squeeze, c.expanded, 1, one, true)?,
+            })
+        } else {
+            None
+        };
+        let project = ConvBnAct::new(gpu, rng, c.expanded, c.output, 1, 1, 1, None)?;
+        Ok(InvertedResidual { config: c, expand, depthwise, se, project })
+    }
+
+    pub fn has_residual(&self) -> bool {
+        self.config.stride == 1 && self.config.input == self.config.output
+    }
+
+    pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        let mut y = match &self.expand {
+            Some(e) => e.forward(x, mode)?,
+            None => x.clone(),
+        };
+        y = self.depthwise.forward(&y, mode)?;
+        if let Some(se) = &self.se {
+            let (b1, b2) = (se.fc1.bias.as_ref().unwrap(), se.fc2.bias.as_ref().unwrap());
+            y = squeeze_excite::squeeze_excite(&y, &se.fc1.weight, b1, &se.fc2.weight, b2)?;
+        }
+        y = self.project.forward(&y, mode)?;
+        if self.has_residual() {
+            y = elementwise::add(&y, x)?;
+        }
+        Ok(y)
+    }
+}
+
+impl Module for InvertedResidual {
+    /// torchvision numbers the block's layers in order: `block.0`, `block.1`, ...
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        let mut i = 0;
+        let mut next = || {
+            let name = join(prefix, &format!("block.{i}"));
+            i += 1;
+            name
+        };
+        if let Some(e) = &mut self.expand {
+            e.visit(&next(), f);
+        }
+        self.depthwise.visit(&next(), f);
+        if let Some(se) = &mut self.se {
+            se.visit(&next(), f);
+        }
+        self.project.visit(&next(), f);
+    }
+}
+
+/// `mobilenet_v3_large().features`: `features.0` the stem, `features.1`–`features.15` the
+/// blocks, `features.16` the last 1×1 conv.
+pub struct MobileNetV3Large {
+    pub stem: ConvBnAct,
+    pub blocks: Vec<InvertedResidual>,
+    pub last: ConvBnAct,
+}
+
+/// The smallest input side torchvision's model accepts (five stride-2 stages).
+pub const MIN_INPUT: usize = 32;
+
+impl MobileNetV3Large {
+    /// torchvision's initialisation from a seed: conv weights Kaiming-normal (fan-out),
+    /// BatchNorm weight 1 and bias 0, SE biases 0.
+    pub fn new(gpu: &Gpu, rng: &mut Rng) -> Result<MobileNetV3Large> {
+        let stem = ConvBnAct::new(gpu, rng, 3, 16, 3, 2, 1, Some(Activation::Hardswish))?;
+        let blocks = MOBILENET_V3_LARGE.iter().map(|c| InvertedResidual::new(gpu, rng, *c)).collect::<Result<Vec<_>>>()?;
+        let last = ConvBnAct::new(gpu, rng, 160, LAST_CHANNELS, 1, 1, 1, Some(Activation::Hardswish))?;
+        let _ = BN_EPS;
+        Ok(MobileNetV3Large { stem, blocks, last })
+    }
+
+    /// x [N, 3, H, W] → features [N, 960, H', W'].
+    pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        match x.dims() {
+            [_, 3, h, w] if *h >= MIN_INPUT && *w >= MIN_INPUT => {}
+            _ => {
+                return Err(Error::shape(
+                    "MobileNetV3Large",
+                    format!("input must be [N, 3, H, W] with H, W ≥ {MIN_INPUT}, got {}", x.shape()),
+                ))
+            }
+        }
+        let mut y = self.stem.forward(x, mode)?;
+        for b in &self.blocks {
+            y = b.forward(&y, mode)?;
+        }
+        self.last.forward(&y, mode)
+    }
+
+    /// Every BatchNorm layer, for recalibration and momentum changes.
+    pub fn batch_norms_mut(&mut self) -> Vec<&mut super::BatchNorm2d> {
+        let mut v = vec![&mut self.stem.bn];
+        for b in &mut self.blocks {
+            if let Some(e) = &mut b.expand {
+                v.push(&mut e.bn);
+            }
+            v.push(&mut b.depthwise.bn);
+            v.push(&mut b.project.bn);
+        }
+        v.push(&mut self.last.bn);
+        v
+    }
+}
+
+impl Module for MobileNetV3Large {
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        self.stem.visit(&join(prefix, "0"), f);
+        for (i, b) in self.blocks.iter_mut().enumerate() {
+            b.visit(&join(prefix, &(i + 1).to_string()), f);
+        }
+        self.last.visit(&join(prefix, "16"), f);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::make_divisible;
+
+    #[test]
+    fn squeeze_channels_as_torchvision() {
+        // expanded / 4 → make_divisible(·, 8) for the SE blocks of MobileNetV3-Large.
+        for (expanded, squeeze) in [(72, 24), (120, 32), (480, 120), (672, 168), (960, 240)] {
+            assert_eq!(make_divisible(expanded as f64 / 4.0, 8), squeeze, "expanded {expanded}");
+        }
+    }
+}

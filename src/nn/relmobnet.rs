@@ -1,0 +1,147 @@
+//! RelMobNet (paper Section 3.2): one MobileNetV3-Large backbone shared by both images,
+//! adaptive average pooling to 960 features per image, the concatenation
+//! [f(image 1), f(image 2)] → 1920, and two parallel heads: translation
+//! Linear(1920, 128) → ReLU → Linear(128, 3), rotation Linear(1920, 128) → ReLU →
+//! Linear(128, 4) (a raw quaternion, normalised only when a pose is reported).
+//!
+//! Both images of every pair go through the backbone as one batch of 2B (all image-1s,
+//! then all image-2s), so in training the batch-norm statistics cover all 2B images and the
+//! running statistics move once per step. The PyTorch parity script does the same.
+
+use super::layers::Linear;
+use super::mobilenet::{MobileNetV3Large, LAST_CHANNELS};
+use super::{join, Mode, Module, Slot};
+use crate::error::{Error, Result};
+use crate::gpu::Gpu;
+use crate::ops::{elementwise, layout, pool};
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+/// Features per image after pooling.
+pub const FEATURES: usize = LAST_CHANNELS;
+const HIDDEN: usize = 128;
+
+/// A relative pose: translation (the units of the training labels) and a unit quaternion
+/// (w, x, y, z) with w ≥ 0.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RelativePose {
+    pub translation: [f64; 3],
+    pub rotation: [f64; 4],
+}
+
+impl RelativePose {
+    /// From raw head outputs: the quaternion is normalised (and put in the w ≥ 0
+    /// hemisphere); a zero quaternion becomes the identity.
+    pub fn from_raw(t: &[f32], q: &[f32]) -> RelativePose {
+        let mut r = [q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64];
+        let norm = r.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if norm > 0.0 && norm.is_finite() {
+            let sign = if r[0] < 0.0 { -1.0 } else { 1.0 };
+            r.iter_mut().for_each(|v| *v *= sign / norm);
+        } else {
+            r = [1.0, 0.0, 0.0, 0.0];
+        }
+        RelativePose { translation: [t[0] as f64, t[1] as f64, t[2] as f64], rotation: r }
+    }
+}
+
+/// The two-head regressor on the siamese features.
+pub struct PoseHead {
+    pub fc1: Linear,
+    pub fc2: Linear,
+}
+
+impl PoseHead {
+    fn new(gpu: &Gpu, rng: &mut Rng, out: usize) -> Result<PoseHead> {
+        Ok(PoseHead { fc1: Linear::new(gpu, rng, 2 * FEATURES, HIDDEN)?, fc2: Linear::new(gpu, rng, HIDDEN, out)? })
+    }
+    fn forward(&self, f: &Tensor) -> Result<Tensor> {
+        self.fc2.forward(&elementwise::relu(&self.fc1.forward(f)?)?)
+    }
+}
+
+impl Module for PoseHead {
+    /// Named as `nn.Sequential(Linear, ReLU, Linear)`: `0` and `2`.
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        self.fc1.visit(&join(prefix, "0"), f);
+        self.fc2.visit(&join(prefix, "2"), f);
+    }
+}
+
+/// The model: `features.*` (torchvision names), `t_head.*`, `q_head.*`.
+pub struct RelMobNet {
+    pub features: MobileNetV3Large,
+    pub t_head: PoseHead,
+    pub q_head: PoseHead,
+}
+
+/// Outputs of one forward pass.
+pub struct RelMobNetOutput {
+    /// [B, 3] raw translation.
+    pub translation: Tensor,
+    /// [B, 4] raw quaternion.
+    pub rotation: Tensor,
+    /// [B, 1920] concatenated pooled features.
+    pub features: Tensor,
+}
+
+impl RelMobNet {
+    /// A model initialised from a seed as torchvision and PyTorch do: the backbone with
+    /// MobileNetV3's initialisation, the heads with PyTorch's default `nn.Linear` one.
+    pub fn new(gpu: &Gpu, seed: u64) -> Result<RelMobNet> {
+        let mut rng = Rng::new(seed);
+        let features = MobileNetV3Large::new(gpu, &mut rng)?;
+        let t_head = PoseHead::new(gpu, &mut rng, 3)?;
+        let q_head = PoseHead::new(gpu, &mut rng, 4)?;
+        Ok(RelMobNet { features, t_head, q_head })
+    }
+
+    /// img1, img2: [B, 3, H, W] normalised images of the same size.
+    pub fn forward(&self, img1: &Tensor, img2: &Tensor, mode: Mode) -> Result<RelMobNetOutput> {
+        if img1.dims() != img2.dims() {
+            return Err(Error::shape("RelMobNet", format!("image 1 {} and image 2 {} differ", img1.shape(), img2.shape())));
+        }
+        let both = layout::concat_batch(&[img1, img2])?;
+        self.forward_stacked(&both, mode)
+    }
+
+    /// Both images already stacked as one [2B, 3, H, W] batch (image-1s first).
+    pub fn forward_stacked(&self, both: &Tensor, mode: Mode) -> Result<RelMobNetOutput> {
+        let two_b = both.dims()[0];
+        if two_b % 2 != 0 {
+            return Err(Error::shape("RelMobNet", format!("a stacked pair batch needs an even batch size, got {}", both.shape())));
+        }
+        let b = two_b / 2;
+        let f = self.features.forward(both, mode)?;
+        let pooled = pool::adaptive_avg_pool2d(&f, 1, 1)?.reshape([two_b, FEATURES])?;
+        // [f(image 1), f(image 2)]: rows 0..B and B..2B of the pooled features, side by side.
+        let (f1, f2) = layout::split_rows(&pooled, b)?;
+        let features = layout::concat(&[&f1, &f2])?;
+        let translation = self.t_head.forward(&features)?;
+        let rotation = self.q_head.forward(&features)?;
+        Ok(RelMobNetOutput { translation, rotation, features })
+    }
+
+    /// Relative poses of a batch of pairs, in evaluation mode, recording no autograd graph.
+    pub fn predict_batch(&self, img1: &Tensor, img2: &Tensor) -> Result<Vec<RelativePose>> {
+        let _guard = crate::autograd::no_grad();
+        let out = self.forward(img1, img2, Mode::Eval)?;
+        let t = out.translation.to_vec()?;
+        let q = out.rotation.to_vec()?;
+        Ok(t.chunks(3).zip(q.chunks(4)).map(|(t, q)| RelativePose::from_raw(t, q)).collect())
+    }
+
+    /// The relative pose of one pair ([1, 3, H, W] or [3, H, W] each).
+    pub fn predict(&self, img1: &Tensor, img2: &Tensor) -> Result<RelativePose> {
+        let as_batch = |t: &Tensor| if t.dims().len() == 3 { t.reshape([1, t.dims()[0], t.dims()[1], t.dims()[2]]) } else { Ok(t.clone()) };
+        Ok(self.predict_batch(&as_batch(img1)?, &as_batch(img2)?)?[0])
+    }
+}
+
+impl Module for RelMobNet {
+    fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
+        self.features.visit(&join(prefix, "features"), f);
+        self.t_head.visit(&join(prefix, "t_head"), f);
+        self.q_head.visit(&join(prefix, "q_head"), f);
+    }
+}

@@ -1,0 +1,299 @@
+//! safetensors weights in PyTorch's `state_dict` naming: full RelMobNet checkpoints,
+//! torchvision MobileNetV3-Large backbones (their `classifier.*` ignored), f16/bf16 files
+//! converted on load, every problem of a file reported in one error, and atomic saves.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+
+use crate::error::{Error, Result};
+use crate::gpu::Gpu;
+use crate::nn::{Module, Slot};
+use crate::tensor::Tensor;
+
+/// What a checkpoint says about how it was trained (safetensors header metadata).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CheckpointInfo {
+    /// Input height the model was trained at.
+    pub input_height: Option<usize>,
+    /// "1" (first label set: normalised translation) or "2" (metric translation), or "none".
+    pub stage: Option<String>,
+    /// Label set description, e.g. "unit-translation" or "metric-translation".
+    pub label_set: Option<String>,
+    /// Units of the translation head, e.g. "m", "unit", "colmap".
+    pub translation_units: Option<String>,
+    /// Scenes trained on, comma-separated.
+    pub scenes: Option<String>,
+    /// The engine version that wrote the file.
+    pub engine_version: Option<String>,
+}
+
+const KEY_HEIGHT: &str = "relmobnet.input_height";
+const KEY_STAGE: &str = "relmobnet.stage";
+const KEY_LABELS: &str = "relmobnet.label_set";
+const KEY_UNITS: &str = "relmobnet.translation_units";
+const KEY_SCENES: &str = "relmobnet.scenes";
+const KEY_VERSION: &str = "relmobnet.engine_version";
+
+impl CheckpointInfo {
+    fn to_metadata(&self) -> HashMap<String, String> {
+        let mut m = HashMap::new();
+        // safetensors' convention for files PyTorch writes; safetensors.torch reads either way.
+        m.insert("format".to_string(), "pt".to_string());
+        m.insert(KEY_VERSION.to_string(), env!("CARGO_PKG_VERSION").to_string());
+        let mut put = |k: &str, v: &Option<String>| {
+            if let Some(v) = v {
+                m.insert(k.to_string(), v.clone());
+            }
+        };
+        put(KEY_HEIGHT, &self.input_height.map(|h| h.to_string()));
+        put(KEY_STAGE, &self.stage);
+        put(KEY_LABELS, &self.label_set);
+        put(KEY_UNITS, &self.translation_units);
+        put(KEY_SCENES, &self.scenes);
+        m
+    }
+
+    fn from_metadata(m: &HashMap<String, String>) -> CheckpointInfo {
+        let get = |k: &str| m.get(k).cloned();
+        CheckpointInfo {
+            input_height: get(KEY_HEIGHT).and_then(|h| h.parse().ok()),
+            stage: get(KEY_STAGE),
+            label_set: get(KEY_LABELS),
+            translation_units: get(KEY_UNITS),
+            scenes: get(KEY_SCENES),
+            engine_version: get(KEY_VERSION),
+        }
+    }
+}
+
+/// Which part of a model a file must provide.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LoadScope {
+    /// Every tensor of the model; nothing else in the file.
+    Full,
+    /// Only `features.*` (a torchvision MobileNetV3-Large state dict); `classifier.*` keys are
+    /// ignored, other model tensors keep their initialisation.
+    Backbone,
+}
+
+/// What a load did.
+#[derive(Clone, Debug, Default)]
+pub struct LoadReport {
+    pub loaded: usize,
+    /// Keys present in the file but deliberately ignored (e.g. torchvision's classifier).
+    pub ignored: Vec<String>,
+    /// Tensors converted from f16 / bf16.
+    pub converted: usize,
+    pub info: CheckpointInfo,
+}
+
+fn format_err(path: &Path, message: impl Into<String>) -> Error {
+    Error::Format { path: path.to_path_buf(), message: message.into() }
+}
+
+fn f16_to_f32(bits: u16) -> f32 {
+    let sign = ((bits >> 15) as u32) << 31;
+    let exp = ((bits >> 10) & 0x1f) as u32;
+    let frac = (bits & 0x3ff) as u32;
+    let out = match exp {
+        0 if frac == 0 => sign,
+        0 => {
+            // Subnormal: renormalise.
+            let mut e = 127 - 15 + 1;
+            let mut f = frac;
+            while f & 0x400 == 0 {
+                f <<= 1;
+                e -= 1;
+            }
+            sign | (e << 23) | ((f & 0x3ff) << 13)
+        }
+        0x1f => sign | 0x7f80_0000 | (frac << 13),
+        _ => sign | ((exp + 127 - 15) << 23) | (frac << 13),
+    };
+    f32::from_bits(out)
+}
+
+/// Decodes a floating tensor to f32 (f32, f16 or bf16); `None` for other dtypes.
+fn to_f32(view: &safetensors::tensor::TensorView<'_>) -> Option<(Vec<f32>, bool)> {
+    use safetensors::Dtype;
+    let data = view.data();
+    match view.dtype() {
+        Dtype::F32 => Some((bytemuck::pod_collect_to_vec(data), false)),
+        Dtype::F16 => Some((data.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect(), true)),
+        Dtype::BF16 => Some((data.chunks_exact(2).map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect(), true)),
+        _ => None,
+    }
+}
+
+fn read_counter(view: &safetensors::tensor::TensorView<'_>) -> Option<i64> {
+    use safetensors::Dtype;
+    if view.shape().iter().product::<usize>() != 1 {
+        return None;
+    }
+    let d = view.data();
+    match view.dtype() {
+        Dtype::I64 => Some(i64::from_le_bytes(d[..8].try_into().ok()?)),
+        Dtype::I32 => Some(i32::from_le_bytes(d[..4].try_into().ok()?) as i64),
+        Dtype::F32 => Some(f32::from_le_bytes(d[..4].try_into().ok()?) as i64),
+        _ => None,
+    }
+}
+
+/// Reads the checkpoint metadata only.
+pub fn read_info(path: &Path) -> Result<CheckpointInfo> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| format_err(path, format!("not a safetensors file: {e}")))?;
+    Ok(CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()))
+}
+
+/// Loads `path` into `model`. All problems (missing, unexpected, mis-shaped, wrong dtype)
+/// are collected and reported together; nothing is changed unless the whole file fits.
+pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) -> Result<LoadReport> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| format_err(path, format!("{e}")))?;
+    let mut report = LoadReport { info: CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()), ..Default::default() };
+
+    let mut file_keys: BTreeMap<String, ()> = st.names().into_iter().map(|n| (n.to_string(), ())).collect();
+    let mut missing = Vec::new();
+    let mut wrong = Vec::new();
+    enum Value {
+        Floats(Vec<f32>),
+        Counter(i64),
+    }
+    let mut staged: Vec<(Slot<'_>, Value)> = Vec::new();
+    let mut slots = Vec::new();
+    model.visit("", &mut |name, slot| slots.push((name, slot)));
+    for (name, slot) in slots {
+        let required = scope == LoadScope::Full || name.starts_with("features.");
+        let view = match st.tensor(&name) {
+            Ok(v) => v,
+            Err(_) => {
+                if required {
+                    missing.push(name);
+                }
+                continue;
+            }
+        };
+        file_keys.remove(&name);
+        match &slot {
+            Slot::Counter(_) => match read_counter(&view) {
+                Some(v) => staged.push((slot, Value::Counter(v))),
+                None => wrong.push(format!("{name}: {:?} {:?}, expected an integer scalar", view.dtype(), view.shape())),
+            },
+            Slot::Param(t) | Slot::Buffer(t) => {
+                if view.shape() != t.dims() {
+                    wrong.push(format!("{name}: shape {:?}, the model expects {:?}", view.shape(), t.dims()));
+                    continue;
+                }
+                match to_f32(&view) {
+                    Some((v, converted)) => {
+                        report.converted += converted as usize;
+                        staged.push((slot, Value::Floats(v)));
+                    }
+                    None => wrong.push(format!("{name}: dtype {:?}, expected F32 (or F16/BF16)", view.dtype())),
+                }
+            }
+        }
+    }
+    let mut unexpected = Vec::new();
+    for key in file_keys.into_keys() {
+        if scope == LoadScope::Backbone && !key.starts_with("features.") {
+            report.ignored.push(key);
+        } else {
+            unexpected.push(key);
+        }
+    }
+    if !missing.is_empty() || !unexpected.is_empty() || !wrong.is_empty() {
+        let mut msg = String::from("does not fit the model:");
+        let mut list = |title: &str, items: &[String]| {
+            if !items.is_empty() {
+                msg.push_str(&format!("\n  {title} ({}): {}", items.len(), items.join(", ")));
+            }
+        };
+        list("missing", &missing);
+        list("unexpected", &unexpected);
+        list("mismatched", &wrong);
+        return Err(format_err(path, msg));
+    }
+    for (slot, value) in staged {
+        match (slot, value) {
+            (Slot::Param(t), Value::Floats(v)) => *t = Tensor::from_slice(gpu, &v, t.shape().clone())?.requires_grad_leaf(),
+            (Slot::Buffer(t), Value::Floats(v)) => *t = Tensor::from_slice(gpu, &v, t.shape().clone())?,
+            (Slot::Counter(c), Value::Counter(v)) => c.store(v, Ordering::Relaxed),
+            _ => unreachable!("staged values match their slots"),
+        }
+        report.loaded += 1;
+    }
+    Ok(report)
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so a
+/// crash or a full disk never leaves a half-written file under the final name.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().ok_or_else(|| Error::InvalidArgument(format!("{} is not a file path", path.display())))?;
+    let tmp: PathBuf = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
+    let io = |source| Error::Io { path: path.to_path_buf(), source };
+    let result = (|| {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
+}
+
+/// The model's state as (name, dtype, shape, little-endian bytes), in `state_dict` order.
+pub fn state_bytes(model: &mut dyn Module) -> Result<Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>> {
+    let mut slots = Vec::new();
+    model.visit("", &mut |name, slot| slots.push((name, slot)));
+    let mut out = Vec::with_capacity(slots.len());
+    for (name, slot) in slots {
+        match slot {
+            Slot::Param(t) | Slot::Buffer(t) => {
+                let v = t.to_vec()?;
+                out.push((name, safetensors::Dtype::F32, t.dims().to_vec(), bytemuck::cast_slice(&v).to_vec()));
+            }
+            // PyTorch stores num_batches_tracked as a 0-dimensional int64 tensor.
+            Slot::Counter(c) => out.push((name, safetensors::Dtype::I64, vec![], c.load(Ordering::Relaxed).to_le_bytes().to_vec())),
+        }
+    }
+    Ok(out)
+}
+
+/// Serialises named tensors with metadata into safetensors bytes.
+pub fn serialize(tensors: &[(String, safetensors::Dtype, Vec<usize>, Vec<u8>)], metadata: HashMap<String, String>) -> Result<Vec<u8>> {
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+        .iter()
+        .map(|(n, d, s, b)| safetensors::tensor::TensorView::new(*d, s.clone(), b).map(|v| (n.clone(), v)))
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| Error::InvalidArgument(format!("serialising a checkpoint: {e}")))?;
+    safetensors::serialize(views, Some(metadata)).map_err(|e| Error::InvalidArgument(format!("serialising a checkpoint: {e}")))
+}
+
+/// Saves `model` to `path` (atomically) with its checkpoint metadata.
+pub fn save(model: &mut dyn Module, path: &Path, info: &CheckpointInfo) -> Result<()> {
+    let bytes = serialize(&state_bytes(model)?, info.to_metadata())?;
+    write_atomically(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::f16_to_f32;
+
+    #[test]
+    fn f16_conversion() {
+        assert_eq!(f16_to_f32(0x3c00), 1.0);
+        assert_eq!(f16_to_f32(0xc000), -2.0);
+        assert_eq!(f16_to_f32(0x3555), 0.333_251_95);
+        assert_eq!(f16_to_f32(0x0001), 5.960_464_5e-8);
+        assert!(f16_to_f32(0x7c00).is_infinite());
+        assert_eq!(f16_to_f32(0x8000).to_bits(), 0x8000_0000);
+    }
+}
