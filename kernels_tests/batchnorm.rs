@@ -82,7 +82,9 @@ fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmo
 #[test]
 fn batchnorm_small_and_odd_sizes() {
     let mut rng = rng("batchnorm_small");
-    run_case(1, 1, 1, 2, 0.0, &mut rng);
+    // M = 2 would be degenerate (the outputs are ±1 whatever x, the input gradient is 0 and
+    // its computed value pure rounding scaled by invstd), so the smallest case has M = 6.
+    run_case(1, 1, 2, 3, 0.0, &mut rng);
     run_case(3, 7, 5, 3, 0.0, &mut rng);
     run_case(1, 72, 9, 15, 0.0, &mut rng);
     run_case(3, 120, 4, 5, 0.0, &mut rng);
