@@ -164,7 +164,11 @@ use relmobnet::ops::batchnorm::{self, BatchNormMode};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
 use relmobnet::ops::{conv_dense, conv_depthwise, squeeze_excite};
 
-fn layer_group<'a>(c: &'a mut Criterion, name: &str, flops: usize) -> criterion::BenchmarkGroup<'a, criterion::measurement::WallTime> {
+fn layer_group<'a>(
+    c: &'a mut Criterion,
+    name: &str,
+    flops: usize,
+) -> criterion::BenchmarkGroup<'a, criterion::measurement::WallTime> {
     let mut group = c.benchmark_group(name);
     group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
     group.throughput(Throughput::Elements(flops as u64));
@@ -178,7 +182,16 @@ struct ConvBench {
     s: ConvShape,
 }
 
-fn conv_bench(n: usize, cin: usize, cout: usize, h: usize, w: usize, k: usize, stride: usize, groups: usize) -> ConvBench {
+fn conv_bench(
+    n: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    groups: usize,
+) -> ConvBench {
     let x = random(n * cin * h * w, 11).reshape([n, cin, h, w]).unwrap();
     let wt = random(cout * cin / groups * k * k, 12).reshape([cout, cin / groups, k, k]).unwrap();
     let s = ConvShape::new(&x, &wt, None, Conv2dConfig { stride, padding: k / 2, groups }).unwrap();
@@ -208,7 +221,9 @@ fn bench_depthwise(c: &mut Criterion) {
         for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled] {
             let label = format!("{v:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
-                bench.iter_custom(|iters| timed(iters, || drop(conv_depthwise::forward(&b.x, &b.w, None, &b.s, v).unwrap())))
+                bench.iter_custom(|iters| {
+                    timed(iters, || drop(conv_depthwise::forward(&b.x, &b.w, None, &b.s, v).unwrap()))
+                })
             });
         }
         group.bench_function("forward_backward/tiled", |bench| {
@@ -252,7 +267,9 @@ fn bench_pointwise(c: &mut Criterion) {
         for which in [GemmKernel::Naive, GemmKernel::Tiled] {
             let label = format!("{which:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
-                bench.iter_custom(|iters| timed(iters, || drop(conv::pointwise_forward(&b.x, &b.w, None, &b.s, which).unwrap())))
+                bench.iter_custom(|iters| {
+                    timed(iters, || drop(conv::pointwise_forward(&b.x, &b.w, None, &b.s, which).unwrap()))
+                })
             });
         }
         group.bench_function("forward_backward/tiled", |bench| {
@@ -280,10 +297,16 @@ fn bench_batchnorm(c: &mut Criterion) {
         group.throughput(Throughput::Bytes((x.numel() * 4 * 2) as u64));
         let mode = BatchNormMode::Train { factor: 0.01, update_running: true };
         group.bench_function("train_forward", |bench| {
-            bench.iter_custom(|iters| timed(iters, || drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap())))
+            bench.iter_custom(|iters| {
+                timed(iters, || drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap()))
+            })
         });
         group.bench_function("eval_forward", |bench| {
-            bench.iter_custom(|iters| timed(iters, || drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, BatchNormMode::Eval, 1e-3).unwrap())))
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, BatchNormMode::Eval, 1e-3).unwrap())
+                })
+            })
         });
         let xg = x.requires_grad_leaf();
         group.bench_function("train_forward_backward", |bench| {
@@ -311,7 +334,8 @@ fn bench_squeeze_excite(c: &mut Criterion) {
     group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
     group.throughput(Throughput::Bytes((x.numel() * 4 * 3) as u64));
     group.bench_function("forward", |bench| {
-        bench.iter_custom(|iters| timed(iters, || drop(squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap())))
+        bench
+            .iter_custom(|iters| timed(iters, || drop(squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap())))
     });
     group.bench_function("forward_backward", |bench| {
         bench.iter_custom(|iters| {

@@ -58,7 +58,13 @@ fn adam_matches_pytorch_on_pytorch_gradients() {
             let g = f.tensor(&format!("wd{wd}_grad_{step}"));
             let loss = reduce::sum(&elementwise::mul(&p, &g).unwrap()).unwrap();
             adam.step(&[&p], &loss.backward().unwrap()).unwrap();
-            assert_close(&format!("Adam wd={wd} step {step}"), &p.to_vec().unwrap(), &f.f64(&format!("wd{wd}_param_{step}")), 1e-6, 1e-6);
+            assert_close(
+                &format!("Adam wd={wd} step {step}"),
+                &p.to_vec().unwrap(),
+                &f.f64(&format!("wd{wd}_param_{step}")),
+                1e-6,
+                1e-6,
+            );
         }
     }
 }

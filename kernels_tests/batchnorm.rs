@@ -138,14 +138,29 @@ fn batchnorm_matches_pytorch_fixtures() {
     let gamma = f.tensor("weight").requires_grad_leaf();
     let beta = f.tensor("bias").requires_grad_leaf();
     let (rm, rv) = (f.tensor("running_mean_before"), f.tensor("running_var_before"));
-    let y = batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, BatchNormMode::Train { factor: 0.01, update_running: true }, 1e-3).unwrap();
+    let y = batchnorm::batch_norm(
+        &x,
+        &gamma,
+        &beta,
+        &rm,
+        &rv,
+        BatchNormMode::Train { factor: 0.01, update_running: true },
+        1e-3,
+    )
+    .unwrap();
     assert_close("bn train output", &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-4);
     assert_close("bn running_mean", &rm.to_vec().unwrap(), &f.f64("running_mean_after"), 1e-6, 1e-6);
     assert_close("bn running_var", &rv.to_vec().unwrap(), &f.f64("running_var_after"), 1e-6, 1e-6);
     assert_eq!(f.values("num_batches_tracked"), &[1.0]);
     let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
     assert_close("bn train grad_input", &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-4, 1e-4);
-    assert_close("bn train grad_weight", &grads.get(&gamma).unwrap().to_vec().unwrap(), &f.f64("grad_weight"), 1e-5, 1e-3);
+    assert_close(
+        "bn train grad_weight",
+        &grads.get(&gamma).unwrap().to_vec().unwrap(),
+        &f.f64("grad_weight"),
+        1e-5,
+        1e-3,
+    );
     assert_close("bn train grad_bias", &grads.get(&beta).unwrap().to_vec().unwrap(), &f.f64("grad_bias"), 1e-5, 1e-3);
 
     let f = Fixture::load("batchnorm_eval");
@@ -157,5 +172,11 @@ fn batchnorm_matches_pytorch_fixtures() {
     assert_close("bn eval output", &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-4);
     let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
     assert_close("bn eval grad_input", &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-5, 1e-4);
-    assert_close("bn eval grad_weight", &grads.get(&gamma).unwrap().to_vec().unwrap(), &f.f64("grad_weight"), 1e-5, 1e-3);
+    assert_close(
+        "bn eval grad_weight",
+        &grads.get(&gamma).unwrap().to_vec().unwrap(),
+        &f.f64("grad_weight"),
+        1e-5,
+        1e-3,
+    );
 }

@@ -236,10 +236,28 @@ fn conv_matches_pytorch_fixtures() {
         assert_close(&format!("{name} output"), &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-4);
         let loss = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap();
         let grads = loss.backward().unwrap();
-        assert_close(&format!("{name} grad_input"), &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-5, 1e-4);
-        assert_close(&format!("{name} grad_weight"), &grads.get(&w).unwrap().to_vec().unwrap(), &f.f64("grad_weight"), 1e-5, 1e-3);
+        assert_close(
+            &format!("{name} grad_input"),
+            &grads.get(&x).unwrap().to_vec().unwrap(),
+            &f.f64("grad_input"),
+            1e-5,
+            1e-4,
+        );
+        assert_close(
+            &format!("{name} grad_weight"),
+            &grads.get(&w).unwrap().to_vec().unwrap(),
+            &f.f64("grad_weight"),
+            1e-5,
+            1e-3,
+        );
         if let Some(b) = &b {
-            assert_close(&format!("{name} grad_bias"), &grads.get(b).unwrap().to_vec().unwrap(), &f.f64("grad_bias"), 1e-5, 1e-3);
+            assert_close(
+                &format!("{name} grad_bias"),
+                &grads.get(b).unwrap().to_vec().unwrap(),
+                &f.f64("grad_bias"),
+                1e-5,
+                1e-3,
+            );
         }
     }
 }

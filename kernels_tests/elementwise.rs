@@ -175,10 +175,18 @@ fn activations_match_pytorch_fixtures_including_kinks() {
     for act in ACTS {
         let f = crate::common::Fixture::load(&format!("activation_{}", act.name()));
         let x = f.tensor("input").requires_grad_leaf();
-        assert!(f.values("input").contains(&-3.0) && f.values("input").contains(&3.0) && f.values("input").contains(&0.0));
+        assert!(
+            f.values("input").contains(&-3.0) && f.values("input").contains(&3.0) && f.values("input").contains(&0.0)
+        );
         let y = elementwise::activation(&x, act).unwrap();
         assert_close(&format!("{act:?} vs PyTorch"), &y.to_vec().unwrap(), &f.f64("output"), 1e-6, 1e-6);
         let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
-        assert_close(&format!("{act:?}' vs PyTorch"), &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-6, 1e-6);
+        assert_close(
+            &format!("{act:?}' vs PyTorch"),
+            &grads.get(&x).unwrap().to_vec().unwrap(),
+            &f.f64("grad_input"),
+            1e-6,
+            1e-6,
+        );
     }
 }

@@ -6,6 +6,7 @@ mod common;
 
 mod adam;
 mod batchnorm;
+mod cli;
 mod conv;
 mod elementwise;
 mod fixtures;
@@ -20,3 +21,4 @@ mod reduce;
 mod runtime;
 mod shaders;
 mod squeeze_excite;
+mod weights;

@@ -65,7 +65,11 @@ fn fixture_model() -> RelMobNet {
 
 #[test]
 fn state_dict_names_and_shapes_match_torchvision() {
-    let want = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/kernels_tests/fixtures/relmobnet_state_dict.txt")).unwrap();
+    let want = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/kernels_tests/fixtures/relmobnet_state_dict.txt"
+    ))
+    .unwrap();
     let mut model = RelMobNet::new(gpu(), 1).unwrap();
     let mut got = String::new();
     model.visit("", &mut |name, slot| {
@@ -88,7 +92,13 @@ fn check_fixture(name: &str, with_param_grads: bool) {
     {
         let _g = relmobnet::autograd::no_grad();
         let out = model.forward(&x1, &x2, Mode::Eval).unwrap();
-        assert_close(&format!("{name} eval features"), &out.features.to_vec().unwrap(), &f.f64("eval.features"), 1e-4, 1e-3);
+        assert_close(
+            &format!("{name} eval features"),
+            &out.features.to_vec().unwrap(),
+            &f.f64("eval.features"),
+            1e-4,
+            1e-3,
+        );
         assert_close(&format!("{name} eval t"), &out.translation.to_vec().unwrap(), &f.f64("eval.t"), 1e-4, 1e-3);
         assert_close(&format!("{name} eval q"), &out.rotation.to_vec().unwrap(), &f.f64("eval.q"), 1e-4, 1e-3);
     }
@@ -100,8 +110,20 @@ fn check_fixture(name: &str, with_param_grads: bool) {
     let l = loss::pose_loss(&out.translation, &out.rotation, &f.tensor("target_t"), &f.tensor("target_q")).unwrap();
     assert_close(&format!("{name} loss"), &l.to_vec().unwrap(), &f.f64("train.loss"), 1e-3, 1e-2);
     let grads = l.backward().unwrap();
-    assert_close(&format!("{name} grad input1"), &grads.get(&x1g).unwrap().to_vec().unwrap(), &f.f64("grad.input1"), 1e-3, 1e-2);
-    assert_close(&format!("{name} grad input2"), &grads.get(&x2g).unwrap().to_vec().unwrap(), &f.f64("grad.input2"), 1e-3, 1e-2);
+    assert_close(
+        &format!("{name} grad input1"),
+        &grads.get(&x1g).unwrap().to_vec().unwrap(),
+        &f.f64("grad.input1"),
+        1e-3,
+        1e-2,
+    );
+    assert_close(
+        &format!("{name} grad input2"),
+        &grads.get(&x2g).unwrap().to_vec().unwrap(),
+        &f.f64("grad.input2"),
+        1e-3,
+        1e-2,
+    );
     let mut checked = 0;
     let mut slots = Vec::new();
     model.visit("", &mut |n, slot| slots.push((n, slot)));
@@ -111,11 +133,23 @@ fn check_fixture(name: &str, with_param_grads: bool) {
                 let g = grads.get(t).unwrap_or_else(|| panic!("{n} received no gradient"));
                 // Gradients of near-zero magnitude (e.g. the last block's BN bias) are compared
                 // against the unit floor of assert_close.
-                assert_close(&format!("{name} grad {n}"), &g.to_vec().unwrap(), &f.f64(&format!("grad.{n}")), 1e-3, 1e-2);
+                assert_close(
+                    &format!("{name} grad {n}"),
+                    &g.to_vec().unwrap(),
+                    &f.f64(&format!("grad.{n}")),
+                    1e-3,
+                    1e-2,
+                );
                 checked += 1;
             }
             Slot::Buffer(t) => {
-                assert_close(&format!("{name} {n} after the step"), &t.to_vec().unwrap(), &f.f64(&format!("after.{n}")), 1e-4, 1e-4);
+                assert_close(
+                    &format!("{name} {n} after the step"),
+                    &t.to_vec().unwrap(),
+                    &f.f64(&format!("after.{n}")),
+                    1e-4,
+                    1e-4,
+                );
             }
             Slot::Counter(c) => assert_eq!(c.load(Ordering::Relaxed) as f32, f.values(&format!("after.{n}"))[0], "{n}"),
             _ => {}
@@ -156,16 +190,38 @@ fn both_images_share_one_set_of_weights() {
     };
     let head_loss = |f1: &Tensor, f2: &Tensor| {
         let feat = layout::concat(&[f1, f2]).unwrap();
-        let th = model.t_head.fc2.forward(&relmobnet::ops::elementwise::relu(&model.t_head.fc1.forward(&feat).unwrap()).unwrap()).unwrap();
-        let qh = model.q_head.fc2.forward(&relmobnet::ops::elementwise::relu(&model.q_head.fc1.forward(&feat).unwrap()).unwrap()).unwrap();
+        let th = model
+            .t_head
+            .fc2
+            .forward(&relmobnet::ops::elementwise::relu(&model.t_head.fc1.forward(&feat).unwrap()).unwrap())
+            .unwrap();
+        let qh = model
+            .q_head
+            .fc2
+            .forward(&relmobnet::ops::elementwise::relu(&model.q_head.fc1.forward(&feat).unwrap()).unwrap())
+            .unwrap();
         loss::pose_loss(&th, &qh, &t, &q).unwrap()
     };
     let both = head_loss(&pooled(&x1, true), &pooled(&x2, true)).backward().unwrap();
     let only1 = head_loss(&pooled(&x1, true), &pooled(&x2, false)).backward().unwrap();
     let only2 = head_loss(&pooled(&x1, false), &pooled(&x2, true)).backward().unwrap();
     let full = f64s(&both.get(&weight).unwrap().to_vec().unwrap());
-    let sum: Vec<f64> = only1.get(&weight).unwrap().to_vec().unwrap().iter().zip(only2.get(&weight).unwrap().to_vec().unwrap()).map(|(a, b)| (*a + b) as f64).collect();
-    assert_close("shared backbone weight gradient", &full.iter().map(|&v| v as f32).collect::<Vec<_>>(), &sum, 1e-5, 1e-5);
+    let sum: Vec<f64> = only1
+        .get(&weight)
+        .unwrap()
+        .to_vec()
+        .unwrap()
+        .iter()
+        .zip(only2.get(&weight).unwrap().to_vec().unwrap())
+        .map(|(a, b)| (*a + b) as f64)
+        .collect();
+    assert_close(
+        "shared backbone weight gradient",
+        &full.iter().map(|&v| v as f32).collect::<Vec<_>>(),
+        &sum,
+        1e-5,
+        1e-5,
+    );
     // And the full model's forward uses the same weights for both images.
     let out = model.forward(&x1, &x1, Mode::Eval).unwrap().features.to_vec().unwrap();
     assert_eq!(out[..960], out[960..], "identical images give identical halves of the features");

@@ -72,6 +72,12 @@ fn adaptive_avg_pool_matches_pytorch_fixtures() {
         let y = pool::adaptive_avg_pool2d(&x, oh, ow).unwrap();
         assert_close(name, &y.to_vec().unwrap(), &f.f64("output"), 1e-6, 1e-6);
         let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
-        assert_close(&format!("{name} grad_input"), &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-6, 1e-6);
+        assert_close(
+            &format!("{name} grad_input"),
+            &grads.get(&x).unwrap().to_vec().unwrap(),
+            &f.f64("grad_input"),
+            1e-6,
+            1e-6,
+        );
     }
 }

@@ -106,7 +106,19 @@ fn squeeze_excite_matches_torchvision_fixture() {
     let y = squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap();
     assert_close("SqueezeExcitation output", &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-5);
     let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
-    for (key, tensor) in [("grad_input", &x), ("grad_fc1.weight", &w1), ("grad_fc1.bias", &b1), ("grad_fc2.weight", &w2), ("grad_fc2.bias", &b2)] {
-        assert_close(&format!("SqueezeExcitation {key}"), &grads.get(tensor).unwrap().to_vec().unwrap(), &f.f64(key), 1e-5, 1e-4);
+    for (key, tensor) in [
+        ("grad_input", &x),
+        ("grad_fc1.weight", &w1),
+        ("grad_fc1.bias", &b1),
+        ("grad_fc2.weight", &w2),
+        ("grad_fc2.bias", &b2),
+    ] {
+        assert_close(
+            &format!("SqueezeExcitation {key}"),
+            &grads.get(tensor).unwrap().to_vec().unwrap(),
+            &f.f64(key),
+            1e-5,
+            1e-4,
+        );
     }
 }

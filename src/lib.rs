@@ -6,8 +6,10 @@
 //! reference), and [`optim`].
 
 pub mod autograd;
+pub mod data;
 pub mod error;
 pub mod gpu;
+pub mod inference;
 pub mod nn;
 pub mod ops;
 pub mod optim;

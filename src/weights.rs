@@ -120,8 +120,13 @@ fn to_f32(view: &safetensors::tensor::TensorView<'_>) -> Option<(Vec<f32>, bool)
     let data = view.data();
     match view.dtype() {
         Dtype::F32 => Some((bytemuck::pod_collect_to_vec(data), false)),
-        Dtype::F16 => Some((data.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect(), true)),
-        Dtype::BF16 => Some((data.chunks_exact(2).map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect(), true)),
+        Dtype::F16 => {
+            Some((data.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect(), true))
+        }
+        Dtype::BF16 => Some((
+            data.chunks_exact(2).map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect(),
+            true,
+        )),
         _ => None,
     }
 }
@@ -143,7 +148,8 @@ fn read_counter(view: &safetensors::tensor::TensorView<'_>) -> Option<i64> {
 /// Reads the checkpoint metadata only.
 pub fn read_info(path: &Path) -> Result<CheckpointInfo> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| format_err(path, format!("not a safetensors file: {e}")))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| format_err(path, format!("not a safetensors file: {e}")))?;
     Ok(CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()))
 }
 
@@ -151,9 +157,13 @@ pub fn read_info(path: &Path) -> Result<CheckpointInfo> {
 /// are collected and reported together; nothing is changed unless the whole file fits.
 pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) -> Result<LoadReport> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| format_err(path, format!("{e}")))?;
-    let mut report = LoadReport { info: CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()), ..Default::default() };
+    let mut report = LoadReport {
+        info: CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()),
+        ..Default::default()
+    };
 
     let mut file_keys: BTreeMap<String, ()> = st.names().into_iter().map(|n| (n.to_string(), ())).collect();
     let mut missing = Vec::new();
@@ -180,7 +190,9 @@ pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) ->
         match &slot {
             Slot::Counter(_) => match read_counter(&view) {
                 Some(v) => staged.push((slot, Value::Counter(v))),
-                None => wrong.push(format!("{name}: {:?} {:?}, expected an integer scalar", view.dtype(), view.shape())),
+                None => {
+                    wrong.push(format!("{name}: {:?} {:?}, expected an integer scalar", view.dtype(), view.shape()))
+                }
             },
             Slot::Param(t) | Slot::Buffer(t) => {
                 if view.shape() != t.dims() {
@@ -219,7 +231,9 @@ pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) ->
     }
     for (slot, value) in staged {
         match (slot, value) {
-            (Slot::Param(t), Value::Floats(v)) => *t = Tensor::from_slice(gpu, &v, t.shape().clone())?.requires_grad_leaf(),
+            (Slot::Param(t), Value::Floats(v)) => {
+                *t = Tensor::from_slice(gpu, &v, t.shape().clone())?.requires_grad_leaf()
+            }
             (Slot::Buffer(t), Value::Floats(v)) => *t = Tensor::from_slice(gpu, &v, t.shape().clone())?,
             (Slot::Counter(c), Value::Counter(v)) => c.store(v, Ordering::Relaxed),
             _ => unreachable!("staged values match their slots"),
@@ -233,7 +247,8 @@ pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) ->
 /// crash or a full disk never leaves a half-written file under the final name.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| Error::InvalidArgument(format!("{} is not a file path", path.display())))?;
+    let name =
+        path.file_name().ok_or_else(|| Error::InvalidArgument(format!("{} is not a file path", path.display())))?;
     let tmp: PathBuf = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
     let io = |source| Error::Io { path: path.to_path_buf(), source };
     let result = (|| {
@@ -261,20 +276,26 @@ pub fn state_bytes(model: &mut dyn Module) -> Result<Vec<(String, safetensors::D
                 out.push((name, safetensors::Dtype::F32, t.dims().to_vec(), bytemuck::cast_slice(&v).to_vec()));
             }
             // PyTorch stores num_batches_tracked as a 0-dimensional int64 tensor.
-            Slot::Counter(c) => out.push((name, safetensors::Dtype::I64, vec![], c.load(Ordering::Relaxed).to_le_bytes().to_vec())),
+            Slot::Counter(c) => {
+                out.push((name, safetensors::Dtype::I64, vec![], c.load(Ordering::Relaxed).to_le_bytes().to_vec()))
+            }
         }
     }
     Ok(out)
 }
 
 /// Serialises named tensors with metadata into safetensors bytes.
-pub fn serialize(tensors: &[(String, safetensors::Dtype, Vec<usize>, Vec<u8>)], metadata: HashMap<String, String>) -> Result<Vec<u8>> {
+pub fn serialize(
+    tensors: &[(String, safetensors::Dtype, Vec<usize>, Vec<u8>)],
+    metadata: HashMap<String, String>,
+) -> Result<Vec<u8>> {
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
         .iter()
         .map(|(n, d, s, b)| safetensors::tensor::TensorView::new(*d, s.clone(), b).map(|v| (n.clone(), v)))
         .collect::<std::result::Result<_, _>>()
         .map_err(|e| Error::InvalidArgument(format!("serialising a checkpoint: {e}")))?;
-    safetensors::serialize(views, Some(metadata)).map_err(|e| Error::InvalidArgument(format!("serialising a checkpoint: {e}")))
+    safetensors::serialize(views, Some(metadata))
+        .map_err(|e| Error::InvalidArgument(format!("serialising a checkpoint: {e}")))
 }
 
 /// Saves `model` to `path` (atomically) with its checkpoint metadata.

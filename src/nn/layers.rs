@@ -27,9 +27,18 @@ pub struct Conv2d {
 impl Conv2d {
     /// torchvision's MobileNetV3 initialisation: weight ~ N(0, 2 / fan_out) with
     /// fan_out = out_channels · k² (`kaiming_normal_(mode="fan_out")`), bias zero.
-    pub fn new(gpu: &Gpu, rng: &mut Rng, cin: usize, cout: usize, k: usize, config: Conv2dConfig, bias: bool) -> Result<Conv2d> {
+    pub fn new(
+        gpu: &Gpu,
+        rng: &mut Rng,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        config: Conv2dConfig,
+        bias: bool,
+    ) -> Result<Conv2d> {
         let std = (2.0 / (cout * k * k) as f64).sqrt();
-        let weight = param(gpu, rng.normal_vec(cout * cin / config.groups * k * k, std), &[cout, cin / config.groups, k, k])?;
+        let weight =
+            param(gpu, rng.normal_vec(cout * cin / config.groups * k * k, std), &[cout, cin / config.groups, k, k])?;
         let bias = if bias { Some(param(gpu, vec![0.0; cout], &[cout])?) } else { None };
         Ok(Conv2d { weight, bias, config })
     }
@@ -140,7 +149,16 @@ pub const BN_MOMENTUM: f32 = 0.01;
 
 impl ConvBnAct {
     #[allow(clippy::too_many_arguments)]
-    pub fn new(gpu: &Gpu, rng: &mut Rng, cin: usize, cout: usize, k: usize, stride: usize, groups: usize, activation: Option<Activation>) -> Result<ConvBnAct> {
+    pub fn new(
+        gpu: &Gpu,
+        rng: &mut Rng,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        groups: usize,
+        activation: Option<Activation>,
+    ) -> Result<ConvBnAct> {
         let config = Conv2dConfig { stride, padding: (k - 1) / 2, groups };
         Ok(ConvBnAct {
             conv: Conv2d::new(gpu, rng, cin, cout, k, config, false)?,

@@ -24,7 +24,15 @@ pub struct BlockConfig {
     pub stride: usize,
 }
 
-const fn b(input: usize, kernel: usize, expanded: usize, output: usize, se: bool, hs: bool, stride: usize) -> BlockConfig {
+const fn b(
+    input: usize,
+    kernel: usize,
+    expanded: usize,
+    output: usize,
+    se: bool,
+    hs: bool,
+    stride: usize,
+) -> BlockConfig {
     BlockConfig { input, kernel, expanded, output, squeeze_excite: se, hardswish: hs, stride }
 }
 
@@ -86,7 +94,11 @@ pub struct InvertedResidual {
 impl InvertedResidual {
     pub fn new(gpu: &Gpu, rng: &mut Rng, c: BlockConfig) -> Result<InvertedResidual> {
         let act = if c.hardswish { Activation::Hardswish } else { Activation::Relu };
-        let expand = if c.expanded != c.input { Some(ConvBnAct::new(gpu, rng, c.input, c.expanded, 1, 1, 1, Some(act))?) } else { None };
+        let expand = if c.expanded != c.input {
+            Some(ConvBnAct::new(gpu, rng, c.input, c.expanded, 1, 1, 1, Some(act))?)
+        } else {
+            None
+        };
         let depthwise = ConvBnAct::new(gpu, rng, c.expanded, c.expanded, c.kernel, c.stride, c.expanded, Some(act))?;
         let se = if c.squeeze_excite {
             let squeeze = make_divisible(c.expanded as f64 / 4.0, 8);
@@ -160,7 +172,8 @@ impl MobileNetV3Large {
     /// BatchNorm weight 1 and bias 0, SE biases 0.
     pub fn new(gpu: &Gpu, rng: &mut Rng) -> Result<MobileNetV3Large> {
         let stem = ConvBnAct::new(gpu, rng, 3, 16, 3, 2, 1, Some(Activation::Hardswish))?;
-        let blocks = MOBILENET_V3_LARGE.iter().map(|c| InvertedResidual::new(gpu, rng, *c)).collect::<Result<Vec<_>>>()?;
+        let blocks =
+            MOBILENET_V3_LARGE.iter().map(|c| InvertedResidual::new(gpu, rng, *c)).collect::<Result<Vec<_>>>()?;
         let last = ConvBnAct::new(gpu, rng, 160, LAST_CHANNELS, 1, 1, 1, Some(Activation::Hardswish))?;
         let _ = BN_EPS;
         Ok(MobileNetV3Large { stem, blocks, last })

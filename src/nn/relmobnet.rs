@@ -99,7 +99,10 @@ impl RelMobNet {
     /// img1, img2: [B, 3, H, W] normalised images of the same size.
     pub fn forward(&self, img1: &Tensor, img2: &Tensor, mode: Mode) -> Result<RelMobNetOutput> {
         if img1.dims() != img2.dims() {
-            return Err(Error::shape("RelMobNet", format!("image 1 {} and image 2 {} differ", img1.shape(), img2.shape())));
+            return Err(Error::shape(
+                "RelMobNet",
+                format!("image 1 {} and image 2 {} differ", img1.shape(), img2.shape()),
+            ));
         }
         let both = layout::concat_batch(&[img1, img2])?;
         self.forward_stacked(&both, mode)
@@ -109,7 +112,10 @@ impl RelMobNet {
     pub fn forward_stacked(&self, both: &Tensor, mode: Mode) -> Result<RelMobNetOutput> {
         let two_b = both.dims()[0];
         if two_b % 2 != 0 {
-            return Err(Error::shape("RelMobNet", format!("a stacked pair batch needs an even batch size, got {}", both.shape())));
+            return Err(Error::shape(
+                "RelMobNet",
+                format!("a stacked pair batch needs an even batch size, got {}", both.shape()),
+            ));
         }
         let b = two_b / 2;
         let f = self.features.forward(both, mode)?;
@@ -133,7 +139,13 @@ impl RelMobNet {
 
     /// The relative pose of one pair ([1, 3, H, W] or [3, H, W] each).
     pub fn predict(&self, img1: &Tensor, img2: &Tensor) -> Result<RelativePose> {
-        let as_batch = |t: &Tensor| if t.dims().len() == 3 { t.reshape([1, t.dims()[0], t.dims()[1], t.dims()[2]]) } else { Ok(t.clone()) };
+        let as_batch = |t: &Tensor| {
+            if t.dims().len() == 3 {
+                t.reshape([1, t.dims()[0], t.dims()[1], t.dims()[2]])
+            } else {
+                Ok(t.clone())
+            }
+        };
         Ok(self.predict_batch(&as_batch(img1)?, &as_batch(img2)?)?[0])
     }
 }

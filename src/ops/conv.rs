@@ -117,7 +117,13 @@ impl ConvShape {
 }
 
 /// Pointwise forward: Y[n] = W·X[n] (+ bias) as one batched GEMM with the weight K-major.
-pub fn pointwise_forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, which: GemmKernel) -> Result<Tensor> {
+pub fn pointwise_forward(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    which: GemmKernel,
+) -> Result<Tensor> {
     let hw = s.h * s.w;
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;

@@ -134,7 +134,10 @@ pub fn concat_batch(xs: &[&Tensor]) -> Result<Tensor> {
     for x in xs {
         first.check_same_gpu(x, "concat_batch")?;
         if x.dims().is_empty() || &x.dims()[1..] != rest {
-            return Err(Error::shape("concat_batch", format!("{} and {} differ outside dimension 0", first.shape(), x.shape())));
+            return Err(Error::shape(
+                "concat_batch",
+                format!("{} and {} differ outside dimension 0", first.shape(), x.shape()),
+            ));
         }
         batch += x.dims()[0];
     }

@@ -1,0 +1,70 @@
+//! The `relmobnet` binary: `predict` on two image files with a checkpoint, and its errors.
+
+use std::process::Command;
+
+use relmobnet::nn::RelMobNet;
+use relmobnet::weights::{self, CheckpointInfo};
+
+use crate::common::*;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_relmobnet"))
+}
+
+fn write_png(path: &std::path::Path, w: u32, h: u32, seed: u8) {
+    let img = image::RgbImage::from_fn(w, h, |x, y| {
+        image::Rgb([(x * 7 + seed as u32) as u8, (y * 5) as u8, ((x + y) * 3) as u8])
+    });
+    img.save(path).unwrap();
+}
+
+#[test]
+fn predict_prints_a_unit_quaternion_and_reports_bad_input() {
+    let dir = std::env::temp_dir().join(format!("relmobnet-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let ckpt = dir.join("model.safetensors");
+    let mut model = RelMobNet::new(gpu(), 3).unwrap();
+    weights::save(
+        &mut model,
+        &ckpt,
+        &CheckpointInfo { input_height: Some(48), translation_units: Some("m".into()), ..Default::default() },
+    )
+    .unwrap();
+    let (a, b) = (dir.join("a.png"), dir.join("b.png"));
+    write_png(&a, 96, 54, 0);
+    write_png(&b, 96, 54, 40);
+
+    let out = bin().args(["predict", "--json", "--weights"]).arg(&ckpt).arg(&a).arg(&b).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let nums: Vec<f64> = text
+        .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-' || c == 'e'))
+        .filter(|s| !s.is_empty() && s.parse::<f64>().is_ok())
+        .map(|s| s.parse().unwrap())
+        .collect();
+    assert!(text.starts_with("{\"translation\":[") && text.contains("\"rotation\":["), "{text}");
+    assert_eq!(nums.len(), 7, "{text}");
+    let qn: f64 = nums[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!((qn - 1.0).abs() < 1e-6 && nums[3] >= 0.0, "rotation is a unit quaternion with w ≥ 0: {text}");
+
+    let fails = |args: &[&std::ffi::OsStr], needle: &str| {
+        let out = bin().args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success() && err.contains(needle), "expected an error naming {needle:?}, got: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    };
+    let s = |p: &std::path::Path| p.as_os_str().to_owned();
+    let predict = std::ffi::OsString::from("predict");
+    let wflag = std::ffi::OsString::from("--weights");
+    fails(&[&predict, &wflag, &s(&ckpt), &s(&a), &s(&dir.join("missing.png"))], "missing.png");
+    std::fs::write(dir.join("text.png"), "not an image").unwrap();
+    fails(&[&predict, &wflag, &s(&ckpt), &s(&a), &s(&dir.join("text.png"))], "text.png");
+    write_png(&dir.join("tiny.png"), 20, 20, 0);
+    fails(&[&predict, &wflag, &s(&ckpt), &s(&a), &s(&dir.join("tiny.png"))], "32");
+    // A weights file of another model: a bare MLP's tensors.
+    let other = dir.join("other.safetensors");
+    let tensors = vec![("fc.weight".to_string(), safetensors::Dtype::F32, vec![2, 2], vec![0u8; 16])];
+    std::fs::write(&other, weights::serialize(&tensors, Default::default()).unwrap()).unwrap();
+    fails(&[&predict, &wflag, &s(&other), &s(&a), &s(&b)], "missing");
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -1,0 +1,163 @@
+//! Checkpoints: save/load round trip with metadata, torchvision backbone files, f16 files,
+//! and one error that lists every missing, unexpected and mis-shaped tensor.
+
+use std::collections::HashMap;
+
+use relmobnet::nn::{Mode, Module, RelMobNet, Slot};
+use relmobnet::weights::{self, CheckpointInfo, LoadScope};
+use relmobnet::Tensor;
+
+use crate::common::*;
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("relmobnet-test-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn input(seed: u64) -> Tensor {
+    upload(&relmobnet::rng::Rng::new(seed).uniform_vec(2 * 3 * 40 * 56, -1.0, 1.0), &[2, 3, 40, 56])
+}
+
+#[test]
+fn save_and_load_round_trip_with_metadata() {
+    let dir = temp_dir("roundtrip");
+    let path = dir.join("model.safetensors");
+    let mut a = RelMobNet::new(gpu(), 11).unwrap();
+    // Move the running statistics and the counters away from their initial values.
+    {
+        let _g = relmobnet::autograd::no_grad();
+        a.forward(&input(1), &input(2), Mode::Train).unwrap();
+    }
+    let info = CheckpointInfo {
+        input_height: Some(96),
+        stage: Some("2".into()),
+        label_set: Some("metric-translation".into()),
+        translation_units: Some("m".into()),
+        scenes: Some("ShopFacade".into()),
+        engine_version: None,
+    };
+    weights::save(&mut a, &path, &info).unwrap();
+    let mut b = RelMobNet::new(gpu(), 99).unwrap();
+    let report = weights::load(gpu(), &mut b, &path, LoadScope::Full).unwrap();
+    assert_eq!(report.info.input_height, Some(96));
+    assert_eq!(report.info.scenes.as_deref(), Some("ShopFacade"));
+    assert_eq!(report.info.engine_version.as_deref(), Some(env!("CARGO_PKG_VERSION")));
+    let (ya, yb) = (a.predict_batch(&input(3), &input(4)).unwrap(), b.predict_batch(&input(3), &input(4)).unwrap());
+    assert_eq!(ya, yb, "a loaded model predicts exactly as the saved one");
+    let mut counters = Vec::new();
+    b.visit("", &mut |n, s| {
+        if let Slot::Counter(c) = s {
+            counters.push((n, c.load(std::sync::atomic::Ordering::Relaxed)));
+        }
+    });
+    assert!(counters.iter().all(|(_, c)| *c == 1), "num_batches_tracked restored: {counters:?}");
+    // No temporary file is left beside the checkpoint.
+    let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Writes a safetensors file from (name, dtype, shape, bytes).
+fn write_file(path: &std::path::Path, tensors: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>) {
+    let bytes = weights::serialize(&tensors, HashMap::new()).unwrap();
+    std::fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn errors_list_every_problem_at_once() {
+    let dir = temp_dir("errors");
+    let mut m = RelMobNet::new(gpu(), 1).unwrap();
+    let mut state = weights::state_bytes(&mut m).unwrap();
+    // Remove two tensors, reshape one, change one's dtype, add an unknown one.
+    state.retain(|(n, ..)| n != "t_head.0.bias" && n != "features.3.block.1.0.weight");
+    for (n, d, s, b) in state.iter_mut() {
+        if n == "q_head.2.weight" {
+            *s = vec![4, 64];
+            b.truncate(4 * 64 * 4);
+        }
+        if n == "features.0.0.weight" {
+            *d = safetensors::Dtype::I32;
+        }
+    }
+    state.push(("extra.weight".into(), safetensors::Dtype::F32, vec![1], vec![0; 4]));
+    let path = dir.join("bad.safetensors");
+    write_file(&path, state);
+    let before = m.t_head.fc1.weight.to_vec().unwrap();
+    let e = weights::load(gpu(), &mut m, &path, LoadScope::Full).unwrap_err().to_string();
+    for needle in [
+        "bad.safetensors",
+        "t_head.0.bias",
+        "features.3.block.1.0.weight",
+        "q_head.2.weight",
+        "[4, 64]",
+        "features.0.0.weight",
+        "I32",
+        "extra.weight",
+    ] {
+        assert!(e.contains(needle), "error should name {needle}: {e}");
+    }
+    assert_eq!(m.t_head.fc1.weight.to_vec().unwrap(), before, "a failed load changes nothing");
+    // Not a safetensors file, a truncated one, and a missing one.
+    std::fs::write(dir.join("junk.safetensors"), b"hello, this is not a tensor file").unwrap();
+    let e = weights::load(gpu(), &mut m, &dir.join("junk.safetensors"), LoadScope::Full).unwrap_err().to_string();
+    assert!(e.contains("junk.safetensors") && e.contains("safetensors"), "{e}");
+    let good = weights::serialize(&weights::state_bytes(&mut m).unwrap(), HashMap::new()).unwrap();
+    std::fs::write(dir.join("cut.safetensors"), &good[..good.len() / 2]).unwrap();
+    assert!(weights::load(gpu(), &mut m, &dir.join("cut.safetensors"), LoadScope::Full)
+        .unwrap_err()
+        .to_string()
+        .contains("cut.safetensors"));
+    let e = weights::load(gpu(), &mut m, &dir.join("none.safetensors"), LoadScope::Full).unwrap_err().to_string();
+    assert!(e.contains("none.safetensors"), "{e}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn torchvision_backbone_files_load_and_f16_converts() {
+    let dir = temp_dir("backbone");
+    let mut src = RelMobNet::new(gpu(), 5).unwrap();
+    let mut state = weights::state_bytes(&mut src).unwrap();
+    // A torchvision state dict: features.* and classifier.*, no heads; stored as f16.
+    state.retain(|(n, ..)| n.starts_with("features."));
+    for (_, d, _, b) in state.iter_mut() {
+        if *d == safetensors::Dtype::F32 {
+            let halves: Vec<u8> = b
+                .chunks_exact(4)
+                .flat_map(|c| f32_to_f16(f32::from_le_bytes([c[0], c[1], c[2], c[3]])).to_le_bytes())
+                .collect();
+            *b = halves;
+            *d = safetensors::Dtype::F16;
+        }
+    }
+    state.push(("classifier.0.weight".into(), safetensors::Dtype::F32, vec![2, 2], vec![0; 16]));
+    let path = dir.join("mobilenet_v3_large.safetensors");
+    write_file(&path, state);
+    let mut dst = RelMobNet::new(gpu(), 6).unwrap();
+    let head_before = dst.t_head.fc1.weight.to_vec().unwrap();
+    let report = weights::load(gpu(), &mut dst, &path, LoadScope::Backbone).unwrap();
+    assert_eq!(report.ignored, vec!["classifier.0.weight".to_string()]);
+    assert!(report.converted > 100);
+    assert_eq!(dst.t_head.fc1.weight.to_vec().unwrap(), head_before, "heads keep their initialisation");
+    let a = src.features.stem.conv.weight.to_vec().unwrap();
+    let b = dst.features.stem.conv.weight.to_vec().unwrap();
+    let want: Vec<f64> = a.iter().map(|&v| v as f64).collect();
+    assert_close("f16-converted stem weight", &b, &want, 1e-3, 1e-3);
+    // The same file is not a full checkpoint: the heads are missing.
+    let e = weights::load(gpu(), &mut dst, &path, LoadScope::Full).unwrap_err().to_string();
+    assert!(e.contains("t_head.0.weight") && e.contains("classifier.0.weight"), "{e}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Round-to-nearest f32 → f16 for normal values (test data only).
+fn f32_to_f16(v: f32) -> u16 {
+    let bits = v.to_bits();
+    let sign = ((bits >> 16) & 0x8000) as u16;
+    let exp = ((bits >> 23) & 0xff) as i32 - 127 + 15;
+    if v == 0.0 || exp <= 0 {
+        return sign;
+    }
+    let mant = bits & 0x7f_ffff;
+    let rounded = ((exp as u32) << 10 | (mant >> 13)) + ((mant >> 12) & 1);
+    sign | rounded as u16
+}
