@@ -8,6 +8,7 @@ mod adam;
 mod batchnorm;
 mod cli;
 mod conv;
+mod data;
 mod elementwise;
 mod fixtures;
 mod layout;

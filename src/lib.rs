@@ -13,6 +13,7 @@ pub mod inference;
 pub mod nn;
 pub mod ops;
 pub mod optim;
+pub mod pose;
 pub mod rng;
 pub mod tensor;
 pub mod weights;

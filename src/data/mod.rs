@@ -1,3 +1,6 @@
-//! Data on the CPU: images (decode, resize, normalise). No wgpu here.
+//! Data on the CPU: Cambridge Landmarks scenes, RPNet-style pairs, images (decode, resize,
+//! normalise, cache), the built-in synthetic scene, and COLMAP import. No wgpu here.
 
+pub mod cambridge;
 pub mod images;
+pub mod pairs;
