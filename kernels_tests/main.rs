@@ -22,4 +22,5 @@ mod reduce;
 mod runtime;
 mod shaders;
 mod squeeze_excite;
+mod synth;
 mod weights;

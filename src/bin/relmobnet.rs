@@ -34,6 +34,30 @@ enum Command {
         img1: PathBuf,
         img2: PathBuf,
     },
+    /// Render the built-in synthetic town-square scene in the Cambridge Landmarks format.
+    Synth {
+        /// Output scene folder (created; an existing non-empty folder is refused).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the trajectories (the scene itself is fixed).
+        #[arg(long, default_value_t = 2022)]
+        seed: u64,
+        /// Image width in pixels.
+        #[arg(long, default_value_t = 480)]
+        width: usize,
+        /// Image height in pixels.
+        #[arg(long, default_value_t = 270)]
+        height: usize,
+        /// Frames per sequence.
+        #[arg(long, default_value_t = 60)]
+        frames: usize,
+        /// Training sequences (seq1..).
+        #[arg(long, default_value_t = 4)]
+        train_sequences: usize,
+        /// Held-out test sequences (after the training ones).
+        #[arg(long, default_value_t = 2)]
+        test_sequences: usize,
+    },
 }
 
 fn open_gpu(adapter: &Option<String>) -> anyhow::Result<Gpu> {
@@ -69,6 +93,37 @@ fn main() -> anyhow::Result<()> {
                     pose.rotation[0], pose.rotation[1], pose.rotation[2], pose.rotation[3]
                 );
             }
+        }
+        Command::Synth { out, seed, width, height, frames, train_sequences, test_sequences } => {
+            anyhow::ensure!(
+                width >= 32 && height >= 32,
+                "--width and --height must be at least 32 (got {width}×{height})"
+            );
+            anyhow::ensure!(
+                frames >= 2 && train_sequences >= 1 && test_sequences >= 1,
+                "need at least 2 frames, 1 training and 1 test sequence"
+            );
+            if out.exists() && std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+                anyhow::bail!("{} exists and is not empty; choose a new folder", out.display());
+            }
+            let config = relmobnet::data::synth::SynthConfig {
+                seed,
+                width,
+                height,
+                train_sequences,
+                test_sequences,
+                frames_per_sequence: frames,
+                ..Default::default()
+            };
+            let start = std::time::Instant::now();
+            let (train, test) = relmobnet::data::synth::write_scene(&out, &config)?;
+            println!(
+                "wrote {} training and {} test frames ({width}×{height}) to {} in {:.1} s",
+                train.len(),
+                test.len(),
+                out.display(),
+                start.elapsed().as_secs_f64()
+            );
         }
     }
     Ok(())

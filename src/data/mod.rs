@@ -4,3 +4,4 @@
 pub mod cambridge;
 pub mod images;
 pub mod pairs;
+pub mod synth;

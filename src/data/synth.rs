@@ -1,0 +1,430 @@
+//! The built-in synthetic scene, the default data: a small town square (paved ground, a
+//! fountain, building façades with procedural bricks, windows, doors and signs, and sky),
+//! ray-cast on the CPU with a pinhole camera (FOV 61.9°) along hand-held-video-like
+//! trajectories, written in exactly the Cambridge Landmarks format (both label files,
+//! `seqN/frameXXXXX.png`, the same pose convention), so the whole pipeline runs with no
+//! download. Deterministic for a seed.
+//!
+//! World: z up, the square spans x ∈ [0, 35], y ∈ [0, 25] metres (Shop Façade's extent).
+
+use std::path::Path;
+
+use glam::{DMat3, DQuat, DVec3};
+use rayon::prelude::*;
+
+use crate::data::cambridge::{write_labels, Frame};
+use crate::error::{Error, Result};
+use crate::pose::{intrinsics, CameraPose, CAMBRIDGE_FOV_DEG};
+use crate::rng::Rng;
+
+/// Size and content of a synthetic scene.
+#[derive(Clone, Debug)]
+pub struct SynthConfig {
+    pub seed: u64,
+    pub width: usize,
+    pub height: usize,
+    pub train_sequences: usize,
+    pub test_sequences: usize,
+    pub frames_per_sequence: usize,
+    /// Supersampling per axis (2 = 4 rays per pixel) against aliasing.
+    pub supersample: usize,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig {
+            seed: 2022,
+            width: 480,
+            height: 270,
+            train_sequences: 4,
+            test_sequences: 2,
+            frames_per_sequence: 60,
+            supersample: 2,
+        }
+    }
+}
+
+pub const SQUARE_X: f64 = 35.0;
+pub const SQUARE_Y: f64 = 25.0;
+
+/// A façade: a vertical rectangle on one side of the square, facing inwards.
+#[derive(Clone, Copy, Debug)]
+pub struct Facade {
+    /// 0: the plane y = coord, spanning x; 1: the plane x = coord, spanning y.
+    pub axis: u8,
+    pub coord: f64,
+    pub from: f64,
+    pub to: f64,
+    pub height: f64,
+    pub style: FacadeStyle,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct FacadeStyle {
+    pub wall: [f32; 3],
+    pub bricks: bool,
+    pub window_period: f64,
+    pub floor_height: f64,
+    pub sign: [f32; 3],
+}
+
+const fn style(wall: [f32; 3], bricks: bool, window_period: f64, floor_height: f64, sign: [f32; 3]) -> FacadeStyle {
+    FacadeStyle { wall, bricks, window_period, floor_height, sign }
+}
+
+/// The buildings around the square.
+pub const FACADES: [Facade; 8] = [
+    Facade {
+        axis: 0,
+        coord: SQUARE_Y,
+        from: 0.0,
+        to: 14.0,
+        height: 13.0,
+        style: style([0.62, 0.30, 0.22], true, 2.4, 3.2, [0.85, 0.1, 0.1]),
+    },
+    Facade {
+        axis: 0,
+        coord: SQUARE_Y,
+        from: 14.0,
+        to: 24.0,
+        height: 9.0,
+        style: style([0.85, 0.80, 0.62], false, 2.0, 3.0, [0.1, 0.3, 0.8]),
+    },
+    Facade {
+        axis: 0,
+        coord: SQUARE_Y,
+        from: 24.0,
+        to: SQUARE_X,
+        height: 16.0,
+        style: style([0.55, 0.57, 0.60], false, 1.6, 3.4, [0.95, 0.75, 0.1]),
+    },
+    Facade {
+        axis: 1,
+        coord: SQUARE_X,
+        from: 0.0,
+        to: 12.0,
+        height: 11.0,
+        style: style([0.72, 0.45, 0.30], true, 3.0, 3.5, [0.1, 0.6, 0.2]),
+    },
+    Facade {
+        axis: 1,
+        coord: SQUARE_X,
+        from: 12.0,
+        to: SQUARE_Y,
+        height: 14.0,
+        style: style([0.90, 0.88, 0.84], false, 2.2, 3.1, [0.7, 0.1, 0.6]),
+    },
+    Facade {
+        axis: 0,
+        coord: 0.0,
+        from: 0.0,
+        to: 18.0,
+        height: 10.0,
+        style: style([0.40, 0.45, 0.55], true, 2.6, 3.0, [0.9, 0.45, 0.1]),
+    },
+    Facade {
+        axis: 0,
+        coord: 0.0,
+        from: 18.0,
+        to: SQUARE_X,
+        height: 12.0,
+        style: style([0.78, 0.66, 0.50], false, 1.9, 3.3, [0.2, 0.7, 0.75]),
+    },
+    Facade {
+        axis: 1,
+        coord: 0.0,
+        from: 0.0,
+        to: SQUARE_Y,
+        height: 15.0,
+        style: style([0.58, 0.36, 0.28], true, 2.8, 3.6, [0.95, 0.95, 0.2]),
+    },
+];
+
+/// The fountain: an axis-aligned box in the middle of the square.
+pub const FOUNTAIN_MIN: DVec3 = DVec3::new(15.5, 10.5, 0.0);
+pub const FOUNTAIN_MAX: DVec3 = DVec3::new(19.5, 14.5, 1.1);
+
+fn hash(a: i64, b: i64, seed: u64) -> f32 {
+    let mut z = (a as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (b as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ seed;
+    z = (z ^ (z >> 31)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z ^= z >> 29;
+    (z >> 40) as f32 / (1u64 << 24) as f32
+}
+
+fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
+    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
+}
+
+fn shade(c: [f32; 3], k: f32) -> [f32; 3] {
+    [c[0] * k, c[1] * k, c[2] * k]
+}
+
+/// Distance of façade `index`'s door (and sign) from the façade's start.
+fn door_centre(f: &Facade, index: usize) -> f64 {
+    (f.to - f.from) * (0.3 + 0.4 * hash(index as i64, 7, 1) as f64)
+}
+
+/// A known point of the scene: the middle of façade `index`'s sign (below its light stripe),
+/// with the sign's colour. Tests project it into rendered frames.
+pub fn sign_point(index: usize) -> (DVec3, [f32; 3]) {
+    let f = &FACADES[index];
+    let along = f.from + door_centre(f, index);
+    let p = if f.axis == 0 { DVec3::new(along, f.coord, 2.58) } else { DVec3::new(f.coord, along, 2.58) };
+    (p, f.style.sign)
+}
+
+/// Colour of a façade at (u along the façade from its start, v height above ground).
+pub fn facade_color(f: &Facade, index: usize, u: f64, v: f64) -> [f32; 3] {
+    let s = &f.style;
+    // Ground floor: a door in the middle third, a sign band above it.
+    let door_centre = door_centre(f, index);
+    if v < s.floor_height {
+        if (u - door_centre).abs() < 0.8 && v < 2.3 {
+            return if (u - door_centre).abs() > 0.7 || v > 2.2 { [0.15, 0.1, 0.05] } else { [0.35, 0.2, 0.1] };
+        }
+        if (u - door_centre).abs() < 2.5 && v > 2.45 && v < 3.0 {
+            // Sign: solid colour with a light stripe.
+            return if (v - 2.72).abs() < 0.05 { [0.95, 0.95, 0.95] } else { s.sign };
+        }
+    }
+    // Windows on the upper floors (and beside the door on the ground floor).
+    let floor = (v / s.floor_height).floor();
+    let fv = v - floor * s.floor_height;
+    let wu = u.rem_euclid(s.window_period);
+    let in_window = wu > 0.35 * s.window_period && wu < 0.75 * s.window_period && fv > 0.9 && fv < s.floor_height - 0.6;
+    let near_door = v < s.floor_height && (u - door_centre).abs() < 2.6;
+    if in_window && !near_door && v < f.height - 0.5 {
+        let frame =
+            wu < 0.38 * s.window_period || wu > 0.72 * s.window_period || fv < 0.97 || fv > s.floor_height - 0.67;
+        if frame {
+            return [0.92, 0.92, 0.9];
+        }
+        let pane = hash(index as i64 * 1000 + (u / s.window_period).floor() as i64, floor as i64, 3);
+        return mix([0.12, 0.2, 0.32], [0.45, 0.6, 0.75], pane * 0.6 + (fv / s.floor_height) as f32 * 0.4);
+    }
+    // Cornice at the top.
+    if v > f.height - 0.4 {
+        return shade(s.wall, 0.7);
+    }
+    if s.bricks {
+        let row = (v / 0.3).floor();
+        let offset = if row as i64 % 2 == 0 { 0.0 } else { 0.3 };
+        let bu = (u + offset) / 0.6;
+        let mortar = (v.rem_euclid(0.3)) < 0.04 || ((u + offset).rem_euclid(0.6)) < 0.04;
+        if mortar {
+            return [0.75, 0.73, 0.68];
+        }
+        return shade(s.wall, 0.85 + 0.3 * hash(bu.floor() as i64, row as i64, index as u64));
+    }
+    // Render: plaster with faint large-scale variation and floor lines.
+    let band = if fv < 0.12 { 0.8 } else { 1.0 };
+    shade(s.wall, band * (0.92 + 0.16 * hash((u / 1.7).floor() as i64, floor as i64, 11 + index as u64)))
+}
+
+fn ground_color(p: DVec3) -> [f32; 3] {
+    let (tx, ty) = (p.x.floor() as i64, p.y.floor() as i64);
+    let grout = p.x.rem_euclid(1.0) < 0.04 || p.y.rem_euclid(1.0) < 0.04;
+    if grout {
+        return [0.3, 0.3, 0.28];
+    }
+    // A diagonal band of darker stones across the square.
+    let band = ((p.x - p.y * 1.4).rem_euclid(12.0)) < 1.5;
+    let base = if band { [0.42, 0.36, 0.33] } else { [0.66, 0.62, 0.55] };
+    shade(base, 0.85 + 0.3 * hash(tx, ty, 5))
+}
+
+fn fountain_color(p: DVec3, normal: DVec3) -> [f32; 3] {
+    if normal.z > 0.5 {
+        // Water with ripples.
+        let r = ((p.x * 3.0).sin() * (p.y * 2.0).cos()) as f32;
+        return [0.2 + 0.05 * r, 0.4 + 0.05 * r, 0.6 + 0.08 * r];
+    }
+    let stripe = (p.z * 6.0).floor() as i64 % 2 == 0;
+    if stripe {
+        [0.85, 0.82, 0.75]
+    } else {
+        [0.6, 0.55, 0.5]
+    }
+}
+
+fn sky_color(d: DVec3) -> [f32; 3] {
+    let t = d.z.clamp(0.0, 1.0) as f32;
+    mix([0.78, 0.85, 0.95], [0.35, 0.55, 0.85], t.sqrt())
+}
+
+/// What a ray hits.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Surface {
+    Sky,
+    Ground,
+    Fountain,
+    Facade(usize),
+}
+
+/// Casts a ray (origin, unit direction): the surface, the hit point and its colour.
+pub fn trace(o: DVec3, d: DVec3) -> (Surface, DVec3, [f32; 3]) {
+    let mut best = (f64::INFINITY, Surface::Sky);
+    for (i, f) in FACADES.iter().enumerate() {
+        let (oc, dc) = if f.axis == 0 { (o.y, d.y) } else { (o.x, d.x) };
+        if dc.abs() < 1e-12 {
+            continue;
+        }
+        let t = (f.coord - oc) / dc;
+        if t <= 1e-6 || t >= best.0 {
+            continue;
+        }
+        let p = o + d * t;
+        let along = if f.axis == 0 { p.x } else { p.y };
+        if along >= f.from && along <= f.to && p.z >= 0.0 && p.z <= f.height {
+            best = (t, Surface::Facade(i));
+        }
+    }
+    if d.z < -1e-12 {
+        let t = -o.z / d.z;
+        if t > 1e-6 && t < best.0 {
+            best = (t, Surface::Ground);
+        }
+    }
+    // Slab test for the fountain box.
+    let inv = DVec3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+    let (t0, t1) = ((FOUNTAIN_MIN - o) * inv, (FOUNTAIN_MAX - o) * inv);
+    let (tmin, tmax) = (t0.min(t1).max_element(), t0.max(t1).min_element());
+    let mut fountain_normal = DVec3::Z;
+    if tmin > 1e-6 && tmin <= tmax && tmin < best.0 {
+        best = (tmin, Surface::Fountain);
+        let p = o + d * tmin;
+        fountain_normal = if (p.z - FOUNTAIN_MAX.z).abs() < 1e-6 { DVec3::Z } else { DVec3::X };
+    }
+    let (t, surface) = best;
+    if surface == Surface::Sky {
+        return (surface, o + d * 1e3, sky_color(d));
+    }
+    let p = o + d * t;
+    let color = match surface {
+        Surface::Ground => ground_color(p),
+        Surface::Fountain => fountain_color(p, fountain_normal),
+        Surface::Facade(i) => {
+            let f = &FACADES[i];
+            let along = if f.axis == 0 { p.x } else { p.y };
+            facade_color(f, i, along - f.from, p.z)
+        }
+        Surface::Sky => unreachable!(),
+    };
+    // Distance haze, so far surfaces lose a little contrast as in real footage.
+    let haze = (1.0 - (-t / 120.0).exp()) as f32;
+    (surface, p, mix(color, [0.75, 0.8, 0.88], haze))
+}
+
+/// World-to-camera rotation for a heading (yaw, radians from +x), pitch (up positive) and
+/// roll; camera axes x right, y down, z forward.
+pub fn camera_rotation(yaw: f64, pitch: f64, roll: f64) -> DQuat {
+    let forward = DVec3::new(yaw.cos() * pitch.cos(), yaw.sin() * pitch.cos(), pitch.sin());
+    let right0 = DVec3::new(yaw.sin(), -yaw.cos(), 0.0);
+    let down0 = forward.cross(right0);
+    let (right, down) = (right0 * roll.cos() + down0 * roll.sin(), down0 * roll.cos() - right0 * roll.sin());
+    // Rows of R are the camera axes in world coordinates.
+    DQuat::from_mat3(&DMat3::from_cols(right, down, forward).transpose()).normalize()
+}
+
+/// Renders one frame: interleaved RGB8.
+pub fn render(pose: &CameraPose, width: usize, height: usize, supersample: usize) -> Vec<u8> {
+    let k = intrinsics(width as f64, height as f64, CAMBRIDGE_FOV_DEG);
+    let (f, cx, cy) = (k.x_axis.x, k.z_axis.x, k.z_axis.y);
+    let cam_to_world = pose.rotation.conjugate();
+    let s = supersample.max(1);
+    let rows: Vec<Vec<u8>> = (0..height)
+        .into_par_iter()
+        .map(|y| {
+            let mut row = Vec::with_capacity(width * 3);
+            for x in 0..width {
+                let mut acc = [0f32; 3];
+                for sy in 0..s {
+                    for sx in 0..s {
+                        let px = x as f64 + (sx as f64 + 0.5) / s as f64;
+                        let py = y as f64 + (sy as f64 + 0.5) / s as f64;
+                        let d = cam_to_world * DVec3::new((px - cx) / f, (py - cy) / f, 1.0).normalize();
+                        let c = trace(pose.centre, d).2;
+                        for i in 0..3 {
+                            acc[i] += c[i];
+                        }
+                    }
+                }
+                for v in acc {
+                    row.push((v / (s * s) as f32 * 255.0).round().clamp(0.0, 255.0) as u8);
+                }
+            }
+            row
+        })
+        .collect();
+    rows.concat()
+}
+
+/// A smooth hand-held walk through the square: positions at walking pace, heading following
+/// the path with a slow pan, small pitch and roll jitter, a little vertical bob.
+pub fn trajectory(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
+    let centre = DVec3::new(SQUARE_X / 2.0, SQUARE_Y / 2.0, 0.0);
+    let (ax, ay) = (rng.range(7.0, 11.0), rng.range(5.0, 7.5));
+    let phase = rng.range(0.0, std::f64::consts::TAU);
+    let dir = if rng.uniform() < 0.5 { 1.0 } else { -1.0 };
+    let speed = rng.range(0.045, 0.06); // radians of the ellipse per frame: ≈ 0.4 m per frame
+    let (pan_amp, pan_freq, pan_phase) = (rng.range(0.2, 0.5), rng.range(0.05, 0.12), rng.range(0.0, 6.28));
+    let look_out = rng.range(-0.9, 0.9);
+    (0..frames)
+        .map(|i| {
+            let a = phase + dir * speed * i as f64;
+            let p = centre + DVec3::new(ax * a.cos(), ay * a.sin(), 0.0);
+            let tangent = DVec3::new(-ax * a.sin(), ay * a.cos(), 0.0) * dir;
+            let yaw = tangent.y.atan2(tangent.x) + look_out + pan_amp * (pan_freq * i as f64 + pan_phase).sin();
+            let pitch = 0.05 + 0.03 * (0.31 * i as f64).sin() + 0.01 * rng.normal();
+            let roll = 0.02 * (0.23 * i as f64).sin() + 0.008 * rng.normal();
+            let bob = 0.03 * (1.7 * i as f64).sin();
+            let position = DVec3::new(p.x, p.y, 1.6 + bob);
+            CameraPose::new(position, camera_rotation(yaw, pitch, roll))
+        })
+        .collect()
+}
+
+/// Renders and writes a scene: `seqN/frameXXXXX.png`, `dataset_train.txt`,
+/// `dataset_test.txt`. Sequences 1..=train are the training split, the rest the test split.
+pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<Frame>)> {
+    let mut rng = Rng::new(config.seed);
+    let (mut train, mut test) = (Vec::new(), Vec::new());
+    let total = config.train_sequences + config.test_sequences;
+    for seq in 1..=total {
+        let dir = out.join(format!("seq{seq}"));
+        std::fs::create_dir_all(&dir).map_err(|source| Error::Io { path: dir.clone(), source })?;
+        let poses = trajectory(&mut rng, config.frames_per_sequence);
+        for (i, pose) in poses.iter().enumerate() {
+            let name = format!("seq{seq}/frame{:05}.png", i + 1);
+            let path = out.join(&name);
+            let pixels = render(pose, config.width, config.height, config.supersample);
+            let img = image::RgbImage::from_raw(config.width as u32, config.height as u32, pixels)
+                .expect("buffer size matches");
+            let mut bytes = Vec::new();
+            img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+                .map_err(|e| Error::Format { path: path.clone(), message: format!("encoding PNG: {e}") })?;
+            crate::weights::write_atomically(&path, &bytes)?;
+            let frame = Frame { name, sequence: format!("seq{seq}"), pose: *pose };
+            if seq <= config.train_sequences {
+                train.push(frame);
+            } else {
+                test.push(frame);
+            }
+        }
+    }
+    write_labels(&out.join("dataset_train.txt"), &train)?;
+    write_labels(&out.join("dataset_test.txt"), &test)?;
+    let readme = format!(
+        "Synthetic town square rendered by `relmobnet synth` (seed {}, {}×{}, FOV {CAMBRIDGE_FOV_DEG}°).\n\
+         Cambridge Landmarks format: camera centre X Y Z (metres, z up) and the world-to-camera quaternion W P Q R.\n\
+         Training sequences: seq1..seq{}; test sequences: seq{}..seq{}.\n",
+        config.seed,
+        config.width,
+        config.height,
+        config.train_sequences,
+        config.train_sequences + 1,
+        total
+    );
+    crate::weights::write_atomically(&out.join("README.txt"), readme.as_bytes())?;
+    Ok((train, test))
+}
