@@ -7,6 +7,7 @@ mod common;
 mod adam;
 mod batchnorm;
 mod cli;
+mod colmap;
 mod conv;
 mod data;
 mod elementwise;

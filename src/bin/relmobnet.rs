@@ -34,6 +34,28 @@ enum Command {
         img1: PathBuf,
         img2: PathBuf,
     },
+    /// Import a COLMAP sparse model (text or binary) as a Cambridge-format scene with
+    /// consecutive-frame pairs, re-referenced to the first frame and scaled.
+    ImportColmap {
+        /// The model folder, e.g. DIR/sparse/0 (cameras + images, .txt or .bin).
+        #[arg(long)]
+        model: PathBuf,
+        /// The folder of the images the model was built from.
+        #[arg(long)]
+        images: PathBuf,
+        /// Output scene folder (refused if it exists and is not empty).
+        #[arg(long)]
+        out: PathBuf,
+        /// Multiply translations by this factor (COLMAP models have no metric scale).
+        #[arg(long, conflicts_with = "known_distance")]
+        scale: Option<f64>,
+        /// IMG_A IMG_B METRES: the distance between two images' camera centres in metres.
+        #[arg(long, num_args = 3, value_names = ["IMG_A", "IMG_B", "METRES"])]
+        known_distance: Option<Vec<String>>,
+        /// Fraction of the frames (the last ones, in name order) used as the test split.
+        #[arg(long, default_value_t = 0.3)]
+        test_fraction: f64,
+    },
     /// Render the built-in synthetic town-square scene in the Cambridge Landmarks format.
     Synth {
         /// Output scene folder (created; an existing non-empty folder is refused).
@@ -93,6 +115,42 @@ fn main() -> anyhow::Result<()> {
                     pose.rotation[0], pose.rotation[1], pose.rotation[2], pose.rotation[3]
                 );
             }
+        }
+        Command::ImportColmap { model, images, out, scale, known_distance, test_fraction } => {
+            use relmobnet::data::colmap;
+            anyhow::ensure!(
+                test_fraction > 0.0 && test_fraction < 1.0,
+                "--test-fraction must be between 0 and 1 (got {test_fraction})"
+            );
+            if out.exists() && std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+                anyhow::bail!("{} exists and is not empty; choose a new folder", out.display());
+            }
+            let scale = match (scale, known_distance) {
+                (Some(f), _) => colmap::Scale::Factor { factor: f, units: "m".into() },
+                (None, Some(v)) => colmap::Scale::KnownDistance {
+                    first: v[0].clone(),
+                    second: v[1].clone(),
+                    metres: v[2]
+                        .parse()
+                        .with_context(|| format!("--known-distance: {:?} is not a number of metres", v[2]))?,
+                },
+                (None, None) => {
+                    eprintln!("no --scale or --known-distance: translations stay in COLMAP's arbitrary units");
+                    colmap::Scale::Factor { factor: 1.0, units: "colmap".into() }
+                }
+            };
+            let (_, imgs) = colmap::read_model(&model)?;
+            let (imgs, units) = colmap::rereference(imgs, &scale)?;
+            let test_start =
+                ((imgs.len() as f64) * (1.0 - test_fraction)).round().clamp(1.0, imgs.len() as f64 - 1.0) as usize;
+            let s = colmap::write_scene(&imgs, &images, &out, test_start, &units)?;
+            println!(
+                "wrote {} training and {} test frames (translations in {}) to {}",
+                s.train_frames,
+                s.test_frames,
+                s.units,
+                out.display()
+            );
         }
         Command::Synth { out, seed, width, height, frames, train_sequences, test_sequences } => {
             anyhow::ensure!(

@@ -2,6 +2,7 @@
 //! normalise, cache), the built-in synthetic scene, and COLMAP import. No wgpu here.
 
 pub mod cambridge;
+pub mod colmap;
 pub mod images;
 pub mod pairs;
 pub mod synth;
