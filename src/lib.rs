@@ -8,14 +8,18 @@
 pub mod autograd;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod gpu;
 pub mod inference;
 pub mod nn;
 pub mod ops;
 pub mod optim;
+pub mod plots;
 pub mod pose;
 pub mod rng;
+pub mod run;
 pub mod tensor;
+pub mod train;
 pub mod weights;
 
 pub use error::{Error, Result};

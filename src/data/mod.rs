@@ -3,6 +3,7 @@
 
 pub mod cambridge;
 pub mod colmap;
+pub mod dataset;
 pub mod images;
 pub mod pairs;
 pub mod synth;

@@ -1,0 +1,262 @@
+//! PNG figures with plotters: cumulative error histograms (the paper's Fig. 5), box plots of
+//! rotation errors per scene and model (Fig. 6) and training curves. Text uses the bundled
+//! DejaVu Sans Mono, so no system fonts are needed. No wgpu here.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use plotters::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::run::ModelReport;
+
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSansMono.ttf");
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The bundled font is valid; registering it cannot fail for it.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Format { path: path.to_path_buf(), message: format!("drawing the figure: {e}") }
+}
+
+const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+/// Writes into a temporary file and renames it into place.
+fn finish(tmp: &Path, path: &Path) -> Result<()> {
+    std::fs::rename(tmp, path).map_err(|source| Error::Io { path: path.to_path_buf(), source })
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    // plotters picks the encoder from the extension, so keep ".png" last.
+    path.with_file_name(format!(".tmp.{}", path.file_name().unwrap().to_string_lossy()))
+}
+
+/// Cumulative share of pairs with error ≤ x, one curve per (model, scene).
+pub fn cumulative(path: &Path, title: &str, x_label: &str, series: &[(String, Vec<f64>)]) -> Result<()> {
+    register_font();
+    let tmp = tmp_path(path);
+    {
+        let root = BitMapBackend::new(&tmp, (800, 520)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+        let mut all: Vec<f64> = series.iter().flat_map(|(_, v)| v.iter().copied()).filter(|v| v.is_finite()).collect();
+        all.sort_by(|a, b| a.total_cmp(b));
+        // Show up to the 95th percentile so the interesting part is not squeezed.
+        let xmax = all.get(((all.len() as f64) * 0.95) as usize).copied().unwrap_or(1.0).max(1e-6) * 1.1;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..xmax, 0.0..1.0)
+            .map_err(|e| plot_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc("share of pairs")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+        for (i, (name, values)) in series.iter().enumerate() {
+            let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+            v.sort_by(|a, b| a.total_cmp(b));
+            let n = v.len().max(1) as f64;
+            let mut pts = vec![(0.0, 0.0)];
+            for (k, x) in v.iter().enumerate() {
+                pts.push((x.min(xmax), k as f64 / n));
+                pts.push((x.min(xmax), (k + 1) as f64 / n));
+            }
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(|e| plot_err(path, e))?
+                .label(name.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+        root.present().map_err(|e| plot_err(path, e))?;
+    }
+    finish(&tmp, path)
+}
+
+/// Box plots (median, quartiles, whiskers at 1.5 IQR) of one value per group.
+pub fn box_plot(path: &Path, title: &str, y_label: &str, groups: &[(String, Vec<f64>)]) -> Result<()> {
+    register_font();
+    let tmp = tmp_path(path);
+    {
+        let root = BitMapBackend::new(&tmp, (120 * groups.len().max(3) as u32 + 140, 520)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+        let stats: Vec<[f64; 5]> = groups
+            .iter()
+            .map(|(_, v)| {
+                let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+                v.sort_by(|a, b| a.total_cmp(b));
+                let q = |p: f64| if v.is_empty() { 0.0 } else { v[((v.len() - 1) as f64 * p).round() as usize] };
+                let (q1, q2, q3) = (q(0.25), q(0.5), q(0.75));
+                let iqr = q3 - q1;
+                let lo = v.iter().copied().find(|&x| x >= q1 - 1.5 * iqr).unwrap_or(q1);
+                let hi = v.iter().rev().copied().find(|&x| x <= q3 + 1.5 * iqr).unwrap_or(q3);
+                [lo, q1, q2, q3, hi]
+            })
+            .collect();
+        let ymax = stats.iter().map(|s| s[4]).fold(1e-6, f64::max) * 1.15;
+        let n = groups.len();
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(60)
+            .y_label_area_size(50)
+            .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..ymax)
+            .map_err(|e| plot_err(path, e))?;
+        let names: Vec<String> = groups.iter().map(|(g, _)| g.clone()).collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n)
+            .x_label_formatter(&|x| names.get(x.round() as usize).cloned().unwrap_or_default())
+            .y_desc(y_label)
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+        for (i, s) in stats.iter().enumerate() {
+            let x = i as f64;
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.3, s[1]), (x + 0.3, s[3])],
+                    color.mix(0.35).filled(),
+                )))
+                .map_err(|e| plot_err(path, e))?;
+            chart
+                .draw_series(std::iter::once(Rectangle::new([(x - 0.3, s[1]), (x + 0.3, s[3])], color.stroke_width(2))))
+                .map_err(|e| plot_err(path, e))?;
+            for seg in [
+                vec![(x - 0.3, s[2]), (x + 0.3, s[2])],
+                vec![(x, s[0]), (x, s[1])],
+                vec![(x, s[3]), (x, s[4])],
+                vec![(x - 0.15, s[0]), (x + 0.15, s[0])],
+                vec![(x - 0.15, s[4]), (x + 0.15, s[4])],
+            ] {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(seg, BLACK.stroke_width(2))))
+                    .map_err(|e| plot_err(path, e))?;
+            }
+        }
+        root.present().map_err(|e| plot_err(path, e))?;
+    }
+    finish(&tmp, path)
+}
+
+/// Training and test loss per epoch for each model (both stages on one axis).
+pub fn loss_curves(path: &Path, reports: &[&ModelReport]) -> Result<()> {
+    register_font();
+    let tmp = tmp_path(path);
+    {
+        let root = BitMapBackend::new(&tmp, (800, 520)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+        let epochs = reports.iter().map(|r| r.history.len()).max().unwrap_or(1).max(1);
+        let ymax = reports
+            .iter()
+            .flat_map(|r| r.history.iter().flat_map(|h| [h.train_loss, h.test_loss]))
+            .filter(|v| v.is_finite())
+            .fold(1e-6, f64::max)
+            * 1.1;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("Loss per epoch (stage 2 follows stage 1)", ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.5..(epochs as f64 + 0.5), 0.0..ymax)
+            .map_err(|e| plot_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("epoch")
+            .y_desc("loss per pair")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+        for (i, r) in reports.iter().enumerate() {
+            for (k, (what, pick)) in [("train", 0usize), ("test", 1)].into_iter().enumerate() {
+                let color = COLORS[(2 * i + k) % COLORS.len()];
+                let pts: Vec<(f64, f64)> = r
+                    .history
+                    .iter()
+                    .enumerate()
+                    .map(|(e, h)| ((e + 1) as f64, if pick == 0 { h.train_loss } else { h.test_loss }))
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                    .map_err(|e| plot_err(path, e))?
+                    .label(format!("{} {what}", r.label))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                chart
+                    .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
+                    .map_err(|e| plot_err(path, e))?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+        root.present().map_err(|e| plot_err(path, e))?;
+    }
+    finish(&tmp, path)
+}
+
+/// The figures of an experiment; returns their paths.
+pub fn experiment_figures(out: &Path, reports: &[ModelReport], units: &str) -> Result<Vec<PathBuf>> {
+    let mut series_t = Vec::new();
+    let mut series_r = Vec::new();
+    let mut boxes = Vec::new();
+    for r in reports {
+        let mut scenes: Vec<&str> = r.results.iter().map(|x| x.scene.as_str()).collect();
+        scenes.sort();
+        scenes.dedup();
+        for s in scenes {
+            let label = if reports.len() > 1 { format!("{s} {}", r.label) } else { s.to_string() };
+            let rs: Vec<_> = r.results.iter().filter(|x| x.scene == s).collect();
+            series_t.push((label.clone(), rs.iter().map(|x| x.t_error).collect()));
+            series_r.push((label.clone(), rs.iter().map(|x| x.r_error_deg).collect::<Vec<_>>()));
+            boxes.push((label, rs.iter().map(|x| x.r_error_deg).collect()));
+        }
+    }
+    let paths = [
+        out.join("cumulative_rotation_error.png"),
+        out.join("cumulative_translation_error.png"),
+        out.join("rotation_error_boxplot.png"),
+        out.join("loss_curves.png"),
+    ];
+    cumulative(&paths[0], "Cumulative rotation error (test pairs)", "rotation error (°)", &series_r)?;
+    cumulative(
+        &paths[1],
+        "Cumulative translation error (test pairs)",
+        &format!("translation error ({units})"),
+        &series_t,
+    )?;
+    box_plot(&paths[2], "Rotation error per scene and model", "rotation error (°)", &boxes)?;
+    let trained: Vec<&ModelReport> = reports.iter().filter(|r| !r.history.is_empty()).collect();
+    loss_curves(&paths[3], &trained)?;
+    Ok(paths.to_vec())
+}

@@ -1,0 +1,277 @@
+//! Experiments as the command line and the main example run them: presets, the built-in
+//! scene when no data is given, two-stage and one-stage training, the mean-pose baseline,
+//! the results table and the figures.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Args, Parser, ValueEnum};
+
+use crate::error::{Error, Result};
+use crate::eval::{self, PairResult, Summary};
+use crate::gpu::{Gpu, GpuOptions};
+use crate::train::{self, Progress, Schedule, TrainConfig};
+
+/// Settings bundles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Preset {
+    /// Sized for a 2-core CPU with lavapipe: height 96, batch 8, 4 + 3 epochs, 320 training
+    /// and 120 test pairs (a real experiment, finishing in minutes).
+    Default,
+    /// The paper's settings: height 270, batch 64, 30 + 20 epochs, every pair (for real GPUs).
+    Paper,
+}
+
+/// Which schedules an experiment trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Schedules {
+    /// Two-stage and the one-stage ablation.
+    Both,
+    TwoStage,
+    OneStage,
+}
+
+/// Training options shared by `relmobnet train` and the train_cambridge example.
+#[derive(Args, Clone, Debug)]
+pub struct TrainOptions {
+    /// Scene folder in the Cambridge Landmarks format (repeat for the shared model over
+    /// several scenes). Default: the built-in synthetic scene in data/synth (rendered once).
+    #[arg(long = "data")]
+    pub data: Vec<PathBuf>,
+    /// Settings bundle; the options below override it.
+    #[arg(long, value_enum, default_value_t = Preset::Default)]
+    pub preset: Preset,
+    /// Input height (images are resized keeping their aspect ratio).
+    #[arg(long)]
+    pub height: Option<usize>,
+    /// Pairs per optimizer step.
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Pairs per forward/backward pass (gradient accumulation below the batch).
+    #[arg(long)]
+    pub micro_batch: Option<usize>,
+    /// Epochs of stage 1 (the one-stage ablation trains stage 1 + stage 2 epochs).
+    #[arg(long)]
+    pub stage1_epochs: Option<usize>,
+    /// Epochs of stage 2.
+    #[arg(long)]
+    pub stage2_epochs: Option<usize>,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Seed of the initialisation and the shuffles.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Pretrained weights: torchvision's MobileNetV3-Large (see weights/README.md) or a
+    /// RelMobNet checkpoint to fine-tune.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Use at most this many training pairs (a seeded subset).
+    #[arg(long)]
+    pub train_pairs: Option<usize>,
+    /// Use at most this many test pairs.
+    #[arg(long)]
+    pub test_pairs: Option<usize>,
+    /// Skip the batch-norm recalibration before evaluation.
+    #[arg(long)]
+    pub no_recalibrate: bool,
+    /// Folder for run directories.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Run name (default: derived from the data and the schedule).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Continue the runs of this name from their last complete epoch.
+    #[arg(long)]
+    pub resume: bool,
+    /// GPU adapter name (substring); default RELMOBNET_ADAPTER, then the best available.
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+/// The example's and `relmobnet train`'s arguments.
+#[derive(Parser, Clone, Debug)]
+#[command(name = "train_cambridge", about = "Two-stage and one-stage RelMobNet training and evaluation")]
+pub struct ExperimentArgs {
+    #[command(flatten)]
+    pub train: TrainOptions,
+    /// Which schedules to train.
+    #[arg(long, value_enum, default_value_t = Schedules::Both)]
+    pub schedules: Schedules,
+}
+
+/// Where the built-in scene lives and how it is rendered.
+pub const SYNTH_DIR: &str = "data/synth";
+
+fn default_scene(progress: &Progress) -> Result<PathBuf> {
+    let dir = PathBuf::from(SYNTH_DIR);
+    if dir.join("dataset_test.txt").is_file() {
+        return Ok(dir);
+    }
+    let t = Instant::now();
+    let tmp = PathBuf::from(format!("{SYNTH_DIR}.partial"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    progress.line("rendering the built-in synthetic scene into data/synth (once)…");
+    let (train, test) = crate::data::synth::write_scene(&tmp, &crate::data::synth::SynthConfig::default())?;
+    std::fs::rename(&tmp, &dir).map_err(|source| Error::Io { path: dir.clone(), source })?;
+    progress.line(&format!(
+        "rendered {} training and {} test frames in {:.1} s",
+        train.len(),
+        test.len(),
+        t.elapsed().as_secs_f64()
+    ));
+    Ok(dir)
+}
+
+/// Units of a scene's metric labels (`units.txt` beside the labels, else metres).
+fn scene_units(scenes: &[PathBuf]) -> String {
+    scenes
+        .iter()
+        .find_map(|s| std::fs::read_to_string(s.join("units.txt")).ok().map(|u| u.trim().to_string()))
+        .unwrap_or_else(|| "m".into())
+}
+
+impl TrainOptions {
+    /// The configuration of one schedule.
+    pub fn config(&self, scenes: &[PathBuf], schedule: Schedule) -> TrainConfig {
+        let paper = self.preset == Preset::Paper;
+        let batch = self.batch.unwrap_or(if paper { 64 } else { 8 });
+        let base = scenes
+            .iter()
+            .map(|s| s.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+            .collect::<Vec<_>>()
+            .join("+");
+        let sched = match schedule {
+            Schedule::TwoStage => "two-stage",
+            Schedule::OneStage => "one-stage",
+        };
+        TrainConfig {
+            name: format!("{}-{sched}", self.name.clone().unwrap_or(base)),
+            scenes: scenes.to_vec(),
+            schedule,
+            height: self.height.unwrap_or(if paper { 270 } else { 96 }),
+            batch,
+            micro_batch: self.micro_batch.unwrap_or(batch),
+            stage1_epochs: self.stage1_epochs.unwrap_or(if paper { 30 } else { 4 }),
+            stage2_epochs: self.stage2_epochs.unwrap_or(if paper { 20 } else { 3 }),
+            lr: self.lr,
+            seed: self.seed,
+            weights: self.weights.clone(),
+            max_train_pairs: self.train_pairs.or(if paper { None } else { Some(320) }),
+            max_test_pairs: self.test_pairs.or(if paper { None } else { Some(120) }),
+            recalibrate_bn: !self.no_recalibrate,
+            units: scene_units(scenes),
+        }
+    }
+}
+
+/// A finished model's evaluation, for the report.
+pub struct ModelReport {
+    pub label: String,
+    pub results: Vec<PairResult>,
+    pub summaries: Vec<Summary>,
+    pub history: Vec<train::EpochRecord>,
+}
+
+/// Runs the experiment: the schedules asked for, the baseline, the report and the figures.
+pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
+    let start = Instant::now();
+    let o = &args.train;
+    let progress = Progress::new(false);
+    let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
+    progress.line(&format!("adapter: {}", gpu.describe()));
+    let scenes = if o.data.is_empty() { vec![default_scene(&progress)?] } else { o.data.clone() };
+    let schedules: Vec<Schedule> = match args.schedules {
+        Schedules::Both => vec![Schedule::TwoStage, Schedule::OneStage],
+        Schedules::TwoStage => vec![Schedule::TwoStage],
+        Schedules::OneStage => vec![Schedule::OneStage],
+    };
+    let mut reports = Vec::new();
+    let mut last_cfg = None;
+    for schedule in schedules {
+        let cfg = o.config(&scenes, schedule);
+        let run_dir = o.runs.join(&cfg.name);
+        progress.line(&format!("\n== {} → {}", cfg.name, run_dir.display()));
+        let mut p = Progress::new(false);
+        let outcome = train::train(&gpu, &cfg, &run_dir, o.resume, &mut p)?;
+        progress.line(&format!(
+            "{} finished in {:.0} s; final checkpoint {}",
+            cfg.name,
+            outcome.seconds,
+            outcome.final_checkpoint.display()
+        ));
+        reports.push(ModelReport {
+            label: match schedule {
+                Schedule::TwoStage => "two-stage".into(),
+                Schedule::OneStage => "one-stage".into(),
+            },
+            results: outcome.results,
+            summaries: outcome.summaries,
+            history: outcome.history,
+        });
+        last_cfg = Some(cfg);
+    }
+    let cfg = last_cfg.expect("at least one schedule");
+    // The mean-pose baseline on the same test pairs.
+    let scene_data = crate::data::dataset::open_scenes(&cfg.scenes)?;
+    let train_set = crate::data::dataset::PairSet::load(
+        &scene_data,
+        crate::data::dataset::Split::Train,
+        cfg.height,
+        cfg.max_train_pairs,
+        cfg.seed,
+    )?;
+    let test_set = crate::data::dataset::PairSet::load(
+        &scene_data,
+        crate::data::dataset::Split::Test,
+        cfg.height,
+        cfg.max_test_pairs,
+        cfg.seed ^ 1,
+    )?;
+    let mean = eval::mean_pose(&train_set.samples.iter().map(|s| s.rel).collect::<Vec<_>>());
+    let q = crate::pose::wxyz(mean.rotation);
+    let baseline: Vec<PairResult> = test_set
+        .samples
+        .iter()
+        .map(|s| {
+            PairResult::new(&test_set.scene_names[s.scene], &s.name1, &s.name2, &s.rel, mean.translation.to_array(), q)
+        })
+        .collect();
+    reports.push(ModelReport {
+        label: "mean-pose baseline".into(),
+        summaries: eval::summarize(&baseline),
+        results: baseline,
+        history: Vec::new(),
+    });
+
+    let out = o.runs.join(format!(
+        "{}-report",
+        o.name.clone().unwrap_or_else(|| cfg
+            .name
+            .trim_end_matches("-one-stage")
+            .trim_end_matches("-two-stage")
+            .to_string())
+    ));
+    std::fs::create_dir_all(&out).map_err(|source| Error::Io { path: out.clone(), source })?;
+    let rows: Vec<(String, Vec<Summary>)> = reports.iter().map(|r| (r.label.clone(), r.summaries.clone())).collect();
+    let table = eval::table_markdown(&rows, &cfg.units);
+    crate::weights::write_atomically(&out.join("results.md"), table.as_bytes())?;
+    crate::weights::write_atomically(&out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
+    for r in &reports {
+        eval::write_predictions_csv(&out.join(format!("predictions_{}.csv", r.label.replace(' ', "_"))), &r.results)?;
+    }
+    let figures = crate::plots::experiment_figures(&out, &reports, &cfg.units)?;
+    println!(
+        "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}",
+        test_set.samples.len(),
+        test_set.image_size().0,
+        test_set.image_size().1,
+        gpu.describe()
+    );
+    println!("report: {}", out.display());
+    for f in figures {
+        println!("figure: {}", f.display());
+    }
+    println!("total run time {:.1} s", start.elapsed().as_secs_f64());
+    Ok(reports)
+}
