@@ -15,7 +15,9 @@
 // Threading: the reductions (`stats`, `backward_reduce`) run one workgroup per channel:
 // each thread walks a strided share of the channel's values, then a fixed-order tree in
 // workgroup memory combines them (deterministic, any M). `eval_stats` is one thread per
-// channel; `normalize` and `backward_input` one thread per element.
+// channel; `normalize` and `backward_input` one thread per element on a grid of
+// (x: blocks of a plane's H·W, y and z: the (n, c) plane), so the channel is uniform per
+// workgroup and no thread divides per element (CPU SIMD scalarises integer division).
 // Bindings:
 //   stats:           1 = x, 2 = saved (rw), 3 = running_mean (rw), 4 = running_var (rw)
 //   eval_stats:      1 = running_mean, 2 = running_var, 3 = saved (rw)
@@ -134,12 +136,19 @@ fn eval_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     saved_e[2u * c + 1u] = 1.0 / sqrt(running_var_e[c] + p.eps);
 }
 
+// (plane, position) of this thread on the plane grid; plane ≥ N·C when out of range.
+fn plane_of(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return wid.z * nwg.y + wid.y;
+}
+
 @compute @workgroup_size(WG)
 fn normalize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
-    let e = linear_index(wid, nwg, lid);
-    if (e >= p.n * p.c * p.hw) { return; }
-    let c = (e / p.hw) % p.c;
+    let plane = plane_of(wid, nwg);
+    let i = wid.x * WG + lid;
+    if (plane >= p.n * p.c || i >= p.hw) { return; }
+    let e = plane * p.hw + i;
+    let c = plane % p.c;
     y_n[e] = (x_s[e] - saved[2u * c]) * saved[2u * c + 1u] * gamma_n[c] + beta_n[c];
 }
 
@@ -179,9 +188,11 @@ fn backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
 @compute @workgroup_size(WG)
 fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                   @builtin(local_invocation_index) lid: u32) {
-    let e = linear_index(wid, nwg, lid);
-    if (e >= p.n * p.c * p.hw) { return; }
-    let c = (e / p.hw) % p.c;
+    let plane = plane_of(wid, nwg);
+    let i = wid.x * WG + lid;
+    if (plane >= p.n * p.c || i >= p.hw) { return; }
+    let e = plane * p.hw + i;
+    let c = plane % p.c;
     let mean = saved_b[2u * c];
     let invstd = saved_b[2u * c + 1u];
     var v = g[e];

@@ -7,7 +7,8 @@
 //   forward_tiled    one thread per 4 consecutive outputs of a row: each input row window
 //                    (3·stride + k values) is loaded once into registers and reused by the 4
 //                    outputs, and the k·k weights once for all 4.
-//   backward_input   dx as a gather over the outputs that read each input (no atomics).
+//   backward_input   dx as a gather over the outputs that read each input (no atomics);
+//                    stride and kernel size specialised as override constants.
 //   backward_weight  dw: one workgroup per channel; each thread sums the k·k products over a
 //                    strided share of the N·OH·OW output positions, then a fixed-order tree
 //                    in workgroup memory combines the threads (deterministic).
@@ -114,30 +115,35 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
 }
 
 // dx[n, c, iy, ix] = Σ_{ky,kx} dy[n, c, oy, ox] · w[c, ky, kx] over oy·s − pad + ky = iy (same for x).
+// The stride and kernel size are override constants (STRIDE, KSIZE): integer division by a
+// uniform value is scalarised on CPU SIMD, by a constant it becomes a multiply and shift.
+// Grid: x = input column blocks of WG, y = input row, z = (n, c) plane, so no thread
+// decodes its coordinates with divisions.
+override STRIDE: u32 = 1u;
+override KSIZE: u32 = 3u;
+
 @compute @workgroup_size(WG)
-fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                  @builtin(local_invocation_index) lid: u32) {
-    let e = linear_index(wid, nwg, lid);
-    if (e >= p.n * p.c * p.h * p.w) { return; }
-    let ix = e % p.w;
-    let iy = (e / p.w) % p.h;
-    let nc = e / (p.w * p.h);
+fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let ix = wid.x * WG + lid;
+    let iy = wid.y;
+    let nc = wid.z;
+    if (ix >= p.w) { return; }
     let c = nc % p.c;
     let g0 = nc * p.oh * p.ow;
     var acc = 0.0;
-    for (var ky = 0u; ky < p.k; ky++) {
-        let ny = i32(iy + p.pad) - i32(ky);
-        if (ny < 0 || ny % i32(p.stride) != 0) { continue; }
-        let oy = u32(ny) / p.stride;
+    let ny = iy + p.pad;
+    let nx = ix + p.pad;
+    // Only taps with ky ≡ ny (mod STRIDE) reach an output row: start there, step by STRIDE.
+    for (var ky = ny % STRIDE; ky < KSIZE && ky <= ny; ky += STRIDE) {
+        let oy = (ny - ky) / STRIDE;
         if (oy >= p.oh) { continue; }
-        for (var kx = 0u; kx < p.k; kx++) {
-            let nx = i32(ix + p.pad) - i32(kx);
-            if (nx < 0 || nx % i32(p.stride) != 0) { continue; }
-            let ox = u32(nx) / p.stride;
+        for (var kx = nx % STRIDE; kx < KSIZE && kx <= nx; kx += STRIDE) {
+            let ox = (nx - kx) / STRIDE;
             if (ox >= p.ow) { continue; }
-            acc += g[g0 + oy * p.ow + ox] * wt[(c * p.k + ky) * p.k + kx];
+            acc += g[g0 + oy * p.ow + ox] * wt[(c * KSIZE + ky) * KSIZE + kx];
         }
     }
+    let e = (nc * p.h + iy) * p.w + ix;
     if (p.accumulate != 0u) { grad_out[e] = grad_out[e] + acc; } else { grad_out[e] = acc; }
 }
 

@@ -7,6 +7,12 @@
 // Transposition of a row-major [outer, part_cols] matrix into [part_cols, outer]
 // (the GEMM's fast path wants its left operand K-major):
 //   transpose: dst[j, o] = src[o, j]
+// Swapping the first two axes of a row-major [A, B, R] tensor into [B, A, R] (NCHW ↔ CNHW,
+// so a pointwise convolution over small images runs as one GEMM over all images):
+//   swap01:    dst[b, a, r] = src[a, b, r]   (outer = A, part_cols = B, whole_cols = R)
+// Transposing each matrix of a batch [B, I, J] into [B, J, I] (NCHW → NHWC per image):
+//   transpose_batched: dst[b, j, i] = src[b, i, j]   (outer = I, part_cols = J, offset = B)
+//   on a grid x: blocks of J, y: i, z: b, so no thread divides to find its coordinates.
 // Threading: one thread per element of the smaller tensor.
 // Bindings: 0 = Params, 1 = src (read), 2 = dst (read_write).
 
@@ -62,4 +68,30 @@ fn transpose(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let j = e / p.outer;
     let o = e % p.outer;
     dst[e] = src[o * p.part_cols + j];
+}
+
+@compute @workgroup_size(WG)
+fn swap01(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    let a_n = p.outer;
+    let b_n = p.part_cols;
+    let r_n = p.whole_cols;
+    if (e >= a_n * b_n * r_n) { return; }
+    // e enumerates dst [B, A, R].
+    let r = e % r_n;
+    let a = (e / r_n) % a_n;
+    let b = e / (r_n * a_n);
+    dst[e] = src[(a * b_n + b) * r_n + r];
+}
+
+@compute @workgroup_size(WG)
+fn transpose_batched(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let j = wid.x * WG + lid;
+    let i = wid.y;
+    let b = wid.z;
+    let rows = p.outer;
+    let cols = p.part_cols;
+    if (j >= cols) { return; }
+    dst[(b * cols + j) * rows + i] = src[(b * rows + i) * cols + j];
 }

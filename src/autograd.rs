@@ -20,6 +20,23 @@ thread_local! {
     static GRAD_ENABLED: Cell<bool> = const { Cell::new(true) };
 }
 
+thread_local! {
+    /// When set, backward synchronises after every node and adds its time here, by op name
+    /// (a profiling aid: it serialises the GPU work).
+    static PROFILE: std::cell::RefCell<Option<HashMap<&'static str, (f64, usize)>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Starts (or stops, returning the totals) per-op timing of backward passes on this thread:
+/// (op name, seconds, nodes), slowest first.
+pub fn profile_backward(on: bool) -> Vec<(&'static str, f64, usize)> {
+    PROFILE.with(|p| {
+        let old = p.replace(if on { Some(HashMap::new()) } else { None });
+        let mut v: Vec<_> = old.unwrap_or_default().into_iter().map(|(k, (t, n))| (k, t, n)).collect();
+        v.sort_by(|a, b| b.1.total_cmp(&a.1));
+        v
+    })
+}
+
 /// Whether ops on this thread record autograd nodes.
 pub fn grad_enabled() -> bool {
     GRAD_ENABLED.with(|g| g.get())
@@ -242,7 +259,24 @@ impl Tensor {
             };
             match t.node() {
                 Some(node) => {
-                    node.op.backward(&node.inputs, &g, &mut sink).map_err(|e| match e {
+                    let profiling = PROFILE.with(|p| p.borrow().is_some());
+                    let started = profiling.then(|| {
+                        let _ = self.gpu().synchronize();
+                        std::time::Instant::now()
+                    });
+                    let result = node.op.backward(&node.inputs, &g, &mut sink);
+                    if let Some(t0) = started {
+                        let _ = self.gpu().synchronize();
+                        let dt = t0.elapsed().as_secs_f64();
+                        PROFILE.with(|p| {
+                            if let Some(m) = p.borrow_mut().as_mut() {
+                                let e = m.entry(node.op.name()).or_insert((0.0, 0));
+                                e.0 += dt;
+                                e.1 += 1;
+                            }
+                        });
+                    }
+                    result.map_err(|e| match e {
                         Error::Shape { op, detail } => {
                             Error::Shape { op, detail: format!("{detail} (in the backward of {})", node.op.name()) }
                         }

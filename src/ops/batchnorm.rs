@@ -34,6 +34,13 @@ pub const BACKWARD_INPUT: KernelSpec = kernel("batchnorm", SHADER, "backward_inp
 
 const WG: usize = 64;
 
+/// The per-element grid: x over a plane's positions, y (and z past 65 535) over the planes.
+fn plane_grid(d: &Dims) -> (u32, u32, u32) {
+    let planes = (d.n * d.c) as u32;
+    let y = planes.min(65_535);
+    (d.hw.div_ceil(WG) as u32, y, planes.div_ceil(y))
+}
+
 /// Training or evaluation behaviour.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum BatchNormMode {
@@ -117,7 +124,7 @@ impl Backward for BatchNormBackward {
                 &overrides(),
                 &p,
                 &[g.binding(), x.binding(), self.saved.binding(), sums.binding(), gamma.binding(), dx.binding()],
-                grid(groups_for(d.n * d.c * d.hw, WG)),
+                plane_grid(&d),
             )?;
             Ok(fresh)
         })?;
@@ -183,7 +190,7 @@ pub fn batch_norm(
         &overrides(),
         &p,
         &[x.binding(), saved.binding(), gamma.binding(), beta.binding(), y.binding()],
-        grid(groups_for(d.n * d.c * d.hw, WG)),
+        plane_grid(&d),
     )?;
     Ok(record(y, &[x, gamma, beta], || Box::new(BatchNormBackward { saved, training, eps })))
 }

@@ -116,6 +116,39 @@ impl ConvShape {
     }
 }
 
+/// Below this many pixels per image (or when H·W is not a multiple of 4), pointwise
+/// convolutions fold the images into the GEMM's N: [N, C, HW] → [C, N·HW] and back. Per-image
+/// GEMMs of a 3×6 map fill a 64×128 tile to 14 %; folded, 16 images fill it, and the vec4
+/// kernel applies. Above it the two extra copies cost more than the better tiles save.
+pub const FOLD_BELOW_PIXELS: usize = 1024;
+
+fn folds(s: &ConvShape) -> bool {
+    let hw = s.h * s.w;
+    s.n > 1 && (hw < FOLD_BELOW_PIXELS || hw % 4 != 0)
+}
+
+/// C = A·B over the folded layout: A K-major [K, M] (M = rows of C), B [K, N·HW].
+fn folded_gemm(
+    a_kmajor: &Tensor,
+    b_folded: &Tensor,
+    m: usize,
+    k: usize,
+    cols: usize,
+    bias: Option<&Tensor>,
+    which: GemmKernel,
+) -> Result<Tensor> {
+    let c = Tensor::uninit(a_kmajor.gpu(), [m, cols])?;
+    Gemm::new(m, cols, k, true, false).run(
+        a_kmajor,
+        b_folded,
+        bias.map_or(Bias::None, Bias::PerRow),
+        &c,
+        false,
+        which,
+    )?;
+    Ok(c)
+}
+
 /// Pointwise forward: Y[n] = W·X[n] (+ bias) as one batched GEMM with the weight K-major.
 pub fn pointwise_forward(
     x: &Tensor,
@@ -125,6 +158,12 @@ pub fn pointwise_forward(
     which: GemmKernel,
 ) -> Result<Tensor> {
     let hw = s.h * s.w;
+    if folds(s) && which != GemmKernel::Naive {
+        let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
+        let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
+        let yf = folded_gemm(&wt, &xf, s.cout, s.cin, s.n * hw, bias, which)?;
+        return layout::swap01(&yf, s.cout, s.n, hw, &s.output_dims());
+    }
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
     let g = Gemm {
@@ -151,6 +190,15 @@ pub fn pointwise_backward_input(
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
+    if folds(s) {
+        let gf = layout::swap01(g, s.n, s.cout, hw, &[s.cout, s.n * hw])?;
+        let dxf = folded_gemm(&w.reshape([s.cout, s.cin])?, &gf, s.cin, s.cout, s.n * hw, None, GemmKernel::Tiled)?;
+        let dx = layout::swap01(&dxf, s.cin, s.n, hw, &[s.n, s.cin, s.h, s.w])?;
+        return match into {
+            Some(acc) => crate::ops::elementwise::add_assign(acc, &dx).map(|_| None),
+            None => Ok(Some(dx)),
+        };
+    }
     let gemm = Gemm {
         m: s.cin,
         n: hw,
@@ -173,7 +221,12 @@ pub fn pointwise_backward_input(
     }
 }
 
-/// Pointwise dW = Σ_n G[n]·X[n]ᵀ, one GEMM summed over the images.
+/// Pointwise dW = Σ_n G[n]·X[n]ᵀ. For large images: one scalar-tiled GEMM summed over the
+/// images (K = H·W per image, B read transposed). For small images (see [`FOLD_BELOW_PIXELS`])
+/// both operands are first transposed to pixel-major rows ([N·H·W, C], NHWC), which makes
+/// the product one vec4 GEMM with K = N·H·W; of dW and dWᵀ the one with more columns is
+/// computed (wider tiles are fuller), dWᵀ then transposed back (it is small). On large
+/// images the two transposes cost more than they save (measured: 115 vs 88 ms at 48×85).
 pub fn pointwise_backward_weight(
     g: &Tensor,
     x: &Tensor,
@@ -181,25 +234,43 @@ pub fn pointwise_backward_weight(
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
-    let gemm = Gemm {
-        m: s.cout,
-        n: s.cin,
-        k: hw,
-        batch: s.n,
-        trans_a: false,
-        trans_b: true,
-        a_batch_stride: s.cout * hw,
-        b_batch_stride: s.cin * hw,
-        c_batch_stride: 0,
-        sum_batches: true,
+    if hw >= FOLD_BELOW_PIXELS {
+        let gemm = Gemm {
+            m: s.cout,
+            n: s.cin,
+            k: hw,
+            batch: s.n,
+            trans_a: false,
+            trans_b: true,
+            a_batch_stride: s.cout * hw,
+            b_batch_stride: s.cin * hw,
+            c_batch_stride: 0,
+            sum_batches: true,
+        };
+        return match into {
+            Some(dw) => gemm.run(g, x, Bias::None, dw, true, GemmKernel::Tiled).map(|_| None),
+            None => {
+                let dw = Tensor::uninit(g.gpu(), [s.cout, s.cin, 1, 1])?;
+                gemm.run(g, x, Bias::None, &dw, false, GemmKernel::Tiled)?;
+                Ok(Some(dw))
+            }
+        };
+    }
+    let k = s.n * hw;
+    let xt = layout::transpose_batched(x, s.n, s.cin, hw)?; // [K, Cin]
+    let gt = layout::transpose_batched(g, s.n, s.cout, hw)?; // [K, Cout]
+    let dw = if s.cin >= s.cout {
+        let dw = Tensor::uninit(g.gpu(), [s.cout, s.cin, 1, 1])?;
+        Gemm::new(s.cout, s.cin, k, true, false).run(&gt, &xt, Bias::None, &dw, false, GemmKernel::Tiled)?;
+        dw
+    } else {
+        let dwt = Tensor::uninit(g.gpu(), [s.cin, s.cout])?;
+        Gemm::new(s.cin, s.cout, k, true, false).run(&xt, &gt, Bias::None, &dwt, false, GemmKernel::Tiled)?;
+        layout::transpose2d(&dwt)?.reshape([s.cout, s.cin, 1, 1])?
     };
     match into {
-        Some(dw) => gemm.run(g, x, Bias::None, dw, true, GemmKernel::Tiled).map(|_| None),
-        None => {
-            let dw = Tensor::uninit(g.gpu(), [s.cout, s.cin, 1, 1])?;
-            gemm.run(g, x, Bias::None, &dw, false, GemmKernel::Tiled)?;
-            Ok(Some(dw))
-        }
+        Some(acc) => crate::ops::elementwise::add_assign(acc, &dw).map(|_| None),
+        None => Ok(Some(dw)),
     }
 }
 
@@ -217,7 +288,11 @@ struct Conv2dBackward {
 
 impl Backward for Conv2dBackward {
     fn name(&self) -> &'static str {
-        "conv2d"
+        match self.shape.path {
+            ConvPath::Pointwise => "conv2d (pointwise)",
+            ConvPath::Depthwise => "conv2d (depthwise)",
+            ConvPath::Dense => "conv2d (dense)",
+        }
     }
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let (x, w) = (&inputs[0], &inputs[1]);

@@ -99,13 +99,9 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
     };
     let dx = into.or(fresh.as_ref()).unwrap();
     let p = params(s, false, into.is_some());
-    g.gpu().dispatch(
-        &BACKWARD_INPUT,
-        &overrides(),
-        &p,
-        &[g.binding(), w.binding(), dx.binding()],
-        grid(groups_for(s.n * s.cin * s.h * s.w, WG)),
-    )?;
+    let overrides = [("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64)];
+    let groups = (s.w.div_ceil(WG) as u32, s.h as u32, (s.n * s.cin) as u32);
+    g.gpu().dispatch(&BACKWARD_INPUT, &overrides, &p, &[g.binding(), w.binding(), dx.binding()], groups)?;
     Ok(fresh)
 }
 

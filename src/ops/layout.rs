@@ -24,6 +24,8 @@ pub struct Params {
 pub const INSERT: KernelSpec = kernel("layout", SHADER, "insert", &[R, RW]);
 pub const EXTRACT: KernelSpec = kernel("layout", SHADER, "extract", &[R, RW]);
 pub const TRANSPOSE: KernelSpec = kernel("layout", SHADER, "transpose", &[R, RW]);
+pub const SWAP01: KernelSpec = kernel("layout", SHADER, "swap01", &[R, RW]);
+pub const TRANSPOSE_BATCHED: KernelSpec = kernel("layout", SHADER, "transpose_batched", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -196,4 +198,65 @@ pub fn slice_rows(x: &Tensor, start: usize, rows: usize) -> Result<Tensor> {
 pub fn split_rows(x: &Tensor, rows: usize) -> Result<(Tensor, Tensor)> {
     let n = x.dims().first().copied().unwrap_or(0);
     Ok((slice_rows(x, 0, rows)?, slice_rows(x, rows, n.saturating_sub(rows))?))
+}
+
+/// Swaps the first two axes of x viewed as [a, b, rest] into a new [b, a, rest] tensor of
+/// shape `out_shape` (no autograd: used inside ops whose backward handles the layout).
+pub fn swap01(x: &Tensor, a: usize, b: usize, rest: usize, out_shape: &[usize]) -> Result<Tensor> {
+    if a * b * rest != x.numel() || out_shape.iter().product::<usize>() != x.numel() {
+        return Err(Error::shape(
+            "swap01",
+            format!("[{a}, {b}, {rest}] does not match {} or {out_shape:?}", x.shape()),
+        ));
+    }
+    let out = Tensor::uninit(x.gpu(), out_shape.to_vec())?;
+    let params = Params {
+        outer: a as u32,
+        part_cols: b as u32,
+        whole_cols: rest as u32,
+        offset: 0,
+        accumulate: 0,
+        _pad: [0; 3],
+    };
+    x.gpu().dispatch(
+        &SWAP01,
+        &[("WG", WG as f64)],
+        &params,
+        &[x.binding(), out.binding()],
+        grid(groups_for(x.numel(), WG)),
+    )?;
+    Ok(out)
+}
+
+/// Transposes each [rows, cols] matrix of a batch: x viewed as [batch, rows, cols] becomes a
+/// new [batch·cols, rows] tensor (NCHW → NHWC rows). No autograd: used inside ops.
+pub fn transpose_batched(x: &Tensor, batch: usize, rows: usize, cols: usize) -> Result<Tensor> {
+    if batch * rows * cols != x.numel() {
+        return Err(Error::shape(
+            "transpose_batched",
+            format!("[{batch}, {rows}, {cols}] does not match {}", x.shape()),
+        ));
+    }
+    if rows > 65_535 || batch > 65_535 {
+        return Err(Error::Limit(format!(
+            "transpose_batched: {batch} matrices of {rows} rows exceed the 65 535 workgroups per grid dimension"
+        )));
+    }
+    let out = Tensor::uninit(x.gpu(), [batch * cols, rows])?;
+    let params = Params {
+        outer: rows as u32,
+        part_cols: cols as u32,
+        whole_cols: 0,
+        offset: batch as u32,
+        accumulate: 0,
+        _pad: [0; 3],
+    };
+    x.gpu().dispatch(
+        &TRANSPOSE_BATCHED,
+        &[("WG", WG as f64)],
+        &params,
+        &[x.binding(), out.binding()],
+        (cols.div_ceil(WG) as u32, rows as u32, batch as u32),
+    )?;
+    Ok(out)
 }
