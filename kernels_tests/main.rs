@@ -24,4 +24,5 @@ mod runtime;
 mod shaders;
 mod squeeze_excite;
 mod synth;
+mod train;
 mod weights;

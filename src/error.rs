@@ -55,6 +55,10 @@ pub enum Error {
     /// A numerical failure, such as a non-finite loss.
     #[error("{0}")]
     NonFinite(String),
+
+    /// Work stopped on request before it finished (the run can be resumed).
+    #[error("interrupted: {0}")]
+    Interrupted(String),
 }
 
 impl Error {

@@ -15,8 +15,8 @@ use crate::train::{self, Progress, Schedule, TrainConfig};
 /// Settings bundles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Preset {
-    /// Sized for a 2-core CPU with lavapipe: height 96, batch 8, 4 + 3 epochs, 320 training
-    /// and 120 test pairs (a real experiment, finishing in minutes).
+    /// Sized for a 2-core CPU with lavapipe: height 96, batch 8, 2 + 2 epochs, 300 training
+    /// and 100 test pairs from held-out trajectories (a real experiment, in minutes).
     Default,
     /// The paper's settings: height 270, batch 64, 30 + 20 epochs, every pair (for real GPUs).
     Paper,
@@ -152,13 +152,13 @@ impl TrainOptions {
             height: self.height.unwrap_or(if paper { 270 } else { 96 }),
             batch,
             micro_batch: self.micro_batch.unwrap_or(batch),
-            stage1_epochs: self.stage1_epochs.unwrap_or(if paper { 30 } else { 4 }),
-            stage2_epochs: self.stage2_epochs.unwrap_or(if paper { 20 } else { 3 }),
+            stage1_epochs: self.stage1_epochs.unwrap_or(if paper { 30 } else { 2 }),
+            stage2_epochs: self.stage2_epochs.unwrap_or(if paper { 20 } else { 2 }),
             lr: self.lr,
             seed: self.seed,
             weights: self.weights.clone(),
-            max_train_pairs: self.train_pairs.or(if paper { None } else { Some(320) }),
-            max_test_pairs: self.test_pairs.or(if paper { None } else { Some(120) }),
+            max_train_pairs: self.train_pairs.or(if paper { None } else { Some(300) }),
+            max_test_pairs: self.test_pairs.or(if paper { None } else { Some(100) }),
             recalibrate_bn: !self.no_recalibrate,
             units: scene_units(scenes),
         }

@@ -147,6 +147,18 @@ pub struct RunState {
     pub history: Vec<EpochRecord>,
     /// Stages whose final (recalibrated) checkpoint and evaluation are written.
     pub stages_finished: usize,
+    /// Σ|θ| over all parameters when each stage started (stage 2 must start from stage 1).
+    #[serde(default)]
+    pub stage_start_fingerprints: Vec<f64>,
+}
+
+/// Σ|θ| over the model's parameters: a cheap fingerprint of its weights.
+pub fn fingerprint(model: &mut RelMobNet) -> Result<f64> {
+    let mut total = 0.0;
+    for (_, p) in model.parameters() {
+        total += p.to_vec()?.iter().map(|v| v.abs() as f64).sum::<f64>();
+    }
+    Ok(total)
 }
 
 /// Progress output: a bar on a terminal, periodic plain lines otherwise.
@@ -211,6 +223,7 @@ impl Progress {
 }
 
 /// The result of a finished run.
+#[derive(Debug)]
 pub struct TrainOutcome {
     pub run_dir: PathBuf,
     pub final_checkpoint: PathBuf,
@@ -428,6 +441,21 @@ pub fn train(
     resume: bool,
     progress: &mut Progress,
 ) -> Result<TrainOutcome> {
+    train_until(gpu, cfg, run_dir, resume, progress, None)
+}
+
+/// [`train`], stopping with [`Error::Interrupted`] after `stop_after_steps` optimizer steps
+/// of this call (as a kill would, with nothing written for the unfinished epoch): tests use
+/// it to prove that resuming gives the results of an uninterrupted run.
+pub fn train_until(
+    gpu: &Gpu,
+    cfg: &TrainConfig,
+    run_dir: &Path,
+    resume: bool,
+    progress: &mut Progress,
+    stop_after_steps: Option<usize>,
+) -> Result<TrainOutcome> {
+    let mut steps_taken = 0usize;
     cfg.validate()?;
     let start = Instant::now();
     let dir = RunDir { root: run_dir.to_path_buf() };
@@ -490,7 +518,14 @@ pub fn train(
         _ => {}
     }
     let mut adam = Adam::new(AdamConfig { lr: cfg.lr, ..AdamConfig::default() })?;
-    let mut state = RunState { stage_index: 0, epochs_done: 0, adam_step: 0, history: Vec::new(), stages_finished: 0 };
+    let mut state = RunState {
+        stage_index: 0,
+        epochs_done: 0,
+        adam_step: 0,
+        history: Vec::new(),
+        stages_finished: 0,
+        stage_start_fingerprints: Vec::new(),
+    };
     if resume && dir.last_state().is_file() {
         state = read_json(&dir.last_state())?;
         weights::load(gpu, &mut model, &dir.last(), LoadScope::Full)?;
@@ -517,6 +552,12 @@ pub fn train(
         }
         let labels = stage.labels.set();
         let first_epoch = if si == state.stage_index { state.epochs_done } else { 0 };
+        if first_epoch == 0 {
+            // Each stage fine-tunes the previous stage's model with a fresh optimizer.
+            adam = Adam::new(AdamConfig { lr: cfg.lr, ..AdamConfig::default() })?;
+            state.stage_start_fingerprints.truncate(si);
+            state.stage_start_fingerprints.push(fingerprint(&mut model)?);
+        }
         for epoch in first_epoch..stage.epochs {
             let epoch_start = Instant::now();
             let params = model.parameters();
@@ -541,6 +582,15 @@ pub fn train(
                 }
                 adam.step(&param_refs, &grads)?;
                 gpu.submit()?;
+                steps_taken += 1;
+                if stop_after_steps == Some(steps_taken) {
+                    return Err(Error::Interrupted(format!(
+                        "stopped after {steps_taken} steps, at stage {} epoch {} step {}",
+                        stage.id,
+                        epoch + 1,
+                        k + 1
+                    )));
+                }
                 for l in losses {
                     step_loss += l.item()? as f64;
                 }

@@ -1,3 +1,7 @@
+//! Times one RelMobNet training step at 170×96, batch 8 (16 images), phase by phase with the
+//! device synchronised, and prints the backward time per op family:
+//! `cargo run --release --example profile_step`.
+
 use relmobnet::nn::{Mode, Module, RelMobNet};
 use relmobnet::{Gpu, Tensor};
 fn main() {

@@ -1,0 +1,150 @@
+//! Training end to end on a tiny synthetic scene: a two-stage run whose stage 2 starts from
+//! stage 1's weights and whose training loss falls, and a run interrupted mid-epoch and
+//! resumed that ends with exactly the weights of an uninterrupted run (training is
+//! deterministic: no float atomics, fixed reduction orders).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use relmobnet::data::synth::{self, SynthConfig};
+use relmobnet::nn::RelMobNet;
+use relmobnet::train::{self, Progress, Schedule, TrainConfig};
+use relmobnet::weights::{self, LoadScope};
+
+use crate::common::gpu;
+
+/// A tiny scene rendered once per test binary.
+fn tiny_scene() -> &'static Path {
+    static SCENE: OnceLock<PathBuf> = OnceLock::new();
+    SCENE.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("relmobnet-train-scene-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = SynthConfig {
+            width: 64,
+            height: 36,
+            train_sequences: 2,
+            test_sequences: 1,
+            frames_per_sequence: 26,
+            supersample: 1,
+            ..Default::default()
+        };
+        synth::write_scene(&dir, &config).unwrap();
+        dir
+    })
+}
+
+fn tiny_config(name: &str, schedule: Schedule, stage1: usize, stage2: usize) -> TrainConfig {
+    TrainConfig {
+        name: name.into(),
+        scenes: vec![tiny_scene().to_path_buf()],
+        schedule,
+        height: 32,
+        batch: 4,
+        micro_batch: 4,
+        stage1_epochs: stage1,
+        stage2_epochs: stage2,
+        lr: 1e-3,
+        seed: 5,
+        weights: None,
+        max_train_pairs: Some(12),
+        max_test_pairs: Some(6),
+        recalibrate_bn: true,
+        units: "m".into(),
+    }
+}
+
+fn run_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("relmobnet-run-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Every parameter and buffer of a checkpoint, by name.
+fn checkpoint_values(path: &Path) -> Vec<(String, Vec<f32>)> {
+    let mut m = RelMobNet::new(gpu(), 0).unwrap();
+    weights::load(gpu(), &mut m, path, LoadScope::Full).unwrap();
+    let mut slots = Vec::new();
+    relmobnet::nn::Module::visit(&mut m, "", &mut |n, slot| slots.push((n, slot)));
+    slots
+        .into_iter()
+        .filter_map(|(n, slot)| match slot {
+            relmobnet::nn::Slot::Param(t) | relmobnet::nn::Slot::Buffer(t) => Some((n, t.to_vec().unwrap())),
+            relmobnet::nn::Slot::Counter(c) => Some((n, vec![c.load(std::sync::atomic::Ordering::Relaxed) as f32])),
+        })
+        .collect()
+}
+
+#[test]
+fn two_stage_training_starts_stage_two_from_stage_one_and_lowers_the_loss() {
+    let cfg = tiny_config("two", Schedule::TwoStage, 4, 2);
+    let dir = run_dir("two");
+    let out = train::train(gpu(), &cfg, &dir, false, &mut Progress::new(true)).unwrap();
+    let h = &out.history;
+    assert_eq!(h.len(), 6, "4 + 2 epochs recorded");
+    let stage1: Vec<f64> = h.iter().filter(|r| r.stage == "1").map(|r| r.train_loss).collect();
+    assert!(stage1.last().unwrap() < &stage1[0], "stage-1 training loss should fall: {stage1:?}");
+    // Stage 2 started from the final (recalibrated) stage-1 model.
+    let state: train::RunState =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoints/last.json")).unwrap()).unwrap();
+    let mut stage1_model = RelMobNet::new(gpu(), 0).unwrap();
+    weights::load(gpu(), &mut stage1_model, &dir.join("checkpoints/stage1.safetensors"), LoadScope::Full).unwrap();
+    let fp = train::fingerprint(&mut stage1_model).unwrap();
+    assert_eq!(state.stage_start_fingerprints.len(), 2);
+    assert!(
+        (state.stage_start_fingerprints[1] - fp).abs() <= 1e-9 * fp,
+        "stage 2 started from {} but stage 1 ended at {fp}",
+        state.stage_start_fingerprints[1]
+    );
+    assert_ne!(state.stage_start_fingerprints[0], fp, "stage 1 changed the weights");
+    // The run directory has what a user needs.
+    for f in [
+        "config.json",
+        "metrics.csv",
+        "predictions_stage1.csv",
+        "predictions_stage2.csv",
+        "checkpoints/stage2.safetensors",
+        "checkpoints/last.optimizer.safetensors",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    let info = weights::read_info(&dir.join("checkpoints/stage2.safetensors")).unwrap();
+    assert_eq!(
+        (info.input_height, info.stage.as_deref(), info.translation_units.as_deref()),
+        (Some(32), Some("2"), Some("m"))
+    );
+    let info1 = weights::read_info(&dir.join("checkpoints/stage1.safetensors")).unwrap();
+    assert_eq!(info1.translation_units.as_deref(), Some("unit"));
+    // Starting again in the same folder without --resume is refused.
+    let e = train::train(gpu(), &cfg, &dir, false, &mut Progress::new(true)).unwrap_err().to_string();
+    assert!(e.contains("not empty"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_run_interrupted_mid_epoch_and_resumed_ends_with_the_same_weights() {
+    let cfg = tiny_config("resume", Schedule::TwoStage, 2, 1);
+    let (a, b) = (run_dir("uninterrupted"), run_dir("interrupted"));
+    train::train(gpu(), &cfg, &a, false, &mut Progress::new(true)).unwrap();
+    // 3 steps per epoch: stop in the middle of stage 1's second epoch, then again in stage 2.
+    let e = train::train_until(gpu(), &cfg, &b, false, &mut Progress::new(true), Some(5)).unwrap_err();
+    assert!(matches!(e, relmobnet::Error::Interrupted(_)), "{e}");
+    let e = train::train_until(gpu(), &cfg, &b, true, &mut Progress::new(true), Some(3)).unwrap_err();
+    assert!(matches!(e, relmobnet::Error::Interrupted(_)), "{e}");
+    train::train(gpu(), &cfg, &b, true, &mut Progress::new(true)).unwrap();
+    let (wa, wb) = (
+        checkpoint_values(&a.join("checkpoints/stage2.safetensors")),
+        checkpoint_values(&b.join("checkpoints/stage2.safetensors")),
+    );
+    assert_eq!(wa.len(), wb.len());
+    for ((na, va), (nb, vb)) in wa.iter().zip(&wb) {
+        assert_eq!(na, nb);
+        assert!(va == vb, "{na} differs after resuming");
+    }
+    // Resuming with other options is refused.
+    let mut other = cfg.clone();
+    other.lr = 2e-3;
+    let e = train::train(gpu(), &other, &b, true, &mut Progress::new(true)).unwrap_err().to_string();
+    assert!(e.contains("another configuration"), "{e}");
+    std::fs::remove_dir_all(&a).unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
+}
