@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Runs the main job on a fresh Debian/Ubuntu machine that has the Rust toolchain:
-# installs lavapipe when needed, then runs the training example on the built-in data.
+# Runs the main job on a fresh Debian/Ubuntu machine that has the Rust toolchain: installs
+# lavapipe when no Mesa >= 24 Vulkan driver is present, then trains two-stage and one-stage
+# RelMobNet models on the built-in synthetic scene (or on the data given as arguments, e.g.
+# `bash scripts/train.sh --data /path/to/ShopFacade --preset paper`) and evaluates them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install_lavapipe.sh
-# The two-stage RelMobNet trainer (examples/train_cambridge.rs) replaces this once it lands.
-cargo run --release --example train_mlp -- "$@"
+cargo run --release --example train_cambridge -- "$@"

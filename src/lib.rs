@@ -7,6 +7,7 @@
 
 pub mod autograd;
 pub mod data;
+pub mod epipolar;
 pub mod error;
 pub mod eval;
 pub mod gpu;

@@ -260,7 +260,12 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     for r in &reports {
         eval::write_predictions_csv(&out.join(format!("predictions_{}.csv", r.label.replace(' ', "_"))), &r.results)?;
     }
-    let figures = crate::plots::experiment_figures(&out, &reports, &cfg.units)?;
+    let mut figures = crate::plots::experiment_figures(&out, &reports, &cfg.units)?;
+    if let Some(first) = reports.first().and_then(|r| r.results.first()) {
+        let path = out.join("epipolar_lines.png");
+        epipolar_for(first, &cfg.scenes, &path)?;
+        figures.push(path);
+    }
     println!(
         "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}",
         test_set.samples.len(),
@@ -274,4 +279,143 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     }
     println!("total run time {:.1} s", start.elapsed().as_secs_f64());
     Ok(reports)
+}
+
+/// The epipolar figure of one evaluated pair (images at their stored resolution).
+fn epipolar_for(r: &PairResult, scenes: &[PathBuf], path: &std::path::Path) -> Result<()> {
+    let root = scenes
+        .iter()
+        .find(|s| s.file_name().map(|n| n.to_string_lossy() == r.scene).unwrap_or(false))
+        .or(scenes.first())
+        .ok_or_else(|| Error::InvalidArgument("no scene".into()))?;
+    let truth = crate::pose::RelPose {
+        translation: glam::DVec3::from(r.t_true),
+        rotation: crate::pose::quat_wxyz(r.q_true[0], r.q_true[1], r.q_true[2], r.q_true[3]),
+    };
+    let predicted = crate::pose::RelPose {
+        translation: glam::DVec3::from(r.t_pred),
+        rotation: crate::pose::quat_wxyz(r.q_pred[0], r.q_pred[1], r.q_pred[2], r.q_pred[3]),
+    };
+    crate::epipolar::figure(path, &root.join(&r.name1), &root.join(&r.name2), &truth, &predicted, 10)?;
+    Ok(())
+}
+
+/// `relmobnet eval`: a checkpoint on the test pairs of one or more scenes.
+#[derive(Args, Clone, Debug)]
+pub struct EvalArgs {
+    /// RelMobNet checkpoint.
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Scene folder (repeatable).
+    #[arg(long = "data", required = true)]
+    pub data: Vec<PathBuf>,
+    /// Input height (default: the checkpoint's, else 270).
+    #[arg(long)]
+    pub height: Option<usize>,
+    /// Use at most this many test pairs (a seeded subset).
+    #[arg(long)]
+    pub test_pairs: Option<usize>,
+    /// Output folder for the table, the per-pair CSV and the figures.
+    #[arg(long, default_value = "runs/eval")]
+    pub out: PathBuf,
+    /// Evaluate against unit-length translations (a stage-1 model) instead of metric ones.
+    #[arg(long)]
+    pub unit_translation: bool,
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+/// Evaluates a checkpoint; prints and writes the table; returns the summaries.
+pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
+    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
+    let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
+    let scenes = crate::data::dataset::open_scenes(&args.data)?;
+    let set =
+        crate::data::dataset::PairSet::load(&scenes, crate::data::dataset::Split::Test, height, args.test_pairs, 1)?;
+    let labels = if args.unit_translation {
+        crate::pose::LabelSet::UnitTranslation
+    } else {
+        crate::pose::LabelSet::MetricTranslation
+    };
+    let (results, loss) = train::evaluate(&gpu, &model, &set, labels, 8)?;
+    let sums = eval::summarize(&results);
+    std::fs::create_dir_all(&args.out).map_err(|source| Error::Io { path: args.out.clone(), source })?;
+    let units = if args.unit_translation {
+        "unit".to_string()
+    } else {
+        info.translation_units.clone().unwrap_or_else(|| "m".into())
+    };
+    let rows =
+        vec![(args.weights.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), sums.clone())];
+    let table = eval::table_markdown(&rows, &units);
+    crate::weights::write_atomically(&args.out.join("results.md"), table.as_bytes())?;
+    crate::weights::write_atomically(&args.out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
+    eval::write_predictions_csv(&args.out.join("predictions.csv"), &results)?;
+    let report =
+        ModelReport { label: "model".into(), results: results.clone(), summaries: sums.clone(), history: Vec::new() };
+    crate::plots::experiment_figures(&args.out, &[report], &units)?;
+    if let Some(first) = results.first() {
+        epipolar_for(first, &args.data, &args.out.join("epipolar_lines.png"))?;
+    }
+    println!(
+        "{} test pairs at height {height}, mean loss {loss:.4}, on {}\n\n{table}\nwritten to {}",
+        set.samples.len(),
+        gpu.describe(),
+        args.out.display()
+    );
+    Ok(sums)
+}
+
+/// `relmobnet epipolar`: the epipolar figure for one test pair of a scene.
+#[derive(Args, Clone, Debug)]
+pub struct EpipolarArgs {
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Scene folder.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Index of the test pair (in the scene's test pair list).
+    #[arg(long, default_value_t = 0)]
+    pub pair: usize,
+    /// Keypoints to draw.
+    #[arg(long, default_value_t = 10)]
+    pub keypoints: usize,
+    /// Output PNG.
+    #[arg(long, default_value = "epipolar_lines.png")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+pub fn epipolar_figure(args: &EpipolarArgs) -> Result<()> {
+    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
+    let height = info.input_height.unwrap_or(crate::inference::DEFAULT_HEIGHT);
+    let scenes = crate::data::dataset::open_scenes(std::slice::from_ref(&args.data))?;
+    let set = crate::data::dataset::PairSet::load(&scenes, crate::data::dataset::Split::Test, height, None, 1)?;
+    let s = set.samples.get(args.pair).ok_or_else(|| {
+        Error::InvalidArgument(format!("--pair {} but the scene has {} test pairs", args.pair, set.samples.len()))
+    })?;
+    let pred =
+        crate::inference::predict_files(&gpu, &model, &args.data.join(&s.name1), &args.data.join(&s.name2), height)?;
+    let predicted = crate::pose::RelPose {
+        translation: glam::DVec3::from(pred.translation),
+        rotation: crate::pose::quat_wxyz(pred.rotation[0], pred.rotation[1], pred.rotation[2], pred.rotation[3]),
+    };
+    crate::epipolar::figure(
+        &args.out,
+        &args.data.join(&s.name1),
+        &args.data.join(&s.name2),
+        &s.rel,
+        &predicted,
+        args.keypoints,
+    )?;
+    println!(
+        "{} → {}: epipolar lines from the ground truth and the prediction written to {}",
+        s.name1,
+        s.name2,
+        args.out.display()
+    );
+    Ok(())
 }

@@ -9,16 +9,20 @@ use relmobnet::{inference, Gpu, GpuOptions};
 #[derive(Parser)]
 #[command(name = "relmobnet", version, about = "Relative camera pose regression (RelMobNet) on a wgpu engine")]
 struct Cli {
-    /// Use the GPU adapter whose name contains this text (default: RELMOBNET_ADAPTER, then
-    /// discrete > integrated > software).
-    #[arg(long, global = true)]
-    adapter: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Train two-stage and/or one-stage models and evaluate them (the main job; without
+    /// --data on the built-in synthetic scene).
+    Train(relmobnet::run::ExperimentArgs),
+    /// Evaluate a checkpoint on the test pairs of one or more scenes: table, per-pair CSV, figures.
+    Eval(relmobnet::run::EvalArgs),
+    /// Draw keypoints of a test pair's first image and their epipolar lines in the second,
+    /// from the ground truth and from the model's prediction.
+    Epipolar(relmobnet::run::EpipolarArgs),
     /// Predict the relative pose from IMG1 to IMG2 with a trained checkpoint.
     Predict {
         /// RelMobNet checkpoint (safetensors, PyTorch state_dict names).
@@ -31,6 +35,9 @@ enum Command {
         /// Print one JSON object {"translation":[x,y,z],"rotation":[w,x,y,z]}.
         #[arg(long)]
         json: bool,
+        /// GPU adapter name (substring); default RELMOBNET_ADAPTER, then the best available.
+        #[arg(long)]
+        adapter: Option<String>,
         img1: PathBuf,
         img2: PathBuf,
     },
@@ -89,8 +96,17 @@ fn open_gpu(adapter: &Option<String>) -> anyhow::Result<Gpu> {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Predict { weights, height, json, img1, img2 } => {
-            let gpu = open_gpu(&cli.adapter)?;
+        Command::Train(args) => {
+            relmobnet::run::experiment(&args)?;
+        }
+        Command::Eval(args) => {
+            relmobnet::run::evaluate_checkpoint(&args)?;
+        }
+        Command::Epipolar(args) => {
+            relmobnet::run::epipolar_figure(&args)?;
+        }
+        Command::Predict { weights, height, json, adapter, img1, img2 } => {
+            let gpu = open_gpu(&adapter)?;
             let (model, info) = inference::load_model(&gpu, &weights)
                 .with_context(|| format!("loading weights {}", weights.display()))?;
             let height = height.or(info.input_height).unwrap_or(inference::DEFAULT_HEIGHT);

@@ -1,0 +1,154 @@
+//! The epipolar-line figure (the paper's Fig. 2): keypoints detected in image 1 (Harris
+//! corners), and their epipolar lines in image 2 from the ground-truth relative pose and
+//! from the predicted one, with F = K⁻ᵀ[t]ₓRK⁻¹ and the paper's approximate intrinsics
+//! (FOV 61.9°, principal point at the centre), drawn in matching colours side by side.
+//! No wgpu here.
+
+use std::path::Path;
+
+use glam::DVec3;
+use image::{Rgb, RgbImage};
+
+use crate::error::{Error, Result};
+use crate::pose::{self, RelPose, CAMBRIDGE_FOV_DEG};
+
+/// Up to `count` Harris corners of an RGB image, strongest first, at least `spacing` px apart.
+pub fn harris_corners(img: &RgbImage, count: usize, spacing: f64) -> Vec<(f64, f64)> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let gray: Vec<f64> =
+        img.pixels().map(|p| (0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64) / 255.0).collect();
+    let at = |x: usize, y: usize| gray[y * w + x];
+    let mut response = vec![0.0f64; w * h];
+    let r = 2usize;
+    for y in r + 1..h.saturating_sub(r + 1) {
+        for x in r + 1..w.saturating_sub(r + 1) {
+            let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+            for v in y - r..=y + r {
+                for u in x - r..=x + r {
+                    let gx = at(u + 1, v) - at(u - 1, v);
+                    let gy = at(u, v + 1) - at(u, v - 1);
+                    sxx += gx * gx;
+                    syy += gy * gy;
+                    sxy += gx * gy;
+                }
+            }
+            response[y * w + x] = sxx * syy - sxy * sxy - 0.05 * (sxx + syy).powi(2);
+        }
+    }
+    let mut idx: Vec<usize> = (0..w * h).filter(|&i| response[i] > 1e-4).collect();
+    idx.sort_by(|&a, &b| response[b].total_cmp(&response[a]));
+    let mut picked: Vec<(f64, f64)> = Vec::new();
+    for i in idx {
+        let p = ((i % w) as f64, (i / w) as f64);
+        if picked.iter().all(|q| (q.0 - p.0).hypot(q.1 - p.1) >= spacing) {
+            picked.push(p);
+            if picked.len() == count {
+                break;
+            }
+        }
+    }
+    picked
+}
+
+/// A distinct colour per keypoint.
+fn palette(i: usize) -> Rgb<u8> {
+    const C: [[u8; 3]; 10] = [
+        [230, 25, 75],
+        [60, 180, 75],
+        [255, 225, 25],
+        [0, 130, 200],
+        [245, 130, 48],
+        [145, 30, 180],
+        [70, 240, 240],
+        [240, 50, 230],
+        [210, 245, 60],
+        [250, 190, 212],
+    ];
+    Rgb(C[i % C.len()])
+}
+
+fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
+    if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
+        img.put_pixel(x as u32, y as u32, c);
+    }
+}
+
+/// Draws the line a·x + b·y + c = 0 across the image, 2 px wide.
+fn draw_line(img: &mut RgbImage, l: DVec3, c: Rgb<u8>) {
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    if l.x.abs() < 1e-12 && l.y.abs() < 1e-12 {
+        return;
+    }
+    if l.y.abs() > l.x.abs() {
+        for x in 0..w as i64 {
+            let y = -(l.x * x as f64 + l.z) / l.y;
+            if y > -1.0 && y < h + 1.0 {
+                put(img, x, y.round() as i64, c);
+                put(img, x, y.round() as i64 + 1, c);
+            }
+        }
+    } else {
+        for y in 0..h as i64 {
+            let x = -(l.y * y as f64 + l.z) / l.x;
+            if x > -1.0 && x < w + 1.0 {
+                put(img, x.round() as i64, y, c);
+                put(img, x.round() as i64 + 1, y, c);
+            }
+        }
+    }
+}
+
+fn draw_dot(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>) {
+    for dy in -3i64..=3 {
+        for dx in -3i64..=3 {
+            if dx * dx + dy * dy <= 9 {
+                put(img, p.0.round() as i64 + dx, p.1.round() as i64 + dy, c);
+            }
+        }
+    }
+}
+
+/// Writes the three-panel figure: image 1 with keypoints | image 2 with ground-truth
+/// epipolar lines | image 2 with predicted epipolar lines. Returns the keypoints used.
+pub fn figure(
+    path: &Path,
+    image1: &Path,
+    image2: &Path,
+    truth: &RelPose,
+    predicted: &RelPose,
+    keypoints: usize,
+) -> Result<Vec<(f64, f64)>> {
+    let open = |p: &Path| {
+        image::open(p)
+            .map(|i| i.to_rgb8())
+            .map_err(|e| Error::Format { path: p.to_path_buf(), message: format!("not a readable image: {e}") })
+    };
+    let (a, b) = (open(image1)?, open(image2)?);
+    if a.dimensions() != b.dimensions() {
+        return Err(Error::InvalidArgument(format!("{} and {} differ in size", image1.display(), image2.display())));
+    }
+    let (w, h) = a.dimensions();
+    let k = pose::intrinsics(w as f64, h as f64, CAMBRIDGE_FOV_DEG);
+    let corners = harris_corners(&a, keypoints, (w.min(h) as f64 / 10.0).max(6.0));
+    let mut left = a.clone();
+    let mut gt = b.clone();
+    let mut pr = b.clone();
+    let (f_gt, f_pr) = (pose::fundamental(truth, &k, &k), pose::fundamental(predicted, &k, &k));
+    for (i, &p) in corners.iter().enumerate() {
+        let c = palette(i);
+        draw_dot(&mut left, p, c);
+        let x = DVec3::new(p.0, p.1, 1.0);
+        draw_line(&mut gt, f_gt * x, c);
+        draw_line(&mut pr, f_pr * x, c);
+    }
+    let gap = 8;
+    let mut out = RgbImage::from_pixel(3 * w + 2 * gap, h, Rgb([255, 255, 255]));
+    image::imageops::overlay(&mut out, &left, 0, 0);
+    image::imageops::overlay(&mut out, &gt, (w + gap) as i64, 0);
+    image::imageops::overlay(&mut out, &pr, (2 * (w + gap)) as i64, 0);
+    let mut bytes = Vec::new();
+    out.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("encoding PNG: {e}") })?;
+    crate::weights::write_atomically(path, &bytes)?;
+    Ok(corners)
+}
