@@ -11,6 +11,7 @@ mod colmap;
 mod conv;
 mod data;
 mod elementwise;
+mod embedding;
 mod fixtures;
 mod layout;
 mod loss;

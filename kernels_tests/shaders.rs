@@ -21,6 +21,7 @@ fn rust_params_size(family: &str) -> usize {
         "batchnorm" => size_of::<relmobnet::ops::batchnorm::Params>(),
         "pool" => size_of::<relmobnet::ops::pool::Params>(),
         "squeeze_excite" => size_of::<relmobnet::ops::squeeze_excite::Params>(),
+        "frame_input" => size_of::<relmobnet::ops::frame::Params>(),
         other => panic!("shader family {other} has no Params size registered in this test"),
     }
 }

@@ -223,6 +223,15 @@ impl Tensor {
         Ok(bytemuck::pod_collect_to_vec(&bytes))
     }
 
+    /// Starts downloading the elements without blocking; see [`crate::gpu::PendingRead`].
+    pub fn read_async(&self) -> Result<crate::gpu::PendingRead> {
+        self.inner.gpu.read_bytes_async(
+            self.inner.storage.buffer(),
+            self.inner.storage.offset(),
+            self.numel() as u64 * 4,
+        )
+    }
+
     /// The single value of a one-element tensor.
     pub fn item(&self) -> Result<f32> {
         if self.numel() != 1 {

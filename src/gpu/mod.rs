@@ -30,6 +30,13 @@ pub struct Binding<'a> {
     pub size: u64,
 }
 
+/// A resource bound to one kernel binding: a storage-buffer range or a texture view.
+#[derive(Clone, Copy, Debug)]
+pub enum Bound<'a> {
+    Buffer(Binding<'a>),
+    Texture(&'a wgpu::TextureView),
+}
+
 /// Largest workgroup count per dispatch dimension that WebGPU guarantees.
 const PORTABLE_MAX_WORKGROUPS: u32 = 65_535;
 
@@ -248,6 +255,19 @@ impl Gpu {
         buffers: &[Binding<'_>],
         workgroups: (u32, u32, u32),
     ) -> Result<()> {
+        let bound: Vec<Bound<'_>> = buffers.iter().map(|b| Bound::Buffer(*b)).collect();
+        self.dispatch_bound(spec, overrides, params, &bound, workgroups)
+    }
+
+    /// [`Gpu::dispatch`] with texture bindings among the resources (in `spec.storage` order).
+    pub fn dispatch_bound<P: bytemuck::Pod>(
+        &self,
+        spec: &KernelSpec,
+        overrides: &[(&'static str, f64)],
+        params: &P,
+        buffers: &[Bound<'_>],
+        workgroups: (u32, u32, u32),
+    ) -> Result<()> {
         if buffers.len() != spec.storage.len() {
             return Err(Error::InvalidArgument(format!(
                 "{}::{} takes {} storage buffers, got {}",
@@ -258,7 +278,16 @@ impl Gpu {
             )));
         }
         let limits = &self.inner.limits;
-        for b in buffers {
+        for (bound, access) in buffers.iter().zip(spec.storage) {
+            let is_texture = matches!(bound, Bound::Texture(_));
+            if is_texture != (*access == Access::Texture) {
+                return Err(Error::InvalidArgument(format!(
+                    "{}::{}: binding kinds do not match the kernel's table",
+                    spec.family, spec.entry
+                )));
+            }
+        }
+        for b in buffers.iter().filter_map(|b| if let Bound::Buffer(b) = b { Some(b) } else { None }) {
             if b.size > limits.max_storage_buffer_binding_size {
                 return Err(Error::Limit(format!(
                     "{}::{}: a binding of {} bytes exceeds max_storage_buffer_binding_size = {} of {}; \
@@ -301,14 +330,15 @@ impl Gpu {
             }),
         });
         for (i, b) in buffers.iter().enumerate() {
-            entries.push(wgpu::BindGroupEntry {
-                binding: i as u32 + 1,
-                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            let resource = match b {
+                Bound::Buffer(b) => wgpu::BindingResource::Buffer(wgpu::BufferBinding {
                     buffer: b.buffer,
                     offset: b.offset,
                     size: wgpu::BufferSize::new(b.size.max(4)),
                 }),
-            });
+                Bound::Texture(view) => wgpu::BindingResource::TextureView(view),
+            };
+            entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource });
         }
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -335,13 +365,35 @@ impl Gpu {
     }
 
     /// Hands the pending commands to the caller instead of submitting them, so a host can
-    /// order them among its own work. `None` when nothing is pending.
+    /// order them among its own work on the same queue. `None` when nothing is pending.
+    /// The kernel parameters are uploaded with `queue.write_buffer` and land with the host's
+    /// next submit. Call [`Gpu::host_submitted`] once the host has submitted the buffer:
+    /// until then upload buffers the commands read are not reused.
     pub fn take_commands(&self) -> Option<wgpu::CommandBuffer> {
         let mut rec = self.inner.recorder.lock().unwrap();
-        let cb = rec.finish(&self.inner.queue);
+        rec.finish(&self.inner.queue)
+    }
+
+    /// Tells the engine that command buffers from [`Gpu::take_commands`] were submitted.
+    pub fn host_submitted(&self) {
+        let _rec = self.inner.recorder.lock().unwrap();
         self.inner.pool.lock().unwrap().after_submit();
-        drop(rec);
-        cb
+    }
+
+    /// Starts reading `bytes` bytes at `offset` of `buffer` without blocking: records a copy
+    /// into a pooled staging buffer, submits, and requests the mapping. The result arrives
+    /// when the device is polled (by the host's `device.poll`, or [`PendingRead::wait`]).
+    pub fn read_bytes_async(&self, buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<PendingRead> {
+        let padded = (bytes.div_ceil(wgpu::COPY_BUFFER_ALIGNMENT) * wgpu::COPY_BUFFER_ALIGNMENT).max(4);
+        let staging = self.alloc(BufferKind::Readback, padded)?;
+        self.copy(buffer, offset, &staging.buffer, 0, padded);
+        let index = self.submit()?;
+        let state: Arc<Mutex<Option<std::result::Result<(), wgpu::BufferAsyncError>>>> = Arc::new(Mutex::new(None));
+        let slot = state.clone();
+        staging.buffer.map_async(wgpu::MapMode::Read, 0..padded, move |r| {
+            *slot.lock().unwrap() = Some(r);
+        });
+        Ok(PendingRead { gpu: self.clone(), staging: Some(staging), bytes, padded, state, index })
     }
 
     /// Submits everything recorded so far. Returns the submission index (`None` if nothing
@@ -421,5 +473,53 @@ impl Gpu {
     /// (the write lands before every command of the next submit); pooled uploads guarantee it.
     pub(crate) fn write_bytes(&self, buffer: &wgpu::Buffer, offset: u64, data: &[u8]) {
         self.inner.queue.write_buffer(buffer, offset, data);
+    }
+}
+
+/// A readback in flight (see [`Gpu::read_bytes_async`]).
+pub struct PendingRead {
+    gpu: Gpu,
+    staging: Option<PooledBuffer>,
+    bytes: u64,
+    padded: u64,
+    state: Arc<Mutex<Option<std::result::Result<(), wgpu::BufferAsyncError>>>>,
+    index: Option<wgpu::SubmissionIndex>,
+}
+
+impl PendingRead {
+    /// Whether the data has arrived (after some device poll).
+    pub fn is_ready(&self) -> bool {
+        self.state.lock().unwrap().is_some()
+    }
+
+    /// The bytes, if they have arrived; `None` while the GPU is still working.
+    pub fn try_take(&mut self) -> Option<Result<Vec<u8>>> {
+        let outcome = self.state.lock().unwrap().take()?;
+        let staging = self.staging.take()?;
+        Some(
+            outcome
+                .map_err(|e| Error::DeviceLost(format!("mapping a readback buffer on {}: {e}", self.gpu.describe())))
+                .and_then(|_| {
+                    let data = {
+                        let view = staging
+                            .buffer
+                            .get_mapped_range(0..self.padded)
+                            .map_err(|e| Error::Wgpu { context: "reading back".into(), message: e.to_string() })?;
+                        view[..self.bytes as usize].to_vec()
+                    };
+                    staging.buffer.unmap();
+                    Ok(data)
+                }),
+        )
+    }
+
+    /// Blocks until this read (only its submission) has finished and returns the bytes.
+    pub fn wait(mut self) -> Result<Vec<u8>> {
+        loop {
+            if let Some(r) = self.try_take() {
+                return r;
+            }
+            self.gpu.wait(self.index.clone())?;
+        }
     }
 }

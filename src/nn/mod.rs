@@ -7,7 +7,7 @@ mod relmobnet;
 
 pub use layers::{BatchNorm2d, Conv2d, ConvBnAct, Linear};
 pub use mobilenet::{BlockConfig, InvertedResidual, MobileNetV3Large, MOBILENET_V3_LARGE};
-pub use relmobnet::{RelMobNet, RelativePose, FEATURES};
+pub use relmobnet::{PendingPose, RelMobNet, RelativePose, FEATURES};
 
 use std::sync::atomic::AtomicI64;
 

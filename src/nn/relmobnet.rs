@@ -137,6 +137,16 @@ impl RelMobNet {
         Ok(t.chunks(3).zip(q.chunks(4)).map(|(t, q)| RelativePose::from_raw(t, q)).collect())
     }
 
+    /// Starts a one-pair prediction without blocking: the host polls its device and calls
+    /// [`PendingPose::try_take`] until the pose is there.
+    pub fn predict_async(&self, img1: &Tensor, img2: &Tensor) -> Result<PendingPose> {
+        let _guard = crate::autograd::no_grad();
+        let out = self.forward(img1, img2, Mode::Eval)?;
+        // One readback of both heads: [t | q] side by side.
+        let both = layout::concat(&[&out.translation, &out.rotation])?;
+        Ok(PendingPose { read: both.read_async()? })
+    }
+
     /// The relative pose of one pair ([1, 3, H, W] or [3, H, W] each).
     pub fn predict(&self, img1: &Tensor, img2: &Tensor) -> Result<RelativePose> {
         let as_batch = |t: &Tensor| {
@@ -147,6 +157,29 @@ impl RelMobNet {
             }
         };
         Ok(self.predict_batch(&as_batch(img1)?, &as_batch(img2)?)?[0])
+    }
+}
+
+/// A pose prediction in flight (see [`RelMobNet::predict_async`]).
+pub struct PendingPose {
+    read: crate::gpu::PendingRead,
+}
+
+impl PendingPose {
+    /// The pose, once the GPU has finished; `None` before.
+    pub fn try_take(&mut self) -> Option<Result<RelativePose>> {
+        self.read.try_take().map(|r| {
+            r.map(|bytes| {
+                let v: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes);
+                RelativePose::from_raw(&v[0..3], &v[3..7])
+            })
+        })
+    }
+
+    /// Blocks until the pose is there.
+    pub fn wait(self) -> Result<RelativePose> {
+        let v: Vec<f32> = bytemuck::pod_collect_to_vec(&self.read.wait()?);
+        Ok(RelativePose::from_raw(&v[0..3], &v[3..7]))
     }
 }
 

@@ -7,6 +7,7 @@ pub mod conv;
 pub mod conv_dense;
 pub mod conv_depthwise;
 pub mod elementwise;
+pub mod frame;
 pub mod layout;
 pub mod loss;
 pub mod matmul;
@@ -51,4 +52,5 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("batchnorm", batchnorm::SHADER),
     ("pool", pool::SHADER),
     ("squeeze_excite", squeeze_excite::SHADER),
+    ("frame_input", frame::SHADER),
 ];
