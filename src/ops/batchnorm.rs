@@ -112,11 +112,7 @@ impl Backward for BatchNormBackward {
             grid(d.c as u32),
         )?;
         grads.accumulate_with(x, |into| {
-            let fresh = match into {
-                Some(_) => None,
-                None => Some(Tensor::uninit(gpu, x.shape().clone())?),
-            };
-            let dx = into.or(fresh.as_ref()).unwrap();
+            let (dx, fresh) = crate::ops::grad_out(gpu, into, x.shape().clone())?;
             let mut p = p;
             p.accumulate_input = into.is_some() as u32;
             gpu.dispatch(

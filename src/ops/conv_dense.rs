@@ -87,11 +87,7 @@ pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, var
 }
 
 pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    let fresh = match into {
-        Some(_) => None,
-        None => Some(Tensor::uninit(g.gpu(), [s.n, s.cin, s.h, s.w])?),
-    };
-    let dx = into.or(fresh.as_ref()).unwrap();
+    let (dx, fresh) = crate::ops::grad_out(g.gpu(), into, [s.n, s.cin, s.h, s.w])?;
     let p = params(s, false, into.is_some());
     g.gpu().dispatch(
         &BACKWARD_INPUT,
@@ -110,11 +106,7 @@ pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tens
             s.k, s.k
         )));
     }
-    let fresh = match into {
-        Some(_) => None,
-        None => Some(Tensor::uninit(g.gpu(), [s.cout, s.cin, s.k, s.k])?),
-    };
-    let dw = into.or(fresh.as_ref()).unwrap();
+    let (dw, fresh) = crate::ops::grad_out(g.gpu(), into, [s.cout, s.cin, s.k, s.k])?;
     let p = params(s, false, into.is_some());
     g.gpu().dispatch(
         &BACKWARD_WEIGHT,

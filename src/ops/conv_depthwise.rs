@@ -93,11 +93,7 @@ pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, var
 
 /// dx (gather), into a new tensor or added into `into`.
 pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    let fresh = match into {
-        Some(_) => None,
-        None => Some(Tensor::uninit(g.gpu(), [s.n, s.cin, s.h, s.w])?),
-    };
-    let dx = into.or(fresh.as_ref()).unwrap();
+    let (dx, fresh) = crate::ops::grad_out(g.gpu(), into, [s.n, s.cin, s.h, s.w])?;
     let p = params(s, false, into.is_some());
     let overrides = [("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64)];
     let groups = (s.w.div_ceil(WG) as u32, s.h as u32, (s.n * s.cin) as u32);
@@ -113,11 +109,7 @@ pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tens
             s.k, s.k
         )));
     }
-    let fresh = match into {
-        Some(_) => None,
-        None => Some(Tensor::uninit(g.gpu(), [s.cin, 1, s.k, s.k])?),
-    };
-    let dw = into.or(fresh.as_ref()).unwrap();
+    let (dw, fresh) = crate::ops::grad_out(g.gpu(), into, [s.cin, 1, s.k, s.k])?;
     let p = params(s, false, into.is_some());
     g.gpu().dispatch(
         &BACKWARD_WEIGHT,

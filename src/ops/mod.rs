@@ -22,6 +22,23 @@ use crate::gpu::{Access, KernelSpec};
 pub(crate) const R: Access = Access::Read;
 pub(crate) const RW: Access = Access::ReadWrite;
 
+/// The output of a backward kernel: `into` when accumulating into an existing gradient
+/// (returned first, to bind), else a fresh tensor (returned first to bind, and second to
+/// hand back as the new gradient).
+pub(crate) fn grad_out(
+    gpu: &crate::gpu::Gpu,
+    into: Option<&crate::tensor::Tensor>,
+    shape: impl Into<crate::tensor::Shape>,
+) -> crate::error::Result<(crate::tensor::Tensor, Option<crate::tensor::Tensor>)> {
+    Ok(match into {
+        Some(t) => (t.clone(), None),
+        None => {
+            let t = crate::tensor::Tensor::uninit(gpu, shape)?;
+            (t.clone(), Some(t))
+        }
+    })
+}
+
 /// Workgroups needed for `n` items at `per_group` items each.
 pub(crate) fn groups_for(n: usize, per_group: usize) -> u32 {
     n.div_ceil(per_group).max(1) as u32

@@ -37,11 +37,7 @@ impl Backward for PoolBackward {
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let x = &inputs[0];
         grads.accumulate_with(x, |into| {
-            let fresh = match into {
-                Some(_) => None,
-                None => Some(Tensor::uninit(x.gpu(), x.shape().clone())?),
-            };
-            let dx = into.or(fresh.as_ref()).unwrap();
+            let (dx, fresh) = crate::ops::grad_out(x.gpu(), into, x.shape().clone())?;
             let p = Params { accumulate: into.is_some() as u32, ..self.params };
             x.gpu().dispatch(
                 &BACKWARD,

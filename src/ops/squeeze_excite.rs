@@ -49,26 +49,13 @@ impl Backward for ScaleBackward {
             gpu.dispatch(spec, &[("WG", WG as f64)], &p, &[a.binding(), b.binding(), out.binding()], grid(groups))
         };
         grads.accumulate_with(x, |into| {
-            let fresh = match into {
-                Some(_) => None,
-                None => Some(Tensor::uninit(gpu, x.shape().clone())?),
-            };
-            run(
-                &SCALE_BACKWARD_INPUT,
-                g,
-                s,
-                into.or(fresh.as_ref()).unwrap(),
-                into.is_some(),
-                groups_for(n * c * hw, WG),
-            )?;
+            let (out, fresh) = crate::ops::grad_out(gpu, into, x.shape().clone())?;
+            run(&SCALE_BACKWARD_INPUT, g, s, &out, into.is_some(), groups_for(n * c * hw, WG))?;
             Ok(fresh)
         })?;
         grads.accumulate_with(s, |into| {
-            let fresh = match into {
-                Some(_) => None,
-                None => Some(Tensor::uninit(gpu, s.shape().clone())?),
-            };
-            run(&SCALE_BACKWARD_SCALE, g, x, into.or(fresh.as_ref()).unwrap(), into.is_some(), (n * c) as u32)?;
+            let (out, fresh) = crate::ops::grad_out(gpu, into, s.shape().clone())?;
+            run(&SCALE_BACKWARD_SCALE, g, x, &out, into.is_some(), (n * c) as u32)?;
             Ok(fresh)
         })
     }
