@@ -68,3 +68,89 @@ fn predict_prints_a_unit_quaternion_and_reports_bad_input() {
     fails(&[&predict, &wflag, &s(&other), &s(&a), &s(&b)], "missing");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn train_refuses_out_of_range_options_before_any_work() {
+    let runs = std::env::temp_dir().join(format!("relmobnet-cli-opts-{}", std::process::id()));
+    for (args, needle) in [
+        (vec!["--batch", "0"], "--batch"),
+        (vec!["--height", "0"], "--height"),
+        (vec!["--lr=-1"], "--lr"),
+        (vec!["--lr=0"], "--lr"),
+        (vec!["--stage1-epochs", "0"], "epochs"),
+        (vec!["--train-pairs", "0"], "pair limits"),
+        (vec!["--data", "/nonexistent/scene"], "not a scene folder"),
+        (vec!["--resume", "--name", "never-started"], "not a run directory"),
+    ] {
+        let start = std::time::Instant::now();
+        let out = bin().arg("train").args(&args).arg("--runs").arg(&runs).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success() && err.contains(needle), "{args:?}: expected {needle:?} in: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(start.elapsed().as_secs() < 20, "{args:?} was refused only after doing work");
+    }
+    assert!(!std::path::Path::new("data/synth.partial").exists());
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn a_run_killed_with_sigkill_resumes_to_the_same_checkpoint() {
+    let scene = crate::train::tiny_scene();
+    let runs = std::env::temp_dir().join(format!("relmobnet-cli-kill-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&runs);
+    let train = |name: &str, resume: bool| {
+        let mut c = bin();
+        c.arg("train").arg("--data").arg(scene).args([
+            "--height",
+            "32",
+            "--batch",
+            "4",
+            "--train-pairs",
+            "12",
+            "--test-pairs",
+            "6",
+        ]);
+        c.args(["--stage1-epochs", "3", "--stage2-epochs", "1", "--schedules", "two-stage", "--name", name])
+            .arg("--runs")
+            .arg(&runs);
+        if resume {
+            c.arg("--resume");
+        }
+        c
+    };
+    let out = train("whole", false).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Kill -9 once the first epoch's checkpoint exists (the second epoch is running or its
+    // checkpoint is being written), then resume.
+    let mut child =
+        train("killed", false).stderr(std::process::Stdio::null()).stdout(std::process::Stdio::null()).spawn().unwrap();
+    let state = runs.join("killed-two-stage/checkpoints/last.json");
+    let start = std::time::Instant::now();
+    while !state.is_file() {
+        assert!(start.elapsed().as_secs() < 120, "the first epoch never finished");
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("training ended before it could be killed: {status}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    child.kill().unwrap(); // SIGKILL on Unix
+    child.wait().unwrap();
+    let out = train("killed", true).output().unwrap();
+    assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
+    let a = std::fs::read(runs.join("whole-two-stage/checkpoints/stage2.safetensors")).unwrap();
+    let b = std::fs::read(runs.join("killed-two-stage/checkpoints/stage2.safetensors")).unwrap();
+    let (ta, tb) =
+        (safetensors::SafeTensors::deserialize(&a).unwrap(), safetensors::SafeTensors::deserialize(&b).unwrap());
+    let mut names = ta.names();
+    names.sort();
+    for n in names {
+        assert!(ta.tensor(n).unwrap().data() == tb.tensor(n).unwrap().data(), "{n} differs after kill and resume");
+    }
+    // No temporary files are left in the run directory.
+    for e in std::fs::read_dir(runs.join("killed-two-stage/checkpoints")).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(!name.contains(".tmp"), "left behind: {name}");
+    }
+    std::fs::remove_dir_all(&runs).unwrap();
+}

@@ -14,7 +14,7 @@ use relmobnet::weights::{self, LoadScope};
 use crate::common::gpu;
 
 /// A tiny scene rendered once per test binary.
-fn tiny_scene() -> &'static Path {
+pub fn tiny_scene() -> &'static Path {
     static SCENE: OnceLock<PathBuf> = OnceLock::new();
     SCENE.get_or_init(|| {
         let dir = std::env::temp_dir().join(format!("relmobnet-train-scene-{}", std::process::id()));

@@ -178,14 +178,35 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let start = Instant::now();
     let o = &args.train;
     let progress = Progress::new(false);
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
-    progress.line(&format!("adapter: {}", gpu.describe()));
-    let scenes = if o.data.is_empty() { vec![default_scene(&progress)?] } else { o.data.clone() };
     let schedules: Vec<Schedule> = match args.schedules {
         Schedules::Both => vec![Schedule::TwoStage, Schedule::OneStage],
         Schedules::TwoStage => vec![Schedule::TwoStage],
         Schedules::OneStage => vec![Schedule::OneStage],
     };
+    // Check every option and folder before any work (rendering, opening the GPU).
+    for scene in &o.data {
+        if !scene.join("dataset_train.txt").is_file() || !scene.join("dataset_test.txt").is_file() {
+            return Err(Error::Format {
+                path: scene.clone(),
+                message: "is not a scene folder (expected dataset_train.txt and dataset_test.txt)".into(),
+            });
+        }
+    }
+    let placeholder = if o.data.is_empty() { vec![PathBuf::from(SYNTH_DIR)] } else { o.data.clone() };
+    for &schedule in &schedules {
+        let cfg = o.config(&placeholder, schedule);
+        cfg.validate()?;
+        let dir = o.runs.join(&cfg.name);
+        if o.resume && !dir.join("config.json").is_file() {
+            return Err(Error::InvalidArgument(format!(
+                "--resume: {} is not a run directory (no config.json)",
+                dir.display()
+            )));
+        }
+    }
+    let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
+    progress.line(&format!("adapter: {}", gpu.describe()));
+    let scenes = if o.data.is_empty() { vec![default_scene(&progress)?] } else { o.data.clone() };
     let mut reports = Vec::new();
     let mut last_cfg = None;
     for schedule in schedules {
