@@ -246,3 +246,16 @@ fn bindings_beyond_the_device_limit_are_refused_with_the_limit_named() {
         "{e}"
     );
 }
+
+#[test]
+fn a_destroyed_device_is_an_error_not_a_panic() {
+    let g = Gpu::new().unwrap();
+    let x = Tensor::from_slice(&g, &[1.0, -2.0, 3.0], [3]).unwrap();
+    assert_eq!(elementwise::relu(&x).unwrap().to_vec().unwrap(), vec![1.0, 0.0, 3.0]);
+    g.device().destroy();
+    let r = elementwise::relu(&x).and_then(|y| y.to_vec());
+    let e = r.expect_err("work on a destroyed device must fail");
+    eprintln!("after Device::destroy: {e}");
+    assert!(matches!(e, relmobnet::Error::DeviceLost(_)), "expected DeviceLost, got: {e}");
+    assert!(e.to_string().contains(&g.describe()), "the error names the adapter: {e}");
+}

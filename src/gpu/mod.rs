@@ -427,10 +427,14 @@ impl Gpu {
 
     /// Blocks until the given submission (or all work) has finished on the device.
     pub fn wait(&self, index: Option<wgpu::SubmissionIndex>) -> Result<()> {
-        self.inner
-            .device
-            .poll(wgpu::PollType::Wait { submission_index: index, timeout: None })
-            .map_err(|e| Error::DeviceLost(format!("waiting for the GPU on {}: {e}", self.describe())))?;
+        if let Err(e) = self.inner.device.poll(wgpu::PollType::Wait { submission_index: index, timeout: None }) {
+            // A lost device reports itself through the callback: prefer that message.
+            self.check_fault()?;
+            return Err(Error::DeviceLost(format!(
+                "waiting for the GPU on {}: {e}; the device is unusable (a driver reset, out of memory, or Device::destroy): restart, the last checkpoint is kept",
+                self.describe()
+            )));
+        }
         self.check_fault()
     }
 
