@@ -346,10 +346,17 @@ pub fn evaluate(
         let b = set.batch(chunk, labels);
         let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
         let out = model.forward_stacked(&x, Mode::Eval)?;
-        let (tt, tq) =
-            (Tensor::from_slice(gpu, &b.t, [chunk.len(), 3])?, Tensor::from_slice(gpu, &b.q, [chunk.len(), 4])?);
-        total_loss += loss::pose_loss(&out.translation, &out.rotation, &tt, &tq)?.item()? as f64;
-        let (t, q) = (out.translation.to_vec()?, out.rotation.to_vec()?);
+        // One readback per batch: both heads side by side; the loss is summed on the CPU.
+        let both = crate::ops::layout::concat(&[&out.translation, &out.rotation])?.to_vec()?;
+        let t: Vec<f32> = both.chunks(7).flat_map(|r| r[..3].to_vec()).collect();
+        let q: Vec<f32> = both.chunks(7).flat_map(|r| r[3..].to_vec()).collect();
+        total_loss += crate::ops::loss::reference::pose_loss(
+            &t.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            &q.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            &b.t.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            &b.q.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            chunk.len(),
+        );
         for (k, &i) in chunk.iter().enumerate() {
             let s = &set.samples[i];
             let tp = [t[3 * k] as f64, t[3 * k + 1] as f64, t[3 * k + 2] as f64];
