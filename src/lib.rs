@@ -6,6 +6,7 @@
 //! reference), and [`optim`].
 
 pub mod autograd;
+pub mod bench;
 pub mod data;
 pub mod epipolar;
 pub mod error;

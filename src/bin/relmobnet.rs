@@ -23,6 +23,8 @@ enum Command {
     /// Draw keypoints of a test pair's first image and their epipolar lines in the second,
     /// from the ground truth and from the model's prediction.
     Epipolar(relmobnet::run::EpipolarArgs),
+    /// Time a training step and a batched inference (pairs/s, GFLOP/s, dispatches, memory).
+    Bench(relmobnet::bench::BenchArgs),
     /// Predict the relative pose from IMG1 to IMG2 with a trained checkpoint.
     Predict {
         /// RelMobNet checkpoint (safetensors, PyTorch state_dict names).
@@ -98,6 +100,9 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => {
             relmobnet::run::experiment(&args)?;
+        }
+        Command::Bench(args) => {
+            relmobnet::bench::run(&args)?;
         }
         Command::Eval(args) => {
             relmobnet::run::evaluate_checkpoint(&args)?;

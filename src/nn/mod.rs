@@ -6,7 +6,7 @@ mod mobilenet;
 mod relmobnet;
 
 pub use layers::{BatchNorm2d, Conv2d, ConvBnAct, Linear};
-pub use mobilenet::{BlockConfig, InvertedResidual, MobileNetV3Large, MOBILENET_V3_LARGE};
+pub use mobilenet::{make_divisible, BlockConfig, InvertedResidual, MobileNetV3Large, MOBILENET_V3_LARGE};
 pub use relmobnet::{PendingPose, RelMobNet, RelativePose, FEATURES};
 
 use std::sync::atomic::AtomicI64;

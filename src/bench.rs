@@ -1,0 +1,141 @@
+//! `relmobnet bench`: a training step (both branches, loss, backward, Adam) and a batched
+//! inference timed after warm-up with the device synchronised, with the model's FLOP count,
+//! submits, passes and dispatches per step, allocations after warm-up and the pool's
+//! high-water mark.
+
+use std::time::Instant;
+
+use clap::Args;
+
+use crate::error::Result;
+use crate::gpu::{Gpu, GpuOptions};
+use crate::nn::{Mode, Module, RelMobNet, MOBILENET_V3_LARGE};
+use crate::ops::conv::output_size;
+use crate::tensor::Tensor;
+
+#[derive(Args, Clone, Debug)]
+pub struct BenchArgs {
+    #[arg(long, default_value_t = 270)]
+    pub height: usize,
+    #[arg(long, default_value_t = 480)]
+    pub width: usize,
+    /// Pairs per step.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Timed steps (after one warm-up step).
+    #[arg(long, default_value_t = 3)]
+    pub steps: usize,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+/// Multiply-accumulates of one MobileNetV3-Large features forward on one image (convolutions
+/// only: they are > 99 % of the arithmetic).
+pub fn backbone_macs(height: usize, width: usize) -> f64 {
+    let (mut h, mut w) = (output_size(height, 3, 2, 1).unwrap_or(1), output_size(width, 3, 2, 1).unwrap_or(1));
+    let mut macs = (h * w * 16 * 3 * 9) as f64;
+    for b in MOBILENET_V3_LARGE.iter() {
+        if b.expanded != b.input {
+            macs += (h * w * b.input * b.expanded) as f64;
+        }
+        let (oh, ow) = (
+            output_size(h, b.kernel, b.stride, b.kernel / 2).unwrap_or(1),
+            output_size(w, b.kernel, b.stride, b.kernel / 2).unwrap_or(1),
+        );
+        macs += (oh * ow * b.expanded * b.kernel * b.kernel) as f64;
+        if b.squeeze_excite {
+            let s = crate::nn::make_divisible(b.expanded as f64 / 4.0, 8);
+            macs += (2 * b.expanded * s) as f64;
+        }
+        macs += (oh * ow * b.expanded * b.output) as f64;
+        h = oh;
+        w = ow;
+    }
+    macs + (h * w * 160 * 960) as f64
+}
+
+/// Runs the benchmark and prints the figures.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let mut model = RelMobNet::new(&gpu, 1)?;
+    let params = model.parameters();
+    let refs: Vec<&Tensor> = params.iter().map(|(_, t)| t).collect();
+    let mut adam = crate::optim::Adam::new(Default::default())?;
+    let (b, h, w) = (args.batch, args.height, args.width);
+    let data = crate::rng::Rng::new(3).uniform_vec(2 * b * 3 * h * w, -1.0, 1.0);
+    let t = vec![0.1f32; 3 * b];
+    let q = vec![0.5f32; 4 * b];
+    let step = |adam: &mut crate::optim::Adam| -> Result<()> {
+        let x = Tensor::from_slice(&gpu, &data, [2 * b, 3, h, w])?;
+        let tt = Tensor::from_slice(&gpu, &t, [b, 3])?;
+        let tq = Tensor::from_slice(&gpu, &q, [b, 4])?;
+        let out = model.forward_stacked(&x, Mode::Train)?;
+        let l = crate::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq)?;
+        let g = l.backward()?;
+        adam.step(&refs, &g)?;
+        l.item()?;
+        Ok(())
+    };
+    step(&mut adam)?;
+    let (pool0, rec0) = (gpu.pool_stats(), gpu.recorder_stats());
+    let start = Instant::now();
+    for _ in 0..args.steps {
+        step(&mut adam)?;
+    }
+    gpu.synchronize()?;
+    let train_s = start.elapsed().as_secs_f64() / args.steps as f64;
+    let (pool1, rec1) = (gpu.pool_stats(), gpu.recorder_stats());
+    let n = args.steps as u64;
+    let infer = || -> Result<()> {
+        let _g = crate::autograd::no_grad();
+        let x = Tensor::from_slice(&gpu, &data, [2 * b, 3, h, w])?;
+        let out = model.forward_stacked(&x, Mode::Eval)?;
+        out.translation.to_vec()?;
+        Ok(())
+    };
+    infer()?;
+    let start = Instant::now();
+    for _ in 0..args.steps {
+        infer()?;
+    }
+    let infer_s = start.elapsed().as_secs_f64() / args.steps as f64;
+    // Training ≈ 3× the forward arithmetic (forward, input and weight gradients).
+    let fwd_flops = 2.0 * backbone_macs(h, w) * (2 * b) as f64;
+    let figures = [
+        ("train_pairs_per_s", b as f64 / train_s),
+        ("train_step_s", train_s),
+        ("train_gflops", 3.0 * fwd_flops / train_s / 1e9),
+        ("inference_pairs_per_s", b as f64 / infer_s),
+        ("inference_gflops", fwd_flops / infer_s / 1e9),
+        ("submits_per_step", (rec1.submits - rec0.submits) as f64 / n as f64),
+        ("passes_per_step", (rec1.compute_passes - rec0.compute_passes) as f64 / n as f64),
+        ("dispatches_per_step", (rec1.dispatches - rec0.dispatches) as f64 / n as f64),
+        ("bind_groups_per_step", (rec1.bind_groups_created - rec0.bind_groups_created) as f64 / n as f64),
+        ("buffers_allocated_after_warmup", (pool1.total_allocations() - pool0.total_allocations()) as f64),
+        ("pool_high_water_mib", pool1.high_water_bytes as f64 / (1 << 20) as f64),
+    ];
+    if args.json {
+        let body: Vec<String> = figures.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
+        println!("{{\"adapter\":{:?},\"height\":{h},\"width\":{w},\"batch\":{b},{}}}", gpu.describe(), body.join(","));
+    } else {
+        println!("RelMobNet {h}×{w}, batch {b} pairs ({} images) on {}", 2 * b, gpu.describe());
+        for (k, v) in figures {
+            println!("  {k:<32} {v:.3}");
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn mac_count_matches_the_published_figure() {
+        // MobileNetV3-Large is published at 219 M multiply-adds at 224×224 (with its 1.2 M
+        // classifier, which RelMobNet does not have).
+        let m = super::backbone_macs(224, 224) / 1e6;
+        assert!((205.0..225.0).contains(&m), "{m} M MACs");
+    }
+}

@@ -1,0 +1,67 @@
+#!/usr/bin/env python3
+"""The same RelMobNet training step and batched inference as `relmobnet bench`, in PyTorch
+on the CPU, for a side-by-side comparison (PyTorch optional for users).
+
+    python3 tools/bench_pytorch.py [--height 270 --width 480 --batch 8 --steps 3]
+
+Runs with 1 and 2 threads, NCHW and channels-last, and prints pairs/s for each.
+"""
+
+import argparse
+import time
+
+import torch
+
+from make_model_fixtures import RelMobNet, pose_loss
+
+
+def bench(height, width, batch, steps, threads, channels_last):
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = RelMobNet()
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    model = model.to(memory_format=fmt)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x1 = torch.randn(batch, 3, height, width).to(memory_format=fmt)
+    x2 = torch.randn(batch, 3, height, width).to(memory_format=fmt)
+    t, q = torch.randn(batch, 3), torch.randn(batch, 4)
+
+    def step():
+        model.train()
+        opt.zero_grad()
+        th, qh, _ = model(x1, x2)
+        pose_loss(th, qh, t, q).backward()
+        opt.step()
+
+    def infer():
+        model.eval()
+        with torch.no_grad():
+            model(x1, x2)
+
+    out = {}
+    for name, fn in (("train", step), ("inference", infer)):
+        fn()
+        start = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        out[name] = batch * steps / (time.perf_counter() - start)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--height", type=int, default=270)
+    ap.add_argument("--width", type=int, default=480)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--steps", type=int, default=3)
+    a = ap.parse_args()
+    print(f"PyTorch {torch.__version__}, {a.height}x{a.width}, batch {a.batch} pairs")
+    for threads in (1, 2):
+        for cl in (False, True):
+            r = bench(a.height, a.width, a.batch, a.steps, threads, cl)
+            layout = "channels-last" if cl else "NCHW"
+            print(f"  {threads} thread(s) {layout:<13} train {r['train']:.2f} pairs/s   inference {r['inference']:.2f} pairs/s")
+
+
+if __name__ == "__main__":
+    main()
