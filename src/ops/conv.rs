@@ -235,6 +235,8 @@ pub fn pointwise_backward_weight(
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
     if hw >= FOLD_BELOW_PIXELS {
+        // One partial dW per image (so a small Cout × Cin still spreads over many
+        // workgroups), then a fixed-order sum over the images: deterministic, no atomics.
         let gemm = Gemm {
             m: s.cout,
             n: s.cin,
@@ -244,17 +246,15 @@ pub fn pointwise_backward_weight(
             trans_b: true,
             a_batch_stride: s.cout * hw,
             b_batch_stride: s.cin * hw,
-            c_batch_stride: 0,
-            sum_batches: true,
+            c_batch_stride: s.cout * s.cin,
+            sum_batches: false,
         };
-        return match into {
-            Some(dw) => gemm.run(g, x, Bias::None, dw, true, GemmKernel::Tiled).map(|_| None),
-            None => {
-                let dw = Tensor::uninit(g.gpu(), [s.cout, s.cin, 1, 1])?;
-                gemm.run(g, x, Bias::None, &dw, false, GemmKernel::Tiled)?;
-                Ok(Some(dw))
-            }
-        };
+        let partial = Tensor::uninit(g.gpu(), [s.n, s.cout * s.cin])?;
+        gemm.run(g, x, Bias::None, &partial, false, GemmKernel::Tiled)?;
+        let into_flat = into.map(|t| t.reshape([s.cout * s.cin])).transpose()?;
+        return Ok(reduce::sum_axis_into(&partial, 1, s.n, s.cout * s.cin, 1.0, into_flat.as_ref())?
+            .map(|t| t.reshape([s.cout, s.cin, 1, 1]))
+            .transpose()?);
     }
     let k = s.n * hw;
     let xt = layout::transpose_batched(x, s.n, s.cin, hw)?; // [K, Cin]
