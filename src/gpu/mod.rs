@@ -346,7 +346,7 @@ impl Gpu {
             layout: &cached.layout,
             entries: &entries,
         });
-        pop_scope(device, scope, || format!("binding {}::{}", spec.family, spec.entry))?;
+        pop_scope(scope, || format!("binding {}::{}", spec.family, spec.entry))?;
         rec.stats.bind_groups_created += 1;
         rec.stats.dispatches += 1;
         let pass = rec.pass(device);
@@ -415,7 +415,7 @@ impl Gpu {
             self.inner.pool.lock().unwrap().after_submit();
             index
         };
-        pop_scope(device, scope, || "submitting recorded commands".to_string())?;
+        pop_scope(scope, || "submitting recorded commands".to_string())?;
         self.check_fault()?;
         Ok(index)
     }

@@ -56,12 +56,8 @@ pub(crate) struct PipelineCache {
     pub(crate) compiled: u64,
 }
 
-pub(crate) fn pop_scope(
-    device: &wgpu::Device,
-    scope: wgpu::ErrorScopeGuard,
-    context: impl FnOnce() -> String,
-) -> Result<()> {
-    let _ = device;
+/// Pops an error scope; a captured wgpu error becomes `Error::Wgpu` with `context`.
+pub(crate) fn pop_scope(scope: wgpu::ErrorScopeGuard, context: impl FnOnce() -> String) -> Result<()> {
     match pollster::block_on(scope.pop()) {
         None => Ok(()),
         Some(e) => Err(Error::Wgpu { context: context(), message: e.to_string() }),
@@ -140,7 +136,7 @@ impl PipelineCache {
             },
             cache: None,
         });
-        pop_scope(device, scope, || format!("building pipeline {}::{} {:?}", spec.family, spec.entry, overrides))?;
+        pop_scope(scope, || format!("building pipeline {}::{} {:?}", spec.family, spec.entry, overrides))?;
         self.compiled += 1;
         let cached = Arc::new(CachedPipeline { pipeline, layout });
         self.pipelines.insert(key, cached.clone());

@@ -2,7 +2,7 @@
 //! (width 1.0, no dilation): the stem, fifteen inverted-residual blocks, and the 1×1 conv
 //! 160 → 960. Any input of at least 32×32 works; the aspect ratio is kept.
 
-use super::layers::{ConvBnAct, BN_EPS};
+use super::layers::ConvBnAct;
 use super::{join, Mode, Module, Slot};
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
@@ -175,7 +175,6 @@ impl MobileNetV3Large {
         let blocks =
             MOBILENET_V3_LARGE.iter().map(|c| InvertedResidual::new(gpu, rng, *c)).collect::<Result<Vec<_>>>()?;
         let last = ConvBnAct::new(gpu, rng, 160, LAST_CHANNELS, 1, 1, 1, Some(Activation::Hardswish))?;
-        let _ = BN_EPS;
         Ok(MobileNetV3Large { stem, blocks, last })
     }
 
