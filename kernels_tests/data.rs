@@ -166,3 +166,49 @@ fn bad_pair_lists_are_rejected() {
     assert!(e.contains("seq1/q.png") && e.contains("line 4"), "{e}");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn bad_images_in_a_scene_are_errors_naming_the_file() {
+    use relmobnet::data::dataset::{PairSet, Split};
+    let dir = std::env::temp_dir().join(format!("relmobnet-badimages-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("seq1")).unwrap();
+    let mut labels = String::from(HEADER);
+    for i in 0..8 {
+        labels.push_str(&format!("seq1/frame{i:05}.png {i} 0 0 1 0 0 0\n"));
+        image::RgbImage::from_pixel(96, 54, image::Rgb([10 * i as u8, 80, 160]))
+            .save(dir.join(format!("seq1/frame{i:05}.png")))
+            .unwrap();
+    }
+    std::fs::write(dir.join("dataset_train.txt"), &labels).unwrap();
+    std::fs::write(dir.join("dataset_test.txt"), &labels).unwrap();
+    let pairs: String = (1..8).map(|i| format!("seq1/frame{:05}.png seq1/frame{i:05}.png\n", i - 1)).collect();
+    std::fs::write(dir.join("train_pairs.txt"), &pairs).unwrap();
+    std::fs::write(dir.join("test_pairs.txt"), &pairs).unwrap();
+    let load = || {
+        PairSet::load(&[Scene::open(&dir, ReadOptions::default()).unwrap()], Split::Train, 48, None, 1)
+            .map(|s| s.samples.len())
+    };
+    assert_eq!(load().unwrap(), 7, "the good scene loads");
+    let victim = dir.join("seq1/frame00003.png");
+    // Another aspect ratio than the rest of the scene.
+    image::RgbImage::from_pixel(64, 64, image::Rgb([0, 0, 0])).save(&victim).unwrap();
+    let e = load().unwrap_err().to_string();
+    assert!(e.contains("frame00003.png") && e.contains("aspect ratio"), "{e}");
+    // Too small for the model.
+    image::RgbImage::from_pixel(30, 17, image::Rgb([0, 0, 0])).save(&victim).unwrap();
+    let e = load().unwrap_err().to_string();
+    assert!(e.contains("frame00003.png") && e.contains("32"), "{e}");
+    // A truncated PNG, and a JPEG that is not one.
+    let good = std::fs::read(dir.join("seq1/frame00004.png")).unwrap();
+    std::fs::write(&victim, &good[..good.len() / 3]).unwrap();
+    let e = load().unwrap_err().to_string();
+    assert!(e.contains("frame00003.png") && e.contains("not a readable"), "{e}");
+    std::fs::write(&victim, b"\xFF\xD8\xFF\xE0 not really a jpeg").unwrap();
+    assert!(load().unwrap_err().to_string().contains("frame00003.png"));
+    // A missing image.
+    std::fs::remove_file(&victim).unwrap();
+    let e = load().unwrap_err().to_string();
+    assert!(e.contains("frame00003.png"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
