@@ -133,9 +133,9 @@ impl Grads {
     }
 }
 
-/// What a backward rule writes its input gradients into.
+/// What a backward rule writes its input gradients into (the gradients of the pass so far).
 pub struct GradSink {
-    map: HashMap<u64, Tensor>,
+    grads: Grads,
 }
 
 impl GradSink {
@@ -156,10 +156,7 @@ impl GradSink {
                 input.shape()
             )));
         }
-        let mut grads = Grads { map: std::mem::take(&mut self.map) };
-        let r = grads.add(input.id(), g);
-        self.map = grads.map;
-        r
+        self.grads.add(input.id(), g)
     }
 
     /// Lets a kernel with an `accumulate` flag add straight into the existing gradient of
@@ -173,16 +170,16 @@ impl GradSink {
         if !input.requires_grad() {
             return Ok(());
         }
-        let existing = self.map.remove(&input.id());
+        let existing = self.grads.map.remove(&input.id());
         match existing {
             Some(e) if e.is_exclusive() => {
                 write(Some(&e))?;
-                self.map.insert(input.id(), e);
+                self.grads.map.insert(input.id(), e);
                 Ok(())
             }
             other => {
                 if let Some(e) = other {
-                    self.map.insert(input.id(), e);
+                    self.grads.map.insert(input.id(), e);
                 }
                 let fresh = write(None)?.ok_or_else(|| Error::Autograd("backward rule returned no gradient".into()))?;
                 self.accumulate(input, fresh)
@@ -251,10 +248,10 @@ impl Tensor {
         }
         let _no_grad = no_grad();
         let order = reverse_topological(self);
-        let mut sink = GradSink { map: HashMap::new() };
-        sink.map.insert(self.id(), Tensor::full(self.gpu(), self.shape().clone(), 1.0)?);
+        let mut sink = GradSink { grads: Grads::new() };
+        sink.grads.map.insert(self.id(), Tensor::full(self.gpu(), self.shape().clone(), 1.0)?);
         for t in order {
-            let Some(g) = sink.map.remove(&t.id()) else {
+            let Some(g) = sink.grads.map.remove(&t.id()) else {
                 continue;
             };
             match t.node() {

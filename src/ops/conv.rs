@@ -334,72 +334,60 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) 
 pub mod reference {
     use super::ConvShape;
 
-    pub fn conv2d(x: &[f64], w: &[f64], bias: Option<&[f64]>, s: &ConvShape) -> Vec<f64> {
+    /// Calls `tap(y, x, w)` with the flat output, input and weight indices of every product
+    /// of the convolution (zero padding skipped).
+    fn for_each_tap(s: &ConvShape, mut tap: impl FnMut(usize, usize, usize)) {
         let g = s.cfg.groups;
         let (cin_g, cout_g) = (s.cin / g, s.cout / g);
-        let mut y = vec![0.0; s.n * s.cout * s.oh * s.ow];
         for n in 0..s.n {
             for co in 0..s.cout {
-                let grp = co / cout_g;
                 for oy in 0..s.oh {
                     for ox in 0..s.ow {
-                        let mut acc = bias.map_or(0.0, |b| b[co]);
+                        let yi = ((n * s.cout + co) * s.oh + oy) * s.ow + ox;
                         for cig in 0..cin_g {
-                            let ci = grp * cin_g + cig;
+                            let ci = (co / cout_g) * cin_g + cig;
                             for ky in 0..s.k {
+                                let iy = (oy * s.cfg.stride + ky) as isize - s.cfg.padding as isize;
+                                if iy < 0 || iy >= s.h as isize {
+                                    continue;
+                                }
                                 for kx in 0..s.k {
-                                    let iy = (oy * s.cfg.stride + ky) as isize - s.cfg.padding as isize;
                                     let ix = (ox * s.cfg.stride + kx) as isize - s.cfg.padding as isize;
-                                    if iy < 0 || ix < 0 || iy >= s.h as isize || ix >= s.w as isize {
+                                    if ix < 0 || ix >= s.w as isize {
                                         continue;
                                     }
-                                    let xv = x[((n * s.cin + ci) * s.h + iy as usize) * s.w + ix as usize];
-                                    acc += xv * w[((co * cin_g + cig) * s.k + ky) * s.k + kx];
+                                    let xi = ((n * s.cin + ci) * s.h + iy as usize) * s.w + ix as usize;
+                                    tap(yi, xi, ((co * cin_g + cig) * s.k + ky) * s.k + kx);
                                 }
                             }
                         }
-                        y[((n * s.cout + co) * s.oh + oy) * s.ow + ox] = acc;
                     }
                 }
             }
         }
+    }
+
+    pub fn conv2d(x: &[f64], w: &[f64], bias: Option<&[f64]>, s: &ConvShape) -> Vec<f64> {
+        let plane = s.oh * s.ow;
+        let mut y: Vec<f64> =
+            (0..s.n * s.cout * plane).map(|i| bias.map_or(0.0, |b| b[(i / plane) % s.cout])).collect();
+        for_each_tap(s, |yi, xi, wi| y[yi] += x[xi] * w[wi]);
         y
     }
 
     /// Gradients (dx, dw, db) of Σ dy ∘ conv2d(x, w, b).
     pub fn conv2d_backward(x: &[f64], w: &[f64], dy: &[f64], s: &ConvShape) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-        let g = s.cfg.groups;
-        let (cin_g, cout_g) = (s.cin / g, s.cout / g);
         let mut dx = vec![0.0; x.len()];
         let mut dw = vec![0.0; w.len()];
+        let plane = s.oh * s.ow;
         let mut db = vec![0.0; s.cout];
-        for n in 0..s.n {
-            for co in 0..s.cout {
-                let grp = co / cout_g;
-                for oy in 0..s.oh {
-                    for ox in 0..s.ow {
-                        let gv = dy[((n * s.cout + co) * s.oh + oy) * s.ow + ox];
-                        db[co] += gv;
-                        for cig in 0..cin_g {
-                            let ci = grp * cin_g + cig;
-                            for ky in 0..s.k {
-                                for kx in 0..s.k {
-                                    let iy = (oy * s.cfg.stride + ky) as isize - s.cfg.padding as isize;
-                                    let ix = (ox * s.cfg.stride + kx) as isize - s.cfg.padding as isize;
-                                    if iy < 0 || ix < 0 || iy >= s.h as isize || ix >= s.w as isize {
-                                        continue;
-                                    }
-                                    let xi = ((n * s.cin + ci) * s.h + iy as usize) * s.w + ix as usize;
-                                    let wi = ((co * cin_g + cig) * s.k + ky) * s.k + kx;
-                                    dx[xi] += gv * w[wi];
-                                    dw[wi] += gv * x[xi];
-                                }
-                            }
-                        }
-                    }
-                }
-            }
+        for (i, g) in dy.iter().enumerate() {
+            db[(i / plane) % s.cout] += g;
         }
+        for_each_tap(s, |yi, xi, wi| {
+            dx[xi] += dy[yi] * w[wi];
+            dw[wi] += dy[yi] * x[xi];
+        });
         (dx, dw, db)
     }
 }

@@ -28,6 +28,28 @@ pub const SUM_SERIAL: KernelSpec = kernel("reduce", SHADER, "sum_serial", &[R, R
 pub const BROADCAST: KernelSpec = kernel("reduce", SHADER, "broadcast", &[R, RW]);
 
 const WG: u32 = 64;
+
+/// The kernel's parameters for a [outer, reduce, inner] view, `chunks` chunks of `chunk`.
+fn params(
+    outer: usize,
+    reduce: usize,
+    inner: usize,
+    chunk: usize,
+    chunks: usize,
+    accumulate: bool,
+    scale: f32,
+) -> Params {
+    Params {
+        outer: outer as u32,
+        reduce: reduce as u32,
+        inner: inner as u32,
+        chunk: chunk as u32,
+        chunks: chunks as u32,
+        accumulate: accumulate as u32,
+        scale,
+        _pad: 0,
+    }
+}
 /// Elements one workgroup of `sum_tree` sums per pass (64 per thread).
 const CHUNK: usize = 4096;
 /// Below this axis length one thread per output is cheaper than a workgroup per output.
@@ -46,16 +68,7 @@ pub fn sum_axis_kernel(
 ) -> Result<()> {
     let gpu = x.gpu();
     if reduce <= SERIAL_BELOW {
-        let params = Params {
-            outer: outer as u32,
-            reduce: reduce as u32,
-            inner: inner as u32,
-            chunk: 0,
-            chunks: 1,
-            accumulate: accumulate as u32,
-            scale,
-            _pad: 0,
-        };
+        let params = params(outer, reduce, inner, 0, 1, accumulate, scale);
         return gpu.dispatch(
             &SUM_SERIAL,
             &[("WG", WG as f64)],
@@ -66,16 +79,7 @@ pub fn sum_axis_kernel(
     }
     let chunks = reduce.div_ceil(CHUNK);
     if chunks == 1 {
-        let params = Params {
-            outer: outer as u32,
-            reduce: reduce as u32,
-            inner: inner as u32,
-            chunk: CHUNK as u32,
-            chunks: 1,
-            accumulate: accumulate as u32,
-            scale,
-            _pad: 0,
-        };
+        let params = params(outer, reduce, inner, CHUNK, 1, accumulate, scale);
         return gpu.dispatch(
             &SUM_TREE,
             &[("WG", WG as f64)],
@@ -86,16 +90,7 @@ pub fn sum_axis_kernel(
     }
     // Partial sums [outer, chunks, inner], then reduce the chunk axis.
     let partial = Tensor::uninit(gpu, [outer, chunks, inner])?;
-    let params = Params {
-        outer: outer as u32,
-        reduce: reduce as u32,
-        inner: inner as u32,
-        chunk: CHUNK as u32,
-        chunks: chunks as u32,
-        accumulate: 0,
-        scale: 1.0,
-        _pad: 0,
-    };
+    let params = params(outer, reduce, inner, CHUNK, chunks, false, 1.0);
     gpu.dispatch(
         &SUM_TREE,
         &[("WG", WG as f64)],
@@ -135,16 +130,7 @@ pub fn broadcast_kernel(
     dst: &Tensor,
     accumulate: bool,
 ) -> Result<()> {
-    let params = Params {
-        outer: outer as u32,
-        reduce: reduce as u32,
-        inner: inner as u32,
-        chunk: 0,
-        chunks: 1,
-        accumulate: accumulate as u32,
-        scale,
-        _pad: 0,
-    };
+    let params = params(outer, reduce, inner, 0, 1, accumulate, scale);
     let n = outer * reduce * inner;
     src.gpu().dispatch(
         &BROADCAST,
