@@ -68,3 +68,37 @@ fn adam_matches_pytorch_on_pytorch_gradients() {
         }
     }
 }
+
+#[test]
+fn adam_flags_exactly_the_tensors_whose_gradient_is_not_finite() {
+    let mut rng = rng("adam_nonfinite");
+    let sizes = [5usize, 130, 67, 1];
+    let params: Vec<_> =
+        sizes.iter().map(|&n| upload(&rng.uniform_vec(n, -1.0, 1.0), &[n]).requires_grad_leaf()).collect();
+    let mut adam = Adam::new(AdamConfig::default()).unwrap();
+    // Gradients dL/dp = w: tensor 1 gets a NaN deep inside, tensor 2 an inf in its last element.
+    let mut step = |poison: &[(usize, usize, f32)]| {
+        let mut loss = None;
+        for (k, p) in params.iter().enumerate() {
+            let mut g = rng.normal_vec(sizes[k], 1.0);
+            for &(t, i, v) in poison {
+                if t == k {
+                    g[i] = v;
+                }
+            }
+            let term = reduce::sum(&elementwise::mul(p, &upload(&g, &[sizes[k]])).unwrap()).unwrap();
+            loss = Some(match loss {
+                None => term,
+                Some(l) => elementwise::add(&l, &term).unwrap(),
+            });
+        }
+        let grads: Grads = loss.unwrap().backward().unwrap();
+        let refs: Vec<_> = params.iter().collect();
+        adam.step(&refs, &grads).unwrap();
+        let bytes = adam.nonfinite_flags().unwrap().read_async().unwrap().wait().unwrap();
+        Adam::nonfinite_indices(&bytes)
+    };
+    assert_eq!(step(&[]), Vec::<usize>::new(), "finite gradients raise no flag");
+    assert_eq!(step(&[(1, 97, f32::NAN), (2, 66, f32::INFINITY)]), vec![1, 2]);
+    assert_eq!(step(&[(3, 0, f32::NEG_INFINITY)]), vec![3], "flags are cleared every step");
+}

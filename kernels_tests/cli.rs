@@ -82,12 +82,14 @@ fn train_refuses_out_of_range_options_before_any_work() {
         (vec!["--data", "/nonexistent/scene"], "not a scene folder"),
         (vec!["--resume", "--name", "never-started"], "not a run directory"),
     ] {
-        let start = std::time::Instant::now();
         let out = bin().arg("train").args(&args).arg("--runs").arg(&runs).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr).into_owned();
         assert!(!out.status.success() && err.contains(needle), "{args:?}: expected {needle:?} in: {err}");
         assert!(!err.contains("panicked"), "{err}");
-        assert!(start.elapsed().as_secs() < 20, "{args:?} was refused only after doing work");
+        // Refused before any work: nothing was trained, so no run directory holds a checkpoint.
+        let trained =
+            std::fs::read_dir(&runs).into_iter().flatten().flatten().any(|e| e.path().join("checkpoints").exists());
+        assert!(!trained, "{args:?} was refused only after a run started");
     }
     assert!(!std::path::Path::new("data/synth.partial").exists());
     let _ = std::fs::remove_dir_all(&runs);
@@ -153,4 +155,29 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_checkpoint() {
         assert!(!name.contains(".tmp"), "left behind: {name}");
     }
     std::fs::remove_dir_all(&runs).unwrap();
+}
+
+#[test]
+fn unwritable_output_locations_are_errors_naming_the_path() {
+    let scene = crate::train::tiny_scene();
+    let dir = std::env::temp_dir().join(format!("relmobnet-cli-unwritable-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    std::fs::write(&file, "not a folder").unwrap();
+    // Below a regular file and inside /proc: unwritable even for root, unlike a chmod.
+    for runs in [file.join("runs"), std::path::PathBuf::from("/proc/relmobnet-runs")] {
+        let out = bin()
+            .args(["train", "--data"])
+            .arg(scene)
+            .args(["--height", "32", "--batch", "4", "--train-pairs", "8", "--test-pairs", "4"])
+            .args(["--stage1-epochs", "1", "--stage2-epochs", "1", "--schedules", "two-stage", "--runs"])
+            .arg(&runs)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success(), "{}: {err}", runs.display());
+        assert!(err.contains(&runs.display().to_string()) && !err.contains("panicked"), "{err}");
+    }
+    std::fs::remove_dir_all(dir).unwrap();
 }

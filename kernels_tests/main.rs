@@ -16,6 +16,7 @@ mod fixtures;
 mod layout;
 mod loss;
 mod matmul;
+mod memory;
 mod mlp;
 mod model;
 mod norm;

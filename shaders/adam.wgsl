@@ -6,12 +6,15 @@
 //   param -= (lr / bc1) * m / (sqrt(v) / sqrt(bc2) + eps)
 // with bc1 = 1 - beta1^step, bc2 = 1 - beta2^step computed on the CPU in f64.
 //
+// A non-finite gradient element sets bit 0 of status[slot] (an integer atomic, so the result
+// is deterministic), which the trainer reads with the loss to stop naming the tensor.
+//
 // Threading: one thread per element.
-// Bindings: 0 = Params, 1 = grad (read), 2 = param, 3 = m, 4 = v (read_write).
+// Bindings: 0 = Params, 1 = grad (read), 2 = param, 3 = m, 4 = v, 5 = status (read_write).
 
 struct Params {
     n: u32,
-    _pad0: u32,
+    slot: u32,               // this tensor's entry in status
     _pad1: u32,
     _pad2: u32,
     beta2: f32,
@@ -31,6 +34,7 @@ override WG: u32 = 64u;
 @group(0) @binding(2) var<storage, read_write> param: array<f32>;
 @group(0) @binding(3) var<storage, read_write> m: array<f32>;
 @group(0) @binding(4) var<storage, read_write> v: array<f32>;
+@group(0) @binding(5) var<storage, read_write> status: array<atomic<u32>>;
 
 @compute @workgroup_size(WG)
 fn step(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -38,6 +42,8 @@ fn step(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let i = (wid.y * nwg.x + wid.x) * WG + lid;
     if (i >= p.n) { return; }
     var g = grad[i];
+    // Exponent all ones: inf or NaN (a bit test, immune to fast-math folding of g != g).
+    if ((bitcast<u32>(g) & 0x7f800000u) == 0x7f800000u) { atomicOr(&status[p.slot], 1u); }
     if (p.weight_decay != 0.0) { g = g + p.weight_decay * param[i]; }
     let mi = m[i] + p.one_minus_beta1 * (g - m[i]);
     let vi = p.beta2 * v[i] + p.one_minus_beta2 * g * g;

@@ -28,6 +28,10 @@ pub struct BenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also run one training step and one inference with every dispatch synchronised on its
+    /// own, and print the time per kernel (slowest first) and per kernel family.
+    #[arg(long)]
+    pub profile: bool,
     #[arg(long)]
     pub adapter: Option<String>,
 }
@@ -117,16 +121,68 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         ("buffers_allocated_after_warmup", (pool1.total_allocations() - pool0.total_allocations()) as f64),
         ("pool_high_water_mib", pool1.high_water_bytes as f64 / (1 << 20) as f64),
     ];
+    let profiles = if args.profile {
+        gpu.profile_kernels(true)?;
+        step(&mut adam)?;
+        let train = gpu.profile_kernels(true)?;
+        infer()?;
+        let inference = gpu.profile_kernels(false)?;
+        vec![("training step", train), ("inference", inference)]
+    } else {
+        Vec::new()
+    };
     if args.json {
         let body: Vec<String> = figures.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
-        println!("{{\"adapter\":{:?},\"height\":{h},\"width\":{w},\"batch\":{b},{}}}", gpu.describe(), body.join(","));
+        let profile: Vec<String> = profiles
+            .iter()
+            .map(|(what, p)| {
+                let rows: Vec<String> =
+                    p.iter().map(|(k, t, n)| format!("{{\"kernel\":{k:?},\"s\":{t},\"dispatches\":{n}}}")).collect();
+                format!("{what:?}:[{}]", rows.join(","))
+            })
+            .collect();
+        println!(
+            "{{\"adapter\":{:?},\"height\":{h},\"width\":{w},\"batch\":{b},{},\"profile\":{{{}}}}}",
+            gpu.describe(),
+            body.join(","),
+            profile.join(",")
+        );
     } else {
         println!("RelMobNet {h}×{w}, batch {b} pairs ({} images) on {}", 2 * b, gpu.describe());
         for (k, v) in figures {
             println!("  {k:<32} {v:.3}");
         }
+        for (what, p) in &profiles {
+            print_profile(what, p);
+        }
     }
     Ok(())
+}
+
+/// Prints a kernel profile: per family, then the slowest kernels.
+fn print_profile(what: &str, profile: &[(String, f64, usize)]) {
+    let total: f64 = profile.iter().map(|p| p.1).sum();
+    let mut families: Vec<(String, f64, usize)> = Vec::new();
+    for (k, t, n) in profile {
+        let family = k.split("::").next().unwrap_or(k).to_string();
+        match families.iter_mut().find(|f| f.0 == family) {
+            Some(f) => {
+                f.1 += t;
+                f.2 += n
+            }
+            None => families.push((family, *t, *n)),
+        }
+    }
+    families.sort_by(|a, b| b.1.total_cmp(&a.1));
+    println!("\n{what}, each dispatch synchronised on its own: {:.3} s in all", total);
+    println!("  {:<44} {:>9} {:>7} {:>10}", "family", "s", "share", "dispatches");
+    for (f, t, n) in &families {
+        println!("  {f:<44} {t:>9.4} {:>6.1}% {n:>10}", 100.0 * t / total);
+    }
+    println!("  {:<44} {:>9} {:>7} {:>10}", "kernel (slowest 15)", "s", "share", "dispatches");
+    for (k, t, n) in profile.iter().take(15) {
+        println!("  {k:<44} {t:>9.4} {:>6.1}% {n:>10}", 100.0 * t / total);
+    }
 }
 
 #[cfg(test)]

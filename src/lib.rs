@@ -13,6 +13,7 @@ pub mod error;
 pub mod eval;
 pub mod gpu;
 pub mod inference;
+pub mod memory;
 pub mod nn;
 pub mod ops;
 pub mod optim;

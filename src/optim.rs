@@ -16,7 +16,8 @@ pub const SHADER: &str = include_str!("../shaders/adam.wgsl");
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
     pub n: u32,
-    pub _pad0: [u32; 3],
+    pub slot: u32,
+    pub _pad0: [u32; 2],
     pub beta2: f32,
     pub one_minus_beta1: f32,
     pub one_minus_beta2: f32,
@@ -27,7 +28,7 @@ pub struct Params {
     pub _pad1: f32,
 }
 
-pub const STEP: KernelSpec = kernel("adam", SHADER, "step", &[R, RW, RW, RW]);
+pub const STEP: KernelSpec = kernel("adam", SHADER, "step", &[R, RW, RW, RW, RW]);
 
 /// Adam hyperparameters; the defaults are PyTorch's with the paper's lr = 1e-3.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -57,6 +58,9 @@ pub struct Adam {
     /// Steps taken (PyTorch keeps one per parameter; all parameters step together here).
     pub step: u64,
     state: HashMap<u64, AdamState>,
+    /// One flag per parameter tensor of the last step: non-zero where its gradient had a
+    /// non-finite element.
+    status: Option<Tensor>,
 }
 
 impl Adam {
@@ -70,7 +74,7 @@ impl Adam {
         {
             return Err(Error::InvalidArgument(format!("Adam hyperparameters out of range: {c:?}")));
         }
-        Ok(Adam { config, step: 0, state: HashMap::new() })
+        Ok(Adam { config, step: 0, state: HashMap::new(), status: None })
     }
 
     /// State of one parameter, if it has stepped.
@@ -91,7 +95,13 @@ impl Adam {
         let t = self.step as i32;
         let bc1 = 1.0 - c.beta1.powi(t);
         let bc2 = 1.0 - c.beta2.powi(t);
-        for p in params {
+        let Some(first) = params.first() else { return Ok(()) };
+        if self.status.as_ref().map(|s| s.numel()) != Some(params.len()) {
+            self.status = Some(Tensor::from_slice(first.gpu(), &vec![0.0f32; params.len()], [params.len()])?);
+        }
+        let status = self.status.clone().expect("allocated above");
+        crate::ops::elementwise::fill(&status, 0.0)?;
+        for (slot, p) in params.iter().enumerate() {
             let Some(g) = grads.get(p) else { continue };
             if g.dims() != p.dims() {
                 return Err(Error::shape("adam", format!("gradient {} for parameter {}", g.shape(), p.shape())));
@@ -109,7 +119,8 @@ impl Adam {
             let s = &self.state[&p.id()];
             let params = Params {
                 n: p.numel() as u32,
-                _pad0: [0; 3],
+                slot: slot as u32,
+                _pad0: [0; 2],
                 beta2: c.beta2 as f32,
                 one_minus_beta1: (1.0 - c.beta1) as f32,
                 one_minus_beta2: (1.0 - c.beta2) as f32,
@@ -123,11 +134,31 @@ impl Adam {
                 &STEP,
                 &[("WG", 64.0)],
                 &params,
-                &[g.binding(), p.binding(), s.exp_avg.binding(), s.exp_avg_sq.binding()],
+                &[g.binding(), p.binding(), s.exp_avg.binding(), s.exp_avg_sq.binding(), status.binding()],
                 grid(groups_for(p.numel(), 64)),
             )?;
         }
         Ok(())
+    }
+}
+
+impl Adam {
+    /// The flags of the last step (one per parameter tensor passed to [`Adam::step`], as
+    /// f32-sized words; a non-zero bit pattern marks a non-finite gradient), to read back
+    /// together with the loss. `None` before the first step.
+    pub fn nonfinite_flags(&self) -> Option<&Tensor> {
+        self.status.as_ref()
+    }
+
+    /// Indices (into the last step's parameter list) whose gradient had a non-finite element,
+    /// from the bytes read back from [`Adam::nonfinite_flags`].
+    pub fn nonfinite_indices(flag_bytes: &[u8]) -> Vec<usize> {
+        flag_bytes
+            .chunks_exact(4)
+            .enumerate()
+            .filter(|(_, w)| u32::from_le_bytes([w[0], w[1], w[2], w[3]]) != 0)
+            .map(|(i, _)| i)
+            .collect()
     }
 }
 

@@ -481,8 +481,6 @@ pub fn train_until(
                 run_dir.display()
             )));
         }
-        std::fs::create_dir_all(dir.checkpoints()).map_err(io_err(&dir.checkpoints()))?;
-        write_json(&dir.config(), cfg)?;
     }
 
     let scenes = crate::data::dataset::open_scenes(&cfg.scenes)?;
@@ -505,11 +503,25 @@ pub fn train_until(
     ));
 
     let mut model = RelMobNet::new(gpu, cfg.seed)?;
+    // A resumed run with no finished epoch yet starts like a fresh one.
+    let fresh = !(resume && dir.last_state().is_file());
+    // Whether the heads came from a checkpoint (a full model), not from initialisation.
+    let mut head_loaded = !fresh;
+    let param_floats: usize = model.parameters().iter().map(|(_, t)| t.numel()).sum();
+    crate::memory::check_training_fits(crate::memory::memory_budget(gpu)?, h, w, cfg.micro_batch, param_floats)?;
+    if !resume {
+        // Only now, with the data read and the run known to fit, does the run directory appear.
+        std::fs::create_dir_all(dir.checkpoints()).map_err(io_err(&dir.checkpoints()))?;
+        write_json(&dir.config(), cfg)?;
+    }
     match &cfg.weights {
-        Some(path) if !resume => {
+        Some(path) if fresh => {
             let full = weights::load(gpu, &mut model, path, LoadScope::Full);
             let report = match full {
-                Ok(r) => r,
+                Ok(r) => {
+                    head_loaded = true;
+                    r
+                }
                 Err(_) => weights::load(gpu, &mut model, path, LoadScope::Backbone)?,
             };
             let ignored = if report.ignored.is_empty() {
@@ -519,7 +531,7 @@ pub fn train_until(
             };
             progress.line(&format!("weights: {} tensors from {}{ignored}", report.loaded, path.display()));
         }
-        None if !resume => {
+        None if fresh => {
             progress.line(&format!("weights: torchvision's initialisation from seed {} (no --weights given)", cfg.seed))
         }
         _ => {}
@@ -533,7 +545,7 @@ pub fn train_until(
         stages_finished: 0,
         stage_start_fingerprints: Vec::new(),
     };
-    if resume && dir.last_state().is_file() {
+    if !fresh {
         state = read_json(&dir.last_state())?;
         weights::load(gpu, &mut model, &dir.last(), LoadScope::Full)?;
         let params = model.parameters();
@@ -564,6 +576,24 @@ pub fn train_until(
             adam = Adam::new(AdamConfig { lr: cfg.lr, ..AdamConfig::default() })?;
             state.stage_start_fingerprints.truncate(si);
             state.stage_start_fingerprints.push(fingerprint(&mut model)?);
+            let (t_mean, q_mean, t_len) = train_set.label_means(labels);
+            if si == 0 && !head_loaded {
+                model.start_heads_at(t_mean, q_mean)?;
+                progress.line(&format!(
+                    "stage {}: heads start at the training labels' mean pose (t {t_mean:.3?}, q {q_mean:.3?})",
+                    stage.id
+                ));
+            } else if si > 0 {
+                let (_, _, prev_len) = train_set.label_means(stages[si - 1].labels.set());
+                let scale = if prev_len > 1e-12 && t_len > 1e-12 { t_len / prev_len } else { 1.0 };
+                if (scale - 1.0).abs() > 1e-6 {
+                    model.rescale_translation(scale as f32)?;
+                    progress.line(&format!(
+                        "stage {}: translation head rescaled by {scale:.3} (mean label length {t_len:.3} vs {prev_len:.3})",
+                        stage.id
+                    ));
+                }
+            }
         }
         for epoch in first_epoch..stage.epochs {
             let epoch_start = Instant::now();
@@ -598,12 +628,30 @@ pub fn train_until(
                         k + 1
                     )));
                 }
+                // The gradient flags are read in the same wait as the losses.
+                let flags = adam.nonfinite_flags().map(|f| f.read_async()).transpose()?;
                 for l in losses {
                     step_loss += l.item()? as f64;
                 }
+                let bad_grads = match flags {
+                    Some(pending) => Adam::nonfinite_indices(&pending.wait()?),
+                    None => Vec::new(),
+                };
                 if !step_loss.is_finite() {
                     return Err(Error::NonFinite(format!(
                         "non-finite loss {step_loss} at stage {} epoch {} step {}; the last good checkpoint is {}",
+                        stage.id,
+                        epoch + 1,
+                        k + 1,
+                        dir.last().display()
+                    )));
+                }
+                if let Some(&first) = bad_grads.first() {
+                    return Err(Error::NonFinite(format!(
+                        "non-finite gradient of {} ({} tensors in all) at stage {} epoch {} step {} (loss {step_loss}); \
+                         the weights of this step are not saved, the last good checkpoint is {}",
+                        params[first].0,
+                        bad_grads.len(),
                         stage.id,
                         epoch + 1,
                         k + 1,

@@ -153,61 +153,78 @@ pub fn read_info(path: &Path) -> Result<CheckpointInfo> {
     Ok(CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()))
 }
 
-/// Loads `path` into `model`. All problems (missing, unexpected, mis-shaped, wrong dtype)
-/// are collected and reported together; nothing is changed unless the whole file fits.
-pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) -> Result<LoadReport> {
-    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    let st = safetensors::SafeTensors::deserialize(&bytes)
+/// What the model expects under one name.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Expected {
+    /// A floating tensor of these dimensions.
+    Floats(Vec<usize>),
+    /// An integer scalar (`num_batches_tracked`).
+    Counter,
+}
+
+/// A value read from a file, checked against its [`Expected`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum Checked {
+    Floats(Vec<f32>),
+    Counter(i64),
+}
+
+/// Checks a safetensors file's `bytes` against the model's `(name, expected)` list, with no
+/// device involved (so the check can be fuzzed). Returns one value per expected entry (`None`
+/// for an optional one the file lacks) and the report; all problems (missing, unexpected,
+/// mis-shaped, wrong dtype) are collected into one error naming `path`.
+pub fn check_file(
+    path: &Path,
+    bytes: &[u8],
+    expected: &[(String, Expected)],
+    scope: LoadScope,
+) -> Result<(Vec<Option<Checked>>, LoadReport)> {
+    let st = safetensors::SafeTensors::deserialize(bytes)
         .map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| format_err(path, format!("{e}")))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| format_err(path, format!("{e}")))?;
     let mut report = LoadReport {
         info: CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()),
         ..Default::default()
     };
-
     let mut file_keys: BTreeMap<String, ()> = st.names().into_iter().map(|n| (n.to_string(), ())).collect();
-    let mut missing = Vec::new();
-    let mut wrong = Vec::new();
-    enum Value {
-        Floats(Vec<f32>),
-        Counter(i64),
-    }
-    let mut staged: Vec<(Slot<'_>, Value)> = Vec::new();
-    let mut slots = Vec::new();
-    model.visit("", &mut |name, slot| slots.push((name, slot)));
-    for (name, slot) in slots {
+    let (mut missing, mut wrong, mut values) = (Vec::new(), Vec::new(), Vec::with_capacity(expected.len()));
+    for (name, want) in expected {
         let required = scope == LoadScope::Full || name.starts_with("features.");
-        let view = match st.tensor(&name) {
+        let view = match st.tensor(name) {
             Ok(v) => v,
             Err(_) => {
                 if required {
-                    missing.push(name);
+                    missing.push(name.clone());
                 }
+                values.push(None);
                 continue;
             }
         };
-        file_keys.remove(&name);
-        match &slot {
-            Slot::Counter(_) => match read_counter(&view) {
-                Some(v) => staged.push((slot, Value::Counter(v))),
+        file_keys.remove(name);
+        let value = match want {
+            Expected::Counter => match read_counter(&view) {
+                Some(v) => Some(Checked::Counter(v)),
                 None => {
-                    wrong.push(format!("{name}: {:?} {:?}, expected an integer scalar", view.dtype(), view.shape()))
+                    wrong.push(format!("{name}: {:?} {:?}, expected an integer scalar", view.dtype(), view.shape()));
+                    None
                 }
             },
-            Slot::Param(t) | Slot::Buffer(t) => {
-                if view.shape() != t.dims() {
-                    wrong.push(format!("{name}: shape {:?}, the model expects {:?}", view.shape(), t.dims()));
-                    continue;
-                }
-                match to_f32(&view) {
-                    Some((v, converted)) => {
-                        report.converted += converted as usize;
-                        staged.push((slot, Value::Floats(v)));
-                    }
-                    None => wrong.push(format!("{name}: dtype {:?}, expected F32 (or F16/BF16)", view.dtype())),
-                }
+            Expected::Floats(dims) if view.shape() != dims.as_slice() => {
+                wrong.push(format!("{name}: shape {:?}, the model expects {dims:?}", view.shape()));
+                None
             }
-        }
+            Expected::Floats(_) => match to_f32(&view) {
+                Some((v, converted)) => {
+                    report.converted += converted as usize;
+                    Some(Checked::Floats(v))
+                }
+                None => {
+                    wrong.push(format!("{name}: dtype {:?}, expected F32 (or F16/BF16)", view.dtype()));
+                    None
+                }
+            },
+        };
+        values.push(value);
     }
     let mut unexpected = Vec::new();
     for key in file_keys.into_keys() {
@@ -229,14 +246,35 @@ pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) ->
         list("mismatched", &wrong);
         return Err(format_err(path, msg));
     }
-    for (slot, value) in staged {
+    Ok((values, report))
+}
+
+/// Loads `path` into `model`. All problems (missing, unexpected, mis-shaped, wrong dtype)
+/// are collected and reported together; nothing is changed unless the whole file fits.
+pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) -> Result<LoadReport> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    let mut slots = Vec::new();
+    model.visit("", &mut |name, slot| slots.push((name, slot)));
+    let expected: Vec<(String, Expected)> = slots
+        .iter()
+        .map(|(name, slot)| {
+            let want = match slot {
+                Slot::Counter(_) => Expected::Counter,
+                Slot::Param(t) | Slot::Buffer(t) => Expected::Floats(t.dims().to_vec()),
+            };
+            (name.clone(), want)
+        })
+        .collect();
+    let (values, mut report) = check_file(path, &bytes, &expected, scope)?;
+    for ((_, slot), value) in slots.into_iter().zip(values) {
+        let Some(value) = value else { continue };
         match (slot, value) {
-            (Slot::Param(t), Value::Floats(v)) => {
+            (Slot::Param(t), Checked::Floats(v)) => {
                 *t = Tensor::from_slice(gpu, &v, t.shape().clone())?.requires_grad_leaf()
             }
-            (Slot::Buffer(t), Value::Floats(v)) => *t = Tensor::from_slice(gpu, &v, t.shape().clone())?,
-            (Slot::Counter(c), Value::Counter(v)) => c.store(v, Ordering::Relaxed),
-            _ => unreachable!("staged values match their slots"),
+            (Slot::Buffer(t), Checked::Floats(v)) => *t = Tensor::from_slice(gpu, &v, t.shape().clone())?,
+            (Slot::Counter(c), Checked::Counter(v)) => c.store(v, Ordering::Relaxed),
+            _ => unreachable!("checked values match their slots"),
         }
         report.loaded += 1;
     }

@@ -2,12 +2,14 @@
 """The same RelMobNet training step and batched inference as `relmobnet bench`, in PyTorch
 on the CPU, for a side-by-side comparison (PyTorch optional for users).
 
-    python3 tools/bench_pytorch.py [--height 270 --width 480 --batch 8 --steps 3]
+    python3 tools/bench_pytorch.py [--height 270 --width 480 --batch 8 --steps 3] [--json]
 
-Runs with 1 and 2 threads, NCHW and channels-last, and prints pairs/s for each.
+Runs with 1 and 2 threads, NCHW and channels-last, and prints pairs/s for each (--json: one
+JSON object with every configuration and the best NCHW and best overall figures).
 """
 
 import argparse
+import json
 import time
 
 import torch
@@ -54,13 +56,27 @@ def main():
     ap.add_argument("--width", type=int, default=480)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    print(f"PyTorch {torch.__version__}, {a.height}x{a.width}, batch {a.batch} pairs")
+    if not a.json:
+        print(f"PyTorch {torch.__version__}, {a.height}x{a.width}, batch {a.batch} pairs")
+    configs = {}
     for threads in (1, 2):
         for cl in (False, True):
             r = bench(a.height, a.width, a.batch, a.steps, threads, cl)
             layout = "channels-last" if cl else "NCHW"
-            print(f"  {threads} thread(s) {layout:<13} train {r['train']:.2f} pairs/s   inference {r['inference']:.2f} pairs/s")
+            configs[f"{threads}t-{layout}"] = r
+            if not a.json:
+                print(f"  {threads} thread(s) {layout:<13} train {r['train']:.2f} pairs/s   inference {r['inference']:.2f} pairs/s")
+    if a.json:
+        best = lambda key, names: max(configs[n][key] for n in names)
+        nchw = [n for n in configs if n.endswith("NCHW")]
+        print(json.dumps({
+            "torch": torch.__version__, "height": a.height, "width": a.width, "batch": a.batch,
+            "configs": configs,
+            "nchw_train": best("train", nchw), "nchw_inference": best("inference", nchw),
+            "best_train": best("train", configs), "best_inference": best("inference", configs),
+        }))
 
 
 if __name__ == "__main__":

@@ -105,6 +105,11 @@ pub fn read_labels(path: &Path, options: ReadOptions, report: &mut ReadReport) -
         });
     }
     let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    parse_labels(path, &text, options, report)
+}
+
+/// Parses the text of a label file; `path` names it in errors.
+pub fn parse_labels(path: &Path, text: &str, options: ReadOptions, report: &mut ReadReport) -> Result<Vec<Frame>> {
     let lines: Vec<&str> = text.lines().collect();
     if lines.len() < 3 {
         return Err(Error::Format {

@@ -58,7 +58,11 @@ fn read_text(path: &Path) -> Result<String> {
 
 /// `images.txt`: two lines per image (the pose line, then the 2-D points, which are skipped).
 pub fn read_images_text(path: &Path) -> Result<Vec<ColmapImage>> {
-    let text = read_text(path)?;
+    parse_images_text(path, &read_text(path)?)
+}
+
+/// Parses the text of an `images.txt`; `path` names it in errors.
+pub fn parse_images_text(path: &Path, text: &str) -> Result<Vec<ColmapImage>> {
     let lines: Vec<(usize, &str)> = text.lines().enumerate().filter(|(_, l)| !l.starts_with('#')).collect();
     let mut images = Vec::new();
     let mut i = 0;
@@ -94,7 +98,11 @@ pub fn read_images_text(path: &Path) -> Result<Vec<ColmapImage>> {
 
 /// `cameras.txt`: CAMERA_ID MODEL WIDTH HEIGHT PARAMS...
 pub fn read_cameras_text(path: &Path) -> Result<Vec<ColmapCamera>> {
-    let text = read_text(path)?;
+    parse_cameras_text(path, &read_text(path)?)
+}
+
+/// Parses the text of a `cameras.txt`; `path` names it in errors.
+pub fn parse_cameras_text(path: &Path, text: &str) -> Result<Vec<ColmapCamera>> {
     let mut cams = Vec::new();
     for (n, line) in text.lines().enumerate() {
         if line.starts_with('#') || line.trim().is_empty() {
@@ -186,8 +194,12 @@ fn read_bytes(path: &Path) -> Result<Vec<u8>> {
 
 /// `images.bin` (COLMAP's default output).
 pub fn read_images_binary(path: &Path) -> Result<Vec<ColmapImage>> {
-    let data = read_bytes(path)?;
-    let mut b = Bin { path, data: &data, pos: 0 };
+    parse_images_binary(path, &read_bytes(path)?)
+}
+
+/// Parses the bytes of an `images.bin`; `path` names it in errors.
+pub fn parse_images_binary(path: &Path, data: &[u8]) -> Result<Vec<ColmapImage>> {
+    let mut b = Bin { path, data, pos: 0 };
     let n = b.count("number of images", 64)?;
     let mut images = Vec::with_capacity(n);
     for _ in 0..n {
@@ -233,8 +245,12 @@ fn model_params(model: i32) -> Option<(&'static str, usize)> {
 
 /// `cameras.bin`.
 pub fn read_cameras_binary(path: &Path) -> Result<Vec<ColmapCamera>> {
-    let data = read_bytes(path)?;
-    let mut b = Bin { path, data: &data, pos: 0 };
+    parse_cameras_binary(path, &read_bytes(path)?)
+}
+
+/// Parses the bytes of a `cameras.bin`; `path` names it in errors.
+pub fn parse_cameras_binary(path: &Path, data: &[u8]) -> Result<Vec<ColmapCamera>> {
+    let mut b = Bin { path, data, pos: 0 };
     let n = b.count("number of cameras", 24)?;
     let mut cams = Vec::with_capacity(n);
     for _ in 0..n {

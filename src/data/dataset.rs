@@ -165,6 +165,21 @@ impl PairSet {
         self.images.first().map_or((0, 0), |i| (i.width, i.height))
     }
 
+    /// Means of the labels of `labels` over the set: translation, quaternion (the normalised
+    /// sum, each label already in the w ≥ 0 hemisphere) and translation length.
+    pub fn label_means(&self, labels: LabelSet) -> ([f32; 3], [f32; 4], f64) {
+        let (mut t, mut q, mut len) = ([0f64; 3], [0f64; 4], 0f64);
+        for s in &self.samples {
+            let (lt, lq) = labels.label(&s.rel);
+            (0..3).for_each(|i| t[i] += lt[i] as f64);
+            (0..4).for_each(|i| q[i] += lq[i] as f64);
+            len += lt.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+        }
+        let n = self.samples.len().max(1) as f64;
+        let qn = q.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
+        (t.map(|v| (v / n) as f32), q.map(|v| (v / qn) as f32), len / n)
+    }
+
     /// The batch of samples `idx`: (image-1 NCHW, image-2 NCHW, t [B, 3], q [B, 4], dims).
     pub fn batch(&self, idx: &[usize], labels: LabelSet) -> Batch {
         let (w, h) = self.image_size();

@@ -73,6 +73,11 @@ fn frame_tail<'a>(path: &'a str, scene: &str) -> Option<&'a str> {
 /// different known images of one sequence.
 pub fn read_rpnet(path: &Path, scene: &str, frames: &[Frame]) -> Result<Vec<Pair>> {
     let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    parse_rpnet(path, &text, scene, frames)
+}
+
+/// Parses the text of an RPNet pair list; `path` names it in errors.
+pub fn parse_rpnet(path: &Path, text: &str, scene: &str, frames: &[Frame]) -> Result<Vec<Pair>> {
     let index = index_by_name(frames);
     let err = |line: usize, m: String| Error::Format { path: path.to_path_buf(), message: format!("line {line}: {m}") };
     let mut pairs = Vec::new();
@@ -108,6 +113,11 @@ fn check_pair(frames: &[Frame], a: usize, b: usize) -> std::result::Result<Pair,
 /// Reads our plain list: one `img1 img2` per line (names as in the label file), `#` comments.
 pub fn read_plain(path: &Path, frames: &[Frame]) -> Result<Vec<Pair>> {
     let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    parse_plain(path, &text, frames)
+}
+
+/// Parses the text of our plain pair list; `path` names it in errors.
+pub fn parse_plain(path: &Path, text: &str, frames: &[Frame]) -> Result<Vec<Pair>> {
     let index = index_by_name(frames);
     let mut pairs = Vec::new();
     for (i, line) in text.lines().enumerate() {

@@ -36,9 +36,9 @@ impl Default for SynthConfig {
             seed: 2022,
             width: 480,
             height: 270,
-            train_sequences: 4,
-            test_sequences: 2,
-            frames_per_sequence: 60,
+            train_sequences: 32,
+            test_sequences: 8,
+            frames_per_sequence: 30,
             supersample: 2,
         }
     }
@@ -359,29 +359,58 @@ pub fn render(pose: &CameraPose, width: usize, height: usize, supersample: usize
     rows.concat()
 }
 
-/// A smooth hand-held walk through the square: positions at walking pace, heading following
-/// the path with a slow pan, small pitch and roll jitter, a little vertical bob.
+/// Whether a camera centre keeps `margin` metres from the façades and the fountain.
+fn walkable(p: DVec3, margin: f64) -> bool {
+    let inside = p.x > margin && p.x < SQUARE_X - margin && p.y > margin && p.y < SQUARE_Y - margin;
+    let near_fountain = p.x > FOUNTAIN_MIN.x - margin
+        && p.x < FOUNTAIN_MAX.x + margin
+        && p.y > FOUNTAIN_MIN.y - margin
+        && p.y < FOUNTAIN_MAX.y + margin;
+    inside && !near_fountain
+}
+
+/// A smooth hand-held walk through the square from a random start: walking pace
+/// (0.3–0.5 m per frame), a turn rate that drifts either way (so both turning directions and
+/// straight stretches occur), steering away from walls and the fountain, the camera turned
+/// off the walking direction by a per-walk angle plus a slow pan, small pitch and roll
+/// jitter, and a little vertical bob. Many short walks give the training set the variety of
+/// headings, turns and viewpoints a model needs to generalise to held-out walks.
 pub fn trajectory(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
     let centre = DVec3::new(SQUARE_X / 2.0, SQUARE_Y / 2.0, 0.0);
-    let (ax, ay) = (rng.range(7.0, 11.0), rng.range(5.0, 7.5));
-    let phase = rng.range(0.0, std::f64::consts::TAU);
-    let dir = if rng.uniform() < 0.5 { 1.0 } else { -1.0 };
-    let speed = rng.range(0.045, 0.06); // radians of the ellipse per frame: ≈ 0.4 m per frame
-    let (pan_amp, pan_freq, pan_phase) = (rng.range(0.2, 0.5), rng.range(0.05, 0.12), rng.range(0.0, 6.28));
-    let look_out = rng.range(-0.9, 0.9);
-    (0..frames)
-        .map(|i| {
-            let a = phase + dir * speed * i as f64;
-            let p = centre + DVec3::new(ax * a.cos(), ay * a.sin(), 0.0);
-            let tangent = DVec3::new(-ax * a.sin(), ay * a.cos(), 0.0) * dir;
-            let yaw = tangent.y.atan2(tangent.x) + look_out + pan_amp * (pan_freq * i as f64 + pan_phase).sin();
-            let pitch = 0.05 + 0.03 * (0.31 * i as f64).sin() + 0.01 * rng.normal();
-            let roll = 0.02 * (0.23 * i as f64).sin() + 0.008 * rng.normal();
-            let bob = 0.03 * (1.7 * i as f64).sin();
-            let position = DVec3::new(p.x, p.y, 1.6 + bob);
-            CameraPose::new(position, camera_rotation(yaw, pitch, roll))
-        })
-        .collect()
+    let mut p = loop {
+        let p = DVec3::new(rng.range(4.0, SQUARE_X - 4.0), rng.range(4.0, SQUARE_Y - 4.0), 0.0);
+        if walkable(p, 4.0) {
+            break p;
+        }
+    };
+    let mut heading = rng.range(0.0, std::f64::consts::TAU);
+    let speed = rng.range(0.3, 0.5);
+    let (turn_bias, turn_amp, turn_freq, turn_phase) =
+        (rng.range(-0.05, 0.05), rng.range(0.0, 0.04), rng.range(0.05, 0.2), rng.range(0.0, 6.28));
+    let (pan_amp, pan_freq, pan_phase) = (rng.range(0.05, 0.3), rng.range(0.05, 0.12), rng.range(0.0, 6.28));
+    let look_out = rng.range(-0.6, 0.6);
+    let mut poses = Vec::with_capacity(frames);
+    for i in 0..frames {
+        let yaw = heading + look_out + pan_amp * (pan_freq * i as f64 + pan_phase).sin();
+        let pitch = 0.05 + 0.03 * (0.31 * i as f64).sin() + 0.01 * rng.normal();
+        let roll = 0.02 * (0.23 * i as f64).sin() + 0.008 * rng.normal();
+        let bob = 0.03 * (1.7 * i as f64).sin();
+        poses.push(CameraPose::new(DVec3::new(p.x, p.y, 1.6 + bob), camera_rotation(yaw, pitch, roll)));
+        // Next step: drift the heading, and steer towards the centre when the step ahead
+        // gets close to a wall or the fountain.
+        heading += turn_bias + turn_amp * (turn_freq * i as f64 + turn_phase).sin();
+        let ahead = |h: f64| p + DVec3::new(h.cos(), h.sin(), 0.0) * (speed * 6.0);
+        let mut turns = 0;
+        while !walkable(ahead(heading), 3.0) && turns < 64 {
+            let to_centre = (centre - p).y.atan2((centre - p).x);
+            let off =
+                (to_centre - heading + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            heading += off.signum() * 0.1;
+            turns += 1;
+        }
+        p += DVec3::new(heading.cos(), heading.sin(), 0.0) * speed;
+    }
+    poses
 }
 
 /// Renders and writes a scene: `seqN/frameXXXXX.png`, `dataset_train.txt`,

@@ -53,6 +53,8 @@ pub fn grid(groups: u32) -> (u32, u32, u32) {
     }
 }
 
+type KernelProfile = std::collections::HashMap<String, (f64, usize)>;
+
 struct GpuInner {
     device: wgpu::Device,
     queue: wgpu::Queue,
@@ -64,6 +66,8 @@ struct GpuInner {
     recorder: Mutex<Recorder>,
     next_tensor_id: AtomicU64,
     poison_outputs: AtomicBool,
+    /// Per-kernel synchronised timings while profiling (`None` when off).
+    profile: Mutex<Option<KernelProfile>>,
     /// Uncaptured errors and device loss of a device we created ourselves.
     fault: Arc<Mutex<Option<String>>>,
 }
@@ -151,6 +155,7 @@ impl Gpu {
                 features,
                 next_tensor_id: AtomicU64::new(1),
                 poison_outputs: AtomicBool::new(false),
+                profile: Mutex::new(None),
                 fault,
             }),
         }
@@ -349,11 +354,45 @@ impl Gpu {
         pop_scope(scope, || format!("binding {}::{}", spec.family, spec.entry))?;
         rec.stats.bind_groups_created += 1;
         rec.stats.dispatches += 1;
+        rec.last_label = Some((spec.family, spec.entry));
         let pass = rec.pass(device);
         pass.set_pipeline(&cached.pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
         pass.dispatch_workgroups(workgroups.0, workgroups.1, workgroups.2);
+        drop(rec);
+        if self.inner.profile.lock().unwrap().is_some() {
+            // Time this dispatch alone: finish what was queued before it, then it.
+            self.synchronize_pending_before_profiled()?;
+        }
         Ok(())
+    }
+
+    /// Profiling: the last recorded dispatch is submitted and waited for, its wall time added
+    /// to its kernel's entry (the work queued before it was synchronised by the previous
+    /// profiled dispatch, so each entry measures one kernel).
+    fn synchronize_pending_before_profiled(&self) -> Result<()> {
+        let start = std::time::Instant::now();
+        self.synchronize()?;
+        let elapsed = start.elapsed().as_secs_f64();
+        let mut guard = self.inner.profile.lock().unwrap();
+        if let (Some(p), Some(name)) = (guard.as_mut(), self.inner.recorder.lock().unwrap().last_label.take()) {
+            let e = p.entry(format!("{}::{}", name.0, name.1)).or_insert((0.0, 0));
+            e.0 += elapsed;
+            e.1 += 1;
+        }
+        Ok(())
+    }
+
+    /// Starts (or stops) per-kernel profiling: every dispatch is then submitted and waited for
+    /// on its own, so the totals show where a step's time goes, at the price of the overlap
+    /// and batching a normal run has. Stopping returns (kernel, seconds, dispatches), slowest
+    /// first.
+    pub fn profile_kernels(&self, on: bool) -> Result<Vec<(String, f64, usize)>> {
+        self.synchronize()?;
+        let old = std::mem::replace(&mut *self.inner.profile.lock().unwrap(), on.then(KernelProfile::new));
+        let mut v: Vec<_> = old.unwrap_or_default().into_iter().map(|(k, (t, n))| (k, t, n)).collect();
+        v.sort_by(|a, b| b.1.total_cmp(&a.1));
+        Ok(v)
     }
 
     /// Records a buffer-to-buffer copy (ends the current compute pass).

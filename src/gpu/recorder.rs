@@ -78,11 +78,19 @@ pub(crate) struct Recorder {
     pub(crate) pass: Option<wgpu::ComputePass<'static>>,
     pub(crate) params: ParamsArena,
     pub(crate) stats: RecorderStats,
+    /// (family, entry) of the last recorded dispatch, for the kernel profiler.
+    pub(crate) last_label: Option<(&'static str, &'static str)>,
 }
 
 impl Recorder {
     pub(crate) fn new(uniform_align: u64) -> Self {
-        Recorder { encoder: None, pass: None, params: ParamsArena::new(uniform_align), stats: RecorderStats::default() }
+        Recorder {
+            encoder: None,
+            pass: None,
+            params: ParamsArena::new(uniform_align),
+            stats: RecorderStats::default(),
+            last_label: None,
+        }
     }
 
     pub(crate) fn encoder(&mut self, device: &wgpu::Device) -> &mut wgpu::CommandEncoder {

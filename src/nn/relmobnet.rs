@@ -68,6 +68,34 @@ impl Module for PoseHead {
     }
 }
 
+impl RelMobNet {
+    /// Starts the heads' predictions at a given pose: the output layers' weights scaled by
+    /// 0.1 and their biases set to (t, q). Training from scratch then starts at the label
+    /// means (the mean-pose baseline) instead of PyTorch's random ±0.5 outputs, so the few
+    /// steps of a short run go to learning the pose's variation rather than its offset.
+    pub fn start_heads_at(&mut self, t: [f32; 3], q: [f32; 4]) -> Result<()> {
+        for (layer, mean) in [(&mut self.t_head.fc2, &t[..]), (&mut self.q_head.fc2, &q[..])] {
+            let w: Vec<f32> = layer.weight.to_vec()?.iter().map(|v| v * 0.1).collect();
+            layer.weight =
+                Tensor::from_slice(layer.weight.gpu(), &w, layer.weight.shape().clone())?.requires_grad_leaf();
+            layer.bias = Tensor::from_slice(layer.bias.gpu(), mean, layer.bias.shape().clone())?.requires_grad_leaf();
+        }
+        Ok(())
+    }
+
+    /// Multiplies the translation head's output by `scale` (its output layer's weight and
+    /// bias): stage 2 starts from stage 1's unit-length translations at the metric scale of
+    /// its labels, which Adam's lr-sized steps would otherwise take hundreds of steps to reach.
+    pub fn rescale_translation(&mut self, scale: f32) -> Result<()> {
+        let layer = &mut self.t_head.fc2;
+        for t in [&mut layer.weight, &mut layer.bias] {
+            let v: Vec<f32> = t.to_vec()?.iter().map(|v| v * scale).collect();
+            *t = Tensor::from_slice(t.gpu(), &v, t.shape().clone())?.requires_grad_leaf();
+        }
+        Ok(())
+    }
+}
+
 /// The model: `features.*` (torchvision names), `t_head.*`, `q_head.*`.
 pub struct RelMobNet {
     pub features: MobileNetV3Large,

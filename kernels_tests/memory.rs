@@ -1,0 +1,55 @@
+//! The peak-memory estimate that guards runs against the buffer pool's measured high-water
+//! mark, and the refusal of a run that will not fit.
+
+use relmobnet::memory::{check_training_fits, training_step_bytes};
+use relmobnet::nn::{Mode, Module, RelMobNet};
+use relmobnet::{Gpu, Tensor};
+
+#[test]
+fn the_peak_memory_estimate_is_within_35_percent_of_the_measured_high_water_mark() {
+    // A device of its own, so other tests' buffers do not count.
+    let gpu = Gpu::new().unwrap_or_else(|e| panic!("cannot open a GPU adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
+    let (b, h, w) = (4, 96, 170);
+    let mut model = RelMobNet::new(&gpu, 1).unwrap();
+    let params = model.parameters();
+    let param_floats: usize = params.iter().map(|(_, t)| t.numel()).sum();
+    let refs: Vec<&Tensor> = params.iter().map(|(_, t)| t).collect();
+    let mut adam = relmobnet::optim::Adam::new(Default::default()).unwrap();
+    let data = relmobnet::rng::Rng::new(5).uniform_vec(2 * b * 3 * h * w, -1.0, 1.0);
+    for _ in 0..2 {
+        let x = Tensor::from_slice(&gpu, &data, [2 * b, 3, h, w]).unwrap();
+        let tt = Tensor::from_slice(&gpu, &vec![0.3f32; 3 * b], [b, 3]).unwrap();
+        let tq = Tensor::from_slice(&gpu, &vec![0.5f32; 4 * b], [b, 4]).unwrap();
+        let out = model.forward_stacked(&x, Mode::Train).unwrap();
+        let loss = relmobnet::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq).unwrap();
+        let grads = loss.backward().unwrap();
+        adam.step(&refs, &grads).unwrap();
+        loss.item().unwrap();
+    }
+    let measured = gpu.pool_stats().high_water_bytes as f64;
+    let estimate = training_step_bytes(h, w, b, param_floats) as f64;
+    let ratio = estimate / measured;
+    eprintln!("peak memory at {w}×{h} micro-batch {b}: measured {measured:.3e} B, estimated {estimate:.3e} B");
+    assert!((0.65..=1.35).contains(&ratio), "estimate {estimate:.3e} vs measured {measured:.3e} (ratio {ratio:.2})");
+}
+
+#[test]
+fn a_run_that_will_not_fit_is_refused_before_its_directory_appears() {
+    let scene = crate::train::tiny_scene();
+    let run = std::env::temp_dir().join(format!("relmobnet-memory-refusal-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_relmobnet"))
+        .args(["train", "--data"])
+        .arg(&scene)
+        .args(["--height", "32", "--batch", "4", "--stage1-epochs", "1", "--stage2-epochs", "1", "--runs"])
+        .arg(&run)
+        .args(["--name", "big", "--schedules", "two-stage"])
+        .env("RELMOBNET_MEMORY_LIMIT", "64M")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a 64 MiB cap must refuse the run: {err}");
+    assert!(err.contains("GiB") && err.contains("RELMOBNET_MEMORY_LIMIT"), "{err}");
+    assert!(!run.join("big-two-stage").exists(), "a refused run leaves no directory");
+    assert!(check_training_fits(Some(u64::MAX), 270, 480, 64, 5_500_000).is_ok());
+}

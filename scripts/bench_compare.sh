@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Side by side with PyTorch on the same CPU: runs `relmobnet bench --json` and
+# tools/bench_pytorch.py --json alternately ROUNDS times per shape and prints the median
+# ratio ours ÷ PyTorch (pairs/s) against PyTorch's default NCHW and its best configuration.
+# Run it on a quiet machine (any other load skews both sides).
+#   scripts/bench_compare.sh [ROUNDS] [PYTHON]      (PYTHON: one with torch + torchvision)
+# Shapes: 270×480 batch 8 and 135×240 batch 32, as in docs/PERFORMANCE.md.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+rounds=${1:-3}
+python=${2:-python3}
+"$python" -c "import torch, torchvision" 2>/dev/null || {
+    echo "error: $python cannot import torch and torchvision (pip install torch torchvision)" >&2
+    exit 1
+}
+cargo build --release --quiet --bin relmobnet
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+for shape in "270 480 8" "135 240 32"; do
+    read -r h w b <<<"$shape"
+    for r in $(seq 1 "$rounds"); do
+        target/release/relmobnet bench --height "$h" --width "$w" --batch "$b" --steps 3 --json \
+            >"$out/ours-$h-$r.json"
+        (cd tools && "$python" bench_pytorch.py --height "$h" --width "$w" --batch "$b" --steps 3 --json) \
+            >"$out/torch-$h-$r.json"
+    done
+done
+"$python" - "$out" "$rounds" <<'PY'
+import json, statistics, sys
+out, rounds = sys.argv[1], int(sys.argv[2])
+print("| shape | ours train | PyTorch NCHW | ratio | PyTorch best | ratio | ours inference | PyTorch NCHW | ratio | PyTorch best | ratio |")
+print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+for h, w, b in ((270, 480, 8), (135, 240, 32)):
+    ours = [json.load(open(f"{out}/ours-{h}-{r}.json")) for r in range(1, rounds + 1)]
+    torch = [json.load(open(f"{out}/torch-{h}-{r}.json")) for r in range(1, rounds + 1)]
+    cells = []
+    for ok, tk in (("train_pairs_per_s", "train"), ("inference_pairs_per_s", "inference")):
+        mine = [o[ok] for o in ours]
+        nchw = [t[f"nchw_{tk}"] for t in torch]
+        best = [t[f"best_{tk}"] for t in torch]
+        ratio_nchw = statistics.median(m / n for m, n in zip(mine, nchw))
+        ratio_best = statistics.median(m / n for m, n in zip(mine, best))
+        cells += [f"{statistics.median(mine):.2f}", f"{statistics.median(nchw):.2f}", f"{ratio_nchw:.3f}",
+                  f"{statistics.median(best):.2f}", f"{ratio_best:.3f}"]
+    print(f"| {w}×{h} b{b} | " + " | ".join(cells) + " |")
+print(f"\n(pairs/s, median of {rounds} alternating rounds; ratio = ours ÷ PyTorch, median of the per-round ratios)")
+print("adapter:", ours[0]["adapter"], "| torch", torch[0]["torch"])
+PY
