@@ -15,9 +15,10 @@
 // Threading: the reductions (`stats`, `backward_reduce`) run one workgroup per channel:
 // each thread walks a strided share of the channel's values, then a fixed-order tree in
 // workgroup memory combines them (deterministic, any M). `eval_stats` is one thread per
-// channel; `normalize` and `backward_input` one thread per element on a grid of
-// (x: blocks of a plane's H·W, y and z: the (n, c) plane), so the channel is uniform per
-// workgroup and no thread divides per element (CPU SIMD scalarises integer division).
+// channel; `normalize` and `backward_input` PER_THREAD consecutive elements per thread on a
+// grid of (x: blocks of a plane's H·W, y and z: the (n, c) plane), so the channel is uniform
+// per workgroup, its constants are folded once per thread, and no thread divides per element
+// (CPU SIMD scalarises integer division).
 // Bindings:
 //   stats:           1 = x, 2 = saved (rw), 3 = running_mean (rw), 4 = running_var (rw)
 //   eval_stats:      1 = running_mean, 2 = running_var, 3 = saved (rw)
@@ -41,6 +42,7 @@ struct Params {
 }
 
 override WG: u32 = 64u;
+override PER_THREAD: u32 = 8u; // consecutive elements of a plane per thread in the per-element passes
 
 @group(0) @binding(0) var<uniform> p: Params;
 
@@ -145,11 +147,17 @@ fn plane_of(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 fn normalize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
     let plane = plane_of(wid, nwg);
-    let i = wid.x * WG + lid;
-    if (plane >= p.n * p.c || i >= p.hw) { return; }
-    let e = plane * p.hw + i;
+    let i0 = (wid.x * WG + lid) * PER_THREAD;
+    if (plane >= p.n * p.c || i0 >= p.hw) { return; }
     let c = plane % p.c;
-    y_n[e] = (x_s[e] - saved[2u * c]) * saved[2u * c + 1u] * gamma_n[c] + beta_n[c];
+    // y = x·scale + shift with the channel's constants folded once per thread.
+    let scale = saved[2u * c + 1u] * gamma_n[c];
+    let shift = beta_n[c] - saved[2u * c] * scale;
+    let base = plane * p.hw;
+    for (var j = 0u; j < PER_THREAD; j++) {
+        let i = i0 + j;
+        if (i < p.hw) { y_n[base + i] = x_s[base + i] * scale + shift; }
+    }
 }
 
 @compute @workgroup_size(WG)
@@ -189,18 +197,28 @@ fn backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
 fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                   @builtin(local_invocation_index) lid: u32) {
     let plane = plane_of(wid, nwg);
-    let i = wid.x * WG + lid;
-    if (plane >= p.n * p.c || i >= p.hw) { return; }
-    let e = plane * p.hw + i;
+    let i0 = (wid.x * WG + lid) * PER_THREAD;
+    if (plane >= p.n * p.c || i0 >= p.hw) { return; }
     let c = plane % p.c;
     let mean = saved_b[2u * c];
     let invstd = saved_b[2u * c + 1u];
-    var v = g[e];
+    // dx = a·g + b·x + d with the channel's constants folded once per thread:
+    //   training:   a = γ·invstd, b = −a·invstd·Σgx̂/M, d = −a·(Σg/M) − b·mean
+    //   evaluation: a = γ·invstd, b = d = 0
+    let a = gamma_b[c] * invstd;
+    var b = 0.0;
+    var d = 0.0;
     if (p.training != 0u) {
         let m = f32(p.n * p.hw);
-        let xhat = (x_b[e] - mean) * invstd;
-        v = v - sums[2u * c] / m - xhat * sums[2u * c + 1u] / m;
+        b = -a * invstd * sums[2u * c + 1u] / m;
+        d = -a * sums[2u * c] / m - b * mean;
     }
-    v = v * gamma_b[c] * invstd;
-    if (p.accumulate_input != 0u) { dx[e] = dx[e] + v; } else { dx[e] = v; }
+    let base = plane * p.hw;
+    for (var j = 0u; j < PER_THREAD; j++) {
+        let i = i0 + j;
+        if (i >= p.hw) { break; }
+        let e = base + i;
+        let v = a * g[e] + b * x_b[e] + d;
+        if (p.accumulate_input != 0u) { dx[e] = dx[e] + v; } else { dx[e] = v; }
+    }
 }

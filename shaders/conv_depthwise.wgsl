@@ -29,7 +29,7 @@ struct Params {
     pad: u32,
     has_bias: u32,
     accumulate: u32,
-    _pad: u32,
+    plane_offset: u32,  // backward_input: first (n, c) plane of this dispatch
 }
 
 override WG: u32 = 64u;
@@ -117,34 +117,45 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
 // dx[n, c, iy, ix] = Σ_{ky,kx} dy[n, c, oy, ox] · w[c, ky, kx] over oy·s − pad + ky = iy (same for x).
 // The stride and kernel size are override constants (STRIDE, KSIZE): integer division by a
 // uniform value is scalarised on CPU SIMD, by a constant it becomes a multiply and shift.
-// Grid: x = input column blocks of WG, y = input row, z = (n, c) plane, so no thread
-// decodes its coordinates with divisions.
+// Each thread computes DX_COLUMNS consecutive input columns of one row. Grid: x = column
+// blocks, y = input row, z = (n, c) plane (from plane_offset: planes beyond the dispatch
+// limit go in further dispatches), so no thread decodes its coordinates with divisions.
 override STRIDE: u32 = 1u;
 override KSIZE: u32 = 3u;
 
+const DX_COLUMNS: u32 = 1u; // input columns per thread in backward_input (4 measured slower: 0.41 vs 0.30 s per step)
+
 @compute @workgroup_size(WG)
 fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let ix = wid.x * WG + lid;
+    let ix0 = (wid.x * WG + lid) * DX_COLUMNS;
     let iy = wid.y;
-    let nc = wid.z;
-    if (ix >= p.w) { return; }
+    let nc = wid.z + p.plane_offset;
+    if (ix0 >= p.w) { return; }
     let c = nc % p.c;
     let g0 = nc * p.oh * p.ow;
-    var acc = 0.0;
+    var acc: array<f32, DX_COLUMNS>;
+    for (var j = 0u; j < DX_COLUMNS; j++) { acc[j] = 0.0; }
     let ny = iy + p.pad;
-    let nx = ix + p.pad;
     // Only taps with ky ≡ ny (mod STRIDE) reach an output row: start there, step by STRIDE.
     for (var ky = ny % STRIDE; ky < KSIZE && ky <= ny; ky += STRIDE) {
         let oy = (ny - ky) / STRIDE;
         if (oy >= p.oh) { continue; }
-        for (var kx = nx % STRIDE; kx < KSIZE && kx <= nx; kx += STRIDE) {
-            let ox = (nx - kx) / STRIDE;
-            if (ox >= p.ow) { continue; }
-            acc += g[g0 + oy * p.ow + ox] * wt[(c * KSIZE + ky) * KSIZE + kx];
+        let row = g0 + oy * p.ow;
+        let w0 = (c * KSIZE + ky) * KSIZE;
+        for (var j = 0u; j < DX_COLUMNS; j++) {
+            let nx = ix0 + j + p.pad;
+            for (var kx = nx % STRIDE; kx < KSIZE && kx <= nx; kx += STRIDE) {
+                let ox = (nx - kx) / STRIDE;
+                if (ox >= p.ow) { continue; }
+                acc[j] += g[row + ox] * wt[w0 + kx];
+            }
         }
     }
-    let e = (nc * p.h + iy) * p.w + ix;
-    if (p.accumulate != 0u) { grad_out[e] = grad_out[e] + acc; } else { grad_out[e] = acc; }
+    let e0 = (nc * p.h + iy) * p.w + ix0;
+    for (var j = 0u; j < DX_COLUMNS; j++) {
+        if (ix0 + j >= p.w) { break; }
+        if (p.accumulate != 0u) { grad_out[e0 + j] = grad_out[e0 + j] + acc[j]; } else { grad_out[e0 + j] = acc[j]; }
+    }
 }
 
 // dw[c, ky, kx] = Σ_{n, oy, ox} dy[n, c, oy, ox] · x[n, c, oy·s − pad + ky, ox·s − pad + kx].

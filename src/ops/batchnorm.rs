@@ -33,12 +33,14 @@ pub const BACKWARD_REDUCE: KernelSpec = kernel("batchnorm", SHADER, "backward_re
 pub const BACKWARD_INPUT: KernelSpec = kernel("batchnorm", SHADER, "backward_input", &[R, R, R, R, R, RW]);
 
 const WG: usize = 64;
+/// Elements per thread of the per-element passes (PER_THREAD in the shader).
+const PER_THREAD: usize = 8;
 
 /// The per-element grid: x over a plane's positions, y (and z past 65 535) over the planes.
 fn plane_grid(d: &Dims) -> (u32, u32, u32) {
     let planes = (d.n * d.c) as u32;
     let y = planes.min(65_535);
-    (d.hw.div_ceil(WG) as u32, y, planes.div_ceil(y))
+    (d.hw.div_ceil(WG * PER_THREAD) as u32, y, planes.div_ceil(y))
 }
 
 /// Training or evaluation behaviour.

@@ -24,7 +24,7 @@ pub struct Params {
     pub pad: u32,
     pub has_bias: u32,
     pub accumulate: u32,
-    pub _pad: u32,
+    pub plane_offset: u32,
 }
 
 pub const FORWARD: KernelSpec = kernel("conv_depthwise", SHADER, "forward", &[R, R, R, RW]);
@@ -36,6 +36,8 @@ const WG: usize = 64;
 /// Must match TILE and MAX_WINDOW in the shader.
 const TILE: usize = 4;
 const MAX_WINDOW: usize = 16;
+/// Input columns per thread of backward_input (DX_COLUMNS in the shader).
+const DX_COLUMNS: usize = 1;
 /// Largest kernel of backward_weight (MAX_TAPS = 25).
 const MAX_TAPS: usize = 25;
 
@@ -61,7 +63,7 @@ fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
         pad: s.cfg.padding as u32,
         has_bias: has_bias as u32,
         accumulate: accumulate as u32,
-        _pad: 0,
+        plane_offset: 0,
     }
 }
 
@@ -94,10 +96,15 @@ pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, var
 /// dx (gather), into a new tensor or added into `into`.
 pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
     let (dx, fresh) = crate::ops::grad_out(g.gpu(), into, [s.n, s.cin, s.h, s.w])?;
-    let p = params(s, false, into.is_some());
+    let mut p = params(s, false, into.is_some());
     let overrides = [("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64)];
-    let groups = (s.w.div_ceil(WG) as u32, s.h as u32, (s.n * s.cin) as u32);
-    g.gpu().dispatch(&BACKWARD_INPUT, &overrides, &p, &[g.binding(), w.binding(), dx.binding()], groups)?;
+    let planes = s.n * s.cin;
+    let max_z = g.gpu().limits().max_compute_workgroups_per_dimension as usize;
+    for first in (0..planes).step_by(max_z.max(1)) {
+        p.plane_offset = first as u32;
+        let groups = (s.w.div_ceil(WG * DX_COLUMNS) as u32, s.h as u32, (planes - first).min(max_z) as u32);
+        g.gpu().dispatch(&BACKWARD_INPUT, &overrides, &p, &[g.binding(), w.binding(), dx.binding()], groups)?;
+    }
     Ok(fresh)
 }
 
