@@ -158,3 +158,72 @@ fn malformed_colmap_models_are_clear_errors() {
     assert!(e.contains("images.bin") && (e.contains("truncated") || e.contains("unterminated")), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The paper's Section 4.4 flow on a small case: frames of an "own video" (rendered), a
+/// COLMAP model of them (in COLMAP's arbitrary similarity frame), `import-colmap`, a
+/// checkpoint trained on the built-in scene fine-tuned on the imported scene, then `eval`.
+#[test]
+fn a_colmap_imported_scene_fine_tunes_a_trained_checkpoint_and_is_evaluated() {
+    use std::process::Command;
+    let bin = || Command::new(env!("CARGO_BIN_EXE_relmobnet"));
+    let run = |cmd: &mut Command| {
+        let out = cmd.output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success() && !text.contains("panicked"), "{cmd:?} failed:\n{text}");
+        text
+    };
+    let dir = std::env::temp_dir().join(format!("relmobnet-colmap-flow-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (video, model) = (dir.join("video"), dir.join("sparse"));
+    std::fs::create_dir_all(&video).unwrap();
+    std::fs::create_dir_all(&model).unwrap();
+    let poses = synth::trajectory(&mut Rng::new(11), 16);
+    for (i, p) in poses.iter().enumerate() {
+        let pixels = synth::render(p, 64, 36, 1);
+        image::RgbImage::from_raw(64, 36, pixels).unwrap().save(video.join(format!("frame{:05}.png", i + 1))).unwrap();
+    }
+    let a = 0.25;
+    write_text_model(&model, &colmap_world(&poses, a, DQuat::from_rotation_z(0.7), DVec3::new(1.0, 2.0, -3.0)));
+    let scene = dir.join("own_scene");
+    run(bin()
+        .args(["import-colmap", "--model"])
+        .arg(&model)
+        .arg("--images")
+        .arg(&video)
+        .arg("--out")
+        .arg(&scene)
+        .args(["--scale", &format!("{}", 1.0 / a)]));
+
+    // A checkpoint trained (briefly) on the built-in renderer's scene...
+    let runs = dir.join("runs");
+    let common = ["--height", "32", "--batch", "4", "--stage1-epochs", "1", "--stage2-epochs", "1"];
+    run(bin()
+        .args(["train", "--data"])
+        .arg(crate::train::tiny_scene())
+        .args(common)
+        .args(["--train-pairs", "8", "--test-pairs", "4", "--schedules", "two-stage", "--name", "base", "--runs"])
+        .arg(&runs));
+    let base = runs.join("base-two-stage/checkpoints/stage2.safetensors");
+    assert!(base.is_file());
+    // ...fine-tuned on the imported scene (metric labels, one stage) and evaluated.
+    let text = run(bin()
+        .args(["train", "--data"])
+        .arg(&scene)
+        .args(common)
+        .arg("--weights")
+        .arg(&base)
+        .args(["--schedules", "one-stage", "--name", "own", "--runs"])
+        .arg(&runs));
+    assert!(text.contains(&base.display().to_string()), "the fine-tuning loads the checkpoint:\n{text}");
+    let tuned = runs.join("own-one-stage/checkpoints/last.safetensors");
+    let tuned_info = relmobnet::weights::read_info(&tuned).unwrap();
+    assert_eq!(tuned_info.scenes.as_deref(), Some("own_scene"), "{tuned_info:?}");
+    let out = dir.join("eval");
+    let text = run(bin().arg("eval").arg("--weights").arg(&tuned).arg("--data").arg(&scene).arg("--out").arg(&out));
+    assert!(text.contains("own_scene"), "{text}");
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let row = csv.lines().find(|l| l.contains("own_scene")).unwrap_or_else(|| panic!("no own_scene row in {csv}"));
+    let median_t: f64 = row.split(',').nth(3).unwrap().parse().unwrap();
+    assert!(median_t.is_finite() && median_t >= 0.0, "{row}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
