@@ -165,12 +165,12 @@ fn door_centre(f: &Facade, index: usize) -> f64 {
 }
 
 /// A known point of the scene: the middle of façade `index`'s sign (below its light stripe),
-/// with the sign's colour. Tests project it into rendered frames.
+/// with the sign's colour as lit by the sun. Tests project it into rendered frames.
 pub fn sign_point(index: usize) -> (DVec3, [f32; 3]) {
     let f = &FACADES[index];
     let along = f.from + door_centre(f, index);
     let p = if f.axis == 0 { DVec3::new(along, f.coord, 2.58) } else { DVec3::new(f.coord, along, 2.58) };
-    (p, f.style.sign)
+    (p, shade(f.style.sign, light(facade_normal(f), false)))
 }
 
 /// Colour of a façade at (u along the façade from its start, v height above ground).
@@ -247,9 +247,36 @@ fn fountain_color(p: DVec3, normal: DVec3) -> [f32; 3] {
     }
 }
 
+/// Direction towards the sun (azimuth 40° from +x, elevation 35°): façades are lit by their
+/// orientation, the ground and the fountain take the façades' shadows, and the sky glows
+/// towards the sun, as outdoors, so the heading shows in an image's overall light.
+pub fn sun_direction() -> DVec3 {
+    let (az, el) = (40f64.to_radians(), 35f64.to_radians());
+    DVec3::new(az.cos() * el.cos(), az.sin() * el.cos(), el.sin())
+}
+
+/// Light on a surface with outward normal `n`: ambient sky light plus direct sun.
+fn light(n: DVec3, in_shadow: bool) -> f32 {
+    let direct = if in_shadow { 0.0 } else { n.dot(sun_direction()).max(0.0) };
+    (0.62 + 0.5 * direct) as f32
+}
+
+/// The inward-facing normal of a façade.
+pub fn facade_normal(f: &Facade) -> DVec3 {
+    let towards_centre = if f.axis == 0 { SQUARE_Y / 2.0 - f.coord } else { SQUARE_X / 2.0 - f.coord };
+    let n = towards_centre.signum();
+    if f.axis == 0 {
+        DVec3::new(0.0, n, 0.0)
+    } else {
+        DVec3::new(n, 0.0, 0.0)
+    }
+}
+
 fn sky_color(d: DVec3) -> [f32; 3] {
     let t = d.z.clamp(0.0, 1.0) as f32;
-    mix([0.78, 0.85, 0.95], [0.35, 0.55, 0.85], t.sqrt())
+    let base = mix([0.78, 0.85, 0.95], [0.35, 0.55, 0.85], t.sqrt());
+    let glow = d.dot(sun_direction()).max(0.0).powi(6) as f32;
+    mix(base, [1.0, 0.97, 0.88], 0.7 * glow)
 }
 
 /// What a ray hits.
@@ -261,9 +288,9 @@ pub enum Surface {
     Facade(usize),
 }
 
-/// Casts a ray (origin, unit direction): the surface, the hit point and its colour.
-pub fn trace(o: DVec3, d: DVec3) -> (Surface, DVec3, [f32; 3]) {
-    let mut best = (f64::INFINITY, Surface::Sky);
+/// The nearest surface a ray (origin, unit direction) hits: distance, surface, outward normal.
+fn hit(o: DVec3, d: DVec3) -> (f64, Surface, DVec3) {
+    let mut best = (f64::INFINITY, Surface::Sky, DVec3::Z);
     for (i, f) in FACADES.iter().enumerate() {
         let (oc, dc) = if f.axis == 0 { (o.y, d.y) } else { (o.x, d.x) };
         if dc.abs() < 1e-12 {
@@ -276,43 +303,57 @@ pub fn trace(o: DVec3, d: DVec3) -> (Surface, DVec3, [f32; 3]) {
         let p = o + d * t;
         let along = if f.axis == 0 { p.x } else { p.y };
         if along >= f.from && along <= f.to && p.z >= 0.0 && p.z <= f.height {
-            best = (t, Surface::Facade(i));
+            best = (t, Surface::Facade(i), facade_normal(f));
         }
     }
     if d.z < -1e-12 {
         let t = -o.z / d.z;
         if t > 1e-6 && t < best.0 {
-            best = (t, Surface::Ground);
+            best = (t, Surface::Ground, DVec3::Z);
         }
     }
-    // Slab test for the fountain box.
+    // Slab test for the fountain box; the normal is that of the face the ray enters.
     let inv = DVec3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
     let (t0, t1) = ((FOUNTAIN_MIN - o) * inv, (FOUNTAIN_MAX - o) * inv);
-    let (tmin, tmax) = (t0.min(t1).max_element(), t0.max(t1).min_element());
-    let mut fountain_normal = DVec3::Z;
+    let near = t0.min(t1);
+    let (tmin, tmax) = (near.max_element(), t0.max(t1).min_element());
     if tmin > 1e-6 && tmin <= tmax && tmin < best.0 {
-        best = (tmin, Surface::Fountain);
-        let p = o + d * tmin;
-        fountain_normal = if (p.z - FOUNTAIN_MAX.z).abs() < 1e-6 { DVec3::Z } else { DVec3::X };
+        let axis = if near.x >= near.y && near.x >= near.z {
+            DVec3::X * -d.x.signum()
+        } else if near.y >= near.z {
+            DVec3::Y * -d.y.signum()
+        } else {
+            DVec3::Z * -d.z.signum()
+        };
+        best = (tmin, Surface::Fountain, axis);
     }
-    let (t, surface) = best;
+    best
+}
+
+/// Casts a ray (origin, unit direction): the surface, the hit point and its colour.
+pub fn trace(o: DVec3, d: DVec3) -> (Surface, DVec3, [f32; 3]) {
+    let (t, surface, normal) = hit(o, d);
     if surface == Surface::Sky {
         return (surface, o + d * 1e3, sky_color(d));
     }
     let p = o + d * t;
-    let color = match surface {
-        Surface::Ground => ground_color(p),
-        Surface::Fountain => fountain_color(p, fountain_normal),
+    let (color, lit) = match surface {
+        // The ground and the fountain take shadows (a ray towards the sun that hits
+        // something); façades are lit by their orientation alone.
+        Surface::Ground => (ground_color(p), light(normal, hit(p + normal * 1e-4, sun_direction()).1 != Surface::Sky)),
+        Surface::Fountain => {
+            (fountain_color(p, normal), light(normal, hit(p + normal * 1e-4, sun_direction()).1 != Surface::Sky))
+        }
         Surface::Facade(i) => {
             let f = &FACADES[i];
             let along = if f.axis == 0 { p.x } else { p.y };
-            facade_color(f, i, along - f.from, p.z)
+            (facade_color(f, i, along - f.from, p.z), light(normal, false))
         }
         Surface::Sky => unreachable!(),
     };
     // Distance haze, so far surfaces lose a little contrast as in real footage.
     let haze = (1.0 - (-t / 120.0).exp()) as f32;
-    (surface, p, mix(color, [0.75, 0.8, 0.88], haze))
+    (surface, p, mix(shade(color, lit), [0.75, 0.8, 0.88], haze))
 }
 
 /// World-to-camera rotation for a heading (yaw, radians from +x), pitch (up positive) and

@@ -354,7 +354,7 @@ impl Gpu {
         pop_scope(scope, || format!("binding {}::{}", spec.family, spec.entry))?;
         rec.stats.bind_groups_created += 1;
         rec.stats.dispatches += 1;
-        rec.last_label = Some((spec.family, spec.entry));
+        rec.last_label = Some((spec.family, spec.entry, workgroups));
         let pass = rec.pass(device);
         pass.set_pipeline(&cached.pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
@@ -376,7 +376,13 @@ impl Gpu {
         let elapsed = start.elapsed().as_secs_f64();
         let mut guard = self.inner.profile.lock().unwrap();
         if let (Some(p), Some(name)) = (guard.as_mut(), self.inner.recorder.lock().unwrap().last_label.take()) {
-            let e = p.entry(format!("{}::{}", name.0, name.1)).or_insert((0.0, 0));
+            // RELMOBNET_PROFILE_GRIDS=1 keys by kernel and workgroup grid (one row per shape).
+            let key = if std::env::var_os("RELMOBNET_PROFILE_GRIDS").is_some() {
+                format!("{}::{} {:?}", name.0, name.1, name.2)
+            } else {
+                format!("{}::{}", name.0, name.1)
+            };
+            let e = p.entry(key).or_insert((0.0, 0));
             e.0 += elapsed;
             e.1 += 1;
         }

@@ -79,7 +79,7 @@ pub(crate) struct Recorder {
     pub(crate) params: ParamsArena,
     pub(crate) stats: RecorderStats,
     /// (family, entry) of the last recorded dispatch, for the kernel profiler.
-    pub(crate) last_label: Option<(&'static str, &'static str)>,
+    pub(crate) last_label: Option<(&'static str, &'static str, (u32, u32, u32))>,
 }
 
 impl Recorder {
