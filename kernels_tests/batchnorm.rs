@@ -180,3 +180,55 @@ fn batchnorm_matches_pytorch_fixtures() {
         1e-3,
     );
 }
+
+/// Inference folds evaluation-mode batch norm into the convolution before it; the folded
+/// conv-BN-activation agrees with the f64 reference of conv, then BN with the running
+/// statistics, then the activation, on every conv path, and with the unfolded GPU path.
+#[test]
+fn inference_folds_batch_norm_into_the_convolution() {
+    use relmobnet::nn::ConvBnAct;
+    use relmobnet::nn::Mode;
+    use relmobnet::ops::conv::{reference as conv_ref, ConvShape};
+    use relmobnet::ops::elementwise::Activation;
+    let mut rng = rng("batchnorm_fold");
+    // (n, cin, cout, h, w, k, stride, groups): pointwise, depthwise (odd sizes), dense stem.
+    for &(n, cin, cout, h, w, k, stride, groups) in
+        &[(2, 12, 20, 7, 9, 1, 1, 1), (3, 13, 13, 11, 10, 3, 2, 13), (1, 3, 7, 9, 13, 3, 2, 1)]
+    {
+        let mut layer =
+            ConvBnAct::new(gpu(), &mut rng, cin, cout, k, stride, groups, Some(Activation::Hardswish)).unwrap();
+        let mean = rng.uniform_vec(cout, -0.5, 0.5);
+        let var = rng.uniform_vec(cout, 0.2, 2.0);
+        let gamma = rng.uniform_vec(cout, 0.5, 1.5);
+        let beta = rng.uniform_vec(cout, -0.5, 0.5);
+        layer.bn.running_mean = upload(&mean, &[cout]);
+        layer.bn.running_var = upload(&var, &[cout]);
+        layer.bn.weight = upload(&gamma, &[cout]).requires_grad_leaf();
+        layer.bn.bias = upload(&beta, &[cout]).requires_grad_leaf();
+        let x = rng.uniform_vec(n * cin * h * w, -2.0, 2.0);
+        let xt = upload(&x, &[n, cin, h, w]);
+        let folded = {
+            let _g = relmobnet::autograd::no_grad();
+            layer.forward(&xt, Mode::Eval).unwrap()
+        };
+        let unfolded = layer.forward(&xt, Mode::Eval).unwrap();
+        let s = ConvShape::new(&xt, &layer.conv.weight, None, layer.conv.config).unwrap();
+        let conv = conv_ref::conv2d(&f64s(&x), &f64s(&layer.conv.weight.to_vec().unwrap()), None, &s);
+        let plane = s.oh * s.ow;
+        let want: Vec<f64> = conv
+            .iter()
+            .enumerate()
+            .map(|(e, v)| {
+                let c = (e / plane) % cout;
+                let y = (v - mean[c] as f64) / (var[c] as f64 + layer.bn.eps as f64).sqrt() * gamma[c] as f64
+                    + beta[c] as f64;
+                y * (y + 3.0).clamp(0.0, 6.0) / 6.0
+            })
+            .collect();
+        let label = format!("{cin}->{cout} k={k} s={stride} g={groups}");
+        // The folded weights change the rounding of the conv's dot products, nothing more.
+        let taps = cin / groups * k * k;
+        assert_close(&format!("{label} folded"), &folded.to_vec().unwrap(), &want, dot_tolerance(taps), 1e-4);
+        assert_close(&format!("{label} unfolded"), &unfolded.to_vec().unwrap(), &want, dot_tolerance(taps), 1e-4);
+    }
+}

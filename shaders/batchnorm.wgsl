@@ -25,6 +25,15 @@
 //   normalize:       1 = x, 2 = saved, 3 = gamma, 4 = beta, 5 = y (rw)
 //   backward_reduce: 1 = g, 2 = x, 3 = saved, 4 = sums (rw), 5 = dgamma (rw), 6 = dbeta (rw)
 //   backward_input:  1 = g, 2 = x, 3 = saved, 4 = sums, 5 = gamma, 6 = dx (rw)
+//   fold:            1 = conv weight, 2 = running_mean, 3 = running_var, 4 = gamma, 5 = beta,
+//                    6 = folded weight (rw), 7 = folded bias (rw)
+//
+// Inference folds evaluation-mode batch norm into the convolution before it (as PyTorch's
+// fuse_conv_bn_eval): with scale = γ / sqrt(running_var + eps),
+//   w'[o, ...] = w[o, ...]·scale[o],   b'[o] = β[o] − running_mean[o]·scale[o],
+// so a pass over the activations becomes a pass over the (much smaller) weights. `fold`
+// runs one thread per weight element: n = elements, c = output channels, hw = elements per
+// output channel.
 
 struct Params {
     n: u32,
@@ -221,4 +230,23 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         let v = a * g[e] + b * x_b[e] + d;
         if (p.accumulate_input != 0u) { dx[e] = dx[e] + v; } else { dx[e] = v; }
     }
+}
+
+@group(0) @binding(1) var<storage, read> conv_w: array<f32>;
+@group(0) @binding(2) var<storage, read> fold_mean: array<f32>;
+@group(0) @binding(3) var<storage, read> fold_var: array<f32>;
+@group(0) @binding(4) var<storage, read> fold_gamma: array<f32>;
+@group(0) @binding(5) var<storage, read> fold_beta: array<f32>;
+@group(0) @binding(6) var<storage, read_write> folded_w: array<f32>;
+@group(0) @binding(7) var<storage, read_write> folded_b: array<f32>;
+
+@compute @workgroup_size(WG)
+fn fold(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n) { return; }
+    let o = e / p.hw;
+    let scale = fold_gamma[o] / sqrt(fold_var[o] + p.eps);
+    folded_w[e] = conv_w[e] * scale;
+    if (e % p.hw == 0u) { folded_b[o] = fold_beta[o] - fold_mean[o] * scale; }
 }

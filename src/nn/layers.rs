@@ -168,7 +168,22 @@ impl ConvBnAct {
     }
 
     pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
-        let y = self.bn.forward(&self.conv.forward(x)?, mode)?;
+        let y = if mode == Mode::Eval && !crate::autograd::grad_enabled() && self.conv.bias.is_none() {
+            // Inference: the batch norm folded into the convolution's weights, one pass over
+            // the activations fewer.
+            let bn = &self.bn;
+            let (w, b) = crate::ops::batchnorm::fold_into_conv(
+                &self.conv.weight,
+                &bn.weight,
+                &bn.bias,
+                &bn.running_mean,
+                &bn.running_var,
+                bn.eps,
+            )?;
+            conv::conv2d(x, &w, Some(&b), self.conv.config)?
+        } else {
+            self.bn.forward(&self.conv.forward(x)?, mode)?
+        };
         match self.activation {
             Some(a) => elementwise::activation(&y, a),
             None => Ok(y),

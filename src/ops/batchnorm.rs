@@ -12,7 +12,7 @@ pub const SHADER: &str = include_str!("../../shaders/batchnorm.wgsl");
 
 /// Mirrors `Params` in batchnorm.wgsl.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
     pub n: u32,
     pub c: u32,
@@ -27,6 +27,7 @@ pub struct Params {
 }
 
 pub const STATS: KernelSpec = kernel("batchnorm", SHADER, "stats", &[R, RW, RW, RW]);
+pub const FOLD: KernelSpec = kernel("batchnorm", SHADER, "fold", &[R, R, R, R, R, RW, RW]);
 pub const EVAL_STATS: KernelSpec = kernel("batchnorm", SHADER, "eval_stats", &[R, R, RW]);
 pub const NORMALIZE: KernelSpec = kernel("batchnorm", SHADER, "normalize", &[R, R, R, R, RW]);
 pub const BACKWARD_REDUCE: KernelSpec = kernel("batchnorm", SHADER, "backward_reduce", &[R, R, R, RW, RW, RW]);
@@ -191,6 +192,47 @@ pub fn batch_norm(
         plane_grid(&d),
     )?;
     Ok(record(y, &[x, gamma, beta], || Box::new(BatchNormBackward { saved, training, eps })))
+}
+
+/// Evaluation-mode batch norm folded into the convolution weight `w` [C, ...] before it:
+/// (w', b') with conv(x, w') + b' = batch_norm_eval(conv(x, w)) (PyTorch's
+/// `fuse_conv_bn_eval`). No autograd: for inference.
+pub fn fold_into_conv(
+    w: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &Tensor,
+    running_var: &Tensor,
+    eps: f32,
+) -> Result<(Tensor, Tensor)> {
+    let c = w.dims().first().copied().unwrap_or(0);
+    for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
+        w.check_same_gpu(t, "fold_into_conv")?;
+        expect_shape("fold_into_conv", what, t, &[c])?;
+    }
+    let gpu = w.gpu();
+    let folded_w = Tensor::uninit(gpu, w.shape().clone())?;
+    let folded_b = Tensor::uninit(gpu, [c])?;
+    if c == 0 {
+        return Ok((folded_w, folded_b));
+    }
+    let p = Params { n: w.numel() as u32, c: c as u32, hw: (w.numel() / c) as u32, eps, ..Default::default() };
+    gpu.dispatch(
+        &FOLD,
+        &overrides(),
+        &p,
+        &[
+            w.binding(),
+            running_mean.binding(),
+            running_var.binding(),
+            gamma.binding(),
+            beta.binding(),
+            folded_w.binding(),
+            folded_b.binding(),
+        ],
+        grid(groups_for(w.numel(), WG)),
+    )?;
+    Ok((folded_w, folded_b))
 }
 
 /// f64 references.
