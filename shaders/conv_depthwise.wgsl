@@ -8,7 +8,9 @@
 //                    (3·stride + k values) is loaded once into registers and reused by the 4
 //                    outputs, and the k·k weights once for all 4.
 //   backward_input   dx as a gather over the outputs that read each input (no atomics);
-//                    stride and kernel size specialised as override constants.
+//                    stride and kernel size specialised as override constants. At stride 1
+//                    dx is the correlation of dy with the kernel rotated by 180° and
+//                    padding k − 1 − pad, which forward_tiled computes (flip = 1) faster.
 //   backward_weight  dw: one workgroup per channel; each thread sums the k·k products over a
 //                    strided share of the N·OH·OW output positions, then a fixed-order tree
 //                    in workgroup memory combines the threads (deterministic).
@@ -30,6 +32,10 @@ struct Params {
     has_bias: u32,
     accumulate: u32,
     plane_offset: u32,  // backward_input: first (n, c) plane of this dispatch
+    flip: u32,          // forward_tiled: use the kernel rotated by 180° (stride-1 dx)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 override WG: u32 = 64u;
@@ -104,13 +110,17 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
             win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
         }
         for (var kx = 0u; kx < p.k; kx++) {
-            let wv = wt[(c * p.k + ky) * p.k + kx];
+            var tap = (c * p.k + ky) * p.k + kx;
+            if (p.flip != 0u) { tap = (c * p.k + (p.k - 1u - ky)) * p.k + (p.k - 1u - kx); }
+            let wv = wt[tap];
             acc += wv * vec4<f32>(win[kx], win[p.stride + kx], win[2u * p.stride + kx], win[3u * p.stride + kx]);
         }
     }
     let y0 = (nc * p.oh + oy) * p.ow + ox0;
     for (var j = 0u; j < TILE; j++) {
-        if (ox0 + j < p.ow) { y[y0 + j] = acc[j]; }
+        if (ox0 + j < p.ow) {
+            if (p.accumulate != 0u) { y[y0 + j] = y[y0 + j] + acc[j]; } else { y[y0 + j] = acc[j]; }
+        }
     }
 }
 

@@ -9,8 +9,8 @@ use relmobnet::data::cambridge::{parse_labels, Frame, ReadOptions, ReadReport};
 use relmobnet::data::pairs::{parse_plain, parse_rpnet, Pair};
 
 const LABELS: &str = "Visual Landmark Dataset V1\nImageFile, Camera Position [X Y Z W P Q R]\n\n\
-seq1/frame00001.png 1 2 3 1 0 0 0\nseq1/frame00002.png 1.5 2 3 0.9 0.1 0 0\n\
-seq1/frame00009.png 2 2 3 1 0 0.1 0\nseq2/frame00001.png 4 2 3 1 0 0 0\nseq2/frame00002.png 5 2 3 1 0 0 0.2\n";
+seq1/frame00001.png 1 2 3 1 0 0 0\nseq1/frame00002.png 1.5 2 3 0.6 0.8 0 0\n\
+seq1/frame00009.png 2 2 3 0 0 1 0\nseq2/frame00001.png 4 2 3 1 0 0 0\nseq2/frame00002.png 5 2 3 0 0 0 1\n";
 
 fn check(frames: &[Frame], pairs: &[Pair]) {
     for p in pairs {

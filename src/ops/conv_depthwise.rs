@@ -25,6 +25,8 @@ pub struct Params {
     pub has_bias: u32,
     pub accumulate: u32,
     pub plane_offset: u32,
+    pub flip: u32,
+    pub _pad: [u32; 3],
 }
 
 pub const FORWARD: KernelSpec = kernel("conv_depthwise", SHADER, "forward", &[R, R, R, RW]);
@@ -64,6 +66,8 @@ fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
         has_bias: has_bias as u32,
         accumulate: accumulate as u32,
         plane_offset: 0,
+        flip: 0,
+        _pad: [0; 3],
     }
 }
 
@@ -96,6 +100,23 @@ pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, var
 /// dx (gather), into a new tensor or added into `into`.
 pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
     let (dx, fresh) = crate::ops::grad_out(g.gpu(), into, [s.n, s.cin, s.h, s.w])?;
+    if s.cfg.stride == 1 && s.cfg.padding < s.k && (TILE - 1) + s.k <= MAX_WINDOW {
+        // dx = correlation of dy (oh × ow) with the rotated kernel, padding k − 1 − pad,
+        // giving h × w: forward_tiled's register window instead of the gather.
+        let mut p = params(s, false, into.is_some());
+        (p.h, p.w, p.oh, p.ow) = (s.oh as u32, s.ow as u32, s.h as u32, s.w as u32);
+        p.pad = (s.k - 1 - s.cfg.padding) as u32;
+        p.flip = 1;
+        let threads = s.n * s.cin * s.h * s.w.div_ceil(TILE);
+        g.gpu().dispatch(
+            &FORWARD_TILED,
+            &overrides(),
+            &p,
+            &[g.binding(), w.binding(), w.binding(), dx.binding()],
+            grid(groups_for(threads, WG)),
+        )?;
+        return Ok(fresh);
+    }
     let mut p = params(s, false, into.is_some());
     let overrides = [("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64)];
     let planes = s.n * s.cin;
