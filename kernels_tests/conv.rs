@@ -99,9 +99,14 @@ fn dense_conv_forward_and_backward() {
 #[test]
 fn pointwise_conv_forward_and_backward() {
     let mut rng = rng("conv_pointwise");
-    for &(n, cin, cout, h, w) in
-        &[(1, 1, 1, 1, 1), (3, 7, 5, 9, 15), (2, 40, 120, 6, 10), (1, 120, 72, 17, 19), (3, 16, 24, 4, 5)]
-    {
+    for &(n, cin, cout, h, w) in &[
+        (1, 1, 1, 1, 1),
+        (3, 7, 5, 9, 15),
+        (2, 40, 120, 6, 10),
+        (1, 120, 72, 17, 19),
+        (3, 16, 24, 4, 5),
+        (2, 8, 12, 23, 28),
+    ] {
         check(&Case { n, cin, cout, h, w, k: 1, stride: 1, pad: 0, groups: 1, bias: false }, &mut rng);
     }
     check(&Case { n: 3, cin: 12, cout: 8, h: 5, w: 7, k: 1, stride: 1, pad: 0, groups: 1, bias: true }, &mut rng);

@@ -19,6 +19,12 @@
 //                a vec4, each thread computes an 8×16 block (32 vec4 accumulators held in
 //                named variables, which lavapipe keeps in registers where arrays spill), and
 //                stores are vec4. Per k: 2 + 4 vec4 loads feed 32 vec4 FMAs.
+//   gemm_nt_dot  partial products P[b·chunks + j] = A[b][:, K_j] · B[b][:, K_j]ᵀ for A [M, K]
+//                and B [N, K] both stored with K contiguous (a pointwise convolution's dY and
+//                X per image: its weight gradient), K split into chunks of `chunk`: each
+//                thread computes a 4×4 block from vec4 loads along K (8 loads feed 16 vec4
+//                FMAs), so a small M×N still spreads over many threads; the caller sums the
+//                partials in a fixed order. Needs M, N, K and chunk multiples of 4.
 // In the tiled kernels loads outside the matrix are clamped to the last row/column (their
 // products only feed outputs that are never stored), so the inner loops have no branches.
 // Bindings: 0 = Params, 1 = A, 2 = B, 3 = bias (any buffer when bias_mode = 0), 4 = C.
@@ -34,7 +40,7 @@ struct Params {
     accumulate: u32,
     bias_mode: u32,
     sum_batches: u32,
-    _pad1: u32,
+    chunk: u32,          // gemm_nt_dot: K elements per partial product
     _pad2: u32,
 }
 
@@ -209,4 +215,42 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     store_row16(batch, row0 + 5u, col0, c5_0, c5_1, c5_2, c5_3);
     store_row16(batch, row0 + 6u, col0, c6_0, c6_1, c6_2, c6_3);
     store_row16(batch, row0 + 7u, col0, c7_0, c7_1, c7_2, c7_3);
+}
+
+// Grid: x = blocks of 64 threads over the (M/4)·(N/4) output blocks, y (and z past 65 535) =
+// partial index b·chunks + j, chunks = ceil(K / chunk) per batch.
+@compute @workgroup_size(64)
+fn gemm_nt_dot(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let blocks_n = p.n / 4u;
+    let t = wid.x * 64u + lid;
+    let partial = wid.z * nwg.y + wid.y;
+    let chunks = (p.k + p.chunk - 1u) / p.chunk;
+    if (t >= blocks_n * (p.m / 4u) || partial >= p.batch * chunks) { return; }
+    let n0 = (t % blocks_n) * 4u;
+    let m0 = (t / blocks_n) * 4u;
+    let batch = partial / chunks;
+    let k0 = (partial % chunks) * p.chunk;
+    let k1 = min(k0 + p.chunk, p.k);
+    let kq = p.k / 4u;
+    let a0 = (batch * p.a_batch_stride) / 4u + m0 * kq;
+    let b0 = (batch * p.b_batch_stride) / 4u + n0 * kq;
+    var c00 = vec4<f32>(0.0); var c01 = vec4<f32>(0.0); var c02 = vec4<f32>(0.0); var c03 = vec4<f32>(0.0);
+    var c10 = vec4<f32>(0.0); var c11 = vec4<f32>(0.0); var c12 = vec4<f32>(0.0); var c13 = vec4<f32>(0.0);
+    var c20 = vec4<f32>(0.0); var c21 = vec4<f32>(0.0); var c22 = vec4<f32>(0.0); var c23 = vec4<f32>(0.0);
+    var c30 = vec4<f32>(0.0); var c31 = vec4<f32>(0.0); var c32 = vec4<f32>(0.0); var c33 = vec4<f32>(0.0);
+    for (var q = k0 / 4u; q < k1 / 4u; q++) {
+        let x0 = a4[a0 + q]; let x1 = a4[a0 + kq + q]; let x2 = a4[a0 + 2u * kq + q]; let x3 = a4[a0 + 3u * kq + q];
+        let y0 = b4[b0 + q]; let y1 = b4[b0 + kq + q]; let y2 = b4[b0 + 2u * kq + q]; let y3 = b4[b0 + 3u * kq + q];
+        c00 = fma(x0, y0, c00); c01 = fma(x0, y1, c01); c02 = fma(x0, y2, c02); c03 = fma(x0, y3, c03);
+        c10 = fma(x1, y0, c10); c11 = fma(x1, y1, c11); c12 = fma(x1, y2, c12); c13 = fma(x1, y3, c13);
+        c20 = fma(x2, y0, c20); c21 = fma(x2, y1, c21); c22 = fma(x2, y2, c22); c23 = fma(x2, y3, c23);
+        c30 = fma(x3, y0, c30); c31 = fma(x3, y1, c31); c32 = fma(x3, y2, c32); c33 = fma(x3, y3, c33);
+    }
+    let one = vec4<f32>(1.0);
+    let o = (partial * p.m + m0) * blocks_n + n0 / 4u;
+    c4[o] = vec4<f32>(dot(c00, one), dot(c01, one), dot(c02, one), dot(c03, one));
+    c4[o + blocks_n] = vec4<f32>(dot(c10, one), dot(c11, one), dot(c12, one), dot(c13, one));
+    c4[o + 2u * blocks_n] = vec4<f32>(dot(c20, one), dot(c21, one), dot(c22, one), dot(c23, one));
+    c4[o + 3u * blocks_n] = vec4<f32>(dot(c30, one), dot(c31, one), dot(c32, one), dot(c33, one));
 }

@@ -5,7 +5,7 @@
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
-use crate::ops::{conv_dense, conv_depthwise, layout, reduce};
+use crate::ops::{conv_dense, conv_depthwise, layout, matmul, reduce};
 use crate::tensor::Tensor;
 
 /// Stride, zero padding and groups of a convolution (square kernels, as in MobileNetV3).
@@ -221,7 +221,12 @@ pub fn pointwise_backward_input(
     }
 }
 
-/// Pointwise dW = Σ_n G[n]·X[n]ᵀ. For large images: one scalar-tiled GEMM summed over the
+/// K elements per partial product of the NT-dot weight gradient.
+const NT_DOT_CHUNK: usize = 512;
+
+/// Pointwise dW = Σ_n G[n]·X[n]ᵀ. Where H·W and both channel counts are multiples of 4: the
+/// NT-dot kernel on the operands in place, K split into chunks (`matmul::nt_dot_partials`).
+/// Otherwise, for large images: one scalar-tiled GEMM summed over the
 /// images (K = H·W per image, B read transposed). For small images (see [`FOLD_BELOW_PIXELS`])
 /// both operands are first transposed to pixel-major rows ([N·H·W, C], NHWC), which makes
 /// the product one vec4 GEMM with K = N·H·W; of dW and dWᵀ the one with more columns is
@@ -234,6 +239,22 @@ pub fn pointwise_backward_weight(
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
+    let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
+    if hw % 4 == 0 && s.cout % 4 == 0 && s.cin % 4 == 0 && aligned(g) && aligned(x) {
+        // Both operands have K = H·W contiguous per image and channel: the NT-dot kernel
+        // reads them in place with vec4 loads, K split into chunks so a small Cout × Cin
+        // still fills the machine, then a fixed-order sum of the partials.
+        let pair = s.cout * s.cin;
+        // Chunks of ≥ 512 pixels, and at most 16 M floats of partials.
+        let min_chunk = (s.n * hw * pair).div_ceil(16 << 20);
+        let chunk = hw.min(NT_DOT_CHUNK.max(min_chunk)).next_multiple_of(4);
+        let partials = Tensor::uninit(g.gpu(), [s.n * hw.div_ceil(chunk), pair])?;
+        let count = matmul::nt_dot_partials(g, x, &partials, s.cout, s.cin, hw, s.n, s.cout * hw, s.cin * hw, chunk)?;
+        let into_flat = into.map(|t| t.reshape([pair])).transpose()?;
+        return Ok(reduce::sum_axis_into(&partials, 1, count, pair, 1.0, into_flat.as_ref())?
+            .map(|t| t.reshape([s.cout, s.cin, 1, 1]))
+            .transpose()?);
+    }
     if hw >= FOLD_BELOW_PIXELS {
         // One partial dW per image (so a small Cout × Cin still spreads over many
         // workgroups), then a fixed-order sum over the images: deterministic, no atomics.

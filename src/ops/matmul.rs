@@ -22,12 +22,76 @@ pub struct Params {
     pub accumulate: u32,
     pub bias_mode: u32,
     pub sum_batches: u32,
-    pub _pad: [u32; 2],
+    pub chunk: u32,
+    pub _pad: u32,
 }
 
 pub const GEMM_NAIVE: KernelSpec = kernel("matmul", SHADER, "gemm_naive", &[R, R, R, RW]);
 pub const GEMM_TILED_SCALAR: KernelSpec = kernel("matmul", SHADER, "gemm_tiled_scalar", &[R, R, R, RW]);
 pub const GEMM_TILED_VEC4: KernelSpec = kernel("matmul", SHADER, "gemm_tiled", &[R, R, R, RW]);
+pub const GEMM_NT_DOT: KernelSpec = kernel("matmul", SHADER, "gemm_nt_dot", &[R, R, R, RW]);
+
+/// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
+/// (K contiguous; batch b at b·a_batch_stride and b·b_batch_stride), K split into chunks of
+/// `chunk`, written as [batch · ceil(k / chunk), m, n] into `partials` for a fixed-order sum.
+/// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4.
+#[allow(clippy::too_many_arguments)]
+pub fn nt_dot_partials(
+    a: &Tensor,
+    b: &Tensor,
+    partials: &Tensor,
+    m: usize,
+    n: usize,
+    k: usize,
+    batch: usize,
+    a_batch_stride: usize,
+    b_batch_stride: usize,
+    chunk: usize,
+) -> Result<usize> {
+    let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
+    if [m, n, k, chunk, a_batch_stride, b_batch_stride].iter().any(|v| v % 4 != 0)
+        || chunk == 0
+        || !aligned(a)
+        || !aligned(b)
+        || !aligned(partials)
+    {
+        return Err(Error::InvalidArgument(format!(
+            "gemm_nt_dot needs multiples of 4 and 16-byte offsets: m {m}, n {n}, k {k}, chunk {chunk}"
+        )));
+    }
+    let chunks = k.div_ceil(chunk);
+    let count = batch * chunks;
+    if partials.numel() < count * m * n
+        || a.numel() < (batch - 1) * a_batch_stride + m * k
+        || b.numel() < (batch - 1) * b_batch_stride + n * k
+    {
+        return Err(Error::shape("gemm_nt_dot", format!("operands too small for {batch}×({m}×{k})·({n}×{k})ᵀ")));
+    }
+    let params = Params {
+        m: m as u32,
+        n: n as u32,
+        k: k as u32,
+        batch: batch as u32,
+        a_batch_stride: a_batch_stride as u32,
+        b_batch_stride: b_batch_stride as u32,
+        c_batch_stride: 0,
+        accumulate: 0,
+        bias_mode: 0,
+        sum_batches: 0,
+        chunk: chunk as u32,
+        _pad: 0,
+    };
+    let y = count.min(65_535);
+    let groups = ((m / 4 * (n / 4)).div_ceil(64) as u32, y as u32, count.div_ceil(y) as u32);
+    a.gpu().dispatch(
+        &GEMM_NT_DOT,
+        &[],
+        &params,
+        &[a.binding(), b.binding(), a.binding(), partials.binding()],
+        groups,
+    )?;
+    Ok(count)
+}
 
 /// Which GEMM kernel to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -161,7 +225,8 @@ impl Gemm {
             accumulate: accumulate as u32,
             bias_mode,
             sum_batches: self.sum_batches as u32,
-            _pad: [0; 2],
+            chunk: 0,
+            _pad: 0,
         };
         let overrides = [("TRANS_A", self.trans_a as u32 as f64), ("TRANS_B", self.trans_b as u32 as f64)];
         let batch = if self.sum_batches { 1 } else { self.batch as u32 };
