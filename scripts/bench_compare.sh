@@ -14,8 +14,8 @@ python=${2:-python3}
     exit 1
 }
 cargo build --release --quiet --bin relmobnet
-out=$(mktemp -d)
-trap 'rm -rf "$out"' EXIT
+out=runs/bench-compare-$(date +%Y%m%d-%H%M%S) # the raw JSON of every run stays here
+mkdir -p "$out"
 for shape in "270 480 8" "135 240 32"; do
     read -r h w b <<<"$shape"
     for r in $(seq 1 "$rounds"); do
@@ -30,6 +30,7 @@ import json, statistics, sys
 out, rounds = sys.argv[1], int(sys.argv[2])
 print("| shape | ours train | PyTorch NCHW | ratio | PyTorch best | ratio | ours inference | PyTorch NCHW | ratio | PyTorch best | ratio |")
 print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+memory = []
 for h, w, b in ((270, 480, 8), (135, 240, 32)):
     ours = [json.load(open(f"{out}/ours-{h}-{r}.json")) for r in range(1, rounds + 1)]
     torch = [json.load(open(f"{out}/torch-{h}-{r}.json")) for r in range(1, rounds + 1)]
@@ -43,6 +44,9 @@ for h, w, b in ((270, 480, 8), (135, 240, 32)):
         cells += [f"{statistics.median(mine):.2f}", f"{statistics.median(nchw):.2f}", f"{ratio_nchw:.3f}",
                   f"{statistics.median(best):.2f}", f"{ratio_best:.3f}"]
     print(f"| {w}×{h} b{b} | " + " | ".join(cells) + " |")
+    rss = (statistics.median(o["process_peak_rss_mib"] for o in ours), statistics.median(t["peak_rss_mib"] for t in torch))
+    memory.append(f"peak RSS at {w}×{h} b{b}: ours {rss[0]:.0f} MiB, PyTorch {rss[1]:.0f} MiB (its four configurations in one process)")
+print("\n" + "\n".join(memory))
 print(f"\n(pairs/s, median of {rounds} alternating rounds; ratio = ours ÷ PyTorch, median of the per-round ratios)")
 print("adapter:", ours[0]["adapter"], "| torch", torch[0]["torch"])
 PY

@@ -120,6 +120,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         ("bind_groups_per_step", (rec1.bind_groups_created - rec0.bind_groups_created) as f64 / n as f64),
         ("buffers_allocated_after_warmup", (pool1.total_allocations() - pool0.total_allocations()) as f64),
         ("pool_high_water_mib", pool1.high_water_bytes as f64 / (1 << 20) as f64),
+        // The process's peak resident memory (Linux): on a CPU adapter it includes the
+        // device memory, so it compares with PyTorch's peak RSS.
+        ("process_peak_rss_mib", peak_rss_mib().unwrap_or(f64::NAN)),
     ];
     let profiles = if args.profile {
         gpu.profile_kernels(true)?;
@@ -157,6 +160,13 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// VmHWM of /proc/self/status in MiB, where the OS reports it.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kib: f64 = status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 /// Prints a kernel profile: per family, then the slowest kernels.

@@ -10,6 +10,7 @@ JSON object with every configuration and the best NCHW and best overall figures)
 
 import argparse
 import json
+import resource
 import time
 
 import torch
@@ -76,6 +77,8 @@ def main():
             "configs": configs,
             "nchw_train": best("train", nchw), "nchw_inference": best("inference", nchw),
             "best_train": best("train", configs), "best_inference": best("inference", configs),
+            # Peak resident memory of the process over all four configurations (Linux: KiB).
+            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         }))
 
 
