@@ -70,19 +70,21 @@ fn transpose(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     dst[e] = src[o * p.part_cols + j];
 }
 
+// Grid: x = blocks over one dst plane [A, R], y (and z past 65 535) = b, so each element
+// costs one integer division (by R) instead of three (CPU SIMD scalarises them).
 @compute @workgroup_size(WG)
 fn swap01(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
           @builtin(local_invocation_index) lid: u32) {
-    let e = linear_index(wid, nwg, lid);
     let a_n = p.outer;
     let b_n = p.part_cols;
     let r_n = p.whole_cols;
-    if (e >= a_n * b_n * r_n) { return; }
-    // e enumerates dst [B, A, R].
-    let r = e % r_n;
-    let a = (e / r_n) % a_n;
-    let b = e / (r_n * a_n);
-    dst[e] = src[(a * b_n + b) * r_n + r];
+    let i = wid.x * WG + lid;
+    let b = wid.z * nwg.y + wid.y;
+    if (i >= a_n * r_n || b >= b_n) { return; }
+    // dst [B, A, R] at (b, a, r) = src [A, B, R] at (a, b, r).
+    let a = i / r_n;
+    let r = i - a * r_n;
+    dst[b * a_n * r_n + i] = src[(a * b_n + b) * r_n + r];
 }
 
 @compute @workgroup_size(WG)

@@ -218,13 +218,9 @@ pub fn swap01(x: &Tensor, a: usize, b: usize, rest: usize, out_shape: &[usize]) 
         accumulate: 0,
         _pad: [0; 3],
     };
-    x.gpu().dispatch(
-        &SWAP01,
-        &[("WG", WG as f64)],
-        &params,
-        &[x.binding(), out.binding()],
-        grid(groups_for(x.numel(), WG)),
-    )?;
+    let y = b.clamp(1, 65_535);
+    let groups = ((a * rest).div_ceil(WG) as u32, y as u32, b.div_ceil(y) as u32);
+    x.gpu().dispatch(&SWAP01, &[("WG", WG as f64)], &params, &[x.binding(), out.binding()], groups)?;
     Ok(out)
 }
 
