@@ -80,13 +80,13 @@ enum Command {
         #[arg(long, default_value_t = 270)]
         height: usize,
         /// Frames per sequence.
-        #[arg(long, default_value_t = 60)]
+        #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_FRAMES_PER_SEQUENCE)]
         frames: usize,
         /// Training sequences (seq1..).
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_TRAIN_SEQUENCES)]
         train_sequences: usize,
         /// Held-out test sequences (after the training ones).
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_TEST_SEQUENCES)]
         test_sequences: usize,
     },
 }

@@ -30,15 +30,21 @@ pub struct SynthConfig {
     pub supersample: usize,
 }
 
+/// The built-in scene's default split: many short walks, so the training set covers many
+/// headings, turns and viewpoints, and the test walks are other walks.
+pub const DEFAULT_TRAIN_SEQUENCES: usize = 32;
+pub const DEFAULT_TEST_SEQUENCES: usize = 8;
+pub const DEFAULT_FRAMES_PER_SEQUENCE: usize = 30;
+
 impl Default for SynthConfig {
     fn default() -> Self {
         SynthConfig {
             seed: 2022,
             width: 480,
             height: 270,
-            train_sequences: 32,
-            test_sequences: 8,
-            frames_per_sequence: 30,
+            train_sequences: DEFAULT_TRAIN_SEQUENCES,
+            test_sequences: DEFAULT_TEST_SEQUENCES,
+            frames_per_sequence: DEFAULT_FRAMES_PER_SEQUENCE,
             supersample: 2,
         }
     }
