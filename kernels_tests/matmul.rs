@@ -22,6 +22,8 @@ const SHAPES: &[(usize, usize, usize)] = &[
     (68, 132, 7),
     (8, 260, 65),
     (132, 20, 3),
+    (24, 36, 17),
+    (16, 1028, 9),
 ];
 const KERNELS: [GemmKernel; 3] = [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::Tiled];
 

@@ -158,10 +158,16 @@ fn store_row16(batch: u32, row: u32, col0: u32, v0: vec4<f32>, v1: vec4<f32>, v2
     }
 }
 
-@compute @workgroup_size(8, 8)
+// The workgroup's shape (threads along n × along m, 64 in all) is specialised to the matrix:
+// a short M (a projection to 16 or 24 channels) gets fewer thread rows and more columns, so
+// no thread recomputes clamped rows that are never stored.
+override TILED_COLS: u32 = 8u;
+override TILED_ROWS: u32 = 8u;
+
+@compute @workgroup_size(TILED_COLS, TILED_ROWS)
 fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let col0 = (wid.x * 8u + lid.x) * 16u;
-    let row0 = (wid.y * 8u + lid.y) * 8u;
+    let col0 = (wid.x * TILED_COLS + lid.x) * 16u;
+    let row0 = (wid.y * TILED_ROWS + lid.y) * 8u;
     let batch = wid.z;
     let m4 = p.m / 4u;
     let n4 = p.n / 4u;

@@ -228,16 +228,25 @@ impl Gemm {
             chunk: 0,
             _pad: 0,
         };
-        let overrides = [("TRANS_A", self.trans_a as u32 as f64), ("TRANS_B", self.trans_b as u32 as f64)];
+        let transposes = [("TRANS_A", self.trans_a as u32 as f64), ("TRANS_B", self.trans_b as u32 as f64)];
         let batch = if self.sum_batches { 1 } else { self.batch as u32 };
         let vec4 = which == GemmKernel::Tiled && self.vec4_compatible(a, b, c);
+        let bindings = [a.binding(), b.binding(), bias_t.binding(), c.binding()];
+        let gpu = a.gpu();
+        if vec4 {
+            // Thread rows (8 output rows each) for M, up to 8; the rest of the 64 threads
+            // along n (16 output columns each).
+            let rows = self.m.div_ceil(8).next_power_of_two().min(8);
+            let cols = 64 / rows;
+            let overrides = [("TILED_COLS", cols as f64), ("TILED_ROWS", rows as f64)];
+            let groups = (self.n.div_ceil(16 * cols) as u32, self.m.div_ceil(8 * rows) as u32, batch);
+            return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
+        }
         let (spec, groups) = match which {
             GemmKernel::Naive => (GEMM_NAIVE, (self.n.div_ceil(64) as u32, self.m as u32, batch)),
-            _ if vec4 => (GEMM_TILED_VEC4, (self.n.div_ceil(128) as u32, self.m.div_ceil(64) as u32, batch)),
             _ => (GEMM_TILED_SCALAR, (self.n.div_ceil(64) as u32, self.m.div_ceil(64) as u32, batch)),
         };
-        let gpu = a.gpu();
-        gpu.dispatch(&spec, &overrides, &params, &[a.binding(), b.binding(), bias_t.binding(), c.binding()], groups)
+        gpu.dispatch(&spec, &transposes, &params, &bindings, groups)
     }
 }
 
