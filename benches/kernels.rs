@@ -261,7 +261,9 @@ fn bench_stem(c: &mut Criterion) {
 }
 
 fn bench_pointwise(c: &mut Criterion) {
-    for (name, cin, cout, h, w) in [("40to120_34x60", 40, 120, 34, 60), ("160to960_9x15", 160, 960, 9, 15)] {
+    for (name, cin, cout, h, w) in
+        [("16to64_135x240", 16, 64, 135, 240), ("40to120_34x60", 40, 120, 34, 60), ("160to960_9x15", 160, 960, 9, 15)]
+    {
         let b = conv_bench(8, cin, cout, h, w, 1, 1, 1);
         let mut group = layer_group(c, &format!("conv_pointwise/{name}"), b.flops());
         for which in [GemmKernel::Naive, GemmKernel::Tiled] {
@@ -269,6 +271,16 @@ fn bench_pointwise(c: &mut Criterion) {
             group.bench_function(format!("forward/{label}"), |bench| {
                 bench.iter_custom(|iters| {
                     timed(iters, || drop(conv::pointwise_forward(&b.x, &b.w, None, &b.s, which).unwrap()))
+                })
+            });
+        }
+        for kernel in [conv::WeightGradKernel::Gemm, conv::WeightGradKernel::NtDot] {
+            let label = format!("{kernel:?}").to_lowercase();
+            group.bench_function(format!("backward_weight/{label}"), |bench| {
+                bench.iter_custom(|iters| {
+                    timed(iters, || {
+                        drop(conv::pointwise_backward_weight_with(&b.dy, &b.x, &b.s, None, kernel).unwrap())
+                    })
                 })
             });
         }
@@ -322,6 +334,33 @@ fn bench_batchnorm(c: &mut Criterion) {
     }
 }
 
+/// Inference of a conv-BN-activation layer: batch norm as its own pass over the activations
+/// (grad mode) against folded into the convolution's weights (no_grad, the inference path).
+fn bench_conv_bn_eval(c: &mut Criterion) {
+    use relmobnet::nn::{ConvBnAct, Mode};
+    let mut rng = relmobnet::rng::Rng::new(31);
+    for (name, cin, cout, h, w, k, groups) in
+        [("pointwise_40to120_34x60", 40, 120, 34, 60, 1, 1), ("depthwise_72_68x120", 72, 72, 68, 120, 3, 72)]
+    {
+        let layer = ConvBnAct::new(gpu(), &mut rng, cin, cout, k, 1, groups, Some(Activation::Hardswish)).unwrap();
+        let x = random(8 * cin * h * w, 32).reshape([8, cin, h, w]).unwrap();
+        let mut group = c.benchmark_group(format!("conv_bn_eval/{name}"));
+        group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+        group.bench_function("separate_batch_norm", |bench| {
+            bench.iter_custom(|iters| timed(iters, || drop(layer.forward(&x, Mode::Eval).unwrap())))
+        });
+        group.bench_function("folded", |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    let _g = relmobnet::autograd::no_grad();
+                    drop(layer.forward(&x, Mode::Eval).unwrap())
+                })
+            })
+        });
+        group.finish();
+    }
+}
+
 fn bench_squeeze_excite(c: &mut Criterion) {
     let (n, ch, h, w, sq) = (8, 120, 34, 60, 32);
     let x = random(n * ch * h * w, 31).reshape([n, ch, h, w]).unwrap().requires_grad_leaf();
@@ -357,6 +396,7 @@ fn main() {
     bench_depthwise(&mut c);
     bench_pointwise(&mut c);
     bench_batchnorm(&mut c);
+    bench_conv_bn_eval(&mut c);
     bench_squeeze_excite(&mut c);
     c.final_summary();
     if std::env::args().all(|a| a != "--list") {

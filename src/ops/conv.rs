@@ -238,9 +238,30 @@ pub fn pointwise_backward_weight(
     s: &ConvShape,
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
+    pointwise_backward_weight_with(g, x, s, into, WeightGradKernel::NtDot)
+}
+
+/// Kernel of the pointwise weight gradient (benchmarks compare them).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightGradKernel {
+    /// `gemm_nt_dot` on the operands in place where the sizes allow, else `Gemm`.
+    NtDot,
+    /// Per-image scalar-tiled GEMMs (large images) or transposes and a vec4 GEMM (small).
+    Gemm,
+}
+
+/// [`pointwise_backward_weight`] with a chosen kernel.
+pub fn pointwise_backward_weight_with(
+    g: &Tensor,
+    x: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+    kernel: WeightGradKernel,
+) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
     let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
-    if hw % 4 == 0 && s.cout % 4 == 0 && s.cin % 4 == 0 && aligned(g) && aligned(x) {
+    if kernel == WeightGradKernel::NtDot && hw % 4 == 0 && s.cout % 4 == 0 && s.cin % 4 == 0 && aligned(g) && aligned(x)
+    {
         // Both operands have K = H·W contiguous per image and channel: the NT-dot kernel
         // reads them in place with vec4 loads, K split into chunks so a small Cout × Cin
         // still fills the machine, then a fixed-order sum of the partials.
