@@ -169,34 +169,47 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocati
 }
 
 // dw[c, ky, kx] = Σ_{n, oy, ox} dy[n, c, oy, ox] · x[n, c, oy·s − pad + ky, ox·s − pad + kx].
+// The kernel size and stride are the override constants KSIZE and STRIDE, so the tap loops
+// have constant bounds and unroll, and the accumulators stay in registers (a dynamically
+// indexed array spills on lavapipe); each thread steps its output position by WG with the
+// quotient and remainder of WG / OW computed once, not a division per position.
 @compute @workgroup_size(WG)
 fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                    @builtin(local_invocation_index) lid: u32) {
     let c = wid.y * nwg.x + wid.x;
     // c is uniform across the workgroup, so returning here keeps the barriers uniform.
     if (c >= p.c) { return; }
-    let taps = p.k * p.k;
     var acc: array<f32, MAX_TAPS>;
-    for (var t = 0u; t < MAX_TAPS; t++) { acc[t] = 0.0; }
+    for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
     let plane = p.oh * p.ow;
+    let step_rows = WG / p.ow;
+    let step_cols = WG % p.ow;
     for (var n = 0u; n < p.n; n++) {
         let g0 = (n * p.c + c) * plane;
         let x0 = (n * p.c + c) * p.h * p.w;
+        var oy = lid / p.ow;
+        var ox = lid % p.ow;
         for (var j = lid; j < plane; j += WG) {
-            let ox = j % p.ow;
-            let oy = j / p.ow;
             let gv = g[g0 + j];
-            for (var ky = 0u; ky < p.k; ky++) {
-                let iy = i32(oy * p.stride + ky) - i32(p.pad);
+            for (var ky = 0u; ky < KSIZE; ky++) {
+                let iy = i32(oy * STRIDE + ky) - i32(p.pad);
                 if (iy < 0 || iy >= i32(p.h)) { continue; }
-                for (var kx = 0u; kx < p.k; kx++) {
-                    let ix = i32(ox * p.stride + kx) - i32(p.pad);
+                let row = x0 + u32(iy) * p.w;
+                for (var kx = 0u; kx < KSIZE; kx++) {
+                    let ix = i32(ox * STRIDE + kx) - i32(p.pad);
                     if (ix < 0 || ix >= i32(p.w)) { continue; }
-                    acc[ky * p.k + kx] += gv * x_for_w[x0 + u32(iy) * p.w + u32(ix)];
+                    acc[ky * KSIZE + kx] += gv * x_for_w[row + u32(ix)];
                 }
+            }
+            ox += step_cols;
+            oy += step_rows;
+            if (ox >= p.ow) {
+                ox -= p.ow;
+                oy += 1u;
             }
         }
     }
+    let taps = KSIZE * KSIZE;
     for (var t = 0u; t < taps; t++) { partial[t * WG + lid] = acc[t]; }
     workgroupBarrier();
     for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
