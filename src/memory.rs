@@ -133,9 +133,12 @@ mod tests {
 
     #[test]
     fn the_estimate_grows_with_the_batch_and_the_refusal_names_a_micro_batch_that_fits() {
+        let fixed = training_step_bytes(96, 170, 0, 5_000_000);
         let one = training_step_bytes(96, 170, 1, 5_000_000);
         let eight = training_step_bytes(96, 170, 8, 5_000_000);
-        assert!(eight > 4 * one, "{one} {eight}");
+        // The parameters' share is fixed; the activations' grows linearly with the batch.
+        assert!(fixed == 5_000_000 * 16 && one > fixed, "{fixed} {one}");
+        assert!(((eight - fixed) as f64 / (one - fixed) as f64 - 8.0).abs() < 1e-6, "{one} {eight}");
         assert!(check_training_fits(Some(eight), 96, 170, 8, 5_000_000).is_ok());
         let e = check_training_fits(Some(eight / 2), 96, 170, 8, 5_000_000).unwrap_err().to_string();
         assert!(e.contains("--micro-batch 3") || e.contains("--micro-batch 4"), "{e}");
