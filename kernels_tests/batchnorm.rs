@@ -232,3 +232,65 @@ fn inference_folds_batch_norm_into_the_convolution() {
         assert_close(&format!("{label} unfolded"), &unfolded.to_vec().unwrap(), &want, dot_tolerance(taps), 1e-4);
     }
 }
+
+/// Training-mode batch norm with the following activation fused in (forward writes act(z),
+/// backward recomputes z): against the f64 references of batch norm then the activation,
+/// with PyTorch's slopes at the kinks, forward and all three gradients, at odd sizes.
+#[test]
+fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
+    use relmobnet::ops::elementwise::Activation;
+    let mut rng = rng("batchnorm_activation");
+    for act in [Activation::Relu, Activation::Hardswish] {
+        for &(n, c, h, w) in &[(3, 7, 5, 3), (2, 13, 9, 11)] {
+            let hw = h * w;
+            // Spread so that hard-swish's ±3 kinks and ReLU's 0 are all crossed.
+            let x = rng.uniform_vec(n * c * hw, -3.0, 3.0);
+            let gamma = rng.uniform_vec(c, 0.5, 3.0);
+            let beta = rng.uniform_vec(c, -1.0, 1.0);
+            let xt = upload(&x, &[n, c, h, w]).requires_grad_leaf();
+            let gt = upload(&gamma, &[c]).requires_grad_leaf();
+            let bt = upload(&beta, &[c]).requires_grad_leaf();
+            let (rm, rv) = (upload(&vec![0.0; c], &[c]), upload(&vec![1.0; c], &[c]));
+            let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: true };
+            let y = batchnorm::batch_norm_activation(&xt, &gt, &bt, &rm, &rv, mode, EPS as f32, Some(act)).unwrap();
+            let x64 = f64s(&x);
+            let st = reference::stats(&x64, n, c, hw);
+            let z = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
+            let (f, df): (fn(f64) -> f64, fn(f64) -> f64) = match act {
+                Activation::Relu => (|z| z.max(0.0), |z| if z > 0.0 { 1.0 } else { 0.0 }),
+                _ => (
+                    |z| z * (z + 3.0).clamp(0.0, 6.0) / 6.0,
+                    |z| {
+                        if z <= -3.0 {
+                            0.0
+                        } else if z < 3.0 {
+                            z / 3.0 + 0.5
+                        } else {
+                            1.0
+                        }
+                    },
+                ),
+            };
+            let label = format!("bn+{act:?} {n}x{c}x{h}x{w}");
+            let want: Vec<f64> = z.iter().map(|&v| f(v)).collect();
+            assert_close(&format!("{label} forward"), &y.to_vec().unwrap(), &want, 1e-5, 1e-4);
+            let dy = rng.uniform_vec(x.len(), -1.0, 1.0);
+            let loss = reduce::sum(&elementwise::mul(&y, &upload(&dy, &[n, c, h, w])).unwrap()).unwrap();
+            let grads = loss.backward().unwrap();
+            // The gradient reaching the batch norm: dy·act'(z) (z within f32 rounding of a
+            // kink would flip a slope; uniform inputs make that a measure-zero event).
+            let gz: Vec<f64> = dy.iter().zip(&z).map(|(&g, &v)| g as f64 * df(v)).collect();
+            let (dx, dgamma, dbeta) = reference::backward_train(&x64, &gz, &f64s(&gamma), n, c, hw, EPS);
+            let tol = dot_tolerance(n * hw);
+            assert_close(&format!("{label} dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, tol, 1e-4);
+            assert_close(&format!("{label} dgamma"), &grads.get(&gt).unwrap().to_vec().unwrap(), &dgamma, tol, 1e-4);
+            assert_close(&format!("{label} dbeta"), &grads.get(&bt).unwrap().to_vec().unwrap(), &dbeta, tol, 1e-4);
+        }
+    }
+    // Only ReLU and hard-swish follow a batch norm in the model; others are refused.
+    let x = upload(&[1.0, 2.0, 3.0, 4.0], &[2, 2]);
+    let (one, zero) = (upload(&[1.0, 1.0], &[2]), upload(&[0.0, 0.0], &[2]));
+    let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: false };
+    assert!(batchnorm::batch_norm_activation(&x, &one, &zero, &zero, &one, mode, 1e-3, Some(Activation::Hardsigmoid))
+        .is_err());
+}

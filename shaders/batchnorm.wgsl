@@ -23,8 +23,15 @@
 //   stats:           1 = x, 2 = saved (rw), 3 = running_mean (rw), 4 = running_var (rw)
 //   eval_stats:      1 = running_mean, 2 = running_var, 3 = saved (rw)
 //   normalize:       1 = x, 2 = saved, 3 = gamma, 4 = beta, 5 = y (rw)
-//   backward_reduce: 1 = g, 2 = x, 3 = saved, 4 = sums (rw), 5 = dgamma (rw), 6 = dbeta (rw)
-//   backward_input:  1 = g, 2 = x, 3 = saved, 4 = sums, 5 = gamma, 6 = dx (rw)
+//   backward_reduce: 1 = g, 2 = x, 3 = saved, 4 = sums (rw), 5 = dgamma (rw), 6 = dbeta (rw),
+//                    7 = gamma, 8 = beta
+//   backward_input:  1 = g, 2 = x, 3 = saved, 4 = sums, 5 = gamma, 6 = dx (rw), 7 = beta
+//
+// With activation ≠ 0 the activation that follows the batch norm is fused in: normalize
+// writes act(z) for z = x·scale + shift, and the backward kernels take the gradient of act(z),
+// recompute z from x with the same expression (so the kinks fall exactly as in the forward)
+// and multiply by act'(z), PyTorch's slopes at the kinks as elementwise.wgsl. z is never
+// stored: two passes over the activations fewer each way.
 //   fold:            1 = conv weight, 2 = running_mean, 3 = running_var, 4 = gamma, 5 = beta,
 //                    6 = folded weight (rw), 7 = folded bias (rw)
 //
@@ -45,7 +52,7 @@ struct Params {
     training: u32,
     accumulate_params: u32, // add into dgamma / dbeta
     accumulate_input: u32,  // add into dx
-    _pad0: u32,
+    activation: u32,        // fused after the normalisation: 0 none, 1 ReLU, 2 hard-swish
     _pad1: u32,
     _pad2: u32,
 }
@@ -76,12 +83,32 @@ override PER_THREAD: u32 = 8u; // consecutive elements of a plane per thread in 
 @group(0) @binding(5) var<storage, read_write> dgamma: array<f32>;
 @group(0) @binding(6) var<storage, read_write> dbeta: array<f32>;
 
+@group(0) @binding(7) var<storage, read> gamma_r: array<f32>;
+@group(0) @binding(8) var<storage, read> beta_r: array<f32>;
+
 @group(0) @binding(4) var<storage, read> sums: array<f32>;
+@group(0) @binding(7) var<storage, read> beta_i: array<f32>;
 @group(0) @binding(5) var<storage, read> gamma_b: array<f32>;
 @group(0) @binding(6) var<storage, read_write> dx: array<f32>;
 
 var<workgroup> part_a: array<f32, WG>;
 var<workgroup> part_b: array<f32, WG>;
+
+fn activate(z: f32) -> f32 {
+    if (p.activation == 1u) { return max(z, 0.0); }
+    if (p.activation == 2u) { return z * clamp(z + 3.0, 0.0, 6.0) / 6.0; }
+    return z;
+}
+
+fn activate_grad(z: f32) -> f32 {
+    if (p.activation == 1u) { return select(0.0, 1.0, z > 0.0); }
+    if (p.activation == 2u) {
+        if (z <= -3.0) { return 0.0; }
+        if (z < 3.0) { return z / 3.0 + 0.5; }
+        return 1.0;
+    }
+    return 1.0;
+}
 
 fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.y * nwg.x + wid.x) * WG + lid;
@@ -165,7 +192,7 @@ fn normalize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let base = plane * p.hw;
     for (var j = 0u; j < PER_THREAD; j++) {
         let i = i0 + j;
-        if (i < p.hw) { y_n[base + i] = x_s[base + i] * scale + shift; }
+        if (i < p.hw) { y_n[base + i] = activate(x_s[base + i] * scale + shift); }
     }
 }
 
@@ -176,12 +203,15 @@ fn backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     if (c >= p.c) { return; }
     let mean = saved_b[2u * c];
     let invstd = saved_b[2u * c + 1u];
+    let scale = invstd * gamma_r[c];
+    let shift = beta_r[c] - mean * scale;
     var sg = 0.0;
     var sgx = 0.0;
     for (var n = 0u; n < p.n; n++) {
         let base = (n * p.c + c) * p.hw;
         for (var i = lid; i < p.hw; i += WG) {
-            let gv = g[base + i];
+            var gv = g[base + i];
+            if (p.activation != 0u) { gv = gv * activate_grad(x_b[base + i] * scale + shift); }
             sg += gv;
             sgx += gv * (x_b[base + i] - mean) * invstd;
         }
@@ -215,6 +245,7 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     //   training:   a = γ·invstd, b = −a·invstd·Σgx̂/M, d = −a·(Σg/M) − b·mean
     //   evaluation: a = γ·invstd, b = d = 0
     let a = gamma_b[c] * invstd;
+    let shift = beta_i[c] - mean * a;
     var b = 0.0;
     var d = 0.0;
     if (p.training != 0u) {
@@ -227,7 +258,9 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         let i = i0 + j;
         if (i >= p.hw) { break; }
         let e = base + i;
-        let v = a * g[e] + b * x_b[e] + d;
+        var gv = g[e];
+        if (p.activation != 0u) { gv = gv * activate_grad(x_b[e] * a + shift); }
+        let v = a * gv + b * x_b[e] + d;
         if (p.accumulate_input != 0u) { dx[e] = dx[e] + v; } else { dx[e] = v; }
     }
 }

@@ -13,19 +13,19 @@ use crate::ops::conv::output_size;
 pub const MEMORY_LIMIT_ENV: &str = "RELMOBNET_MEMORY_LIMIT";
 
 /// Floats of the tensors one image's forward pass keeps for the backward pass: every
-/// convolution, batch-norm and activation output, the squeeze-excite gates and scaled maps,
-/// and the residual sums.
+/// convolution output, every batch-norm output (fused with its activation where one
+/// follows), the squeeze-excite gates and scaled maps, and the residual sums.
 pub fn saved_floats_per_image(height: usize, width: usize) -> f64 {
     let out = |n: usize, k: usize, s: usize| output_size(n, k, s, k / 2).unwrap_or(1);
     let (mut h, mut w) = (out(height, 3, 2), out(width, 3, 2));
-    // Input, then the stem's convolution, batch-norm and hard-swish outputs.
-    let mut floats = (3 * height * width) as f64 + 3.0 * (h * w * 16) as f64;
+    // Input, then the stem's convolution and batch-norm + hard-swish outputs.
+    let mut floats = (3 * height * width) as f64 + 2.0 * (h * w * 16) as f64;
     for b in MOBILENET_V3_LARGE.iter() {
         if b.expanded != b.input {
-            floats += 3.0 * (h * w * b.expanded) as f64;
+            floats += 2.0 * (h * w * b.expanded) as f64;
         }
         let (oh, ow) = (out(h, b.kernel, b.stride), out(w, b.kernel, b.stride));
-        floats += 3.0 * (oh * ow * b.expanded) as f64;
+        floats += 2.0 * (oh * ow * b.expanded) as f64;
         if b.squeeze_excite {
             floats += (oh * ow * b.expanded) as f64 + 4.0 * b.expanded as f64;
         }
@@ -36,7 +36,7 @@ pub fn saved_floats_per_image(height: usize, width: usize) -> f64 {
         h = oh;
         w = ow;
     }
-    floats + 3.0 * (h * w * 960) as f64 + 2.0 * 960.0
+    floats + 2.0 * (h * w * 960) as f64 + 2.0 * 960.0
 }
 
 /// Estimated peak bytes of a training step on `2 × micro_batch` images of `height × width`

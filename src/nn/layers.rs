@@ -84,6 +84,11 @@ impl BatchNorm2d {
     }
 
     pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        self.forward_activation(x, mode, None)
+    }
+
+    /// The batch norm followed by `activation`, fused into the same kernels.
+    pub fn forward_activation(&self, x: &Tensor, mode: Mode, activation: Option<Activation>) -> Result<Tensor> {
         let bn_mode = match mode {
             Mode::Train => {
                 let tracked = self.num_batches_tracked.fetch_add(1, Ordering::Relaxed) + 1;
@@ -92,7 +97,16 @@ impl BatchNorm2d {
             }
             Mode::Eval => BatchNormMode::Eval,
         };
-        batchnorm::batch_norm(x, &self.weight, &self.bias, &self.running_mean, &self.running_var, bn_mode, self.eps)
+        batchnorm::batch_norm_activation(
+            x,
+            &self.weight,
+            &self.bias,
+            &self.running_mean,
+            &self.running_var,
+            bn_mode,
+            self.eps,
+            activation,
+        )
     }
 }
 
@@ -182,7 +196,8 @@ impl ConvBnAct {
             )?;
             conv::conv2d(x, &w, Some(&b), self.conv.config)?
         } else {
-            self.bn.forward(&self.conv.forward(x)?, mode)?
+            // Batch norm and the activation in the same passes (z is recomputed in backward).
+            return self.bn.forward_activation(&self.conv.forward(x)?, mode, self.activation);
         };
         match self.activation {
             Some(a) => elementwise::activation(&y, a),

@@ -5,6 +5,7 @@
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::gpu::{grid, KernelSpec};
+use crate::ops::elementwise::Activation;
 use crate::ops::{groups_for, kernel, R, RW};
 use crate::tensor::{expect_shape, Tensor};
 
@@ -23,15 +24,16 @@ pub struct Params {
     pub training: u32,
     pub accumulate_params: u32,
     pub accumulate_input: u32,
-    pub _pad: [u32; 3],
+    pub activation: u32,
+    pub _pad: [u32; 2],
 }
 
 pub const STATS: KernelSpec = kernel("batchnorm", SHADER, "stats", &[R, RW, RW, RW]);
 pub const FOLD: KernelSpec = kernel("batchnorm", SHADER, "fold", &[R, R, R, R, R, RW, RW]);
 pub const EVAL_STATS: KernelSpec = kernel("batchnorm", SHADER, "eval_stats", &[R, R, RW]);
 pub const NORMALIZE: KernelSpec = kernel("batchnorm", SHADER, "normalize", &[R, R, R, R, RW]);
-pub const BACKWARD_REDUCE: KernelSpec = kernel("batchnorm", SHADER, "backward_reduce", &[R, R, R, RW, RW, RW]);
-pub const BACKWARD_INPUT: KernelSpec = kernel("batchnorm", SHADER, "backward_input", &[R, R, R, R, R, RW]);
+pub const BACKWARD_REDUCE: KernelSpec = kernel("batchnorm", SHADER, "backward_reduce", &[R, R, R, RW, RW, RW, R, R]);
+pub const BACKWARD_INPUT: KernelSpec = kernel("batchnorm", SHADER, "backward_input", &[R, R, R, R, R, RW, R]);
 
 const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
@@ -79,7 +81,8 @@ fn base_params(d: &Dims, eps: f32) -> Params {
         training: 0,
         accumulate_params: 0,
         accumulate_input: 0,
-        _pad: [0; 3],
+        activation: 0,
+        _pad: [0; 2],
     }
 }
 
@@ -92,6 +95,8 @@ struct BatchNormBackward {
     saved: Tensor,
     training: bool,
     eps: f32,
+    /// The fused activation's code (0 none).
+    activation: u32,
 }
 
 impl Backward for BatchNormBackward {
@@ -107,11 +112,21 @@ impl Backward for BatchNormBackward {
         let dbeta = Tensor::uninit(gpu, [d.c])?;
         let mut p = base_params(&d, self.eps);
         p.training = self.training as u32;
+        p.activation = self.activation;
         gpu.dispatch(
             &BACKWARD_REDUCE,
             &overrides(),
             &p,
-            &[g.binding(), x.binding(), self.saved.binding(), sums.binding(), dgamma.binding(), dbeta.binding()],
+            &[
+                g.binding(),
+                x.binding(),
+                self.saved.binding(),
+                sums.binding(),
+                dgamma.binding(),
+                dbeta.binding(),
+                gamma.binding(),
+                beta.binding(),
+            ],
             grid(d.c as u32),
         )?;
         grads.accumulate_with(x, |into| {
@@ -122,7 +137,15 @@ impl Backward for BatchNormBackward {
                 &BACKWARD_INPUT,
                 &overrides(),
                 &p,
-                &[g.binding(), x.binding(), self.saved.binding(), sums.binding(), gamma.binding(), dx.binding()],
+                &[
+                    g.binding(),
+                    x.binding(),
+                    self.saved.binding(),
+                    sums.binding(),
+                    gamma.binding(),
+                    dx.binding(),
+                    beta.binding(),
+                ],
                 plane_grid(&d),
             )?;
             Ok(fresh)
@@ -144,6 +167,30 @@ pub fn batch_norm(
     mode: BatchNormMode,
     eps: f32,
 ) -> Result<Tensor> {
+    batch_norm_activation(x, gamma, beta, running_mean, running_var, mode, eps, None)
+}
+
+/// [`batch_norm`] followed by `activation` (ReLU or hard-swish) in the same passes, forward
+/// and backward: the normalised values are recomputed from x in the backward, never stored.
+#[allow(clippy::too_many_arguments)]
+pub fn batch_norm_activation(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &Tensor,
+    running_var: &Tensor,
+    mode: BatchNormMode,
+    eps: f32,
+    activation: Option<Activation>,
+) -> Result<Tensor> {
+    let activation_code = match activation {
+        None => 0,
+        Some(Activation::Relu) => 1,
+        Some(Activation::Hardswish) => 2,
+        Some(other) => {
+            return Err(Error::InvalidArgument(format!("batch_norm: {other:?} cannot be fused after batch norm")))
+        }
+    };
     let d = dims(x)?;
     for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
         x.check_same_gpu(t, "batch_norm")?;
@@ -152,6 +199,7 @@ pub fn batch_norm(
     let gpu = x.gpu();
     let saved = Tensor::uninit(gpu, [d.c, 2])?;
     let mut p = base_params(&d, eps);
+    p.activation = activation_code;
     let training = match mode {
         BatchNormMode::Train { factor, update_running } => {
             if d.n * d.hw < 2 {
@@ -191,7 +239,9 @@ pub fn batch_norm(
         &[x.binding(), saved.binding(), gamma.binding(), beta.binding(), y.binding()],
         plane_grid(&d),
     )?;
-    Ok(record(y, &[x, gamma, beta], || Box::new(BatchNormBackward { saved, training, eps })))
+    Ok(record(y, &[x, gamma, beta], || {
+        Box::new(BatchNormBackward { saved, training, eps, activation: activation_code })
+    }))
 }
 
 /// Evaluation-mode batch norm folded into the convolution weight `w` [C, ...] before it:
