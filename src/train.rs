@@ -628,10 +628,12 @@ pub fn train_until(
                         k + 1
                     )));
                 }
-                // The gradient flags are read in the same wait as the losses.
+                // The losses and the gradient flags are read back together: one wait per step.
                 let flags = adam.nonfinite_flags().map(|f| f.read_async()).transpose()?;
-                for l in losses {
-                    step_loss += l.item()? as f64;
+                let pending = losses.iter().map(|l| l.read_async()).collect::<Result<Vec<_>>>()?;
+                for read in pending {
+                    let bytes = read.wait()?;
+                    step_loss += f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]) as f64;
                 }
                 let bad_grads = match flags {
                     Some(pending) => Adam::nonfinite_indices(&pending.wait()?),
