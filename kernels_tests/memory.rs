@@ -28,6 +28,9 @@ fn the_peak_memory_estimate_is_within_35_percent_of_the_measured_high_water_mark
     }
     let measured = gpu.pool_stats().high_water_bytes as f64;
     let estimate = training_step_bytes(h, w, b, param_floats) as f64;
+    // The estimate models the allocator (saved tensors, transient gradients, size classes)
+    // rather than counting buffers: 35 % still refuses a run that is far too big and catches
+    // a change that doubles the memory a step needs.
     let ratio = estimate / measured;
     eprintln!("peak memory at {w}×{h} micro-batch {b}: measured {measured:.3e} B, estimated {estimate:.3e} B");
     assert!((0.65..=1.35).contains(&ratio), "estimate {estimate:.3e} vs measured {measured:.3e} (ratio {ratio:.2})");

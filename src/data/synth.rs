@@ -343,13 +343,12 @@ pub fn trace(o: DVec3, d: DVec3) -> (Surface, DVec3, [f32; 3]) {
         return (surface, o + d * 1e3, sky_color(d));
     }
     let p = o + d * t;
+    // The ground and the fountain take shadows (a ray towards the sun that hits something);
+    // façades are lit by their orientation alone.
+    let shadowed_light = || light(normal, hit(p + normal * 1e-4, sun_direction()).1 != Surface::Sky);
     let (color, lit) = match surface {
-        // The ground and the fountain take shadows (a ray towards the sun that hits
-        // something); façades are lit by their orientation alone.
-        Surface::Ground => (ground_color(p), light(normal, hit(p + normal * 1e-4, sun_direction()).1 != Surface::Sky)),
-        Surface::Fountain => {
-            (fountain_color(p, normal), light(normal, hit(p + normal * 1e-4, sun_direction()).1 != Surface::Sky))
-        }
+        Surface::Ground => (ground_color(p), shadowed_light()),
+        Surface::Fountain => (fountain_color(p, normal), shadowed_light()),
         Surface::Facade(i) => {
             let f = &FACADES[i];
             let along = if f.axis == 0 { p.x } else { p.y };

@@ -362,7 +362,7 @@ impl Gpu {
         drop(rec);
         if self.inner.profile.lock().unwrap().is_some() {
             // Time this dispatch alone: finish what was queued before it, then it.
-            self.synchronize_pending_before_profiled()?;
+            self.time_last_dispatch()?;
         }
         Ok(())
     }
@@ -370,7 +370,7 @@ impl Gpu {
     /// Profiling: the last recorded dispatch is submitted and waited for, its wall time added
     /// to its kernel's entry (the work queued before it was synchronised by the previous
     /// profiled dispatch, so each entry measures one kernel).
-    fn synchronize_pending_before_profiled(&self) -> Result<()> {
+    fn time_last_dispatch(&self) -> Result<()> {
         let start = std::time::Instant::now();
         self.synchronize()?;
         let elapsed = start.elapsed().as_secs_f64();
