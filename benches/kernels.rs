@@ -330,6 +330,25 @@ fn bench_batchnorm(c: &mut Criterion) {
                 })
             })
         });
+        // Batch norm then hard-swish in training: two ops, or one fused op.
+        for fused in [false, true] {
+            let label = if fused { "fused" } else { "separate" };
+            group.bench_function(format!("train_hardswish_forward_backward/{label}"), |bench| {
+                bench.iter_custom(|iters| {
+                    timed(iters, || {
+                        let y = if fused {
+                            let act = Some(Activation::Hardswish);
+                            batchnorm::batch_norm_activation(&xg, &gamma, &beta, &rm, &rv, mode, 1e-3, act).unwrap()
+                        } else {
+                            let z = batchnorm::batch_norm(&xg, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap();
+                            elementwise::activation(&z, Activation::Hardswish).unwrap()
+                        };
+                        let loss = relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap();
+                        drop(loss.backward().unwrap());
+                    })
+                })
+            });
+        }
         group.finish();
     }
 }
