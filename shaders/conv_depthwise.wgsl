@@ -12,8 +12,9 @@
 //                    dx is the correlation of dy with the kernel rotated by 180° and
 //                    padding k − 1 − pad, which forward_tiled computes (flip = 1) faster.
 //   backward_weight  dw: one workgroup per channel; each thread sums the k·k products over a
-//                    strided share of the N·OH·OW output positions, then a fixed-order tree
-//                    in workgroup memory combines the threads (deterministic).
+//                    strided share of the output rows' 4-wide tiles (input windows reused
+//                    from registers), then a fixed-order tree in workgroup memory combines
+//                    the threads (deterministic).
 // Bindings: forward:          0 = Params, 1 = x, 2 = w, 3 = bias (any buffer if has_bias = 0), 4 = y
 //           backward_input:   0 = Params, 1 = g (dy), 2 = w, 3 = dx
 //           backward_weight:  0 = Params, 1 = g (dy), 2 = x, 3 = dw
@@ -169,10 +170,12 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocati
 }
 
 // dw[c, ky, kx] = Σ_{n, oy, ox} dy[n, c, oy, ox] · x[n, c, oy·s − pad + ky, ox·s − pad + kx].
-// The kernel size and stride are the override constants KSIZE and STRIDE, so the tap loops
-// have constant bounds and unroll, and the accumulators stay in registers (a dynamically
-// indexed array spills on lavapipe); each thread steps its output position by WG with the
-// quotient and remainder of WG / OW computed once, not a division per position.
+// One workgroup per channel. Each thread takes items of TILE consecutive outputs of one row
+// (as forward_tiled): per kernel row it loads the input window once into registers and
+// reuses it for the TILE outputs, so 4 outputs cost TILE + k·((TILE − 1)·s + k) loads instead
+// of TILE·(1 + k²). The kernel size and stride are the override constants KSIZE and STRIDE, so
+// the tap loops have constant bounds and the accumulators stay in registers. Items are
+// stepped by WG with the quotient and remainder computed once (no division per item).
 @compute @workgroup_size(WG)
 fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                    @builtin(local_invocation_index) lid: u32) {
@@ -181,32 +184,46 @@ fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     if (c >= p.c) { return; }
     var acc: array<f32, MAX_TAPS>;
     for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
-    let plane = p.oh * p.ow;
-    let step_rows = WG / p.ow;
-    let step_cols = WG % p.ow;
-    for (var n = 0u; n < p.n; n++) {
-        let g0 = (n * p.c + c) * plane;
+    let tiles = (p.ow + TILE - 1u) / TILE;
+    let rows = p.n * p.oh;
+    // Item i = (row r = n·OH + oy, tile): start at i = lid, step by WG.
+    var tile = lid % tiles;
+    var r = lid / tiles;
+    let step_tiles = WG % tiles;
+    let step_rows = WG / tiles;
+    let span = (TILE - 1u) * STRIDE + KSIZE;
+    loop {
+        if (r >= rows) { break; }
+        let n = r / p.oh;
+        let oy = r - n * p.oh;
+        let ox0 = tile * TILE;
+        let grow = ((n * p.c + c) * p.oh + oy) * p.ow;
+        var gv = vec4<f32>(0.0);
+        for (var j = 0u; j < TILE; j++) {
+            if (ox0 + j < p.ow) { gv[j] = g[grow + ox0 + j]; }
+        }
         let x0 = (n * p.c + c) * p.h * p.w;
-        var oy = lid / p.ow;
-        var ox = lid % p.ow;
-        for (var j = lid; j < plane; j += WG) {
-            let gv = g[g0 + j];
-            for (var ky = 0u; ky < KSIZE; ky++) {
-                let iy = i32(oy * STRIDE + ky) - i32(p.pad);
-                if (iy < 0 || iy >= i32(p.h)) { continue; }
-                let row = x0 + u32(iy) * p.w;
-                for (var kx = 0u; kx < KSIZE; kx++) {
-                    let ix = i32(ox * STRIDE + kx) - i32(p.pad);
-                    if (ix < 0 || ix >= i32(p.w)) { continue; }
-                    acc[ky * KSIZE + kx] += gv * x_for_w[row + u32(ix)];
-                }
+        let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
+        for (var ky = 0u; ky < KSIZE; ky++) {
+            let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            let xrow = x0 + u32(iy) * p.w;
+            var win: array<f32, MAX_WINDOW>;
+            for (var j = 0u; j < span; j++) {
+                let ix = ix0 + i32(j);
+                let inside = ix >= 0 && ix < i32(p.w);
+                win[j] = select(0.0, x_for_w[xrow + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
             }
-            ox += step_cols;
-            oy += step_rows;
-            if (ox >= p.ow) {
-                ox -= p.ow;
-                oy += 1u;
+            for (var kx = 0u; kx < KSIZE; kx++) {
+                let xs = vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
+                acc[ky * KSIZE + kx] += dot(gv, xs);
             }
+        }
+        tile += step_tiles;
+        r += step_rows;
+        if (tile >= tiles) {
+            tile -= tiles;
+            r += 1u;
         }
     }
     let taps = KSIZE * KSIZE;

@@ -131,10 +131,10 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
 
 /// dw (one workgroup per channel), into a new tensor or added into `into`.
 pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    if s.k * s.k > MAX_TAPS {
+    if s.k * s.k > MAX_TAPS || (TILE - 1) * s.cfg.stride + s.k > MAX_WINDOW {
         return Err(crate::Error::InvalidArgument(format!(
-            "depthwise weight gradient supports kernels up to 5×5, got {}×{}",
-            s.k, s.k
+            "depthwise weight gradient supports kernels up to 5×5 and windows of {MAX_WINDOW} inputs, got {}×{} at stride {}",
+            s.k, s.k, s.cfg.stride
         )));
     }
     let (dw, fresh) = crate::ops::grad_out(g.gpu(), into, [s.cin, 1, s.k, s.k])?;
