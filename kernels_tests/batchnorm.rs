@@ -222,7 +222,7 @@ fn inference_folds_batch_norm_into_the_convolution() {
                 let c = (e / plane) % cout;
                 let y = (v - mean[c] as f64) / (var[c] as f64 + layer.bn.eps as f64).sqrt() * gamma[c] as f64
                     + beta[c] as f64;
-                y * (y + 3.0).clamp(0.0, 6.0) / 6.0
+                relmobnet::ops::elementwise::reference::activation(y, Activation::Hardswish)
             })
             .collect();
         let label = format!("{cin}->{cout} k={k} s={stride} g={groups}");
@@ -238,7 +238,7 @@ fn inference_folds_batch_norm_into_the_convolution() {
 /// with PyTorch's slopes at the kinks, forward and all three gradients, at odd sizes.
 #[test]
 fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
-    use relmobnet::ops::elementwise::Activation;
+    use relmobnet::ops::elementwise::{reference as act_ref, Activation};
     let mut rng = rng("batchnorm_activation");
     for act in [Activation::Relu, Activation::Hardswish] {
         for &(n, c, h, w) in &[(3, 7, 5, 3), (2, 13, 9, 11)] {
@@ -256,31 +256,18 @@ fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
             let x64 = f64s(&x);
             let st = reference::stats(&x64, n, c, hw);
             let z = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
-            let (f, df): (fn(f64) -> f64, fn(f64) -> f64) = match act {
-                Activation::Relu => (|z| z.max(0.0), |z| if z > 0.0 { 1.0 } else { 0.0 }),
-                _ => (
-                    |z| z * (z + 3.0).clamp(0.0, 6.0) / 6.0,
-                    |z| {
-                        if z <= -3.0 {
-                            0.0
-                        } else if z < 3.0 {
-                            z / 3.0 + 0.5
-                        } else {
-                            1.0
-                        }
-                    },
-                ),
-            };
             let label = format!("bn+{act:?} {n}x{c}x{h}x{w}");
-            let want: Vec<f64> = z.iter().map(|&v| f(v)).collect();
+            let want: Vec<f64> = z.iter().map(|&v| act_ref::activation(v, act)).collect();
+            // A handful of f32 operations on O(1) values: a few ulp, so 1e-5 relative L2.
             assert_close(&format!("{label} forward"), &y.to_vec().unwrap(), &want, 1e-5, 1e-4);
             let dy = rng.uniform_vec(x.len(), -1.0, 1.0);
             let loss = reduce::sum(&elementwise::mul(&y, &upload(&dy, &[n, c, h, w])).unwrap()).unwrap();
             let grads = loss.backward().unwrap();
             // The gradient reaching the batch norm: dy·act'(z) (z within f32 rounding of a
             // kink would flip a slope; uniform inputs make that a measure-zero event).
-            let gz: Vec<f64> = dy.iter().zip(&z).map(|(&g, &v)| g as f64 * df(v)).collect();
+            let gz: Vec<f64> = dy.iter().zip(&z).map(|(&g, &v)| g as f64 * act_ref::activation_grad(v, act)).collect();
             let (dx, dgamma, dbeta) = reference::backward_train(&x64, &gz, &f64s(&gamma), n, c, hw, EPS);
+            // The gradients are sums over a channel's N·H·W values, as in the unfused tests.
             let tol = dot_tolerance(n * hw);
             assert_close(&format!("{label} dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, tol, 1e-4);
             assert_close(&format!("{label} dgamma"), &grads.get(&gt).unwrap().to_vec().unwrap(), &dgamma, tol, 1e-4);
