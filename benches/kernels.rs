@@ -261,11 +261,36 @@ fn bench_stem(c: &mut Criterion) {
 }
 
 fn bench_pointwise(c: &mut Criterion) {
-    for (name, cin, cout, h, w) in
-        [("16to64_135x240", 16, 64, 135, 240), ("40to120_34x60", 40, 120, 34, 60), ("160to960_9x15", 160, 960, 9, 15)]
-    {
+    for (name, cin, cout, h, w) in [
+        ("16to64_135x240", 16, 64, 135, 240),
+        ("40to120_34x60", 40, 120, 34, 60),
+        ("80to200_17x30", 80, 200, 17, 30),
+        ("160to960_9x15", 160, 960, 9, 15),
+    ] {
         let b = conv_bench(8, cin, cout, h, w, 1, 1, 1);
         let mut group = layer_group(c, &format!("conv_pointwise/{name}"), b.flops());
+        if h * w < conv::FOLD_BELOW_PIXELS {
+            // Small planes: the images as columns of one product, by transposes or in place.
+            for small in [conv::SmallPlanes::Transposes, conv::SmallPlanes::InPlace] {
+                let label = format!("{small:?}").to_lowercase();
+                group.bench_function(format!("forward_small_planes/{label}"), |bench| {
+                    bench.iter_custom(|iters| {
+                        timed(iters, || {
+                            drop(
+                                conv::pointwise_forward_with(&b.x, &b.w, None, &b.s, GemmKernel::Tiled, small).unwrap(),
+                            )
+                        })
+                    })
+                });
+                group.bench_function(format!("backward_input_small_planes/{label}"), |bench| {
+                    bench.iter_custom(|iters| {
+                        timed(iters, || {
+                            drop(conv::pointwise_backward_input_with(&b.dy, &b.w, &b.s, None, small).unwrap())
+                        })
+                    })
+                });
+            }
+        }
         for which in [GemmKernel::Naive, GemmKernel::Tiled] {
             let label = format!("{which:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {

@@ -239,3 +239,63 @@ fn linear_rejects_mismatched_features() {
     assert!(e.contains("[2, 3]") && e.contains("[2, 4]"), "{e}");
     let _ = reduce::sum(&x);
 }
+
+#[test]
+fn gemm_planes_reads_and_writes_nchw_in_place() {
+    // C[img] = A_kmajorᵀ·B[img] (+ bias per row) (+ C) for B [images, K, plane] and
+    // C [images, M, plane]: planes that are and are not multiples of 4 (column groups then
+    // span two images), M not a multiple of 8 (partial thread rows) and columns that do not
+    // fill the last tile. Output poisoned with NaN where not accumulating.
+    let mut rng = rng("gemm_planes");
+    for &(m, k, plane, images) in
+        &[(4usize, 1usize, 1usize, 1usize), (12, 7, 18, 3), (20, 33, 66, 5), (64, 9, 13, 7), (40, 16, 264, 2)]
+    {
+        let a = rng.uniform_vec(k * m, -1.0, 1.0);
+        let b = rng.uniform_vec(images * k * plane, -1.0, 1.0);
+        let bias = rng.uniform_vec(m, -1.0, 1.0);
+        let start = rng.uniform_vec(images * m * plane, -1.0, 1.0);
+        let (at, bt, biast) = (upload(&a, &[k, m]), upload(&b, &[images, k, plane]), upload(&bias, &[m]));
+        for (with_bias, accumulate) in [(false, false), (true, false), (false, true)] {
+            let c = if accumulate {
+                upload(&start, &[images, m, plane])
+            } else {
+                Tensor::full(gpu(), [images, m, plane], f32::NAN).unwrap()
+            };
+            matmul::gemm_planes(&at, &bt, with_bias.then_some(&biast), &c, m, k, plane, images, accumulate).unwrap();
+            let mut want = Vec::with_capacity(images * m * plane);
+            for img in 0..images {
+                let bi = &b[img * k * plane..(img + 1) * k * plane];
+                let prod = reference::gemm(&f64s(&a), &f64s(bi), m, plane, k, true, false);
+                for i in 0..m {
+                    for j in 0..plane {
+                        let mut v = prod[i * plane + j];
+                        if with_bias {
+                            v += bias[i] as f64;
+                        }
+                        if accumulate {
+                            v += start[(img * m + i) * plane + j] as f64;
+                        }
+                        want.push(v);
+                    }
+                }
+            }
+            let label =
+                format!("gemm_planes m={m} k={k} plane={plane} images={images} bias={with_bias} acc={accumulate}");
+            assert_close(&label, &c.to_vec().unwrap(), &want, 2e-6, 1e-4);
+        }
+    }
+    // M must be a multiple of 4 (vec4 loads of A): a clear error, not a wrong result.
+    let e = matmul::gemm_planes(
+        &upload(&[0.0; 6], &[2, 3]),
+        &upload(&[0.0; 4], &[1, 2, 2]),
+        None,
+        &upload(&[0.0; 12], &[1, 3, 4]),
+        3,
+        2,
+        4,
+        1,
+        false,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("multiple of 4"), "{e}");
+}

@@ -25,6 +25,9 @@
 //                thread computes a 4×4 block from vec4 loads along K (8 loads feed 16 vec4
 //                FMAs), so a small M×N still spreads over many threads; the caller sums the
 //                partials in a fixed order. Needs M, N, K and chunk multiples of 4.
+//   gemm_planes  a pointwise convolution over a batch of small images in NCHW, read and
+//                written in place: the images are the columns of one wide product (see
+//                below), so no transposes are needed to fill the tiles.
 // In the tiled kernels loads outside the matrix are clamped to the last row/column (their
 // products only feed outputs that are never stored), so the inner loops have no branches.
 // Bindings: 0 = Params, 1 = A, 2 = B, 3 = bias (any buffer when bias_mode = 0), 4 = C.
@@ -259,4 +262,112 @@ fn gemm_nt_dot(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     c4[o + blocks_n] = vec4<f32>(dot(c10, one), dot(c11, one), dot(c12, one), dot(c13, one));
     c4[o + 2u * blocks_n] = vec4<f32>(dot(c20, one), dot(c21, one), dot(c22, one), dot(c23, one));
     c4[o + 3u * blocks_n] = vec4<f32>(dot(c30, one), dot(c31, one), dot(c32, one), dot(c33, one));
+}
+
+// gemm_planes: C = A·B for a pointwise convolution over a batch of small images without
+// transposing them: B is [images, K, PLANE] and C is [images, M, PLANE] (NCHW, PLANE = H·W),
+// seen as [K, images·PLANE] and [M, images·PLANE], so the images fill the tiles as if they
+// were one wide matrix. A is K-major [K, M] with M a multiple of 4 (vec4 loads, as
+// gemm_tiled). Each thread computes 8 rows × 16 columns; the columns' offsets in B and C
+// (image, pixel) are found once, before the K loop, and B and C are accessed column by
+// column (a group of 4 columns may span two images). Only the scalar views of B, bias and C
+// are used (a resource may be bound to one variable per entry point).
+// p.n = images·PLANE; bias_mode 0 or 2 (per row); accumulate adds to C.
+override PLANE: u32 = 1u;
+
+// Offsets of the columns c .. c + 3 (clamped to the last) in a [images, rows, PLANE] tensor.
+fn plane_offset(c: u32, rows: u32) -> u32 {
+    let col = min(c, p.n - 1u);
+    let img = col / PLANE;
+    return img * rows * PLANE + (col - img * PLANE);
+}
+
+fn plane_offsets(c: u32, rows: u32) -> vec4<u32> {
+    return vec4<u32>(plane_offset(c, rows), plane_offset(c + 1u, rows), plane_offset(c + 2u, rows),
+                     plane_offset(c + 3u, rows));
+}
+
+fn plane_b(o: vec4<u32>, kb: u32) -> vec4<f32> {
+    return vec4<f32>(b[o.x + kb], b[o.y + kb], b[o.z + kb], b[o.w + kb]);
+}
+
+// Stores one row's 16 columns (four groups of 4 starting at col0) at C offsets o0..o3.
+fn plane_store_row(row: u32, col0: u32, o0: vec4<u32>, o1: vec4<u32>, o2: vec4<u32>, o3: vec4<u32>,
+                   v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
+    if (row >= p.m) { return; }
+    let os = array<vec4<u32>, 4>(o0, o1, o2, o3);
+    let vs = array<vec4<f32>, 4>(v0, v1, v2, v3);
+    let rb = row * PLANE;
+    var add = 0.0;
+    if (p.bias_mode == 2u) { add = bias[row]; }
+    for (var g = 0u; g < 4u; g++) {
+        let col = col0 + 4u * g;
+        if (col >= p.n) { return; }
+        let o = os[g] + vec4<u32>(rb);
+        let r = vs[g] + vec4<f32>(add);
+        for (var i = 0u; i < 4u; i++) {
+            if (col + i >= p.n) { return; }
+            var v = r[i];
+            if (p.accumulate != 0u) { v += c[o[i]]; }
+            c[o[i]] = v;
+        }
+    }
+}
+
+@compute @workgroup_size(TILED_COLS, TILED_ROWS)
+fn gemm_planes(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let col0 = (wid.x * TILED_COLS + lid.x) * 16u;
+    let row0 = (wid.y * TILED_ROWS + lid.y) * 8u;
+    let m4 = p.m / 4u;
+    let ra0 = min(row0 / 4u, m4 - 1u);
+    let ra1 = min(row0 / 4u + 1u, m4 - 1u);
+    let ob0 = plane_offsets(col0, p.k);
+    let ob1 = plane_offsets(col0 + 4u, p.k);
+    let ob2 = plane_offsets(col0 + 8u, p.k);
+    let ob3 = plane_offsets(col0 + 12u, p.k);
+    var c0_0 = vec4<f32>(0.0); var c0_1 = vec4<f32>(0.0); var c0_2 = vec4<f32>(0.0); var c0_3 = vec4<f32>(0.0);
+    var c1_0 = vec4<f32>(0.0); var c1_1 = vec4<f32>(0.0); var c1_2 = vec4<f32>(0.0); var c1_3 = vec4<f32>(0.0);
+    var c2_0 = vec4<f32>(0.0); var c2_1 = vec4<f32>(0.0); var c2_2 = vec4<f32>(0.0); var c2_3 = vec4<f32>(0.0);
+    var c3_0 = vec4<f32>(0.0); var c3_1 = vec4<f32>(0.0); var c3_2 = vec4<f32>(0.0); var c3_3 = vec4<f32>(0.0);
+    var c4_0 = vec4<f32>(0.0); var c4_1 = vec4<f32>(0.0); var c4_2 = vec4<f32>(0.0); var c4_3 = vec4<f32>(0.0);
+    var c5_0 = vec4<f32>(0.0); var c5_1 = vec4<f32>(0.0); var c5_2 = vec4<f32>(0.0); var c5_3 = vec4<f32>(0.0);
+    var c6_0 = vec4<f32>(0.0); var c6_1 = vec4<f32>(0.0); var c6_2 = vec4<f32>(0.0); var c6_3 = vec4<f32>(0.0);
+    var c7_0 = vec4<f32>(0.0); var c7_1 = vec4<f32>(0.0); var c7_2 = vec4<f32>(0.0); var c7_3 = vec4<f32>(0.0);
+    for (var k = 0u; k < p.k; k++) {
+        let kb = k * PLANE;
+        let b0 = plane_b(ob0, kb);
+        let b1 = plane_b(ob1, kb);
+        let b2 = plane_b(ob2, kb);
+        let b3 = plane_b(ob3, kb);
+        let a0 = a4[k * m4 + ra0];
+        let a1 = a4[k * m4 + ra1];
+        var s = vec4<f32>(a0.x);
+        c0_0 = fma(s, b0, c0_0); c0_1 = fma(s, b1, c0_1); c0_2 = fma(s, b2, c0_2); c0_3 = fma(s, b3, c0_3);
+        s = vec4<f32>(a0.y);
+        c1_0 = fma(s, b0, c1_0); c1_1 = fma(s, b1, c1_1); c1_2 = fma(s, b2, c1_2); c1_3 = fma(s, b3, c1_3);
+        s = vec4<f32>(a0.z);
+        c2_0 = fma(s, b0, c2_0); c2_1 = fma(s, b1, c2_1); c2_2 = fma(s, b2, c2_2); c2_3 = fma(s, b3, c2_3);
+        s = vec4<f32>(a0.w);
+        c3_0 = fma(s, b0, c3_0); c3_1 = fma(s, b1, c3_1); c3_2 = fma(s, b2, c3_2); c3_3 = fma(s, b3, c3_3);
+        s = vec4<f32>(a1.x);
+        c4_0 = fma(s, b0, c4_0); c4_1 = fma(s, b1, c4_1); c4_2 = fma(s, b2, c4_2); c4_3 = fma(s, b3, c4_3);
+        s = vec4<f32>(a1.y);
+        c5_0 = fma(s, b0, c5_0); c5_1 = fma(s, b1, c5_1); c5_2 = fma(s, b2, c5_2); c5_3 = fma(s, b3, c5_3);
+        s = vec4<f32>(a1.z);
+        c6_0 = fma(s, b0, c6_0); c6_1 = fma(s, b1, c6_1); c6_2 = fma(s, b2, c6_2); c6_3 = fma(s, b3, c6_3);
+        s = vec4<f32>(a1.w);
+        c7_0 = fma(s, b0, c7_0); c7_1 = fma(s, b1, c7_1); c7_2 = fma(s, b2, c7_2); c7_3 = fma(s, b3, c7_3);
+    }
+    let oc0 = plane_offsets(col0, p.m);
+    let oc1 = plane_offsets(col0 + 4u, p.m);
+    let oc2 = plane_offsets(col0 + 8u, p.m);
+    let oc3 = plane_offsets(col0 + 12u, p.m);
+    plane_store_row(row0, col0, oc0, oc1, oc2, oc3, c0_0, c0_1, c0_2, c0_3);
+    plane_store_row(row0 + 1u, col0, oc0, oc1, oc2, oc3, c1_0, c1_1, c1_2, c1_3);
+    plane_store_row(row0 + 2u, col0, oc0, oc1, oc2, oc3, c2_0, c2_1, c2_2, c2_3);
+    plane_store_row(row0 + 3u, col0, oc0, oc1, oc2, oc3, c3_0, c3_1, c3_2, c3_3);
+    plane_store_row(row0 + 4u, col0, oc0, oc1, oc2, oc3, c4_0, c4_1, c4_2, c4_3);
+    plane_store_row(row0 + 5u, col0, oc0, oc1, oc2, oc3, c5_0, c5_1, c5_2, c5_3);
+    plane_store_row(row0 + 6u, col0, oc0, oc1, oc2, oc3, c6_0, c6_1, c6_2, c6_3);
+    plane_store_row(row0 + 7u, col0, oc0, oc1, oc2, oc3, c7_0, c7_1, c7_2, c7_3);
 }

@@ -149,6 +149,17 @@ fn folded_gemm(
     Ok(c)
 }
 
+/// How a pointwise convolution over small planes (see [`FOLD_BELOW_PIXELS`]) puts its images
+/// into one product (benchmarks compare them).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum SmallPlanes {
+    /// `gemm_planes` reads and writes NCHW in place, the images as columns of one product.
+    #[default]
+    InPlace,
+    /// Transposes to [C, N·H·W], the vec4 GEMM, and a transpose back.
+    Transposes,
+}
+
 /// Pointwise forward: Y[n] = W·X[n] (+ bias) as one batched GEMM with the weight K-major.
 pub fn pointwise_forward(
     x: &Tensor,
@@ -157,9 +168,26 @@ pub fn pointwise_forward(
     s: &ConvShape,
     which: GemmKernel,
 ) -> Result<Tensor> {
+    pointwise_forward_with(x, w, bias, s, which, SmallPlanes::default())
+}
+
+/// [`pointwise_forward`] with a chosen treatment of small planes.
+pub fn pointwise_forward_with(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    which: GemmKernel,
+    small: SmallPlanes,
+) -> Result<Tensor> {
     let hw = s.h * s.w;
     if folds(s) && which != GemmKernel::Naive {
         let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
+        if small == SmallPlanes::InPlace && s.cout % 4 == 0 {
+            let y = Tensor::uninit(x.gpu(), s.output_dims())?;
+            matmul::gemm_planes(&wt, x, bias, &y, s.cout, s.cin, hw, s.n, false)?;
+            return Ok(y);
+        }
         let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
         let yf = folded_gemm(&wt, &xf, s.cout, s.cin, s.n * hw, bias, which)?;
         return layout::swap01(&yf, s.cout, s.n, hw, &s.output_dims());
@@ -189,7 +217,29 @@ pub fn pointwise_backward_input(
     s: &ConvShape,
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
+    pointwise_backward_input_with(g, w, s, into, SmallPlanes::default())
+}
+
+/// [`pointwise_backward_input`] with a chosen treatment of small planes.
+pub fn pointwise_backward_input_with(
+    g: &Tensor,
+    w: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+    small: SmallPlanes,
+) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
+    if folds(s) && small == SmallPlanes::InPlace && s.cin % 4 == 0 {
+        let wk = w.reshape([s.cout, s.cin])?;
+        return match into {
+            Some(dx) => matmul::gemm_planes(&wk, g, None, dx, s.cin, s.cout, hw, s.n, true).map(|_| None),
+            None => {
+                let dx = Tensor::uninit(g.gpu(), [s.n, s.cin, s.h, s.w])?;
+                matmul::gemm_planes(&wk, g, None, &dx, s.cin, s.cout, hw, s.n, false)?;
+                Ok(Some(dx))
+            }
+        };
+    }
     if folds(s) {
         let gf = layout::swap01(g, s.n, s.cout, hw, &[s.cout, s.n * hw])?;
         let dxf = folded_gemm(&w.reshape([s.cout, s.cin])?, &gf, s.cin, s.cout, s.n * hw, None, GemmKernel::Tiled)?;

@@ -30,6 +30,75 @@ pub const GEMM_NAIVE: KernelSpec = kernel("matmul", SHADER, "gemm_naive", &[R, R
 pub const GEMM_TILED_SCALAR: KernelSpec = kernel("matmul", SHADER, "gemm_tiled_scalar", &[R, R, R, RW]);
 pub const GEMM_TILED_VEC4: KernelSpec = kernel("matmul", SHADER, "gemm_tiled", &[R, R, R, RW]);
 pub const GEMM_NT_DOT: KernelSpec = kernel("matmul", SHADER, "gemm_nt_dot", &[R, R, R, RW]);
+pub const GEMM_PLANES: KernelSpec = kernel("matmul", SHADER, "gemm_planes", &[R, R, R, RW]);
+
+/// Thread rows and columns of a 64-thread vec4 GEMM workgroup for `m` output rows: 8 rows
+/// per thread row, up to 8 thread rows, the rest of the threads along n (16 columns each),
+/// so a short M (a projection to 16 or 24 channels) computes no clamped rows.
+fn tile_shape(m: usize) -> (usize, usize) {
+    let rows = m.div_ceil(8).next_power_of_two().min(8);
+    (64 / rows, rows)
+}
+
+/// A pointwise convolution's product over a batch of images in NCHW, in place:
+/// C[img] (+)= A_kmajorᵀ · B[img] (+ bias per row) for B [images, k, plane] and
+/// C [images, m, plane], A stored K-major [k, m] (m a multiple of 4). The images are the
+/// columns of one product (`gemm_planes`), so small planes fill the tiles without the
+/// transposes to [k, images·plane] and back.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_planes(
+    a_kmajor: &Tensor,
+    b: &Tensor,
+    bias: Option<&Tensor>,
+    c: &Tensor,
+    m: usize,
+    k: usize,
+    plane: usize,
+    images: usize,
+    accumulate: bool,
+) -> Result<()> {
+    let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
+    if m % 4 != 0 || !aligned(a_kmajor) {
+        return Err(Error::InvalidArgument(format!(
+            "gemm_planes needs m a multiple of 4 and a 16-byte aligned A, got m {m}"
+        )));
+    }
+    let cols = images * plane;
+    for (name, t, need) in [("A", a_kmajor, k * m), ("B", b, cols * k), ("C", c, cols * m)] {
+        if t.numel() != need {
+            return Err(Error::shape(
+                "gemm_planes",
+                format!("{name} has shape {} ({} elements), the product needs {need}", t.shape(), t.numel()),
+            ));
+        }
+    }
+    if let Some(t) = bias {
+        expect_shape("gemm_planes", "bias", t, &[m])?;
+    }
+    if cols == 0 || m == 0 {
+        return Ok(());
+    }
+    if cols * m.max(k) > u32::MAX as usize {
+        return Err(Error::Limit("gemm_planes: operands above 2^32 elements are not supported".into()));
+    }
+    let params = Params {
+        m: m as u32,
+        n: cols as u32,
+        k: k as u32,
+        batch: 1,
+        accumulate: accumulate as u32,
+        bias_mode: if bias.is_some() { 2 } else { 0 },
+        ..Params::default()
+    };
+    let (tc, tr) = tile_shape(m);
+    let overrides = [("TILED_COLS", tc as f64), ("TILED_ROWS", tr as f64), ("PLANE", plane as f64)];
+    let groups = (cols.div_ceil(16 * tc) as u32, m.div_ceil(8 * tr) as u32, 1);
+    if groups.0 > 65_535 {
+        return Err(Error::Limit(format!("gemm_planes: {cols} columns exceed the workgroup grid")));
+    }
+    let bindings = [a_kmajor.binding(), b.binding(), bias.unwrap_or(a_kmajor).binding(), c.binding()];
+    a_kmajor.gpu().dispatch(&GEMM_PLANES, &overrides, &params, &bindings, groups)
+}
 
 /// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
 /// (K contiguous; batch b at b·a_batch_stride and b·b_batch_stride), K split into chunks of
@@ -234,10 +303,7 @@ impl Gemm {
         let bindings = [a.binding(), b.binding(), bias_t.binding(), c.binding()];
         let gpu = a.gpu();
         if vec4 {
-            // Thread rows (8 output rows each) for M, up to 8; the rest of the 64 threads
-            // along n (16 output columns each).
-            let rows = self.m.div_ceil(8).next_power_of_two().min(8);
-            let cols = 64 / rows;
+            let (cols, rows) = tile_shape(self.m);
             let overrides = [("TILED_COLS", cols as f64), ("TILED_ROWS", rows as f64)];
             let groups = (self.n.div_ceil(16 * cols) as u32, self.m.div_ceil(8 * rows) as u32, batch);
             return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
