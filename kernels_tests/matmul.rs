@@ -247,9 +247,14 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
     // span two images), M not a multiple of 8 (partial thread rows) and columns that do not
     // fill the last tile. Output poisoned with NaN where not accumulating.
     let mut rng = rng("gemm_planes");
-    for &(m, k, plane, images) in
-        &[(4usize, 1usize, 1usize, 1usize), (12, 7, 18, 3), (20, 33, 66, 5), (64, 9, 13, 7), (40, 16, 264, 2)]
-    {
+    for &(m, k, plane, images) in &[
+        (4usize, 1usize, 1usize, 1usize),
+        (12, 7, 18, 3),
+        (20, 33, 66, 5),
+        (64, 9, 13, 7),
+        (40, 16, 264, 2),
+        (8, 5, 20, 3),
+    ] {
         let a = rng.uniform_vec(k * m, -1.0, 1.0);
         let b = rng.uniform_vec(images * k * plane, -1.0, 1.0);
         let bias = rng.uniform_vec(m, -1.0, 1.0);

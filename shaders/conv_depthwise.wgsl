@@ -6,11 +6,11 @@
 //   forward          one thread per output element, direct loads: the baseline.
 //   forward_tiled    one thread per 4 consecutive outputs of a row: each input row window
 //                    (3·stride + k values) is loaded once into registers and reused by the 4
-//                    outputs, and the k·k weights once for all 4.
+//                    outputs, and the k·k weights once for all 4; specialised per layer shape.
 //   backward_input   dx as a gather over the outputs that read each input (no atomics);
 //                    stride and kernel size specialised as override constants. At stride 1
 //                    dx is the correlation of dy with the kernel rotated by 180° and
-//                    padding k − 1 − pad, which forward_tiled computes (flip = 1) faster.
+//                    padding k − 1 − pad, which forward_tiled computes (FLIP) faster.
 //   backward_weight  dw: one workgroup per channel; each thread sums the k·k products over a
 //                    strided share of the output rows' 4-wide tiles (input windows reused
 //                    from registers), then a fixed-order tree in workgroup memory combines
@@ -33,7 +33,7 @@ struct Params {
     has_bias: u32,
     accumulate: u32,
     plane_offset: u32,  // backward_input: first (n, c) plane of this dispatch
-    flip: u32,          // forward_tiled: use the kernel rotated by 180° (stride-1 dx)
+    _pad3: u32,
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
@@ -84,40 +84,49 @@ fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     y[e] = acc;
 }
 
+// forward_tiled is specialised per layer shape: kernel size and stride (KSIZE, STRIDE: the
+// window and tap loops have constant bounds, so the window stays in registers), the kernel
+// rotation FLIP, and the divisors that decode a thread's coordinates (TILES_PER_ROW, OUT_H,
+// CHANNELS: integer division by a uniform value is scalarised on CPU SIMD, by a constant it
+// is a multiply and shift).
+override FLIP: bool = false;
+override TILES_PER_ROW: u32 = 1u;
+override OUT_H: u32 = 1u;
+override CHANNELS: u32 = 1u;
+
 @compute @workgroup_size(WG)
 fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                  @builtin(local_invocation_index) lid: u32) {
-    let tiles_per_row = (p.ow + TILE - 1u) / TILE;
     let t = linear_index(wid, nwg, lid);
-    if (t >= p.n * p.c * p.oh * tiles_per_row) { return; }
-    let ox0 = (t % tiles_per_row) * TILE;
-    let oy = (t / tiles_per_row) % p.oh;
-    let nc = t / (tiles_per_row * p.oh);
-    let c = nc % p.c;
+    let row_index = t / TILES_PER_ROW;     // (n·C + c)·OH + oy
+    let nc = row_index / OUT_H;
+    if (nc >= p.n * CHANNELS) { return; }
+    let ox0 = (t - row_index * TILES_PER_ROW) * TILE;
+    let oy = row_index - nc * OUT_H;
+    let c = nc % CHANNELS;
     var acc = vec4<f32>(0.0);
     if (p.has_bias != 0u) { acc = vec4<f32>(bias[c]); }
     let x0 = nc * p.h * p.w;
-    let span = (TILE - 1u) * p.stride + p.k;
-    let ix0 = i32(ox0 * p.stride) - i32(p.pad);
-    for (var ky = 0u; ky < p.k; ky++) {
-        let iy = i32(oy * p.stride + ky) - i32(p.pad);
+    let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
+    for (var ky = 0u; ky < KSIZE; ky++) {
+        let iy = i32(oy * STRIDE + ky) - i32(p.pad);
         if (iy < 0 || iy >= i32(p.h)) { continue; }
         let row = x0 + u32(iy) * p.w;
         // The input window of this row, zero outside the image.
         var win: array<f32, MAX_WINDOW>;
-        for (var j = 0u; j < span; j++) {
+        for (var j = 0u; j < (TILE - 1u) * STRIDE + KSIZE; j++) {
             let ix = ix0 + i32(j);
             let inside = ix >= 0 && ix < i32(p.w);
             win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
         }
-        for (var kx = 0u; kx < p.k; kx++) {
-            var tap = (c * p.k + ky) * p.k + kx;
-            if (p.flip != 0u) { tap = (c * p.k + (p.k - 1u - ky)) * p.k + (p.k - 1u - kx); }
+        for (var kx = 0u; kx < KSIZE; kx++) {
+            var tap = (c * KSIZE + ky) * KSIZE + kx;
+            if (FLIP) { tap = (c * KSIZE + (KSIZE - 1u - ky)) * KSIZE + (KSIZE - 1u - kx); }
             let wv = wt[tap];
-            acc += wv * vec4<f32>(win[kx], win[p.stride + kx], win[2u * p.stride + kx], win[3u * p.stride + kx]);
+            acc += wv * vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
         }
     }
-    let y0 = (nc * p.oh + oy) * p.ow + ox0;
+    let y0 = row_index * p.ow + ox0;
     for (var j = 0u; j < TILE; j++) {
         if (ox0 + j < p.ow) {
             if (p.accumulate != 0u) { y[y0 + j] = y[y0 + j] + acc[j]; } else { y[y0 + j] = acc[j]; }

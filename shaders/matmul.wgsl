@@ -25,9 +25,11 @@
 //                thread computes a 4×4 block from vec4 loads along K (8 loads feed 16 vec4
 //                FMAs), so a small M×N still spreads over many threads; the caller sums the
 //                partials in a fixed order. Needs M, N, K and chunk multiples of 4.
-//   gemm_planes  a pointwise convolution over a batch of small images in NCHW, read and
-//                written in place: the images are the columns of one wide product (see
-//                below), so no transposes are needed to fill the tiles.
+//                With PLANE4 > 0 (planes mode) B and C are NCHW batches of images whose
+//                planes are 4·PLANE4 pixels, side by side as the columns of one product.
+//   gemm_planes  the same for planes that are not a multiple of 4 pixels: a pointwise
+//                convolution over a batch of small images in NCHW, read and written in
+//                place column by column, so no transposes are needed to fill the tiles.
 // In the tiled kernels loads outside the matrix are clamped to the last row/column (their
 // products only feed outputs that are never stored), so the inner loops have no branches.
 // Bindings: 0 = Params, 1 = A, 2 = B, 3 = bias (any buffer when bias_mode = 0), 4 = C.
@@ -146,19 +148,33 @@ fn gemm_tiled_scalar(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoc
     }
 }
 
-// Stores columns col0 .. col0 + 15 of one row of C from four vec4 accumulators.
-fn store_row16(batch: u32, row: u32, col0: u32, v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
+// Stores columns col0 .. col0 + 15 of one row of C from four vec4 accumulators; `o` holds
+// the vec4 index of each group of 4 columns in row 0, `row_stride` the vec4s per row.
+fn store_row16(row: u32, col0: u32, o: vec4<u32>, row_stride: u32,
+               v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
     if (row >= p.m) { return; }
-    let base4 = (batch * p.c_batch_stride + row * p.n + col0) / 4u;
     let vs = array<vec4<f32>, 4>(v0, v1, v2, v3);
     for (var j = 0u; j < 4u; j++) {
         if (col0 + 4u * j >= p.n) { return; }
+        let idx = o[j] + row * row_stride;
         var r = vs[j];
         if (p.bias_mode == 1u) { r += bias4[col0 / 4u + j]; }
         if (p.bias_mode == 2u) { r += vec4<f32>(bias4[row / 4u][row % 4u]); }
-        if (p.accumulate != 0u) { r += c4[base4 + j]; }
-        c4[base4 + j] = r;
+        if (p.accumulate != 0u) { r += c4[idx]; }
+        c4[idx] = r;
     }
+}
+
+// PLANE4 > 0 (planes mode, see gemm_planes): B is [images, K, 4·PLANE4] and C
+// [images, M, 4·PLANE4], the images side by side as the n = images·4·PLANE4 columns of one
+// product; a group of 4 columns never spans two images. The vec4 index of column group g
+// (0 .. n/4) in row 0 of a [images, rows, 4·PLANE4] tensor:
+override PLANE4: u32 = 0u;
+
+fn plane_group(g: u32, rows: u32) -> u32 {
+    let plane4 = max(PLANE4, 1u); // never divides by the default 0
+    let img = g / plane4;
+    return img * rows * plane4 + (g - img * plane4);
 }
 
 // The workgroup's shape (threads along n × along m, 64 in all) is specialised to the matrix:
@@ -179,10 +195,20 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     // vec4 indices of the two A row groups and the four B column groups (clamped).
     let ra0 = min(row0 / 4u, m4 - 1u);
     let ra1 = min(row0 / 4u + 1u, m4 - 1u);
-    let cb0 = min(col0 / 4u, n4 - 1u);
-    let cb1 = min(col0 / 4u + 1u, n4 - 1u);
-    let cb2 = min(col0 / 4u + 2u, n4 - 1u);
-    let cb3 = min(col0 / 4u + 3u, n4 - 1u);
+    let g0 = col0 / 4u;
+    let cb = min(vec4<u32>(g0, g0 + 1u, g0 + 2u, g0 + 3u), vec4<u32>(n4 - 1u));
+    // B's vec4 index of each column group at k = 0, and its step per k.
+    var ob = vec4<u32>(bbase) + cb;
+    var k_stride = n4;
+    // C's vec4 index of each column group in row 0, and its step per row.
+    var oc = vec4<u32>(batch * p.c_batch_stride / 4u + g0) + vec4<u32>(0u, 1u, 2u, 3u);
+    var row_stride = n4;
+    if (PLANE4 > 0u) {
+        ob = vec4<u32>(plane_group(cb.x, p.k), plane_group(cb.y, p.k), plane_group(cb.z, p.k), plane_group(cb.w, p.k));
+        k_stride = PLANE4;
+        oc = vec4<u32>(plane_group(cb.x, p.m), plane_group(cb.y, p.m), plane_group(cb.z, p.m), plane_group(cb.w, p.m));
+        row_stride = PLANE4;
+    }
     // c<row>_<column group>
     var c0_0 = vec4<f32>(0.0); var c0_1 = vec4<f32>(0.0); var c0_2 = vec4<f32>(0.0); var c0_3 = vec4<f32>(0.0);
     var c1_0 = vec4<f32>(0.0); var c1_1 = vec4<f32>(0.0); var c1_2 = vec4<f32>(0.0); var c1_3 = vec4<f32>(0.0);
@@ -193,10 +219,11 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     var c6_0 = vec4<f32>(0.0); var c6_1 = vec4<f32>(0.0); var c6_2 = vec4<f32>(0.0); var c6_3 = vec4<f32>(0.0);
     var c7_0 = vec4<f32>(0.0); var c7_1 = vec4<f32>(0.0); var c7_2 = vec4<f32>(0.0); var c7_3 = vec4<f32>(0.0);
     for (var k = 0u; k < p.k; k++) {
-        let b0 = b4[bbase + k * n4 + cb0];
-        let b1 = b4[bbase + k * n4 + cb1];
-        let b2 = b4[bbase + k * n4 + cb2];
-        let b3 = b4[bbase + k * n4 + cb3];
+        let kb = k * k_stride;
+        let b0 = b4[ob.x + kb];
+        let b1 = b4[ob.y + kb];
+        let b2 = b4[ob.z + kb];
+        let b3 = b4[ob.w + kb];
         let a0 = a4[abase + k * m4 + ra0];
         let a1 = a4[abase + k * m4 + ra1];
         var s = vec4<f32>(a0.x);
@@ -216,14 +243,14 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
         s = vec4<f32>(a1.w);
         c7_0 = fma(s, b0, c7_0); c7_1 = fma(s, b1, c7_1); c7_2 = fma(s, b2, c7_2); c7_3 = fma(s, b3, c7_3);
     }
-    store_row16(batch, row0, col0, c0_0, c0_1, c0_2, c0_3);
-    store_row16(batch, row0 + 1u, col0, c1_0, c1_1, c1_2, c1_3);
-    store_row16(batch, row0 + 2u, col0, c2_0, c2_1, c2_2, c2_3);
-    store_row16(batch, row0 + 3u, col0, c3_0, c3_1, c3_2, c3_3);
-    store_row16(batch, row0 + 4u, col0, c4_0, c4_1, c4_2, c4_3);
-    store_row16(batch, row0 + 5u, col0, c5_0, c5_1, c5_2, c5_3);
-    store_row16(batch, row0 + 6u, col0, c6_0, c6_1, c6_2, c6_3);
-    store_row16(batch, row0 + 7u, col0, c7_0, c7_1, c7_2, c7_3);
+    store_row16(row0, col0, oc, row_stride, c0_0, c0_1, c0_2, c0_3);
+    store_row16(row0 + 1u, col0, oc, row_stride, c1_0, c1_1, c1_2, c1_3);
+    store_row16(row0 + 2u, col0, oc, row_stride, c2_0, c2_1, c2_2, c2_3);
+    store_row16(row0 + 3u, col0, oc, row_stride, c3_0, c3_1, c3_2, c3_3);
+    store_row16(row0 + 4u, col0, oc, row_stride, c4_0, c4_1, c4_2, c4_3);
+    store_row16(row0 + 5u, col0, oc, row_stride, c5_0, c5_1, c5_2, c5_3);
+    store_row16(row0 + 6u, col0, oc, row_stride, c6_0, c6_1, c6_2, c6_3);
+    store_row16(row0 + 7u, col0, oc, row_stride, c7_0, c7_1, c7_2, c7_3);
 }
 
 // Grid: x = blocks of 64 threads over the (M/4)·(N/4) output blocks, y (and z past 65 535) =

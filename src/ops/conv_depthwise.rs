@@ -25,8 +25,7 @@ pub struct Params {
     pub has_bias: u32,
     pub accumulate: u32,
     pub plane_offset: u32,
-    pub flip: u32,
-    pub _pad: [u32; 3],
+    pub _pad: [u32; 4],
 }
 
 pub const FORWARD: KernelSpec = kernel("conv_depthwise", SHADER, "forward", &[R, R, R, RW]);
@@ -66,8 +65,7 @@ fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
         has_bias: has_bias as u32,
         accumulate: accumulate as u32,
         plane_offset: 0,
-        flip: 0,
-        _pad: [0; 3],
+        _pad: [0; 4],
     }
 }
 
@@ -87,14 +85,37 @@ pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, var
     } else {
         (FORWARD, s.n * s.cin * s.oh * s.ow)
     };
+    let specialised =
+        if tiled { tiled_overrides(s.k, s.cfg.stride, s.ow, s.oh, s.cin, false) } else { overrides().to_vec() };
     x.gpu().dispatch(
         &spec,
-        &overrides(),
+        &specialised,
         &p,
         &[x.binding(), w.binding(), b, y.binding()],
         grid(groups_for(threads, WG)),
     )?;
     Ok(y)
+}
+
+/// `forward_tiled`'s specialisation to a layer: kernel size, stride, rotation and the
+/// divisors of its thread decoding (tiles per output row, output rows, channels).
+fn tiled_overrides(
+    k: usize,
+    stride: usize,
+    ow: usize,
+    oh: usize,
+    channels: usize,
+    flip: bool,
+) -> Vec<(&'static str, f64)> {
+    vec![
+        ("WG", WG as f64),
+        ("KSIZE", k as f64),
+        ("STRIDE", stride as f64),
+        ("FLIP", flip as u32 as f64),
+        ("TILES_PER_ROW", ow.div_ceil(TILE) as f64),
+        ("OUT_H", oh as f64),
+        ("CHANNELS", channels as f64),
+    ]
 }
 
 /// dx (gather), into a new tensor or added into `into`.
@@ -106,11 +127,10 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         let mut p = params(s, false, into.is_some());
         (p.h, p.w, p.oh, p.ow) = (s.oh as u32, s.ow as u32, s.h as u32, s.w as u32);
         p.pad = (s.k - 1 - s.cfg.padding) as u32;
-        p.flip = 1;
         let threads = s.n * s.cin * s.h * s.w.div_ceil(TILE);
         g.gpu().dispatch(
             &FORWARD_TILED,
-            &overrides(),
+            &tiled_overrides(s.k, 1, s.w, s.h, s.cin, true),
             &p,
             &[g.binding(), w.binding(), w.binding(), dx.binding()],
             grid(groups_for(threads, WG)),

@@ -43,8 +43,9 @@ fn tile_shape(m: usize) -> (usize, usize) {
 /// A pointwise convolution's product over a batch of images in NCHW, in place:
 /// C[img] (+)= A_kmajorᵀ · B[img] (+ bias per row) for B [images, k, plane] and
 /// C [images, m, plane], A stored K-major [k, m] (m a multiple of 4). The images are the
-/// columns of one product (`gemm_planes`), so small planes fill the tiles without the
-/// transposes to [k, images·plane] and back.
+/// columns of one product, so small planes fill the tiles without the transposes to
+/// [k, images·plane] and back: the vec4 kernel in planes mode where `plane` is a multiple
+/// of 4, else `gemm_planes` (column-by-column loads and stores).
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_planes(
     a_kmajor: &Tensor,
@@ -91,13 +92,19 @@ pub fn gemm_planes(
         ..Params::default()
     };
     let (tc, tr) = tile_shape(m);
-    let overrides = [("TILED_COLS", tc as f64), ("TILED_ROWS", tr as f64), ("PLANE", plane as f64)];
     let groups = (cols.div_ceil(16 * tc) as u32, m.div_ceil(8 * tr) as u32, 1);
     if groups.0 > 65_535 {
         return Err(Error::Limit(format!("gemm_planes: {cols} columns exceed the workgroup grid")));
     }
     let bindings = [a_kmajor.binding(), b.binding(), bias.unwrap_or(a_kmajor).binding(), c.binding()];
-    a_kmajor.gpu().dispatch(&GEMM_PLANES, &overrides, &params, &bindings, groups)
+    let gpu = a_kmajor.gpu();
+    if plane % 4 == 0 && aligned(b) && aligned(c) {
+        // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
+        let overrides = [("TILED_COLS", tc as f64), ("TILED_ROWS", tr as f64), ("PLANE4", (plane / 4) as f64)];
+        return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
+    }
+    let overrides = [("TILED_COLS", tc as f64), ("TILED_ROWS", tr as f64), ("PLANE", plane as f64)];
+    gpu.dispatch(&GEMM_PLANES, &overrides, &params, &bindings, groups)
 }
 
 /// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
