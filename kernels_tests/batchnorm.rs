@@ -88,6 +88,8 @@ fn batchnorm_small_and_odd_sizes() {
     run_case(3, 7, 5, 3, 0.0, &mut rng);
     run_case(1, 72, 9, 15, 0.0, &mut rng);
     run_case(3, 120, 4, 5, 0.0, &mut rng);
+    // Planes of 3 values: each thread's 8 consecutive elements span three channels.
+    run_case(2, 5, 1, 3, 0.0, &mut rng);
 }
 
 #[test]

@@ -13,12 +13,13 @@
 // `saved` holds (mean, invstd) per channel; `sums` holds (Σ g, Σ g·xhat).
 //
 // Threading: the reductions (`stats`, `backward_reduce`) run one workgroup per channel:
-// each thread walks a strided share of the channel's values, then a fixed-order tree in
-// workgroup memory combines them (deterministic, any M). `eval_stats` is one thread per
-// channel; `normalize` and `backward_input` PER_THREAD consecutive elements per thread on a
-// grid of (x: blocks of a plane's H·W, y and z: the (n, c) plane), so the channel is uniform
-// per workgroup, its constants are folded once per thread, and no thread divides per element
-// (CPU SIMD scalarises integer division).
+// each thread walks a strided share of the channel's N·H·W values (flat, so a small plane
+// still keeps every thread busy), then a fixed-order tree in workgroup memory combines them
+// (deterministic, any M). `eval_stats` is one thread per channel; `normalize` and
+// `backward_input` take PER_THREAD consecutive elements per thread over the flat tensor, the
+// channel's constants folded once per thread (again where a plane ends). The plane size and
+// channel count are override constants (HW, CHANNELS), so no thread divides by a uniform
+// value (CPU SIMD scalarises that integer division).
 // Bindings:
 //   stats:           1 = x, 2 = saved (rw), 3 = running_mean (rw), 4 = running_var (rw)
 //   eval_stats:      1 = running_mean, 2 = running_var, 3 = saved (rw)
@@ -114,6 +115,18 @@ fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.y * nwg.x + wid.x) * WG + lid;
 }
 
+// The layer's plane size and channel count, specialised per layer shape: the passes index
+// the tensor flat and divide only by these constants (a multiply and shift; division by a
+// uniform value is scalarised on CPU SIMD), so small planes fill every SIMD lane.
+override HW: u32 = 1u;
+override CHANNELS: u32 = 1u;
+
+// Index of the j-th value (j < N·HW, image-major) of channel c.
+fn channel_element(c: u32, j: u32) -> u32 {
+    let n = j / HW;
+    return (n * CHANNELS + c) * HW + (j - n * HW);
+}
+
 // Tree-sums part_a (and part_b) over the workgroup; every thread must call it.
 fn tree_sum(lid: u32) {
     workgroupBarrier();
@@ -133,23 +146,18 @@ fn stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     // Uniform per workgroup, so the barriers in tree_sum stay uniform.
     if (c >= p.c) { return; }
     let m = f32(p.n * p.hw);
+    let count = p.n * HW;
     var s = 0.0;
-    for (var n = 0u; n < p.n; n++) {
-        let base = (n * p.c + c) * p.hw;
-        for (var i = lid; i < p.hw; i += WG) { s += x_s[base + i]; }
-    }
+    for (var j = lid; j < count; j += WG) { s += x_s[channel_element(c, j)]; }
     part_a[lid] = s;
     part_b[lid] = 0.0;
     tree_sum(lid);
     let mean = part_a[0] / m;
     workgroupBarrier();
     var q = 0.0;
-    for (var n = 0u; n < p.n; n++) {
-        let base = (n * p.c + c) * p.hw;
-        for (var i = lid; i < p.hw; i += WG) {
-            let d = x_s[base + i] - mean;
-            q += d * d;
-        }
+    for (var j = lid; j < count; j += WG) {
+        let d = x_s[channel_element(c, j)] - mean;
+        q += d * d;
     }
     part_a[lid] = q;
     tree_sum(lid);
@@ -174,25 +182,28 @@ fn eval_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     saved_e[2u * c + 1u] = 1.0 / sqrt(running_var_e[c] + p.eps);
 }
 
-// (plane, position) of this thread on the plane grid; plane ≥ N·C when out of range.
-fn plane_of(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return wid.z * nwg.y + wid.y;
-}
-
 @compute @workgroup_size(WG)
 fn normalize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
-    let plane = plane_of(wid, nwg);
-    let i0 = (wid.x * WG + lid) * PER_THREAD;
-    if (plane >= p.n * p.c || i0 >= p.hw) { return; }
-    let c = plane % p.c;
-    // y = x·scale + shift with the channel's constants folded once per thread.
-    let scale = saved[2u * c + 1u] * gamma_n[c];
-    let shift = beta_n[c] - saved[2u * c] * scale;
-    let base = plane * p.hw;
+    let total = p.n * CHANNELS * HW;
+    let e0 = linear_index(wid, nwg, lid) * PER_THREAD;
+    if (e0 >= total) { return; }
+    let plane = e0 / HW;
+    var end = (plane + 1u) * HW;
+    var c = plane % CHANNELS;
+    // y = x·scale + shift with the channel's constants, refolded where a plane ends.
+    var scale = saved[2u * c + 1u] * gamma_n[c];
+    var shift = beta_n[c] - saved[2u * c] * scale;
     for (var j = 0u; j < PER_THREAD; j++) {
-        let i = i0 + j;
-        if (i < p.hw) { y_n[base + i] = activate(x_s[base + i] * scale + shift); }
+        let e = e0 + j;
+        if (e >= total) { break; }
+        if (e == end) {
+            c = select(c + 1u, 0u, c + 1u == CHANNELS);
+            end += HW;
+            scale = saved[2u * c + 1u] * gamma_n[c];
+            shift = beta_n[c] - saved[2u * c] * scale;
+        }
+        y_n[e] = activate(x_s[e] * scale + shift);
     }
 }
 
@@ -207,14 +218,13 @@ fn backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     let shift = beta_r[c] - mean * scale;
     var sg = 0.0;
     var sgx = 0.0;
-    for (var n = 0u; n < p.n; n++) {
-        let base = (n * p.c + c) * p.hw;
-        for (var i = lid; i < p.hw; i += WG) {
-            var gv = g[base + i];
-            if (p.activation != 0u) { gv = gv * activate_grad(x_b[base + i] * scale + shift); }
-            sg += gv;
-            sgx += gv * (x_b[base + i] - mean) * invstd;
-        }
+    for (var j = lid; j < p.n * HW; j += WG) {
+        let e = channel_element(c, j);
+        let xv = x_b[e];
+        var gv = g[e];
+        if (p.activation != 0u) { gv = gv * activate_grad(xv * scale + shift); }
+        sg += gv;
+        sgx += gv * (xv - mean) * invstd;
     }
     part_a[lid] = sg;
     part_b[lid] = sgx;
@@ -232,35 +242,52 @@ fn backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     }
 }
 
+// dx = a·g' + b·x + d per element (g' = g·act'(z) with z = x·a + shift when an activation is
+// fused), the channel's constants folded once per thread and refolded where a plane ends:
+//   training:   a = γ·invstd, b = −a·invstd·Σgx̂/M, d = −a·(Σg/M) − b·mean
+//   evaluation: a = γ·invstd, b = d = 0
+struct InputConstants {
+    a: f32,
+    shift: f32,
+    b: f32,
+    d: f32,
+}
+
+fn input_constants(c: u32) -> InputConstants {
+    let mean = saved_b[2u * c];
+    let invstd = saved_b[2u * c + 1u];
+    let a = gamma_b[c] * invstd;
+    var k = InputConstants(a, beta_i[c] - mean * a, 0.0, 0.0);
+    if (p.training != 0u) {
+        let m = f32(p.n * HW);
+        k.b = -a * invstd * sums[2u * c + 1u] / m;
+        k.d = -a * sums[2u * c] / m - k.b * mean;
+    }
+    return k;
+}
+
 @compute @workgroup_size(WG)
 fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                   @builtin(local_invocation_index) lid: u32) {
-    let plane = plane_of(wid, nwg);
-    let i0 = (wid.x * WG + lid) * PER_THREAD;
-    if (plane >= p.n * p.c || i0 >= p.hw) { return; }
-    let c = plane % p.c;
-    let mean = saved_b[2u * c];
-    let invstd = saved_b[2u * c + 1u];
-    // dx = a·g + b·x + d with the channel's constants folded once per thread:
-    //   training:   a = γ·invstd, b = −a·invstd·Σgx̂/M, d = −a·(Σg/M) − b·mean
-    //   evaluation: a = γ·invstd, b = d = 0
-    let a = gamma_b[c] * invstd;
-    let shift = beta_i[c] - mean * a;
-    var b = 0.0;
-    var d = 0.0;
-    if (p.training != 0u) {
-        let m = f32(p.n * p.hw);
-        b = -a * invstd * sums[2u * c + 1u] / m;
-        d = -a * sums[2u * c] / m - b * mean;
-    }
-    let base = plane * p.hw;
+    let total = p.n * CHANNELS * HW;
+    let e0 = linear_index(wid, nwg, lid) * PER_THREAD;
+    if (e0 >= total) { return; }
+    let plane = e0 / HW;
+    var end = (plane + 1u) * HW;
+    var c = plane % CHANNELS;
+    var k = input_constants(c);
     for (var j = 0u; j < PER_THREAD; j++) {
-        let i = i0 + j;
-        if (i >= p.hw) { break; }
-        let e = base + i;
+        let e = e0 + j;
+        if (e >= total) { break; }
+        if (e == end) {
+            c = select(c + 1u, 0u, c + 1u == CHANNELS);
+            end += HW;
+            k = input_constants(c);
+        }
+        let xv = x_b[e];
         var gv = g[e];
-        if (p.activation != 0u) { gv = gv * activate_grad(x_b[e] * a + shift); }
-        let v = a * gv + b * x_b[e] + d;
+        if (p.activation != 0u) { gv = gv * activate_grad(xv * k.a + k.shift); }
+        let v = k.a * gv + k.b * xv + k.d;
         if (p.accumulate_input != 0u) { dx[e] = dx[e] + v; } else { dx[e] = v; }
     }
 }

@@ -32,11 +32,11 @@ struct Params {
     pad: u32,
     has_bias: u32,
     accumulate: u32,
-    plane_offset: u32,  // backward_input: first (n, c) plane of this dispatch
-    _pad3: u32,
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
+    _pad3: u32,
+    _pad4: u32,
 }
 
 override WG: u32 = 64u;
@@ -135,47 +135,43 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
 }
 
 // dx[n, c, iy, ix] = Σ_{ky,kx} dy[n, c, oy, ox] · w[c, ky, kx] over oy·s − pad + ky = iy (same for x).
-// The stride and kernel size are override constants (STRIDE, KSIZE): integer division by a
-// uniform value is scalarised on CPU SIMD, by a constant it becomes a multiply and shift.
-// Each thread computes DX_COLUMNS consecutive input columns of one row. Grid: x = column
-// blocks, y = input row, z = (n, c) plane (from plane_offset: planes beyond the dispatch
-// limit go in further dispatches), so no thread decodes its coordinates with divisions.
+// One thread per input element, packed over (plane, row, column) so small planes fill the
+// SIMD lanes (a grid with one row per workgroup left 5 of 6 lanes idle on an 11-pixel row).
+// The stride, kernel size and the divisors of the decoding (IN_W, IN_H, CHANNELS) are
+// override constants: integer division by a uniform value is scalarised on CPU SIMD, by a
+// constant it becomes a multiply and shift.
 override STRIDE: u32 = 1u;
 override KSIZE: u32 = 3u;
-
-const DX_COLUMNS: u32 = 1u; // input columns per thread in backward_input (4 measured slower: 0.41 vs 0.30 s per step)
+override IN_W: u32 = 1u;
+override IN_H: u32 = 1u;
 
 @compute @workgroup_size(WG)
-fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let ix0 = (wid.x * WG + lid) * DX_COLUMNS;
-    let iy = wid.y;
-    let nc = wid.z + p.plane_offset;
-    if (ix0 >= p.w) { return; }
-    let c = nc % p.c;
+fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    let row_index = e / IN_W;      // (n·C + c)·H + iy
+    let nc = row_index / IN_H;
+    if (nc >= p.n * CHANNELS) { return; }
+    let ix = e - row_index * IN_W;
+    let iy = row_index - nc * IN_H;
+    let c = nc % CHANNELS;
     let g0 = nc * p.oh * p.ow;
-    var acc: array<f32, DX_COLUMNS>;
-    for (var j = 0u; j < DX_COLUMNS; j++) { acc[j] = 0.0; }
+    var acc = 0.0;
     let ny = iy + p.pad;
+    let nx = ix + p.pad;
     // Only taps with ky ≡ ny (mod STRIDE) reach an output row: start there, step by STRIDE.
     for (var ky = ny % STRIDE; ky < KSIZE && ky <= ny; ky += STRIDE) {
         let oy = (ny - ky) / STRIDE;
         if (oy >= p.oh) { continue; }
         let row = g0 + oy * p.ow;
         let w0 = (c * KSIZE + ky) * KSIZE;
-        for (var j = 0u; j < DX_COLUMNS; j++) {
-            let nx = ix0 + j + p.pad;
-            for (var kx = nx % STRIDE; kx < KSIZE && kx <= nx; kx += STRIDE) {
-                let ox = (nx - kx) / STRIDE;
-                if (ox >= p.ow) { continue; }
-                acc[j] += g[row + ox] * wt[w0 + kx];
-            }
+        for (var kx = nx % STRIDE; kx < KSIZE && kx <= nx; kx += STRIDE) {
+            let ox = (nx - kx) / STRIDE;
+            if (ox >= p.ow) { continue; }
+            acc += g[row + ox] * wt[w0 + kx];
         }
     }
-    let e0 = (nc * p.h + iy) * p.w + ix0;
-    for (var j = 0u; j < DX_COLUMNS; j++) {
-        if (ix0 + j >= p.w) { break; }
-        if (p.accumulate != 0u) { grad_out[e0 + j] = grad_out[e0 + j] + acc[j]; } else { grad_out[e0 + j] = acc[j]; }
-    }
+    if (p.accumulate != 0u) { grad_out[e] = grad_out[e] + acc; } else { grad_out[e] = acc; }
 }
 
 // dw[c, ky, kx] = Σ_{n, oy, ox} dy[n, c, oy, ox] · x[n, c, oy·s − pad + ky, ox·s − pad + kx].

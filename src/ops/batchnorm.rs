@@ -39,11 +39,9 @@ const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
 const PER_THREAD: usize = 8;
 
-/// The per-element grid: x over a plane's positions, y (and z past 65 535) over the planes.
-fn plane_grid(d: &Dims) -> (u32, u32, u32) {
-    let planes = (d.n * d.c) as u32;
-    let y = planes.min(65_535);
-    (d.hw.div_ceil(WG * PER_THREAD) as u32, y, planes.div_ceil(y))
+/// The per-element passes' grid: PER_THREAD consecutive elements per thread, flat.
+fn element_grid(d: &Dims) -> (u32, u32, u32) {
+    grid(groups_for((d.n * d.c * d.hw).div_ceil(PER_THREAD), WG))
 }
 
 /// Training or evaluation behaviour.
@@ -90,6 +88,11 @@ fn overrides() -> [(&'static str, f64); 1] {
     [("WG", WG as f64)]
 }
 
+/// The passes over the activations, specialised to the layer's plane size and channels.
+fn shape_overrides(d: &Dims) -> [(&'static str, f64); 3] {
+    [("WG", WG as f64), ("HW", d.hw as f64), ("CHANNELS", d.c as f64)]
+}
+
 struct BatchNormBackward {
     /// (mean, invstd) per channel as used by the forward.
     saved: Tensor,
@@ -115,7 +118,7 @@ impl Backward for BatchNormBackward {
         p.activation = self.activation;
         gpu.dispatch(
             &BACKWARD_REDUCE,
-            &overrides(),
+            &shape_overrides(&d),
             &p,
             &[
                 g.binding(),
@@ -135,7 +138,7 @@ impl Backward for BatchNormBackward {
             p.accumulate_input = into.is_some() as u32;
             gpu.dispatch(
                 &BACKWARD_INPUT,
-                &overrides(),
+                &shape_overrides(&d),
                 &p,
                 &[
                     g.binding(),
@@ -146,7 +149,7 @@ impl Backward for BatchNormBackward {
                     dx.binding(),
                     beta.binding(),
                 ],
-                plane_grid(&d),
+                element_grid(&d),
             )?;
             Ok(fresh)
         })?;
@@ -213,7 +216,7 @@ pub fn batch_norm_activation(
             p.training = 1;
             gpu.dispatch(
                 &STATS,
-                &overrides(),
+                &shape_overrides(&d),
                 &p,
                 &[x.binding(), saved.binding(), running_mean.binding(), running_var.binding()],
                 grid(d.c as u32),
@@ -234,10 +237,10 @@ pub fn batch_norm_activation(
     let y = Tensor::uninit(gpu, x.shape().clone())?;
     gpu.dispatch(
         &NORMALIZE,
-        &overrides(),
+        &shape_overrides(&d),
         &p,
         &[x.binding(), saved.binding(), gamma.binding(), beta.binding(), y.binding()],
-        plane_grid(&d),
+        element_grid(&d),
     )?;
     Ok(record(y, &[x, gamma, beta], || {
         Box::new(BatchNormBackward { saved, training, eps, activation: activation_code })

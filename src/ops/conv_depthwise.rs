@@ -24,8 +24,7 @@ pub struct Params {
     pub pad: u32,
     pub has_bias: u32,
     pub accumulate: u32,
-    pub plane_offset: u32,
-    pub _pad: [u32; 4],
+    pub _pad: [u32; 5],
 }
 
 pub const FORWARD: KernelSpec = kernel("conv_depthwise", SHADER, "forward", &[R, R, R, RW]);
@@ -37,8 +36,6 @@ const WG: usize = 64;
 /// Must match TILE and MAX_WINDOW in the shader.
 const TILE: usize = 4;
 const MAX_WINDOW: usize = 16;
-/// Input columns per thread of backward_input (DX_COLUMNS in the shader).
-const DX_COLUMNS: usize = 1;
 /// Largest kernel of backward_weight (MAX_TAPS = 25).
 const MAX_TAPS: usize = 25;
 
@@ -64,8 +61,7 @@ fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
         pad: s.cfg.padding as u32,
         has_bias: has_bias as u32,
         accumulate: accumulate as u32,
-        plane_offset: 0,
-        _pad: [0; 4],
+        _pad: [0; 5],
     }
 }
 
@@ -137,15 +133,23 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         )?;
         return Ok(fresh);
     }
-    let mut p = params(s, false, into.is_some());
-    let overrides = [("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64)];
-    let planes = s.n * s.cin;
-    let max_z = g.gpu().limits().max_compute_workgroups_per_dimension as usize;
-    for first in (0..planes).step_by(max_z.max(1)) {
-        p.plane_offset = first as u32;
-        let groups = (s.w.div_ceil(WG * DX_COLUMNS) as u32, s.h as u32, (planes - first).min(max_z) as u32);
-        g.gpu().dispatch(&BACKWARD_INPUT, &overrides, &p, &[g.binding(), w.binding(), dx.binding()], groups)?;
-    }
+    let p = params(s, false, into.is_some());
+    let overrides = [
+        ("WG", WG as f64),
+        ("STRIDE", s.cfg.stride as f64),
+        ("KSIZE", s.k as f64),
+        ("IN_W", s.w as f64),
+        ("IN_H", s.h as f64),
+        ("CHANNELS", s.cin as f64),
+    ];
+    let threads = s.n * s.cin * s.h * s.w;
+    g.gpu().dispatch(
+        &BACKWARD_INPUT,
+        &overrides,
+        &p,
+        &[g.binding(), w.binding(), dx.binding()],
+        grid(groups_for(threads, WG)),
+    )?;
     Ok(fresh)
 }
 
