@@ -5,6 +5,9 @@
 // containing row iy are oy ∈ [floor(iy·OH/H), ceil((iy+1)·OH/H)), a gather (no atomics).
 //
 // Threading: forward one thread per output, backward one thread per input.
+// backward_global: global pooling (OH = OW = 1), dx = dy[plane] / (H·W) broadcast, with the
+// plane size HW an override constant (no per-element division by a uniform value, which
+// CPU SIMD scalarises, and none of the general bin arithmetic).
 // Bindings: forward 1 = x, 2 = y (rw); backward 1 = dy, 2 = dx (rw).
 
 struct Params {
@@ -72,4 +75,15 @@ fn backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         }
     }
     if (p.accumulate != 0u) { dst[e] = dst[e] + acc; } else { dst[e] = acc; }
+}
+
+override HW: u32 = 1u;
+
+@compute @workgroup_size(WG)
+fn backward_global(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.planes * HW) { return; }
+    let v = src[e / HW] * (1.0 / f32(HW));
+    if (p.accumulate != 0u) { dst[e] = dst[e] + v; } else { dst[e] = v; }
 }

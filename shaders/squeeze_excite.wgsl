@@ -5,7 +5,8 @@
 // Backward: dx = dy · s (broadcast), ds[n, c] = Σ_hw dy · x.
 //
 // Threading: forward and backward_input one thread per element; backward_scale one
-// workgroup per (n, c) plane with a fixed-order tree (deterministic).
+// workgroup per (n, c) plane with a fixed-order tree (deterministic), or, for planes below
+// 256 values, backward_scale_rows: one thread per plane (both sum in a fixed order).
 // Bindings: forward:         1 = x, 2 = s, 3 = y (rw)
 //           backward_input:  1 = dy, 2 = s, 3 = dx (rw)
 //           backward_scale:  1 = dy, 2 = x, 3 = ds (rw)
@@ -30,16 +31,20 @@ fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.y * nwg.x + wid.x) * WG + lid;
 }
 
+// The plane size, an override constant: the per-element passes divide only by it (a multiply
+// and shift; division by a uniform value is scalarised on CPU SIMD).
+override HW: u32 = 1u;
+
 // forward: a = x, b = s;  backward_input: a = dy, b = s.
 fn scaled(e: u32) -> f32 {
-    return a[e] * b[e / p.hw];
+    return a[e] * b[e / HW];
 }
 
 @compute @workgroup_size(WG)
 fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) lid: u32) {
     let e = linear_index(wid, nwg, lid);
-    if (e >= p.planes * p.hw) { return; }
+    if (e >= p.planes * HW) { return; }
     out[e] = scaled(e);
 }
 
@@ -47,7 +52,7 @@ fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
 fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                   @builtin(local_invocation_index) lid: u32) {
     let e = linear_index(wid, nwg, lid);
-    if (e >= p.planes * p.hw) { return; }
+    if (e >= p.planes * HW) { return; }
     if (p.accumulate != 0u) { out[e] = out[e] + scaled(e); } else { out[e] = scaled(e); }
 }
 
@@ -70,4 +75,17 @@ fn backward_scale(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     if (lid == 0u) {
         if (p.accumulate != 0u) { out[plane] = out[plane] + partial[0]; } else { out[plane] = partial[0]; }
     }
+}
+
+// backward_scale for small planes (fewer than SMALL_PLANE values, where a workgroup per plane
+// would leave most of its threads idle): one thread per plane sums its values in order.
+@compute @workgroup_size(WG)
+fn backward_scale_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                       @builtin(local_invocation_index) lid: u32) {
+    let plane = linear_index(wid, nwg, lid);
+    if (plane >= p.planes) { return; }
+    let base = plane * HW;
+    var acc = 0.0;
+    for (var i = 0u; i < HW; i++) { acc += a[base + i] * b[base + i]; }
+    if (p.accumulate != 0u) { out[plane] = out[plane] + acc; } else { out[plane] = acc; }
 }

@@ -23,6 +23,7 @@ pub struct Params {
 
 pub const FORWARD: KernelSpec = kernel("pool", SHADER, "forward", &[R, RW]);
 pub const BACKWARD: KernelSpec = kernel("pool", SHADER, "backward", &[R, RW]);
+pub const BACKWARD_GLOBAL: KernelSpec = kernel("pool", SHADER, "backward_global", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -39,13 +40,13 @@ impl Backward for PoolBackward {
         grads.accumulate_with(x, |into| {
             let (dx, fresh) = crate::ops::grad_out(x.gpu(), into, x.shape().clone())?;
             let p = Params { accumulate: into.is_some() as u32, ..self.params };
-            x.gpu().dispatch(
-                &BACKWARD,
-                &[("WG", WG as f64)],
-                &p,
-                &[g.binding(), dx.binding()],
-                grid(groups_for(x.numel(), WG)),
-            )?;
+            let hw = (p.h * p.w) as f64;
+            let (spec, overrides) = if p.oh == 1 && p.ow == 1 {
+                (&BACKWARD_GLOBAL, vec![("WG", WG as f64), ("HW", hw)])
+            } else {
+                (&BACKWARD, vec![("WG", WG as f64)])
+            };
+            x.gpu().dispatch(spec, &overrides, &p, &[g.binding(), dx.binding()], grid(groups_for(x.numel(), WG)))?;
             Ok(fresh)
         })
     }

@@ -24,6 +24,10 @@ pub struct Params {
 pub const SCALE_FORWARD: KernelSpec = kernel("squeeze_excite", SHADER, "forward", &[R, R, RW]);
 pub const SCALE_BACKWARD_INPUT: KernelSpec = kernel("squeeze_excite", SHADER, "backward_input", &[R, R, RW]);
 pub const SCALE_BACKWARD_SCALE: KernelSpec = kernel("squeeze_excite", SHADER, "backward_scale", &[R, R, RW]);
+pub const SCALE_BACKWARD_SCALE_ROWS: KernelSpec = kernel("squeeze_excite", SHADER, "backward_scale_rows", &[R, R, RW]);
+
+/// Below this many values per plane the scale gradient sums each plane in one thread.
+const SMALL_PLANE: usize = 256;
 
 const WG: usize = 64;
 
@@ -46,7 +50,8 @@ impl Backward for ScaleBackward {
         let gpu = x.gpu();
         let run = |spec: &KernelSpec, a: &Tensor, b: &Tensor, out: &Tensor, acc: bool, groups: u32| {
             let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: acc as u32, _pad: 0 };
-            gpu.dispatch(spec, &[("WG", WG as f64)], &p, &[a.binding(), b.binding(), out.binding()], grid(groups))
+            let overrides = [("WG", WG as f64), ("HW", hw as f64)];
+            gpu.dispatch(spec, &overrides, &p, &[a.binding(), b.binding(), out.binding()], grid(groups))
         };
         grads.accumulate_with(x, |into| {
             let (out, fresh) = crate::ops::grad_out(gpu, into, x.shape().clone())?;
@@ -55,7 +60,11 @@ impl Backward for ScaleBackward {
         })?;
         grads.accumulate_with(s, |into| {
             let (out, fresh) = crate::ops::grad_out(gpu, into, s.shape().clone())?;
-            run(&SCALE_BACKWARD_SCALE, g, x, &out, into.is_some(), (n * c) as u32)?;
+            if hw < SMALL_PLANE {
+                run(&SCALE_BACKWARD_SCALE_ROWS, g, x, &out, into.is_some(), groups_for(n * c, WG))?;
+            } else {
+                run(&SCALE_BACKWARD_SCALE, g, x, &out, into.is_some(), (n * c) as u32)?;
+            }
             Ok(fresh)
         })
     }
@@ -75,7 +84,7 @@ pub fn scale_channels(x: &Tensor, s: &Tensor) -> Result<Tensor> {
     let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: 0, _pad: 0 };
     x.gpu().dispatch(
         &SCALE_FORWARD,
-        &[("WG", WG as f64)],
+        &[("WG", WG as f64), ("HW", hw as f64)],
         &p,
         &[x.binding(), s.binding(), y.binding()],
         grid(groups_for(y.numel(), WG)),
