@@ -180,7 +180,8 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
 // reuses it for the TILE outputs, so 4 outputs cost TILE + k·((TILE − 1)·s + k) loads instead
 // of TILE·(1 + k²). The kernel size and stride are the override constants KSIZE and STRIDE, so
 // the tap loops have constant bounds and the accumulators stay in registers. Items are
-// stepped by WG with the quotient and remainder computed once (no division per item).
+// stepped by WG with the quotient and remainder computed once, and the image of an item's
+// row found by dividing by the constant OUT_H.
 @compute @workgroup_size(WG)
 fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                    @builtin(local_invocation_index) lid: u32) {
@@ -199,8 +200,8 @@ fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     let span = (TILE - 1u) * STRIDE + KSIZE;
     loop {
         if (r >= rows) { break; }
-        let n = r / p.oh;
-        let oy = r - n * p.oh;
+        let n = r / OUT_H;
+        let oy = r - n * OUT_H;
         let ox0 = tile * TILE;
         let grow = ((n * p.c + c) * p.oh + oy) * p.ow;
         var gv = vec4<f32>(0.0);

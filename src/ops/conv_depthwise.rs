@@ -165,7 +165,7 @@ pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tens
     let p = params(s, false, into.is_some());
     g.gpu().dispatch(
         &BACKWARD_WEIGHT,
-        &[("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64)],
+        &[("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64), ("OUT_H", s.oh as f64)],
         &p,
         &[g.binding(), x.binding(), dw.binding()],
         grid(s.cin as u32),
