@@ -162,7 +162,7 @@ fn summary() {
 
 use relmobnet::ops::batchnorm::{self, BatchNormMode};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
-use relmobnet::ops::{conv_dense, conv_depthwise, squeeze_excite};
+use relmobnet::ops::{conv_dense, conv_depthwise, loss, matmul, pool, squeeze_excite};
 
 fn layer_group<'a>(
     c: &'a mut Criterion,
@@ -406,25 +406,114 @@ fn bench_conv_bn_eval(c: &mut Criterion) {
 }
 
 fn bench_squeeze_excite(c: &mut Criterion) {
-    let (n, ch, h, w, sq) = (8, 120, 34, 60, 32);
+    // features.6 (120 channels at 34×60, squeeze 32) and features.15 (960 at 9×15, squeeze 240).
+    for (name, ch, h, w, sq) in [("c120_34x60", 120, 34, 60, 32), ("c960_9x15", 960, 9, 15, 240)] {
+        squeeze_excite_group(c, name, ch, h, w, sq);
+    }
+}
+
+fn squeeze_excite_group(c: &mut Criterion, name: &str, ch: usize, h: usize, w: usize, sq: usize) {
+    let n = 8;
     let x = random(n * ch * h * w, 31).reshape([n, ch, h, w]).unwrap().requires_grad_leaf();
     let w1 = random(sq * ch, 32).reshape([sq, ch, 1, 1]).unwrap().requires_grad_leaf();
     let b1 = random(sq, 33).requires_grad_leaf();
     let w2 = random(ch * sq, 34).reshape([ch, sq, 1, 1]).unwrap().requires_grad_leaf();
     let b2 = random(ch, 35).requires_grad_leaf();
     let dy = random(x.numel(), 36).reshape(x.dims().to_vec()).unwrap();
-    let mut group = c.benchmark_group("squeeze_excite/c120_34x60");
+    let mut group = c.benchmark_group(format!("squeeze_excite/{name}"));
     group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
     group.throughput(Throughput::Bytes((x.numel() * 4 * 3) as u64));
     group.bench_function("forward", |bench| {
         bench
             .iter_custom(|iters| timed(iters, || drop(squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap())))
     });
+    for kernel in [squeeze_excite::ScaleGradKernel::WorkgroupPerPlane, squeeze_excite::ScaleGradKernel::ThreadPerPlane] {
+        let label = format!("{kernel:?}").to_lowercase();
+        group.bench_function(format!("scale_gradient/{label}"), |bench| {
+            bench.iter_custom(|iters| timed(iters, || drop(squeeze_excite::scale_gradient_with(&dy, &x, kernel).unwrap())))
+        });
+    }
     group.bench_function("forward_backward", |bench| {
         bench.iter_custom(|iters| {
             timed(iters, || {
                 let y = squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap();
                 drop(relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap().backward().unwrap());
+            })
+        })
+    });
+    group.finish();
+}
+
+fn bench_pool(c: &mut Criterion) {
+    // Global average pooling: the last stage (960 channels at 9×15) and a squeeze-excite
+    // block's squeeze (120 channels at 34×60); backward by the general bin gather and by the
+    // global broadcast.
+    for (name, ch, h, w) in [("c960_9x15", 960, 9, 15), ("c120_34x60", 120, 34, 60)] {
+        let n = 8;
+        let x = random(n * ch * h * w, 41).reshape([n, ch, h, w]).unwrap();
+        let dy = random(n * ch, 42).reshape([n, ch, 1, 1]).unwrap();
+        let mut group = c.benchmark_group(format!("pool_global/{name}"));
+        group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+        group.throughput(Throughput::Bytes((x.numel() * 4) as u64));
+        group.bench_function("forward", |bench| {
+            bench.iter_custom(|iters| timed(iters, || drop(pool::adaptive_avg_pool2d(&x, 1, 1).unwrap())))
+        });
+        for kernel in [pool::PoolBackwardKernel::General, pool::PoolBackwardKernel::Global] {
+            let label = format!("{kernel:?}").to_lowercase();
+            group.bench_function(format!("backward/{label}"), |bench| {
+                bench.iter_custom(|iters| {
+                    timed(iters, || drop(pool::global_pool_backward_with(&dy, [n, ch, h, w], kernel).unwrap()))
+                })
+            });
+        }
+        group.finish();
+    }
+}
+
+fn bench_adam(c: &mut Criterion) {
+    // One Adam step over all of RelMobNet's parameters (5.5 M values in 178 tensors): one fused
+    // dispatch per tensor reading the gradient and updating the value and both moments.
+    let mut model = relmobnet::nn::RelMobNet::new(gpu(), 0).unwrap();
+    let params: Vec<Tensor> = relmobnet::nn::Module::parameters(&mut model).into_iter().map(|(_, t)| t).collect();
+    let refs: Vec<&Tensor> = params.iter().collect();
+    let mut loss = relmobnet::ops::reduce::sum(refs[0]).unwrap();
+    for p in &refs[1..] {
+        loss = elementwise::add(&loss, &relmobnet::ops::reduce::sum(p).unwrap()).unwrap();
+    }
+    let grads = loss.backward().unwrap();
+    let values: usize = params.iter().map(|t| t.numel()).sum();
+    let mut adam = relmobnet::optim::Adam::new(relmobnet::optim::AdamConfig::default()).unwrap();
+    let mut group = c.benchmark_group("adam/relmobnet_parameters");
+    group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+    group.throughput(Throughput::Bytes((values * 4 * 7) as u64));
+    group.bench_function("step", |bench| bench.iter_custom(|iters| timed(iters, || adam.step(&refs, &grads).unwrap())));
+    group.finish();
+}
+
+fn bench_heads_and_loss(c: &mut Criterion) {
+    // The pose heads (1920 → 128 → 3 and → 4, ReLU between) and the loss on a batch of 8
+    // pairs, forward and backward: small GEMMs whose cost is mostly the dispatches.
+    let b = 8;
+    let feat = random(b * 1920, 51).reshape([b, 1920]).unwrap().requires_grad_leaf();
+    let layer = |fin: usize, fout: usize, seed: u64| {
+        (
+            random(fout * fin, seed).reshape([fout, fin]).unwrap().requires_grad_leaf(),
+            random(fout, seed + 1).requires_grad_leaf(),
+        )
+    };
+    let (t1, t2, q1, q2) = (layer(1920, 128, 52), layer(128, 3, 54), layer(1920, 128, 56), layer(128, 4, 58));
+    let (t, q) = (random(b * 3, 60).reshape([b, 3]).unwrap(), random(b * 4, 61).reshape([b, 4]).unwrap());
+    let head = |x: &Tensor, (w1, b1): &(Tensor, Tensor), (w2, b2): &(Tensor, Tensor)| {
+        let h = elementwise::relu(&matmul::linear(x, w1, Some(b1)).unwrap()).unwrap();
+        matmul::linear(&h, w2, Some(b2)).unwrap()
+    };
+    let mut group = c.benchmark_group("heads_and_loss/batch8");
+    group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+    group.bench_function("forward_backward", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let loss = loss::pose_loss(&head(&feat, &t1, &t2), &head(&feat, &q1, &q2), &t, &q).unwrap();
+                drop(loss.backward().unwrap());
             })
         })
     });
@@ -442,6 +531,9 @@ fn main() {
     bench_batchnorm(&mut c);
     bench_conv_bn_eval(&mut c);
     bench_squeeze_excite(&mut c);
+    bench_pool(&mut c);
+    bench_adam(&mut c);
+    bench_heads_and_loss(&mut c);
     c.final_summary();
     if std::env::args().all(|a| a != "--list") {
         summary();

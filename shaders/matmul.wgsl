@@ -19,17 +19,17 @@
 //                a vec4, each thread computes an 8×16 block (32 vec4 accumulators held in
 //                named variables, which lavapipe keeps in registers where arrays spill), and
 //                stores are vec4. Per k: 2 + 4 vec4 loads feed 32 vec4 FMAs.
+//                With PLANE4 > 0 (planes mode) B and C are NCHW batches of images whose
+//                planes are 4·PLANE4 pixels, side by side as the columns of one product.
 //   gemm_nt_dot  partial products P[b·chunks + j] = A[b][:, K_j] · B[b][:, K_j]ᵀ for A [M, K]
 //                and B [N, K] both stored with K contiguous (a pointwise convolution's dY and
 //                X per image: its weight gradient), K split into chunks of `chunk`: each
 //                thread computes a 4×4 block from vec4 loads along K (8 loads feed 16 vec4
 //                FMAs), so a small M×N still spreads over many threads; the caller sums the
 //                partials in a fixed order. Needs M, N, K and chunk multiples of 4.
-//                With PLANE4 > 0 (planes mode) B and C are NCHW batches of images whose
-//                planes are 4·PLANE4 pixels, side by side as the columns of one product.
-//   gemm_planes  the same for planes that are not a multiple of 4 pixels: a pointwise
-//                convolution over a batch of small images in NCHW, read and written in
-//                place column by column, so no transposes are needed to fill the tiles.
+//   gemm_planes  gemm_tiled's planes mode for planes that are not a multiple of 4 pixels:
+//                a pointwise convolution over a batch of small images in NCHW, read and
+//                written in place column by column, so no transposes fill the tiles.
 // In the tiled kernels loads outside the matrix are clamped to the last row/column (their
 // products only feed outputs that are never stored), so the inner loops have no branches.
 // Bindings: 0 = Params, 1 = A, 2 = B, 3 = bias (any buffer when bias_mode = 0), 4 = C.

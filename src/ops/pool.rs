@@ -37,19 +37,47 @@ impl Backward for PoolBackward {
     }
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let x = &inputs[0];
+        let kernel = if self.params.oh == 1 && self.params.ow == 1 {
+            PoolBackwardKernel::Global
+        } else {
+            PoolBackwardKernel::General
+        };
         grads.accumulate_with(x, |into| {
             let (dx, fresh) = crate::ops::grad_out(x.gpu(), into, x.shape().clone())?;
-            let p = Params { accumulate: into.is_some() as u32, ..self.params };
-            let hw = (p.h * p.w) as f64;
-            let (spec, overrides) = if p.oh == 1 && p.ow == 1 {
-                (&BACKWARD_GLOBAL, vec![("WG", WG as f64), ("HW", hw)])
-            } else {
-                (&BACKWARD, vec![("WG", WG as f64)])
-            };
-            x.gpu().dispatch(spec, &overrides, &p, &[g.binding(), dx.binding()], grid(groups_for(x.numel(), WG)))?;
+            launch_backward(g, &dx, Params { accumulate: into.is_some() as u32, ..self.params }, kernel)?;
             Ok(fresh)
         })
     }
+}
+
+/// Kernel of the pooling backward (benchmarks compare them).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoolBackwardKernel {
+    /// Any output size: each input gathers from the bins that contain it.
+    General,
+    /// Global pooling only (1×1 output): a broadcast of dy / (H·W).
+    Global,
+}
+
+fn launch_backward(g: &Tensor, dx: &Tensor, p: Params, kernel: PoolBackwardKernel) -> Result<()> {
+    let (spec, overrides) = match kernel {
+        PoolBackwardKernel::Global => (&BACKWARD_GLOBAL, vec![("WG", WG as f64), ("HW", (p.h * p.w) as f64)]),
+        PoolBackwardKernel::General => (&BACKWARD, vec![("WG", WG as f64)]),
+    };
+    g.gpu().dispatch(spec, &overrides, &p, &[g.binding(), dx.binding()], grid(groups_for(dx.numel(), WG)))
+}
+
+/// The input gradient of global average pooling of an [N, C, H, W] input, from dy [N, C, 1, 1],
+/// with a chosen kernel (no autograd).
+pub fn global_pool_backward_with(g: &Tensor, input_dims: [usize; 4], kernel: PoolBackwardKernel) -> Result<Tensor> {
+    let [n, c, h, w] = input_dims;
+    if g.numel() != n * c {
+        return Err(Error::shape("adaptive_avg_pool2d backward", format!("dy {} for input {input_dims:?}", g.shape())));
+    }
+    let p = Params { planes: (n * c) as u32, h: h as u32, w: w as u32, oh: 1, ow: 1, accumulate: 0, _pad: [0; 2] };
+    let dx = Tensor::uninit(g.gpu(), input_dims)?;
+    launch_backward(g, &dx, p, kernel)?;
+    Ok(dx)
 }
 
 /// `torch.nn.functional.adaptive_avg_pool2d(x, (oh, ow))` on x [N, C, H, W].

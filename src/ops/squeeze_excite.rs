@@ -60,14 +60,42 @@ impl Backward for ScaleBackward {
         })?;
         grads.accumulate_with(s, |into| {
             let (out, fresh) = crate::ops::grad_out(gpu, into, s.shape().clone())?;
-            if hw < SMALL_PLANE {
-                run(&SCALE_BACKWARD_SCALE_ROWS, g, x, &out, into.is_some(), groups_for(n * c, WG))?;
-            } else {
-                run(&SCALE_BACKWARD_SCALE, g, x, &out, into.is_some(), (n * c) as u32)?;
-            }
+            let kernel = if hw < SMALL_PLANE { ScaleGradKernel::ThreadPerPlane } else { ScaleGradKernel::WorkgroupPerPlane };
+            launch_scale_gradient(g, x, &out, into.is_some(), kernel)?;
             Ok(fresh)
         })
     }
+}
+
+/// Kernel of the scale gradient ds[n, c] = Σ_hw dy·x (benchmarks compare them).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScaleGradKernel {
+    /// One workgroup per plane and a tree in workgroup memory (large planes).
+    WorkgroupPerPlane,
+    /// One thread per plane summing in order (small planes).
+    ThreadPerPlane,
+}
+
+fn launch_scale_gradient(g: &Tensor, x: &Tensor, out: &Tensor, accumulate: bool, kernel: ScaleGradKernel) -> Result<()> {
+    let (n, c, hw) = plane_dims(x)?;
+    let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: accumulate as u32, _pad: 0 };
+    let (spec, groups) = match kernel {
+        ScaleGradKernel::WorkgroupPerPlane => (&SCALE_BACKWARD_SCALE, (n * c) as u32),
+        ScaleGradKernel::ThreadPerPlane => (&SCALE_BACKWARD_SCALE_ROWS, groups_for(n * c, WG)),
+    };
+    let overrides = [("WG", WG as f64), ("HW", hw as f64)];
+    x.gpu().dispatch(spec, &overrides, &p, &[g.binding(), x.binding(), out.binding()], grid(groups))
+}
+
+/// ds [N, C] of `scale_channels` from dy and x [N, C, H, W] with a chosen kernel (no autograd).
+pub fn scale_gradient_with(g: &Tensor, x: &Tensor, kernel: ScaleGradKernel) -> Result<Tensor> {
+    let (n, c, _) = plane_dims(x)?;
+    if g.numel() != x.numel() {
+        return Err(Error::shape("scale_channels backward", format!("dy {} for input {}", g.shape(), x.shape())));
+    }
+    let out = Tensor::uninit(x.gpu(), [n, c])?;
+    launch_scale_gradient(g, x, &out, false, kernel)?;
+    Ok(out)
 }
 
 /// y[n, c, h, w] = x[n, c, h, w] · s[n, c].
