@@ -427,10 +427,13 @@ fn squeeze_excite_group(c: &mut Criterion, name: &str, ch: usize, h: usize, w: u
         bench
             .iter_custom(|iters| timed(iters, || drop(squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap())))
     });
-    for kernel in [squeeze_excite::ScaleGradKernel::WorkgroupPerPlane, squeeze_excite::ScaleGradKernel::ThreadPerPlane] {
+    for kernel in [squeeze_excite::ScaleGradKernel::WorkgroupPerPlane, squeeze_excite::ScaleGradKernel::ThreadPerPlane]
+    {
         let label = format!("{kernel:?}").to_lowercase();
         group.bench_function(format!("scale_gradient/{label}"), |bench| {
-            bench.iter_custom(|iters| timed(iters, || drop(squeeze_excite::scale_gradient_with(&dy, &x, kernel).unwrap())))
+            bench.iter_custom(|iters| {
+                timed(iters, || drop(squeeze_excite::scale_gradient_with(&dy, &x, kernel).unwrap()))
+            })
         });
     }
     group.bench_function("forward_backward", |bench| {

@@ -13,7 +13,10 @@ use crate::common::*;
 #[test]
 fn scale_channels_forward_and_backward() {
     let mut rng = rng("se_scale");
-    for &(n, c, h, w) in &[(1usize, 1usize, 1usize, 1usize), (3, 7, 5, 9), (2, 72, 17, 30), (1, 120, 9, 15)] {
+    // 600 planes take the thread-per-plane scale gradient, the others a workgroup per plane.
+    for &(n, c, h, w) in
+        &[(1usize, 1usize, 1usize, 1usize), (3, 7, 5, 9), (2, 72, 17, 30), (1, 120, 9, 15), (2, 300, 3, 5)]
+    {
         let hw = h * w;
         let x = rng.uniform_vec(n * c * hw, -1.0, 1.0);
         let s = rng.uniform_vec(n * c, 0.0, 1.0);

@@ -5,8 +5,9 @@
 // Backward: dx = dy · s (broadcast), ds[n, c] = Σ_hw dy · x.
 //
 // Threading: forward and backward_input one thread per element; backward_scale one
-// workgroup per (n, c) plane with a fixed-order tree (deterministic), or, for planes below
-// 256 values, backward_scale_rows: one thread per plane (both sum in a fixed order).
+// workgroup per (n, c) plane with a fixed-order tree (deterministic), or, where there are
+// enough planes to fill the machine, backward_scale_rows: one thread per plane (both sum in
+// a fixed order).
 // Bindings: forward:         1 = x, 2 = s, 3 = y (rw)
 //           backward_input:  1 = dy, 2 = s, 3 = dx (rw)
 //           backward_scale:  1 = dy, 2 = x, 3 = ds (rw)
@@ -77,8 +78,8 @@ fn backward_scale(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     }
 }
 
-// backward_scale for small planes (fewer than SMALL_PLANE values, where a workgroup per plane
-// would leave most of its threads idle): one thread per plane sums its values in order.
+// backward_scale with one thread per plane summing its values in order: no barriers and no
+// idle threads on small planes; the launcher picks it when there are many planes.
 @compute @workgroup_size(WG)
 fn backward_scale_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                        @builtin(local_invocation_index) lid: u32) {

@@ -26,8 +26,10 @@ pub const SCALE_BACKWARD_INPUT: KernelSpec = kernel("squeeze_excite", SHADER, "b
 pub const SCALE_BACKWARD_SCALE: KernelSpec = kernel("squeeze_excite", SHADER, "backward_scale", &[R, R, RW]);
 pub const SCALE_BACKWARD_SCALE_ROWS: KernelSpec = kernel("squeeze_excite", SHADER, "backward_scale_rows", &[R, R, RW]);
 
-/// Below this many values per plane the scale gradient sums each plane in one thread.
-const SMALL_PLANE: usize = 256;
+/// The scale gradient sums each plane in one thread when there are at least this many planes
+/// (enough threads to fill the machine; criterion: 1.6× faster than a workgroup per plane
+/// on 8×120 planes of 34×60, 7.7× on 8×960 planes of 9×15), else in a workgroup per plane.
+const THREAD_PER_PLANE_FROM: usize = 512;
 
 const WG: usize = 64;
 
@@ -60,7 +62,11 @@ impl Backward for ScaleBackward {
         })?;
         grads.accumulate_with(s, |into| {
             let (out, fresh) = crate::ops::grad_out(gpu, into, s.shape().clone())?;
-            let kernel = if hw < SMALL_PLANE { ScaleGradKernel::ThreadPerPlane } else { ScaleGradKernel::WorkgroupPerPlane };
+            let kernel = if n * c >= THREAD_PER_PLANE_FROM {
+                ScaleGradKernel::ThreadPerPlane
+            } else {
+                ScaleGradKernel::WorkgroupPerPlane
+            };
             launch_scale_gradient(g, x, &out, into.is_some(), kernel)?;
             Ok(fresh)
         })
@@ -76,7 +82,13 @@ pub enum ScaleGradKernel {
     ThreadPerPlane,
 }
 
-fn launch_scale_gradient(g: &Tensor, x: &Tensor, out: &Tensor, accumulate: bool, kernel: ScaleGradKernel) -> Result<()> {
+fn launch_scale_gradient(
+    g: &Tensor,
+    x: &Tensor,
+    out: &Tensor,
+    accumulate: bool,
+    kernel: ScaleGradKernel,
+) -> Result<()> {
     let (n, c, hw) = plane_dims(x)?;
     let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: accumulate as u32, _pad: 0 };
     let (spec, groups) = match kernel {
