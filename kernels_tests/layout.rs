@@ -1,4 +1,5 @@
-//! Concatenation along dimension 1 (features and NCHW channels) and its backward.
+//! Concatenation along dimension 1 (features and NCHW channels) and its backward; the
+//! transposes and the axis swap used inside the convolutions.
 //! Pure copies: results must be exact.
 
 use relmobnet::ops::{elementwise, layout, reduce};
@@ -60,5 +61,28 @@ fn transpose_matches_reference() {
         assert_eq!(t.dims(), &[c, r]);
         let want: Vec<f64> = (0..c * r).map(|e| x[(e % r) * c + e / r] as f64).collect();
         assert_close("transpose", &t.to_vec().unwrap(), &want, 0.0, 0.0);
+    }
+}
+
+#[test]
+fn batched_transpose_and_axis_swap_match_reference() {
+    // The test GPU poisons new outputs with NaN, so an unwritten element fails.
+    let mut rng = rng("transpose_batched");
+    for &(b, r, c) in &[(1usize, 1usize, 1usize), (3, 7, 5), (16, 160, 18), (2, 13, 66)] {
+        let x = rng.uniform_vec(b * r * c, -1.0, 1.0);
+        let xt = upload(&x, &[b, r, c]);
+        let t = layout::transpose_batched(&xt, b, r, c).unwrap();
+        assert_eq!(t.dims(), &[b * c, r]);
+        let want: Vec<f64> = (0..b * c * r)
+            .map(|e| (e / (c * r), (e / r) % c, e % r))
+            .map(|(bi, j, i)| x[(bi * r + i) * c + j] as f64)
+            .collect();
+        assert_close(&format!("transpose_batched {b}x{r}x{c}"), &t.to_vec().unwrap(), &want, 0.0, 0.0);
+        let s = layout::swap01(&xt, b, r, c, &[r, b, c]).unwrap();
+        let want: Vec<f64> = (0..b * r * c)
+            .map(|e| (e / (b * c), (e / c) % b, e % c))
+            .map(|(i, bi, j)| x[(bi * r + i) * c + j] as f64)
+            .collect();
+        assert_close(&format!("swap01 {b}x{r}x{c}"), &s.to_vec().unwrap(), &want, 0.0, 0.0);
     }
 }

@@ -11,8 +11,8 @@
 // so a pointwise convolution over small images runs as one GEMM over all images):
 //   swap01:    dst[b, a, r] = src[a, b, r]   (outer = A, part_cols = B, whole_cols = R)
 // Transposing each matrix of a batch [B, I, J] into [B, J, I] (NCHW → NHWC per image):
-//   transpose_batched: dst[b, j, i] = src[b, i, j]   (outer = I, part_cols = J, offset = B)
-//   on a grid x: blocks of J, y: i, z: b, so no thread divides to find its coordinates.
+//   transpose_batched: dst[b, j, i] = src[b, i, j]   (offset = B; I and J as constants)
+//   one thread per destination element over a flat grid, so small matrices fill the lanes.
 // Threading: one thread per element of the smaller tensor.
 // Bindings: 0 = Params, 1 = src (read), 2 = dst (read_write).
 
@@ -87,13 +87,19 @@ fn swap01(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     dst[b * a_n * r_n + i] = src[(a * b_n + b) * r_n + r];
 }
 
+// The matrix shape as override constants: one thread per destination element, in order (the
+// writes are contiguous), its coordinates found by dividing by constants.
+override T_ROWS: u32 = 1u;
+override T_COLS: u32 = 1u;
+
 @compute @workgroup_size(WG)
-fn transpose_batched(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let j = wid.x * WG + lid;
-    let i = wid.y;
-    let b = wid.z;
-    let rows = p.outer;
-    let cols = p.part_cols;
-    if (j >= cols) { return; }
-    dst[(b * cols + j) * rows + i] = src[(b * rows + i) * cols + j];
+fn transpose_batched(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                     @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);     // (b·J + j)·I + i
+    let bj = e / T_ROWS;
+    let b = bj / T_COLS;
+    if (b >= p.offset) { return; }
+    let i = e - bj * T_ROWS;
+    let j = bj - b * T_COLS;
+    dst[e] = src[(b * T_ROWS + i) * T_COLS + j];
 }

@@ -233,11 +233,6 @@ pub fn transpose_batched(x: &Tensor, batch: usize, rows: usize, cols: usize) -> 
             format!("[{batch}, {rows}, {cols}] does not match {}", x.shape()),
         ));
     }
-    if rows > 65_535 || batch > 65_535 {
-        return Err(Error::Limit(format!(
-            "transpose_batched: {batch} matrices of {rows} rows exceed the 65 535 workgroups per grid dimension"
-        )));
-    }
     let out = Tensor::uninit(x.gpu(), [batch * cols, rows])?;
     let params = Params {
         outer: rows as u32,
@@ -249,10 +244,10 @@ pub fn transpose_batched(x: &Tensor, batch: usize, rows: usize, cols: usize) -> 
     };
     x.gpu().dispatch(
         &TRANSPOSE_BATCHED,
-        &[("WG", WG as f64)],
+        &[("WG", WG as f64), ("T_ROWS", rows as f64), ("T_COLS", cols as f64)],
         &params,
         &[x.binding(), out.binding()],
-        (cols.div_ceil(WG) as u32, rows as u32, batch as u32),
+        grid(groups_for(x.numel(), WG)),
     )?;
     Ok(out)
 }
