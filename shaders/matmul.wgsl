@@ -177,6 +177,65 @@ fn plane_group(g: u32, rows: u32) -> u32 {
     return img * rows * plane4 + (g - img * plane4);
 }
 
+// The 8×16 register tile of gemm_tiled and gemm_planes: 32 vec4 accumulators as named
+// fields (lavapipe keeps a local struct's fields in registers where it spills arrays), c<row>_<column group>.
+struct Tile {
+    c0_0: vec4<f32>,
+    c0_1: vec4<f32>,
+    c0_2: vec4<f32>,
+    c0_3: vec4<f32>,
+    c1_0: vec4<f32>,
+    c1_1: vec4<f32>,
+    c1_2: vec4<f32>,
+    c1_3: vec4<f32>,
+    c2_0: vec4<f32>,
+    c2_1: vec4<f32>,
+    c2_2: vec4<f32>,
+    c2_3: vec4<f32>,
+    c3_0: vec4<f32>,
+    c3_1: vec4<f32>,
+    c3_2: vec4<f32>,
+    c3_3: vec4<f32>,
+    c4_0: vec4<f32>,
+    c4_1: vec4<f32>,
+    c4_2: vec4<f32>,
+    c4_3: vec4<f32>,
+    c5_0: vec4<f32>,
+    c5_1: vec4<f32>,
+    c5_2: vec4<f32>,
+    c5_3: vec4<f32>,
+    c6_0: vec4<f32>,
+    c6_1: vec4<f32>,
+    c6_2: vec4<f32>,
+    c6_3: vec4<f32>,
+    c7_0: vec4<f32>,
+    c7_1: vec4<f32>,
+    c7_2: vec4<f32>,
+    c7_3: vec4<f32>,
+}
+
+// One k step of the tile: rows from A's two vec4s, four column groups of B.
+fn tile_step(t: ptr<function, Tile>, a0: vec4<f32>, a1: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>,
+             b3: vec4<f32>) {
+    var s: vec4<f32>;
+    s = vec4<f32>(a0.x);
+    (*t).c0_0 = fma(s, b0, (*t).c0_0); (*t).c0_1 = fma(s, b1, (*t).c0_1); (*t).c0_2 = fma(s, b2, (*t).c0_2); (*t).c0_3 = fma(s, b3, (*t).c0_3);
+    s = vec4<f32>(a0.y);
+    (*t).c1_0 = fma(s, b0, (*t).c1_0); (*t).c1_1 = fma(s, b1, (*t).c1_1); (*t).c1_2 = fma(s, b2, (*t).c1_2); (*t).c1_3 = fma(s, b3, (*t).c1_3);
+    s = vec4<f32>(a0.z);
+    (*t).c2_0 = fma(s, b0, (*t).c2_0); (*t).c2_1 = fma(s, b1, (*t).c2_1); (*t).c2_2 = fma(s, b2, (*t).c2_2); (*t).c2_3 = fma(s, b3, (*t).c2_3);
+    s = vec4<f32>(a0.w);
+    (*t).c3_0 = fma(s, b0, (*t).c3_0); (*t).c3_1 = fma(s, b1, (*t).c3_1); (*t).c3_2 = fma(s, b2, (*t).c3_2); (*t).c3_3 = fma(s, b3, (*t).c3_3);
+    s = vec4<f32>(a1.x);
+    (*t).c4_0 = fma(s, b0, (*t).c4_0); (*t).c4_1 = fma(s, b1, (*t).c4_1); (*t).c4_2 = fma(s, b2, (*t).c4_2); (*t).c4_3 = fma(s, b3, (*t).c4_3);
+    s = vec4<f32>(a1.y);
+    (*t).c5_0 = fma(s, b0, (*t).c5_0); (*t).c5_1 = fma(s, b1, (*t).c5_1); (*t).c5_2 = fma(s, b2, (*t).c5_2); (*t).c5_3 = fma(s, b3, (*t).c5_3);
+    s = vec4<f32>(a1.z);
+    (*t).c6_0 = fma(s, b0, (*t).c6_0); (*t).c6_1 = fma(s, b1, (*t).c6_1); (*t).c6_2 = fma(s, b2, (*t).c6_2); (*t).c6_3 = fma(s, b3, (*t).c6_3);
+    s = vec4<f32>(a1.w);
+    (*t).c7_0 = fma(s, b0, (*t).c7_0); (*t).c7_1 = fma(s, b1, (*t).c7_1); (*t).c7_2 = fma(s, b2, (*t).c7_2); (*t).c7_3 = fma(s, b3, (*t).c7_3);
+}
+
 // The workgroup's shape (threads along n × along m, 64 in all) is specialised to the matrix:
 // a short M (a projection to 16 or 24 channels) gets fewer thread rows and more columns, so
 // no thread recomputes clamped rows that are never stored.
@@ -209,15 +268,7 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
         oc = vec4<u32>(plane_group(cb.x, p.m), plane_group(cb.y, p.m), plane_group(cb.z, p.m), plane_group(cb.w, p.m));
         row_stride = PLANE4;
     }
-    // c<row>_<column group>
-    var c0_0 = vec4<f32>(0.0); var c0_1 = vec4<f32>(0.0); var c0_2 = vec4<f32>(0.0); var c0_3 = vec4<f32>(0.0);
-    var c1_0 = vec4<f32>(0.0); var c1_1 = vec4<f32>(0.0); var c1_2 = vec4<f32>(0.0); var c1_3 = vec4<f32>(0.0);
-    var c2_0 = vec4<f32>(0.0); var c2_1 = vec4<f32>(0.0); var c2_2 = vec4<f32>(0.0); var c2_3 = vec4<f32>(0.0);
-    var c3_0 = vec4<f32>(0.0); var c3_1 = vec4<f32>(0.0); var c3_2 = vec4<f32>(0.0); var c3_3 = vec4<f32>(0.0);
-    var c4_0 = vec4<f32>(0.0); var c4_1 = vec4<f32>(0.0); var c4_2 = vec4<f32>(0.0); var c4_3 = vec4<f32>(0.0);
-    var c5_0 = vec4<f32>(0.0); var c5_1 = vec4<f32>(0.0); var c5_2 = vec4<f32>(0.0); var c5_3 = vec4<f32>(0.0);
-    var c6_0 = vec4<f32>(0.0); var c6_1 = vec4<f32>(0.0); var c6_2 = vec4<f32>(0.0); var c6_3 = vec4<f32>(0.0);
-    var c7_0 = vec4<f32>(0.0); var c7_1 = vec4<f32>(0.0); var c7_2 = vec4<f32>(0.0); var c7_3 = vec4<f32>(0.0);
+    var t: Tile;
     for (var k = 0u; k < p.k; k++) {
         let kb = k * k_stride;
         let b0 = b4[ob.x + kb];
@@ -226,31 +277,16 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
         let b3 = b4[ob.w + kb];
         let a0 = a4[abase + k * m4 + ra0];
         let a1 = a4[abase + k * m4 + ra1];
-        var s = vec4<f32>(a0.x);
-        c0_0 = fma(s, b0, c0_0); c0_1 = fma(s, b1, c0_1); c0_2 = fma(s, b2, c0_2); c0_3 = fma(s, b3, c0_3);
-        s = vec4<f32>(a0.y);
-        c1_0 = fma(s, b0, c1_0); c1_1 = fma(s, b1, c1_1); c1_2 = fma(s, b2, c1_2); c1_3 = fma(s, b3, c1_3);
-        s = vec4<f32>(a0.z);
-        c2_0 = fma(s, b0, c2_0); c2_1 = fma(s, b1, c2_1); c2_2 = fma(s, b2, c2_2); c2_3 = fma(s, b3, c2_3);
-        s = vec4<f32>(a0.w);
-        c3_0 = fma(s, b0, c3_0); c3_1 = fma(s, b1, c3_1); c3_2 = fma(s, b2, c3_2); c3_3 = fma(s, b3, c3_3);
-        s = vec4<f32>(a1.x);
-        c4_0 = fma(s, b0, c4_0); c4_1 = fma(s, b1, c4_1); c4_2 = fma(s, b2, c4_2); c4_3 = fma(s, b3, c4_3);
-        s = vec4<f32>(a1.y);
-        c5_0 = fma(s, b0, c5_0); c5_1 = fma(s, b1, c5_1); c5_2 = fma(s, b2, c5_2); c5_3 = fma(s, b3, c5_3);
-        s = vec4<f32>(a1.z);
-        c6_0 = fma(s, b0, c6_0); c6_1 = fma(s, b1, c6_1); c6_2 = fma(s, b2, c6_2); c6_3 = fma(s, b3, c6_3);
-        s = vec4<f32>(a1.w);
-        c7_0 = fma(s, b0, c7_0); c7_1 = fma(s, b1, c7_1); c7_2 = fma(s, b2, c7_2); c7_3 = fma(s, b3, c7_3);
+        tile_step(&t, a0, a1, b0, b1, b2, b3);
     }
-    store_row16(row0, col0, oc, row_stride, c0_0, c0_1, c0_2, c0_3);
-    store_row16(row0 + 1u, col0, oc, row_stride, c1_0, c1_1, c1_2, c1_3);
-    store_row16(row0 + 2u, col0, oc, row_stride, c2_0, c2_1, c2_2, c2_3);
-    store_row16(row0 + 3u, col0, oc, row_stride, c3_0, c3_1, c3_2, c3_3);
-    store_row16(row0 + 4u, col0, oc, row_stride, c4_0, c4_1, c4_2, c4_3);
-    store_row16(row0 + 5u, col0, oc, row_stride, c5_0, c5_1, c5_2, c5_3);
-    store_row16(row0 + 6u, col0, oc, row_stride, c6_0, c6_1, c6_2, c6_3);
-    store_row16(row0 + 7u, col0, oc, row_stride, c7_0, c7_1, c7_2, c7_3);
+    store_row16(row0, col0, oc, row_stride, t.c0_0, t.c0_1, t.c0_2, t.c0_3);
+    store_row16(row0 + 1u, col0, oc, row_stride, t.c1_0, t.c1_1, t.c1_2, t.c1_3);
+    store_row16(row0 + 2u, col0, oc, row_stride, t.c2_0, t.c2_1, t.c2_2, t.c2_3);
+    store_row16(row0 + 3u, col0, oc, row_stride, t.c3_0, t.c3_1, t.c3_2, t.c3_3);
+    store_row16(row0 + 4u, col0, oc, row_stride, t.c4_0, t.c4_1, t.c4_2, t.c4_3);
+    store_row16(row0 + 5u, col0, oc, row_stride, t.c5_0, t.c5_1, t.c5_2, t.c5_3);
+    store_row16(row0 + 6u, col0, oc, row_stride, t.c6_0, t.c6_1, t.c6_2, t.c6_3);
+    store_row16(row0 + 7u, col0, oc, row_stride, t.c7_0, t.c7_1, t.c7_2, t.c7_3);
 }
 
 // Grid: x = blocks of 64 threads over the (M/4)·(N/4) output blocks, y (and z past 65 535) =
@@ -352,14 +388,7 @@ fn gemm_planes(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
     let ob1 = plane_offsets(col0 + 4u, p.k);
     let ob2 = plane_offsets(col0 + 8u, p.k);
     let ob3 = plane_offsets(col0 + 12u, p.k);
-    var c0_0 = vec4<f32>(0.0); var c0_1 = vec4<f32>(0.0); var c0_2 = vec4<f32>(0.0); var c0_3 = vec4<f32>(0.0);
-    var c1_0 = vec4<f32>(0.0); var c1_1 = vec4<f32>(0.0); var c1_2 = vec4<f32>(0.0); var c1_3 = vec4<f32>(0.0);
-    var c2_0 = vec4<f32>(0.0); var c2_1 = vec4<f32>(0.0); var c2_2 = vec4<f32>(0.0); var c2_3 = vec4<f32>(0.0);
-    var c3_0 = vec4<f32>(0.0); var c3_1 = vec4<f32>(0.0); var c3_2 = vec4<f32>(0.0); var c3_3 = vec4<f32>(0.0);
-    var c4_0 = vec4<f32>(0.0); var c4_1 = vec4<f32>(0.0); var c4_2 = vec4<f32>(0.0); var c4_3 = vec4<f32>(0.0);
-    var c5_0 = vec4<f32>(0.0); var c5_1 = vec4<f32>(0.0); var c5_2 = vec4<f32>(0.0); var c5_3 = vec4<f32>(0.0);
-    var c6_0 = vec4<f32>(0.0); var c6_1 = vec4<f32>(0.0); var c6_2 = vec4<f32>(0.0); var c6_3 = vec4<f32>(0.0);
-    var c7_0 = vec4<f32>(0.0); var c7_1 = vec4<f32>(0.0); var c7_2 = vec4<f32>(0.0); var c7_3 = vec4<f32>(0.0);
+    var t: Tile;
     for (var k = 0u; k < p.k; k++) {
         let kb = k * PLANE;
         let b0 = plane_b(ob0, kb);
@@ -368,33 +397,18 @@ fn gemm_planes(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
         let b3 = plane_b(ob3, kb);
         let a0 = a4[k * m4 + ra0];
         let a1 = a4[k * m4 + ra1];
-        var s = vec4<f32>(a0.x);
-        c0_0 = fma(s, b0, c0_0); c0_1 = fma(s, b1, c0_1); c0_2 = fma(s, b2, c0_2); c0_3 = fma(s, b3, c0_3);
-        s = vec4<f32>(a0.y);
-        c1_0 = fma(s, b0, c1_0); c1_1 = fma(s, b1, c1_1); c1_2 = fma(s, b2, c1_2); c1_3 = fma(s, b3, c1_3);
-        s = vec4<f32>(a0.z);
-        c2_0 = fma(s, b0, c2_0); c2_1 = fma(s, b1, c2_1); c2_2 = fma(s, b2, c2_2); c2_3 = fma(s, b3, c2_3);
-        s = vec4<f32>(a0.w);
-        c3_0 = fma(s, b0, c3_0); c3_1 = fma(s, b1, c3_1); c3_2 = fma(s, b2, c3_2); c3_3 = fma(s, b3, c3_3);
-        s = vec4<f32>(a1.x);
-        c4_0 = fma(s, b0, c4_0); c4_1 = fma(s, b1, c4_1); c4_2 = fma(s, b2, c4_2); c4_3 = fma(s, b3, c4_3);
-        s = vec4<f32>(a1.y);
-        c5_0 = fma(s, b0, c5_0); c5_1 = fma(s, b1, c5_1); c5_2 = fma(s, b2, c5_2); c5_3 = fma(s, b3, c5_3);
-        s = vec4<f32>(a1.z);
-        c6_0 = fma(s, b0, c6_0); c6_1 = fma(s, b1, c6_1); c6_2 = fma(s, b2, c6_2); c6_3 = fma(s, b3, c6_3);
-        s = vec4<f32>(a1.w);
-        c7_0 = fma(s, b0, c7_0); c7_1 = fma(s, b1, c7_1); c7_2 = fma(s, b2, c7_2); c7_3 = fma(s, b3, c7_3);
+        tile_step(&t, a0, a1, b0, b1, b2, b3);
     }
     let oc0 = plane_offsets(col0, p.m);
     let oc1 = plane_offsets(col0 + 4u, p.m);
     let oc2 = plane_offsets(col0 + 8u, p.m);
     let oc3 = plane_offsets(col0 + 12u, p.m);
-    plane_store_row(row0, col0, oc0, oc1, oc2, oc3, c0_0, c0_1, c0_2, c0_3);
-    plane_store_row(row0 + 1u, col0, oc0, oc1, oc2, oc3, c1_0, c1_1, c1_2, c1_3);
-    plane_store_row(row0 + 2u, col0, oc0, oc1, oc2, oc3, c2_0, c2_1, c2_2, c2_3);
-    plane_store_row(row0 + 3u, col0, oc0, oc1, oc2, oc3, c3_0, c3_1, c3_2, c3_3);
-    plane_store_row(row0 + 4u, col0, oc0, oc1, oc2, oc3, c4_0, c4_1, c4_2, c4_3);
-    plane_store_row(row0 + 5u, col0, oc0, oc1, oc2, oc3, c5_0, c5_1, c5_2, c5_3);
-    plane_store_row(row0 + 6u, col0, oc0, oc1, oc2, oc3, c6_0, c6_1, c6_2, c6_3);
-    plane_store_row(row0 + 7u, col0, oc0, oc1, oc2, oc3, c7_0, c7_1, c7_2, c7_3);
+    plane_store_row(row0, col0, oc0, oc1, oc2, oc3, t.c0_0, t.c0_1, t.c0_2, t.c0_3);
+    plane_store_row(row0 + 1u, col0, oc0, oc1, oc2, oc3, t.c1_0, t.c1_1, t.c1_2, t.c1_3);
+    plane_store_row(row0 + 2u, col0, oc0, oc1, oc2, oc3, t.c2_0, t.c2_1, t.c2_2, t.c2_3);
+    plane_store_row(row0 + 3u, col0, oc0, oc1, oc2, oc3, t.c3_0, t.c3_1, t.c3_2, t.c3_3);
+    plane_store_row(row0 + 4u, col0, oc0, oc1, oc2, oc3, t.c4_0, t.c4_1, t.c4_2, t.c4_3);
+    plane_store_row(row0 + 5u, col0, oc0, oc1, oc2, oc3, t.c5_0, t.c5_1, t.c5_2, t.c5_3);
+    plane_store_row(row0 + 6u, col0, oc0, oc1, oc2, oc3, t.c6_0, t.c6_1, t.c6_2, t.c6_3);
+    plane_store_row(row0 + 7u, col0, oc0, oc1, oc2, oc3, t.c7_0, t.c7_1, t.c7_2, t.c7_3);
 }
