@@ -182,28 +182,45 @@ fn eval_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     saved_e[2u * c + 1u] = 1.0 / sqrt(running_var_e[c] + p.eps);
 }
 
+// A thread's run of PER_THREAD consecutive elements of the flat tensor: the channel of the
+// current element and the index where its plane ends.
+struct PlaneCursor {
+    c: u32,
+    end: u32,
+}
+
+fn cursor_at(e0: u32) -> PlaneCursor {
+    let plane = e0 / HW;
+    return PlaneCursor(plane % CHANNELS, (plane + 1u) * HW);
+}
+
+// Moves to the next plane when e is its first element; true when the channel changed.
+fn cursor_step(cur: ptr<function, PlaneCursor>, e: u32) -> bool {
+    if (e != (*cur).end) { return false; }
+    (*cur).c = select((*cur).c + 1u, 0u, (*cur).c + 1u == CHANNELS);
+    (*cur).end += HW;
+    return true;
+}
+
+// normalize's y = x·scale + shift for channel c: (scale, shift).
+fn normalize_constants(c: u32) -> vec2<f32> {
+    let scale = saved[2u * c + 1u] * gamma_n[c];
+    return vec2<f32>(scale, beta_n[c] - saved[2u * c] * scale);
+}
+
 @compute @workgroup_size(WG)
 fn normalize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
     let total = p.n * CHANNELS * HW;
     let e0 = linear_index(wid, nwg, lid) * PER_THREAD;
     if (e0 >= total) { return; }
-    let plane = e0 / HW;
-    var end = (plane + 1u) * HW;
-    var c = plane % CHANNELS;
-    // y = x·scale + shift with the channel's constants, refolded where a plane ends.
-    var scale = saved[2u * c + 1u] * gamma_n[c];
-    var shift = beta_n[c] - saved[2u * c] * scale;
+    var cur = cursor_at(e0);
+    var k = normalize_constants(cur.c);
     for (var j = 0u; j < PER_THREAD; j++) {
         let e = e0 + j;
         if (e >= total) { break; }
-        if (e == end) {
-            c = select(c + 1u, 0u, c + 1u == CHANNELS);
-            end += HW;
-            scale = saved[2u * c + 1u] * gamma_n[c];
-            shift = beta_n[c] - saved[2u * c] * scale;
-        }
-        y_n[e] = activate(x_s[e] * scale + shift);
+        if (cursor_step(&cur, e)) { k = normalize_constants(cur.c); }
+        y_n[e] = activate(x_s[e] * k.x + k.y);
     }
 }
 
@@ -272,18 +289,12 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     let total = p.n * CHANNELS * HW;
     let e0 = linear_index(wid, nwg, lid) * PER_THREAD;
     if (e0 >= total) { return; }
-    let plane = e0 / HW;
-    var end = (plane + 1u) * HW;
-    var c = plane % CHANNELS;
-    var k = input_constants(c);
+    var cur = cursor_at(e0);
+    var k = input_constants(cur.c);
     for (var j = 0u; j < PER_THREAD; j++) {
         let e = e0 + j;
         if (e >= total) { break; }
-        if (e == end) {
-            c = select(c + 1u, 0u, c + 1u == CHANNELS);
-            end += HW;
-            k = input_constants(c);
-        }
+        if (cursor_step(&cur, e)) { k = input_constants(cur.c); }
         let xv = x_b[e];
         var gv = g[e];
         if (p.activation != 0u) { gv = gv * activate_grad(xv * k.a + k.shift); }
