@@ -43,7 +43,7 @@ fn a_run_that_will_not_fit_is_refused_before_its_directory_appears() {
     let _ = std::fs::remove_dir_all(&run);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_relmobnet"))
         .args(["train", "--data"])
-        .arg(&scene)
+        .arg(scene)
         .args(["--height", "32", "--batch", "4", "--stage1-epochs", "1", "--stage2-epochs", "1", "--runs"])
         .arg(&run)
         .args(["--name", "big", "--schedules", "two-stage"])

@@ -106,7 +106,7 @@ impl Adam {
             if g.dims() != p.dims() {
                 return Err(Error::shape("adam", format!("gradient {} for parameter {}", g.shape(), p.shape())));
             }
-            if !self.state.contains_key(&p.id()) {
+            if let std::collections::hash_map::Entry::Vacant(e) = self.state.entry(p.id()) {
                 // Uploaded zeros: the state lives as long as the optimizer, so it is taken from
                 // the upload buffers rather than from the kernel outputs a training step recycles.
                 let zeros = vec![0.0f32; p.numel()];
@@ -114,7 +114,7 @@ impl Adam {
                     exp_avg: Tensor::from_slice(p.gpu(), &zeros, p.shape().clone())?,
                     exp_avg_sq: Tensor::from_slice(p.gpu(), &zeros, p.shape().clone())?,
                 };
-                self.state.insert(p.id(), s);
+                e.insert(s);
             }
             let s = &self.state[&p.id()];
             let params = Params {

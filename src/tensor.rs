@@ -183,7 +183,7 @@ impl Tensor {
             )));
         }
         let align = gpu.limits().min_storage_buffer_offset_alignment as u64;
-        if offset % align != 0 {
+        if !offset.is_multiple_of(align) {
             return Err(Error::InvalidArgument(format!(
                 "Tensor::from_buffer: offset {offset} is not a multiple of min_storage_buffer_offset_alignment = {align}"
             )));

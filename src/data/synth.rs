@@ -421,6 +421,9 @@ fn walkable(p: DVec3, margin: f64) -> bool {
 /// off the walking direction by a per-walk angle plus a slow pan, small pitch and roll
 /// jitter, and a little vertical bob. Many short walks give the training set the variety of
 /// headings, turns and viewpoints a model needs to generalise to held-out walks.
+// The oscillation phases are drawn from [0, 6.28) rather than [0, τ): the built-in scene (and
+// the results recorded for it) depend on these exact draws.
+#[allow(clippy::approx_constant)]
 pub fn trajectory(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
     let centre = DVec3::new(SQUARE_X / 2.0, SQUARE_Y / 2.0, 0.0);
     let mut p = loop {

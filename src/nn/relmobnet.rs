@@ -139,7 +139,7 @@ impl RelMobNet {
     /// Both images already stacked as one [2B, 3, H, W] batch (image-1s first).
     pub fn forward_stacked(&self, both: &Tensor, mode: Mode) -> Result<RelMobNetOutput> {
         let two_b = both.dims()[0];
-        if two_b % 2 != 0 {
+        if !two_b.is_multiple_of(2) {
             return Err(Error::shape(
                 "RelMobNet",
                 format!("a stacked pair batch needs an even batch size, got {}", both.shape()),

@@ -124,7 +124,7 @@ pub const FOLD_BELOW_PIXELS: usize = 1024;
 
 fn folds(s: &ConvShape) -> bool {
     let hw = s.h * s.w;
-    s.n > 1 && (hw < FOLD_BELOW_PIXELS || hw % 4 != 0)
+    s.n > 1 && (hw < FOLD_BELOW_PIXELS || !hw.is_multiple_of(4))
 }
 
 /// C = A·B over the folded layout: A K-major [K, M] (M = rows of C), B [K, N·HW].
@@ -183,7 +183,7 @@ pub fn pointwise_forward_with(
     let hw = s.h * s.w;
     if folds(s) && which != GemmKernel::Naive {
         let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
-        if small == SmallPlanes::InPlace && s.cout % 4 == 0 {
+        if small == SmallPlanes::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
             matmul::gemm_planes(&wt, x, bias, &y, s.cout, s.cin, hw, s.n, false)?;
             return Ok(y);
@@ -229,7 +229,7 @@ pub fn pointwise_backward_input_with(
     small: SmallPlanes,
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
-    if folds(s) && small == SmallPlanes::InPlace && s.cin % 4 == 0 {
+    if folds(s) && small == SmallPlanes::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
         return match into {
             Some(dx) => matmul::gemm_planes(&wk, g, None, dx, s.cin, s.cout, hw, s.n, true).map(|_| None),
@@ -309,8 +309,13 @@ pub fn pointwise_backward_weight_with(
     kernel: WeightGradKernel,
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
-    let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
-    if kernel == WeightGradKernel::NtDot && hw % 4 == 0 && s.cout % 4 == 0 && s.cin % 4 == 0 && aligned(g) && aligned(x)
+    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
+    if kernel == WeightGradKernel::NtDot
+        && hw.is_multiple_of(4)
+        && s.cout.is_multiple_of(4)
+        && s.cin.is_multiple_of(4)
+        && aligned(g)
+        && aligned(x)
     {
         // Both operands have K = H·W contiguous per image and channel: the NT-dot kernel
         // reads them in place with vec4 loads, K split into chunks so a small Cout × Cin
@@ -322,9 +327,9 @@ pub fn pointwise_backward_weight_with(
         let partials = Tensor::uninit(g.gpu(), [s.n * hw.div_ceil(chunk), pair])?;
         let count = matmul::nt_dot_partials(g, x, &partials, s.cout, s.cin, hw, s.n, s.cout * hw, s.cin * hw, chunk)?;
         let into_flat = into.map(|t| t.reshape([pair])).transpose()?;
-        return Ok(reduce::sum_axis_into(&partials, 1, count, pair, 1.0, into_flat.as_ref())?
+        return reduce::sum_axis_into(&partials, 1, count, pair, 1.0, into_flat.as_ref())?
             .map(|t| t.reshape([s.cout, s.cin, 1, 1]))
-            .transpose()?);
+            .transpose();
     }
     if hw >= FOLD_BELOW_PIXELS {
         // One partial dW per image (so a small Cout × Cin still spreads over many
@@ -344,9 +349,9 @@ pub fn pointwise_backward_weight_with(
         let partial = Tensor::uninit(g.gpu(), [s.n, s.cout * s.cin])?;
         gemm.run(g, x, Bias::None, &partial, false, GemmKernel::Tiled)?;
         let into_flat = into.map(|t| t.reshape([s.cout * s.cin])).transpose()?;
-        return Ok(reduce::sum_axis_into(&partial, 1, s.n, s.cout * s.cin, 1.0, into_flat.as_ref())?
+        return reduce::sum_axis_into(&partial, 1, s.n, s.cout * s.cin, 1.0, into_flat.as_ref())?
             .map(|t| t.reshape([s.cout, s.cin, 1, 1]))
-            .transpose()?);
+            .transpose();
     }
     let k = s.n * hw;
     let xt = layout::transpose_batched(x, s.n, s.cin, hw)?; // [K, Cin]

@@ -58,8 +58,8 @@ pub fn gemm_planes(
     images: usize,
     accumulate: bool,
 ) -> Result<()> {
-    let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
-    if m % 4 != 0 || !aligned(a_kmajor) {
+    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
+    if !m.is_multiple_of(4) || !aligned(a_kmajor) {
         return Err(Error::InvalidArgument(format!(
             "gemm_planes needs m a multiple of 4 and a 16-byte aligned A, got m {m}"
         )));
@@ -98,7 +98,7 @@ pub fn gemm_planes(
     }
     let bindings = [a_kmajor.binding(), b.binding(), bias.unwrap_or(a_kmajor).binding(), c.binding()];
     let gpu = a_kmajor.gpu();
-    if plane % 4 == 0 && aligned(b) && aligned(c) {
+    if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
         // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
         let overrides = [("TILED_COLS", tc as f64), ("TILED_ROWS", tr as f64), ("PLANE4", (plane / 4) as f64)];
         return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
@@ -124,7 +124,7 @@ pub fn nt_dot_partials(
     b_batch_stride: usize,
     chunk: usize,
 ) -> Result<usize> {
-    let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
+    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
     if [m, n, k, chunk, a_batch_stride, b_batch_stride].iter().any(|v| v % 4 != 0)
         || chunk == 0
         || !aligned(a)
@@ -229,15 +229,15 @@ impl Gemm {
     /// Whether the vec4 kernel applies: A stored K-major ([K, M]), B stored [K, N], every row
     /// and batch start on a 16-byte boundary.
     pub fn vec4_compatible(&self, a: &Tensor, b: &Tensor, c: &Tensor) -> bool {
-        let aligned = |t: &Tensor| t.buffer().1 % 16 == 0;
+        let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
         self.trans_a
             && !self.trans_b
             && !self.sum_batches
-            && self.m % 4 == 0
-            && self.n % 4 == 0
-            && self.a_batch_stride % 4 == 0
-            && self.b_batch_stride % 4 == 0
-            && self.c_batch_stride % 4 == 0
+            && self.m.is_multiple_of(4)
+            && self.n.is_multiple_of(4)
+            && self.a_batch_stride.is_multiple_of(4)
+            && self.b_batch_stride.is_multiple_of(4)
+            && self.c_batch_stride.is_multiple_of(4)
             && aligned(a)
             && aligned(b)
             && aligned(c)
