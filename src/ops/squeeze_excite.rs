@@ -50,36 +50,51 @@ impl Backward for ScaleBackward {
         let (x, s) = (&inputs[0], &inputs[1]);
         let (n, c, hw) = plane_dims(x)?;
         let gpu = x.gpu();
-        let run = |spec: &KernelSpec, a: &Tensor, b: &Tensor, out: &Tensor, acc: bool, groups: u32| {
-            let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: acc as u32, _pad: 0 };
-            let overrides = [("WG", WG as f64), ("HW", hw as f64)];
-            gpu.dispatch(spec, &overrides, &p, &[a.binding(), b.binding(), out.binding()], grid(groups))
-        };
         grads.accumulate_with(x, |into| {
             let (out, fresh) = crate::ops::grad_out(gpu, into, x.shape().clone())?;
-            run(&SCALE_BACKWARD_INPUT, g, s, &out, into.is_some(), groups_for(n * c * hw, WG))?;
+            launch(&SCALE_BACKWARD_INPUT, [g, s, &out], (n, c, hw), into.is_some(), groups_for(n * c * hw, WG))?;
             Ok(fresh)
         })?;
         grads.accumulate_with(s, |into| {
             let (out, fresh) = crate::ops::grad_out(gpu, into, s.shape().clone())?;
-            let kernel = if n * c >= THREAD_PER_PLANE_FROM {
-                ScaleGradKernel::ThreadPerPlane
-            } else {
-                ScaleGradKernel::WorkgroupPerPlane
-            };
-            launch_scale_gradient(g, x, &out, into.is_some(), kernel)?;
+            launch_scale_gradient(g, x, &out, into.is_some(), ScaleGradKernel::for_planes(n * c))?;
             Ok(fresh)
         })
     }
 }
 
+/// Records one of this file's kernels on bindings (a, b, out) for x of `dims` (N, C, H·W),
+/// specialised to the plane size.
+fn launch(
+    spec: &KernelSpec,
+    [a, b, out]: [&Tensor; 3],
+    (n, c, hw): (usize, usize, usize),
+    accumulate: bool,
+    groups: u32,
+) -> Result<()> {
+    let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: accumulate as u32, _pad: 0 };
+    let overrides = [("WG", WG as f64), ("HW", hw as f64)];
+    a.gpu().dispatch(spec, &overrides, &p, &[a.binding(), b.binding(), out.binding()], grid(groups))
+}
+
 /// Kernel of the scale gradient ds[n, c] = Σ_hw dy·x (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ScaleGradKernel {
-    /// One workgroup per plane and a tree in workgroup memory (large planes).
+    /// One workgroup per plane and a tree in workgroup memory (few planes).
     WorkgroupPerPlane,
-    /// One thread per plane summing in order (small planes).
+    /// One thread per plane summing in order (many planes).
     ThreadPerPlane,
+}
+
+impl ScaleGradKernel {
+    /// The kernel autograd uses for `planes` = N·C planes.
+    pub fn for_planes(planes: usize) -> ScaleGradKernel {
+        if planes >= THREAD_PER_PLANE_FROM {
+            ScaleGradKernel::ThreadPerPlane
+        } else {
+            ScaleGradKernel::WorkgroupPerPlane
+        }
+    }
 }
 
 fn launch_scale_gradient(
@@ -90,13 +105,11 @@ fn launch_scale_gradient(
     kernel: ScaleGradKernel,
 ) -> Result<()> {
     let (n, c, hw) = plane_dims(x)?;
-    let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: accumulate as u32, _pad: 0 };
     let (spec, groups) = match kernel {
         ScaleGradKernel::WorkgroupPerPlane => (&SCALE_BACKWARD_SCALE, (n * c) as u32),
         ScaleGradKernel::ThreadPerPlane => (&SCALE_BACKWARD_SCALE_ROWS, groups_for(n * c, WG)),
     };
-    let overrides = [("WG", WG as f64), ("HW", hw as f64)];
-    x.gpu().dispatch(spec, &overrides, &p, &[g.binding(), x.binding(), out.binding()], grid(groups))
+    launch(spec, [g, x, out], (n, c, hw), accumulate, groups)
 }
 
 /// ds [N, C] of `scale_channels` from dy and x [N, C, H, W] with a chosen kernel (no autograd).
@@ -121,14 +134,7 @@ pub fn scale_channels(x: &Tensor, s: &Tensor) -> Result<Tensor> {
         ));
     }
     let y = Tensor::uninit(x.gpu(), x.shape().clone())?;
-    let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: 0, _pad: 0 };
-    x.gpu().dispatch(
-        &SCALE_FORWARD,
-        &[("WG", WG as f64), ("HW", hw as f64)],
-        &p,
-        &[x.binding(), s.binding(), y.binding()],
-        grid(groups_for(y.numel(), WG)),
-    )?;
+    launch(&SCALE_FORWARD, [x, s, &y], (n, c, hw), false, groups_for(y.numel(), WG))?;
     Ok(record(y, &[x, s], || Box::new(ScaleBackward)))
 }
 
