@@ -1,30 +1,27 @@
 //! The peak-memory estimate that guards runs against the buffer pool's measured high-water
 //! mark, and the refusal of a run that will not fit.
 
+use relmobnet::data::dataset::Batch;
 use relmobnet::memory::{check_training_fits, training_step_bytes};
-use relmobnet::nn::{Mode, Module, RelMobNet};
-use relmobnet::{Gpu, Tensor};
+use relmobnet::nn::RelMobNet;
+use relmobnet::train::Trainer;
+use relmobnet::Gpu;
 
 #[test]
 fn the_peak_memory_estimate_is_within_35_percent_of_the_measured_high_water_mark() {
     // A device of its own, so other tests' buffers do not count.
     let gpu = Gpu::new().unwrap_or_else(|e| panic!("cannot open a GPU adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
     let (b, h, w) = (4, 96, 170);
-    let mut model = RelMobNet::new(&gpu, 1).unwrap();
-    let params = model.parameters();
-    let param_floats: usize = params.iter().map(|(_, t)| t.numel()).sum();
-    let refs: Vec<&Tensor> = params.iter().map(|(_, t)| t).collect();
-    let mut adam = relmobnet::optim::Adam::new(Default::default()).unwrap();
-    let data = relmobnet::rng::Rng::new(5).uniform_vec(2 * b * 3 * h * w, -1.0, 1.0);
+    let mut trainer = Trainer::new(RelMobNet::new(&gpu, 1).unwrap(), 1e-3).unwrap();
+    let param_floats: usize = trainer.parameters().iter().map(|(_, t)| t.numel()).sum();
+    let batch = [Batch {
+        images: relmobnet::rng::Rng::new(5).uniform_vec(2 * b * 3 * h * w, -1.0, 1.0),
+        t: vec![0.3f32; 3 * b],
+        q: vec![0.5f32; 4 * b],
+        dims: [2 * b, 3, h, w],
+    }];
     for _ in 0..2 {
-        let x = Tensor::from_slice(&gpu, &data, [2 * b, 3, h, w]).unwrap();
-        let tt = Tensor::from_slice(&gpu, &vec![0.3f32; 3 * b], [b, 3]).unwrap();
-        let tq = Tensor::from_slice(&gpu, &vec![0.5f32; 4 * b], [b, 4]).unwrap();
-        let out = model.forward_stacked(&x, Mode::Train).unwrap();
-        let loss = relmobnet::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq).unwrap();
-        let grads = loss.backward().unwrap();
-        adam.step(&refs, &grads).unwrap();
-        loss.item().unwrap();
+        trainer.step(&gpu, &batch).unwrap();
     }
     let measured = gpu.pool_stats().high_water_bytes as f64;
     let estimate = training_step_bytes(h, w, b, param_floats) as f64;

@@ -230,7 +230,13 @@ fn wgpu_validation_errors_are_results() {
     let bad = Binding { buffer, offset: 0, size: buffer.size() + 256 };
     let params = relmobnet::ops::elementwise::Params { n: 4, accumulate: 0, alpha: 0.0, _pad: 0 };
     let e = g
-        .dispatch(&relmobnet::ops::elementwise::FILL, &[("WG", 64.0), ("PER_THREAD", 1.0)], &params, &[bad], (1, 1, 1))
+        .dispatch(
+            &relmobnet::ops::elementwise::FILL,
+            &[relmobnet::gpu::WG.set(64usize), relmobnet::ops::elementwise::ov::PER_THREAD.set(1usize)],
+            &params,
+            &[bad],
+            (1, 1, 1),
+        )
         .unwrap_err();
     assert!(matches!(e, relmobnet::Error::Wgpu { .. }), "{e}");
 }

@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 
 use relmobnet::data::synth::{self, SynthConfig};
 use relmobnet::nn::RelMobNet;
-use relmobnet::train::{self, Progress, Schedule, TrainConfig};
+use relmobnet::train::{self, Progress, Schedule, TrainConfig, TrainEvent};
 use relmobnet::weights::{self, LoadScope};
 
 use crate::common::gpu;
@@ -74,28 +74,60 @@ fn checkpoint_values(path: &Path) -> Vec<(String, Vec<f32>)> {
         .collect()
 }
 
+/// Σ|θ| over the model's parameters: a cheap fingerprint of its weights.
+fn fingerprint(model: &mut RelMobNet) -> f64 {
+    use relmobnet::nn::Module;
+    model.parameters().iter().map(|(_, p)| p.to_vec().unwrap().iter().map(|v| v.abs() as f64).sum::<f64>()).sum()
+}
+
+/// Runs (or resumes) to the end and counts the steps this call took.
+fn steps_of(cfg: &TrainConfig, dir: &Path, resume: bool) -> usize {
+    let mut steps = 0;
+    train::train_observed(gpu(), cfg, dir, resume, &mut Progress::new(true), &mut |event| {
+        if let TrainEvent::StepSubmitted { steps: n } = event {
+            steps = n;
+        }
+        Ok(())
+    })
+    .unwrap();
+    steps
+}
+
+/// Runs (or resumes) and stops after `after` steps of this call, as a kill would.
+fn interrupted(cfg: &TrainConfig, dir: &Path, resume: bool, after: usize) -> relmobnet::Error {
+    train::train_observed(gpu(), cfg, dir, resume, &mut Progress::new(true), &mut |event| match event {
+        TrainEvent::StepSubmitted { steps } if steps == after => {
+            Err(relmobnet::Error::Interrupted(format!("stopped after {steps} steps")))
+        }
+        _ => Ok(()),
+    })
+    .unwrap_err()
+}
+
 #[test]
 fn two_stage_training_starts_stage_two_from_stage_one_and_lowers_the_loss() {
     let cfg = tiny_config("two", Schedule::TwoStage, 4, 2);
     let dir = run_dir("two");
-    let out = train::train(gpu(), &cfg, &dir, false, &mut Progress::new(true)).unwrap();
+    // Σ|θ| of the model each stage starts from, as the run reports it.
+    let mut starts = Vec::new();
+    let out = train::train_observed(gpu(), &cfg, &dir, false, &mut Progress::new(true), &mut |event| {
+        if let TrainEvent::StageStarting { model, .. } = event {
+            starts.push(fingerprint(model));
+        }
+        Ok(())
+    })
+    .unwrap();
     let h = &out.history;
     assert_eq!(h.len(), 6, "4 + 2 epochs recorded");
     let stage1: Vec<f64> = h.iter().filter(|r| r.stage == "1").map(|r| r.train_loss).collect();
     assert!(stage1.last().unwrap() < &stage1[0], "stage-1 training loss should fall: {stage1:?}");
     // Stage 2 started from the final (recalibrated) stage-1 model.
-    let state: train::RunState =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoints/last.json")).unwrap()).unwrap();
     let mut stage1_model = RelMobNet::new(gpu(), 0).unwrap();
     weights::load(gpu(), &mut stage1_model, &dir.join("checkpoints/stage1.safetensors"), LoadScope::Full).unwrap();
-    let fp = train::fingerprint(&mut stage1_model).unwrap();
-    assert_eq!(state.stage_start_fingerprints.len(), 2);
-    assert!(
-        (state.stage_start_fingerprints[1] - fp).abs() <= 1e-9 * fp,
-        "stage 2 started from {} but stage 1 ended at {fp}",
-        state.stage_start_fingerprints[1]
-    );
-    assert_ne!(state.stage_start_fingerprints[0], fp, "stage 1 changed the weights");
+    let fp = fingerprint(&mut stage1_model);
+    assert_eq!(starts.len(), 2);
+    assert!((starts[1] - fp).abs() <= 1e-9 * fp, "stage 2 started from {} but stage 1 ended at {fp}", starts[1]);
+    assert_ne!(starts[0], fp, "stage 1 changed the weights");
     // The run directory has what a user needs.
     for f in [
         "config.json",
@@ -124,13 +156,15 @@ fn two_stage_training_starts_stage_two_from_stage_one_and_lowers_the_loss() {
 fn a_run_interrupted_mid_epoch_and_resumed_ends_with_the_same_weights() {
     let cfg = tiny_config("resume", Schedule::TwoStage, 2, 1);
     let (a, b) = (run_dir("uninterrupted"), run_dir("interrupted"));
-    train::train(gpu(), &cfg, &a, false, &mut Progress::new(true)).unwrap();
     // 3 steps per epoch: stop in the middle of stage 1's second epoch, then again in stage 2.
-    let e = train::train_until(gpu(), &cfg, &b, false, &mut Progress::new(true), Some(5)).unwrap_err();
+    assert_eq!(steps_of(&cfg, &a, false), 9, "2 + 1 epochs of 3 steps");
+    let e = interrupted(&cfg, &b, false, 5);
     assert!(matches!(e, relmobnet::Error::Interrupted(_)), "{e}");
-    let e = train::train_until(gpu(), &cfg, &b, true, &mut Progress::new(true), Some(3)).unwrap_err();
+    // Epoch 1 was saved; the resumed call stops at the last step of epoch 2, before its save.
+    let e = interrupted(&cfg, &b, true, 3);
     assert!(matches!(e, relmobnet::Error::Interrupted(_)), "{e}");
-    train::train(gpu(), &cfg, &b, true, &mut Progress::new(true)).unwrap();
+    // The last call skips the saved epoch: stage 1's second epoch and stage 2, 6 steps.
+    assert_eq!(steps_of(&cfg, &b, true), 6, "the resumed run redid finished work");
     let (wa, wb) = (
         checkpoint_values(&a.join("checkpoints/stage2.safetensors")),
         checkpoint_values(&b.join("checkpoints/stage2.safetensors")),

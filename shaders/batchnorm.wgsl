@@ -53,10 +53,15 @@ struct Params {
     training: u32,
     accumulate_params: u32, // add into dgamma / dbeta
     accumulate_input: u32,  // add into dx
-    activation: u32,        // fused after the normalisation: 0 none, 1 ReLU, 2 hard-swish
+    activation: u32,        // fused after the normalisation: ACT_NONE, ACT_RELU, ACT_HARDSWISH
     _pad1: u32,
     _pad2: u32,
 }
+
+// Values of Params.activation (FusedActivation in src/ops/batchnorm.rs).
+const ACT_NONE: u32 = 0u;
+const ACT_RELU: u32 = 1u;
+const ACT_HARDSWISH: u32 = 2u;
 
 override WG: u32 = 64u;
 override PER_THREAD: u32 = 8u; // consecutive elements of a plane per thread in the per-element passes
@@ -96,14 +101,14 @@ var<workgroup> part_a: array<f32, WG>;
 var<workgroup> part_b: array<f32, WG>;
 
 fn activate(z: f32) -> f32 {
-    if (p.activation == 1u) { return max(z, 0.0); }
-    if (p.activation == 2u) { return z * clamp(z + 3.0, 0.0, 6.0) / 6.0; }
+    if (p.activation == ACT_RELU) { return max(z, 0.0); }
+    if (p.activation == ACT_HARDSWISH) { return z * clamp(z + 3.0, 0.0, 6.0) / 6.0; }
     return z;
 }
 
 fn activate_grad(z: f32) -> f32 {
-    if (p.activation == 1u) { return select(0.0, 1.0, z > 0.0); }
-    if (p.activation == 2u) {
+    if (p.activation == ACT_RELU) { return select(0.0, 1.0, z > 0.0); }
+    if (p.activation == ACT_HARDSWISH) {
         if (z <= -3.0) { return 0.0; }
         if (z < 3.0) { return z / 3.0 + 0.5; }
         return 1.0;

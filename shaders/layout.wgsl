@@ -11,7 +11,7 @@
 // so a pointwise convolution over small images runs as one GEMM over all images):
 //   swap01:    dst[b, a, r] = src[a, b, r]   (outer = A, part_cols = B, whole_cols = R)
 // Transposing each matrix of a batch [B, I, J] into [B, J, I] (NCHW → NHWC per image):
-//   transpose_batched: dst[b, j, i] = src[b, i, j]   (offset = B; I and J as constants)
+//   transpose_batched: dst[b, j, i] = src[b, i, j]   (batches = B; I and J as constants)
 //   one thread per destination element over a flat grid, so small matrices fill the lanes.
 // Threading: one thread per element of the smaller tensor.
 // Bindings: 0 = Params, 1 = src (read), 2 = dst (read_write).
@@ -22,7 +22,7 @@ struct Params {
     whole_cols: u32,
     offset: u32,
     accumulate: u32,
-    _pad0: u32,
+    batches: u32,           // transpose_batched: B
     _pad1: u32,
     _pad2: u32,
 }
@@ -98,7 +98,7 @@ fn transpose_batched(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgro
     let e = linear_index(wid, nwg, lid);     // (b·J + j)·I + i
     let bj = e / T_ROWS;
     let b = bj / T_COLS;
-    if (b >= p.offset) { return; }
+    if (b >= p.batches) { return; }
     let i = e - bj * T_ROWS;
     let j = bj - b * T_COLS;
     dst[e] = src[(b * T_ROWS + i) * T_COLS + j];

@@ -117,14 +117,13 @@ impl Grads {
             }
             Some(existing) => {
                 let sum = if existing.is_exclusive() {
-                    crate::ops::elementwise::add_assign(&existing, &g)?;
+                    crate::tensor::primitives::add_assign(&existing, &g)?;
                     existing
                 } else if g.is_exclusive() {
-                    crate::ops::elementwise::add_assign(&g, &existing)?;
+                    crate::tensor::primitives::add_assign(&g, &existing)?;
                     g
                 } else {
-                    let _ng = no_grad();
-                    crate::ops::elementwise::add(&existing, &g)?
+                    crate::tensor::primitives::add_new(&existing, &g)?
                 };
                 self.map.insert(id, sum);
             }

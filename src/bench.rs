@@ -7,11 +7,12 @@ use std::time::Instant;
 
 use clap::Args;
 
+use crate::data::dataset::Batch;
 use crate::error::Result;
 use crate::gpu::{Gpu, GpuOptions};
-use crate::nn::{Mode, Module, RelMobNet, MOBILENET_V3_LARGE};
-use crate::ops::conv::output_size;
+use crate::nn::{backbone_shapes, Mode, RelMobNet};
 use crate::tensor::Tensor;
+use crate::train::Trainer;
 
 #[derive(Args, Clone, Debug)]
 pub struct BenchArgs {
@@ -39,71 +40,58 @@ pub struct BenchArgs {
 /// Multiply-accumulates of one MobileNetV3-Large features forward on one image (convolutions
 /// only: they are > 99 % of the arithmetic).
 pub fn backbone_macs(height: usize, width: usize) -> f64 {
-    let (mut h, mut w) = (output_size(height, 3, 2, 1).unwrap_or(1), output_size(width, 3, 2, 1).unwrap_or(1));
+    let shapes = backbone_shapes(height, width);
+    let (h, w) = shapes.stem;
     let mut macs = (h * w * 16 * 3 * 9) as f64;
-    for b in MOBILENET_V3_LARGE.iter() {
+    for s in &shapes.blocks {
+        let b = &s.config;
         if b.expanded != b.input {
-            macs += (h * w * b.input * b.expanded) as f64;
+            macs += (s.h * s.w * b.input * b.expanded) as f64;
         }
-        let (oh, ow) = (
-            output_size(h, b.kernel, b.stride, b.kernel / 2).unwrap_or(1),
-            output_size(w, b.kernel, b.stride, b.kernel / 2).unwrap_or(1),
-        );
-        macs += (oh * ow * b.expanded * b.kernel * b.kernel) as f64;
+        macs += (s.oh * s.ow * b.expanded * b.kernel * b.kernel) as f64;
         if b.squeeze_excite {
-            let s = crate::nn::make_divisible(b.expanded as f64 / 4.0, 8);
-            macs += (2 * b.expanded * s) as f64;
+            let sq = crate::nn::make_divisible(b.expanded as f64 / 4.0, 8);
+            macs += (2 * b.expanded * sq) as f64;
         }
-        macs += (oh * ow * b.expanded * b.output) as f64;
-        h = oh;
-        w = ow;
+        macs += (s.oh * s.ow * b.expanded * b.output) as f64;
     }
+    let (h, w) = shapes.last;
     macs + (h * w * 160 * 960) as f64
 }
 
 /// Runs the benchmark and prints the figures.
 pub fn run(args: &BenchArgs) -> Result<()> {
     let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
-    let mut model = RelMobNet::new(&gpu, 1)?;
-    let params = model.parameters();
-    let refs: Vec<&Tensor> = params.iter().map(|(_, t)| t).collect();
-    let mut adam = crate::optim::Adam::new(Default::default())?;
+    let mut trainer = Trainer::new(RelMobNet::new(&gpu, 1)?, 1e-3)?;
     let (b, h, w) = (args.batch, args.height, args.width);
-    let data = crate::rng::Rng::new(3).uniform_vec(2 * b * 3 * h * w, -1.0, 1.0);
-    let t = vec![0.1f32; 3 * b];
-    let q = vec![0.5f32; 4 * b];
-    let step = |adam: &mut crate::optim::Adam| -> Result<()> {
-        let x = Tensor::from_slice(&gpu, &data, [2 * b, 3, h, w])?;
-        let tt = Tensor::from_slice(&gpu, &t, [b, 3])?;
-        let tq = Tensor::from_slice(&gpu, &q, [b, 4])?;
-        let out = model.forward_stacked(&x, Mode::Train)?;
-        let l = crate::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq)?;
-        let g = l.backward()?;
-        adam.step(&refs, &g)?;
-        l.item()?;
-        Ok(())
-    };
-    step(&mut adam)?;
+    let batch = [Batch {
+        images: crate::rng::Rng::new(3).uniform_vec(2 * b * 3 * h * w, -1.0, 1.0),
+        t: vec![0.1f32; 3 * b],
+        q: vec![0.5f32; 4 * b],
+        dims: [2 * b, 3, h, w],
+    }];
+    let step = |trainer: &mut Trainer| -> Result<()> { trainer.step(&gpu, &batch).map(|_| ()) };
+    step(&mut trainer)?;
     let (pool0, rec0) = (gpu.pool_stats(), gpu.recorder_stats());
     let start = Instant::now();
     for _ in 0..args.steps {
-        step(&mut adam)?;
+        step(&mut trainer)?;
     }
     gpu.synchronize()?;
     let train_s = start.elapsed().as_secs_f64() / args.steps as f64;
     let (pool1, rec1) = (gpu.pool_stats(), gpu.recorder_stats());
     let n = args.steps as u64;
-    let infer = || -> Result<()> {
+    let infer = |trainer: &Trainer| -> Result<()> {
         let _g = crate::autograd::no_grad();
-        let x = Tensor::from_slice(&gpu, &data, [2 * b, 3, h, w])?;
-        let out = model.forward_stacked(&x, Mode::Eval)?;
+        let x = Tensor::from_slice(&gpu, &batch[0].images, batch[0].dims)?;
+        let out = trainer.model.forward_stacked(&x, Mode::Eval)?;
         out.translation.to_vec()?;
         Ok(())
     };
-    infer()?;
+    infer(&trainer)?;
     let start = Instant::now();
     for _ in 0..args.steps {
-        infer()?;
+        infer(&trainer)?;
     }
     let infer_s = start.elapsed().as_secs_f64() / args.steps as f64;
     // Training ≈ 3× the forward arithmetic (forward, input and weight gradients).
@@ -125,10 +113,14 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         ("process_peak_rss_mib", peak_rss_mib().unwrap_or(f64::NAN)),
     ];
     let profiles = if args.profile {
+        // RELMOBNET_PROFILE_GRIDS=1 splits the rows by workgroup grid (one per layer shape).
+        if std::env::var_os("RELMOBNET_PROFILE_GRIDS").is_some() {
+            gpu.set_profile_keys(crate::gpu::ProfileKeys::KernelAndGrid);
+        }
         gpu.profile_kernels(true)?;
-        step(&mut adam)?;
+        step(&mut trainer)?;
         let train = gpu.profile_kernels(true)?;
-        infer()?;
+        infer(&trainer)?;
         let inference = gpu.profile_kernels(false)?;
         vec![("training step", train), ("inference", inference)]
     } else {

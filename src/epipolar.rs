@@ -149,6 +149,6 @@ pub fn figure(
     let mut bytes = Vec::new();
     out.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
         .map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("encoding PNG: {e}") })?;
-    crate::weights::write_atomically(path, &bytes)?;
+    crate::fs::write_atomically(path, &bytes)?;
     Ok(corners)
 }

@@ -8,6 +8,8 @@ use std::path::Path;
 
 use glam::{DQuat, DVec3};
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::Result;
 use crate::pose::{self, RelPose};
 
@@ -16,6 +18,26 @@ pub const T_THRESHOLDS: [f64; 4] = [0.25, 0.5, 1.0, 2.0];
 pub const R_THRESHOLDS: [f64; 3] = [2.0, 5.0, 10.0];
 
 /// One evaluated pair.
+/// One row of `metrics.csv`: a finished epoch's losses and held-out medians.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    pub stage: String,
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub test_loss: f64,
+    pub median_t: f64,
+    pub median_r: f64,
+    pub seconds: f64,
+}
+
+/// A finished model's evaluation, for the report and the figures.
+pub struct ModelReport {
+    pub label: String,
+    pub results: Vec<PairResult>,
+    pub summaries: Vec<Summary>,
+    pub history: Vec<EpochRecord>,
+}
+
 #[derive(Clone, Debug)]
 pub struct PairResult {
     pub scene: String,
@@ -153,7 +175,7 @@ pub fn write_predictions_csv(path: &Path, results: &[PairResult]) -> Result<()> 
             .collect();
         let _ = writeln!(s, "{},{},{},{}", r.scene, r.name1, r.name2, nums.join(","));
     }
-    crate::weights::write_atomically(path, s.as_bytes())
+    crate::fs::write_atomically(path, s.as_bytes())
 }
 
 /// A results table with one row per (model, scene): Markdown.

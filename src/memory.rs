@@ -5,8 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
-use crate::nn::MOBILENET_V3_LARGE;
-use crate::ops::conv::output_size;
+use crate::nn::backbone_shapes;
 
 /// Environment variable that caps the memory a run may use (bytes, or with a K/M/G suffix),
 /// for shared machines; without it the host's available memory is the cap on CPU adapters.
@@ -16,26 +15,25 @@ pub const MEMORY_LIMIT_ENV: &str = "RELMOBNET_MEMORY_LIMIT";
 /// convolution output, every batch-norm output (fused with its activation where one
 /// follows), the squeeze-excite gates and scaled maps, and the residual sums.
 pub fn saved_floats_per_image(height: usize, width: usize) -> f64 {
-    let out = |n: usize, k: usize, s: usize| output_size(n, k, s, k / 2).unwrap_or(1);
-    let (mut h, mut w) = (out(height, 3, 2), out(width, 3, 2));
+    let shapes = backbone_shapes(height, width);
+    let (h, w) = shapes.stem;
     // Input, then the stem's convolution and batch-norm + hard-swish outputs.
     let mut floats = (3 * height * width) as f64 + 2.0 * (h * w * 16) as f64;
-    for b in MOBILENET_V3_LARGE.iter() {
+    for s in &shapes.blocks {
+        let b = &s.config;
         if b.expanded != b.input {
-            floats += 2.0 * (h * w * b.expanded) as f64;
+            floats += 2.0 * (s.h * s.w * b.expanded) as f64;
         }
-        let (oh, ow) = (out(h, b.kernel, b.stride), out(w, b.kernel, b.stride));
-        floats += 2.0 * (oh * ow * b.expanded) as f64;
+        floats += 2.0 * (s.oh * s.ow * b.expanded) as f64;
         if b.squeeze_excite {
-            floats += (oh * ow * b.expanded) as f64 + 4.0 * b.expanded as f64;
+            floats += (s.oh * s.ow * b.expanded) as f64 + 4.0 * b.expanded as f64;
         }
-        floats += 2.0 * (oh * ow * b.output) as f64;
+        floats += 2.0 * (s.oh * s.ow * b.output) as f64;
         if b.stride == 1 && b.input == b.output {
-            floats += (oh * ow * b.output) as f64;
+            floats += (s.oh * s.ow * b.output) as f64;
         }
-        h = oh;
-        w = ow;
     }
+    let (h, w) = shapes.last;
     floats + 2.0 * (h * w * 960) as f64 + 2.0 * 960.0
 }
 

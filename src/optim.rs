@@ -5,30 +5,8 @@ use std::collections::HashMap;
 
 use crate::autograd::Grads;
 use crate::error::{Error, Result};
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::ops::adam::{update, Update};
 use crate::tensor::Tensor;
-
-pub const SHADER: &str = include_str!("../shaders/adam.wgsl");
-
-/// Mirrors `Params` in adam.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub slot: u32,
-    pub _pad0: [u32; 2],
-    pub beta2: f32,
-    pub one_minus_beta1: f32,
-    pub one_minus_beta2: f32,
-    pub eps: f32,
-    pub weight_decay: f32,
-    pub step_size: f32,
-    pub bias_correction2_sqrt: f32,
-    pub _pad1: f32,
-}
-
-pub const STEP: KernelSpec = kernel("adam", SHADER, "step", &[R, RW, RW, RW, RW]);
 
 /// Adam hyperparameters; the defaults are PyTorch's with the paper's lr = 1e-3.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -117,10 +95,7 @@ impl Adam {
                 e.insert(s);
             }
             let s = &self.state[&p.id()];
-            let params = Params {
-                n: p.numel() as u32,
-                slot: slot as u32,
-                _pad0: [0; 2],
+            let hyper = Update {
                 beta2: c.beta2 as f32,
                 one_minus_beta1: (1.0 - c.beta1) as f32,
                 one_minus_beta2: (1.0 - c.beta2) as f32,
@@ -128,15 +103,8 @@ impl Adam {
                 weight_decay: c.weight_decay as f32,
                 step_size: (c.lr / bc1) as f32,
                 bias_correction2_sqrt: bc2.sqrt() as f32,
-                _pad1: 0.0,
             };
-            p.gpu().dispatch(
-                &STEP,
-                &[("WG", 64.0)],
-                &params,
-                &[g.binding(), p.binding(), s.exp_avg.binding(), s.exp_avg_sq.binding(), status.binding()],
-                grid(groups_for(p.numel(), 64)),
-            )?;
+            update(&hyper, slot, g, p, &s.exp_avg, &s.exp_avg_sq, &status)?;
         }
         Ok(())
     }

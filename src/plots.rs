@@ -8,7 +8,7 @@ use std::sync::Once;
 use plotters::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::run::ModelReport;
+use crate::eval::ModelReport;
 
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSansMono.ttf");
 

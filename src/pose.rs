@@ -93,8 +93,13 @@ pub fn compose(p1: &CameraPose, rel: &RelPose) -> CameraPose {
     CameraPose::new(p1.centre - r2.conjugate() * rel.translation, r2)
 }
 
+/// The units' name of unit-length translations.
+pub const UNIT_VECTORS: &str = "unit";
+/// Translation units of a scene that does not say (`units.txt`): metres, as Cambridge.
+pub const DEFAULT_UNITS: &str = "m";
+
 /// The two label sets of the paper's two-stage training.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum LabelSet {
     /// First set: unit quaternion, translation normalised to unit length. A zero
     /// translation (two images from the same place) keeps the zero vector as its label.
@@ -119,6 +124,14 @@ impl LabelSet {
         };
         let q = wxyz(rel.rotation);
         ([t.x as f32, t.y as f32, t.z as f32], [q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32])
+    }
+
+    /// Units of this set's translations: "unit" for unit vectors, else the scene's.
+    pub fn units(self, metric_units: &str) -> &str {
+        match self {
+            LabelSet::UnitTranslation => UNIT_VECTORS,
+            LabelSet::MetricTranslation => metric_units,
+        }
     }
 
     pub fn name(self) -> &'static str {

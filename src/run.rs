@@ -2,13 +2,14 @@
 //! scene when no data is given, two-stage and one-stage training, the mean-pose baseline,
 //! the results table and the figures.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::{Args, Parser, ValueEnum};
 
+use crate::data::dataset::{PairSet, Split};
 use crate::error::{Error, Result};
-use crate::eval::{self, PairResult, Summary};
+use crate::eval::{self, ModelReport, PairResult, Summary};
 use crate::gpu::{Gpu, GpuOptions};
 use crate::train::{self, Progress, Schedule, TrainConfig};
 
@@ -128,25 +129,35 @@ fn scene_units(scenes: &[PathBuf]) -> String {
     scenes
         .iter()
         .find_map(|s| std::fs::read_to_string(s.join("units.txt")).ok().map(|u| u.trim().to_string()))
-        .unwrap_or_else(|| "m".into())
+        .unwrap_or_else(|| crate::pose::DEFAULT_UNITS.into())
+}
+
+/// A schedule's name in run folders and reports.
+pub fn schedule_label(schedule: Schedule) -> &'static str {
+    match schedule {
+        Schedule::TwoStage => "two-stage",
+        Schedule::OneStage => "one-stage",
+    }
 }
 
 impl TrainOptions {
+    /// `--name`, else the scenes' folder names joined by `+`.
+    pub fn base_name(&self, scenes: &[PathBuf]) -> String {
+        self.name.clone().unwrap_or_else(|| {
+            scenes
+                .iter()
+                .map(|s| s.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+                .collect::<Vec<_>>()
+                .join("+")
+        })
+    }
+
     /// The configuration of one schedule.
     pub fn config(&self, scenes: &[PathBuf], schedule: Schedule) -> TrainConfig {
         let paper = self.preset == Preset::Paper;
         let batch = self.batch.unwrap_or(if paper { 64 } else { 8 });
-        let base = scenes
-            .iter()
-            .map(|s| s.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
-            .collect::<Vec<_>>()
-            .join("+");
-        let sched = match schedule {
-            Schedule::TwoStage => "two-stage",
-            Schedule::OneStage => "one-stage",
-        };
         TrainConfig {
-            name: format!("{}-{sched}", self.name.clone().unwrap_or(base)),
+            name: format!("{}-{}", self.base_name(scenes), schedule_label(schedule)),
             scenes: scenes.to_vec(),
             schedule,
             height: self.height.unwrap_or(if paper { 270 } else { 96 }),
@@ -165,14 +176,6 @@ impl TrainOptions {
     }
 }
 
-/// A finished model's evaluation, for the report.
-pub struct ModelReport {
-    pub label: String,
-    pub results: Vec<PairResult>,
-    pub summaries: Vec<Summary>,
-    pub history: Vec<train::EpochRecord>,
-}
-
 /// Runs the experiment: the schedules asked for, the baseline, the report and the figures.
 pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let start = Instant::now();
@@ -183,110 +186,19 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
         Schedules::TwoStage => vec![Schedule::TwoStage],
         Schedules::OneStage => vec![Schedule::OneStage],
     };
-    // Check every option and folder before any work (rendering, opening the GPU).
-    for scene in &o.data {
-        if !scene.join("dataset_train.txt").is_file() || !scene.join("dataset_test.txt").is_file() {
-            return Err(Error::Format {
-                path: scene.clone(),
-                message: "is not a scene folder (expected dataset_train.txt and dataset_test.txt)".into(),
-            });
-        }
-    }
-    let placeholder = if o.data.is_empty() { vec![PathBuf::from(SYNTH_DIR)] } else { o.data.clone() };
-    for &schedule in &schedules {
-        let cfg = o.config(&placeholder, schedule);
-        cfg.validate()?;
-        let dir = o.runs.join(&cfg.name);
-        if o.resume && !dir.join("config.json").is_file() {
-            return Err(Error::InvalidArgument(format!(
-                "--resume: {} is not a run directory (no config.json)",
-                dir.display()
-            )));
-        }
-    }
+    check_options(o, &schedules)?;
     let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
     progress.line(&format!("adapter: {}", gpu.describe()));
     let scenes = if o.data.is_empty() { vec![default_scene(&progress)?] } else { o.data.clone() };
     let mut reports = Vec::new();
-    let mut last_cfg = None;
-    for schedule in schedules {
-        let cfg = o.config(&scenes, schedule);
-        let run_dir = o.runs.join(&cfg.name);
-        progress.line(&format!("\n== {} → {}", cfg.name, run_dir.display()));
-        let mut p = Progress::new(false);
-        let outcome = train::train(&gpu, &cfg, &run_dir, o.resume, &mut p)?;
-        progress.line(&format!(
-            "{} finished in {:.0} s; final checkpoint {}",
-            cfg.name,
-            outcome.seconds,
-            outcome.final_checkpoint.display()
-        ));
-        reports.push(ModelReport {
-            label: match schedule {
-                Schedule::TwoStage => "two-stage".into(),
-                Schedule::OneStage => "one-stage".into(),
-            },
-            results: outcome.results,
-            summaries: outcome.summaries,
-            history: outcome.history,
-        });
-        last_cfg = Some(cfg);
+    for &schedule in &schedules {
+        reports.push(train_schedule(&gpu, o, &scenes, schedule, &progress)?);
     }
-    let cfg = last_cfg.expect("at least one schedule");
-    // The mean-pose baseline on the same test pairs.
-    let scene_data = crate::data::dataset::open_scenes(&cfg.scenes)?;
-    let train_set = crate::data::dataset::PairSet::load(
-        &scene_data,
-        crate::data::dataset::Split::Train,
-        cfg.height,
-        cfg.max_train_pairs,
-        cfg.seed,
-    )?;
-    let test_set = crate::data::dataset::PairSet::load(
-        &scene_data,
-        crate::data::dataset::Split::Test,
-        cfg.height,
-        cfg.max_test_pairs,
-        cfg.seed ^ 1,
-    )?;
-    let mean = eval::mean_pose(&train_set.samples.iter().map(|s| s.rel).collect::<Vec<_>>());
-    let q = crate::pose::wxyz(mean.rotation);
-    let baseline: Vec<PairResult> = test_set
-        .samples
-        .iter()
-        .map(|s| {
-            PairResult::new(&test_set.scene_names[s.scene], &s.name1, &s.name2, &s.rel, mean.translation.to_array(), q)
-        })
-        .collect();
-    reports.push(ModelReport {
-        label: "mean-pose baseline".into(),
-        summaries: eval::summarize(&baseline),
-        results: baseline,
-        history: Vec::new(),
-    });
-
-    let out = o.runs.join(format!(
-        "{}-report",
-        o.name.clone().unwrap_or_else(|| cfg
-            .name
-            .trim_end_matches("-one-stage")
-            .trim_end_matches("-two-stage")
-            .to_string())
-    ));
-    std::fs::create_dir_all(&out).map_err(|source| Error::Io { path: out.clone(), source })?;
-    let rows: Vec<(String, Vec<Summary>)> = reports.iter().map(|r| (r.label.clone(), r.summaries.clone())).collect();
-    let table = eval::table_markdown(&rows, &cfg.units);
-    crate::weights::write_atomically(&out.join("results.md"), table.as_bytes())?;
-    crate::weights::write_atomically(&out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
-    for r in &reports {
-        eval::write_predictions_csv(&out.join(format!("predictions_{}.csv", r.label.replace(' ', "_"))), &r.results)?;
-    }
-    let mut figures = crate::plots::experiment_figures(&out, &reports, &cfg.units)?;
-    if let Some(first) = reports.first().and_then(|r| r.results.first()) {
-        let path = out.join("epipolar_lines.png");
-        epipolar_for(first, &cfg.scenes, &path)?;
-        figures.push(path);
-    }
+    let cfg = o.config(&scenes, *schedules.last().expect("at least one schedule"));
+    let (baseline, test_set) = baseline_report(&cfg)?;
+    reports.push(baseline);
+    let out = o.runs.join(format!("{}-report", o.base_name(&scenes)));
+    let (table, figures) = write_report(&out, &reports, &cfg)?;
     println!(
         "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}",
         test_set.samples.len(),
@@ -300,6 +212,100 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     }
     println!("total run time {:.1} s", start.elapsed().as_secs_f64());
     Ok(reports)
+}
+
+/// Every option and folder, before any work (rendering, opening the GPU).
+fn check_options(o: &TrainOptions, schedules: &[Schedule]) -> Result<()> {
+    for scene in &o.data {
+        if !scene.join("dataset_train.txt").is_file() || !scene.join("dataset_test.txt").is_file() {
+            return Err(Error::Format {
+                path: scene.clone(),
+                message: "is not a scene folder (expected dataset_train.txt and dataset_test.txt)".into(),
+            });
+        }
+    }
+    let placeholder = if o.data.is_empty() { vec![PathBuf::from(SYNTH_DIR)] } else { o.data.clone() };
+    for &schedule in schedules {
+        let cfg = o.config(&placeholder, schedule);
+        cfg.validate()?;
+        let dir = o.runs.join(&cfg.name);
+        if o.resume && !dir.join("config.json").is_file() {
+            return Err(Error::InvalidArgument(format!(
+                "--resume: {} is not a run directory (no config.json)",
+                dir.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Trains one schedule and returns its report.
+fn train_schedule(
+    gpu: &Gpu,
+    o: &TrainOptions,
+    scenes: &[PathBuf],
+    schedule: Schedule,
+    progress: &Progress,
+) -> Result<ModelReport> {
+    let cfg = o.config(scenes, schedule);
+    let run_dir = o.runs.join(&cfg.name);
+    progress.line(&format!("\n== {} → {}", cfg.name, run_dir.display()));
+    let outcome = train::train(gpu, &cfg, &run_dir, o.resume, &mut Progress::new(false))?;
+    progress.line(&format!(
+        "{} finished in {:.0} s; final checkpoint {}",
+        cfg.name,
+        outcome.seconds,
+        outcome.final_checkpoint.display()
+    ));
+    Ok(ModelReport {
+        label: schedule_label(schedule).into(),
+        results: outcome.results,
+        summaries: outcome.summaries,
+        history: outcome.history,
+    })
+}
+
+/// The mean-pose baseline on the run's test pairs (the same sample the models saw).
+fn baseline_report(cfg: &TrainConfig) -> Result<(ModelReport, PairSet)> {
+    let scene_data = crate::data::dataset::open_scenes(&cfg.scenes)?;
+    let train_set = PairSet::load(&scene_data, Split::Train, cfg.height, cfg.max_train_pairs, cfg.seed)?;
+    let test_set = PairSet::load(&scene_data, Split::Test, cfg.height, cfg.max_test_pairs, cfg.test_seed())?;
+    let mean = eval::mean_pose(&train_set.samples.iter().map(|s| s.rel).collect::<Vec<_>>());
+    let q = crate::pose::wxyz(mean.rotation);
+    let baseline: Vec<PairResult> = test_set
+        .samples
+        .iter()
+        .map(|s| {
+            PairResult::new(&test_set.scene_names[s.scene], &s.name1, &s.name2, &s.rel, mean.translation.to_array(), q)
+        })
+        .collect();
+    let report = ModelReport {
+        label: "mean-pose baseline".into(),
+        summaries: eval::summarize(&baseline),
+        results: baseline,
+        history: Vec::new(),
+    };
+    Ok((report, test_set))
+}
+
+/// The report folder: table (Markdown, CSV), predictions, figures. Returns the table and
+/// the figures written.
+fn write_report(out: &Path, reports: &[ModelReport], cfg: &TrainConfig) -> Result<(String, Vec<PathBuf>)> {
+    std::fs::create_dir_all(out).map_err(crate::fs::io_err(out))?;
+    let rows: Vec<(String, Vec<Summary>)> = reports.iter().map(|r| (r.label.clone(), r.summaries.clone())).collect();
+    let table = eval::table_markdown(&rows, &cfg.units);
+    crate::fs::write_atomically(&out.join("results.md"), table.as_bytes())?;
+    crate::fs::write_atomically(&out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
+    for r in reports {
+        eval::write_predictions_csv(&out.join(format!("predictions_{}.csv", r.label.replace(' ', "_"))), &r.results)?;
+    }
+    let mut figures = crate::plots::experiment_figures(out, reports, &cfg.units)?;
+    if let Some(first) = reports.first().and_then(|r| r.results.first()) {
+        let path = out.join("epipolar_lines.png");
+        epipolar_for(first, &cfg.scenes, &path)?;
+        figures.push(path);
+    }
+    Ok((table, figures))
 }
 
 /// The epipolar figure of one evaluated pair (images at their stored resolution).
@@ -362,16 +368,13 @@ pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
     let (results, loss) = train::evaluate(&gpu, &model, &set, labels, 8)?;
     let sums = eval::summarize(&results);
     std::fs::create_dir_all(&args.out).map_err(|source| Error::Io { path: args.out.clone(), source })?;
-    let units = if args.unit_translation {
-        "unit".to_string()
-    } else {
-        info.translation_units.clone().unwrap_or_else(|| "m".into())
-    };
+    let scene_units = info.translation_units.clone().unwrap_or_else(|| crate::pose::DEFAULT_UNITS.into());
+    let units = labels.units(&scene_units).to_string();
     let rows =
         vec![(args.weights.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), sums.clone())];
     let table = eval::table_markdown(&rows, &units);
-    crate::weights::write_atomically(&args.out.join("results.md"), table.as_bytes())?;
-    crate::weights::write_atomically(&args.out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
+    crate::fs::write_atomically(&args.out.join("results.md"), table.as_bytes())?;
+    crate::fs::write_atomically(&args.out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
     eval::write_predictions_csv(&args.out.join("predictions.csv"), &results)?;
     let report =
         ModelReport { label: "model".into(), results: results.clone(), summaries: sums.clone(), history: Vec::new() };

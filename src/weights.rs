@@ -3,7 +3,7 @@
 //! converted on load, every problem of a file reported in one error, and atomic saves.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::Ordering;
 
 use crate::error::{Error, Result};
@@ -281,27 +281,6 @@ pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) ->
     Ok(report)
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so a
-/// crash or a full disk never leaves a half-written file under the final name.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name =
-        path.file_name().ok_or_else(|| Error::InvalidArgument(format!("{} is not a file path", path.display())))?;
-    let tmp: PathBuf = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
-    let io = |source| Error::Io { path: path.to_path_buf(), source };
-    let result = (|| {
-        use std::io::Write;
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
-}
-
 /// The model's state as (name, dtype, shape, little-endian bytes), in `state_dict` order.
 pub fn state_bytes(model: &mut dyn Module) -> Result<Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>> {
     let mut slots = Vec::new();
@@ -339,7 +318,7 @@ pub fn serialize(
 /// Saves `model` to `path` (atomically) with its checkpoint metadata.
 pub fn save(model: &mut dyn Module, path: &Path, info: &CheckpointInfo) -> Result<()> {
     let bytes = serialize(&state_bytes(model)?, info.to_metadata())?;
-    write_atomically(path, &bytes)
+    crate::fs::write_atomically(path, &bytes)
 }
 
 #[cfg(test)]

@@ -67,10 +67,16 @@ def load_image(path, height):
     return torch.from_numpy(((a - MEAN) / STD).transpose(2, 0, 1).copy())
 
 
+def rotation_deg(f1, f2):
+    return float(np.degrees(2 * np.arccos(min(1.0, abs(relative(f1, f2)[1][0])))))
+
+
 class Split:
-    def __init__(self, root, labels, height, max_pairs, rng):
+    def __init__(self, root, labels, height, max_pairs, rng, max_rotation_deg=None):
         frames = read_labels(f"{root}/{labels}")
         pairs = rpnet_pairs(frames, rng)
+        if max_rotation_deg is not None:
+            pairs = [p for p in pairs if rotation_deg(frames[p[0]], frames[p[1]]) < max_rotation_deg]
         rng.shuffle(pairs)
         pairs = pairs[:max_pairs]
         used = sorted({i for p in pairs for i in p})
@@ -93,14 +99,14 @@ def errors(t_hat, q_hat, t, q):
     return (t_hat - t).norm(dim=1), torch.rad2deg(2 * torch.acos(dot))
 
 
-def recalibrate(model, train, batch):
+def recalibrate(model, train, batch, pairs=None):
     for m in model.modules():
         if isinstance(m, torch.nn.BatchNorm2d):
             m.reset_running_stats()
             m.momentum = None
     model.train()
     with torch.no_grad():
-        for s in range(0, len(train), batch):
+        for s in range(0, min(len(train), pairs or len(train)), batch):
             i = slice(s, s + batch)
             model(train.images[train.first[i]], train.images[train.second[i]])
     for m in model.modules():
@@ -132,13 +138,16 @@ def main():
     ap.add_argument("--test-pairs", type=int, default=100)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--max-rotation-deg", type=float, help="keep only pairs turning less than this")
+    ap.add_argument("--recalibrate-pairs", type=int, help="batch-norm statistics over this many training pairs (all)")
+    ap.add_argument("--stages", type=int, default=2, choices=(1, 2), help="1: stage 1 (unit t) only")
     ap.add_argument("--json-out")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     rng = random.Random(a.seed)
-    train = Split(a.scene, "dataset_train.txt", a.height, a.train_pairs, rng)
-    test = Split(a.scene, "dataset_test.txt", a.height, a.test_pairs, rng)
+    train = Split(a.scene, "dataset_train.txt", a.height, a.train_pairs, rng, a.max_rotation_deg)
+    test = Split(a.scene, "dataset_test.txt", a.height, a.test_pairs, rng, a.max_rotation_deg)
     base_t, base_q = errors(train.t.mean(0).expand_as(test.t), train.q.mean(0).expand_as(test.q), test.t, test.q)
     baseline = (base_t.median().item(), base_q.median().item())
     print(f"{len(train)} training pairs, {len(test)} test pairs; baseline {baseline[0]:.3f} m / {baseline[1]:.2f} deg")
@@ -152,7 +161,7 @@ def main():
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(a.seed)
     start = time.time()
-    for stage, labels in ((1, train.unit_t), (2, train.t)):
+    for stage, labels in ((1, train.unit_t), (2, train.t))[: a.stages]:
         if stage == 2:
             scale = train.t.norm(dim=1).mean() / train.unit_t.norm(dim=1).mean()
             with torch.no_grad():
@@ -173,7 +182,7 @@ def main():
             running.append(loss.item())
             if step % a.eval_every == 0:
                 state = {k: v.clone() for k, v in model.state_dict().items()}
-                recalibrate(model, train, a.batch)
+                recalibrate(model, train, a.batch, a.recalibrate_pairs)
                 mt, mr = evaluate(model, test, a.batch) if stage == 2 else (float("nan"), evaluate(model, test, a.batch)[1])
                 model.load_state_dict(state)
                 row = {"stage": stage, "step": step, "train_loss": float(np.mean(running)), "median_t": mt,

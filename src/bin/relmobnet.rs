@@ -88,6 +88,9 @@ enum Command {
         /// Held-out test sequences (after the training ones).
         #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_TEST_SEQUENCES)]
         test_sequences: usize,
+        /// Hand-held walks, or turning on the spot (pure rotations).
+        #[arg(long, value_enum, default_value_t = relmobnet::data::synth::Motion::Walk)]
+        motion: relmobnet::data::synth::Motion,
     },
 }
 
@@ -143,9 +146,7 @@ fn main() -> anyhow::Result<()> {
                 test_fraction > 0.0 && test_fraction < 1.0,
                 "--test-fraction must be between 0 and 1 (got {test_fraction})"
             );
-            if out.exists() && std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(true) {
-                anyhow::bail!("{} exists and is not empty; choose a new folder", out.display());
-            }
+            relmobnet::fs::require_empty_output(&out, "choose a new folder")?;
             let scale = match (scale, known_distance) {
                 (Some(f), _) => colmap::Scale::Factor { factor: f, units: "m".into() },
                 (None, Some(v)) => colmap::Scale::KnownDistance {
@@ -173,7 +174,7 @@ fn main() -> anyhow::Result<()> {
                 out.display()
             );
         }
-        Command::Synth { out, seed, width, height, frames, train_sequences, test_sequences } => {
+        Command::Synth { out, seed, width, height, frames, train_sequences, test_sequences, motion } => {
             anyhow::ensure!(
                 width >= 32 && height >= 32,
                 "--width and --height must be at least 32 (got {width}×{height})"
@@ -182,9 +183,7 @@ fn main() -> anyhow::Result<()> {
                 frames >= 2 && train_sequences >= 1 && test_sequences >= 1,
                 "need at least 2 frames, 1 training and 1 test sequence"
             );
-            if out.exists() && std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(true) {
-                anyhow::bail!("{} exists and is not empty; choose a new folder", out.display());
-            }
+            relmobnet::fs::require_empty_output(&out, "choose a new folder")?;
             let config = relmobnet::data::synth::SynthConfig {
                 seed,
                 width,
@@ -192,6 +191,7 @@ fn main() -> anyhow::Result<()> {
                 train_sequences,
                 test_sequences,
                 frames_per_sequence: frames,
+                motion,
                 ..Default::default()
             };
             let start = std::time::Instant::now();

@@ -208,5 +208,5 @@ pub fn write_labels(path: &Path, frames: &[Frame]) -> Result<()> {
             f.name, c.x, c.y, c.z, q[0], q[1], q[2], q[3]
         ));
     }
-    crate::weights::write_atomically(path, s.as_bytes())
+    crate::fs::write_atomically(path, s.as_bytes())
 }

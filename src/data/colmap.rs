@@ -374,6 +374,6 @@ pub fn write_scene(
     let consecutive = |n: usize| (1..n).map(|i| Pair { first: i - 1, second: i }).collect::<Vec<_>>();
     write_plain(&out.join("train_pairs.txt"), train, &consecutive(train.len()))?;
     write_plain(&out.join("test_pairs.txt"), test, &consecutive(test.len()))?;
-    crate::weights::write_atomically(&out.join("units.txt"), format!("{units}\n").as_bytes())?;
+    crate::fs::write_atomically(&out.join("units.txt"), format!("{units}\n").as_bytes())?;
     Ok(ImportSummary { train_frames: train.len(), test_frames: test.len(), units: units.to_string() })
 }

@@ -6,12 +6,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 
-/// ImageNet statistics on [0, 1] RGB (torchvision's pretrained MobileNetV3).
-pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
-
-/// The smallest image side the model accepts.
-pub const MIN_SIDE: usize = 32;
+pub use crate::preprocess::{resized_width, IMAGENET_MEAN, IMAGENET_STD, MIN_SIDE};
 
 /// A decoded, resized and normalised image: CHW f32.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,12 +15,6 @@ pub struct PreparedImage {
     pub height: usize,
     /// 3 × height × width, channel-major (R, G, B planes), ImageNet-normalised.
     pub data: Vec<f32>,
-}
-
-/// Output width for a resize to `height` keeping the aspect ratio (torchvision's rule for
-/// the long side: floor(size · long / short)).
-pub fn resized_width(width: usize, height: usize, target_height: usize) -> usize {
-    ((target_height as f64 * width as f64 / height as f64).floor() as usize).max(1)
 }
 
 /// PIL's resampling coefficients for one axis: (first source index, weights) per output.

@@ -143,5 +143,5 @@ pub fn write_plain(path: &Path, frames: &[Frame], pairs: &[Pair]) -> Result<()> 
     for p in pairs {
         s.push_str(&format!("{} {}\n", frames[p.first].name, frames[p.second].name));
     }
-    crate::weights::write_atomically(path, s.as_bytes())
+    crate::fs::write_atomically(path, s.as_bytes())
 }

@@ -1,38 +1,11 @@
-//! Typed kernel registry and the pipeline cache.
-//!
-//! A [`KernelSpec`] names a WGSL family (one file in `shaders/`), an entry point and the
-//! binding table of that entry point. Binding 0 is always the family's `Params` uniform;
-//! bindings 1.. are storage buffers, read-only or read-write. Each (spec, override
-//! constants) pair is compiled once; layouts are explicit, one per entry point.
+//! The pipeline cache: each (kernel, override values) pair is compiled once, with an
+//! explicit bind-group layout built from the kernel's binding table (see `kernels.rs`).
 
 use std::collections::HashMap;
 use std::sync::Arc;
 
+use super::kernels::{Access, KernelSpec, OverrideValue};
 use crate::error::{Error, Result};
-
-/// How a storage binding is accessed by the shader.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Access {
-    /// `var<storage, read>`
-    Read,
-    /// `var<storage, read_write>`
-    ReadWrite,
-    /// `texture_2d<f32>` read with `textureLoad` (a host's rendered frame).
-    Texture,
-}
-
-/// One compute entry point of one shader family.
-#[derive(Clone, Copy, Debug)]
-pub struct KernelSpec {
-    /// Family name: the shader file stem, e.g. `"elementwise"`.
-    pub family: &'static str,
-    /// WGSL source of the family (embedded with `include_str!`).
-    pub source: &'static str,
-    /// Entry point name, e.g. `"relu_forward"`.
-    pub entry: &'static str,
-    /// Storage bindings 1.. in order.
-    pub storage: &'static [Access],
-}
 
 /// Cache key: family, entry point and override constants (name, value bits).
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
@@ -69,21 +42,29 @@ impl PipelineCache {
         &mut self,
         device: &wgpu::Device,
         spec: &KernelSpec,
-        overrides: &[(&'static str, f64)],
+        overrides: &[OverrideValue],
     ) -> Result<Arc<CachedPipeline>> {
+        let family = spec.family;
         let key = PipelineKey {
-            family: spec.family,
+            family: family.name,
             entry: spec.entry,
-            overrides: overrides.iter().map(|&(n, v)| (n, v.to_bits())).collect(),
+            overrides: overrides.iter().map(|o| (o.name, o.value.to_bits())).collect(),
         };
         if let Some(p) = self.pipelines.get(&key) {
             return Ok(p.clone());
         }
+        if let Some(o) = overrides.iter().find(|o| !family.declares(o.name)) {
+            return Err(Error::InvalidArgument(format!(
+                "{}::{}: override {} is not declared by the {} family",
+                family.name, spec.entry, o.name, family.name
+            )));
+        }
+        let constants: Vec<(&str, f64)> = overrides.iter().map(|o| (o.name, o.value)).collect();
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = self.modules.entry(spec.family).or_insert_with(|| {
+        let module = self.modules.entry(family.name).or_insert_with(|| {
             device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(spec.family),
-                source: wgpu::ShaderSource::Wgsl(spec.source.into()),
+                label: Some(family.name),
+                source: wgpu::ShaderSource::Wgsl(family.source.into()),
             })
         });
         let mut entries = vec![wgpu::BindGroupLayoutEntry {
@@ -130,13 +111,13 @@ impl PipelineCache {
             module,
             entry_point: Some(spec.entry),
             compilation_options: wgpu::PipelineCompilationOptions {
-                constants: overrides,
+                constants: &constants,
                 // Kernels initialise the workgroup memory they read.
                 zero_initialize_workgroup_memory: false,
             },
             cache: None,
         });
-        pop_scope(scope, || format!("building pipeline {}::{} {:?}", spec.family, spec.entry, overrides))?;
+        pop_scope(scope, || format!("building pipeline {}::{} {:?}", family.name, spec.entry, constants))?;
         self.compiled += 1;
         let cached = Arc::new(CachedPipeline { pipeline, layout });
         self.pipelines.insert(key, cached.clone());

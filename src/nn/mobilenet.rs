@@ -58,6 +58,41 @@ pub const MOBILENET_V3_LARGE: [BlockConfig; 15] = [
 /// Channels of the last feature map.
 pub const LAST_CHANNELS: usize = 960;
 
+/// One inverted-residual block at a given input size: its configuration and the feature
+/// map it reads (`h`×`w`) and writes (`oh`×`ow`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockShape {
+    pub config: BlockConfig,
+    pub h: usize,
+    pub w: usize,
+    pub oh: usize,
+    pub ow: usize,
+}
+
+/// The backbone's feature-map sizes for one input size: the stem's output, every block,
+/// and the last map (the one table the memory estimate and the FLOP count walk).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct BackboneShapes {
+    pub stem: (usize, usize),
+    pub blocks: Vec<BlockShape>,
+    pub last: (usize, usize),
+}
+
+/// [`BackboneShapes`] of an input of `height`×`width` (inputs too small for a layer give
+/// 1×1 maps from there on; the model itself refuses them).
+pub fn backbone_shapes(height: usize, width: usize) -> BackboneShapes {
+    let out = |n: usize, k: usize, s: usize| crate::ops::conv::output_size(n, k, s, k / 2).unwrap_or(1);
+    let stem = (out(height, 3, 2), out(width, 3, 2));
+    let (mut h, mut w) = stem;
+    let mut blocks = Vec::with_capacity(MOBILENET_V3_LARGE.len());
+    for config in MOBILENET_V3_LARGE {
+        let (oh, ow) = (out(h, config.kernel, config.stride), out(w, config.kernel, config.stride));
+        blocks.push(BlockShape { config, h, w, oh, ow });
+        (h, w) = (oh, ow);
+    }
+    BackboneShapes { stem, blocks, last: (h, w) }
+}
+
 /// torchvision's `_make_divisible(v, 8)`: round to a multiple of 8, never more than 10 % down.
 pub fn make_divisible(v: f64, divisor: usize) -> usize {
     let d = divisor as f64;

@@ -6,7 +6,10 @@ mod mobilenet;
 mod relmobnet;
 
 pub use layers::{BatchNorm2d, Conv2d, ConvBnAct, Linear};
-pub use mobilenet::{make_divisible, BlockConfig, InvertedResidual, MobileNetV3Large, MOBILENET_V3_LARGE};
+pub use mobilenet::{
+    backbone_shapes, make_divisible, BackboneShapes, BlockConfig, BlockShape, InvertedResidual, MobileNetV3Large,
+    MOBILENET_V3_LARGE,
+};
 pub use relmobnet::{PendingPose, RelMobNet, RelativePose, FEATURES};
 
 use std::sync::atomic::AtomicI64;

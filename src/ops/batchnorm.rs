@@ -4,36 +4,50 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
-use crate::gpu::{grid, KernelSpec};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
 use crate::ops::elementwise::Activation;
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::ops::{groups_for, R, RW};
 use crate::tensor::{expect_shape, Tensor};
 
-pub const SHADER: &str = include_str!("../../shaders/batchnorm.wgsl");
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "batchnorm",
+    include_str!("../../shaders/batchnorm.wgsl"),
+    Params,
+    [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS]
+);
 
-/// Mirrors `Params` in batchnorm.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub c: u32,
-    pub hw: u32,
-    pub update_running: u32,
-    pub eps: f32,
-    pub factor: f32,
-    pub training: u32,
-    pub accumulate_params: u32,
-    pub accumulate_input: u32,
-    pub activation: u32,
-    pub _pad: [u32; 2],
+/// The family's override constants.
+pub mod ov {
+    use crate::gpu::Override;
+    pub use crate::gpu::WG;
+    pub const PER_THREAD: Override<u32> = Override::<u32>::new("PER_THREAD");
+    pub const HW: Override<u32> = Override::<u32>::new("HW");
+    pub const CHANNELS: Override<u32> = Override::<u32>::new("CHANNELS");
 }
 
-pub const STATS: KernelSpec = kernel("batchnorm", SHADER, "stats", &[R, RW, RW, RW]);
-pub const FOLD: KernelSpec = kernel("batchnorm", SHADER, "fold", &[R, R, R, R, R, RW, RW]);
-pub const EVAL_STATS: KernelSpec = kernel("batchnorm", SHADER, "eval_stats", &[R, R, RW]);
-pub const NORMALIZE: KernelSpec = kernel("batchnorm", SHADER, "normalize", &[R, R, R, R, RW]);
-pub const BACKWARD_REDUCE: KernelSpec = kernel("batchnorm", SHADER, "backward_reduce", &[R, R, R, RW, RW, RW, R, R]);
-pub const BACKWARD_INPUT: KernelSpec = kernel("batchnorm", SHADER, "backward_input", &[R, R, R, R, R, RW, R]);
+crate::kernel_params! {
+    /// Mirrors `Params` in batchnorm.wgsl.
+    pub struct Params {
+        pub n: u32,
+        pub c: u32,
+        pub hw: u32,
+        pub update_running: u32,
+        pub eps: f32,
+        pub factor: f32,
+        pub training: u32,
+        pub accumulate_params: u32,
+        pub accumulate_input: u32,
+        pub activation: u32,
+        pub _pad: [u32; 2],
+    }
+}
+
+pub const STATS: KernelSpec = KernelSpec::new(&FAMILY, "stats", &[R, RW, RW, RW]);
+pub const FOLD: KernelSpec = KernelSpec::new(&FAMILY, "fold", &[R, R, R, R, R, RW, RW]);
+pub const EVAL_STATS: KernelSpec = KernelSpec::new(&FAMILY, "eval_stats", &[R, R, RW]);
+pub const NORMALIZE: KernelSpec = KernelSpec::new(&FAMILY, "normalize", &[R, R, R, R, RW]);
+pub const BACKWARD_REDUCE: KernelSpec = KernelSpec::new(&FAMILY, "backward_reduce", &[R, R, R, RW, RW, RW, R, R]);
+pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, R, R, R, RW, R]);
 
 const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
@@ -84,13 +98,36 @@ fn base_params(d: &Dims, eps: f32) -> Params {
     }
 }
 
-fn overrides() -> [(&'static str, f64); 1] {
-    [("WG", WG as f64)]
+fn overrides() -> [crate::gpu::OverrideValue; 1] {
+    [ov::WG.set(WG)]
+}
+
+/// The activation fused after the normalisation, as `Params.activation` encodes it
+/// (`ACT_NONE`, `ACT_RELU`, `ACT_HARDSWISH` in batchnorm.wgsl).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FusedActivation {
+    None = 0,
+    Relu = 1,
+    Hardswish = 2,
+}
+
+impl FusedActivation {
+    pub fn of(activation: Option<Activation>) -> Result<FusedActivation> {
+        match activation {
+            None => Ok(FusedActivation::None),
+            Some(Activation::Relu) => Ok(FusedActivation::Relu),
+            Some(Activation::Hardswish) => Ok(FusedActivation::Hardswish),
+            Some(other) => {
+                Err(Error::InvalidArgument(format!("batch_norm: {other:?} cannot be fused after batch norm")))
+            }
+        }
+    }
 }
 
 /// The passes over the activations, specialised to the layer's plane size and channels.
-fn shape_overrides(d: &Dims) -> [(&'static str, f64); 3] {
-    [("WG", WG as f64), ("HW", d.hw as f64), ("CHANNELS", d.c as f64)]
+fn shape_overrides(d: &Dims) -> [crate::gpu::OverrideValue; 3] {
+    [ov::WG.set(WG), ov::HW.set(d.hw), ov::CHANNELS.set(d.c)]
 }
 
 struct BatchNormBackward {
@@ -186,14 +223,7 @@ pub fn batch_norm_activation(
     eps: f32,
     activation: Option<Activation>,
 ) -> Result<Tensor> {
-    let activation_code = match activation {
-        None => 0,
-        Some(Activation::Relu) => 1,
-        Some(Activation::Hardswish) => 2,
-        Some(other) => {
-            return Err(Error::InvalidArgument(format!("batch_norm: {other:?} cannot be fused after batch norm")))
-        }
-    };
+    let activation_code = FusedActivation::of(activation)? as u32;
     let d = dims(x)?;
     for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
         x.check_same_gpu(t, "batch_norm")?;

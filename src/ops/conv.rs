@@ -3,118 +3,13 @@
 //! (groups = channels) and dense (groups = 1, e.g. the stem). Each path has its backward.
 
 use crate::autograd::{record, Backward, GradSink};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
 use crate::ops::{conv_dense, conv_depthwise, layout, matmul, reduce};
+
+pub use crate::ops::conv_shape::{output_size, Conv2dConfig, ConvPath, ConvShape};
+use crate::ops::output::{add_or_return, write_or_accumulate, Fresh};
 use crate::tensor::Tensor;
-
-/// Stride, zero padding and groups of a convolution (square kernels, as in MobileNetV3).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Conv2dConfig {
-    pub stride: usize,
-    pub padding: usize,
-    pub groups: usize,
-}
-
-impl Default for Conv2dConfig {
-    fn default() -> Self {
-        Conv2dConfig { stride: 1, padding: 0, groups: 1 }
-    }
-}
-
-/// Which kernel a convolution runs on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ConvPath {
-    Pointwise,
-    Depthwise,
-    Dense,
-}
-
-/// PyTorch's output size: ⌊(in + 2·pad − k) / stride⌋ + 1.
-pub fn output_size(input: usize, kernel: usize, stride: usize, padding: usize) -> Result<usize> {
-    if stride == 0 {
-        return Err(Error::InvalidArgument("convolution stride must be at least 1".into()));
-    }
-    let padded = input + 2 * padding;
-    if padded < kernel {
-        return Err(Error::shape(
-            "conv2d",
-            format!("input size {input} with padding {padding} is smaller than the kernel {kernel}"),
-        ));
-    }
-    Ok((padded - kernel) / stride + 1)
-}
-
-/// Checked dimensions of one convolution.
-#[derive(Clone, Copy, Debug)]
-pub struct ConvShape {
-    pub n: usize,
-    pub cin: usize,
-    pub h: usize,
-    pub w: usize,
-    pub cout: usize,
-    pub k: usize,
-    pub oh: usize,
-    pub ow: usize,
-    pub cfg: Conv2dConfig,
-    pub path: ConvPath,
-}
-
-impl ConvShape {
-    /// Validates x [N, Cin, H, W], weight [Cout, Cin/groups, k, k] and bias [Cout].
-    pub fn new(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<ConvShape> {
-        let (n, cin, h, wd) = match x.dims() {
-            [n, c, h, w] => (*n, *c, *h, *w),
-            _ => return Err(Error::shape("conv2d", format!("input must be [N, C, H, W], got {}", x.shape()))),
-        };
-        let (cout, wcin, kh, kw) = match w.dims() {
-            [a, b, c, d] => (*a, *b, *c, *d),
-            _ => {
-                return Err(Error::shape(
-                    "conv2d",
-                    format!("weight must be [Cout, Cin/groups, k, k], got {}", w.shape()),
-                ))
-            }
-        };
-        if kh != kw {
-            return Err(Error::shape("conv2d", format!("only square kernels are supported, weight {}", w.shape())));
-        }
-        let g = cfg.groups;
-        if g == 0 || cin % g != 0 || cout % g != 0 || wcin * g != cin {
-            return Err(Error::shape(
-                "conv2d",
-                format!(
-                    "input {} and weight {} do not fit groups = {g} (weight dim 1 must be Cin / groups)",
-                    x.shape(),
-                    w.shape()
-                ),
-            ));
-        }
-        let path = if g == 1 && kh == 1 && cfg.stride == 1 && cfg.padding == 0 {
-            ConvPath::Pointwise
-        } else if g == 1 {
-            ConvPath::Dense
-        } else if g == cin && cout == cin {
-            ConvPath::Depthwise
-        } else {
-            return Err(Error::InvalidArgument(format!(
-                "conv2d: groups = {g} with {cin} input and {cout} output channels is neither dense nor depthwise"
-            )));
-        };
-        if let Some(b) = bias {
-            if b.dims() != [cout] {
-                return Err(Error::shape("conv2d", format!("bias {} for {cout} output channels", b.shape())));
-            }
-        }
-        let oh = output_size(h, kh, cfg.stride, cfg.padding)?;
-        let ow = output_size(wd, kh, cfg.stride, cfg.padding)?;
-        Ok(ConvShape { n, cin, h, w: wd, cout, k: kh, oh, ow, cfg, path })
-    }
-
-    pub fn output_dims(&self) -> [usize; 4] {
-        [self.n, self.cout, self.oh, self.ow]
-    }
-}
 
 /// Below this many pixels per image (or when H·W is not a multiple of 4), pointwise
 /// convolutions fold the images into the GEMM's N: [N, C, HW] → [C, N·HW] and back. Per-image
@@ -149,6 +44,7 @@ fn folded_gemm(
     Ok(c)
 }
 
+#[doc(hidden)]
 /// How a pointwise convolution over small planes (see [`FOLD_BELOW_PIXELS`]) puts its images
 /// into one product (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -171,6 +67,7 @@ pub fn pointwise_forward(
     pointwise_forward_with(x, w, bias, s, which, SmallPlanes::default())
 }
 
+#[doc(hidden)]
 /// [`pointwise_forward`] with a chosen treatment of small planes.
 pub fn pointwise_forward_with(
     x: &Tensor,
@@ -220,6 +117,7 @@ pub fn pointwise_backward_input(
     pointwise_backward_input_with(g, w, s, into, SmallPlanes::default())
 }
 
+#[doc(hidden)]
 /// [`pointwise_backward_input`] with a chosen treatment of small planes.
 pub fn pointwise_backward_input_with(
     g: &Tensor,
@@ -231,23 +129,15 @@ pub fn pointwise_backward_input_with(
     let hw = s.h * s.w;
     if folds(s) && small == SmallPlanes::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
-        return match into {
-            Some(dx) => matmul::gemm_planes(&wk, g, None, dx, s.cin, s.cout, hw, s.n, true).map(|_| None),
-            None => {
-                let dx = Tensor::uninit(g.gpu(), [s.n, s.cin, s.h, s.w])?;
-                matmul::gemm_planes(&wk, g, None, &dx, s.cin, s.cout, hw, s.n, false)?;
-                Ok(Some(dx))
-            }
-        };
+        return write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
+            matmul::gemm_planes(&wk, g, None, dx, s.cin, s.cout, hw, s.n, accumulate)
+        });
     }
     if folds(s) {
         let gf = layout::swap01(g, s.n, s.cout, hw, &[s.cout, s.n * hw])?;
         let dxf = folded_gemm(&w.reshape([s.cout, s.cin])?, &gf, s.cin, s.cout, s.n * hw, None, GemmKernel::Tiled)?;
         let dx = layout::swap01(&dxf, s.cin, s.n, hw, &[s.n, s.cin, s.h, s.w])?;
-        return match into {
-            Some(acc) => crate::ops::elementwise::add_assign(acc, &dx).map(|_| None),
-            None => Ok(Some(dx)),
-        };
+        return add_or_return(into, dx);
     }
     let gemm = Gemm {
         m: s.cin,
@@ -261,14 +151,9 @@ pub fn pointwise_backward_input_with(
         c_batch_stride: s.cin * hw,
         sum_batches: false,
     };
-    match into {
-        Some(dx) => gemm.run(w, g, Bias::None, dx, true, GemmKernel::Tiled).map(|_| None),
-        None => {
-            let dx = Tensor::uninit(g.gpu(), [s.n, s.cin, s.h, s.w])?;
-            gemm.run(w, g, Bias::None, &dx, false, GemmKernel::Tiled)?;
-            Ok(Some(dx))
-        }
-    }
+    write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
+        gemm.run(w, g, Bias::None, dx, accumulate, GemmKernel::Tiled)
+    })
 }
 
 /// K elements per partial product of the NT-dot weight gradient.
@@ -291,6 +176,7 @@ pub fn pointwise_backward_weight(
     pointwise_backward_weight_with(g, x, s, into, WeightGradKernel::NtDot)
 }
 
+#[doc(hidden)]
 /// Kernel of the pointwise weight gradient (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WeightGradKernel {
@@ -300,6 +186,7 @@ pub enum WeightGradKernel {
     Gemm,
 }
 
+#[doc(hidden)]
 /// [`pointwise_backward_weight`] with a chosen kernel.
 pub fn pointwise_backward_weight_with(
     g: &Tensor,
@@ -365,10 +252,7 @@ pub fn pointwise_backward_weight_with(
         Gemm::new(s.cin, s.cout, k, true, false).run(&xt, &gt, Bias::None, &dwt, false, GemmKernel::Tiled)?;
         layout::transpose2d(&dwt)?.reshape([s.cout, s.cin, 1, 1])?
     };
-    match into {
-        Some(acc) => crate::ops::elementwise::add_assign(acc, &dw).map(|_| None),
-        None => Ok(Some(dw)),
-    }
+    add_or_return(into, dw)
 }
 
 /// Bias gradient of any convolution: Σ over images and positions, per output channel.

@@ -3,40 +3,47 @@
 //! Called by `conv::conv2d`.
 
 use crate::error::Result;
-use crate::gpu::{grid, Binding, KernelSpec};
-use crate::ops::conv::ConvShape;
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
+use crate::ops::conv_shape::ConvShape;
+use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/conv_dense.wgsl");
+pub static FAMILY: ShaderFamily =
+    crate::shader_family!("conv_dense", include_str!("../../shaders/conv_dense.wgsl"), Params, [ov::WG]);
 
-/// Mirrors `Params` in conv_dense.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub cin: u32,
-    pub h: u32,
-    pub w: u32,
-    pub cout: u32,
-    pub oh: u32,
-    pub ow: u32,
-    pub k: u32,
-    pub stride: u32,
-    pub pad: u32,
-    pub has_bias: u32,
-    pub accumulate: u32,
+/// The family's override constants.
+pub mod ov {
+    pub use crate::gpu::WG;
 }
 
-pub const FORWARD: KernelSpec = kernel("conv_dense", SHADER, "forward", &[R, R, R, RW]);
-pub const FORWARD_TILED: KernelSpec = kernel("conv_dense", SHADER, "forward_tiled", &[R, R, R, RW]);
-pub const BACKWARD_INPUT: KernelSpec = kernel("conv_dense", SHADER, "backward_input", &[R, R, RW]);
-pub const BACKWARD_WEIGHT: KernelSpec = kernel("conv_dense", SHADER, "backward_weight", &[R, R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in conv_dense.wgsl.
+    pub struct Params {
+        pub n: u32,
+        pub cin: u32,
+        pub h: u32,
+        pub w: u32,
+        pub cout: u32,
+        pub oh: u32,
+        pub ow: u32,
+        pub k: u32,
+        pub stride: u32,
+        pub pad: u32,
+        pub has_bias: u32,
+        pub accumulate: u32,
+    }
+}
+
+pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, RW]);
+pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
+pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
+pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
 
 const WG: usize = 64;
 const CO_TILE: usize = 8;
 const MAX_TAPS: usize = 49;
 
+#[doc(hidden)]
 /// Forward kernel variant.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Variant {
@@ -63,8 +70,8 @@ fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
     }
 }
 
-fn overrides() -> [(&'static str, f64); 1] {
-    [("WG", WG as f64)]
+fn overrides() -> [crate::gpu::OverrideValue; 1] {
+    [ov::WG.set(WG)]
 }
 
 pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, variant: Variant) -> Result<Tensor> {

@@ -2,35 +2,54 @@
 //! input gradient, per-channel weight gradient. Called by `conv::conv2d`.
 
 use crate::error::Result;
-use crate::gpu::{grid, Binding, KernelSpec};
-use crate::ops::conv::ConvShape;
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
+use crate::ops::conv_shape::ConvShape;
+use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/conv_depthwise.wgsl");
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "conv_depthwise",
+    include_str!("../../shaders/conv_depthwise.wgsl"),
+    Params,
+    [ov::WG, ov::TILES_PER_ROW, ov::OUT_H, ov::CHANNELS, ov::STRIDE, ov::KSIZE, ov::IN_W, ov::IN_H, ov::FLIP]
+);
 
-/// Mirrors `Params` in conv_depthwise.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub c: u32,
-    pub h: u32,
-    pub w: u32,
-    pub oh: u32,
-    pub ow: u32,
-    pub k: u32,
-    pub stride: u32,
-    pub pad: u32,
-    pub has_bias: u32,
-    pub accumulate: u32,
-    pub _pad: [u32; 5],
+/// The family's override constants.
+pub mod ov {
+    use crate::gpu::Override;
+    pub use crate::gpu::WG;
+    pub const TILES_PER_ROW: Override<u32> = Override::<u32>::new("TILES_PER_ROW");
+    pub const OUT_H: Override<u32> = Override::<u32>::new("OUT_H");
+    pub const CHANNELS: Override<u32> = Override::<u32>::new("CHANNELS");
+    pub const STRIDE: Override<u32> = Override::<u32>::new("STRIDE");
+    pub const KSIZE: Override<u32> = Override::<u32>::new("KSIZE");
+    pub const IN_W: Override<u32> = Override::<u32>::new("IN_W");
+    pub const IN_H: Override<u32> = Override::<u32>::new("IN_H");
+    pub const FLIP: Override<bool> = Override::<bool>::new("FLIP");
 }
 
-pub const FORWARD: KernelSpec = kernel("conv_depthwise", SHADER, "forward", &[R, R, R, RW]);
-pub const FORWARD_TILED: KernelSpec = kernel("conv_depthwise", SHADER, "forward_tiled", &[R, R, R, RW]);
-pub const BACKWARD_INPUT: KernelSpec = kernel("conv_depthwise", SHADER, "backward_input", &[R, R, RW]);
-pub const BACKWARD_WEIGHT: KernelSpec = kernel("conv_depthwise", SHADER, "backward_weight", &[R, R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in conv_depthwise.wgsl.
+    pub struct Params {
+        pub n: u32,
+        pub c: u32,
+        pub h: u32,
+        pub w: u32,
+        pub oh: u32,
+        pub ow: u32,
+        pub k: u32,
+        pub stride: u32,
+        pub pad: u32,
+        pub has_bias: u32,
+        pub accumulate: u32,
+        pub _pad: [u32; 5],
+    }
+}
+
+pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, RW]);
+pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
+pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
+pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
 
 const WG: usize = 64;
 /// Must match TILE and MAX_WINDOW in the shader.
@@ -39,6 +58,7 @@ const MAX_WINDOW: usize = 16;
 /// Largest kernel of backward_weight (MAX_TAPS = 25).
 const MAX_TAPS: usize = 25;
 
+#[doc(hidden)]
 /// Forward kernel variant.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Variant {
@@ -65,8 +85,8 @@ fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
     }
 }
 
-fn overrides() -> [(&'static str, f64); 1] {
-    [("WG", WG as f64)]
+fn overrides() -> [crate::gpu::OverrideValue; 1] {
+    [ov::WG.set(WG)]
 }
 
 /// y = depthwise(x, w) (+ bias); the tiled variant falls back to direct for windows that do
@@ -102,15 +122,15 @@ fn tiled_overrides(
     oh: usize,
     channels: usize,
     flip: bool,
-) -> Vec<(&'static str, f64)> {
+) -> Vec<crate::gpu::OverrideValue> {
     vec![
-        ("WG", WG as f64),
-        ("KSIZE", k as f64),
-        ("STRIDE", stride as f64),
-        ("FLIP", flip as u32 as f64),
-        ("TILES_PER_ROW", ow.div_ceil(TILE) as f64),
-        ("OUT_H", oh as f64),
-        ("CHANNELS", channels as f64),
+        ov::WG.set(WG),
+        ov::KSIZE.set(k),
+        ov::STRIDE.set(stride),
+        ov::FLIP.set(flip),
+        ov::TILES_PER_ROW.set(ow.div_ceil(TILE)),
+        ov::OUT_H.set(oh),
+        ov::CHANNELS.set(channels),
     ]
 }
 
@@ -135,12 +155,12 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
     }
     let p = params(s, false, into.is_some());
     let overrides = [
-        ("WG", WG as f64),
-        ("STRIDE", s.cfg.stride as f64),
-        ("KSIZE", s.k as f64),
-        ("IN_W", s.w as f64),
-        ("IN_H", s.h as f64),
-        ("CHANNELS", s.cin as f64),
+        ov::WG.set(WG),
+        ov::STRIDE.set(s.cfg.stride),
+        ov::KSIZE.set(s.k),
+        ov::IN_W.set(s.w),
+        ov::IN_H.set(s.h),
+        ov::CHANNELS.set(s.cin),
     ];
     let threads = s.n * s.cin * s.h * s.w;
     g.gpu().dispatch(
@@ -165,7 +185,7 @@ pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tens
     let p = params(s, false, into.is_some());
     g.gpu().dispatch(
         &BACKWARD_WEIGHT,
-        &[("WG", WG as f64), ("STRIDE", s.cfg.stride as f64), ("KSIZE", s.k as f64), ("OUT_H", s.oh as f64)],
+        &[ov::WG.set(WG), ov::STRIDE.set(s.cfg.stride), ov::KSIZE.set(s.k), ov::OUT_H.set(s.oh)],
         &p,
         &[g.binding(), x.binding(), dw.binding()],
         grid(s.cin as u32),

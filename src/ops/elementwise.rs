@@ -2,87 +2,24 @@
 //! the activations ReLU, hard-swish and hard-sigmoid with PyTorch's gradients.
 
 use crate::autograd::{record, Backward, GradSink};
-use crate::error::{Error, Result};
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::error::Result;
+use crate::gpu::KernelSpec;
+use crate::ops::output::{write_or_accumulate, Fresh};
+use crate::ops::{R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/elementwise.wgsl");
+pub use crate::tensor::primitives::{
+    add_assign, axpy_assign, fill, launch, ov, same_shape, spec, Launch, Params, ADD, ADD_ASSIGN, FAMILY, FILL,
+};
 
-/// Mirrors `Params` in elementwise.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub accumulate: u32,
-    pub alpha: f32,
-    pub _pad: u32,
-}
-
-const fn spec(entry: &'static str, storage: &'static [crate::gpu::Access]) -> KernelSpec {
-    kernel("elementwise", SHADER, entry, storage)
-}
-
-pub const FILL: KernelSpec = spec("fill", &[RW]);
 pub const SCALE: KernelSpec = spec("scale", &[R, RW]);
-pub const ADD_ASSIGN: KernelSpec = spec("add_assign", &[R, RW]);
-pub const ADD: KernelSpec = spec("add", &[R, R, RW]);
 pub const MUL: KernelSpec = spec("mul", &[R, R, RW]);
-
-const WG: u32 = 64;
-
-/// Elements per invocation: 1 is the simple kernel, 4 the default (fewer invocations,
-/// better SIMD use on lavapipe). Benchmarks compare them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Launch {
-    pub per_thread: u32,
-}
-
-impl Default for Launch {
-    fn default() -> Self {
-        Launch { per_thread: 4 }
-    }
-}
-
-/// Records one elementwise kernel over `n` elements.
-pub fn launch(
-    spec: &KernelSpec,
-    tensors: &[&Tensor],
-    n: usize,
-    accumulate: bool,
-    alpha: f32,
-    how: Launch,
-) -> Result<()> {
-    let gpu = tensors[0].gpu();
-    let params = Params { n: n as u32, accumulate: accumulate as u32, alpha, _pad: 0 };
-    let bindings: Vec<_> = tensors.iter().map(|t| t.binding()).collect();
-    let groups = groups_for(n, (WG * how.per_thread) as usize);
-    gpu.dispatch(spec, &[("WG", WG as f64), ("PER_THREAD", how.per_thread as f64)], &params, &bindings, grid(groups))
-}
-
-fn same_shape(op: &'static str, a: &Tensor, b: &Tensor) -> Result<()> {
-    a.check_same_gpu(b, op)?;
-    if a.dims() != b.dims() {
-        return Err(Error::shape(op, format!("left operand {} and right operand {} differ", a.shape(), b.shape())));
-    }
-    Ok(())
-}
-
-/// Fills `t` with `value` (no autograd).
-pub fn fill(t: &Tensor, value: f32) -> Result<()> {
-    launch(&FILL, &[t], t.numel(), false, value, Launch::default())
-}
-
-/// `dst += alpha * src` in place (no autograd; used for gradient accumulation).
-pub fn axpy_assign(dst: &Tensor, src: &Tensor, alpha: f32) -> Result<()> {
-    same_shape("add_assign", dst, src)?;
-    launch(&ADD_ASSIGN, &[src, dst], dst.numel(), false, alpha, Launch::default())
-}
-
-/// `dst += src` in place.
-pub fn add_assign(dst: &Tensor, src: &Tensor) -> Result<()> {
-    axpy_assign(dst, src, 1.0)
-}
+pub const RELU_FORWARD: KernelSpec = spec("relu_forward", &[R, RW]);
+pub const HARDSWISH_FORWARD: KernelSpec = spec("hardswish_forward", &[R, RW]);
+pub const HARDSIGMOID_FORWARD: KernelSpec = spec("hardsigmoid_forward", &[R, RW]);
+pub const RELU_BACKWARD: KernelSpec = spec("relu_backward", &[R, R, RW]);
+pub const HARDSWISH_BACKWARD: KernelSpec = spec("hardswish_backward", &[R, R, RW]);
+pub const HARDSIGMOID_BACKWARD: KernelSpec = spec("hardsigmoid_backward", &[R, R, RW]);
 
 struct AddBackward;
 impl Backward for AddBackward {
@@ -97,9 +34,7 @@ impl Backward for AddBackward {
 
 /// `a + b` (same shapes); also the residual add.
 pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    same_shape("add", a, b)?;
-    let out = Tensor::uninit(a.gpu(), a.shape().clone())?;
-    launch(&ADD, &[a, b, &out], a.numel(), false, 0.0, Launch::default())?;
+    let out = crate::tensor::primitives::add_new(a, b)?;
     Ok(record(out, &[a, b], || Box::new(AddBackward)))
 }
 
@@ -115,21 +50,15 @@ impl Backward for MulBackward {
     }
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let (a, b) = (&inputs[0], &inputs[1]);
-        grads.accumulate_with(a, |existing| match existing {
-            Some(e) => mul_kernel(g, b, e, true).map(|_| None),
-            None => {
-                let ga = Tensor::uninit(g.gpu(), g.shape().clone())?;
-                mul_kernel(g, b, &ga, false)?;
-                Ok(Some(ga))
-            }
+        grads.accumulate_with(a, |existing| {
+            write_or_accumulate(existing, g.gpu(), g.shape().clone(), Fresh::Uninit, |e, accumulate| {
+                mul_kernel(g, b, e, accumulate)
+            })
         })?;
-        grads.accumulate_with(b, |existing| match existing {
-            Some(e) => mul_kernel(g, a, e, true).map(|_| None),
-            None => {
-                let gb = Tensor::uninit(g.gpu(), g.shape().clone())?;
-                mul_kernel(g, a, &gb, false)?;
-                Ok(Some(gb))
-            }
+        grads.accumulate_with(b, |existing| {
+            write_or_accumulate(existing, g.gpu(), g.shape().clone(), Fresh::Uninit, |e, accumulate| {
+                mul_kernel(g, a, e, accumulate)
+            })
         })
     }
 }
@@ -170,16 +99,16 @@ pub enum Activation {
 impl Activation {
     fn forward_spec(self) -> KernelSpec {
         match self {
-            Activation::Relu => spec("relu_forward", &[R, RW]),
-            Activation::Hardswish => spec("hardswish_forward", &[R, RW]),
-            Activation::Hardsigmoid => spec("hardsigmoid_forward", &[R, RW]),
+            Activation::Relu => RELU_FORWARD,
+            Activation::Hardswish => HARDSWISH_FORWARD,
+            Activation::Hardsigmoid => HARDSIGMOID_FORWARD,
         }
     }
     fn backward_spec(self) -> KernelSpec {
         match self {
-            Activation::Relu => spec("relu_backward", &[R, R, RW]),
-            Activation::Hardswish => spec("hardswish_backward", &[R, R, RW]),
-            Activation::Hardsigmoid => spec("hardsigmoid_backward", &[R, R, RW]),
+            Activation::Relu => RELU_BACKWARD,
+            Activation::Hardswish => HARDSWISH_BACKWARD,
+            Activation::Hardsigmoid => HARDSIGMOID_BACKWARD,
         }
     }
     pub fn name(self) -> &'static str {
@@ -207,6 +136,7 @@ pub fn activation(x: &Tensor, act: Activation) -> Result<Tensor> {
     activation_with(x, act, Launch::default())
 }
 
+#[doc(hidden)]
 /// Applies an activation with an explicit kernel variant (benchmarks).
 pub fn activation_with(x: &Tensor, act: Activation, how: Launch) -> Result<Tensor> {
     let out = Tensor::uninit(x.gpu(), x.shape().clone())?;

@@ -1,28 +1,34 @@
 //! Host frames (textures) → normalised model input on the GPU, matching the PNG path.
 
-use crate::data::images::{resized_width, MIN_SIDE};
 use crate::error::{Error, Result};
-use crate::gpu::{Access, Bound, Gpu, KernelSpec};
-use crate::ops::{kernel, RW};
+use crate::gpu::{Access, Bound, Gpu, KernelSpec, ShaderFamily};
+use crate::ops::RW;
+use crate::preprocess::{resized_width, MIN_SIDE};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/frame_input.wgsl");
+pub static FAMILY: ShaderFamily =
+    crate::shader_family!("frame_input", include_str!("../../shaders/frame_input.wgsl"), Params, [ov::WG]);
 
-/// Mirrors `Params` in frame_input.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub src_w: u32,
-    pub src_h: u32,
-    pub out_w: u32,
-    pub out_h: u32,
-    pub encode_srgb: u32,
-    pub quantize8: u32,
-    pub scale_x: f32,
-    pub scale_y: f32,
+/// The family's override constants.
+pub mod ov {
+    pub use crate::gpu::WG;
 }
 
-pub const CONVERT: KernelSpec = kernel("frame_input", SHADER, "convert", &[Access::Texture, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in frame_input.wgsl.
+    pub struct Params {
+        pub src_w: u32,
+        pub src_h: u32,
+        pub out_w: u32,
+        pub out_h: u32,
+        pub encode_srgb: u32,
+        pub quantize8: u32,
+        pub scale_x: f32,
+        pub scale_y: f32,
+    }
+}
+
+pub const CONVERT: KernelSpec = KernelSpec::new(&FAMILY, "convert", &[Access::Texture, RW]);
 
 const WG: usize = 64;
 
@@ -65,7 +71,7 @@ pub fn frame_to_input(gpu: &Gpu, texture: &wgpu::Texture, height: usize) -> Resu
     };
     gpu.dispatch_bound(
         &CONVERT,
-        &[("WG", WG as f64)],
+        &[ov::WG.set(WG)],
         &params,
         &[Bound::Texture(&view), Bound::Buffer(out.binding())],
         (out_w.div_ceil(WG) as u32, height as u32, 1),

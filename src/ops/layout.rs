@@ -3,29 +3,44 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
+use crate::ops::output::{write_or_accumulate, Fresh};
+use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/layout.wgsl");
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "layout",
+    include_str!("../../shaders/layout.wgsl"),
+    Params,
+    [ov::WG, ov::T_ROWS, ov::T_COLS]
+);
 
-/// Mirrors `Params` in layout.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub outer: u32,
-    pub part_cols: u32,
-    pub whole_cols: u32,
-    pub offset: u32,
-    pub accumulate: u32,
-    pub _pad: [u32; 3],
+/// The family's override constants.
+pub mod ov {
+    use crate::gpu::Override;
+    pub use crate::gpu::WG;
+    pub const T_ROWS: Override<u32> = Override::<u32>::new("T_ROWS");
+    pub const T_COLS: Override<u32> = Override::<u32>::new("T_COLS");
 }
 
-pub const INSERT: KernelSpec = kernel("layout", SHADER, "insert", &[R, RW]);
-pub const EXTRACT: KernelSpec = kernel("layout", SHADER, "extract", &[R, RW]);
-pub const TRANSPOSE: KernelSpec = kernel("layout", SHADER, "transpose", &[R, RW]);
-pub const SWAP01: KernelSpec = kernel("layout", SHADER, "swap01", &[R, RW]);
-pub const TRANSPOSE_BATCHED: KernelSpec = kernel("layout", SHADER, "transpose_batched", &[R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in layout.wgsl.
+    pub struct Params {
+        pub outer: u32,
+        pub part_cols: u32,
+        pub whole_cols: u32,
+        pub offset: u32,
+        pub accumulate: u32,
+        pub batches: u32,
+        pub _pad: [u32; 2],
+    }
+}
+
+pub const INSERT: KernelSpec = KernelSpec::new(&FAMILY, "insert", &[R, RW]);
+pub const EXTRACT: KernelSpec = KernelSpec::new(&FAMILY, "extract", &[R, RW]);
+pub const TRANSPOSE: KernelSpec = KernelSpec::new(&FAMILY, "transpose", &[R, RW]);
+pub const SWAP01: KernelSpec = KernelSpec::new(&FAMILY, "swap01", &[R, RW]);
+pub const TRANSPOSE_BATCHED: KernelSpec = KernelSpec::new(&FAMILY, "transpose_batched", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -45,11 +60,12 @@ fn launch(
         whole_cols: whole as u32,
         offset: offset as u32,
         accumulate: acc as u32,
-        _pad: [0; 3],
+        batches: 0,
+        _pad: [0; 2],
     };
     src.gpu().dispatch(
         spec,
-        &[("WG", WG as f64)],
+        &[ov::WG.set(WG)],
         &params,
         &[src.binding(), dst.binding()],
         grid(groups_for(outer * part, WG)),
@@ -69,13 +85,10 @@ impl Backward for ConcatBackward {
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let mut offset = 0;
         for (x, &part) in inputs.iter().zip(&self.parts) {
-            grads.accumulate_with(x, |into| match into {
-                Some(d) => launch(&EXTRACT, g, d, self.outer, part, self.whole, offset, true).map(|_| None),
-                None => {
-                    let d = Tensor::uninit(x.gpu(), x.shape().clone())?;
-                    launch(&EXTRACT, g, &d, self.outer, part, self.whole, offset, false)?;
-                    Ok(Some(d))
-                }
+            grads.accumulate_with(x, |into| {
+                write_or_accumulate(into, x.gpu(), x.shape().clone(), Fresh::Uninit, |d, accumulate| {
+                    launch(&EXTRACT, g, d, self.outer, part, self.whole, offset, accumulate)
+                })
             })?;
             offset += part;
         }
@@ -169,13 +182,10 @@ impl Backward for SliceRowsBackward {
         let x = &inputs[0];
         let row = x.numel() / x.dims()[0].max(1);
         let (part, offset) = (self.rows * row, self.start * row);
-        grads.accumulate_with(x, |into| match into {
-            Some(d) => launch(&INSERT, g, d, 1, part, x.numel(), offset, true).map(|_| None),
-            None => {
-                let d = Tensor::zeros(x.gpu(), x.shape().clone())?;
-                launch(&INSERT, g, &d, 1, part, x.numel(), offset, false)?;
-                Ok(Some(d))
-            }
+        grads.accumulate_with(x, |into| {
+            write_or_accumulate(into, x.gpu(), x.shape().clone(), Fresh::Zeroed, |d, accumulate| {
+                launch(&INSERT, g, d, 1, part, x.numel(), offset, accumulate)
+            })
         })
     }
 }
@@ -216,11 +226,12 @@ pub fn swap01(x: &Tensor, a: usize, b: usize, rest: usize, out_shape: &[usize]) 
         whole_cols: rest as u32,
         offset: 0,
         accumulate: 0,
-        _pad: [0; 3],
+        batches: 0,
+        _pad: [0; 2],
     };
     let y = b.clamp(1, 65_535);
     let groups = ((a * rest).div_ceil(WG) as u32, y as u32, b.div_ceil(y) as u32);
-    x.gpu().dispatch(&SWAP01, &[("WG", WG as f64)], &params, &[x.binding(), out.binding()], groups)?;
+    x.gpu().dispatch(&SWAP01, &[ov::WG.set(WG)], &params, &[x.binding(), out.binding()], groups)?;
     Ok(out)
 }
 
@@ -238,13 +249,14 @@ pub fn transpose_batched(x: &Tensor, batch: usize, rows: usize, cols: usize) -> 
         outer: rows as u32,
         part_cols: cols as u32,
         whole_cols: 0,
-        offset: batch as u32,
+        offset: 0,
         accumulate: 0,
-        _pad: [0; 3],
+        batches: batch as u32,
+        _pad: [0; 2],
     };
     x.gpu().dispatch(
         &TRANSPOSE_BATCHED,
-        &[("WG", WG as f64), ("T_ROWS", rows as f64), ("T_COLS", cols as f64)],
+        &[ov::WG.set(WG), ov::T_ROWS.set(rows), ov::T_COLS.set(cols)],
         &params,
         &[x.binding(), out.binding()],
         grid(groups_for(x.numel(), WG)),

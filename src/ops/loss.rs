@@ -3,23 +3,29 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::Result;
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, reduce, R, RW};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
+use crate::ops::{groups_for, reduce, R, RW};
 use crate::tensor::{expect_shape, Tensor};
 
-pub const SHADER: &str = include_str!("../../shaders/loss.wgsl");
+pub static FAMILY: ShaderFamily =
+    crate::shader_family!("loss", include_str!("../../shaders/loss.wgsl"), Params, [ov::WG]);
 
-/// Mirrors `Params` in loss.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub batch: u32,
-    pub accumulate: u32,
-    pub _pad: [u32; 2],
+/// The family's override constants.
+pub mod ov {
+    pub use crate::gpu::WG;
 }
 
-pub const FORWARD: KernelSpec = kernel("loss", SHADER, "forward", &[R, R, R, R, RW]);
-pub const BACKWARD: KernelSpec = kernel("loss", SHADER, "backward", &[R, R, R, R, R, RW, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in loss.wgsl.
+    pub struct Params {
+        pub batch: u32,
+        pub accumulate: u32,
+        pub _pad: [u32; 2],
+    }
+}
+
+pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, R, RW]);
+pub const BACKWARD: KernelSpec = KernelSpec::new(&FAMILY, "backward", &[R, R, R, R, R, RW, RW]);
 
 const WG: usize = 64;
 
@@ -36,7 +42,7 @@ impl Backward for DistancesBackward {
         let params = Params { batch: batch as u32, accumulate: 0, _pad: [0; 2] };
         g.gpu().dispatch(
             &BACKWARD,
-            &[("WG", WG as f64)],
+            &[ov::WG.set(WG)],
             &params,
             &[t_hat.binding(), q_hat.binding(), t.binding(), q.binding(), g.binding(), gt.binding(), gq.binding()],
             grid(groups_for(batch, WG)),
@@ -60,7 +66,7 @@ pub fn pose_distances(t_hat: &Tensor, q_hat: &Tensor, t: &Tensor, q: &Tensor) ->
     let params = Params { batch: batch as u32, accumulate: 0, _pad: [0; 2] };
     t_hat.gpu().dispatch(
         &FORWARD,
-        &[("WG", WG as f64)],
+        &[ov::WG.set(WG)],
         &params,
         &[t_hat.binding(), q_hat.binding(), t.binding(), q.binding(), out.binding()],
         grid(groups_for(batch, WG)),

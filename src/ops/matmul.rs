@@ -2,35 +2,52 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
-use crate::gpu::KernelSpec;
-use crate::ops::{kernel, reduce, R, RW};
+use crate::gpu::{KernelSpec, ShaderFamily};
+use crate::ops::output::{write_or_accumulate, Fresh};
+use crate::ops::{reduce, R, RW};
 use crate::tensor::{expect_shape, Tensor};
 
-pub const SHADER: &str = include_str!("../../shaders/matmul.wgsl");
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "matmul",
+    include_str!("../../shaders/matmul.wgsl"),
+    Params,
+    [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::TRANS_A, ov::TRANS_B]
+);
 
-/// Mirrors `Params` in matmul.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub m: u32,
-    pub n: u32,
-    pub k: u32,
-    pub batch: u32,
-    pub a_batch_stride: u32,
-    pub b_batch_stride: u32,
-    pub c_batch_stride: u32,
-    pub accumulate: u32,
-    pub bias_mode: u32,
-    pub sum_batches: u32,
-    pub chunk: u32,
-    pub _pad: u32,
+/// The family's override constants.
+pub mod ov {
+    use crate::gpu::Override;
+    pub const PLANE4: Override<u32> = Override::<u32>::new("PLANE4");
+    pub const TILED_COLS: Override<u32> = Override::<u32>::new("TILED_COLS");
+    pub const TILED_ROWS: Override<u32> = Override::<u32>::new("TILED_ROWS");
+    pub const PLANE: Override<u32> = Override::<u32>::new("PLANE");
+    pub const TRANS_A: Override<bool> = Override::<bool>::new("TRANS_A");
+    pub const TRANS_B: Override<bool> = Override::<bool>::new("TRANS_B");
 }
 
-pub const GEMM_NAIVE: KernelSpec = kernel("matmul", SHADER, "gemm_naive", &[R, R, R, RW]);
-pub const GEMM_TILED_SCALAR: KernelSpec = kernel("matmul", SHADER, "gemm_tiled_scalar", &[R, R, R, RW]);
-pub const GEMM_TILED_VEC4: KernelSpec = kernel("matmul", SHADER, "gemm_tiled", &[R, R, R, RW]);
-pub const GEMM_NT_DOT: KernelSpec = kernel("matmul", SHADER, "gemm_nt_dot", &[R, R, R, RW]);
-pub const GEMM_PLANES: KernelSpec = kernel("matmul", SHADER, "gemm_planes", &[R, R, R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in matmul.wgsl.
+    pub struct Params {
+        pub m: u32,
+        pub n: u32,
+        pub k: u32,
+        pub batch: u32,
+        pub a_batch_stride: u32,
+        pub b_batch_stride: u32,
+        pub c_batch_stride: u32,
+        pub accumulate: u32,
+        pub bias_mode: u32,
+        pub sum_batches: u32,
+        pub chunk: u32,
+        pub _pad: u32,
+    }
+}
+
+pub const GEMM_NAIVE: KernelSpec = KernelSpec::new(&FAMILY, "gemm_naive", &[R, R, R, RW]);
+pub const GEMM_TILED_SCALAR: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled_scalar", &[R, R, R, RW]);
+pub const GEMM_TILED_VEC4: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled", &[R, R, R, RW]);
+pub const GEMM_NT_DOT: KernelSpec = KernelSpec::new(&FAMILY, "gemm_nt_dot", &[R, R, R, RW]);
+pub const GEMM_PLANES: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes", &[R, R, R, RW]);
 
 /// Thread rows and columns of a 64-thread vec4 GEMM workgroup for `m` output rows: 8 rows
 /// per thread row, up to 8 thread rows, the rest of the threads along n (16 columns each),
@@ -100,10 +117,10 @@ pub fn gemm_planes(
     let gpu = a_kmajor.gpu();
     if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
         // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
-        let overrides = [("TILED_COLS", tc as f64), ("TILED_ROWS", tr as f64), ("PLANE4", (plane / 4) as f64)];
+        let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4)];
         return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
     }
-    let overrides = [("TILED_COLS", tc as f64), ("TILED_ROWS", tr as f64), ("PLANE", plane as f64)];
+    let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane)];
     gpu.dispatch(&GEMM_PLANES, &overrides, &params, &bindings, groups)
 }
 
@@ -169,6 +186,7 @@ pub fn nt_dot_partials(
     Ok(count)
 }
 
+#[doc(hidden)]
 /// Which GEMM kernel to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum GemmKernel {
@@ -304,14 +322,14 @@ impl Gemm {
             chunk: 0,
             _pad: 0,
         };
-        let transposes = [("TRANS_A", self.trans_a as u32 as f64), ("TRANS_B", self.trans_b as u32 as f64)];
+        let transposes = [ov::TRANS_A.set(self.trans_a), ov::TRANS_B.set(self.trans_b)];
         let batch = if self.sum_batches { 1 } else { self.batch as u32 };
         let vec4 = which == GemmKernel::Tiled && self.vec4_compatible(a, b, c);
         let bindings = [a.binding(), b.binding(), bias_t.binding(), c.binding()];
         let gpu = a.gpu();
         if vec4 {
             let (cols, rows) = tile_shape(self.m);
-            let overrides = [("TILED_COLS", cols as f64), ("TILED_ROWS", rows as f64)];
+            let overrides = [ov::TILED_COLS.set(cols), ov::TILED_ROWS.set(rows)];
             let groups = (self.n.div_ceil(16 * cols) as u32, self.m.div_ceil(8 * rows) as u32, batch);
             return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
         }
@@ -332,14 +350,9 @@ fn dims2(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
 
 /// Writes (or adds) op(A)·op(B) into a fresh tensor or into `into`.
 fn product(a: &Tensor, b: &Tensor, g: Gemm, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    match into {
-        Some(c) => g.run(a, b, Bias::None, c, true, GemmKernel::Tiled).map(|_| None),
-        None => {
-            let c = Tensor::uninit(a.gpu(), [g.m, g.n])?;
-            g.run(a, b, Bias::None, &c, false, GemmKernel::Tiled)?;
-            Ok(Some(c))
-        }
-    }
+    write_or_accumulate(into, a.gpu(), [g.m, g.n], Fresh::Uninit, |c, accumulate| {
+        g.run(a, b, Bias::None, c, accumulate, GemmKernel::Tiled)
+    })
 }
 
 struct MatmulBackward;

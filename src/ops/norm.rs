@@ -2,24 +2,31 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
+use crate::ops::output::{write_or_accumulate, Fresh};
+use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/norm.wgsl");
+pub static FAMILY: ShaderFamily =
+    crate::shader_family!("norm", include_str!("../../shaders/norm.wgsl"), Params, [ov::WG]);
 
-/// Mirrors `Params` in norm.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub rows: u32,
-    pub cols: u32,
-    pub accumulate: u32,
-    pub _pad: u32,
+/// The family's override constants.
+pub mod ov {
+    pub use crate::gpu::WG;
 }
 
-pub const FORWARD: KernelSpec = kernel("norm", SHADER, "l2norm_forward", &[R, RW]);
-pub const BACKWARD: KernelSpec = kernel("norm", SHADER, "l2norm_backward", &[R, R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in norm.wgsl.
+    pub struct Params {
+        pub rows: u32,
+        pub cols: u32,
+        pub accumulate: u32,
+        pub _pad: u32,
+    }
+}
+
+pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "l2norm_forward", &[R, RW]);
+pub const BACKWARD: KernelSpec = KernelSpec::new(&FAMILY, "l2norm_backward", &[R, R, RW]);
 
 const WG: usize = 64;
 
@@ -48,7 +55,7 @@ pub fn l2norm_rows(x: &Tensor) -> Result<Tensor> {
     let params = Params { rows: rows as u32, cols: cols as u32, accumulate: 0, _pad: 0 };
     x.gpu().dispatch(
         &FORWARD,
-        &[("WG", WG as f64)],
+        &[ov::WG.set(WG)],
         &params,
         &[x.binding(), out.binding()],
         grid(groups_for(rows, WG)),
@@ -64,20 +71,13 @@ pub fn l2norm_rows_backward(x: &Tensor, g: &Tensor, into: Option<&Tensor>) -> Re
         let params = Params { rows: rows as u32, cols: cols as u32, accumulate: acc as u32, _pad: 0 };
         x.gpu().dispatch(
             &BACKWARD,
-            &[("WG", WG as f64)],
+            &[ov::WG.set(WG)],
             &params,
             &[x.binding(), g.binding(), gx.binding()],
             grid(groups_for(rows * cols, WG)),
         )
     };
-    match into {
-        Some(gx) => run(gx, true).map(|_| None),
-        None => {
-            let gx = Tensor::uninit(x.gpu(), x.shape().clone())?;
-            run(&gx, false)?;
-            Ok(Some(gx))
-        }
-    }
+    write_or_accumulate(into, x.gpu(), x.shape().clone(), Fresh::Uninit, |gx, accumulate| run(gx, accumulate))
 }
 
 pub mod reference {

@@ -1,22 +1,23 @@
 //! The FMA-peak kernel used by the benchmarks as the adapter's arithmetic ceiling.
 
 use crate::error::Result;
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, RW};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
+use crate::ops::{groups_for, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/fma_peak.wgsl");
+pub static FAMILY: ShaderFamily =
+    crate::shader_family!("fma_peak", include_str!("../../shaders/fma_peak.wgsl"), Params, []);
 
-/// Mirrors `Params` in fma_peak.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub threads: u32,
-    pub iterations: u32,
-    pub _pad: [u32; 2],
+crate::kernel_params! {
+    /// Mirrors `Params` in fma_peak.wgsl.
+    pub struct Params {
+        pub threads: u32,
+        pub iterations: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
-pub const PEAK: KernelSpec = kernel("fma_peak", SHADER, "peak", &[RW]);
+pub const PEAK: KernelSpec = KernelSpec::new(&FAMILY, "peak", &[RW]);
 
 /// FLOPs one `fma_peak` launch performs.
 pub fn flops(threads: usize, iterations: usize) -> f64 {

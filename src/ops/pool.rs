@@ -2,28 +2,36 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
+use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/pool.wgsl");
+pub static FAMILY: ShaderFamily =
+    crate::shader_family!("pool", include_str!("../../shaders/pool.wgsl"), Params, [ov::WG, ov::HW]);
 
-/// Mirrors `Params` in pool.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub planes: u32,
-    pub h: u32,
-    pub w: u32,
-    pub oh: u32,
-    pub ow: u32,
-    pub accumulate: u32,
-    pub _pad: [u32; 2],
+/// The family's override constants.
+pub mod ov {
+    use crate::gpu::Override;
+    pub use crate::gpu::WG;
+    pub const HW: Override<u32> = Override::<u32>::new("HW");
 }
 
-pub const FORWARD: KernelSpec = kernel("pool", SHADER, "forward", &[R, RW]);
-pub const BACKWARD: KernelSpec = kernel("pool", SHADER, "backward", &[R, RW]);
-pub const BACKWARD_GLOBAL: KernelSpec = kernel("pool", SHADER, "backward_global", &[R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in pool.wgsl.
+    pub struct Params {
+        pub planes: u32,
+        pub h: u32,
+        pub w: u32,
+        pub oh: u32,
+        pub ow: u32,
+        pub accumulate: u32,
+        pub _pad: [u32; 2],
+    }
+}
+
+pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, RW]);
+pub const BACKWARD: KernelSpec = KernelSpec::new(&FAMILY, "backward", &[R, RW]);
+pub const BACKWARD_GLOBAL: KernelSpec = KernelSpec::new(&FAMILY, "backward_global", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -50,6 +58,7 @@ impl Backward for PoolBackward {
     }
 }
 
+#[doc(hidden)]
 /// Kernel of the pooling backward (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PoolBackwardKernel {
@@ -61,12 +70,13 @@ pub enum PoolBackwardKernel {
 
 fn launch_backward(g: &Tensor, dx: &Tensor, p: Params, kernel: PoolBackwardKernel) -> Result<()> {
     let (spec, overrides) = match kernel {
-        PoolBackwardKernel::Global => (&BACKWARD_GLOBAL, vec![("WG", WG as f64), ("HW", (p.h * p.w) as f64)]),
-        PoolBackwardKernel::General => (&BACKWARD, vec![("WG", WG as f64)]),
+        PoolBackwardKernel::Global => (&BACKWARD_GLOBAL, vec![ov::WG.set(WG), ov::HW.set(p.h * p.w)]),
+        PoolBackwardKernel::General => (&BACKWARD, vec![ov::WG.set(WG)]),
     };
     g.gpu().dispatch(spec, &overrides, &p, &[g.binding(), dx.binding()], grid(groups_for(dx.numel(), WG)))
 }
 
+#[doc(hidden)]
 /// The input gradient of global average pooling of an [N, C, H, W] input, from dy [N, C, 1, 1],
 /// with a chosen kernel (no autograd).
 pub fn global_pool_backward_with(g: &Tensor, input_dims: [usize; 4], kernel: PoolBackwardKernel) -> Result<Tensor> {
@@ -101,7 +111,7 @@ pub fn adaptive_avg_pool2d(x: &Tensor, oh: usize, ow: usize) -> Result<Tensor> {
     let y = Tensor::uninit(x.gpu(), [n, c, oh, ow])?;
     x.gpu().dispatch(
         &FORWARD,
-        &[("WG", WG as f64)],
+        &[ov::WG.set(WG)],
         &params,
         &[x.binding(), y.binding()],
         grid(groups_for(y.numel(), WG)),

@@ -3,29 +3,36 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::Result;
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{groups_for, kernel, R, RW};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
+use crate::ops::output::{write_or_accumulate, Fresh};
+use crate::ops::{groups_for, R, RW};
 use crate::tensor::{Shape, Tensor};
 
-pub const SHADER: &str = include_str!("../../shaders/reduce.wgsl");
+pub static FAMILY: ShaderFamily =
+    crate::shader_family!("reduce", include_str!("../../shaders/reduce.wgsl"), Params, [ov::WG]);
 
-/// Mirrors `Params` in reduce.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub outer: u32,
-    pub reduce: u32,
-    pub inner: u32,
-    pub chunk: u32,
-    pub chunks: u32,
-    pub accumulate: u32,
-    pub scale: f32,
-    pub _pad: u32,
+/// The family's override constants.
+pub mod ov {
+    pub use crate::gpu::WG;
 }
 
-pub const SUM_TREE: KernelSpec = kernel("reduce", SHADER, "sum_tree", &[R, RW]);
-pub const SUM_SERIAL: KernelSpec = kernel("reduce", SHADER, "sum_serial", &[R, RW]);
-pub const BROADCAST: KernelSpec = kernel("reduce", SHADER, "broadcast", &[R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in reduce.wgsl.
+    pub struct Params {
+        pub outer: u32,
+        pub reduce: u32,
+        pub inner: u32,
+        pub chunk: u32,
+        pub chunks: u32,
+        pub accumulate: u32,
+        pub scale: f32,
+        pub _pad: u32,
+    }
+}
+
+pub const SUM_TREE: KernelSpec = KernelSpec::new(&FAMILY, "sum_tree", &[R, RW]);
+pub const SUM_SERIAL: KernelSpec = KernelSpec::new(&FAMILY, "sum_serial", &[R, RW]);
+pub const BROADCAST: KernelSpec = KernelSpec::new(&FAMILY, "broadcast", &[R, RW]);
 
 const WG: u32 = 64;
 
@@ -71,7 +78,7 @@ pub fn sum_axis_kernel(
         let params = params(outer, reduce, inner, 0, 1, accumulate, scale);
         return gpu.dispatch(
             &SUM_SERIAL,
-            &[("WG", WG as f64)],
+            &[ov::WG.set(WG)],
             &params,
             &[x.binding(), dst.binding()],
             grid(groups_for(outer * inner, WG as usize)),
@@ -82,7 +89,7 @@ pub fn sum_axis_kernel(
         let params = params(outer, reduce, inner, CHUNK, 1, accumulate, scale);
         return gpu.dispatch(
             &SUM_TREE,
-            &[("WG", WG as f64)],
+            &[ov::WG.set(WG)],
             &params,
             &[x.binding(), dst.binding()],
             grid((outer * inner) as u32),
@@ -93,7 +100,7 @@ pub fn sum_axis_kernel(
     let params = params(outer, reduce, inner, CHUNK, chunks, false, 1.0);
     gpu.dispatch(
         &SUM_TREE,
-        &[("WG", WG as f64)],
+        &[ov::WG.set(WG)],
         &params,
         &[x.binding(), partial.binding()],
         grid((outer * chunks * inner) as u32),
@@ -110,14 +117,9 @@ pub fn sum_axis_into(
     scale: f32,
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
-    match into {
-        Some(d) => sum_axis_kernel(x, outer, reduce, inner, scale, d, true).map(|_| None),
-        None => {
-            let d = Tensor::uninit(x.gpu(), [outer * inner])?;
-            sum_axis_kernel(x, outer, reduce, inner, scale, &d, false)?;
-            Ok(Some(d))
-        }
-    }
+    write_or_accumulate(into, x.gpu(), [outer * inner], Fresh::Uninit, |d, accumulate| {
+        sum_axis_kernel(x, outer, reduce, inner, scale, d, accumulate)
+    })
 }
 
 /// dst (+)= scale · broadcast(src) for the [outer, reduce, inner] view.
@@ -134,7 +136,7 @@ pub fn broadcast_kernel(
     let n = outer * reduce * inner;
     src.gpu().dispatch(
         &BROADCAST,
-        &[("WG", WG as f64)],
+        &[ov::WG.set(WG)],
         &params,
         &[src.binding(), dst.binding()],
         grid(groups_for(n, WG as usize)),
@@ -153,13 +155,10 @@ impl Backward for SumBackward {
     }
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let x = &inputs[0];
-        grads.accumulate_with(x, |into| match into {
-            Some(d) => broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, d, true).map(|_| None),
-            None => {
-                let d = Tensor::uninit(x.gpu(), x.shape().clone())?;
-                broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, &d, false)?;
-                Ok(Some(d))
-            }
+        grads.accumulate_with(x, |into| {
+            write_or_accumulate(into, x.gpu(), x.shape().clone(), Fresh::Uninit, |d, accumulate| {
+                broadcast_kernel(g, self.outer, self.reduce, self.inner, self.scale, d, accumulate)
+            })
         })
     }
 }

@@ -5,26 +5,38 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
-use crate::gpu::{grid, KernelSpec};
-use crate::ops::{elementwise, groups_for, kernel, matmul, pool, R, RW};
+use crate::gpu::{grid, KernelSpec, ShaderFamily};
+use crate::ops::{elementwise, groups_for, matmul, pool, R, RW};
 use crate::tensor::Tensor;
 
-pub const SHADER: &str = include_str!("../../shaders/squeeze_excite.wgsl");
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "squeeze_excite",
+    include_str!("../../shaders/squeeze_excite.wgsl"),
+    Params,
+    [ov::WG, ov::HW]
+);
 
-/// Mirrors `Params` in squeeze_excite.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub planes: u32,
-    pub hw: u32,
-    pub accumulate: u32,
-    pub _pad: u32,
+/// The family's override constants.
+pub mod ov {
+    use crate::gpu::Override;
+    pub use crate::gpu::WG;
+    pub const HW: Override<u32> = Override::<u32>::new("HW");
 }
 
-pub const SCALE_FORWARD: KernelSpec = kernel("squeeze_excite", SHADER, "forward", &[R, R, RW]);
-pub const SCALE_BACKWARD_INPUT: KernelSpec = kernel("squeeze_excite", SHADER, "backward_input", &[R, R, RW]);
-pub const SCALE_BACKWARD_SCALE: KernelSpec = kernel("squeeze_excite", SHADER, "backward_scale", &[R, R, RW]);
-pub const SCALE_BACKWARD_SCALE_ROWS: KernelSpec = kernel("squeeze_excite", SHADER, "backward_scale_rows", &[R, R, RW]);
+crate::kernel_params! {
+    /// Mirrors `Params` in squeeze_excite.wgsl.
+    pub struct Params {
+        pub planes: u32,
+        pub hw: u32,
+        pub accumulate: u32,
+        pub _pad: u32,
+    }
+}
+
+pub const SCALE_FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, RW]);
+pub const SCALE_BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
+pub const SCALE_BACKWARD_SCALE: KernelSpec = KernelSpec::new(&FAMILY, "backward_scale", &[R, R, RW]);
+pub const SCALE_BACKWARD_SCALE_ROWS: KernelSpec = KernelSpec::new(&FAMILY, "backward_scale_rows", &[R, R, RW]);
 
 /// The scale gradient sums each plane in one thread when there are at least this many planes
 /// (enough threads to fill the machine; criterion: 1.6× faster than a workgroup per plane
@@ -73,10 +85,11 @@ fn launch(
     groups: u32,
 ) -> Result<()> {
     let p = Params { planes: (n * c) as u32, hw: hw as u32, accumulate: accumulate as u32, _pad: 0 };
-    let overrides = [("WG", WG as f64), ("HW", hw as f64)];
+    let overrides = [ov::WG.set(WG), ov::HW.set(hw)];
     a.gpu().dispatch(spec, &overrides, &p, &[a.binding(), b.binding(), out.binding()], grid(groups))
 }
 
+#[doc(hidden)]
 /// Kernel of the scale gradient ds[n, c] = Σ_hw dy·x (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ScaleGradKernel {
@@ -112,6 +125,7 @@ fn launch_scale_gradient(
     launch(spec, [g, x, out], (n, c, hw), accumulate, groups)
 }
 
+#[doc(hidden)]
 /// ds [N, C] of `scale_channels` from dy and x [N, C, H, W] with a chosen kernel (no autograd).
 pub fn scale_gradient_with(g: &Tensor, x: &Tensor, kernel: ScaleGradKernel) -> Result<Tensor> {
     let (n, c, _) = plane_dims(x)?;

@@ -1,6 +1,8 @@
 //! Tensor: a contiguous NCHW f32 array on the GPU with a shape and, when it takes part in
 //! a gradient computation, an autograd node.
 
+pub mod primitives;
+
 use std::fmt;
 use std::sync::Arc;
 
@@ -148,7 +150,7 @@ impl Tensor {
     /// A tensor of `shape` filled with `value` on the GPU.
     pub fn full(gpu: &Gpu, shape: impl Into<Shape>, value: f32) -> Result<Tensor> {
         let t = Tensor::uninit_raw(gpu, shape.into())?;
-        crate::ops::elementwise::fill(&t, value)?;
+        primitives::fill(&t, value)?;
         Ok(t)
     }
 
@@ -166,7 +168,7 @@ impl Tensor {
     pub(crate) fn uninit(gpu: &Gpu, shape: impl Into<Shape>) -> Result<Tensor> {
         let t = Tensor::uninit_raw(gpu, shape.into())?;
         if gpu.poison_outputs() {
-            crate::ops::elementwise::fill(&t, f32::NAN)?;
+            primitives::fill(&t, f32::NAN)?;
         }
         Ok(t)
     }

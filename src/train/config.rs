@@ -1,0 +1,84 @@
+//! What a run needs, written to `config.json`, and its validation.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// One-stage or two-stage training.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Schedule {
+    TwoStage,
+    OneStage,
+}
+
+/// Everything a run needs; written to `config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub name: String,
+    pub scenes: Vec<PathBuf>,
+    pub schedule: Schedule,
+    pub height: usize,
+    /// Pairs per optimizer step.
+    pub batch: usize,
+    /// Pairs per forward/backward pass (gradient accumulation when below `batch`).
+    pub micro_batch: usize,
+    pub stage1_epochs: usize,
+    pub stage2_epochs: usize,
+    pub lr: f64,
+    pub seed: u64,
+    /// torchvision MobileNetV3-Large backbone weights, or a full RelMobNet checkpoint.
+    pub weights: Option<PathBuf>,
+    pub max_train_pairs: Option<usize>,
+    pub max_test_pairs: Option<usize>,
+    /// Recompute the batch-norm running statistics over the training set (cumulative
+    /// average) before each stage's final evaluation and save.
+    pub recalibrate_bn: bool,
+    /// Units of the metric translation labels (from the scenes).
+    pub units: String,
+}
+
+impl TrainConfig {
+    /// The seed of the test split's pair sampling (the baseline and `eval` use the same).
+    pub fn test_seed(&self) -> u64 {
+        test_split_seed(self.seed)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidArgument(m));
+        if self.scenes.is_empty() {
+            return bad("at least one --data scene folder is needed".into());
+        }
+        if self.height < crate::preprocess::MIN_SIDE {
+            return bad(format!(
+                "--height {} is below the model's minimum of {}",
+                self.height,
+                crate::preprocess::MIN_SIDE
+            ));
+        }
+        if self.batch == 0 || self.micro_batch == 0 || self.micro_batch > self.batch {
+            return bad(format!(
+                "--batch must be ≥ 1 and --micro-batch between 1 and the batch (got {} and {})",
+                self.batch, self.micro_batch
+            ));
+        }
+        if self.stage1_epochs + self.stage2_epochs == 0
+            || (self.schedule == Schedule::TwoStage && (self.stage1_epochs == 0 || self.stage2_epochs == 0))
+        {
+            return bad(format!("epochs must be positive (got {} + {})", self.stage1_epochs, self.stage2_epochs));
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad(format!("--lr must be positive (got {})", self.lr));
+        }
+        if self.max_train_pairs == Some(0) || self.max_test_pairs == Some(0) {
+            return bad("pair limits must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// The test split's sampling seed for a run seed.
+pub fn test_split_seed(seed: u64) -> u64 {
+    seed ^ 1
+}

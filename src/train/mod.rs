@@ -1,0 +1,292 @@
+//! Training (paper Sections 4.1–4.2): two-stage (stage 1 on the first label set, unit
+//! translation; stage 2 fine-tunes on the second, metric translation) or the one-stage
+//! ablation (the second set only, for E₁ + E₂ epochs), Adam with lr 1e-3, seeded shuffles,
+//! batch-norm recalibration, a run directory with the configuration, per-epoch metrics,
+//! atomic checkpoints after every epoch, and `resume` that continues with the same results.
+//!
+//! The loop is here; the step is `step.rs`, the run directory `checkpoint.rs`, the stages
+//! `schedule.rs`, evaluation `evaluate.rs`, the terminal `progress.rs`.
+
+pub mod checkpoint;
+pub mod config;
+pub mod evaluate;
+mod prepare;
+pub mod progress;
+pub mod schedule;
+pub mod step;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub use checkpoint::{RunDir, RunState};
+pub use config::{Schedule, TrainConfig};
+pub use evaluate::{evaluate, recalibrate_batch_norm};
+pub use progress::Progress;
+pub use schedule::{Stage, StageId};
+pub use step::{StepOutcome, Trainer};
+
+use crate::data::dataset::PairSet;
+use crate::error::{Error, Result};
+use crate::eval::{self, EpochRecord, PairResult, Summary};
+use crate::gpu::Gpu;
+use crate::nn::RelMobNet;
+use crate::weights::{self, LoadScope};
+use checkpoint::{checkpoint_info, save_optimizer, write_json, write_metrics};
+
+/// The result of a finished run.
+#[derive(Debug)]
+pub struct TrainOutcome {
+    pub run_dir: PathBuf,
+    pub final_checkpoint: PathBuf,
+    pub results: Vec<PairResult>,
+    pub summaries: Vec<Summary>,
+    pub history: Vec<EpochRecord>,
+    pub seconds: f64,
+}
+
+/// What a run tells an observer (see [`train_observed`]).
+pub enum TrainEvent<'a> {
+    /// A stage starts from this model (before its heads are set or rescaled).
+    StageStarting { stage: StageId, model: &'a mut RelMobNet },
+    /// A step was recorded and submitted (its loss not yet read); `steps` counts this call's.
+    StepSubmitted { steps: usize },
+}
+
+/// Receives [`TrainEvent`]s; an error it returns stops the run there, as a kill would
+/// (nothing is written for the unfinished epoch).
+pub type Observer<'o> = dyn FnMut(TrainEvent<'_>) -> Result<()> + 'o;
+
+/// Trains (or resumes) a run in `run_dir`.
+pub fn train(
+    gpu: &Gpu,
+    cfg: &TrainConfig,
+    run_dir: &Path,
+    resume: bool,
+    progress: &mut Progress,
+) -> Result<TrainOutcome> {
+    train_observed(gpu, cfg, run_dir, resume, progress, &mut |_| Ok(()))
+}
+
+/// [`train`] with an observer of its stages and steps (tests interrupt runs through it).
+pub fn train_observed(
+    gpu: &Gpu,
+    cfg: &TrainConfig,
+    run_dir: &Path,
+    resume: bool,
+    progress: &mut Progress,
+    observer: &mut Observer<'_>,
+) -> Result<TrainOutcome> {
+    let start = Instant::now();
+    let mut run = prepare::prepare(gpu, cfg, run_dir, resume, progress)?;
+    let stages = cfg.stages();
+    let mut final_results = Vec::new();
+    let mut final_checkpoint = run.dir.last();
+    let mut steps = 0usize;
+    for (si, stage) in stages.iter().enumerate() {
+        if si < run.state.stages_finished {
+            final_checkpoint = run.dir.stage_checkpoint(stage.id);
+            continue;
+        }
+        let first_epoch = if si == run.state.stage_index { run.state.epochs_done } else { 0 };
+        if first_epoch == 0 {
+            observer(TrainEvent::StageStarting { stage: stage.id, model: &mut run.trainer.model })?;
+            run.start_stage(si, &stages, progress)?;
+        }
+        for epoch in first_epoch..stage.epochs {
+            run.epoch(si, stage, epoch, progress, &mut |_| {
+                steps += 1;
+                observer(TrainEvent::StepSubmitted { steps })
+            })?;
+        }
+        final_results = run.finish_stage(si, stage, progress)?;
+        final_checkpoint = run.dir.stage_checkpoint(stage.id);
+    }
+    if final_results.is_empty() {
+        // Resumed a finished run: evaluate its final checkpoint.
+        weights::load(gpu, &mut run.trainer.model, &final_checkpoint, LoadScope::Full)?;
+        let labels = stages.last().expect("a schedule has stages").labels;
+        final_results = evaluate(gpu, &run.trainer.model, &run.test_set, labels, cfg.micro_batch)?.0;
+    }
+    let summaries = eval::summarize(&final_results);
+    Ok(TrainOutcome {
+        run_dir: run_dir.to_path_buf(),
+        final_checkpoint,
+        results: final_results,
+        summaries,
+        history: run.state.history,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// A run in progress: its data, model, optimizer and state.
+pub(crate) struct Run<'g> {
+    gpu: &'g Gpu,
+    cfg: TrainConfig,
+    dir: RunDir,
+    train_set: PairSet,
+    test_set: PairSet,
+    trainer: Trainer,
+    state: RunState,
+    /// Whether the heads came from a checkpoint (a full model), not from initialisation.
+    head_loaded: bool,
+}
+
+impl Run<'_> {
+    /// A stage's start: a fresh optimizer, the heads at the label means (first stage of a
+    /// fresh model) or the translation head rescaled to the new labels' length.
+    fn start_stage(&mut self, si: usize, stages: &[Stage], progress: &Progress) -> Result<()> {
+        let stage = &stages[si];
+        self.trainer.reset_optimizer()?;
+        let (t_mean, q_mean, t_len) = self.train_set.label_means(stage.labels);
+        if si == 0 && !self.head_loaded {
+            self.trainer.model.start_heads_at(t_mean, q_mean)?;
+            progress.line(&format!(
+                "stage {}: heads start at the training labels' mean pose (t {t_mean:.3?}, q {q_mean:.3?})",
+                stage.id
+            ));
+        } else if si > 0 {
+            let (_, _, prev_len) = self.train_set.label_means(stages[si - 1].labels);
+            let scale = if prev_len > 1e-12 && t_len > 1e-12 { t_len / prev_len } else { 1.0 };
+            if (scale - 1.0).abs() > 1e-6 {
+                self.trainer.model.rescale_translation(scale as f32)?;
+                progress.line(&format!(
+                    "stage {}: translation head rescaled by {scale:.3} (mean label length {t_len:.3} vs {prev_len:.3})",
+                    stage.id
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// One epoch: its steps, the test evaluation, the checkpoint and the metrics.
+    fn epoch(
+        &mut self,
+        si: usize,
+        stage: &Stage,
+        epoch: usize,
+        progress: &mut Progress,
+        on_step: &mut dyn FnMut(usize) -> Result<()>,
+    ) -> Result<()> {
+        let epoch_start = Instant::now();
+        let order = schedule::epoch_order(self.train_set.samples.len(), self.cfg.seed, si, epoch);
+        let steps = order.len().div_ceil(self.cfg.batch);
+        progress.start_epoch(&format!("stage {} epoch {}/{}", stage.id, epoch + 1, stage.epochs), steps as u64);
+        let mut loss_sum = 0.0;
+        for (k, chunk) in order.chunks(self.cfg.batch).enumerate() {
+            let micro: Vec<_> =
+                chunk.chunks(self.cfg.micro_batch).map(|m| self.train_set.batch(m, stage.labels)).collect();
+            let pending = self.trainer.record_step(self.gpu, &micro)?;
+            on_step(k)?;
+            let outcome = pending.wait()?;
+            self.check_finite(&outcome, stage, epoch, k)?;
+            loss_sum += outcome.loss_sum;
+            let done = (k + 1) * self.cfg.batch.min(order.len());
+            progress.step(
+                (k + 1) as u64,
+                steps as u64,
+                outcome.loss_sum / chunk.len() as f64,
+                done as f64 / epoch_start.elapsed().as_secs_f64(),
+            );
+        }
+        progress.finish_epoch();
+        let record = self.epoch_record(stage, epoch, loss_sum, epoch_start)?;
+        progress.line(&format!(
+            "stage {} epoch {}: train loss {:.4}, test loss {:.4}, median {:.3} {} / {:.2}° ({:.0} s)",
+            stage.id,
+            epoch + 1,
+            record.train_loss,
+            record.test_loss,
+            record.median_t,
+            stage.units(&self.cfg.units),
+            record.median_r,
+            record.seconds
+        ));
+        self.state.history.push(record);
+        self.state.stage_index = si;
+        self.state.epochs_done = epoch + 1;
+        self.state.adam_step = self.trainer.adam.step;
+        self.save_last(stage)?;
+        write_metrics(&self.dir.metrics(), &self.state.history)
+    }
+
+    /// The end-of-epoch evaluation on the test pairs.
+    fn epoch_record(&self, stage: &Stage, epoch: usize, loss_sum: f64, start: Instant) -> Result<EpochRecord> {
+        let (results, test_loss) =
+            evaluate(self.gpu, &self.trainer.model, &self.test_set, stage.labels, self.cfg.micro_batch)?;
+        let sums = eval::summarize(&results);
+        let all = sums.last().expect("summaries end with the overall row");
+        Ok(EpochRecord {
+            stage: stage.id.to_string(),
+            epoch: epoch + 1,
+            train_loss: loss_sum / self.train_set.samples.len() as f64,
+            test_loss,
+            median_t: all.median_t,
+            median_r: all.median_r,
+            seconds: start.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// A non-finite loss or gradient stops the run, naming the step and the last good checkpoint.
+    fn check_finite(&mut self, outcome: &StepOutcome, stage: &Stage, epoch: usize, k: usize) -> Result<()> {
+        let at = format!("stage {} epoch {} step {}", stage.id, epoch + 1, k + 1);
+        let last = self.dir.last();
+        if !outcome.loss_sum.is_finite() {
+            return Err(Error::NonFinite(format!(
+                "non-finite loss {} at {at}; the last good checkpoint is {}",
+                outcome.loss_sum,
+                last.display()
+            )));
+        }
+        if let Some(&first) = outcome.nonfinite.first() {
+            let params = self.trainer.parameters();
+            return Err(Error::NonFinite(format!(
+                "non-finite gradient of {} ({} tensors in all) at {at} (loss {}); \
+                 the weights of this step are not saved, the last good checkpoint is {}",
+                params[first].0,
+                outcome.nonfinite.len(),
+                outcome.loss_sum,
+                last.display()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Model and optimizer first, then the state that points at them.
+    fn save_last(&mut self, stage: &Stage) -> Result<()> {
+        weights::save(&mut self.trainer.model, &self.dir.last(), &checkpoint_info(&self.cfg, stage))?;
+        let params = self.trainer.parameters();
+        save_optimizer(&self.dir.last_optimizer(), &self.trainer.adam, &params)?;
+        write_json(&self.dir.last_state(), &self.state)
+    }
+
+    /// A stage's end: recalibration, the final evaluation, the stage checkpoint and predictions.
+    fn finish_stage(&mut self, si: usize, stage: &Stage, progress: &Progress) -> Result<Vec<PairResult>> {
+        let (gpu, cfg) = (self.gpu, &self.cfg);
+        if cfg.recalibrate_bn {
+            let t = Instant::now();
+            recalibrate_batch_norm(gpu, &mut self.trainer.model, &self.train_set, cfg.micro_batch)?;
+            progress.line(&format!(
+                "stage {}: batch-norm statistics recalibrated over {} training pairs ({:.0} s)",
+                stage.id,
+                self.train_set.samples.len(),
+                t.elapsed().as_secs_f64()
+            ));
+        }
+        let (results, test_loss) = evaluate(gpu, &self.trainer.model, &self.test_set, stage.labels, cfg.micro_batch)?;
+        let sums = eval::summarize(&results);
+        let all = sums.last().expect("summaries end with the overall row");
+        progress.line(&format!(
+            "stage {} final: test loss {:.4}, median {:.3} / {:.2}°",
+            stage.id, test_loss, all.median_t, all.median_r
+        ));
+        let info = checkpoint_info(cfg, stage);
+        weights::save(&mut self.trainer.model, &self.dir.stage_checkpoint(stage.id), &info)?;
+        eval::write_predictions_csv(&self.dir.predictions(stage.id), &results)?;
+        // The next stage starts from this (recalibrated) model; record that in the state too.
+        self.state.stages_finished = si + 1;
+        self.state.stage_index = si + 1;
+        self.state.epochs_done = 0;
+        self.save_last(stage)?;
+        Ok(results)
+    }
+}

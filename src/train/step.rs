@@ -1,0 +1,98 @@
+//! The training step, written once: forward over the micro-batches of a batch (both
+//! branches stacked), the pose loss, backward accumulating the gradients, one Adam update,
+//! one submit; the loss and the non-finite-gradient flags come back in one wait. The
+//! trainer, `relmobnet bench`, `examples/profile_step.rs` and the tests all call it.
+
+use crate::autograd::Grads;
+use crate::data::dataset::Batch;
+use crate::error::{Error, Result};
+use crate::gpu::{Gpu, PendingRead};
+use crate::nn::{Mode, Module, RelMobNet};
+use crate::optim::{Adam, AdamConfig};
+use crate::tensor::Tensor;
+
+/// A model and its optimizer.
+pub struct Trainer {
+    pub model: RelMobNet,
+    pub adam: Adam,
+    lr: f64,
+}
+
+/// What a step reports once its readbacks arrived.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepOutcome {
+    /// Σ of the per-pair losses over the batch.
+    pub loss_sum: f64,
+    /// Indices into [`Trainer::parameters`] of the tensors whose gradient was not finite.
+    pub nonfinite: Vec<usize>,
+}
+
+/// A recorded and submitted step whose loss and flags are still on their way.
+pub struct PendingStep {
+    losses: Vec<PendingRead>,
+    flags: Option<PendingRead>,
+}
+
+impl PendingStep {
+    pub fn wait(self) -> Result<StepOutcome> {
+        let mut loss_sum = 0.0;
+        for read in self.losses {
+            loss_sum += bytemuck::pod_read_unaligned::<f32>(&read.wait()?[..4]) as f64;
+        }
+        let nonfinite = match self.flags {
+            Some(pending) => Adam::nonfinite_indices(&pending.wait()?),
+            None => Vec::new(),
+        };
+        Ok(StepOutcome { loss_sum, nonfinite })
+    }
+}
+
+impl Trainer {
+    /// A trainer with a fresh Adam at `lr` (PyTorch's other defaults).
+    pub fn new(model: RelMobNet, lr: f64) -> Result<Trainer> {
+        Ok(Trainer { model, adam: Adam::new(AdamConfig { lr, ..AdamConfig::default() })?, lr })
+    }
+
+    /// Starts the optimizer afresh (each stage fine-tunes with a new Adam).
+    pub fn reset_optimizer(&mut self) -> Result<()> {
+        self.adam = Adam::new(AdamConfig { lr: self.lr, ..AdamConfig::default() })?;
+        Ok(())
+    }
+
+    /// The parameters in the order the step's flags refer to.
+    pub fn parameters(&mut self) -> Vec<(String, Tensor)> {
+        self.model.parameters()
+    }
+
+    /// Records one optimizer step over `micro_batches` (the gradients of all of them summed,
+    /// batch-norm statistics per micro-batch) and submits it.
+    pub fn record_step(&mut self, gpu: &Gpu, micro_batches: &[Batch]) -> Result<PendingStep> {
+        if micro_batches.is_empty() {
+            return Err(Error::InvalidArgument("a training step needs at least one pair".into()));
+        }
+        let params = self.model.parameters();
+        let param_refs: Vec<&Tensor> = params.iter().map(|(_, t)| t).collect();
+        let mut grads = Grads::new();
+        let mut losses = Vec::with_capacity(micro_batches.len());
+        for b in micro_batches {
+            let pairs = b.dims[0] / 2;
+            let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
+            let tt = Tensor::from_slice(gpu, &b.t, [pairs, 3])?;
+            let tq = Tensor::from_slice(gpu, &b.q, [pairs, 4])?;
+            let out = self.model.forward_stacked(&x, Mode::Train)?;
+            let l = crate::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq)?;
+            l.backward_into(&mut grads)?;
+            losses.push(l);
+        }
+        self.adam.step(&param_refs, &grads)?;
+        gpu.submit()?;
+        let flags = self.adam.nonfinite_flags().map(|f| f.read_async()).transpose()?;
+        let losses = losses.iter().map(|l| l.read_async()).collect::<Result<Vec<_>>>()?;
+        Ok(PendingStep { losses, flags })
+    }
+
+    /// [`Trainer::record_step`], waited for.
+    pub fn step(&mut self, gpu: &Gpu, micro_batches: &[Batch]) -> Result<StepOutcome> {
+        self.record_step(gpu, micro_batches)?.wait()
+    }
+}
