@@ -95,12 +95,24 @@ fn train_refuses_out_of_range_options_before_any_work() {
     let _ = std::fs::remove_dir_all(&runs);
 }
 
+/// Stage-2 checkpoint tensors by name.
+fn tensors_of(path: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut names: Vec<String> = st.names().into_iter().map(|n| n.to_string()).collect();
+    names.sort();
+    names.into_iter().map(|n| (n.clone(), st.tensor(&n).unwrap().data().to_vec())).collect()
+}
+
 #[test]
-fn a_run_killed_with_sigkill_resumes_to_the_same_checkpoint() {
+fn a_run_aborted_at_any_write_point_resumes_to_the_same_weights() {
+    use std::os::unix::process::ExitStatusExt;
     let scene = crate::train::tiny_scene();
     let runs = std::env::temp_dir().join(format!("relmobnet-cli-kill-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&runs);
-    let train = |name: &str, resume: bool| {
+    // 12 pairs in batches of 4: 3 steps an epoch, 3 + 1 epochs, a checkpoint after each epoch
+    // and each stage's end (checkpoints 1-3: stage 1's epochs, 4: its end, 5, 6: stage 2).
+    let train = |name: &str, resume: bool, fail_at: Option<String>| {
         let mut c = bin();
         c.arg("train").arg("--data").arg(scene).args([
             "--height",
@@ -118,41 +130,56 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_checkpoint() {
         if resume {
             c.arg("--resume");
         }
+        match fail_at {
+            Some(spec) => c.env(relmobnet::train::fail::FAIL_AT_ENV, spec),
+            None => c.env_remove(relmobnet::train::fail::FAIL_AT_ENV),
+        };
         c
     };
-    let out = train("whole", false).output().unwrap();
+    let out = train("whole", false, None).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    // Kill -9 once the first epoch's checkpoint exists (the second epoch is running or its
-    // checkpoint is being written), then resume.
-    let mut child =
-        train("killed", false).stderr(std::process::Stdio::null()).stdout(std::process::Stdio::null()).spawn().unwrap();
-    let state = runs.join("killed-two-stage/checkpoints/last.json");
-    let start = std::time::Instant::now();
-    while !state.is_file() {
-        assert!(start.elapsed().as_secs() < 120, "the first epoch never finished");
-        if let Some(status) = child.try_wait().unwrap() {
-            panic!("training ended before it could be killed: {status}");
+    let whole = tensors_of(&runs.join("whole-two-stage/checkpoints/stage2.safetensors"));
+    // A random step of the 12, and each point around the checkpoints; with the epochs the
+    // resumed run must report having finished already.
+    let step = 1 + (std::process::id() as usize * 7 + 3) % 12;
+    eprintln!("aborting at step {step}");
+    let after_step = match (step - 1) / 3 {
+        0 => None,
+        3 => Some("at stage 2 after 0 epochs".to_string()),
+        e => Some(format!("at stage 1 after {e} epochs")),
+    };
+    let cases = [
+        (format!("step:{step}"), after_step),
+        ("checkpoint-temp:2".to_string(), Some("at stage 1 after 1 epochs".to_string())),
+        ("checkpoint-renamed:2".to_string(), Some("at stage 1 after 2 epochs".to_string())),
+        ("checkpoint-pruned:3".to_string(), Some("at stage 1 after 3 epochs".to_string())),
+    ];
+    for (i, (spec, expected)) in cases.iter().enumerate() {
+        let name = format!("abort{i}");
+        let out = train(&name, false, Some(spec.clone())).output().unwrap();
+        assert_eq!(out.status.signal(), Some(6), "{spec}: the run was not aborted ({:?})", out.status);
+        let out = train(&name, true, None).output().unwrap();
+        let log = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{spec}: resume failed: {log}");
+        match expected {
+            None => assert!(!log.contains("resuming"), "{spec}: nothing was finished, nothing to resume:\n{log}"),
+            Some(said) => assert!(log.contains(said.as_str()), "{spec}: the resumed run should start {said}:\n{log}"),
         }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    std::thread::sleep(std::time::Duration::from_millis(300));
-    child.kill().unwrap(); // SIGKILL on Unix
-    child.wait().unwrap();
-    let out = train("killed", true).output().unwrap();
-    assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
-    let a = std::fs::read(runs.join("whole-two-stage/checkpoints/stage2.safetensors")).unwrap();
-    let b = std::fs::read(runs.join("killed-two-stage/checkpoints/stage2.safetensors")).unwrap();
-    let (ta, tb) =
-        (safetensors::SafeTensors::deserialize(&a).unwrap(), safetensors::SafeTensors::deserialize(&b).unwrap());
-    let mut names = ta.names();
-    names.sort();
-    for n in names {
-        assert!(ta.tensor(n).unwrap().data() == tb.tensor(n).unwrap().data(), "{n} differs after kill and resume");
-    }
-    // No temporary files are left in the run directory.
-    for e in std::fs::read_dir(runs.join("killed-two-stage/checkpoints")).unwrap() {
-        let name = e.unwrap().file_name().to_string_lossy().into_owned();
-        assert!(!name.contains(".tmp"), "left behind: {name}");
+        let dir = runs.join(format!("{name}-two-stage"));
+        let resumed = tensors_of(&dir.join("checkpoints/stage2.safetensors"));
+        assert_eq!(resumed.len(), whole.len());
+        for ((n, a), (_, b)) in whole.iter().zip(&resumed) {
+            assert!(a == b, "{spec}: {n} differs after abort and resume");
+        }
+        assert_eq!(
+            std::fs::read_to_string(dir.join("metrics.csv")).unwrap().lines().count(),
+            5,
+            "{spec}: metrics.csv has a header and the 4 epochs"
+        );
+        for e in std::fs::read_dir(dir.join("checkpoints")).unwrap() {
+            let file = e.unwrap().file_name().to_string_lossy().into_owned();
+            assert!(!file.contains(".tmp"), "{spec}: left behind: {file}");
+        }
     }
     std::fs::remove_dir_all(&runs).unwrap();
 }

@@ -215,7 +215,7 @@ fn a_colmap_imported_scene_fine_tunes_a_trained_checkpoint_and_is_evaluated() {
         .args(["--schedules", "one-stage", "--name", "own", "--runs"])
         .arg(&runs));
     assert!(text.contains(&base.display().to_string()), "the fine-tuning loads the checkpoint:\n{text}");
-    let tuned = runs.join("own-one-stage/checkpoints/last.safetensors");
+    let tuned = runs.join("own-one-stage/checkpoints/stageone.safetensors");
     let tuned_info = relmobnet::weights::read_info(&tuned).unwrap();
     assert_eq!(tuned_info.scenes.as_deref(), Some("own_scene"), "{tuned_info:?}");
     let out = dir.join("eval");
@@ -226,4 +226,16 @@ fn a_colmap_imported_scene_fine_tunes_a_trained_checkpoint_and_is_evaluated() {
     let median_t: f64 = row.split(',').nth(3).unwrap().parse().unwrap();
     assert!(median_t.is_finite() && median_t >= 0.0, "{row}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_test_split_of_an_imported_model_needs_two_images() {
+    use relmobnet::data::colmap::test_split_start;
+    // One registered image used to panic (clamp(1, 0)); now it is an error that says why.
+    let e = test_split_start(1, 0.2).unwrap_err().to_string();
+    assert!(e.contains("1 registered image") && e.contains("at least 2"), "{e}");
+    assert!(test_split_start(0, 0.2).is_err());
+    assert!(test_split_start(10, 0.0).is_err());
+    assert_eq!(test_split_start(2, 0.9).unwrap(), 1, "one of each");
+    assert_eq!(test_split_start(10, 0.2).unwrap(), 8);
 }

@@ -160,8 +160,8 @@ fn non_blocking_readback_completes_when_the_host_polls() {
     let x1 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
     let x2 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
     let mut pending = model.predict_async(&x1, &x2).unwrap();
-    // A whole backbone forward on a software adapter takes far longer than returning.
-    assert!(pending.try_take().is_none(), "the call returned before the GPU finished");
+    // Whether the GPU has finished by now depends on its speed: the test asserts only that
+    // polling delivers the pose, and that it is the blocking prediction's.
     let start = std::time::Instant::now();
     let pose = loop {
         let _ = gpu().device().poll(wgpu::PollType::Poll);
@@ -172,6 +172,11 @@ fn non_blocking_readback_completes_when_the_host_polls() {
         std::thread::sleep(std::time::Duration::from_millis(5));
     };
     assert_eq!(pose, model.predict(&x1, &x2).unwrap(), "the same pose as the blocking path");
+    // Both one-pair entry points refuse a batch instead of answering for its first pair.
+    let two = upload(&rng.uniform_vec(2 * 3 * 96 * 170, -1.0, 1.0), &[2, 3, 96, 170]);
+    for e in [model.predict_async(&two, &two).err().unwrap(), model.predict(&two, &two).unwrap_err()] {
+        assert!(e.to_string().contains("one pair"), "{e}");
+    }
 }
 
 #[test]

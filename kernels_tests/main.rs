@@ -13,6 +13,7 @@ mod data;
 mod elementwise;
 mod embedding;
 mod fixtures;
+mod fuzz_corpus;
 mod layout;
 mod loss;
 mod matmul;

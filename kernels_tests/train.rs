@@ -135,10 +135,18 @@ fn two_stage_training_starts_stage_two_from_stage_one_and_lowers_the_loss() {
         "predictions_stage1.csv",
         "predictions_stage2.csv",
         "checkpoints/stage2.safetensors",
-        "checkpoints/last.optimizer.safetensors",
     ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
+    // Training checkpoints after 4 + 1 and 2 + 1 saves (epochs, then each stage's end): the
+    // last two are kept, the older ones removed once a newer one was in place.
+    let mut kept: Vec<String> = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("checkpoint-"))
+        .collect();
+    kept.sort();
+    assert_eq!(kept, ["checkpoint-0007.safetensors", "checkpoint-0008.safetensors"]);
     let info = weights::read_info(&dir.join("checkpoints/stage2.safetensors")).unwrap();
     assert_eq!(
         (info.input_height, info.stage.as_deref(), info.translation_units.as_deref()),
@@ -174,6 +182,20 @@ fn a_run_interrupted_mid_epoch_and_resumed_ends_with_the_same_weights() {
         assert_eq!(na, nb);
         assert!(va == vb, "{na} differs after resuming");
     }
+    // A checkpoint whose parts disagree (a state of checkpoint 7 under the name 9) is refused,
+    // naming the file, not trained on.
+    let ckpt = b.join("checkpoints");
+    let newest = std::fs::read_dir(&ckpt)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("checkpoint-"))
+        .max()
+        .unwrap();
+    let forged = ckpt.join("checkpoint-0009.safetensors");
+    std::fs::copy(&newest, &forged).unwrap();
+    let e = train::train(gpu(), &cfg, &b, true, &mut Progress::new(true)).unwrap_err().to_string();
+    assert!(e.contains("disagree") && e.contains("checkpoint-0009"), "{e}");
+    std::fs::remove_file(&forged).unwrap();
     // Resuming with other options is refused.
     let mut other = cfg.clone();
     other.lr = 2e-3;
@@ -181,4 +203,28 @@ fn a_run_interrupted_mid_epoch_and_resumed_ends_with_the_same_weights() {
     assert!(e.contains("another configuration"), "{e}");
     std::fs::remove_dir_all(&a).unwrap();
     std::fs::remove_dir_all(&b).unwrap();
+}
+
+#[test]
+fn a_full_model_that_does_not_fit_is_an_error_not_a_backbone() {
+    // A file with heads is a full model: one mis-shaped head tensor must stop the run, not
+    // quietly load only the backbone and start new heads.
+    let dir = run_dir("bad-weights");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut m = RelMobNet::new(gpu(), 1).unwrap();
+    let mut state = weights::state_bytes(&mut m).unwrap();
+    for (n, _, s, b) in state.iter_mut() {
+        if n == "q_head.2.weight" {
+            *s = vec![4, 64];
+            b.truncate(4 * 64 * 4);
+        }
+    }
+    let file = dir.join("model.safetensors");
+    std::fs::write(&file, weights::serialize(&state, Default::default()).unwrap()).unwrap();
+    let mut cfg = tiny_config("bad-weights", Schedule::OneStage, 1, 0);
+    cfg.weights = Some(file);
+    let e = train::train(gpu(), &cfg, &dir.join("run"), false, &mut Progress::new(true)).unwrap_err().to_string();
+    assert!(e.contains("model.safetensors") && e.contains("q_head.2.weight"), "{e}");
+    assert!(!dir.join("run").exists(), "a refused run leaves no run directory");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -114,6 +114,30 @@ fn errors_list_every_problem_at_once() {
 }
 
 #[test]
+fn non_finite_weights_and_negative_counts_are_refused() {
+    let dir = temp_dir("nonfinite");
+    let mut m = RelMobNet::new(gpu(), 1).unwrap();
+    let mut state = weights::state_bytes(&mut m).unwrap();
+    for (n, _, _, b) in state.iter_mut() {
+        if n == "t_head.0.weight" {
+            b[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
+            b[12..16].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        }
+        if n == "features.1.block.0.1.num_batches_tracked" {
+            b.copy_from_slice(&(-3i64).to_le_bytes());
+        }
+    }
+    let path = dir.join("poisoned.safetensors");
+    write_file(&path, state);
+    let before = m.t_head.fc1.weight.to_vec().unwrap();
+    let e = weights::load(gpu(), &mut m, &path, LoadScope::Full).unwrap_err().to_string();
+    assert!(e.contains("poisoned.safetensors") && e.contains("t_head.0.weight: 2 of"), "{e}");
+    assert!(e.contains("num_batches_tracked: -3"), "{e}");
+    assert_eq!(m.t_head.fc1.weight.to_vec().unwrap(), before, "a refused file changes nothing");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
 fn torchvision_backbone_files_load_and_f16_converts() {
     let dir = temp_dir("backbone");
     let mut src = RelMobNet::new(gpu(), 5).unwrap();

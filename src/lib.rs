@@ -12,6 +12,8 @@ pub mod epipolar;
 pub mod error;
 pub mod eval;
 pub mod fs;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod gpu;
 pub mod inference;
 pub mod memory;

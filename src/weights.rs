@@ -28,6 +28,10 @@ pub struct CheckpointInfo {
     pub engine_version: Option<String>,
 }
 
+/// Prefix of the optimizer's tensors in a training checkpoint: not model state, so every
+/// load passes over them (a training checkpoint evaluates like any other).
+pub const OPTIMIZER_PREFIX: &str = "optimizer.";
+
 const KEY_HEIGHT: &str = "relmobnet.input_height";
 const KEY_STAGE: &str = "relmobnet.stage";
 const KEY_LABELS: &str = "relmobnet.label_set";
@@ -36,7 +40,7 @@ const KEY_SCENES: &str = "relmobnet.scenes";
 const KEY_VERSION: &str = "relmobnet.engine_version";
 
 impl CheckpointInfo {
-    fn to_metadata(&self) -> HashMap<String, String> {
+    pub fn to_metadata(&self) -> HashMap<String, String> {
         let mut m = HashMap::new();
         // safetensors' convention for files PyTorch writes; safetensors.torch reads either way.
         m.insert("format".to_string(), "pt".to_string());
@@ -153,6 +157,15 @@ pub fn read_info(path: &Path) -> Result<CheckpointInfo> {
     Ok(CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()))
 }
 
+/// Whether a safetensors file carries RelMobNet's pose heads (`t_head.*`, `q_head.*`): a full
+/// model, as opposed to a torchvision backbone.
+pub fn has_heads(path: &Path) -> Result<bool> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
+    Ok(st.names().iter().any(|n| n.starts_with("t_head.") || n.starts_with("q_head.")))
+}
+
 /// What the model expects under one name.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Expected {
@@ -203,6 +216,10 @@ pub fn check_file(
         file_keys.remove(name);
         let value = match want {
             Expected::Counter => match read_counter(&view) {
+                Some(v) if v < 0 => {
+                    wrong.push(format!("{name}: {v}, a count cannot be negative"));
+                    None
+                }
                 Some(v) => Some(Checked::Counter(v)),
                 None => {
                     wrong.push(format!("{name}: {:?} {:?}, expected an integer scalar", view.dtype(), view.shape()));
@@ -214,6 +231,11 @@ pub fn check_file(
                 None
             }
             Expected::Floats(_) => match to_f32(&view) {
+                Some((v, _)) if v.iter().any(|x| !x.is_finite()) => {
+                    let bad = v.iter().filter(|x| !x.is_finite()).count();
+                    wrong.push(format!("{name}: {bad} of {} values are NaN or infinite", v.len()));
+                    None
+                }
                 Some((v, converted)) => {
                     report.converted += converted as usize;
                     Some(Checked::Floats(v))
@@ -228,7 +250,7 @@ pub fn check_file(
     }
     let mut unexpected = Vec::new();
     for key in file_keys.into_keys() {
-        if scope == LoadScope::Backbone && !key.starts_with("features.") {
+        if key.starts_with(OPTIMIZER_PREFIX) || (scope == LoadScope::Backbone && !key.starts_with("features.")) {
             report.ignored.push(key);
         } else {
             unexpected.push(key);
@@ -281,8 +303,11 @@ pub fn load(gpu: &Gpu, model: &mut dyn Module, path: &Path, scope: LoadScope) ->
     Ok(report)
 }
 
+/// A named tensor for a safetensors file: (name, dtype, shape, little-endian bytes).
+pub type NamedBytes = (String, safetensors::Dtype, Vec<usize>, Vec<u8>);
+
 /// The model's state as (name, dtype, shape, little-endian bytes), in `state_dict` order.
-pub fn state_bytes(model: &mut dyn Module) -> Result<Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>> {
+pub fn state_bytes(model: &mut dyn Module) -> Result<Vec<NamedBytes>> {
     let mut slots = Vec::new();
     model.visit("", &mut |name, slot| slots.push((name, slot)));
     let mut out = Vec::with_capacity(slots.len());
@@ -302,10 +327,7 @@ pub fn state_bytes(model: &mut dyn Module) -> Result<Vec<(String, safetensors::D
 }
 
 /// Serialises named tensors with metadata into safetensors bytes.
-pub fn serialize(
-    tensors: &[(String, safetensors::Dtype, Vec<usize>, Vec<u8>)],
-    metadata: HashMap<String, String>,
-) -> Result<Vec<u8>> {
+pub fn serialize(tensors: &[NamedBytes], metadata: HashMap<String, String>) -> Result<Vec<u8>> {
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
         .iter()
         .map(|(n, d, s, b)| safetensors::tensor::TensorView::new(*d, s.clone(), b).map(|v| (n.clone(), v)))

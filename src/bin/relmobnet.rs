@@ -100,6 +100,10 @@ fn open_gpu(adapter: &Option<String>) -> anyhow::Result<Gpu> {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    // The kill tests' crash point (see relmobnet::train::fail).
+    if let Ok(spec) = std::env::var(relmobnet::train::fail::FAIL_AT_ENV) {
+        relmobnet::train::fail::arm(&spec)?;
+    }
     match cli.command {
         Command::Train(args) => {
             relmobnet::run::experiment(&args)?;
@@ -163,8 +167,8 @@ fn main() -> anyhow::Result<()> {
             };
             let (_, imgs) = colmap::read_model(&model)?;
             let (imgs, units) = colmap::rereference(imgs, &scale)?;
-            let test_start =
-                ((imgs.len() as f64) * (1.0 - test_fraction)).round().clamp(1.0, imgs.len() as f64 - 1.0) as usize;
+            let test_start = colmap::test_split_start(imgs.len(), test_fraction)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", model.display()))?;
             let s = colmap::write_scene(&imgs, &images, &out, test_start, &units)?;
             println!(
                 "wrote {} training and {} test frames (translations in {}) to {}",

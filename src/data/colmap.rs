@@ -377,3 +377,17 @@ pub fn write_scene(
     crate::fs::write_atomically(&out.join("units.txt"), format!("{units}\n").as_bytes())?;
     Ok(ImportSummary { train_frames: train.len(), test_frames: test.len(), units: units.to_string() })
 }
+
+/// Where the test images start when the last `test_fraction` of `images` registered images
+/// (in name order) are held out: at least one training and one test image.
+pub fn test_split_start(images: usize, test_fraction: f64) -> Result<usize> {
+    if !(test_fraction > 0.0 && test_fraction < 1.0) {
+        return Err(Error::InvalidArgument(format!("the test fraction must be between 0 and 1 (got {test_fraction})")));
+    }
+    if images < 2 {
+        return Err(Error::InvalidArgument(format!(
+            "the model has {images} registered image(s); a scene needs at least 2 (one to train on, one to test)"
+        )));
+    }
+    Ok(((images as f64) * (1.0 - test_fraction)).round().clamp(1.0, images as f64 - 1.0) as usize)
+}

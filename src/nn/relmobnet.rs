@@ -168,6 +168,12 @@ impl RelMobNet {
     /// Starts a one-pair prediction without blocking: the host polls its device and calls
     /// [`PendingPose::try_take`] until the pose is there.
     pub fn predict_async(&self, img1: &Tensor, img2: &Tensor) -> Result<PendingPose> {
+        if img1.dims().first() != Some(&1) || img2.dims().first() != Some(&1) {
+            return Err(crate::error::Error::shape(
+                "predict_async",
+                format!("takes one pair ([1, 3, H, W] each), got {} and {}", img1.shape(), img2.shape()),
+            ));
+        }
         let _guard = crate::autograd::no_grad();
         let out = self.forward(img1, img2, Mode::Eval)?;
         // One readback of both heads: [t | q] side by side.
@@ -184,7 +190,17 @@ impl RelMobNet {
                 Ok(t.clone())
             }
         };
-        Ok(self.predict_batch(&as_batch(img1)?, &as_batch(img2)?)?[0])
+        let (a, b) = (as_batch(img1)?, as_batch(img2)?);
+        if a.dims()[0] != 1 || b.dims()[0] != 1 {
+            return Err(crate::error::Error::shape(
+                "predict",
+                format!("takes one pair (use predict_batch for more), got {} and {}", a.shape(), b.shape()),
+            ));
+        }
+        self.predict_batch(&a, &b)?
+            .into_iter()
+            .next()
+            .ok_or_else(|| crate::error::Error::InvalidArgument("predict: the model returned no pose".into()))
     }
 }
 

@@ -1,20 +1,22 @@
 //! The run directory: its layout, the run state, the configuration, the per-epoch metrics,
-//! and the model + optimizer files of a checkpoint (tensors through `weights`).
+//! and the training checkpoints — one file each holding the model, the optimizer's moments
+//! and the run state, so a kill can never leave parts of two epochs side by side.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 use super::config::TrainConfig;
+use super::fail;
 use super::schedule::{Stage, StageId};
 use crate::error::{Error, Result};
 use crate::eval::EpochRecord;
-use crate::fs::{io_err, write_atomically};
+use crate::fs::{io_err, write_atomically, write_atomically_then};
 use crate::gpu::Gpu;
+use crate::nn::{Module, RelMobNet};
 use crate::optim::{Adam, AdamState};
 use crate::tensor::Tensor;
-use crate::weights::{self, CheckpointInfo};
+use crate::weights::{self, CheckpointInfo, LoadScope, OPTIMIZER_PREFIX};
 
 /// Where a run stands; written to `checkpoints/last.json` with the last checkpoint.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -26,6 +28,9 @@ pub struct RunState {
     pub history: Vec<EpochRecord>,
     /// Stages whose final (recalibrated) checkpoint and evaluation are written.
     pub stages_finished: usize,
+    /// The number of the checkpoint that holds this state (`checkpoint-NNNN.safetensors`).
+    #[serde(default)]
+    pub checkpoint: usize,
 }
 
 /// Paths inside a run directory.
@@ -40,14 +45,27 @@ impl RunDir {
     pub fn checkpoints(&self) -> PathBuf {
         self.root.join("checkpoints")
     }
-    pub fn last(&self) -> PathBuf {
-        self.checkpoints().join("last.safetensors")
+    /// Training checkpoint number `n`: model, optimizer and run state in one file.
+    pub fn checkpoint(&self, n: usize) -> PathBuf {
+        self.checkpoints().join(format!("checkpoint-{n:04}.safetensors"))
     }
-    pub fn last_optimizer(&self) -> PathBuf {
-        self.checkpoints().join("last.optimizer.safetensors")
-    }
-    pub fn last_state(&self) -> PathBuf {
-        self.checkpoints().join("last.json")
+    /// The newest training checkpoint (every one present is complete: each is written to a
+    /// temporary name and renamed).
+    pub fn latest_checkpoint(&self) -> Result<Option<(usize, PathBuf)>> {
+        let dir = self.checkpoints();
+        if !dir.is_dir() {
+            return Ok(None);
+        }
+        let mut newest = None;
+        for entry in std::fs::read_dir(&dir).map_err(io_err(&dir))? {
+            let name = entry.map_err(io_err(&dir))?.file_name().to_string_lossy().into_owned();
+            if let Some(n) = checkpoint_number(&name) {
+                if newest.as_ref().is_none_or(|(m, _)| n > *m) {
+                    newest = Some((n, self.checkpoint(n)));
+                }
+            }
+        }
+        Ok(newest)
     }
     pub fn stage_checkpoint(&self, id: StageId) -> PathBuf {
         self.checkpoints().join(format!("stage{id}.safetensors"))
@@ -60,6 +78,76 @@ impl RunDir {
     }
 }
 
+/// `n` of `checkpoint-NNNN.safetensors`.
+fn checkpoint_number(file_name: &str) -> Option<usize> {
+    file_name.strip_prefix("checkpoint-")?.strip_suffix(".safetensors")?.parse().ok()
+}
+
+/// Training checkpoints kept: the newest and the one before it.
+pub const KEEP_CHECKPOINTS: usize = 2;
+
+/// Writes the run's next training checkpoint as one file — the model (torchvision names),
+/// the optimizer's moments under [`OPTIMIZER_PREFIX`] and the run state in the metadata —
+/// then removes the ones older than the last [`KEEP_CHECKPOINTS`]. Returns its path.
+pub fn save_checkpoint(
+    dir: &RunDir,
+    info: &CheckpointInfo,
+    model: &mut RelMobNet,
+    adam: &Adam,
+    state: &mut RunState,
+) -> Result<PathBuf> {
+    state.checkpoint += 1;
+    state.adam_step = adam.step;
+    let mut tensors = weights::state_bytes(model)?;
+    tensors.extend(optimizer_tensors(adam, &model.parameters())?);
+    let mut meta = info.to_metadata();
+    let run_state = serde_json::to_string(state).map_err(|e| Error::InvalidArgument(format!("run state: {e}")))?;
+    meta.insert(KEY_RUN_STATE.to_string(), run_state);
+    meta.insert(KEY_ADAM_STEP.to_string(), adam.step.to_string());
+    let path = dir.checkpoint(state.checkpoint);
+    write_atomically_then(&path, &weights::serialize(&tensors, meta)?, || fail::point("checkpoint-temp"))?;
+    fail::point("checkpoint-renamed");
+    for old in 1..=state.checkpoint.saturating_sub(KEEP_CHECKPOINTS) {
+        let p = dir.checkpoint(old);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(io_err(&p))?;
+        }
+    }
+    fail::point("checkpoint-pruned");
+    Ok(path)
+}
+
+/// Loads a training checkpoint into `model` and `adam` and returns its run state, after
+/// checking that its parts belong together (the state's checkpoint number is the file's, its
+/// optimizer step the optimizer's, every parameter has its two moments).
+pub fn load_checkpoint(gpu: &Gpu, path: &Path, model: &mut RelMobNet, adam: &mut Adam) -> Result<RunState> {
+    let format = |message: String| Error::Format { path: path.to_path_buf(), message };
+    let bytes = std::fs::read(path).map_err(io_err(path))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    let state: RunState = serde_json::from_str(
+        meta.get(KEY_RUN_STATE).ok_or_else(|| format("is not a training checkpoint (no run state)".into()))?,
+    )
+    .map_err(|e| format(format!("run state: {e}")))?;
+    let step: u64 =
+        meta.get(KEY_ADAM_STEP).and_then(|s| s.parse().ok()).ok_or_else(|| format("no optimizer step count".into()))?;
+    let number = path.file_name().and_then(|n| checkpoint_number(&n.to_string_lossy()));
+    if number != Some(state.checkpoint) || step != state.adam_step {
+        return Err(format(format!(
+            "its parts disagree: run state of checkpoint {} at optimizer step {}, file number {number:?}, optimizer step {step}",
+            state.checkpoint, state.adam_step
+        )));
+    }
+    weights::load(gpu, model, path, LoadScope::Full)?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
+    load_moments(gpu, path, &st, adam, &model.parameters())?;
+    adam.step = step;
+    Ok(state)
+}
+
+const KEY_RUN_STATE: &str = "relmobnet.run_state";
+const KEY_ADAM_STEP: &str = "relmobnet.adam_step";
+
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let text =
         serde_json::to_string_pretty(value).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;
@@ -71,15 +159,15 @@ pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
     serde_json::from_str(&text).map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("{e}") })
 }
 
-/// Saves the optimizer state (exp_avg, exp_avg_sq per parameter, and the step count).
-pub fn save_optimizer(path: &Path, adam: &Adam, params: &[(String, Tensor)]) -> Result<()> {
+/// The optimizer's moments as named f32 tensors (`optimizer.<parameter>.exp_avg`, `…exp_avg_sq`).
+fn optimizer_tensors(adam: &Adam, params: &[(String, Tensor)]) -> Result<Vec<weights::NamedBytes>> {
     let mut tensors = Vec::new();
     for (name, p) in params {
         if let Some(s) = adam.state(p) {
             for (suffix, t) in [("exp_avg", &s.exp_avg), ("exp_avg_sq", &s.exp_avg_sq)] {
                 let v = t.to_vec()?;
                 tensors.push((
-                    format!("{name}.{suffix}"),
+                    format!("{OPTIMIZER_PREFIX}{name}.{suffix}"),
                     safetensors::Dtype::F32,
                     t.dims().to_vec(),
                     bytemuck::cast_slice(&v).to_vec(),
@@ -87,37 +175,42 @@ pub fn save_optimizer(path: &Path, adam: &Adam, params: &[(String, Tensor)]) -> 
             }
         }
     }
-    let mut meta = HashMap::new();
-    meta.insert("step".to_string(), adam.step.to_string());
-    write_atomically(path, &weights::serialize(&tensors, meta)?)
+    Ok(tensors)
 }
 
-/// Loads what [`save_optimizer`] wrote into `adam` for `params`.
-pub fn load_optimizer(gpu: &Gpu, path: &Path, adam: &mut Adam, params: &[(String, Tensor)]) -> Result<()> {
+/// Restores the moments of every parameter; a checkpoint after a step must have both for
+/// each parameter with the parameter's shape.
+fn load_moments(
+    gpu: &Gpu,
+    path: &Path,
+    st: &safetensors::SafeTensors<'_>,
+    adam: &mut Adam,
+    params: &[(String, Tensor)],
+) -> Result<()> {
     let format = |message: String| Error::Format { path: path.to_path_buf(), message };
-    let bytes = std::fs::read(path).map_err(io_err(path))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
-    adam.step = meta
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("step"))
-        .and_then(|s| s.parse().ok())
-        .ok_or_else(|| format("no step count".into()))?;
     for (name, p) in params {
-        let get = |suffix: &str| -> Result<Option<Tensor>> {
-            match st.tensor(&format!("{name}.{suffix}")) {
-                Ok(v) if v.shape() == p.dims() => Ok(Some(Tensor::from_slice(
+        let mut missing = Vec::new();
+        let mut get = |suffix: &str| -> Result<Option<Tensor>> {
+            let key = format!("{OPTIMIZER_PREFIX}{name}.{suffix}");
+            match st.tensor(&key) {
+                Ok(v) if v.shape() == p.dims() && v.dtype() == safetensors::Dtype::F32 => Ok(Some(Tensor::from_slice(
                     gpu,
                     &bytemuck::pod_collect_to_vec::<u8, f32>(v.data()),
                     p.shape().clone(),
                 )?)),
-                Ok(v) => Err(format(format!("{name}.{suffix} has shape {:?}, expected {:?}", v.shape(), p.dims()))),
-                Err(_) => Ok(None),
+                Ok(v) => Err(format(format!("{key} is {:?} {:?}, expected F32 {:?}", v.dtype(), v.shape(), p.dims()))),
+                Err(_) => {
+                    missing.push(key);
+                    Ok(None)
+                }
             }
         };
-        if let (Some(m), Some(v)) = (get("exp_avg")?, get("exp_avg_sq")?) {
-            adam.set_state(p, AdamState { exp_avg: m, exp_avg_sq: v });
+        // A parameter Adam never stepped (no gradient yet) has neither moment; one with only
+        // one of the two is a broken file.
+        match (get("exp_avg")?, get("exp_avg_sq")?) {
+            (Some(m), Some(v)) => adam.set_state(p, AdamState { exp_avg: m, exp_avg_sq: v }),
+            (None, None) => {}
+            _ => return Err(format(format!("{name} has one of its two optimizer moments: {}", missing.join(", ")))),
         }
     }
     Ok(())

@@ -10,6 +10,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod evaluate;
+pub mod fail;
 mod prepare;
 pub mod progress;
 pub mod schedule;
@@ -31,7 +32,7 @@ use crate::eval::{self, EpochRecord, PairResult, Summary};
 use crate::gpu::Gpu;
 use crate::nn::RelMobNet;
 use crate::weights::{self, LoadScope};
-use checkpoint::{checkpoint_info, save_optimizer, write_json, write_metrics};
+use checkpoint::{checkpoint_info, save_checkpoint, write_metrics};
 
 /// The result of a finished run.
 #[derive(Debug)]
@@ -80,7 +81,7 @@ pub fn train_observed(
     let mut run = prepare::prepare(gpu, cfg, run_dir, resume, progress)?;
     let stages = cfg.stages();
     let mut final_results = Vec::new();
-    let mut final_checkpoint = run.dir.last();
+    let mut final_checkpoint = run.dir.checkpoint(run.state.checkpoint);
     let mut steps = 0usize;
     for (si, stage) in stages.iter().enumerate() {
         if si < run.state.stages_finished {
@@ -176,6 +177,7 @@ impl Run<'_> {
             let micro: Vec<_> =
                 chunk.chunks(self.cfg.micro_batch).map(|m| self.train_set.batch(m, stage.labels)).collect();
             let pending = self.trainer.record_step(self.gpu, &micro)?;
+            fail::point("step");
             on_step(k)?;
             let outcome = pending.wait()?;
             self.check_finite(&outcome, stage, epoch, k)?;
@@ -204,7 +206,6 @@ impl Run<'_> {
         self.state.history.push(record);
         self.state.stage_index = si;
         self.state.epochs_done = epoch + 1;
-        self.state.adam_step = self.trainer.adam.step;
         self.save_last(stage)?;
         write_metrics(&self.dir.metrics(), &self.state.history)
     }
@@ -229,34 +230,33 @@ impl Run<'_> {
     /// A non-finite loss or gradient stops the run, naming the step and the last good checkpoint.
     fn check_finite(&mut self, outcome: &StepOutcome, stage: &Stage, epoch: usize, k: usize) -> Result<()> {
         let at = format!("stage {} epoch {} step {}", stage.id, epoch + 1, k + 1);
-        let last = self.dir.last();
+        let last = match self.state.checkpoint {
+            0 => "none yet".to_string(),
+            n => self.dir.checkpoint(n).display().to_string(),
+        };
         if !outcome.loss_sum.is_finite() {
             return Err(Error::NonFinite(format!(
-                "non-finite loss {} at {at}; the last good checkpoint is {}",
+                "non-finite loss {} at {at}; the last good checkpoint is {last}",
                 outcome.loss_sum,
-                last.display()
             )));
         }
         if let Some(&first) = outcome.nonfinite.first() {
             let params = self.trainer.parameters();
             return Err(Error::NonFinite(format!(
                 "non-finite gradient of {} ({} tensors in all) at {at} (loss {}); \
-                 the weights of this step are not saved, the last good checkpoint is {}",
+                 the weights of this step are not saved, the last good checkpoint is {last}",
                 params[first].0,
                 outcome.nonfinite.len(),
                 outcome.loss_sum,
-                last.display()
             )));
         }
         Ok(())
     }
 
-    /// Model and optimizer first, then the state that points at them.
+    /// The run's next training checkpoint: model, optimizer and state as one file.
     fn save_last(&mut self, stage: &Stage) -> Result<()> {
-        weights::save(&mut self.trainer.model, &self.dir.last(), &checkpoint_info(&self.cfg, stage))?;
-        let params = self.trainer.parameters();
-        save_optimizer(&self.dir.last_optimizer(), &self.trainer.adam, &params)?;
-        write_json(&self.dir.last_state(), &self.state)
+        let info = checkpoint_info(&self.cfg, stage);
+        save_checkpoint(&self.dir, &info, &mut self.trainer.model, &self.trainer.adam, &mut self.state).map(|_| ())
     }
 
     /// A stage's end: recalibration, the final evaluation, the stage checkpoint and predictions.

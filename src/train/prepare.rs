@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use super::checkpoint::{load_optimizer, read_json, write_json, RunDir, RunState};
+use super::checkpoint::{load_checkpoint, read_json, write_json, RunDir, RunState};
 use super::config::TrainConfig;
 use super::step::Trainer;
 use super::{Progress, Run};
@@ -40,27 +40,32 @@ pub(super) fn prepare<'g>(
     let model = RelMobNet::new(gpu, cfg.seed)?;
     let mut trainer = Trainer::new(model, cfg.lr)?;
     // A resumed run with no finished epoch yet starts like a fresh one.
-    let fresh = !(resume && dir.last_state().is_file());
+    let latest = if resume { dir.latest_checkpoint()? } else { None };
+    let fresh = latest.is_none();
     let param_floats: usize = trainer.parameters().iter().map(|(_, t)| t.numel()).sum();
     crate::memory::check_training_fits(crate::memory::memory_budget(gpu)?, h, w, cfg.micro_batch, param_floats)?;
-    if !resume {
-        // Only now, with the data read and the run known to fit, does the run directory appear.
-        std::fs::create_dir_all(dir.checkpoints()).map_err(io_err(&dir.checkpoints()))?;
-        write_json(&dir.config(), cfg)?;
-    }
     let mut head_loaded = !fresh;
     if fresh {
         head_loaded = load_weights(gpu, cfg, &mut trainer.model, progress)?;
     }
+    if !resume {
+        // Only now, with the data and weights read and the run known to fit, does the run
+        // directory appear.
+        std::fs::create_dir_all(dir.checkpoints()).map_err(io_err(&dir.checkpoints()))?;
+        write_json(&dir.config(), cfg)?;
+    }
+    if resume {
+        // A kill mid-write leaves a temporary file beside the complete ones.
+        crate::fs::remove_stale_temporaries(&dir.checkpoints())?;
+        crate::fs::remove_stale_temporaries(&dir.root)?;
+    }
     let mut state = RunState::default();
-    if !fresh {
-        state = read_json(&dir.last_state())?;
-        weights::load(gpu, &mut trainer.model, &dir.last(), LoadScope::Full)?;
-        let params = trainer.parameters();
-        load_optimizer(gpu, &dir.last_optimizer(), &mut trainer.adam, &params)?;
+    if let Some((_, path)) = &latest {
+        state = load_checkpoint(gpu, path, &mut trainer.model, &mut trainer.adam)?;
         progress.line(&format!(
-            "resuming {} at stage {} after {} epochs",
+            "resuming {} from {} at stage {} after {} epochs",
             run_dir.display(),
+            path.display(),
             state.stage_index + 1,
             state.epochs_done
         ));
@@ -101,10 +106,11 @@ fn load_weights(gpu: &Gpu, cfg: &TrainConfig, model: &mut RelMobNet, progress: &
         progress.line(&format!("weights: torchvision's initialisation from seed {} (no --weights given)", cfg.seed));
         return Ok(false);
     };
-    let (report, full) = match weights::load(gpu, model, path, LoadScope::Full) {
-        Ok(r) => (r, true),
-        Err(_) => (weights::load(gpu, model, path, LoadScope::Backbone)?, false),
-    };
+    // A file with heads is a full model and must load as one; only a backbone file (no
+    // heads: torchvision's features) starts new heads.
+    let full = weights::has_heads(path)?;
+    let scope = if full { LoadScope::Full } else { LoadScope::Backbone };
+    let report = weights::load(gpu, model, path, scope)?;
     let ignored = if report.ignored.is_empty() {
         String::new()
     } else {

@@ -1,0 +1,111 @@
+//! The fuzz harnesses' bodies, shared by the libFuzzer targets in `fuzz/` and by the test
+//! that replays the committed corpus (`fuzz/seeds/`, seeds and every crash ever found)
+//! inside `cargo test`. Each takes arbitrary bytes and asserts the parser's invariants: an
+//! error or a checked value, never a panic.
+
+use std::path::Path;
+
+use crate::data::cambridge::{check_relative, parse_labels, Frame, ReadOptions, ReadReport};
+use crate::data::colmap::{parse_cameras_binary, parse_cameras_text, parse_images_binary, parse_images_text};
+use crate::data::pairs::{parse_plain, parse_rpnet, Pair};
+use crate::weights::{check_file, Checked, Expected, LoadScope};
+
+/// Every harness by its target name (the folder names under `fuzz/seeds/`).
+pub const TARGETS: [(&str, fn(&[u8])); 5] = [
+    ("cambridge_labels", cambridge_labels),
+    ("pair_lists", pair_lists),
+    ("colmap_text", colmap_text),
+    ("colmap_binary", colmap_binary),
+    ("weights", weights),
+];
+
+/// Cambridge label files: parsed frames have finite centres, unit quaternions, relative names.
+pub fn cambridge_labels(data: &[u8]) {
+    let Some((&mode, rest)) = data.split_first() else { return };
+    let text = String::from_utf8_lossy(rest);
+    let options = ReadOptions { skip_bad_lines: mode & 1 == 1, require_images: false };
+    let mut report = ReadReport::default();
+    if let Ok(frames) = parse_labels(Path::new("fuzz/dataset_train.txt"), &text, options, &mut report) {
+        assert!(!frames.is_empty());
+        for f in &frames {
+            assert!(f.pose.centre.is_finite(), "{}: centre {:?}", f.name, f.pose.centre);
+            assert!((f.pose.rotation.length() - 1.0).abs() < 1e-9, "{}: quaternion {:?}", f.name, f.pose.rotation);
+            assert!(check_relative(&f.name).is_ok(), "{} escapes the scene", f.name);
+        }
+    }
+}
+
+const LABELS: &str = "Visual Landmark Dataset V1\nImageFile, Camera Position [X Y Z W P Q R]\n\n\
+seq1/frame00001.png 1 2 3 1 0 0 0\nseq1/frame00002.png 1.5 2 3 0.6 0.8 0 0\n\
+seq1/frame00009.png 2 2 3 0 0 1 0\nseq2/frame00001.png 4 2 3 1 0 0 0\nseq2/frame00002.png 5 2 3 0 0 0 1\n";
+
+fn check_pairs(frames: &[Frame], pairs: &[Pair]) {
+    for p in pairs {
+        assert_ne!(p.first, p.second);
+        assert_eq!(frames[p.first].sequence, frames[p.second].sequence);
+    }
+}
+
+/// RPNet and plain pair lists: pairs of two different frames of one sequence.
+pub fn pair_lists(data: &[u8]) {
+    let frames = parse_labels(
+        Path::new("labels.txt"),
+        LABELS,
+        ReadOptions { skip_bad_lines: false, require_images: false },
+        &mut ReadReport::default(),
+    )
+    .expect("the fixed labels parse");
+    let text = String::from_utf8_lossy(data);
+    if let Ok(pairs) = parse_rpnet(Path::new("fuzz/pairs_rpnet.txt"), &text, "Scene", &frames) {
+        check_pairs(&frames, &pairs);
+    }
+    if let Ok(pairs) = parse_plain(Path::new("fuzz/pairs.txt"), &text, &frames) {
+        check_pairs(&frames, &pairs);
+    }
+}
+
+/// COLMAP text models: registered images have finite centres and unit quaternions.
+pub fn colmap_text(data: &[u8]) {
+    let text = String::from_utf8_lossy(data);
+    if let Ok(images) = parse_images_text(Path::new("fuzz/images.txt"), &text) {
+        for im in &images {
+            assert!(im.pose.centre.is_finite() && (im.pose.rotation.length() - 1.0).abs() < 1e-9, "{im:?}");
+        }
+    }
+    let _ = parse_cameras_text(Path::new("fuzz/cameras.txt"), &text);
+}
+
+/// COLMAP binary models: as the text ones.
+pub fn colmap_binary(data: &[u8]) {
+    if let Ok(images) = parse_images_binary(Path::new("fuzz/images.bin"), data) {
+        for im in &images {
+            assert!(im.pose.centre.is_finite() && (im.pose.rotation.length() - 1.0).abs() < 1e-9, "{im:?}");
+        }
+    }
+    let _ = parse_cameras_binary(Path::new("fuzz/cameras.bin"), data);
+}
+
+/// safetensors weights: one checked value of the right size per expected tensor.
+pub fn weights(data: &[u8]) {
+    let expected = vec![
+        ("features.0.0.weight".to_string(), Expected::Floats(vec![4, 3, 3, 3])),
+        ("features.0.1.running_mean".to_string(), Expected::Floats(vec![4])),
+        ("features.0.1.num_batches_tracked".to_string(), Expected::Counter),
+        ("regressor.weight".to_string(), Expected::Floats(vec![7, 2])),
+    ];
+    for scope in [LoadScope::Full, LoadScope::Backbone] {
+        if let Ok((values, _)) = check_file(Path::new("fuzz/weights.safetensors"), data, &expected, scope) {
+            assert_eq!(values.len(), expected.len());
+            for ((name, want), value) in expected.iter().zip(&values) {
+                match (want, value) {
+                    (Expected::Floats(dims), Some(Checked::Floats(v))) => {
+                        assert_eq!(v.len(), dims.iter().product::<usize>(), "{name}")
+                    }
+                    (Expected::Counter, Some(Checked::Counter(_))) => {}
+                    (_, None) => assert!(scope == LoadScope::Backbone && !name.starts_with("features."), "{name}"),
+                    _ => panic!("{name}: value of the wrong kind"),
+                }
+            }
+        }
+    }
+}

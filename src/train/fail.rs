@@ -1,0 +1,46 @@
+//! Crash points for the kill tests: a run can be made to abort (as a kill would, mid-write,
+//! with nothing cleaned up) at the n-th time it reaches a named point. The command line arms
+//! one from `RELMOBNET_FAIL_AT=POINT:N`; unarmed, a point costs one atomic load.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::OnceLock;
+
+use crate::error::{Error, Result};
+
+/// Environment variable the command line reads to arm a crash point (tests only).
+pub const FAIL_AT_ENV: &str = "RELMOBNET_FAIL_AT";
+
+/// The points, in the order a run reaches them around each checkpoint.
+pub const POINTS: [&str; 4] = [
+    // An optimizer step was recorded and submitted.
+    "step",
+    // A checkpoint's bytes are in its temporary file (fsynced), not yet renamed.
+    "checkpoint-temp",
+    // The checkpoint is in place; older ones are not yet removed.
+    "checkpoint-renamed",
+    // Older checkpoints are removed; metrics.csv is not yet rewritten.
+    "checkpoint-pruned",
+];
+
+static ARMED: OnceLock<(&'static str, usize)> = OnceLock::new();
+static HITS: AtomicUsize = AtomicUsize::new(0);
+
+/// Arms `POINT:N` (N ≥ 1). Only one point can be armed per process.
+pub fn arm(spec: &str) -> Result<()> {
+    let bad =
+        || Error::InvalidArgument(format!("{FAIL_AT_ENV}={spec:?}: expected POINT:N with POINT one of {POINTS:?}"));
+    let (name, n) = spec.split_once(':').ok_or_else(bad)?;
+    let point = POINTS.iter().find(|p| **p == name).ok_or_else(bad)?;
+    let n: usize = n.parse().ok().filter(|&n| n >= 1).ok_or_else(bad)?;
+    ARMED.set((point, n)).map_err(|_| Error::InvalidArgument(format!("{FAIL_AT_ENV}: a point is armed already")))
+}
+
+/// Aborts the process the n-th time the armed point is reached.
+pub fn point(name: &str) {
+    if let Some(&(armed, n)) = ARMED.get() {
+        if armed == name && HITS.fetch_add(1, Ordering::SeqCst) + 1 == n {
+            eprintln!("{FAIL_AT_ENV}: aborting at {name} #{n}");
+            std::process::abort();
+        }
+    }
+}
