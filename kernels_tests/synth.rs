@@ -78,3 +78,37 @@ fn synthetic_scene_images_agree_with_their_poses() {
     assert!(pairs_checked >= 2, "{pairs_checked} view pairs");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn generated_squares_are_other_scenes_and_the_built_in_one_is_world_zero() {
+    use relmobnet::data::synth::{World, SQUARE_X, SQUARE_Y};
+    let square = World::square();
+    assert_eq!(format!("{:?}", World::generated(0)), format!("{square:?}"), "world 0 is the built-in square");
+    let a = World::generated(7);
+    assert_eq!(format!("{a:?}"), format!("{:?}", World::generated(7)), "deterministic for its id");
+    assert_ne!(format!("{a:?}"), format!("{:?}", World::generated(8)), "another id, another square");
+    for id in 1..20 {
+        let w = World::generated(id);
+        // The outline stays: façades tile each side, the fountain is inside, the sun is up.
+        for side in [(0u8, SQUARE_Y), (1, SQUARE_X), (0, 0.0), (1, 0.0)] {
+            let mut spans: Vec<(f64, f64)> =
+                w.facades.iter().filter(|f| (f.axis, f.coord) == side).map(|f| (f.from, f.to)).collect();
+            spans.sort_by(|p, q| p.0.total_cmp(&q.0));
+            let len = if side.0 == 0 { SQUARE_X } else { SQUARE_Y };
+            assert_eq!(spans.first().unwrap().0, 0.0, "world {id}");
+            assert_eq!(spans.last().unwrap().1, len, "world {id}");
+            assert!(spans.windows(2).all(|s| s[0].1 == s[1].0 && s[0].0 < s[0].1), "world {id}: {spans:?}");
+        }
+        assert!(w.fountain_min.x > 3.0 && w.fountain_max.x < SQUARE_X - 3.0, "world {id}");
+        assert!(w.fountain_min.y > 3.0 && w.fountain_max.y < SQUARE_Y - 3.0, "world {id}");
+        assert!(w.sun.z > 0.3 && (w.sun.length() - 1.0).abs() < 1e-12, "world {id}");
+        // Its walks keep clear of its own fountain.
+        let poses = relmobnet::data::synth::trajectory(&w, &mut relmobnet::rng::Rng::new(id), 30);
+        for p in poses {
+            let c = p.centre;
+            let inside =
+                c.x > w.fountain_min.x && c.x < w.fountain_max.x && c.y > w.fountain_min.y && c.y < w.fountain_max.y;
+            assert!(!inside, "world {id}: a walk enters the fountain at {c:?}");
+        }
+    }
+}

@@ -72,16 +72,20 @@ def rotation_deg(f1, f2):
 
 
 class Split:
-    def __init__(self, root, labels, height, max_pairs, rng, max_rotation_deg=None):
-        frames = read_labels(f"{root}/{labels}")
-        pairs = rpnet_pairs(frames, rng)
+    def __init__(self, roots, labels, height, max_pairs, rng, max_rotation_deg=None):
+        # Several scene folders: their frames side by side, sequences kept apart by folder.
+        frames, pairs = [], []
+        for k, root in enumerate(roots):
+            own = read_labels(f"{root}/{labels}")
+            pairs += [(a + len(frames), b + len(frames)) for a, b in rpnet_pairs(own, rng)]
+            frames += [(f"{root}/{name}", c, q) for name, c, q in own]
         if max_rotation_deg is not None:
             pairs = [p for p in pairs if rotation_deg(frames[p[0]], frames[p[1]]) < max_rotation_deg]
         rng.shuffle(pairs)
         pairs = pairs[:max_pairs]
         used = sorted({i for p in pairs for i in p})
         slot = {f: k for k, f in enumerate(used)}
-        self.images = torch.stack([load_image(f"{root}/{frames[f][0]}", height) for f in used])
+        self.images = torch.stack([load_image(frames[f][0], height) for f in used])
         self.first = torch.tensor([slot[a] for a, _ in pairs])
         self.second = torch.tensor([slot[b] for _, b in pairs])
         rel = [relative(frames[a], frames[b]) for a, b in pairs]
@@ -129,7 +133,7 @@ def evaluate(model, test, batch):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("scene")
+    ap.add_argument("scene", nargs="+", help="one or more scene folders (trained on together)")
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--steps", type=int, default=2000, help="steps of each stage")
@@ -141,6 +145,8 @@ def main():
     ap.add_argument("--max-rotation-deg", type=float, help="keep only pairs turning less than this")
     ap.add_argument("--recalibrate-pairs", type=int, help="batch-norm statistics over this many training pairs (all)")
     ap.add_argument("--stages", type=int, default=2, choices=(1, 2), help="1: stage 1 (unit t) only")
+    ap.add_argument("--init", help="start from this state_dict (.pt, e.g. a pretraining --save) instead of random")
+    ap.add_argument("--save", help="write the final state_dict here (.pt and .safetensors)")
     ap.add_argument("--json-out")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -154,6 +160,8 @@ def main():
     out = open(a.json_out, "w") if a.json_out else None
 
     model = RelMobNet()
+    if a.init:
+        model.load_state_dict(torch.load(a.init))
     with torch.no_grad():
         for head, mean in ((model.t_head[2], train.unit_t.mean(0)), (model.q_head[2], train.q.mean(0))):
             head.weight.mul_(0.1)
@@ -193,6 +201,11 @@ def main():
                 if out:
                     out.write(json.dumps(row) + "\n")
                     out.flush()
+    if a.save:
+        recalibrate(model, train, a.batch, a.recalibrate_pairs)
+        torch.save(model.state_dict(), a.save)
+        from safetensors.torch import save_file
+        save_file({k: v.contiguous() for k, v in model.state_dict().items()}, a.save.rsplit(".", 1)[0] + ".safetensors")
 
 
 if __name__ == "__main__":

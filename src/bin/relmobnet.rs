@@ -91,6 +91,10 @@ enum Command {
         /// Hand-held walks, or turning on the spot (pure rotations).
         #[arg(long, value_enum, default_value_t = relmobnet::data::synth::Motion::Walk)]
         motion: relmobnet::data::synth::Motion,
+        /// Which square: 0 the built-in one, any other number a generated square of its own
+        /// layout, colours, fountain and sun (for pretraining on other scenes).
+        #[arg(long, default_value_t = 0)]
+        world: u64,
     },
 }
 
@@ -178,7 +182,7 @@ fn main() -> anyhow::Result<()> {
                 out.display()
             );
         }
-        Command::Synth { out, seed, width, height, frames, train_sequences, test_sequences, motion } => {
+        Command::Synth { out, seed, width, height, frames, train_sequences, test_sequences, motion, world } => {
             anyhow::ensure!(
                 width >= 32 && height >= 32,
                 "--width and --height must be at least 32 (got {width}×{height})"
@@ -196,6 +200,7 @@ fn main() -> anyhow::Result<()> {
                 test_sequences,
                 frames_per_sequence: frames,
                 motion,
+                world,
                 ..Default::default()
             };
             let start = std::time::Instant::now();

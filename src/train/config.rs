@@ -33,7 +33,7 @@ pub struct TrainConfig {
     pub max_train_pairs: Option<usize>,
     pub max_test_pairs: Option<usize>,
     /// Recompute the batch-norm running statistics over the training set (cumulative
-    /// average) before each stage's final evaluation and save.
+    /// average) before every evaluation: each epoch's and each stage's final one.
     pub recalibrate_bn: bool,
     /// Units of the metric translation labels (from the scenes).
     pub units: String,

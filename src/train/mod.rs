@@ -130,6 +130,8 @@ pub(crate) struct Run<'g> {
     state: RunState,
     /// Whether the heads came from a checkpoint (a full model), not from initialisation.
     head_loaded: bool,
+    /// Whether the batch-norm statistics were recalibrated after the last step.
+    stats_fresh: bool,
 }
 
 impl Run<'_> {
@@ -177,6 +179,7 @@ impl Run<'_> {
             let micro: Vec<_> =
                 chunk.chunks(self.cfg.micro_batch).map(|m| self.train_set.batch(m, stage.labels)).collect();
             let pending = self.trainer.record_step(self.gpu, &micro)?;
+            self.stats_fresh = false;
             fail::point("step");
             on_step(k)?;
             let outcome = pending.wait()?;
@@ -191,6 +194,9 @@ impl Run<'_> {
             );
         }
         progress.finish_epoch();
+        // Per-epoch figures with recalibrated statistics, as the final table has: the running
+        // averages of a few dozen steps (momentum 0.01) would misreport the model.
+        self.recalibrate(stage, progress)?;
         let record = self.epoch_record(stage, epoch, loss_sum, epoch_start)?;
         progress.line(&format!(
             "stage {} epoch {}: train loss {:.4}, test loss {:.4}, median {:.3} {} / {:.2}° ({:.0} s)",
@@ -259,19 +265,29 @@ impl Run<'_> {
         save_checkpoint(&self.dir, &info, &mut self.trainer.model, &self.trainer.adam, &mut self.state).map(|_| ())
     }
 
+    /// Recomputes the batch-norm statistics over the training set (when the run does, and
+    /// unless no step was taken since the last time). The result does not depend on the
+    /// statistics before (a cumulative average from reset), so training is unchanged.
+    fn recalibrate(&mut self, stage: &Stage, progress: &Progress) -> Result<()> {
+        if !self.cfg.recalibrate_bn || self.stats_fresh {
+            return Ok(());
+        }
+        let t = Instant::now();
+        recalibrate_batch_norm(self.gpu, &mut self.trainer.model, &self.train_set, self.cfg.micro_batch)?;
+        self.stats_fresh = true;
+        progress.line(&format!(
+            "stage {}: batch-norm statistics recalibrated over {} training pairs ({:.0} s)",
+            stage.id,
+            self.train_set.samples.len(),
+            t.elapsed().as_secs_f64()
+        ));
+        Ok(())
+    }
+
     /// A stage's end: recalibration, the final evaluation, the stage checkpoint and predictions.
     fn finish_stage(&mut self, si: usize, stage: &Stage, progress: &Progress) -> Result<Vec<PairResult>> {
+        self.recalibrate(stage, progress)?;
         let (gpu, cfg) = (self.gpu, &self.cfg);
-        if cfg.recalibrate_bn {
-            let t = Instant::now();
-            recalibrate_batch_norm(gpu, &mut self.trainer.model, &self.train_set, cfg.micro_batch)?;
-            progress.line(&format!(
-                "stage {}: batch-norm statistics recalibrated over {} training pairs ({:.0} s)",
-                stage.id,
-                self.train_set.samples.len(),
-                t.elapsed().as_secs_f64()
-            ));
-        }
         let (results, test_loss) = evaluate(gpu, &self.trainer.model, &self.test_set, stage.labels, cfg.micro_batch)?;
         let sums = eval::summarize(&results);
         let all = sums.last().expect("summaries end with the overall row");

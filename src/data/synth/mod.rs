@@ -31,6 +31,8 @@ pub struct SynthConfig {
     /// Supersampling per axis (2 = 4 rays per pixel) against aliasing.
     pub supersample: usize,
     pub motion: Motion,
+    /// Which square: 0 the built-in one, others generated ([`World::generated`]).
+    pub world: u64,
 }
 
 /// How the camera moves along a sequence.
@@ -61,17 +63,18 @@ impl Default for SynthConfig {
             frames_per_sequence: DEFAULT_FRAMES_PER_SEQUENCE,
             supersample: 2,
             motion: Motion::Walk,
+            world: 0,
         }
     }
 }
 
 /// Whether a camera centre keeps `margin` metres from the façades and the fountain.
-fn walkable(p: DVec3, margin: f64) -> bool {
+fn walkable(world: &World, p: DVec3, margin: f64) -> bool {
     let inside = p.x > margin && p.x < SQUARE_X - margin && p.y > margin && p.y < SQUARE_Y - margin;
-    let near_fountain = p.x > FOUNTAIN_MIN.x - margin
-        && p.x < FOUNTAIN_MAX.x + margin
-        && p.y > FOUNTAIN_MIN.y - margin
-        && p.y < FOUNTAIN_MAX.y + margin;
+    let near_fountain = p.x > world.fountain_min.x - margin
+        && p.x < world.fountain_max.x + margin
+        && p.y > world.fountain_min.y - margin
+        && p.y < world.fountain_max.y + margin;
     inside && !near_fountain
 }
 
@@ -84,11 +87,11 @@ fn walkable(p: DVec3, margin: f64) -> bool {
 // The oscillation phases are drawn from [0, 6.28) rather than [0, τ): the built-in scene (and
 // the results recorded for it) depend on these exact draws.
 #[allow(clippy::approx_constant)]
-pub fn trajectory(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
-    let centre = DVec3::new(SQUARE_X / 2.0, SQUARE_Y / 2.0, 0.0);
+pub fn trajectory(world: &World, rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
+    let centre = world.open_point();
     let mut p = loop {
         let p = DVec3::new(rng.range(4.0, SQUARE_X - 4.0), rng.range(4.0, SQUARE_Y - 4.0), 0.0);
-        if walkable(p, 4.0) {
+        if walkable(world, p, 4.0) {
             break p;
         }
     };
@@ -110,7 +113,7 @@ pub fn trajectory(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
         heading += turn_bias + turn_amp * (turn_freq * i as f64 + turn_phase).sin();
         let ahead = |h: f64| p + DVec3::new(h.cos(), h.sin(), 0.0) * (speed * 6.0);
         let mut turns = 0;
-        while !walkable(ahead(heading), 3.0) && turns < 64 {
+        while !walkable(world, ahead(heading), 3.0) && turns < 64 {
             let to_centre = (centre - p).y.atan2((centre - p).x);
             let off =
                 (to_centre - heading + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
@@ -126,10 +129,10 @@ pub fn trajectory(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
 /// `dataset_test.txt`. Sequences 1..=train are the training split, the rest the test split.
 /// Standing at a random walkable spot, turning at a steady random rate (0.6–2.4° a frame,
 /// either way) with a slow pitch sway and a little hand shake.
-pub fn turning(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
+pub fn turning(world: &World, rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
     let p = loop {
         let p = DVec3::new(rng.range(4.0, SQUARE_X - 4.0), rng.range(4.0, SQUARE_Y - 4.0), 0.0);
-        if walkable(p, 3.0) {
+        if walkable(world, p, 3.0) {
             break p;
         }
     };
@@ -148,19 +151,20 @@ pub fn turning(rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
 
 pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<Frame>)> {
     let mut rng = Rng::new(config.seed);
+    let world = World::generated(config.world);
     let (mut train, mut test) = (Vec::new(), Vec::new());
     let total = config.train_sequences + config.test_sequences;
     for seq in 1..=total {
         let dir = out.join(format!("seq{seq}"));
         std::fs::create_dir_all(&dir).map_err(|source| Error::Io { path: dir.clone(), source })?;
         let poses = match config.motion {
-            Motion::Walk => trajectory(&mut rng, config.frames_per_sequence),
-            Motion::Turn => turning(&mut rng, config.frames_per_sequence),
+            Motion::Walk => trajectory(&world, &mut rng, config.frames_per_sequence),
+            Motion::Turn => turning(&world, &mut rng, config.frames_per_sequence),
         };
         for (i, pose) in poses.iter().enumerate() {
             let name = format!("seq{seq}/frame{:05}.png", i + 1);
             let path = out.join(&name);
-            let pixels = render(pose, config.width, config.height, config.supersample);
+            let pixels = world.render(pose, config.width, config.height, config.supersample);
             let img = image::RgbImage::from_raw(config.width as u32, config.height as u32, pixels)
                 .expect("buffer size matches");
             let mut bytes = Vec::new();
@@ -178,12 +182,14 @@ pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<
     write_labels(&out.join("dataset_train.txt"), &train)?;
     write_labels(&out.join("dataset_test.txt"), &test)?;
     let readme = format!(
-        "Synthetic town square rendered by `relmobnet synth` (seed {}, {}×{}, FOV {CAMBRIDGE_FOV_DEG}°).\n\
+        "Synthetic town square {} rendered by `relmobnet synth` (seed {}, {}×{}, FOV {CAMBRIDGE_FOV_DEG}°, {:?}).\n\
          Cambridge Landmarks format: camera centre X Y Z (metres, z up) and the world-to-camera quaternion W P Q R.\n\
          Training sequences: seq1..seq{}; test sequences: seq{}..seq{}.\n",
+        config.world,
         config.seed,
         config.width,
         config.height,
+        config.motion,
         config.train_sequences,
         config.train_sequences + 1,
         total
