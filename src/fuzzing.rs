@@ -10,8 +10,11 @@ use crate::data::colmap::{parse_cameras_binary, parse_cameras_text, parse_images
 use crate::data::pairs::{parse_plain, parse_rpnet, Pair};
 use crate::weights::{check_file, Checked, Expected, LoadScope};
 
+/// A harness: arbitrary bytes in, a panic only on a broken invariant.
+pub type Harness = fn(&[u8]);
+
 /// Every harness by its target name (the folder names under `fuzz/seeds/`).
-pub const TARGETS: [(&str, fn(&[u8])); 5] = [
+pub const TARGETS: [(&str, Harness); 5] = [
     ("cambridge_labels", cambridge_labels),
     ("pair_lists", pair_lists),
     ("colmap_text", colmap_text),
