@@ -185,3 +185,22 @@ fn f32_to_f16(v: f32) -> u16 {
     let rounded = ((exp as u32) << 10 | (mant >> 13)) + ((mant >> 12) & 1);
     sign | rounded as u16
 }
+
+#[test]
+fn the_shipped_backbone_loads_and_says_how_it_was_made() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/relmobnet_backbone_turning.safetensors");
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = header.metadata().clone().unwrap_or_default();
+    for key in ["source", "data", "steps", "seconds", "heldout", "commit"] {
+        let k = format!("relmobnet.pretraining.{key}");
+        assert!(meta.get(&k).is_some_and(|v| !v.is_empty()), "{k} missing from {meta:?}");
+    }
+    assert!(meta["relmobnet.pretraining.data"].contains("worlds 1-4"), "pretrained on other squares than world 0");
+    assert!(!weights::has_heads(&path).unwrap(), "a backbone: the pose heads start afresh");
+    let mut m = RelMobNet::new(gpu(), 1).unwrap();
+    let report = weights::load(gpu(), &mut m, &path, LoadScope::Backbone).unwrap();
+    let features = weights::state_bytes(&mut m).unwrap().iter().filter(|(n, ..)| n.starts_with("features.")).count();
+    assert_eq!(report.loaded, features, "every backbone tensor comes from the file");
+    assert!(report.converted > 0, "stored as f16");
+}
