@@ -228,3 +228,21 @@ fn a_full_model_that_does_not_fit_is_an_error_not_a_backbone() {
     assert!(!dir.join("run").exists(), "a refused run leaves no run directory");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_run_that_diverges_stops_naming_the_step_and_keeps_no_bad_checkpoint() {
+    // Adam at lr 1e30 blows the weights up within a step or two: the run must stop with the
+    // step, the cause and the last good checkpoint (none yet), not train on or save NaN.
+    let mut cfg = tiny_config("diverge", Schedule::TwoStage, 2, 1);
+    cfg.lr = 1e30;
+    let dir = run_dir("diverge");
+    let e = train::train(gpu(), &cfg, &dir, false, &mut Progress::new(true)).unwrap_err();
+    assert!(matches!(e, relmobnet::Error::NonFinite(_)), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("stage 1 epoch 1 step"), "{msg}");
+    assert!(msg.contains("non-finite"), "{msg}");
+    assert!(msg.contains("none yet"), "{msg}");
+    let checkpoints: Vec<_> = std::fs::read_dir(dir.join("checkpoints")).unwrap().collect();
+    assert!(checkpoints.is_empty(), "nothing is saved from a diverged run: {checkpoints:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
