@@ -45,6 +45,10 @@ fn colmap_pose(q: [f64; 4], t: [f64; 3]) -> std::result::Result<CameraPose, Stri
     }
     let rotation = quat_wxyz(q[0], q[1], q[2], q[3]).normalize();
     let centre = -(rotation.conjugate() * DVec3::from(t));
+    // Finite but huge translations (|t| near f64::MAX) overflow when rotated.
+    if !centre.is_finite() || !rotation.is_finite() {
+        return Err(format!("pose out of range: q = {q:?}, t = {t:?} gives the centre {centre:?}"));
+    }
     Ok(CameraPose::new(centre, rotation))
 }
 
