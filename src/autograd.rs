@@ -117,13 +117,13 @@ impl Grads {
             }
             Some(existing) => {
                 let sum = if existing.is_exclusive() {
-                    crate::tensor::primitives::add_assign(&existing, &g)?;
+                    crate::tensor::add_assign(&existing, &g)?;
                     existing
                 } else if g.is_exclusive() {
-                    crate::tensor::primitives::add_assign(&g, &existing)?;
+                    crate::tensor::add_assign(&g, &existing)?;
                     g
                 } else {
-                    crate::tensor::primitives::add_new(&existing, &g)?
+                    crate::tensor::add_new(&existing, &g)?
                 };
                 self.map.insert(id, sum);
             }

@@ -1,8 +1,14 @@
 #!/usr/bin/env python3
-"""Checks the house rules of src/: the `use crate::` graph between modules has no circle
-but the allowed ones, no function is longer than 120 lines, no file longer than 500.
+"""Checks the house rules of src/: no two modules that import each other (directly or round a
+circle) but tensor and autograd, no function longer than 120 lines, no file longer than 500.
 
     python3 tools/check_structure.py        (exit 1 and a list of offences otherwise)
+
+A module is a file (`ops/conv.rs` is `ops::conv`, `gpu/mod.rs` is `gpu`). It imports every
+module it names by a `crate::` path — in code and in doc comments, since a doc link is a
+dependency a reader follows too — and, in a folder's `mod.rs`, every child it names by a
+relative path (`pool::BufferPool`). `super::` paths from a child to its own folder are the
+folder's private parts and do not count.
 """
 import os
 import re
@@ -11,7 +17,7 @@ import sys
 SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
 MAX_FN, MAX_FILE = 120, 500
 # tensor and autograd are one unit split over two files: a Tensor carries its tape node.
-ALLOWED_CYCLES = [{"tensor", "autograd"}]
+ALLOWED = [{"tensor", "autograd"}]
 
 
 def module_of(path):
@@ -28,78 +34,82 @@ def files():
                 yield os.path.join(root, n)
 
 
-def imports(text, module):
-    out = set()
-    parent = module.split("::")[:-1] if module != "crate" else []
-    for m in re.finditer(r"\bsuper::([a-z_][a-z_0-9]*)", text):
-        out.add("::".join(parent + [m.group(1)]))
-    for m in re.finditer(r"crate::([a-z_][a-z_0-9]*(?:::[a-z_][a-z_0-9]*)*)", text):
-        out.add(m.group(1))
-    for m in re.finditer(r"crate::((?:[a-z_0-9]+::)*)\{([^;]*?)\}", text, re.S):
-        prefix = m.group(1)
-        for part in re.split(r",", m.group(2)):
-            p = (prefix + part.strip().lstrip("{")).split("::")
-            if p and re.match(r"^[a-z_][a-z_0-9]*$", p[0]):
-                out.add("::".join(x for x in p if re.match(r"^[a-z_][a-z_0-9]*$", x)))
-    return out
+def code_of(text):
+    """The text without plain `//` comments (doc comments `///`, `//!` stay)."""
+    out = []
+    for line in text.splitlines():
+        m = re.search(r"(?<![/:])//(?![/!])", line)
+        out.append(line[: m.start()] if m else line)
+    return "\n".join(out)
 
 
-def main():
-    mods = {module_of(f): f for f in files()}
-    graph = {}
+def paths(text):
+    """Every `crate::a::b` path, with `crate::a::{b, c::d}` groups expanded."""
+    # `$crate::` in a macro is the path at the expansion site, not an import of this file.
+    found = set(re.findall(r"(?<![$\w])crate::((?:[a-z_][a-z_0-9]*)(?:::[a-z_][a-z_0-9]*)*)", text))
+    for m in re.finditer(r"(?<![$\w])crate::((?:[a-z_0-9]+::)*)\{([^;]*?)\}", text, re.S):
+        for part in m.group(2).split(","):
+            names = [x for x in (m.group(1) + part.strip().lstrip("{")).split("::") if re.match(r"^[a-z_][a-z_0-9]*$", x)]
+            if names:
+                found.add("::".join(names))
+    return found
+
+
+def graph():
+    mods = {module_of(f): f for f in files() if "bin" not in module_of(f).split("::")}
+    edges = {}
     for m, f in mods.items():
-        text = "\n".join(l.split("//")[0] for l in open(f).read().splitlines())
-        if "bin" in m.split("::"):
-            continue
+        text = code_of(open(f).read())
+        named = set(paths(text))
+        if f.endswith("mod.rs"):
+            children = {c.split("::")[-1] for c in mods if c.startswith(m + "::") and c.count("::") == m.count("::") + 1}
+            for c in children:
+                if re.search(rf"(?<![:\w]){c}::", text):
+                    named.add(f"{m}::{c}")
         deps = set()
-        for path in imports(text, m if not f.endswith("mod.rs") else m + "::_"):
-            parts = path.split("::")
-            # longest prefix that names a module
+        for p in named:
+            parts = p.split("::")
             for k in range(len(parts), 0, -1):
                 cand = "::".join(parts[:k])
                 if cand in mods:
                     deps.add(cand)
                     break
-        top = lambda x: x.split("::")[0]
-        graph[m] = {d for d in deps if top(d) != top(m) or d.count("::") > 0 and m.count("::") > 0}
-        graph[m].discard(m)
-    problems = []
-    # circles between top-level modules (a folder counts as one module)
-    tops = {}
-    for m, ds in graph.items():
-        t = m.split("::")[0]
-        tops.setdefault(t, set()).update(d.split("::")[0] for d in ds if d.split("::")[0] != t)
-    problems += cycles(tops, "module")
-    # circles between the files of one folder
-    for t in {m.split("::")[0] for m in graph if "::" in m}:
-        sub = {m: {d for d in ds if d.split("::")[0] == t and d != t} for m, ds in graph.items() if m.split("::")[0] == t and m != t}
-        problems += cycles(sub, "file")
-    for f in files():
-        lines = open(f).read().splitlines()
-        if len(lines) > MAX_FILE:
-            problems.append(f"{os.path.relpath(f, SRC)}: {len(lines)} lines (> {MAX_FILE})")
-        problems += long_functions(f, lines)
-    for p in problems:
-        print(p)
-    print(f"{len(problems)} problems")
-    return 1 if problems else 0
+        deps.discard(m)
+        edges[m] = deps
+    return edges
 
 
-def cycles(graph, what):
-    found, seen = [], set()
-    def visit(n, stack):
-        for d in sorted(graph.get(n, ())):
-            if d in stack:
-                cyc = stack[stack.index(d):]
-                key = frozenset(cyc)
-                if key not in seen and not any(key == frozenset(a) for a in ALLOWED_CYCLES):
-                    seen.add(key)
-                    found.append(f"{what} circle: {' -> '.join(cyc + [d])}")
-            elif len(stack) < 8:
-                visit(d, stack + [d])
-    for n in sorted(graph):
-        visit(n, [n])
-    return found
+def circles(edges):
+    """Strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(comp)
+
+    sys.setrecursionlimit(10000)
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return out
 
 
 def long_functions(path, lines):
@@ -123,6 +133,22 @@ def long_functions(path, lines):
         else:
             i += 1
     return out
+
+
+def main():
+    problems = []
+    for comp in circles(graph()):
+        if comp not in ALLOWED:
+            problems.append("modules that import each other: " + " <-> ".join(sorted(comp)))
+    for f in files():
+        lines = open(f).read().splitlines()
+        if len(lines) > MAX_FILE:
+            problems.append(f"{os.path.relpath(f, SRC)}: {len(lines)} lines (> {MAX_FILE})")
+        problems += long_functions(f, lines)
+    for p in problems:
+        print(p)
+    print(f"{len(problems)} problems")
+    return 1 if problems else 0
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 //! Adam's fused update kernel (adam.wgsl): one dispatch per parameter tensor updates the
 //! parameter and both moments, and flags a non-finite gradient. The optimizer's state
-//! machine (steps, bias corrections, moments per parameter) is `crate::optim`.
+//! machine (steps, bias corrections, moments per parameter) is the optimizer module.
 
 use crate::error::Result;
 use crate::gpu::{grid, KernelSpec, ShaderFamily};

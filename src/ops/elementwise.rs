@@ -8,8 +8,9 @@ use crate::ops::output::{write_or_accumulate, Fresh};
 use crate::ops::{R, RW};
 use crate::tensor::Tensor;
 
-pub use crate::tensor::primitives::{
-    add_assign, axpy_assign, fill, launch, ov, same_shape, spec, Launch, Params, ADD, ADD_ASSIGN, FAMILY, FILL,
+pub use crate::tensor::{
+    add_assign, axpy_assign, elementwise_ov as ov, elementwise_spec as spec, fill, launch_elementwise as launch,
+    same_shape, ElementwiseLaunch as Launch, ElementwiseParams as Params, ADD, ADD_ASSIGN, ELEMENTWISE as FAMILY, FILL,
 };
 
 pub const SCALE: KernelSpec = spec("scale", &[R, RW]);
@@ -34,7 +35,7 @@ impl Backward for AddBackward {
 
 /// `a + b` (same shapes); also the residual add.
 pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    let out = crate::tensor::primitives::add_new(a, b)?;
+    let out = crate::tensor::add_new(a, b)?;
     Ok(record(out, &[a, b], || Box::new(AddBackward)))
 }
 

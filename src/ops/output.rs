@@ -39,7 +39,7 @@ pub fn write_or_accumulate(
 /// Adds an already computed gradient into `into`, or hands it back as the new gradient.
 pub fn add_or_return(into: Option<&Tensor>, computed: Tensor) -> Result<Option<Tensor>> {
     match into {
-        Some(acc) => crate::tensor::primitives::add_assign(acc, &computed).map(|_| None),
+        Some(acc) => crate::tensor::add_assign(acc, &computed).map(|_| None),
         None => Ok(Some(computed)),
     }
 }

@@ -103,7 +103,6 @@ pub fn save_checkpoint(
     let mut meta = info.to_metadata();
     let run_state = serde_json::to_string(state).map_err(|e| Error::InvalidArgument(format!("run state: {e}")))?;
     meta.insert(KEY_RUN_STATE.to_string(), run_state);
-    meta.insert(KEY_ADAM_STEP.to_string(), adam.step.to_string());
     let path = dir.checkpoint(state.checkpoint);
     write_atomically_then(&path, &weights::serialize(&tensors, meta)?, || fail::point("checkpoint-temp"))?;
     fail::point("checkpoint-renamed");
@@ -118,8 +117,9 @@ pub fn save_checkpoint(
 }
 
 /// Loads a training checkpoint into `model` and `adam` and returns its run state, after
-/// checking that its parts belong together (the state's checkpoint number is the file's, its
-/// optimizer step the optimizer's, every parameter has its two moments).
+/// checking that its parts belong together: the file is written whole, so its model, moments
+/// and state are of one moment in the run; the state's checkpoint number must be the file's
+/// (a copied or renamed file is refused), and each parameter has both moments or neither.
 pub fn load_checkpoint(gpu: &Gpu, path: &Path, model: &mut RelMobNet, adam: &mut Adam) -> Result<RunState> {
     let format = |message: String| Error::Format { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(io_err(path))?;
@@ -129,24 +129,21 @@ pub fn load_checkpoint(gpu: &Gpu, path: &Path, model: &mut RelMobNet, adam: &mut
         meta.get(KEY_RUN_STATE).ok_or_else(|| format("is not a training checkpoint (no run state)".into()))?,
     )
     .map_err(|e| format(format!("run state: {e}")))?;
-    let step: u64 =
-        meta.get(KEY_ADAM_STEP).and_then(|s| s.parse().ok()).ok_or_else(|| format("no optimizer step count".into()))?;
     let number = path.file_name().and_then(|n| checkpoint_number(&n.to_string_lossy()));
-    if number != Some(state.checkpoint) || step != state.adam_step {
+    if number != Some(state.checkpoint) {
         return Err(format(format!(
-            "its parts disagree: run state of checkpoint {} at optimizer step {}, file number {number:?}, optimizer step {step}",
-            state.checkpoint, state.adam_step
+            "its parts disagree: it holds the run state of checkpoint {}, its name says {number:?}",
+            state.checkpoint
         )));
     }
     weights::load(gpu, model, path, LoadScope::Full)?;
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
     load_moments(gpu, path, &st, adam, &model.parameters())?;
-    adam.step = step;
+    adam.step = state.adam_step;
     Ok(state)
 }
 
 const KEY_RUN_STATE: &str = "relmobnet.run_state";
-const KEY_ADAM_STEP: &str = "relmobnet.adam_step";
 
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let text =

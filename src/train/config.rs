@@ -42,7 +42,7 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// The seed of the test split's pair sampling (the baseline and `eval` use the same).
     pub fn test_seed(&self) -> u64 {
-        test_split_seed(self.seed)
+        self.seed ^ 1
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -76,9 +76,4 @@ impl TrainConfig {
         }
         Ok(())
     }
-}
-
-/// The test split's sampling seed for a run seed.
-pub fn test_split_seed(seed: u64) -> u64 {
-    seed ^ 1
 }

@@ -29,15 +29,20 @@ pub fn evaluate(
         let tq = Tensor::from_slice(gpu, &b.q, [chunk.len(), 4])?;
         let out = model.forward_stacked(&x, Mode::Eval)?;
         let loss = crate::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq)?;
-        // Both heads side by side and the loss, read back in one wait.
-        let both = crate::ops::layout::concat(&[&out.translation, &out.rotation])?.read_async()?;
-        let loss = loss.read_async()?;
-        let both: Vec<f32> = bytemuck::pod_collect_to_vec(&both.wait()?);
-        total_loss += bytemuck::pod_read_unaligned::<f32>(&loss.wait()?[..4]) as f64;
+        // One readback a batch: [t of every pair | q of every pair | the batch's loss].
+        let n = chunk.len();
+        let flat = crate::ops::layout::concat_batch(&[
+            &out.translation.reshape([3 * n])?,
+            &out.rotation.reshape([4 * n])?,
+            &loss.reshape([1])?,
+        ])?;
+        let values: Vec<f32> = flat.to_vec()?;
+        let (t, rest) = values.split_at(3 * n);
+        let (q, loss) = rest.split_at(4 * n);
+        total_loss += loss[0] as f64;
         for (k, &i) in chunk.iter().enumerate() {
-            let row = &both[7 * k..7 * k + 7];
-            let tp = [row[0] as f64, row[1] as f64, row[2] as f64];
-            let qp = [row[3] as f64, row[4] as f64, row[5] as f64, row[6] as f64];
+            let tp = [t[3 * k] as f64, t[3 * k + 1] as f64, t[3 * k + 2] as f64];
+            let qp = [q[4 * k] as f64, q[4 * k + 1] as f64, q[4 * k + 2] as f64, q[4 * k + 3] as f64];
             let s = &set.samples[i];
             // Errors are against the label set's translation (unit vectors in stage 1).
             let mut truth = s.rel;

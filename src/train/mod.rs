@@ -81,11 +81,9 @@ pub fn train_observed(
     let mut run = prepare::prepare(gpu, cfg, run_dir, resume, progress)?;
     let stages = cfg.stages();
     let mut final_results = Vec::new();
-    let mut final_checkpoint = run.dir.checkpoint(run.state.checkpoint);
     let mut steps = 0usize;
     for (si, stage) in stages.iter().enumerate() {
         if si < run.state.stages_finished {
-            final_checkpoint = run.dir.stage_checkpoint(stage.id);
             continue;
         }
         let first_epoch = if si == run.state.stage_index { run.state.epochs_done } else { 0 };
@@ -94,19 +92,19 @@ pub fn train_observed(
             run.start_stage(si, &stages, progress)?;
         }
         for epoch in first_epoch..stage.epochs {
-            run.epoch(si, stage, epoch, progress, &mut |_| {
+            run.epoch(si, stage, epoch, progress, &mut || {
                 steps += 1;
                 observer(TrainEvent::StepSubmitted { steps })
             })?;
         }
         final_results = run.finish_stage(si, stage, progress)?;
-        final_checkpoint = run.dir.stage_checkpoint(stage.id);
     }
+    let last = stages.last().expect("a schedule has stages");
+    let final_checkpoint = run.dir.stage_checkpoint(last.id);
     if final_results.is_empty() {
         // Resumed a finished run: evaluate its final checkpoint.
         weights::load(gpu, &mut run.trainer.model, &final_checkpoint, LoadScope::Full)?;
-        let labels = stages.last().expect("a schedule has stages").labels;
-        final_results = evaluate(gpu, &run.trainer.model, &run.test_set, labels, cfg.micro_batch)?.0;
+        final_results = evaluate(gpu, &run.trainer.model, &run.test_set, last.labels, cfg.micro_batch)?.0;
     }
     let summaries = eval::summarize(&final_results);
     Ok(TrainOutcome {
@@ -168,7 +166,7 @@ impl Run<'_> {
         stage: &Stage,
         epoch: usize,
         progress: &mut Progress,
-        on_step: &mut dyn FnMut(usize) -> Result<()>,
+        on_step: &mut dyn FnMut() -> Result<()>,
     ) -> Result<()> {
         let epoch_start = Instant::now();
         let order = schedule::epoch_order(self.train_set.samples.len(), self.cfg.seed, si, epoch);
@@ -181,7 +179,7 @@ impl Run<'_> {
             let pending = self.trainer.record_step(self.gpu, &micro)?;
             self.stats_fresh = false;
             fail::point("step");
-            on_step(k)?;
+            on_step()?;
             let outcome = pending.wait()?;
             self.check_finite(&outcome, stage, epoch, k)?;
             loss_sum += outcome.loss_sum;

@@ -15,7 +15,6 @@ use crate::tensor::Tensor;
 pub struct Trainer {
     pub model: RelMobNet,
     pub adam: Adam,
-    lr: f64,
 }
 
 /// What a step reports once its readbacks arrived.
@@ -50,12 +49,12 @@ impl PendingStep {
 impl Trainer {
     /// A trainer with a fresh Adam at `lr` (PyTorch's other defaults).
     pub fn new(model: RelMobNet, lr: f64) -> Result<Trainer> {
-        Ok(Trainer { model, adam: Adam::new(AdamConfig { lr, ..AdamConfig::default() })?, lr })
+        Ok(Trainer { model, adam: Adam::new(AdamConfig { lr, ..AdamConfig::default() })? })
     }
 
     /// Starts the optimizer afresh (each stage fine-tunes with a new Adam).
     pub fn reset_optimizer(&mut self) -> Result<()> {
-        self.adam = Adam::new(AdamConfig { lr: self.lr, ..AdamConfig::default() })?;
+        self.adam = Adam::new(self.adam.config)?;
         Ok(())
     }
 

@@ -88,7 +88,7 @@ fn walkable(world: &World, p: DVec3, margin: f64) -> bool {
 // the results recorded for it) depend on these exact draws.
 #[allow(clippy::approx_constant)]
 pub fn trajectory(world: &World, rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
-    let centre = world.open_point();
+    let centre = world.steer_to;
     let mut p = loop {
         let p = DVec3::new(rng.range(4.0, SQUARE_X - 4.0), rng.range(4.0, SQUARE_Y - 4.0), 0.0);
         if walkable(world, p, 4.0) {

@@ -120,6 +120,8 @@ pub struct World {
     pub paving: [[f32; 3]; 2],
     /// Seed of the per-square texture noise (0 for the built-in square).
     pub texture_seed: u64,
+    /// Where a walk steers when the way ahead is blocked.
+    pub steer_to: DVec3,
 }
 
 impl World {
@@ -132,6 +134,9 @@ impl World {
             sun: sun_direction(),
             paving: [[0.66, 0.62, 0.55], [0.42, 0.36, 0.33]],
             texture_seed: 0,
+            // The centre, as the built-in square's walks always have (its fountain is there,
+            // and the walks turn before they reach it).
+            steer_to: DVec3::new(SQUARE_X / 2.0, SQUARE_Y / 2.0, 0.0),
         }
     }
 
@@ -148,7 +153,7 @@ impl World {
         // New break points along each side, keeping the sides' order.
         let cut = |rng: &mut crate::rng::Rng, len: f64| rng.range(0.3 * len, 0.7 * len);
         let (north, east, south) = (cut(&mut rng, SQUARE_X), cut(&mut rng, SQUARE_Y), cut(&mut rng, SQUARE_X));
-        let north2 = rng.range(north + 4.0, SQUARE_X - 3.0).min(SQUARE_X - 3.0);
+        let north2 = rng.range(north + 4.0, SQUARE_X - 3.0);
         let sides = [
             (0.0, north),
             (north, north2),
@@ -166,11 +171,8 @@ impl World {
         for (i, f) in facades.iter_mut().enumerate() {
             (f.from, f.to) = sides[i];
             f.height = rng.range(8.0, 17.0);
-            let jitter = |rng: &mut crate::rng::Rng, c: [f32; 3]| {
-                c.map(|v| (v + rng.range(-0.12, 0.12) as f32).clamp(0.05, 0.95))
-            };
-            f.style.wall = jitter(&mut rng, walls[i]);
-            f.style.sign = jitter(&mut rng, signs[i]);
+            f.style.wall = jitter(&mut rng, walls[i], 0.12);
+            f.style.sign = jitter(&mut rng, signs[i], 0.12);
             f.style.bricks = rng.range(0.0, 1.0) < 0.5;
             f.style.window_period = rng.range(1.5, 3.2);
             f.style.floor_height = rng.range(2.9, 3.7);
@@ -179,17 +181,29 @@ impl World {
         let centre = DVec3::new(rng.range(10.0, 25.0), rng.range(10.0, 15.0), 0.0);
         let half = DVec3::new(rng.range(1.2, 2.0), rng.range(1.2, 2.0), 0.0);
         let (az, el) = (rng.range(0.0, 360.0).to_radians(), rng.range(20.0, 55.0).to_radians());
-        let jitter =
-            |rng: &mut crate::rng::Rng, c: [f32; 3]| c.map(|v| (v + rng.range(-0.1, 0.1) as f32).clamp(0.05, 0.95));
         World {
             facades,
             fountain_min: centre - half,
             fountain_max: centre + half + DVec3::new(0.0, 0.0, rng.range(0.7, 1.5)),
             sun: DVec3::new(az.cos() * el.cos(), az.sin() * el.cos(), el.sin()),
-            paving: [jitter(&mut rng, [0.66, 0.62, 0.55]), jitter(&mut rng, [0.42, 0.36, 0.33])],
+            paving: [jitter(&mut rng, [0.66, 0.62, 0.55], 0.1), jitter(&mut rng, [0.42, 0.36, 0.33], 0.1)],
             texture_seed: id,
+            steer_to: farthest_quarter_from(centre),
         }
     }
+}
+
+/// A colour moved by up to ±`amount` per channel, kept within [0.05, 0.95].
+fn jitter(rng: &mut crate::rng::Rng, c: [f32; 3], amount: f64) -> [f32; 3] {
+    c.map(|v| (v + rng.range(-amount, amount) as f32).clamp(0.05, 0.95))
+}
+
+/// The middle of the square's quarter farthest from `p` (where walks get round a fountain).
+fn farthest_quarter_from(p: DVec3) -> DVec3 {
+    let quarters = [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)]
+        .map(|(fx, fy)| DVec3::new(fx * SQUARE_X, fy * SQUARE_Y, 0.0));
+    let distance = |q: &DVec3| (q.x - p.x).hypot(q.y - p.y);
+    quarters.into_iter().max_by(|a, b| distance(a).total_cmp(&distance(b))).unwrap_or(quarters[0])
 }
 
 fn hash(a: i64, b: i64, seed: u64) -> f32 {
@@ -358,21 +372,6 @@ pub fn camera_rotation(yaw: f64, pitch: f64, roll: f64) -> DQuat {
 }
 
 impl World {
-    /// Where a walk steers when the way ahead is blocked: in a generated square the middle of
-    /// the quarter farthest from its fountain; in the built-in square its centre, as its walks
-    /// always have (the data stay bit for bit the same).
-    pub fn open_point(&self) -> DVec3 {
-        let centre = DVec3::new(SQUARE_X / 2.0, SQUARE_Y / 2.0, 0.0);
-        if self.texture_seed == 0 {
-            return centre;
-        }
-        let fountain = (self.fountain_min + self.fountain_max) / 2.0;
-        let quarters = [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)]
-            .map(|(fx, fy)| DVec3::new(fx * SQUARE_X, fy * SQUARE_Y, 0.0));
-        let distance = |q: &DVec3| (q.x - fountain.x).hypot(q.y - fountain.y);
-        quarters.into_iter().max_by(|a, b| distance(a).total_cmp(&distance(b))).unwrap_or(centre)
-    }
-
     /// Light on a surface with outward normal `n`: ambient sky light plus direct sun.
     fn light(&self, n: DVec3, in_shadow: bool) -> f32 {
         let direct = if in_shadow { 0.0 } else { n.dot(self.sun).max(0.0) };

@@ -1,14 +1,12 @@
 //! Tensor: a contiguous NCHW f32 array on the GPU with a shape and, when it takes part in
 //! a gradient computation, an autograd node.
 
-pub mod primitives;
-
 use std::fmt;
 use std::sync::Arc;
 
 use crate::autograd::Node;
 use crate::error::{Error, Result};
-use crate::gpu::{Binding, BufferKind, Gpu, PooledBuffer};
+use crate::gpu::{grid, Access, Binding, BufferKind, Gpu, KernelSpec, PooledBuffer, ShaderFamily};
 
 /// Dimensions, outermost first (N, C, H, W for images).
 #[derive(Clone, PartialEq, Eq, Hash)]
@@ -150,7 +148,7 @@ impl Tensor {
     /// A tensor of `shape` filled with `value` on the GPU.
     pub fn full(gpu: &Gpu, shape: impl Into<Shape>, value: f32) -> Result<Tensor> {
         let t = Tensor::uninit_raw(gpu, shape.into())?;
-        primitives::fill(&t, value)?;
+        fill(&t, value)?;
         Ok(t)
     }
 
@@ -168,7 +166,7 @@ impl Tensor {
     pub(crate) fn uninit(gpu: &Gpu, shape: impl Into<Shape>) -> Result<Tensor> {
         let t = Tensor::uninit_raw(gpu, shape.into())?;
         if gpu.poison_outputs() {
-            primitives::fill(&t, f32::NAN)?;
+            fill(&t, f32::NAN)?;
         }
         Ok(t)
     }
@@ -314,4 +312,113 @@ pub(crate) fn expect_shape(op: &'static str, what: &str, t: &Tensor, want: &[usi
         return Err(Error::shape(op, format!("{what} has shape {}, expected {:?}", t.shape(), want)));
     }
     Ok(())
+}
+
+// The elementwise family's launcher and the three kernels the tensor core itself needs:
+// fill (constants, NaN poisoning), in-place accumulation and a plain sum (autograd's
+// gradient accumulation). They live here, not in `ops`, so that `tensor` and `autograd`
+// depend on nothing above them; `ops::elementwise` builds the differentiable ops on them.
+
+const R: Access = Access::Read;
+const RW: Access = Access::ReadWrite;
+
+pub static ELEMENTWISE: ShaderFamily = crate::shader_family!(
+    "elementwise",
+    include_str!("../shaders/elementwise.wgsl"),
+    ElementwiseParams,
+    [elementwise_ov::WG, elementwise_ov::PER_THREAD]
+);
+
+/// The elementwise family's override constants.
+pub mod elementwise_ov {
+    use crate::gpu::Override;
+    pub use crate::gpu::WG;
+    pub const PER_THREAD: Override<u32> = Override::<u32>::new("PER_THREAD");
+}
+
+crate::kernel_params! {
+    /// Mirrors `ElementwiseParams` in elementwise.wgsl.
+    pub struct ElementwiseParams {
+        pub n: u32,
+        pub accumulate: u32,
+        pub alpha: f32,
+        pub _pad: u32,
+    }
+}
+
+pub const fn elementwise_spec(entry: &'static str, storage: &'static [crate::gpu::Access]) -> KernelSpec {
+    KernelSpec::new(&ELEMENTWISE, entry, storage)
+}
+
+pub const FILL: KernelSpec = elementwise_spec("fill", &[RW]);
+pub const ADD_ASSIGN: KernelSpec = elementwise_spec("add_assign", &[R, RW]);
+pub const ADD: KernelSpec = elementwise_spec("add", &[R, R, RW]);
+
+const WG: u32 = 64;
+
+/// Elements per invocation: 1 is the simple kernel, 4 the default (fewer invocations,
+/// better SIMD use on lavapipe). Benchmarks compare them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ElementwiseLaunch {
+    pub per_thread: u32,
+}
+
+impl Default for ElementwiseLaunch {
+    fn default() -> Self {
+        ElementwiseLaunch { per_thread: 4 }
+    }
+}
+
+/// Records one elementwise kernel over `n` elements.
+pub fn launch_elementwise(
+    spec: &KernelSpec,
+    tensors: &[&Tensor],
+    n: usize,
+    accumulate: bool,
+    alpha: f32,
+    how: ElementwiseLaunch,
+) -> Result<()> {
+    let gpu = tensors[0].gpu();
+    let params = ElementwiseParams { n: n as u32, accumulate: accumulate as u32, alpha, _pad: 0 };
+    let bindings: Vec<_> = tensors.iter().map(|t| t.binding()).collect();
+    let groups = (n.div_ceil((WG * how.per_thread) as usize)).max(1) as u32;
+    gpu.dispatch(
+        spec,
+        &[elementwise_ov::WG.set(WG), elementwise_ov::PER_THREAD.set(how.per_thread)],
+        &params,
+        &bindings,
+        grid(groups),
+    )
+}
+
+pub fn same_shape(op: &'static str, a: &Tensor, b: &Tensor) -> Result<()> {
+    a.check_same_gpu(b, op)?;
+    if a.dims() != b.dims() {
+        return Err(Error::shape(op, format!("left operand {} and right operand {} differ", a.shape(), b.shape())));
+    }
+    Ok(())
+}
+
+/// Fills `t` with `value` (no autograd).
+pub fn fill(t: &Tensor, value: f32) -> Result<()> {
+    launch_elementwise(&FILL, &[t], t.numel(), false, value, ElementwiseLaunch::default())
+}
+
+/// `dst += alpha * src` in place (no autograd; used for gradient accumulation).
+pub fn axpy_assign(dst: &Tensor, src: &Tensor, alpha: f32) -> Result<()> {
+    same_shape("add_assign", dst, src)?;
+    launch_elementwise(&ADD_ASSIGN, &[src, dst], dst.numel(), false, alpha, ElementwiseLaunch::default())
+}
+
+/// `dst += src` in place.
+pub fn add_assign(dst: &Tensor, src: &Tensor) -> Result<()> {
+    axpy_assign(dst, src, 1.0)
+}
+
+/// `a + b` into a fresh tensor (no autograd).
+pub fn add_new(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    same_shape("add", a, b)?;
+    let out = Tensor::uninit(a.gpu(), a.shape().clone())?;
+    launch_elementwise(&ADD, &[a, b, &out], a.numel(), false, 0.0, ElementwiseLaunch::default())?;
+    Ok(out)
 }
