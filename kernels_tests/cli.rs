@@ -79,6 +79,8 @@ fn train_refuses_out_of_range_options_before_any_work() {
         (vec!["--lr=0"], "--lr"),
         (vec!["--stage1-epochs", "0"], "epochs"),
         (vec!["--train-pairs", "0"], "pair limits"),
+        (vec!["--recalibrate-pairs", "0"], "pair limits"),
+        (vec!["--weights", "/nonexistent/backbone.safetensors"], "no such file"),
         (vec!["--data", "/nonexistent/scene"], "not a scene folder"),
         (vec!["--resume", "--name", "never-started"], "not a run directory"),
     ] {
@@ -91,7 +93,7 @@ fn train_refuses_out_of_range_options_before_any_work() {
             std::fs::read_dir(&runs).into_iter().flatten().flatten().any(|e| e.path().join("checkpoints").exists());
         assert!(!trained, "{args:?} was refused only after a run started");
     }
-    assert!(!std::path::Path::new("data/synth.partial").exists());
+    assert!(!relmobnet::run::synth_dir(96).with_extension("partial").exists());
     let _ = std::fs::remove_dir_all(&runs);
 }
 

@@ -75,7 +75,7 @@ fn write_binary_model(dir: &std::path::Path, poses: &[([f64; 4], [f64; 3])]) {
 fn imported_models_give_the_relative_labels_of_the_original_poses() {
     let dir = std::env::temp_dir().join(format!("relmobnet-colmap-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let poses = synth::trajectory(&synth::World::square(), &mut Rng::new(4), 9);
+    let poses = synth::walk(&synth::World::square(), &mut Rng::new(4), 9);
     let (a, q, t) = (0.37, DQuat::from_euler(glam::EulerRot::XYZ, 0.4, -1.1, 2.0), DVec3::new(3.0, -7.0, 1.5));
     let col = colmap_world(&poses, a, q, t);
     for binary in [false, true] {
@@ -177,7 +177,7 @@ fn a_colmap_imported_scene_fine_tunes_a_trained_checkpoint_and_is_evaluated() {
     let (video, model) = (dir.join("video"), dir.join("sparse"));
     std::fs::create_dir_all(&video).unwrap();
     std::fs::create_dir_all(&model).unwrap();
-    let poses = synth::trajectory(&synth::World::square(), &mut Rng::new(11), 16);
+    let poses = synth::walk(&synth::World::square(), &mut Rng::new(11), 16);
     for (i, p) in poses.iter().enumerate() {
         let pixels = synth::render(p, 64, 36, 1);
         image::RgbImage::from_raw(64, 36, pixels).unwrap().save(video.join(format!("frame{:05}.png", i + 1))).unwrap();

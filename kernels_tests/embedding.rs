@@ -70,7 +70,7 @@ fn texture_from_rgb(gpu: &Gpu, rgb: &image::RgbImage, format: wgpu::TextureForma
 }
 
 fn synth_frame(seed: u64, w: usize, h: usize) -> image::RgbImage {
-    let pose = relmobnet::data::synth::trajectory(
+    let pose = relmobnet::data::synth::walk(
         &relmobnet::data::synth::World::square(),
         &mut relmobnet::rng::Rng::new(seed),
         1,

@@ -103,7 +103,7 @@ fn generated_squares_are_other_scenes_and_the_built_in_one_is_world_zero() {
         assert!(w.fountain_min.y > 3.0 && w.fountain_max.y < SQUARE_Y - 3.0, "world {id}");
         assert!(w.sun.z > 0.3 && (w.sun.length() - 1.0).abs() < 1e-12, "world {id}");
         // Its walks keep clear of its own fountain.
-        let poses = relmobnet::data::synth::trajectory(&w, &mut relmobnet::rng::Rng::new(id), 30);
+        let poses = relmobnet::data::synth::walk(&w, &mut relmobnet::rng::Rng::new(id), 30);
         for p in poses {
             let c = p.centre;
             let inside =

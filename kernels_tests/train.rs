@@ -49,6 +49,7 @@ fn tiny_config(name: &str, schedule: Schedule, stage1: usize, stage2: usize) -> 
         max_train_pairs: Some(12),
         max_test_pairs: Some(6),
         recalibrate_bn: true,
+        recalibrate_pairs: None,
         units: "m".into(),
     }
 }

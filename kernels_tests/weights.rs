@@ -204,3 +204,36 @@ fn the_shipped_backbone_loads_and_says_how_it_was_made() {
     assert_eq!(report.loaded, features, "every backbone tensor comes from the file");
     assert!(report.converted > 0, "stored as f16");
 }
+
+#[test]
+fn f16_files_hold_the_model_rounded_to_nearest_and_the_backbone_file_only_its_features() {
+    let dir = std::env::temp_dir().join(format!("relmobnet-f16-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut m = RelMobNet::new(gpu(), 3).unwrap();
+    let original = weights::state_bytes(&mut m).unwrap();
+    let meta: std::collections::HashMap<String, String> =
+        [("relmobnet.pretraining.steps".to_string(), "7".to_string())].into();
+    let (full, backbone) = (dir.join("full.safetensors"), dir.join("backbone.safetensors"));
+    assert_eq!(weights::save_f16(&mut m, &full, meta.clone()).unwrap(), original.len());
+    let features = original.iter().filter(|(n, ..)| n.starts_with(weights::BACKBONE_PREFIX)).count();
+    assert!(features < original.len());
+    assert_eq!(weights::save_backbone_f16(&mut m, &backbone, meta).unwrap(), features);
+    assert!(weights::has_heads(&full).unwrap() && !weights::has_heads(&backbone).unwrap());
+    assert_eq!(relmobnet::pretrain::pretraining_metadata(&full).unwrap()["relmobnet.pretraining.steps"], "7");
+    // Loaded into another model: every float is the original rounded to f16 (nearest, ties
+    // to even: half's conversion), every counter the same.
+    let mut other = RelMobNet::new(gpu(), 4).unwrap();
+    let report = weights::load(gpu(), &mut other, &full, LoadScope::Full).unwrap();
+    assert_eq!(report.loaded, original.len());
+    for ((name, dtype, _, bytes), (_, _, _, back)) in original.iter().zip(weights::state_bytes(&mut other).unwrap()) {
+        if *dtype != safetensors::Dtype::F32 {
+            assert_eq!(bytes, &back, "{name}");
+            continue;
+        }
+        for (k, (a, b)) in bytes.chunks_exact(4).zip(back.chunks_exact(4)).enumerate() {
+            let (a, b) = (f32::from_le_bytes(a.try_into().unwrap()), f32::from_le_bytes(b.try_into().unwrap()));
+            assert_eq!(half::f16::from_f32(a).to_f32().to_bits(), b.to_bits(), "{name}[{k}]: {a} → {b}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -23,6 +23,7 @@ pub mod optim;
 pub mod plots;
 pub mod pose;
 pub mod preprocess;
+pub mod pretrain;
 pub mod rng;
 pub mod run;
 pub mod tensor;

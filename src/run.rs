@@ -16,8 +16,9 @@ use crate::train::{self, Progress, Schedule, TrainConfig};
 /// Settings bundles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Preset {
-    /// Sized for a 2-core CPU with lavapipe: height 96, batch 8, 2 + 2 epochs, 300 training
-    /// and 100 test pairs from held-out trajectories (a real experiment, in minutes).
+    /// Sized for a 2-core CPU with lavapipe, fine-tuning the shipped pretrained backbone as
+    /// the paper fine-tunes ImageNet's: height 96, batch 8, 1 + 1 epochs of DEFAULT_TRAIN_PAIRS
+    /// training pairs, 250 test pairs from held-out walks.
     Default,
     /// The paper's settings: height 270, batch 64, 30 + 20 epochs, every pair (for real GPUs).
     Paper,
@@ -36,7 +37,7 @@ pub enum Schedules {
 #[derive(Args, Clone, Debug)]
 pub struct TrainOptions {
     /// Scene folder in the Cambridge Landmarks format (repeat for the shared model over
-    /// several scenes). Default: the built-in synthetic scene in data/synth (rendered once).
+    /// several scenes). Default: the built-in synthetic scene in data/synth-WxH (rendered once).
     #[arg(long = "data")]
     pub data: Vec<PathBuf>,
     /// Settings bundle; the options below override it.
@@ -63,8 +64,10 @@ pub struct TrainOptions {
     /// Seed of the initialisation and the shuffles.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Pretrained weights: torchvision's MobileNetV3-Large (see weights/README.md) or a
-    /// RelMobNet checkpoint to fine-tune.
+    /// Pretrained weights: a backbone (torchvision's MobileNetV3-Large names, see
+    /// weights/README.md) or a RelMobNet checkpoint to fine-tune; `none` trains from a random
+    /// initialisation. Default: the shipped backbone with the default preset, none with the
+    /// paper's.
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Use at most this many training pairs (a seeded subset).
@@ -76,6 +79,9 @@ pub struct TrainOptions {
     /// Skip the batch-norm recalibration before evaluation.
     #[arg(long)]
     pub no_recalibrate: bool,
+    /// Recalibrate over this many training pairs (default preset: 400; paper: all).
+    #[arg(long)]
+    pub recalibrate_pairs: Option<usize>,
     /// Folder for run directories.
     #[arg(long, default_value = "runs")]
     pub runs: PathBuf,
@@ -101,19 +107,35 @@ pub struct ExperimentArgs {
     pub schedules: Schedules,
 }
 
-/// Where the built-in scene lives and how it is rendered.
-pub const SYNTH_DIR: &str = "data/synth";
+/// The default preset's training pairs: 1 + 1 epochs of this many pairs is
+/// DEFAULT_TRAIN_PAIRS / 8 steps a stage.
+pub const DEFAULT_TRAIN_PAIRS: usize = 512;
+/// The default preset's test pairs (a seeded sample of the held-out walks' pairs).
+pub const DEFAULT_TEST_PAIRS: usize = 250;
+/// The default preset's batch-norm recalibration pairs (docs/TRAINING.md: as good as all).
+pub const DEFAULT_RECALIBRATE_PAIRS: usize = 400;
 
-fn default_scene(progress: &Progress) -> Result<PathBuf> {
-    let dir = PathBuf::from(SYNTH_DIR);
+/// The pretrained backbone the default preset fine-tunes (weights/README.md says how it was
+/// made and how to make it again with `relmobnet pretrain`).
+pub const SHIPPED_BACKBONE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/relmobnet_backbone.safetensors");
+
+/// Where the built-in scene lives at a training height: `data/synth-WxH`.
+pub fn synth_dir(height: usize) -> PathBuf {
+    let c = crate::data::synth::SynthConfig::at_height(height);
+    PathBuf::from(format!("data/synth-{}x{}", c.width, c.height))
+}
+
+fn default_scene(height: usize, progress: &Progress) -> Result<PathBuf> {
+    let dir = synth_dir(height);
     if dir.join("dataset_test.txt").is_file() {
         return Ok(dir);
     }
     let t = Instant::now();
-    let tmp = PathBuf::from(format!("{SYNTH_DIR}.partial"));
+    let tmp = PathBuf::from(format!("{}.partial", dir.display()));
     let _ = std::fs::remove_dir_all(&tmp);
-    progress.line("rendering the built-in synthetic scene into data/synth (once)…");
-    let (train, test) = crate::data::synth::write_scene(&tmp, &crate::data::synth::SynthConfig::default())?;
+    progress.line(&format!("rendering the built-in synthetic scene into {} (once)…", dir.display()));
+    let config = crate::data::synth::SynthConfig::at_height(height);
+    let (train, test) = crate::data::synth::write_scene(&tmp, &config)?;
     std::fs::rename(&tmp, &dir).map_err(|source| Error::Io { path: dir.clone(), source })?;
     progress.line(&format!(
         "rendered {} training and {} test frames in {:.1} s",
@@ -137,6 +159,7 @@ pub fn schedule_label(schedule: Schedule) -> &'static str {
     match schedule {
         Schedule::TwoStage => "two-stage",
         Schedule::OneStage => "one-stage",
+        Schedule::FirstStageOnly => "stage-1",
     }
 }
 
@@ -152,25 +175,37 @@ impl TrainOptions {
         })
     }
 
+    /// The input height: `--height`, else the preset's.
+    pub fn height(&self) -> usize {
+        self.height.unwrap_or(if self.preset == Preset::Paper { 270 } else { 96 })
+    }
+
     /// The configuration of one schedule.
     pub fn config(&self, scenes: &[PathBuf], schedule: Schedule) -> TrainConfig {
         let paper = self.preset == Preset::Paper;
         let batch = self.batch.unwrap_or(if paper { 64 } else { 8 });
+        let weights = match &self.weights {
+            Some(p) if p.as_os_str() == "none" => None,
+            Some(p) => Some(p.clone()),
+            None if paper => None,
+            None => Some(PathBuf::from(SHIPPED_BACKBONE)),
+        };
         TrainConfig {
             name: format!("{}-{}", self.base_name(scenes), schedule_label(schedule)),
             scenes: scenes.to_vec(),
             schedule,
-            height: self.height.unwrap_or(if paper { 270 } else { 96 }),
+            height: self.height(),
             batch,
             micro_batch: self.micro_batch.unwrap_or(batch),
-            stage1_epochs: self.stage1_epochs.unwrap_or(if paper { 30 } else { 2 }),
-            stage2_epochs: self.stage2_epochs.unwrap_or(if paper { 20 } else { 2 }),
+            stage1_epochs: self.stage1_epochs.unwrap_or(if paper { 30 } else { 1 }),
+            stage2_epochs: self.stage2_epochs.unwrap_or(if paper { 20 } else { 1 }),
             lr: self.lr,
             seed: self.seed,
-            weights: self.weights.clone(),
-            max_train_pairs: self.train_pairs.or(if paper { None } else { Some(300) }),
-            max_test_pairs: self.test_pairs.or(if paper { None } else { Some(100) }),
+            weights,
+            max_train_pairs: self.train_pairs.or(if paper { None } else { Some(DEFAULT_TRAIN_PAIRS) }),
+            max_test_pairs: self.test_pairs.or(if paper { None } else { Some(DEFAULT_TEST_PAIRS) }),
             recalibrate_bn: !self.no_recalibrate,
+            recalibrate_pairs: self.recalibrate_pairs.or(if paper { None } else { Some(DEFAULT_RECALIBRATE_PAIRS) }),
             units: scene_units(scenes),
         }
     }
@@ -189,7 +224,7 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     check_options(o, &schedules)?;
     let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
     progress.line(&format!("adapter: {}", gpu.describe()));
-    let scenes = if o.data.is_empty() { vec![default_scene(&progress)?] } else { o.data.clone() };
+    let scenes = if o.data.is_empty() { vec![default_scene(o.height(), &progress)?] } else { o.data.clone() };
     let mut reports = Vec::new();
     for &schedule in &schedules {
         reports.push(train_schedule(&gpu, o, &scenes, schedule, &progress)?);
@@ -224,10 +259,16 @@ fn check_options(o: &TrainOptions, schedules: &[Schedule]) -> Result<()> {
             });
         }
     }
-    let placeholder = if o.data.is_empty() { vec![PathBuf::from(SYNTH_DIR)] } else { o.data.clone() };
+    let placeholder = if o.data.is_empty() { vec![synth_dir(o.height())] } else { o.data.clone() };
     for &schedule in schedules {
         let cfg = o.config(&placeholder, schedule);
         cfg.validate()?;
+        if let Some(w) = cfg.weights.as_ref().filter(|w| !w.is_file()) {
+            return Err(Error::InvalidArgument(format!(
+                "--weights {}: no such file (pass another file, or `--weights none` to train from a random initialisation)",
+                w.display()
+            )));
+        }
         let dir = o.runs.join(&cfg.name);
         if o.resume && !dir.join("config.json").is_file() {
             return Err(Error::InvalidArgument(format!(

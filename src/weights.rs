@@ -337,6 +337,49 @@ pub fn serialize(tensors: &[NamedBytes], metadata: HashMap<String, String>) -> R
         .map_err(|e| Error::InvalidArgument(format!("serialising a checkpoint: {e}")))
 }
 
+/// Prefix of a backbone's tensors (torchvision's `features.*`).
+pub const BACKBONE_PREFIX: &str = "features.";
+
+/// Saves the backbone of `model` (its `features.*` tensors) as [`save_f16`] does: a file
+/// `--weights` starts new heads from, as from torchvision's.
+pub fn save_backbone_f16(model: &mut dyn Module, path: &Path, metadata: HashMap<String, String>) -> Result<usize> {
+    write_f16(model, path, metadata, &|name| name.starts_with(BACKBONE_PREFIX))
+}
+
+/// Saves `model` (floats as f16, counters as int64) to `path` atomically with `metadata`
+/// (e.g. how it was pretrained). Returns the number of tensors written.
+pub fn save_f16(model: &mut dyn Module, path: &Path, metadata: HashMap<String, String>) -> Result<usize> {
+    write_f16(model, path, metadata, &|_| true)
+}
+
+fn write_f16(
+    model: &mut dyn Module,
+    path: &Path,
+    metadata: HashMap<String, String>,
+    keep: &dyn Fn(&str) -> bool,
+) -> Result<usize> {
+    let tensors: Vec<NamedBytes> = state_bytes(model)?
+        .into_iter()
+        .filter(|(name, ..)| keep(name))
+        .map(|(name, dtype, shape, bytes)| match dtype {
+            safetensors::Dtype::F32 => {
+                let halves: Vec<u8> = bytes
+                    .chunks_exact(4)
+                    .flat_map(|c| half::f16::from_f32(f32::from_le_bytes([c[0], c[1], c[2], c[3]])).to_le_bytes())
+                    .collect();
+                (name, safetensors::Dtype::F16, shape, halves)
+            }
+            _ => (name, dtype, shape, bytes),
+        })
+        .collect();
+    let mut meta = metadata;
+    meta.insert("format".into(), "pt".into());
+    meta.insert(KEY_VERSION.into(), env!("CARGO_PKG_VERSION").into());
+    let n = tensors.len();
+    crate::fs::write_atomically(path, &serialize(&tensors, meta)?)?;
+    Ok(n)
+}
+
 /// Saves `model` to `path` (atomically) with its checkpoint metadata.
 pub fn save(model: &mut dyn Module, path: &Path, info: &CheckpointInfo) -> Result<()> {
     let bytes = serialize(&state_bytes(model)?, info.to_metadata())?;

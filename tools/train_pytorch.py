@@ -137,6 +137,7 @@ def main():
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--steps", type=int, default=2000, help="steps of each stage")
+    ap.add_argument("--stage2-steps", type=int, help="steps of stage 2 (default: --steps)")
     ap.add_argument("--eval-every", type=int, default=100)
     ap.add_argument("--train-pairs", type=int, default=300)
     ap.add_argument("--test-pairs", type=int, default=100)
@@ -145,7 +146,13 @@ def main():
     ap.add_argument("--max-rotation-deg", type=float, help="keep only pairs turning less than this")
     ap.add_argument("--recalibrate-pairs", type=int, help="batch-norm statistics over this many training pairs (all)")
     ap.add_argument("--stages", type=int, default=2, choices=(1, 2), help="1: stage 1 (unit t) only")
-    ap.add_argument("--init", help="start from this state_dict (.pt, e.g. a pretraining --save) instead of random")
+    ap.add_argument("--stage2-lr", type=float, help="Adam's learning rate in stage 2 (default 1e-3, the paper's)")
+    ap.add_argument("--one-stage", action="store_true", help="the one-stage ablation: metric translations for --steps")
+    ap.add_argument("--keep-heads", choices=("all", "rotation"), help="with --init of a full model: keep its heads "
+                    "(all) or its rotation head only (the translation head starts new)")
+    ap.add_argument("--init", help="start from this state_dict instead of random: a .pt (e.g. a pretraining --save) "
+                    "or a .safetensors (a backbone file such as weights/relmobnet_backbone_*.safetensors: "
+                    "features only, heads new)")
     ap.add_argument("--save", help="write the final state_dict here (.pt and .safetensors)")
     ap.add_argument("--json-out")
     a = ap.parse_args()
@@ -160,24 +167,46 @@ def main():
     out = open(a.json_out, "w") if a.json_out else None
 
     model = RelMobNet()
-    if a.init:
+    if a.init and a.init.endswith(".safetensors"):
+        from safetensors.torch import load_file
+        state = {k: v.float() for k, v in load_file(a.init).items()}
+        missing, unexpected = model.load_state_dict(state, strict=False)
+        assert not unexpected and all(not k.startswith("features.") for k in missing), (missing, unexpected)
+    elif a.init:
         model.load_state_dict(torch.load(a.init))
+    first_t = train.t if a.one_stage else train.unit_t
     with torch.no_grad():
-        for head, mean in ((model.t_head[2], train.unit_t.mean(0)), (model.q_head[2], train.q.mean(0))):
-            head.weight.mul_(0.1)
-            head.bias.copy_(mean)
+        for head, mean, kept in ((model.t_head, first_t.mean(0), a.keep_heads == "all"),
+                                 (model.q_head, train.q.mean(0), a.keep_heads is not None)):
+            if not kept:
+                if a.init and a.keep_heads:
+                    fresh = RelMobNet()
+                    head.load_state_dict((fresh.t_head if head is model.t_head else fresh.q_head).state_dict())
+                head[2].weight.mul_(0.1)
+                head[2].bias.copy_(mean)
+        if a.keep_heads == "all" and not a.one_stage:
+            # A pretrained metric translation head, rescaled to the unit labels of stage 1
+            # (as between the stages).
+            back = 1.0 / train.t.norm(dim=1).mean()
+            model.t_head[2].weight.mul_(back)
+            model.t_head[2].bias.mul_(back)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(a.seed)
     start = time.time()
-    for stage, labels in ((1, train.unit_t), (2, train.t))[: a.stages]:
-        if stage == 2:
+    stages = ((2, train.t),) if a.one_stage else ((1, train.unit_t), (2, train.t))[: a.stages]
+    for stage, labels in stages:
+        if stage == 2 and a.stage2_lr is not None:
+            for g in opt.param_groups:
+                g["lr"] = a.stage2_lr
+        if stage == 2 and not a.one_stage:
             scale = train.t.norm(dim=1).mean() / train.unit_t.norm(dim=1).mean()
             with torch.no_grad():
                 model.t_head[2].weight.mul_(scale)
                 model.t_head[2].bias.mul_(scale)
         order = torch.empty(0, dtype=torch.long)
         running = []
-        for step in range(1, a.steps + 1):
+        steps = a.stage2_steps if stage == 2 and a.stage2_steps is not None else a.steps
+        for step in range(1, steps + 1):
             if len(order) < a.batch:
                 order = torch.cat([order, torch.randperm(len(train), generator=gen)])
             i, order = order[: a.batch], order[a.batch :]

@@ -18,6 +18,9 @@ enum Command {
     /// Train two-stage and/or one-stage models and evaluate them (the main job; without
     /// --data on the built-in synthetic scene).
     Train(relmobnet::run::ExperimentArgs),
+    /// Pretrain the backbone the default preset fine-tunes, on generated squares other than
+    /// the built-in one (renders them once), and write it as f16 safetensors.
+    Pretrain(relmobnet::pretrain::PretrainArgs),
     /// Evaluate a checkpoint on the test pairs of one or more scenes: table, per-pair CSV, figures.
     Eval(relmobnet::run::EvalArgs),
     /// Draw keypoints of a test pair's first image and their epipolar lines in the second,
@@ -111,6 +114,9 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => {
             relmobnet::run::experiment(&args)?;
+        }
+        Command::Pretrain(args) => {
+            relmobnet::pretrain::pretrain(&args)?;
         }
         Command::Bench(args) => {
             relmobnet::bench::run(&args)?;

@@ -6,11 +6,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
-/// One-stage or two-stage training.
+/// One-stage or two-stage training, or the first stage alone (pretraining on directions).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Schedule {
     TwoStage,
     OneStage,
+    /// Stage 1 (unit translations) for `stage1_epochs`, no stage 2.
+    FirstStageOnly,
 }
 
 /// Everything a run needs; written to `config.json`.
@@ -35,6 +37,10 @@ pub struct TrainConfig {
     /// Recompute the batch-norm running statistics over the training set (cumulative
     /// average) before every evaluation: each epoch's and each stage's final one.
     pub recalibrate_bn: bool,
+    /// Recalibrate over the first this many training pairs (a seeded random subset, since
+    /// the training set is one) instead of all of them.
+    #[serde(default)]
+    pub recalibrate_pairs: Option<usize>,
     /// Units of the metric translation labels (from the scenes).
     pub units: String,
 }
@@ -65,13 +71,14 @@ impl TrainConfig {
         }
         if self.stage1_epochs + self.stage2_epochs == 0
             || (self.schedule == Schedule::TwoStage && (self.stage1_epochs == 0 || self.stage2_epochs == 0))
+            || (self.schedule == Schedule::FirstStageOnly && self.stage1_epochs == 0)
         {
             return bad(format!("epochs must be positive (got {} + {})", self.stage1_epochs, self.stage2_epochs));
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return bad(format!("--lr must be positive (got {})", self.lr));
         }
-        if self.max_train_pairs == Some(0) || self.max_test_pairs == Some(0) {
+        if self.max_train_pairs == Some(0) || self.max_test_pairs == Some(0) || self.recalibrate_pairs == Some(0) {
             return bad("pair limits must be at least 1".into());
         }
         Ok(())

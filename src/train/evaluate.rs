@@ -58,9 +58,16 @@ pub fn evaluate(
     Ok((results, total_loss / set.samples.len().max(1) as f64))
 }
 
-/// Recomputes every batch-norm running statistic over the training set as a cumulative
-/// average (PyTorch's momentum = None), then restores the layers' momentum.
-pub fn recalibrate_batch_norm(gpu: &Gpu, model: &mut RelMobNet, train: &PairSet, batch: usize) -> Result<()> {
+/// Recomputes every batch-norm running statistic over the first `pairs` training pairs (all
+/// when `None`) as a cumulative average (PyTorch's momentum = None), then restores the
+/// layers' momentum. Returns the number of pairs used.
+pub fn recalibrate_batch_norm(
+    gpu: &Gpu,
+    model: &mut RelMobNet,
+    train: &PairSet,
+    pairs: Option<usize>,
+    batch: usize,
+) -> Result<usize> {
     let mut saved = Vec::new();
     for bn in model.features.batch_norms_mut() {
         let c = bn.running_mean.numel();
@@ -71,7 +78,7 @@ pub fn recalibrate_batch_norm(gpu: &Gpu, model: &mut RelMobNet, train: &PairSet,
     }
     {
         let _g = crate::autograd::no_grad();
-        let idx: Vec<usize> = (0..train.samples.len()).collect();
+        let idx: Vec<usize> = (0..pairs.unwrap_or(usize::MAX).min(train.samples.len())).collect();
         for chunk in idx.chunks(batch.max(1)) {
             let b = train.batch(chunk, LabelSet::MetricTranslation);
             let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
@@ -82,5 +89,5 @@ pub fn recalibrate_batch_norm(gpu: &Gpu, model: &mut RelMobNet, train: &PairSet,
     for (bn, m) in model.features.batch_norms_mut().into_iter().zip(saved) {
         bn.momentum = m;
     }
-    Ok(())
+    Ok(pairs.unwrap_or(usize::MAX).min(train.samples.len()))
 }

@@ -130,6 +130,9 @@ pub(crate) struct Run<'g> {
     head_loaded: bool,
     /// Whether the batch-norm statistics were recalibrated after the last step.
     stats_fresh: bool,
+    /// The last epoch's test evaluation while no step has been taken since (the stage's
+    /// final evaluation reuses it instead of running the same model over the same pairs).
+    last_eval: Option<(Vec<PairResult>, f64)>,
 }
 
 impl Run<'_> {
@@ -138,6 +141,7 @@ impl Run<'_> {
     fn start_stage(&mut self, si: usize, stages: &[Stage], progress: &Progress) -> Result<()> {
         let stage = &stages[si];
         self.trainer.reset_optimizer()?;
+        self.last_eval = None;
         let (t_mean, q_mean, t_len) = self.train_set.label_means(stage.labels);
         if si == 0 && !self.head_loaded {
             self.trainer.model.start_heads_at(t_mean, q_mean)?;
@@ -178,6 +182,7 @@ impl Run<'_> {
                 chunk.chunks(self.cfg.micro_batch).map(|m| self.train_set.batch(m, stage.labels)).collect();
             let pending = self.trainer.record_step(self.gpu, &micro)?;
             self.stats_fresh = false;
+            self.last_eval = None;
             fail::point("step");
             on_step()?;
             let outcome = pending.wait()?;
@@ -215,9 +220,8 @@ impl Run<'_> {
     }
 
     /// The end-of-epoch evaluation on the test pairs.
-    fn epoch_record(&self, stage: &Stage, epoch: usize, loss_sum: f64, start: Instant) -> Result<EpochRecord> {
-        let (results, test_loss) =
-            evaluate(self.gpu, &self.trainer.model, &self.test_set, stage.labels, self.cfg.micro_batch)?;
+    fn epoch_record(&mut self, stage: &Stage, epoch: usize, loss_sum: f64, start: Instant) -> Result<EpochRecord> {
+        let (results, test_loss) = self.test_evaluation(stage)?;
         let sums = eval::summarize(&results);
         let all = sums.last().expect("summaries end with the overall row");
         Ok(EpochRecord {
@@ -229,6 +233,16 @@ impl Run<'_> {
             median_r: all.median_r,
             seconds: start.elapsed().as_secs_f64(),
         })
+    }
+
+    /// The model on the test pairs, or the last epoch's figures when no step was taken since.
+    fn test_evaluation(&mut self, stage: &Stage) -> Result<(Vec<PairResult>, f64)> {
+        if let Some(done) = &self.last_eval {
+            return Ok(done.clone());
+        }
+        let done = evaluate(self.gpu, &self.trainer.model, &self.test_set, stage.labels, self.cfg.micro_batch)?;
+        self.last_eval = Some(done.clone());
+        Ok(done)
     }
 
     /// A non-finite loss or gradient stops the run, naming the step and the last good checkpoint.
@@ -271,12 +285,12 @@ impl Run<'_> {
             return Ok(());
         }
         let t = Instant::now();
-        recalibrate_batch_norm(self.gpu, &mut self.trainer.model, &self.train_set, self.cfg.micro_batch)?;
+        let (model, set) = (&mut self.trainer.model, &self.train_set);
+        let pairs = recalibrate_batch_norm(self.gpu, model, set, self.cfg.recalibrate_pairs, self.cfg.micro_batch)?;
         self.stats_fresh = true;
         progress.line(&format!(
-            "stage {}: batch-norm statistics recalibrated over {} training pairs ({:.0} s)",
+            "stage {}: batch-norm statistics recalibrated over {pairs} training pairs ({:.0} s)",
             stage.id,
-            self.train_set.samples.len(),
             t.elapsed().as_secs_f64()
         ));
         Ok(())
@@ -285,8 +299,8 @@ impl Run<'_> {
     /// A stage's end: recalibration, the final evaluation, the stage checkpoint and predictions.
     fn finish_stage(&mut self, si: usize, stage: &Stage, progress: &Progress) -> Result<Vec<PairResult>> {
         self.recalibrate(stage, progress)?;
-        let (gpu, cfg) = (self.gpu, &self.cfg);
-        let (results, test_loss) = evaluate(gpu, &self.trainer.model, &self.test_set, stage.labels, cfg.micro_batch)?;
+        let (results, test_loss) = self.test_evaluation(stage)?;
+        let cfg = &self.cfg;
         let sums = eval::summarize(&results);
         let all = sums.last().expect("summaries end with the overall row");
         progress.line(&format!(

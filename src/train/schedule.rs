@@ -52,6 +52,9 @@ impl TrainConfig {
                 Stage { id: StageId::First, labels: LabelSet::UnitTranslation, epochs: self.stage1_epochs },
                 Stage { id: StageId::Second, labels: LabelSet::MetricTranslation, epochs: self.stage2_epochs },
             ],
+            Schedule::FirstStageOnly => {
+                vec![Stage { id: StageId::First, labels: LabelSet::UnitTranslation, epochs: self.stage1_epochs }]
+            }
             Schedule::OneStage => vec![Stage {
                 id: StageId::Only,
                 labels: LabelSet::MetricTranslation,
