@@ -210,3 +210,50 @@ fn unwritable_output_locations_are_errors_naming_the_path() {
     }
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn pretrain_renders_other_squares_runs_both_phases_and_writes_a_backbone_with_its_recipe() {
+    let root = std::env::temp_dir().join(format!("relmobnet-pretrain-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let out = root.join("backbone.safetensors");
+    let refused = bin().args(["pretrain", "--worlds", "0,1", "--out"]).arg(&out).output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr).into_owned();
+    assert!(!refused.status.success() && err.contains("world 0"), "{err}");
+    assert!(!out.exists() && !root.exists(), "refused before any work");
+    // The recipe at toy size: one generated square, 2 turning steps, 2 + 1 walking steps.
+    let args = ["pretrain", "--worlds", "1", "--height", "32", "--turn-steps", "2", "--walk-steps", "2", "--test-pairs", "8"];
+    let run = bin()
+        .args(args)
+        .arg("--out")
+        .arg(&out)
+        .arg("--scenes")
+        .arg(root.join("scenes"))
+        .arg("--runs")
+        .arg(root.join("runs"))
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&run.stdout).into_owned() + &String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{log}");
+    for scene in ["turn1-56x32", "walk1-56x32"] {
+        assert!(root.join("scenes").join(scene).join("dataset_test.txt").is_file(), "{scene} rendered: {log}");
+    }
+    // Phase 1 is stage 1 alone; phase 2 starts from phase 1's backbone and runs both stages.
+    let runs = root.join("runs");
+    assert!(runs.join("pretrain-turn/checkpoints/stage1.safetensors").is_file(), "{log}");
+    assert!(!runs.join("pretrain-turn/checkpoints/stage2.safetensors").exists());
+    assert!(runs.join("pretrain-walk/checkpoints/stage2.safetensors").is_file(), "{log}");
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(runs.join("pretrain-walk/config.json")).unwrap()).unwrap();
+    assert!(cfg["weights"].as_str().unwrap().ends_with("pretrain-turn/backbone.safetensors"), "{cfg}");
+    assert_eq!(cfg["scenes"].as_array().unwrap().len(), 2, "walks and turns: {cfg}");
+    assert!(!weights::has_heads(&out).unwrap(), "a backbone");
+    let meta = relmobnet::pretrain::pretraining_metadata(&out).unwrap();
+    for key in ["source", "command", "data", "steps", "seconds", "heldout"] {
+        assert!(meta.contains_key(&format!("relmobnet.pretraining.{key}")), "{key} missing from {meta:?}");
+    }
+    assert!(meta["relmobnet.pretraining.command"].contains("--turn-steps 2 --walk-steps 2"), "{meta:?}");
+    let mut m = RelMobNet::new(gpu(), 1).unwrap();
+    let report = weights::load(gpu(), &mut m, &out, weights::LoadScope::Backbone).unwrap();
+    assert!(report.loaded > 0 && report.converted > 0, "stored as f16: {report:?}");
+    std::fs::remove_dir_all(&root).unwrap();
+}

@@ -188,7 +188,7 @@ fn f32_to_f16(v: f32) -> u16 {
 
 #[test]
 fn the_shipped_backbone_loads_and_says_how_it_was_made() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/relmobnet_backbone_turning.safetensors");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/relmobnet_backbone.safetensors");
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap_or_default();
@@ -197,6 +197,7 @@ fn the_shipped_backbone_loads_and_says_how_it_was_made() {
         assert!(meta.get(&k).is_some_and(|v| !v.is_empty()), "{k} missing from {meta:?}");
     }
     assert!(meta["relmobnet.pretraining.data"].contains("worlds 1-4"), "pretrained on other squares than world 0");
+    assert_eq!(path, std::path::Path::new(relmobnet::run::SHIPPED_BACKBONE), "the file the default preset fine-tunes");
     assert!(!weights::has_heads(&path).unwrap(), "a backbone: the pose heads start afresh");
     let mut m = RelMobNet::new(gpu(), 1).unwrap();
     let report = weights::load(gpu(), &mut m, &path, LoadScope::Backbone).unwrap();

@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 seconds=${1:-120}
 shift || true
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || targets=(cambridge_labels pair_lists colmap_text colmap_binary weights)
+[ ${#targets[@]} -gt 0 ] || targets=(cambridge_labels pair_lists colmap_text colmap_binary colmap_import weights)
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 
 # The committed corpus (fuzz/seeds/: seeds and every crash ever found, replayed by

@@ -6,7 +6,10 @@
 use std::path::Path;
 
 use crate::data::cambridge::{check_relative, parse_labels, Frame, ReadOptions, ReadReport};
-use crate::data::colmap::{parse_cameras_binary, parse_cameras_text, parse_images_binary, parse_images_text};
+use crate::data::colmap::{
+    parse_cameras_binary, parse_cameras_text, parse_images_binary, parse_images_text, rereference, test_split_start,
+    Scale,
+};
 use crate::data::pairs::{parse_plain, parse_rpnet, Pair};
 use crate::weights::{check_file, Checked, Expected, LoadScope};
 
@@ -14,11 +17,12 @@ use crate::weights::{check_file, Checked, Expected, LoadScope};
 pub type Harness = fn(&[u8]);
 
 /// Every harness by its target name (the folder names under `fuzz/seeds/`).
-pub const TARGETS: [(&str, Harness); 5] = [
+pub const TARGETS: [(&str, Harness); 6] = [
     ("cambridge_labels", cambridge_labels),
     ("pair_lists", pair_lists),
     ("colmap_text", colmap_text),
     ("colmap_binary", colmap_binary),
+    ("colmap_import", colmap_import),
     ("weights", weights),
 ];
 
@@ -86,6 +90,35 @@ pub fn colmap_binary(data: &[u8]) {
         }
     }
     let _ = parse_cameras_binary(Path::new("fuzz/cameras.bin"), data);
+}
+
+/// `import-colmap`'s flow short of copying images: a text or binary model (the first byte
+/// picks, and the scale and the test fraction), re-referenced under a factor or a known
+/// distance between two of its images, then split. Imported frames are in name order with
+/// finite centres, the first at the origin with no rotation, and both splits non-empty.
+pub fn colmap_import(data: &[u8]) {
+    let Some((&mode, rest)) = data.split_first() else { return };
+    let parsed = if mode & 1 == 0 {
+        parse_images_text(Path::new("fuzz/images.txt"), &String::from_utf8_lossy(rest))
+    } else {
+        parse_images_binary(Path::new("fuzz/images.bin"), rest)
+    };
+    let Ok(images) = parsed else { return };
+    let scale = match (mode & 2, images.first(), images.last()) {
+        (0, ..) | (_, None, _) | (_, _, None) => Scale::Factor { factor: 1.0 + (mode >> 4) as f64, units: "m".into() },
+        (_, Some(a), Some(b)) => Scale::KnownDistance { first: a.name.clone(), second: b.name.clone(), metres: 3.2 },
+    };
+    let fraction = ((mode >> 2) & 3) as f64 * 0.25 + 0.1;
+    let Ok((frames, _units)) = rereference(images, &scale) else { return };
+    assert!(frames.windows(2).all(|w| w[0].name <= w[1].name), "name order");
+    for f in &frames {
+        assert!(f.pose.centre.is_finite() && (f.pose.rotation.length() - 1.0).abs() < 1e-6, "{f:?}");
+    }
+    let first = &frames[0].pose;
+    assert!(first.centre.length() < 1e-9 && first.rotation.w.abs() > 1.0 - 1e-9, "first frame {first:?}");
+    if let Ok(start) = test_split_start(frames.len(), fraction) {
+        assert!(start >= 1 && start < frames.len(), "split at {start} of {}", frames.len());
+    }
 }
 
 /// safetensors weights: one checked value of the right size per expected tensor.

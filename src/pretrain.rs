@@ -38,6 +38,9 @@ pub struct PretrainArgs {
     pub walk_steps: usize,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Held-out pairs each phase is evaluated on.
+    #[arg(long, default_value_t = 250)]
+    pub test_pairs: usize,
     /// Where the pretraining scenes are rendered (once).
     #[arg(long, default_value = "data/pretrain")]
     pub scenes: PathBuf,
@@ -128,7 +131,7 @@ fn phase_config(
         seed: args.seed,
         weights,
         max_train_pairs: Some(pairs),
-        max_test_pairs: Some(250),
+        max_test_pairs: Some(args.test_pairs),
         recalibrate_bn: true,
         recalibrate_pairs: Some(crate::run::DEFAULT_RECALIBRATE_PAIRS),
         units: crate::pose::DEFAULT_UNITS.into(),
@@ -226,10 +229,11 @@ fn metadata(
     put(
         "heldout",
         format!(
-            "turning: median R {:.2} deg; walks and turns: median t {:.2} m, R {:.2} deg (250 held-out pairs each)",
+            "turning: median R {:.2} deg; walks and turns: median t {:.2} m, R {:.2} deg ({} held-out pairs each)",
             median_r(turned),
             median_t(walked),
-            median_r(walked)
+            median_r(walked),
+            args.test_pairs
         ),
     );
     m

@@ -5,8 +5,8 @@ pairs RPNet's rule makes on scene folders (e.g. the built-in synthetic scene).
     python3 tools/pair_stats.py --cambridge ../shared/cambridge/KingsCollege ... --scene data/synth-96 ...
 
 Prints a Markdown table of the rotation angle and |t| (median, p90, max) per scene and split,
-then the rotation histogram (10° bins) of each test split as shares of its pairs, as in
-docs/DATA.md. Relative pose as the paper and RPNet define it (q_rel = q2 q1⁻¹,
+then the histograms of rotation (10° bins) and of |t| of each test split as shares of its
+pairs, as in docs/DATA.md. Relative pose as the paper and RPNet define it (q_rel = q2 q1⁻¹,
 t_rel = R2 (c1 − c2)).
 """
 
@@ -18,6 +18,7 @@ import numpy as np
 from train_pytorch import read_labels, relative, rpnet_pairs
 
 BINS = list(range(0, 100, 10)) + [180]
+DIST_BINS = [0, 2, 4, 6, 8, 10, 12, 15, 20, float("inf")]
 
 
 def frame(fields):
@@ -79,6 +80,14 @@ def main():
         if split == "test":
             counts, _ = np.histogram(rot, bins=BINS)
             print(f"| {name} | " + " | ".join(f"{100 * c / len(rot):.0f} %" for c in counts) + " |")
+    print()
+    labels = [f"{lo:g}–{hi:g} m" for lo, hi in zip(DIST_BINS[:-2], DIST_BINS[1:-1])] + [f"≥ {DIST_BINS[-2]:g} m"]
+    print("| scene (test pairs) | " + " | ".join(labels) + " |")
+    print("|---|" + "---:|" * len(labels))
+    for name, split, (_, dist) in sets:
+        if split == "test":
+            counts, _ = np.histogram(dist, bins=DIST_BINS)
+            print(f"| {name} | " + " | ".join(f"{100 * c / len(dist):.0f} %" for c in counts) + " |")
 
 
 if __name__ == "__main__":

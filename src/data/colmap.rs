@@ -327,15 +327,21 @@ pub fn rereference(mut images: Vec<ColmapImage>, scale: &Scale) -> Result<(Vec<C
     if !(factor > 0.0 && factor.is_finite()) {
         return Err(Error::InvalidArgument(format!("scale factor {factor} must be positive")));
     }
-    let first = images.first().ok_or_else(|| Error::InvalidArgument("the model has no images".into()))?.pose;
-    let out = images
-        .into_iter()
-        .map(|im| {
-            let rotation = im.pose.rotation * first.rotation.conjugate();
-            let centre = first.rotation * (im.pose.centre - first.centre) * factor;
-            ColmapImage { pose: CameraPose::new(centre, rotation), ..im }
-        })
-        .collect();
+    let head = images.first().ok_or_else(|| Error::InvalidArgument("the model has no images".into()))?;
+    let (first, first_name) = (head.pose, head.name.clone());
+    let mut out = Vec::with_capacity(images.len());
+    for im in images {
+        let rotation = im.pose.rotation * first.rotation.conjugate();
+        let centre = first.rotation * (im.pose.centre - first.centre) * factor;
+        // Finite centres far apart, or a tiny known distance, can overflow once scaled.
+        if !centre.is_finite() {
+            return Err(Error::InvalidArgument(format!(
+                "image {}: its centre relative to {} times the scale {factor} is not a finite number",
+                im.name, first_name
+            )));
+        }
+        out.push(ColmapImage { pose: CameraPose::new(centre, rotation), ..im });
+    }
     Ok((out, units))
 }
 
