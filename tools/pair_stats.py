@@ -53,6 +53,16 @@ def row(name, split, rot, dist):
             f"| {np.median(dist):.2f} / {p(dist, 90):.2f} |")
 
 
+def histogram(sets, which, bins, labels):
+    """Shares of each test split's pairs per bin of rotation (which=0) or distance (1)."""
+    print("| scene (test pairs) | " + " | ".join(labels) + " |")
+    print("|---|" + "---:|" * len(labels))
+    for name, split, values in sets:
+        if split == "test":
+            counts, _ = np.histogram(values[which], bins=bins)
+            print(f"| {name} | " + " | ".join(f"{100 * c / len(values[which]):.0f} %" for c in counts) + " |")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cambridge", nargs="*", default=[], help="Cambridge scene folders with RPNet's lists")
@@ -73,22 +83,10 @@ def main():
     for name, split, (rot, dist) in sets:
         print(row(name, split, rot, dist))
     print()
-    labels = [f"{lo}–{hi}°" for lo, hi in zip(BINS[:-1], BINS[1:])]
-    print("| scene (test pairs) | " + " | ".join(labels) + " |")
-    print("|---|" + "---:|" * len(labels))
-    for name, split, (rot, _) in sets:
-        if split == "test":
-            counts, _ = np.histogram(rot, bins=BINS)
-            print(f"| {name} | " + " | ".join(f"{100 * c / len(rot):.0f} %" for c in counts) + " |")
+    histogram(sets, 0, BINS, [f"{lo}–{hi}°" for lo, hi in zip(BINS[:-1], BINS[1:])])
     print()
-    labels = [f"{lo:g}–{hi:g} m" for lo, hi in zip(DIST_BINS[:-2], DIST_BINS[1:-1])] + [f"≥ {DIST_BINS[-2]:g} m"]
-    print("| scene (test pairs) | " + " | ".join(labels) + " |")
-    print("|---|" + "---:|" * len(labels))
-    for name, split, (_, dist) in sets:
-        if split == "test":
-            counts, _ = np.histogram(dist, bins=DIST_BINS)
-            print(f"| {name} | " + " | ".join(f"{100 * c / len(dist):.0f} %" for c in counts) + " |")
-
+    histogram(sets, 1, DIST_BINS, [f"{lo:g}–{hi:g} m" for lo, hi in zip(DIST_BINS[:-2], DIST_BINS[1:-1])]
+              + [f"≥ {DIST_BINS[-2]:g} m"])
 
 if __name__ == "__main__":
     main()
