@@ -59,8 +59,30 @@ fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmo
     let (dx, dgamma, dbeta) = reference::backward_train(&x64, &f64s(&dy), &f64s(&gamma), n, c, hw, EPS);
     let gtol = dot_tolerance(n * hw) + offset * 1e-7;
     assert_close(&format!("{label} dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 10.0 * gtol, 1e-4);
-    assert_close(&format!("{label} dgamma"), &grads.get(&gt).unwrap().to_vec().unwrap(), &dgamma, gtol, 1e-2);
-    assert_close(&format!("{label} dbeta"), &grads.get(&bt).unwrap().to_vec().unwrap(), &dbeta, gtol, 1e-2);
+    // dγ and dβ are per-channel sums of n·h·w unit-scale terms (dy·x̂ and dy) that can cancel
+    // to nearly zero, where a relative error means nothing: judge each against the a-priori
+    // bound of an f32 sum, (k + 2)·2⁻²⁴·Σ|terms| (recursive summation; the kernel's tree is
+    // tighter), plus x̂'s own forward error for dγ, with a factor 2 to spare.
+    let k = n * hw;
+    let (mut abs_dgamma, mut abs_dbeta) = (vec![0.0; c], vec![0.0; c]);
+    for (i, &d) in dy.iter().enumerate() {
+        let ch = (i / hw) % c;
+        let xhat = (x64[i] - st[ch].0) / (st[ch].1 + EPS).sqrt();
+        abs_dgamma[ch] += (d as f64 * xhat).abs();
+        abs_dbeta[ch] += (d as f64).abs();
+    }
+    let sum_err = (k + 2) as f64 * f32::EPSILON as f64 / 2.0;
+    let got_dgamma = grads.get(&gt).unwrap().to_vec().unwrap();
+    let got_dbeta = grads.get(&bt).unwrap().to_vec().unwrap();
+    for ch in 0..c {
+        for (name, got, want, bound) in [
+            ("dgamma", got_dgamma[ch], dgamma[ch], 2.0 * (sum_err + tol) * abs_dgamma[ch] + 1e-12),
+            ("dbeta", got_dbeta[ch], dbeta[ch], 2.0 * sum_err * abs_dbeta[ch] + 1e-12),
+        ] {
+            let err = (got as f64 - want).abs();
+            assert!(err <= bound, "{label} {name}[{ch}]: got {got}, expected {want}: error {err:.3e} above the bound {bound:.3e}");
+        }
+    }
 
     // Evaluation mode: the running statistics, which must stay as they are.
     let before = (rm.to_vec().unwrap(), rv.to_vec().unwrap());
