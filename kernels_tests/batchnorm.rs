@@ -80,7 +80,10 @@ fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmo
             ("dbeta", got_dbeta[ch], dbeta[ch], 2.0 * sum_err * abs_dbeta[ch] + 1e-12),
         ] {
             let err = (got as f64 - want).abs();
-            assert!(err <= bound, "{label} {name}[{ch}]: got {got}, expected {want}: error {err:.3e} above the bound {bound:.3e}");
+            assert!(
+                err <= bound,
+                "{label} {name}[{ch}]: got {got}, expected {want}: error {err:.3e} above the bound {bound:.3e}"
+            );
         }
     }
 

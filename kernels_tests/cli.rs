@@ -221,7 +221,8 @@ fn pretrain_renders_other_squares_runs_both_phases_and_writes_a_backbone_with_it
     assert!(!refused.status.success() && err.contains("world 0"), "{err}");
     assert!(!out.exists() && !root.exists(), "refused before any work");
     // The recipe at toy size: one generated square, 2 turning steps, 2 + 1 walking steps.
-    let args = ["pretrain", "--worlds", "1", "--height", "32", "--turn-steps", "2", "--walk-steps", "2", "--test-pairs", "8"];
+    let args =
+        ["pretrain", "--worlds", "1", "--height", "32", "--turn-steps", "2", "--walk-steps", "2", "--test-pairs", "8"];
     let run = bin()
         .args(args)
         .arg("--out")

@@ -70,11 +70,9 @@ fn texture_from_rgb(gpu: &Gpu, rgb: &image::RgbImage, format: wgpu::TextureForma
 }
 
 fn synth_frame(seed: u64, w: usize, h: usize) -> image::RgbImage {
-    let pose = relmobnet::data::synth::walk(
-        &relmobnet::data::synth::World::square(),
-        &mut relmobnet::rng::Rng::new(seed),
-        1,
-    )[0];
+    let pose =
+        relmobnet::data::synth::walk(&relmobnet::data::synth::World::square(), &mut relmobnet::rng::Rng::new(seed), 1)
+            [0];
     image::RgbImage::from_raw(w as u32, h as u32, relmobnet::data::synth::render(&pose, w, h, 1)).unwrap()
 }
 

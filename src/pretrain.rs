@@ -12,7 +12,9 @@ use std::time::Instant;
 
 use clap::Args;
 
-use crate::data::synth::{write_scene, Motion, SynthConfig};
+use clap::ValueEnum;
+
+use crate::data::synth::{write_scene_once, Motion, SynthConfig};
 use crate::error::{Error, Result};
 use crate::gpu::{Gpu, GpuOptions};
 use crate::train::{self, Progress, Schedule, TrainConfig};
@@ -72,38 +74,27 @@ pub fn pretraining_scenes(args: &PretrainArgs, kind: (Motion, usize, usize, u64)
                 world,
                 ..SynthConfig::at_height(args.height)
             };
-            let name = format!("{}{world}-{}x{}", motion_name(motion), config.width, config.height);
+            // The motion's name on the command line (`--motion turn`) names the folder.
+            let motion_name = motion.to_possible_value().map(|v| v.get_name().to_string()).unwrap_or_default();
+            let name = format!("{motion_name}{world}-{}x{}", config.width, config.height);
             (args.scenes.join(name), config)
         })
         .collect()
 }
 
-fn motion_name(m: Motion) -> &'static str {
-    match m {
-        Motion::Turn => "turn",
-        Motion::Walk => "walk",
-        Motion::Wander => "wander",
-    }
-}
-
-/// Renders the scenes that are not there yet (each to a temporary folder, then renamed).
+/// Renders the scenes that are not there yet.
 fn render_missing(scenes: &[(PathBuf, SynthConfig)], progress: &Progress) -> Result<()> {
     for (dir, config) in scenes {
-        if dir.join("dataset_test.txt").is_file() {
-            continue;
-        }
         let t = Instant::now();
-        let tmp = PathBuf::from(format!("{}.partial", dir.display()));
-        let _ = std::fs::remove_dir_all(&tmp);
-        let (train, test) = write_scene(&tmp, config)?;
-        std::fs::rename(&tmp, dir).map_err(crate::fs::io_err(dir))?;
-        progress.line(&format!(
-            "rendered {} ({} + {} frames) in {:.1} s",
-            dir.display(),
-            train.len(),
-            test.len(),
-            t.elapsed().as_secs_f64()
-        ));
+        if let Some((train, test)) = write_scene_once(dir, config)? {
+            progress.line(&format!(
+                "rendered {} ({} + {} frames) in {:.1} s",
+                dir.display(),
+                train.len(),
+                test.len(),
+                t.elapsed().as_secs_f64()
+            ));
+        }
     }
     Ok(())
 }
@@ -163,7 +154,8 @@ fn turn_backbone(args: &PretrainArgs) -> PathBuf {
 pub fn pretrain(args: &PretrainArgs) -> Result<PathBuf> {
     if args.worlds.is_empty() || args.worlds.contains(&0) {
         return Err(Error::InvalidArgument(
-            "--worlds: give generated squares (1, 2, …); world 0 is the built-in square the main job is tested on".into(),
+            "--worlds: give generated squares (1, 2, …); world 0 is the built-in square the main job is tested on"
+                .into(),
         ));
     }
     let start = Instant::now();
@@ -224,7 +216,10 @@ fn metadata(
         ),
     );
     put("data", format!("worlds {}: turning on the spot, then walks and turns; never world 0", worlds.join(", ")));
-    put("steps", format!("{} turning + {} + {} walks and turns", args.turn_steps, args.walk_steps, args.walk_steps / 2));
+    put(
+        "steps",
+        format!("{} turning + {} + {} walks and turns", args.turn_steps, args.walk_steps, args.walk_steps / 2),
+    );
     put("seconds", format!("{:.0}", start.elapsed().as_secs_f64()));
     put(
         "heldout",
@@ -241,14 +236,6 @@ fn metadata(
 
 /// The `relmobnet.pretraining.*` metadata of a file (empty for other weights).
 pub fn pretraining_metadata(path: &Path) -> Result<HashMap<String, String>> {
-    let bytes = std::fs::read(path).map_err(crate::fs::io_err(path))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
-        .map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("not a safetensors file: {e}") })?;
-    Ok(header
-        .metadata()
-        .clone()
-        .unwrap_or_default()
-        .into_iter()
-        .filter(|(k, _)| k.starts_with("relmobnet.pretraining."))
-        .collect())
+    let meta = crate::weights::read_metadata(path)?;
+    Ok(meta.into_iter().filter(|(k, _)| k.starts_with("relmobnet.pretraining.")).collect())
 }

@@ -112,7 +112,8 @@ pub struct ExperimentArgs {
 pub const DEFAULT_TRAIN_PAIRS: usize = 512;
 /// The default preset's test pairs (a seeded sample of the held-out walks' pairs).
 pub const DEFAULT_TEST_PAIRS: usize = 250;
-/// The default preset's batch-norm recalibration pairs (docs/TRAINING.md: as good as all).
+/// The default preset's batch-norm recalibration pairs (the twin's research setting; not
+/// measured against all pairs).
 pub const DEFAULT_RECALIBRATE_PAIRS: usize = 400;
 
 /// The pretrained backbone the default preset fine-tunes (weights/README.md says how it was
@@ -131,12 +132,9 @@ fn default_scene(height: usize, progress: &Progress) -> Result<PathBuf> {
         return Ok(dir);
     }
     let t = Instant::now();
-    let tmp = PathBuf::from(format!("{}.partial", dir.display()));
-    let _ = std::fs::remove_dir_all(&tmp);
     progress.line(&format!("rendering the built-in synthetic scene into {} (once)…", dir.display()));
     let config = crate::data::synth::SynthConfig::at_height(height);
-    let (train, test) = crate::data::synth::write_scene(&tmp, &config)?;
-    std::fs::rename(&tmp, &dir).map_err(|source| Error::Io { path: dir.clone(), source })?;
+    let Some((train, test)) = crate::data::synth::write_scene_once(&dir, &config)? else { return Ok(dir) };
     progress.line(&format!(
         "rendered {} training and {} test frames in {:.1} s",
         train.len(),

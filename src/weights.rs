@@ -151,10 +151,15 @@ fn read_counter(view: &safetensors::tensor::TensorView<'_>) -> Option<i64> {
 
 /// Reads the checkpoint metadata only.
 pub fn read_info(path: &Path) -> Result<CheckpointInfo> {
+    Ok(CheckpointInfo::from_metadata(&read_metadata(path)?))
+}
+
+/// A safetensors file's header metadata (empty when it has none).
+pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| format_err(path, format!("not a safetensors file: {e}")))?;
-    Ok(CheckpointInfo::from_metadata(&meta.metadata().clone().unwrap_or_default()))
+    Ok(meta.metadata().clone().unwrap_or_default())
 }
 
 /// Whether a safetensors file carries RelMobNet's pose heads (`t_head.*`, `q_head.*`): a full

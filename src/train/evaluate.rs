@@ -68,6 +68,7 @@ pub fn recalibrate_batch_norm(
     pairs: Option<usize>,
     batch: usize,
 ) -> Result<usize> {
+    let used = pairs.unwrap_or(usize::MAX).min(train.samples.len());
     let mut saved = Vec::new();
     for bn in model.features.batch_norms_mut() {
         let c = bn.running_mean.numel();
@@ -78,7 +79,7 @@ pub fn recalibrate_batch_norm(
     }
     {
         let _g = crate::autograd::no_grad();
-        let idx: Vec<usize> = (0..pairs.unwrap_or(usize::MAX).min(train.samples.len())).collect();
+        let idx: Vec<usize> = (0..used).collect();
         for chunk in idx.chunks(batch.max(1)) {
             let b = train.batch(chunk, LabelSet::MetricTranslation);
             let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
@@ -89,5 +90,5 @@ pub fn recalibrate_batch_norm(
     for (bn, m) in model.features.batch_norms_mut().into_iter().zip(saved) {
         bn.momentum = m;
     }
-    Ok(pairs.unwrap_or(usize::MAX).min(train.samples.len()))
+    Ok(used)
 }

@@ -73,7 +73,18 @@ pub(super) fn prepare<'g>(
     if cfg.micro_batch < cfg.batch {
         progress.line(&format!("batch {} split into micro-batches of {} with gradient accumulation (batch-norm statistics per micro-batch)", cfg.batch, cfg.micro_batch));
     }
-    Ok(Run { gpu, cfg: cfg.clone(), dir, train_set, test_set, trainer, state, head_loaded, stats_fresh: false, last_eval: None })
+    Ok(Run {
+        gpu,
+        cfg: cfg.clone(),
+        dir,
+        train_set,
+        test_set,
+        trainer,
+        state,
+        head_loaded,
+        stats_fresh: false,
+        last_eval: None,
+    })
 }
 
 /// The training and test pairs of the run's scenes.

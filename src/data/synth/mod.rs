@@ -67,6 +67,20 @@ impl Default for SynthConfig {
 
 /// Renders and writes a scene: `seqN/frameXXXXX.png`, `dataset_train.txt`,
 /// `dataset_test.txt`. Sequences 1..=train are the training split, the rest the test split.
+/// Renders a scene into `dir` unless it is there already: into `dir.partial` first, renamed
+/// when complete, so an interrupted render never looks like a scene. Returns the frames
+/// written, or `None` when `dir` already held the scene.
+pub fn write_scene_once(dir: &Path, config: &SynthConfig) -> Result<Option<(Vec<Frame>, Vec<Frame>)>> {
+    if dir.join("dataset_test.txt").is_file() {
+        return Ok(None);
+    }
+    let tmp = std::path::PathBuf::from(format!("{}.partial", dir.display()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let frames = write_scene(&tmp, config)?;
+    std::fs::rename(&tmp, dir).map_err(crate::fs::io_err(dir))?;
+    Ok(Some(frames))
+}
+
 pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<Frame>)> {
     let mut rng = Rng::new(config.seed);
     let world = World::generated(config.world);

@@ -32,14 +32,15 @@ fn walkable(world: &World, p: DVec3, margin: f64) -> bool {
     inside && !near_fountain
 }
 
-/// Tries before [`walk`] gives up finding a path that stays clear of walls and fountain.
+/// Candidate walks [`walk`] draws at most (then it takes the last one). Candidates that turn
+/// fast circle within about 15 m, so clear ones exist in any square for walks of any length.
 const WALK_TRIES: usize = 10_000;
 
-/// A hand-held walk with Cambridge Landmarks' turn statistics: walking pace (0.35–0.6 m a
-/// frame), a steady turn of up to ±1.8° a frame with a slow wobble, the camera turned off
-/// the walking direction by a per-walk angle plus a small pan, pitch and roll jitter and a
-/// little bob. No steering at walls, which is what made [`wander`] turn sharply: a walk is
-/// drawn again until its whole path keeps 2.5 m from the façades and the fountain.
+/// A hand-held walk with Cambridge Landmarks' turn statistics: walking pace (0.45–0.75 m a
+/// frame), a steady turn of up to ±3.6° a frame with a slow wobble, the camera turned off
+/// the walking direction by a per-walk angle plus a pan, pitch and roll jitter and a little
+/// bob. No steering at walls, which is what made [`wander`] turn sharply: a walk is drawn
+/// again until its whole path keeps 2.5 m from the façades and the fountain.
 pub fn walk(world: &World, rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
     let mut path = Vec::new();
     for _ in 0..WALK_TRIES {
@@ -49,7 +50,8 @@ pub fn walk(world: &World, rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
         }
     }
     let look_out = rng.range(-0.6, 0.6);
-    let (pan_amp, pan_freq, pan_phase) = (rng.range(0.05, 0.25), rng.range(0.05, 0.12), rng.range(0.0, std::f64::consts::TAU));
+    let (pan_amp, pan_freq, pan_phase) =
+        (rng.range(0.05, 0.25), rng.range(0.05, 0.12), rng.range(0.0, std::f64::consts::TAU));
     path.iter()
         .enumerate()
         .map(|(i, &(p, heading))| {
@@ -87,8 +89,8 @@ fn walk_path(rng: &mut Rng, frames: usize) -> Vec<(DVec3, f64)> {
 /// off the walking direction by a per-walk angle plus a slow pan, small pitch and roll
 /// jitter, and a little vertical bob. Many short walks give the training set the variety of
 /// headings, turns and viewpoints a model needs to generalise to held-out walks.
-// The oscillation phases are drawn from [0, 6.28) rather than [0, τ): the built-in scene (and
-// the results recorded for it) depend on these exact draws.
+// The oscillation phases are drawn from [0, 6.28) rather than [0, τ): the scenes rendered with
+// these walks (and the results recorded for them) depend on these exact draws.
 #[allow(clippy::approx_constant)]
 pub fn wander(world: &World, rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
     let centre = world.steer_to;
@@ -149,4 +151,3 @@ pub fn turning(world: &World, rng: &mut Rng, frames: usize) -> Vec<CameraPose> {
         })
         .collect()
 }
-
