@@ -10,6 +10,7 @@ mod cli;
 mod colmap;
 mod conv;
 mod data;
+mod device_check;
 mod elementwise;
 mod embedding;
 mod fixtures;

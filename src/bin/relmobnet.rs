@@ -28,6 +28,12 @@ enum Command {
     Epipolar(relmobnet::run::EpipolarArgs),
     /// Time a training step and a batched inference (pairs/s, GFLOP/s, dispatches, memory).
     Bench(relmobnet::bench::BenchArgs),
+    /// List the GPU adapters wgpu finds (name, backend, type, driver), preferred first.
+    Adapters {
+        /// Print one JSON array.
+        #[arg(long)]
+        json: bool,
+    },
     /// Predict the relative pose from IMG1 to IMG2 with a trained checkpoint.
     Predict {
         /// RelMobNet checkpoint (safetensors, PyTorch state_dict names).
@@ -120,6 +126,19 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Bench(args) => {
             relmobnet::bench::run(&args)?;
+        }
+        Command::Adapters { json } => {
+            let adapters = relmobnet::gpu::list_adapters();
+            if json {
+                println!("{}", serde_json::to_string(&adapters)?);
+            } else if adapters.is_empty() {
+                anyhow::bail!("{}", relmobnet::gpu::INSTALL_HINT);
+            } else {
+                for a in &adapters {
+                    let kind = if a.software { "software" } else { "GPU" };
+                    println!("{} ({}, {}, {kind}; {})", a.name, a.backend, a.device_type, a.driver);
+                }
+            }
         }
         Command::Eval(args) => {
             relmobnet::run::evaluate_checkpoint(&args)?;

@@ -77,3 +77,34 @@ pub(crate) fn wanted_limits(adapter: &wgpu::Adapter, portable: bool) -> wgpu::Li
         adapter.limits()
     }
 }
+
+/// What `relmobnet adapters` reports of one adapter.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct AdapterSummary {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    /// A CPU (software) adapter such as lavapipe: real GPUs are the others.
+    pub software: bool,
+}
+
+/// Every adapter wgpu finds, in the order [`select_adapter`] prefers them.
+pub fn list_adapters() -> Vec<AdapterSummary> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    let mut adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    adapters.sort_by_key(|a| preference(a.get_info().device_type));
+    adapters
+        .iter()
+        .map(|a| {
+            let info = a.get_info();
+            AdapterSummary {
+                name: info.name,
+                backend: format!("{:?}", info.backend),
+                device_type: format!("{:?}", info.device_type),
+                driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+                software: info.device_type == wgpu::DeviceType::Cpu,
+            }
+        })
+        .collect()
+}

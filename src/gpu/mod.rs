@@ -14,7 +14,7 @@ mod recorder;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-pub use adapter::{GpuOptions, ADAPTER_ENV, INSTALL_HINT};
+pub use adapter::{list_adapters, AdapterSummary, GpuOptions, ADAPTER_ENV, INSTALL_HINT};
 pub use kernels::{
     Access, KernelParams, KernelSpec, Override, OverrideDecl, OverrideValue, ParamField, ParamScalar, Scalar,
     ShaderFamily, WG,
