@@ -6,6 +6,7 @@ mod common;
 
 mod adam;
 mod batchnorm;
+mod classical;
 mod cli;
 mod colmap;
 mod conv;

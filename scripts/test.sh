@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Runs the test suite on a fresh Debian/Ubuntu machine that has the Rust toolchain:
-# installs lavapipe (software Vulkan) when no Mesa >= 24 Vulkan driver is present, then
-# runs every test in release mode.
+# installs lavapipe (software Vulkan) when no Mesa >= 24 Vulkan driver is present and
+# OpenCV + clang for the classical baseline, then runs every test in release mode with the
+# `classical` feature.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install_lavapipe.sh
-cargo test --release "$@"
+bash scripts/install_opencv.sh
+cargo test --release --features classical "$@"

@@ -1,8 +1,8 @@
 //! The epipolar-line figure (the paper's Fig. 2): keypoints detected in image 1 (Harris
-//! corners), and their epipolar lines in image 2 from the ground-truth relative pose and
-//! from the predicted one, with F = K⁻ᵀ[t]ₓRK⁻¹ and the paper's approximate intrinsics
-//! (FOV 61.9°, principal point at the centre), drawn in matching colours side by side.
-//! No wgpu here.
+//! corners), and their epipolar lines in image 2 from the ground-truth relative pose, from
+//! the classical SIFT + LMedS estimate and from the model's prediction, with
+//! F = K⁻ᵀ[t]ₓRK⁻¹ and the paper's approximate intrinsics (FOV 61.9°, principal point at the
+//! centre), drawn in matching colours side by side under a caption each. No wgpu here.
 
 use std::path::Path;
 
@@ -108,22 +108,44 @@ fn draw_dot(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>) {
     }
 }
 
-/// Writes the three-panel figure: image 1 with keypoints | image 2 with ground-truth
-/// epipolar lines | image 2 with predicted epipolar lines. Returns the keypoints used.
+/// Image 2 with the epipolar lines of `corners` under `rel`, or dimmed without lines when
+/// there is no pose to draw.
+fn lines_panel(image2: &RgbImage, corners: &[(f64, f64)], rel: Option<&RelPose>, k: &glam::DMat3) -> RgbImage {
+    let mut panel = image2.clone();
+    match rel {
+        Some(rel) => {
+            let f = pose::fundamental(rel, k, k);
+            for (i, &p) in corners.iter().enumerate() {
+                draw_line(&mut panel, f * DVec3::new(p.0, p.1, 1.0), palette(i));
+            }
+        }
+        None => panel.pixels_mut().for_each(|p| p.0 = p.0.map(|v| 128 + v / 2)),
+    }
+    panel
+}
+
+fn open_rgb(p: &Path) -> Result<RgbImage> {
+    image::open(p)
+        .map(|i| i.to_rgb8())
+        .map_err(|e| Error::Format { path: p.to_path_buf(), message: format!("not a readable image: {e}") })
+}
+
+/// The classical estimate for the figure's third panel: its pose, or why there is none
+/// (the pair was not solved, or the build has no baseline).
+pub type ClassicalPanel<'a> = std::result::Result<&'a RelPose, String>;
+
+/// Writes the four-panel figure: image 1 with keypoints | image 2 with epipolar lines from
+/// the ground truth | from SIFT + LMedS | from the model. Returns the keypoints used.
 pub fn figure(
     path: &Path,
     image1: &Path,
     image2: &Path,
     truth: &RelPose,
+    classical: ClassicalPanel,
     predicted: &RelPose,
     keypoints: usize,
 ) -> Result<Vec<(f64, f64)>> {
-    let open = |p: &Path| {
-        image::open(p)
-            .map(|i| i.to_rgb8())
-            .map_err(|e| Error::Format { path: p.to_path_buf(), message: format!("not a readable image: {e}") })
-    };
-    let (a, b) = (open(image1)?, open(image2)?);
+    let (a, b) = (open_rgb(image1)?, open_rgb(image2)?);
     if a.dimensions() != b.dimensions() {
         return Err(Error::InvalidArgument(format!("{} and {} differ in size", image1.display(), image2.display())));
     }
@@ -131,21 +153,28 @@ pub fn figure(
     let k = pose::intrinsics(w as f64, h as f64, CAMBRIDGE_FOV_DEG);
     let corners = harris_corners(&a, keypoints, (w.min(h) as f64 / 10.0).max(6.0));
     let mut left = a.clone();
-    let mut gt = b.clone();
-    let mut pr = b.clone();
-    let (f_gt, f_pr) = (pose::fundamental(truth, &k, &k), pose::fundamental(predicted, &k, &k));
     for (i, &p) in corners.iter().enumerate() {
-        let c = palette(i);
-        draw_dot(&mut left, p, c);
-        let x = DVec3::new(p.0, p.1, 1.0);
-        draw_line(&mut gt, f_gt * x, c);
-        draw_line(&mut pr, f_pr * x, c);
+        draw_dot(&mut left, p, palette(i));
     }
-    let gap = 8;
-    let mut out = RgbImage::from_pixel(3 * w + 2 * gap, h, Rgb([255, 255, 255]));
-    image::imageops::overlay(&mut out, &left, 0, 0);
-    image::imageops::overlay(&mut out, &gt, (w + gap) as i64, 0);
-    image::imageops::overlay(&mut out, &pr, (2 * (w + gap)) as i64, 0);
+    let classical_caption = match &classical {
+        Ok(_) => "SIFT + LMedS".to_string(),
+        Err(why) => format!("SIFT + LMedS: {why}"),
+    };
+    let panels = [
+        (left, "image 1: keypoints".to_string()),
+        (lines_panel(&b, &corners, Some(truth), &k), "ground truth".to_string()),
+        (lines_panel(&b, &corners, classical.ok(), &k), classical_caption),
+        (lines_panel(&b, &corners, Some(predicted), &k), "model".to_string()),
+    ];
+    let (gap, strip) = (8, (h / 8).clamp(12, 24));
+    let width = 4 * w + 3 * gap;
+    let captions: Vec<(u32, String)> =
+        panels.iter().enumerate().map(|(i, p)| (i as u32 * (w + gap), p.1.clone())).collect();
+    let mut out = RgbImage::from_pixel(width, h + strip, Rgb([255, 255, 255]));
+    image::imageops::overlay(&mut out, &crate::plots::caption_strip(width, strip, &captions)?, 0, 0);
+    for (i, (panel, _)) in panels.iter().enumerate() {
+        image::imageops::overlay(&mut out, panel, (i as u32 * (w + gap)) as i64, strip as i64);
+    }
     let mut bytes = Vec::new();
     out.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
         .map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("encoding PNG: {e}") })?;

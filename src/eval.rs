@@ -178,23 +178,32 @@ pub fn write_predictions_csv(path: &Path, results: &[PairResult]) -> Result<()> 
     crate::fs::write_atomically(path, s.as_bytes())
 }
 
-/// A results table with one row per (model, scene): Markdown.
+/// A results table with one row per (model, scene): Markdown. A NaN translation figure
+/// (the classical baseline's: a scale two images cannot show) prints as "not observable".
 pub fn table_markdown(rows: &[(String, Vec<Summary>)], units: &str) -> String {
     let mut s = format!(
-        "| model | scene | pairs | median t ({units}) | median R (°) | mean t ({units}) | mean R (°) | t ≤ {} / {} / {} / {} {units} | R ≤ {} / {} / {}° |\n|---|---|---:|---:|---:|---:|---:|---|---|\n",
+        "| model | scene | pairs | median t ({units}) | median R (°) | median direction (°) | mean t ({units}) | mean R (°) | t ≤ {} / {} / {} / {} {units} | R ≤ {} / {} / {}° |\n|---|---|---:|---:|---:|---:|---:|---:|---|---|\n",
         T_THRESHOLDS[0], T_THRESHOLDS[1], T_THRESHOLDS[2], T_THRESHOLDS[3], R_THRESHOLDS[0], R_THRESHOLDS[1], R_THRESHOLDS[2]
     );
+    let metric =
+        |v: f64, digits: usize| if v.is_nan() { "not observable".to_string() } else { format!("{v:.digits$}") };
+    let pct = |v: &[f64]| {
+        if v.iter().any(|p| p.is_nan()) {
+            return "not observable".to_string();
+        }
+        v.iter().map(|p| format!("{:.0}%", 100.0 * p)).collect::<Vec<_>>().join(" / ")
+    };
     for (model, sums) in rows {
         for x in sums {
-            let pct = |v: &[f64]| v.iter().map(|p| format!("{:.0}%", 100.0 * p)).collect::<Vec<_>>().join(" / ");
             let _ = writeln!(
                 s,
-                "| {model} | {} | {} | {:.3} | {:.2} | {:.3} | {:.2} | {} | {} |",
+                "| {model} | {} | {} | {} | {:.2} | {:.2} | {} | {:.2} | {} | {} |",
                 x.scene,
                 x.pairs,
-                x.median_t,
+                metric(x.median_t, 3),
                 x.median_r,
-                x.mean_t,
+                x.median_direction,
+                metric(x.mean_t, 3),
                 x.mean_r,
                 pct(&x.t_under),
                 pct(&x.r_under)

@@ -7,6 +7,7 @@
 
 pub mod autograd;
 pub mod bench;
+pub mod classical;
 pub mod data;
 pub mod epipolar;
 pub mod error;
@@ -24,8 +25,10 @@ pub mod plots;
 pub mod pose;
 pub mod preprocess;
 pub mod pretrain;
+pub mod report;
 pub mod rng;
 pub mod run;
+pub mod scene_eval;
 pub mod tensor;
 pub mod train;
 pub mod weights;

@@ -97,6 +97,23 @@ pub fn cumulative(path: &Path, title: &str, x_label: &str, series: &[(String, Ve
     finish(&tmp, path)
 }
 
+/// Writes each caption (its left edge in pixels, its text) in black on a white strip of
+/// the given size: the panel titles of composite figures.
+pub fn caption_strip(width: u32, height: u32, captions: &[(u32, String)]) -> Result<image::RgbImage> {
+    register_font();
+    let mut buf = vec![255u8; (width * height * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
+        let style = ("sans-serif", (height as f64 * 0.8).max(8.0)).into_font().color(&BLACK);
+        for (x, text) in captions {
+            root.draw_text(text, &style, (*x as i32 + 2, 1)).map_err(|e| plot_err(Path::new("caption"), e))?;
+        }
+        root.present().map_err(|e| plot_err(Path::new("caption"), e))?;
+    }
+    image::RgbImage::from_raw(width, height, buf)
+        .ok_or_else(|| Error::InvalidArgument("caption strip: buffer size".into()))
+}
+
 /// Box plots (median, quartiles, whiskers at 1.5 IQR) of one value per group.
 pub fn box_plot(path: &Path, title: &str, y_label: &str, groups: &[(String, Vec<f64>)]) -> Result<()> {
     register_font();
@@ -225,8 +242,14 @@ pub fn loss_curves(path: &Path, reports: &[&ModelReport]) -> Result<()> {
     finish(&tmp, path)
 }
 
-/// The figures of an experiment; returns their paths.
-pub fn experiment_figures(out: &Path, reports: &[ModelReport], units: &str) -> Result<Vec<PathBuf>> {
+/// The figures of an experiment; returns their paths. `extra_rotation` adds rotation-error
+/// series of methods that are no model (the classical baseline) to the rotation figures.
+pub fn experiment_figures(
+    out: &Path,
+    reports: &[ModelReport],
+    extra_rotation: &[(String, Vec<f64>)],
+    units: &str,
+) -> Result<Vec<PathBuf>> {
     let mut series_t = Vec::new();
     let mut series_r = Vec::new();
     let mut boxes = Vec::new();
@@ -242,6 +265,8 @@ pub fn experiment_figures(out: &Path, reports: &[ModelReport], units: &str) -> R
             boxes.push((label, rs.iter().map(|x| x.r_error_deg).collect()));
         }
     }
+    series_r.extend(extra_rotation.iter().cloned());
+    boxes.extend(extra_rotation.iter().cloned());
     let paths = [
         out.join("cumulative_rotation_error.png"),
         out.join("cumulative_translation_error.png"),

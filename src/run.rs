@@ -2,15 +2,16 @@
 //! scene when no data is given, two-stage and one-stage training, the mean-pose baseline,
 //! the results table and the figures.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Args, Parser, ValueEnum};
 
-use crate::data::dataset::{PairSet, Split};
+use crate::data::dataset::PairSet;
 use crate::error::{Error, Result};
-use crate::eval::{self, ModelReport, PairResult, Summary};
+use crate::eval::ModelReport;
 use crate::gpu::{Gpu, GpuOptions};
+use crate::report;
 use crate::train::{self, Progress, Schedule, TrainConfig};
 
 /// Settings bundles.
@@ -94,6 +95,12 @@ pub struct TrainOptions {
     /// GPU adapter name (substring); default RELMOBNET_ADAPTER, then the best available.
     #[arg(long)]
     pub adapter: Option<String>,
+    /// Leave the classical SIFT + LMedS row out of the report.
+    #[arg(long)]
+    pub no_classical: bool,
+    /// The classical baseline's robust estimator of the essential matrix.
+    #[arg(long, value_enum, default_value_t = crate::classical::Robust::Lmeds)]
+    pub classical_method: crate::classical::Robust,
 }
 
 /// The example's and `relmobnet train`'s arguments.
@@ -228,10 +235,11 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
         reports.push(train_schedule(&gpu, o, &scenes, schedule, &progress)?);
     }
     let cfg = o.config(&scenes, *schedules.last().expect("at least one schedule"));
-    let (baseline, test_set) = baseline_report(&cfg)?;
+    let (baseline, test_set, scene_data) = report::mean_pose_report(&cfg)?;
     reports.push(baseline);
+    let classical = classical_row(o, &scene_data, &test_set, &progress)?;
     let out = o.runs.join(format!("{}-report", o.base_name(&scenes)));
-    let (table, figures) = write_report(&out, &reports, &cfg)?;
+    let (table, figures) = report::write_report(&out, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
     println!(
         "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}",
         test_set.samples.len(),
@@ -245,6 +253,27 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     }
     println!("total run time {:.1} s", start.elapsed().as_secs_f64());
     Ok(reports)
+}
+
+/// The classical baseline on the models' test pairs, unless asked not to or not built.
+fn classical_row(
+    o: &TrainOptions,
+    scenes: &[crate::data::cambridge::Scene],
+    test_set: &PairSet,
+    progress: &Progress,
+) -> Result<Option<report::ClassicalReport>> {
+    if o.no_classical {
+        return Ok(None);
+    }
+    if !crate::classical::AVAILABLE {
+        progress.line(&format!("the report has no SIFT + LMedS row: {}", crate::classical::HOW_TO_ENABLE));
+        return Ok(None);
+    }
+    let t = Instant::now();
+    let options = crate::classical::ClassicalOptions { method: o.classical_method, ..Default::default() };
+    let c = report::classical_report(scenes, &test_set.samples, &options)?;
+    progress.line(&format!("{} on {} test pairs in {:.1} s", c.label, c.results.len(), t.elapsed().as_secs_f64()));
+    Ok(Some(c))
 }
 
 /// Every option and folder, before any work (rendering, opening the GPU).
@@ -302,183 +331,4 @@ fn train_schedule(
         summaries: outcome.summaries,
         history: outcome.history,
     })
-}
-
-/// The mean-pose baseline on the run's test pairs (the same sample the models saw).
-fn baseline_report(cfg: &TrainConfig) -> Result<(ModelReport, PairSet)> {
-    let scene_data = crate::data::dataset::open_scenes(&cfg.scenes)?;
-    let train_set = PairSet::load(&scene_data, Split::Train, cfg.height, cfg.max_train_pairs, cfg.seed)?;
-    let test_set = PairSet::load(&scene_data, Split::Test, cfg.height, cfg.max_test_pairs, cfg.test_seed())?;
-    let mean = eval::mean_pose(&train_set.samples.iter().map(|s| s.rel).collect::<Vec<_>>());
-    let q = crate::pose::wxyz(mean.rotation);
-    let baseline: Vec<PairResult> = test_set
-        .samples
-        .iter()
-        .map(|s| {
-            PairResult::new(&test_set.scene_names[s.scene], &s.name1, &s.name2, &s.rel, mean.translation.to_array(), q)
-        })
-        .collect();
-    let report = ModelReport {
-        label: "mean-pose baseline".into(),
-        summaries: eval::summarize(&baseline),
-        results: baseline,
-        history: Vec::new(),
-    };
-    Ok((report, test_set))
-}
-
-/// The report folder: table (Markdown, CSV), predictions, figures. Returns the table and
-/// the figures written.
-fn write_report(out: &Path, reports: &[ModelReport], cfg: &TrainConfig) -> Result<(String, Vec<PathBuf>)> {
-    std::fs::create_dir_all(out).map_err(crate::fs::io_err(out))?;
-    let rows: Vec<(String, Vec<Summary>)> = reports.iter().map(|r| (r.label.clone(), r.summaries.clone())).collect();
-    let table = eval::table_markdown(&rows, &cfg.units);
-    crate::fs::write_atomically(&out.join("results.md"), table.as_bytes())?;
-    crate::fs::write_atomically(&out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
-    for r in reports {
-        eval::write_predictions_csv(&out.join(format!("predictions_{}.csv", r.label.replace(' ', "_"))), &r.results)?;
-    }
-    let mut figures = crate::plots::experiment_figures(out, reports, &cfg.units)?;
-    if let Some(first) = reports.first().and_then(|r| r.results.first()) {
-        let path = out.join("epipolar_lines.png");
-        epipolar_for(first, &cfg.scenes, &path)?;
-        figures.push(path);
-    }
-    Ok((table, figures))
-}
-
-/// The epipolar figure of one evaluated pair (images at their stored resolution).
-fn epipolar_for(r: &PairResult, scenes: &[PathBuf], path: &std::path::Path) -> Result<()> {
-    let root = scenes
-        .iter()
-        .find(|s| s.file_name().map(|n| n.to_string_lossy() == r.scene).unwrap_or(false))
-        .or(scenes.first())
-        .ok_or_else(|| Error::InvalidArgument("no scene".into()))?;
-    let truth = crate::pose::RelPose {
-        translation: glam::DVec3::from(r.t_true),
-        rotation: crate::pose::quat_wxyz(r.q_true[0], r.q_true[1], r.q_true[2], r.q_true[3]),
-    };
-    let predicted = crate::pose::RelPose {
-        translation: glam::DVec3::from(r.t_pred),
-        rotation: crate::pose::quat_wxyz(r.q_pred[0], r.q_pred[1], r.q_pred[2], r.q_pred[3]),
-    };
-    crate::epipolar::figure(path, &root.join(&r.name1), &root.join(&r.name2), &truth, &predicted, 10)?;
-    Ok(())
-}
-
-/// `relmobnet eval`: a checkpoint on the test pairs of one or more scenes.
-#[derive(Args, Clone, Debug)]
-pub struct EvalArgs {
-    /// RelMobNet checkpoint.
-    #[arg(long)]
-    pub weights: PathBuf,
-    /// Scene folder (repeatable).
-    #[arg(long = "data", required = true)]
-    pub data: Vec<PathBuf>,
-    /// Input height (default: the checkpoint's, else 270).
-    #[arg(long)]
-    pub height: Option<usize>,
-    /// Use at most this many test pairs (a seeded subset).
-    #[arg(long)]
-    pub test_pairs: Option<usize>,
-    /// Output folder for the table, the per-pair CSV and the figures.
-    #[arg(long, default_value = "runs/eval")]
-    pub out: PathBuf,
-    /// Evaluate against unit-length translations (a stage-1 model) instead of metric ones.
-    #[arg(long)]
-    pub unit_translation: bool,
-    #[arg(long)]
-    pub adapter: Option<String>,
-}
-
-/// Evaluates a checkpoint; prints and writes the table; returns the summaries.
-pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
-    let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
-    let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
-    let scenes = crate::data::dataset::open_scenes(&args.data)?;
-    let set =
-        crate::data::dataset::PairSet::load(&scenes, crate::data::dataset::Split::Test, height, args.test_pairs, 1)?;
-    let labels = if args.unit_translation {
-        crate::pose::LabelSet::UnitTranslation
-    } else {
-        crate::pose::LabelSet::MetricTranslation
-    };
-    let (results, loss) = train::evaluate(&gpu, &model, &set, labels, 8)?;
-    let sums = eval::summarize(&results);
-    std::fs::create_dir_all(&args.out).map_err(|source| Error::Io { path: args.out.clone(), source })?;
-    let scene_units = info.translation_units.clone().unwrap_or_else(|| crate::pose::DEFAULT_UNITS.into());
-    let units = labels.units(&scene_units).to_string();
-    let rows =
-        vec![(args.weights.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), sums.clone())];
-    let table = eval::table_markdown(&rows, &units);
-    crate::fs::write_atomically(&args.out.join("results.md"), table.as_bytes())?;
-    crate::fs::write_atomically(&args.out.join("results.csv"), eval::table_csv(&rows).as_bytes())?;
-    eval::write_predictions_csv(&args.out.join("predictions.csv"), &results)?;
-    let report =
-        ModelReport { label: "model".into(), results: results.clone(), summaries: sums.clone(), history: Vec::new() };
-    crate::plots::experiment_figures(&args.out, &[report], &units)?;
-    if let Some(first) = results.first() {
-        epipolar_for(first, &args.data, &args.out.join("epipolar_lines.png"))?;
-    }
-    println!(
-        "{} test pairs at height {height}, mean loss {loss:.4}, on {}\n\n{table}\nwritten to {}",
-        set.samples.len(),
-        gpu.describe(),
-        args.out.display()
-    );
-    Ok(sums)
-}
-
-/// `relmobnet epipolar`: the epipolar figure for one test pair of a scene.
-#[derive(Args, Clone, Debug)]
-pub struct EpipolarArgs {
-    #[arg(long)]
-    pub weights: PathBuf,
-    /// Scene folder.
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Index of the test pair (in the scene's test pair list).
-    #[arg(long, default_value_t = 0)]
-    pub pair: usize,
-    /// Keypoints to draw.
-    #[arg(long, default_value_t = 10)]
-    pub keypoints: usize,
-    /// Output PNG.
-    #[arg(long, default_value = "epipolar_lines.png")]
-    pub out: PathBuf,
-    #[arg(long)]
-    pub adapter: Option<String>,
-}
-
-pub fn epipolar_figure(args: &EpipolarArgs) -> Result<()> {
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
-    let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
-    let height = info.input_height.unwrap_or(crate::inference::DEFAULT_HEIGHT);
-    let scenes = crate::data::dataset::open_scenes(std::slice::from_ref(&args.data))?;
-    let set = crate::data::dataset::PairSet::load(&scenes, crate::data::dataset::Split::Test, height, None, 1)?;
-    let s = set.samples.get(args.pair).ok_or_else(|| {
-        Error::InvalidArgument(format!("--pair {} but the scene has {} test pairs", args.pair, set.samples.len()))
-    })?;
-    let pred =
-        crate::inference::predict_files(&gpu, &model, &args.data.join(&s.name1), &args.data.join(&s.name2), height)?;
-    let predicted = crate::pose::RelPose {
-        translation: glam::DVec3::from(pred.translation),
-        rotation: crate::pose::quat_wxyz(pred.rotation[0], pred.rotation[1], pred.rotation[2], pred.rotation[3]),
-    };
-    crate::epipolar::figure(
-        &args.out,
-        &args.data.join(&s.name1),
-        &args.data.join(&s.name2),
-        &s.rel,
-        &predicted,
-        args.keypoints,
-    )?;
-    println!(
-        "{} → {}: epipolar lines from the ground truth and the prediction written to {}",
-        s.name1,
-        s.name2,
-        args.out.display()
-    );
-    Ok(())
 }

@@ -22,10 +22,13 @@ enum Command {
     /// the built-in one (renders them once), and write it as f16 safetensors.
     Pretrain(relmobnet::pretrain::PretrainArgs),
     /// Evaluate a checkpoint on the test pairs of one or more scenes: table, per-pair CSV, figures.
-    Eval(relmobnet::run::EvalArgs),
+    Eval(relmobnet::scene_eval::EvalArgs),
     /// Draw keypoints of a test pair's first image and their epipolar lines in the second,
-    /// from the ground truth and from the model's prediction.
-    Epipolar(relmobnet::run::EpipolarArgs),
+    /// from the ground truth, from SIFT + LMedS and from the model's prediction.
+    Epipolar(relmobnet::scene_eval::EpipolarArgs),
+    /// The classical baseline alone: SIFT + LMedS (or RANSAC) relative pose on a scene's
+    /// test pairs, through OpenCV (build with --features classical).
+    Classical(relmobnet::scene_eval::ClassicalCommandArgs),
     /// Time a training step and a batched inference (pairs/s, GFLOP/s, dispatches, memory).
     Bench(relmobnet::bench::BenchArgs),
     /// List the GPU adapters wgpu finds (name, backend, type, driver), preferred first.
@@ -124,6 +127,9 @@ fn main() -> anyhow::Result<()> {
         Command::Pretrain(args) => {
             relmobnet::pretrain::pretrain(&args)?;
         }
+        Command::Classical(args) => {
+            relmobnet::scene_eval::classical_command(&args)?;
+        }
         Command::Bench(args) => {
             relmobnet::bench::run(&args)?;
         }
@@ -141,10 +147,10 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::Eval(args) => {
-            relmobnet::run::evaluate_checkpoint(&args)?;
+            relmobnet::scene_eval::evaluate_checkpoint(&args)?;
         }
         Command::Epipolar(args) => {
-            relmobnet::run::epipolar_figure(&args)?;
+            relmobnet::scene_eval::epipolar_figure(&args)?;
         }
         Command::Predict { weights, height, json, adapter, img1, img2 } => {
             let gpu = open_gpu(&adapter)?;

@@ -85,43 +85,11 @@ impl PairSet {
     /// random subset, spread over the scenes in proportion), and decodes the images used at
     /// `height`. All images must have the same size after resizing.
     pub fn load(scenes: &[Scene], split: Split, height: usize, max_pairs: Option<usize>, seed: u64) -> Result<PairSet> {
-        let mut chosen: Vec<(usize, Pair)> = Vec::new();
-        let mut sources = Vec::new();
-        for (si, scene) in scenes.iter().enumerate() {
-            let (p, src) = split_pairs(scene, split, seed.wrapping_add(si as u64))?;
-            sources.push(src);
-            chosen.extend(p.into_iter().map(|p| (si, p)));
-        }
-        if chosen.is_empty() {
-            return Err(Error::InvalidArgument(format!(
-                "no {split:?} pairs in {}",
-                scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
-            )));
-        }
-        if let Some(max) = max_pairs {
-            if chosen.len() > max {
-                Rng::new(seed ^ 0x5eed).shuffle(&mut chosen);
-                chosen.truncate(max);
-                chosen.sort_by_key(|(s, p)| (*s, p.first, p.second));
-            }
-        }
-        // The distinct images used, in a fixed order.
-        let mut index = std::collections::BTreeMap::new();
-        for (si, p) in &chosen {
-            for f in [p.first, p.second] {
-                let n = index.len();
-                index.entry((*si, f)).or_insert(n);
-            }
-        }
+        let (chosen, sources) = choose_pairs(scenes, split, max_pairs, seed)?;
+        let index = image_index(&chosen);
         let mut order: Vec<((usize, usize), usize)> = index.iter().map(|(k, v)| (*k, *v)).collect();
         order.sort_by_key(|(_, v)| *v);
-        let frame = |si: usize, f: usize| -> &Frame {
-            let s = &scenes[si];
-            match split {
-                Split::Train => &s.train[f],
-                Split::Test => &s.test[f],
-            }
-        };
+        let frame = |si: usize, f: usize| -> &Frame { &split_frames(&scenes[si], split)[f] };
         let images: Vec<PreparedImage> = order
             .par_iter()
             .map(|((si, f), _)| images::load(&scenes[*si].image_path(frame(*si, *f)), height))
@@ -137,20 +105,7 @@ impl PairSet {
                 }
             }
         }
-        let samples = chosen
-            .iter()
-            .map(|(si, p)| {
-                let (a, b) = (frame(*si, p.first), frame(*si, p.second));
-                Sample {
-                    scene: *si,
-                    image1: index[&(*si, p.first)],
-                    image2: index[&(*si, p.second)],
-                    rel: pose::relative(&a.pose, &b.pose),
-                    name1: a.name.clone(),
-                    name2: b.name.clone(),
-                }
-            })
-            .collect();
+        let samples = samples_of(scenes, split, &chosen, &index);
         Ok(PairSet {
             scene_names: scenes.iter().map(|s| s.name.clone()).collect(),
             frames: images.len(),
@@ -158,6 +113,13 @@ impl PairSet {
             samples,
             sources,
         })
+    }
+
+    /// The samples [`PairSet::load`] would choose, without reading any image (for methods
+    /// that read the images themselves, such as the classical baseline).
+    pub fn list(scenes: &[Scene], split: Split, max_pairs: Option<usize>, seed: u64) -> Result<Vec<Sample>> {
+        let (chosen, _) = choose_pairs(scenes, split, max_pairs, seed)?;
+        Ok(samples_of(scenes, split, &chosen, &image_index(&chosen)))
     }
 
     /// Image size (width, height).
@@ -206,6 +168,80 @@ pub struct Batch {
     pub t: Vec<f32>,
     pub q: Vec<f32>,
     pub dims: [usize; 4],
+}
+
+/// Every pair of the split in every scene, or a seeded subset of `max_pairs` of them.
+type Chosen = Vec<(usize, Pair)>;
+
+fn choose_pairs(
+    scenes: &[Scene],
+    split: Split,
+    max_pairs: Option<usize>,
+    seed: u64,
+) -> Result<(Chosen, Vec<PairSource>)> {
+    let mut chosen: Chosen = Vec::new();
+    let mut sources = Vec::new();
+    for (si, scene) in scenes.iter().enumerate() {
+        let (p, src) = split_pairs(scene, split, seed.wrapping_add(si as u64))?;
+        sources.push(src);
+        chosen.extend(p.into_iter().map(|p| (si, p)));
+    }
+    if chosen.is_empty() {
+        return Err(Error::InvalidArgument(format!(
+            "no {split:?} pairs in {}",
+            scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+        )));
+    }
+    if let Some(max) = max_pairs {
+        if chosen.len() > max {
+            Rng::new(seed ^ 0x5eed).shuffle(&mut chosen);
+            chosen.truncate(max);
+            chosen.sort_by_key(|(s, p)| (*s, p.first, p.second));
+        }
+    }
+    Ok((chosen, sources))
+}
+
+/// The distinct images of the chosen pairs, numbered in a fixed order.
+fn image_index(chosen: &Chosen) -> std::collections::BTreeMap<(usize, usize), usize> {
+    let mut index = std::collections::BTreeMap::new();
+    for (si, p) in chosen {
+        for f in [p.first, p.second] {
+            let n = index.len();
+            index.entry((*si, f)).or_insert(n);
+        }
+    }
+    index
+}
+
+fn split_frames(scene: &Scene, split: Split) -> &[Frame] {
+    match split {
+        Split::Train => &scene.train,
+        Split::Test => &scene.test,
+    }
+}
+
+fn samples_of(
+    scenes: &[Scene],
+    split: Split,
+    chosen: &Chosen,
+    index: &std::collections::BTreeMap<(usize, usize), usize>,
+) -> Vec<Sample> {
+    chosen
+        .iter()
+        .map(|(si, p)| {
+            let frames = split_frames(&scenes[*si], split);
+            let (a, b) = (&frames[p.first], &frames[p.second]);
+            Sample {
+                scene: *si,
+                image1: index[&(*si, p.first)],
+                image2: index[&(*si, p.second)],
+                rel: pose::relative(&a.pose, &b.pose),
+                name1: a.name.clone(),
+                name2: b.name.clone(),
+            }
+        })
+        .collect()
 }
 
 /// Opens scene folders (labels only; images are read when a split is loaded).

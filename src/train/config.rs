@@ -48,7 +48,7 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// The seed of the test split's pair sampling (the baseline and `eval` use the same).
     pub fn test_seed(&self) -> u64 {
-        self.seed ^ 1
+        test_sample_seed(self.seed)
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -83,4 +83,10 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+/// The seed of the test-pair sample a run of seed `seed` evaluates on (so `relmobnet eval`
+/// and `relmobnet classical` with the same `--seed` and `--test-pairs` take the same pairs).
+pub fn test_sample_seed(seed: u64) -> u64 {
+    seed ^ 1
 }

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub use checkpoint::{RunDir, RunState};
-pub use config::{Schedule, TrainConfig};
+pub use config::{test_sample_seed, Schedule, TrainConfig};
 pub use evaluate::{evaluate, recalibrate_batch_norm};
 pub use progress::Progress;
 pub use schedule::{Stage, StageId};

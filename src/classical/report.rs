@@ -1,0 +1,160 @@
+//! The baseline's summaries and tables: medians over all pairs (a failure at 180°) and over
+//! the solved ones, the share of failures, and the row it adds to the models' table.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::{ClassicalResult, Outcome};
+use crate::error::Result;
+use crate::eval::{self, median, Summary, R_THRESHOLDS};
+
+/// The baseline on one scene (or "all").
+#[derive(Clone, Debug)]
+pub struct ClassicalSummary {
+    pub scene: String,
+    pub pairs: usize,
+    pub solved: usize,
+    /// Medians and mean over every pair, a failure counted at 180°.
+    pub median_r_all: f64,
+    pub median_direction_all: f64,
+    pub mean_r_all: f64,
+    /// Medians over the solved pairs only (NaN when none was solved).
+    pub median_r_solved: f64,
+    pub median_direction_solved: f64,
+    pub median_inliers: f64,
+    /// Shares of all pairs with a rotation error under [`R_THRESHOLDS`].
+    pub r_under: Vec<f64>,
+}
+
+impl ClassicalSummary {
+    pub fn failure_share(&self) -> f64 {
+        1.0 - self.solved as f64 / self.pairs.max(1) as f64
+    }
+
+    /// The row of the models' table: rotation over all pairs; the metric translation is
+    /// not observable (NaN, which the table prints as such).
+    pub fn as_model_row(&self) -> Summary {
+        Summary {
+            scene: self.scene.clone(),
+            pairs: self.pairs,
+            median_t: f64::NAN,
+            median_r: self.median_r_all,
+            mean_t: f64::NAN,
+            mean_r: self.mean_r_all,
+            median_direction: self.median_direction_all,
+            t_under: vec![f64::NAN; eval::T_THRESHOLDS.len()],
+            r_under: self.r_under.clone(),
+        }
+    }
+}
+
+fn summary_of(scene: &str, rs: &[&ClassicalResult]) -> ClassicalSummary {
+    let solved: Vec<&&ClassicalResult> = rs.iter().filter(|r| r.solved().is_some()).collect();
+    let mut r_all: Vec<f64> = rs.iter().map(|r| r.r_error_deg).collect();
+    let mut d_all: Vec<f64> = rs.iter().map(|r| r.direction_error_deg).collect();
+    let mut r_solved: Vec<f64> = solved.iter().map(|r| r.r_error_deg).collect();
+    let mut d_solved: Vec<f64> = solved.iter().map(|r| r.direction_error_deg).collect();
+    let mut inliers: Vec<f64> = solved.iter().filter_map(|r| r.solved()).map(|e| e.inliers as f64).collect();
+    let n = rs.len().max(1) as f64;
+    ClassicalSummary {
+        scene: scene.into(),
+        pairs: rs.len(),
+        solved: solved.len(),
+        mean_r_all: r_all.iter().sum::<f64>() / n,
+        r_under: R_THRESHOLDS.iter().map(|&t| r_all.iter().filter(|&&x| x <= t).count() as f64 / n).collect(),
+        median_r_all: median(&mut r_all),
+        median_direction_all: median(&mut d_all),
+        median_r_solved: median(&mut r_solved),
+        median_direction_solved: median(&mut d_solved),
+        median_inliers: median(&mut inliers),
+    }
+}
+
+/// Per-scene summaries, then "all" when there are several scenes.
+pub fn summarize(results: &[ClassicalResult]) -> Vec<ClassicalSummary> {
+    let mut by_scene: BTreeMap<&str, Vec<&ClassicalResult>> = BTreeMap::new();
+    for r in results {
+        by_scene.entry(r.scene.as_str()).or_default().push(r);
+    }
+    let mut out: Vec<ClassicalSummary> = by_scene.iter().map(|(s, rs)| summary_of(s, rs)).collect();
+    if by_scene.len() > 1 {
+        out.push(summary_of("all", &results.iter().collect::<Vec<_>>()));
+    }
+    out
+}
+
+/// The baseline's own table (Markdown): solved share and both kinds of median.
+pub fn table_markdown(label: &str, sums: &[ClassicalSummary]) -> String {
+    let mut s = String::from(
+        "| method | scene | pairs | failed | median R, all (°) | median R, solved (°) | median direction, all (°) | median direction, solved (°) | median inliers |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for x in sums {
+        let _ = writeln!(
+            s,
+            "| {label} | {} | {} | {} ({:.0}%) | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} |",
+            x.scene,
+            x.pairs,
+            x.pairs - x.solved,
+            100.0 * x.failure_share(),
+            x.median_r_all,
+            x.median_r_solved,
+            x.median_direction_all,
+            x.median_direction_solved,
+            x.median_inliers
+        );
+    }
+    s.push_str(
+        "\n\"all\": every pair, a failure at 180°; \"solved\": the pairs it solved. The translation's scale is \
+         not observable from two images: the baseline gives a direction only.\n",
+    );
+    s
+}
+
+/// The same as CSV.
+pub fn table_csv(label: &str, sums: &[ClassicalSummary]) -> String {
+    let mut s = String::from(
+        "method,scene,pairs,solved,median_r_all_deg,median_r_solved_deg,median_direction_all_deg,median_direction_solved_deg,median_inliers\n",
+    );
+    for x in sums {
+        let _ = writeln!(
+            s,
+            "{label},{},{},{},{:.6},{:.6},{:.6},{:.6},{}",
+            x.scene,
+            x.pairs,
+            x.solved,
+            x.median_r_all,
+            x.median_r_solved,
+            x.median_direction_all,
+            x.median_direction_solved,
+            x.median_inliers
+        );
+    }
+    s
+}
+
+/// Per-pair outcomes as CSV.
+pub fn write_results_csv(path: &Path, results: &[ClassicalResult]) -> Result<()> {
+    let mut s = String::from(
+        "scene,image1,image2,solved,matches,inliers,r_error_deg,direction_error_deg,q_w,q_x,q_y,q_z,dir_x,dir_y,dir_z,reason\n",
+    );
+    for r in results {
+        let _ = write!(s, "{},{},{},", r.scene, r.name1, r.name2);
+        match &r.outcome {
+            Outcome::Solved(e) => {
+                let q = crate::pose::wxyz(e.rotation);
+                let d = e.direction;
+                let _ = writeln!(
+                    s,
+                    "1,{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},",
+                    e.matches, e.inliers, r.r_error_deg, r.direction_error_deg, q[0], q[1], q[2], q[3], d.x, d.y, d.z
+                );
+            }
+            Outcome::Failed { reason, matches } => {
+                let _ = writeln!(s, "0,{matches},0,180,180,,,,,,,,{reason}");
+            }
+        }
+    }
+    crate::fs::write_atomically(path, s.as_bytes())
+}
