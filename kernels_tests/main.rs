@@ -28,6 +28,7 @@ mod reduce;
 mod runtime;
 mod shaders;
 mod squeeze_excite;
+mod styles;
 mod synth;
 mod train;
 mod weights;

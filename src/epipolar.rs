@@ -124,12 +124,6 @@ fn lines_panel(image2: &RgbImage, corners: &[(f64, f64)], rel: Option<&RelPose>,
     panel
 }
 
-fn open_rgb(p: &Path) -> Result<RgbImage> {
-    image::open(p)
-        .map(|i| i.to_rgb8())
-        .map_err(|e| Error::Format { path: p.to_path_buf(), message: format!("not a readable image: {e}") })
-}
-
 /// The classical estimate for the figure's third panel: its pose, or why there is none
 /// (the pair was not solved, or the build has no baseline).
 pub type ClassicalPanel<'a> = std::result::Result<&'a RelPose, String>;
@@ -145,7 +139,7 @@ pub fn figure(
     predicted: &RelPose,
     keypoints: usize,
 ) -> Result<Vec<(f64, f64)>> {
-    let (a, b) = (open_rgb(image1)?, open_rgb(image2)?);
+    let (a, b) = (crate::classical::read_rgb(image1)?, crate::classical::read_rgb(image2)?);
     if a.dimensions() != b.dimensions() {
         return Err(Error::InvalidArgument(format!("{} and {} differ in size", image1.display(), image2.display())));
     }
@@ -161,23 +155,11 @@ pub fn figure(
         Err(why) => format!("SIFT + LMedS: {why}"),
     };
     let panels = [
-        (left, "image 1: keypoints".to_string()),
-        (lines_panel(&b, &corners, Some(truth), &k), "ground truth".to_string()),
-        (lines_panel(&b, &corners, classical.ok(), &k), classical_caption),
-        (lines_panel(&b, &corners, Some(predicted), &k), "model".to_string()),
+        ("image 1: keypoints".to_string(), left),
+        ("ground truth".to_string(), lines_panel(&b, &corners, Some(truth), &k)),
+        (classical_caption, lines_panel(&b, &corners, classical.ok(), &k)),
+        ("model".to_string(), lines_panel(&b, &corners, Some(predicted), &k)),
     ];
-    let (gap, strip) = (8, (h / 8).clamp(12, 24));
-    let width = 4 * w + 3 * gap;
-    let captions: Vec<(u32, String)> =
-        panels.iter().enumerate().map(|(i, p)| (i as u32 * (w + gap), p.1.clone())).collect();
-    let mut out = RgbImage::from_pixel(width, h + strip, Rgb([255, 255, 255]));
-    image::imageops::overlay(&mut out, &crate::plots::caption_strip(width, strip, &captions)?, 0, 0);
-    for (i, (panel, _)) in panels.iter().enumerate() {
-        image::imageops::overlay(&mut out, panel, (i as u32 * (w + gap)) as i64, strip as i64);
-    }
-    let mut bytes = Vec::new();
-    out.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("encoding PNG: {e}") })?;
-    crate::fs::write_atomically(path, &bytes)?;
+    crate::plots::save_png(path, &crate::plots::side_by_side(&panels)?)?;
     Ok(corners)
 }

@@ -29,6 +29,7 @@ pub mod report;
 pub mod rng;
 pub mod run;
 pub mod scene_eval;
+pub mod styled;
 pub mod tensor;
 pub mod train;
 pub mod weights;

@@ -114,6 +114,33 @@ pub fn caption_strip(width: u32, height: u32, captions: &[(u32, String)]) -> Res
         .ok_or_else(|| Error::InvalidArgument("caption strip: buffer size".into()))
 }
 
+/// Panels of one size side by side, 8 px apart, each under its caption.
+pub fn side_by_side(panels: &[(String, image::RgbImage)]) -> Result<image::RgbImage> {
+    let (w, h) = panels.first().map(|p| p.1.dimensions()).unwrap_or((0, 0));
+    if let Some((name, _)) = panels.iter().find(|p| p.1.dimensions() != (w, h)) {
+        return Err(Error::InvalidArgument(format!("panel {name:?} differs in size from the first ({w}×{h})")));
+    }
+    let (gap, strip) = (8, (h / 8).clamp(12, 24));
+    let n = panels.len() as u32;
+    let width = (n * w + n.saturating_sub(1) * gap).max(1);
+    let captions: Vec<(u32, String)> =
+        panels.iter().enumerate().map(|(i, p)| (i as u32 * (w + gap), p.0.clone())).collect();
+    let mut out = image::RgbImage::from_pixel(width, h + strip, image::Rgb([255, 255, 255]));
+    image::imageops::overlay(&mut out, &caption_strip(width, strip, &captions)?, 0, 0);
+    for (i, (_, panel)) in panels.iter().enumerate() {
+        image::imageops::overlay(&mut out, panel, (i as u32 * (w + gap)) as i64, strip as i64);
+    }
+    Ok(out)
+}
+
+/// Writes an image as PNG, atomically.
+pub fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    let mut bytes = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("encoding PNG: {e}") })?;
+    crate::fs::write_atomically(path, &bytes)
+}
+
 /// Box plots (median, quartiles, whiskers at 1.5 IQR) of one value per group.
 pub fn box_plot(path: &Path, title: &str, y_label: &str, groups: &[(String, Vec<f64>)]) -> Result<()> {
     register_font();

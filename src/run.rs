@@ -95,6 +95,10 @@ pub struct TrainOptions {
     /// GPU adapter name (substring); default RELMOBNET_ADAPTER, then the best available.
     #[arg(long)]
     pub adapter: Option<String>,
+    /// Leave out the texture-invariance report (the built-in scene's test walks in other
+    /// styles; only without --data).
+    #[arg(long)]
+    pub no_styles: bool,
     /// Leave the classical SIFT + LMedS row out of the report.
     #[arg(long)]
     pub no_classical: bool,
@@ -230,18 +234,31 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
     progress.line(&format!("adapter: {}", gpu.describe()));
     let scenes = if o.data.is_empty() { vec![default_scene(o.height(), &progress)?] } else { o.data.clone() };
-    let mut reports = Vec::new();
+    let (mut reports, mut checkpoints) = (Vec::new(), Vec::new());
     for &schedule in &schedules {
-        reports.push(train_schedule(&gpu, o, &scenes, schedule, &progress)?);
+        let (report, checkpoint) = train_schedule(&gpu, o, &scenes, schedule, &progress)?;
+        checkpoints.push((report.label.clone(), checkpoint));
+        reports.push(report);
     }
     let cfg = o.config(&scenes, *schedules.last().expect("at least one schedule"));
     let (baseline, test_set, scene_data) = report::mean_pose_report(&cfg)?;
     reports.push(baseline);
     let classical = classical_row(o, &scene_data, &test_set, &progress)?;
     let out = o.runs.join(format!("{}-report", o.base_name(&scenes)));
-    let (table, figures) = report::write_report(&out, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
+    let (table, mut figures) = report::write_report(&out, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
+    let styled = match o.data.is_empty() && !o.no_styles {
+        true => {
+            let blocks =
+                crate::styled::evaluate_styles(&gpu, &checkpoints, &reports[reports.len() - 1], &cfg, &progress)?;
+            let (styled, styled_figures) =
+                crate::styled::write_styled(&out, &scenes[0], &reports, &blocks, &cfg.units)?;
+            figures.extend(styled_figures);
+            format!("\nTexture invariance (styled.md):\n\n{styled}")
+        }
+        false => String::new(),
+    };
     println!(
-        "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}",
+        "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}{styled}",
         test_set.samples.len(),
         test_set.image_size().0,
         test_set.image_size().1,
@@ -307,14 +324,14 @@ fn check_options(o: &TrainOptions, schedules: &[Schedule]) -> Result<()> {
     Ok(())
 }
 
-/// Trains one schedule and returns its report.
+/// Trains one schedule and returns its report and final checkpoint.
 fn train_schedule(
     gpu: &Gpu,
     o: &TrainOptions,
     scenes: &[PathBuf],
     schedule: Schedule,
     progress: &Progress,
-) -> Result<ModelReport> {
+) -> Result<(ModelReport, PathBuf)> {
     let cfg = o.config(scenes, schedule);
     let run_dir = o.runs.join(&cfg.name);
     progress.line(&format!("\n== {} → {}", cfg.name, run_dir.display()));
@@ -325,10 +342,11 @@ fn train_schedule(
         outcome.seconds,
         outcome.final_checkpoint.display()
     ));
-    Ok(ModelReport {
+    let report = ModelReport {
         label: schedule_label(schedule).into(),
         results: outcome.results,
         summaries: outcome.summaries,
         history: outcome.history,
-    })
+    };
+    Ok((report, outcome.final_checkpoint))
 }

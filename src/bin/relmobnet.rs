@@ -78,40 +78,102 @@ enum Command {
         test_fraction: f64,
     },
     /// Render the built-in synthetic town-square scene in the Cambridge Landmarks format.
-    Synth {
-        /// Output scene folder (created; an existing non-empty folder is refused).
-        #[arg(long)]
-        out: PathBuf,
-        /// Seed of the trajectories (the scene itself is fixed).
-        #[arg(long, default_value_t = 2022)]
-        seed: u64,
-        /// Image width in pixels.
-        #[arg(long, default_value_t = 480)]
-        width: usize,
-        /// Image height in pixels.
-        #[arg(long, default_value_t = 270)]
-        height: usize,
-        /// Frames per sequence.
-        #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_FRAMES_PER_SEQUENCE)]
-        frames: usize,
-        /// Training sequences (seq1..).
-        #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_TRAIN_SEQUENCES)]
-        train_sequences: usize,
-        /// Held-out test sequences (after the training ones).
-        #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_TEST_SEQUENCES)]
-        test_sequences: usize,
-        /// Hand-held walks, or turning on the spot (pure rotations).
-        #[arg(long, value_enum, default_value_t = relmobnet::data::synth::Motion::Walk)]
-        motion: relmobnet::data::synth::Motion,
-        /// Which square: 0 the built-in one, any other number a generated square of its own
-        /// layout, colours, fountain and sun (for pretraining on other scenes).
-        #[arg(long, default_value_t = 0)]
-        world: u64,
-    },
+    Synth(SynthArgs),
+}
+
+/// `relmobnet synth`'s options.
+#[derive(clap::Args, Debug)]
+struct SynthArgs {
+    /// Output scene folder (created; an existing non-empty folder is refused).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of the trajectories (the scene itself is fixed).
+    #[arg(long, default_value_t = 2022)]
+    seed: u64,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 480)]
+    width: usize,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 270)]
+    height: usize,
+    /// Frames per sequence.
+    #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_FRAMES_PER_SEQUENCE)]
+    frames: usize,
+    /// Training sequences (seq1..).
+    #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_TRAIN_SEQUENCES)]
+    train_sequences: usize,
+    /// Held-out test sequences (after the training ones).
+    #[arg(long, default_value_t = relmobnet::data::synth::DEFAULT_TEST_SEQUENCES)]
+    test_sequences: usize,
+    /// Hand-held walks, or turning on the spot (pure rotations).
+    #[arg(long, value_enum, default_value_t = relmobnet::data::synth::Motion::Walk)]
+    motion: relmobnet::data::synth::Motion,
+    /// Which square: 0 the built-in one, any other number a generated square of its own
+    /// layout, colours, fountain and sun (for pretraining on other scenes).
+    #[arg(long, default_value_t = 0)]
+    world: u64,
+    /// The look: the original, or one of the styles of the texture-invariance test (same
+    /// geometry and poses).
+    #[arg(long, value_enum, default_value_t = relmobnet::data::synth::Style::Original)]
+    style: relmobnet::data::synth::Style,
+    /// Render only the test split's images (a styled test set; both label files are written).
+    #[arg(long)]
+    test_only: bool,
+}
+
+/// `relmobnet synth`: checks the options, renders, says what it wrote.
+fn synth(a: SynthArgs) -> anyhow::Result<()> {
+    let (width, height) = (a.width, a.height);
+    anyhow::ensure!(width >= 32 && height >= 32, "--width and --height must be at least 32 (got {width}×{height})");
+    anyhow::ensure!(
+        a.frames >= 2 && a.train_sequences >= 1 && a.test_sequences >= 1,
+        "need at least 2 frames, 1 training and 1 test sequence"
+    );
+    relmobnet::fs::require_empty_output(&a.out, "choose a new folder")?;
+    let config = relmobnet::data::synth::SynthConfig {
+        seed: a.seed,
+        width,
+        height,
+        train_sequences: a.train_sequences,
+        test_sequences: a.test_sequences,
+        frames_per_sequence: a.frames,
+        motion: a.motion,
+        world: a.world,
+        style: a.style,
+        render_train: !a.test_only,
+        ..Default::default()
+    };
+    let start = std::time::Instant::now();
+    let (train, test) = relmobnet::data::synth::write_scene(&a.out, &config)?;
+    println!(
+        "wrote {} training and {} test frames ({width}×{height}, style {}) to {} in {:.1} s",
+        if a.test_only { 0 } else { train.len() },
+        test.len(),
+        a.style.name(),
+        a.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 fn open_gpu(adapter: &Option<String>) -> anyhow::Result<Gpu> {
     Ok(Gpu::with_options(&GpuOptions { adapter_name: adapter.clone(), ..Default::default() })?)
+}
+
+/// `relmobnet adapters`: one line per adapter, or one JSON array.
+fn print_adapters(json: bool) -> anyhow::Result<()> {
+    let adapters = relmobnet::gpu::list_adapters();
+    if json {
+        println!("{}", serde_json::to_string(&adapters)?);
+    } else if adapters.is_empty() {
+        anyhow::bail!("{}", relmobnet::gpu::INSTALL_HINT);
+    } else {
+        for a in &adapters {
+            let kind = if a.software { "software" } else { "GPU" };
+            println!("{} ({}, {}, {kind}; {})", a.name, a.backend, a.device_type, a.driver);
+        }
+    }
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -133,19 +195,7 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(args) => {
             relmobnet::bench::run(&args)?;
         }
-        Command::Adapters { json } => {
-            let adapters = relmobnet::gpu::list_adapters();
-            if json {
-                println!("{}", serde_json::to_string(&adapters)?);
-            } else if adapters.is_empty() {
-                anyhow::bail!("{}", relmobnet::gpu::INSTALL_HINT);
-            } else {
-                for a in &adapters {
-                    let kind = if a.software { "software" } else { "GPU" };
-                    println!("{} ({}, {}, {kind}; {})", a.name, a.backend, a.device_type, a.driver);
-                }
-            }
-        }
+        Command::Adapters { json } => print_adapters(json)?,
         Command::Eval(args) => {
             relmobnet::scene_eval::evaluate_checkpoint(&args)?;
         }
@@ -213,37 +263,7 @@ fn main() -> anyhow::Result<()> {
                 out.display()
             );
         }
-        Command::Synth { out, seed, width, height, frames, train_sequences, test_sequences, motion, world } => {
-            anyhow::ensure!(
-                width >= 32 && height >= 32,
-                "--width and --height must be at least 32 (got {width}×{height})"
-            );
-            anyhow::ensure!(
-                frames >= 2 && train_sequences >= 1 && test_sequences >= 1,
-                "need at least 2 frames, 1 training and 1 test sequence"
-            );
-            relmobnet::fs::require_empty_output(&out, "choose a new folder")?;
-            let config = relmobnet::data::synth::SynthConfig {
-                seed,
-                width,
-                height,
-                train_sequences,
-                test_sequences,
-                frames_per_sequence: frames,
-                motion,
-                world,
-                ..Default::default()
-            };
-            let start = std::time::Instant::now();
-            let (train, test) = relmobnet::data::synth::write_scene(&out, &config)?;
-            println!(
-                "wrote {} training and {} test frames ({width}×{height}) to {} in {:.1} s",
-                train.len(),
-                test.len(),
-                out.display(),
-                start.elapsed().as_secs_f64()
-            );
-        }
+        Command::Synth(args) => synth(args)?,
     }
     Ok(())
 }

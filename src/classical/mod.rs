@@ -176,8 +176,13 @@ impl ClassicalResult {
 
 /// Reads an image as grey levels, naming the file when it cannot.
 pub fn read_gray(path: &std::path::Path) -> Result<image::GrayImage> {
+    Ok(image::DynamicImage::ImageRgb8(read_rgb(path)?).to_luma8())
+}
+
+/// Reads an image as RGB, naming the file when it cannot.
+pub fn read_rgb(path: &std::path::Path) -> Result<image::RgbImage> {
     image::open(path)
-        .map(|i| i.to_luma8())
+        .map(|i| i.to_rgb8())
         .map_err(|e| Error::Format { path: path.to_path_buf(), message: format!("not a readable image: {e}") })
 }
 

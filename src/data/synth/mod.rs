@@ -15,8 +15,10 @@ use crate::pose::CAMBRIDGE_FOV_DEG;
 use crate::rng::Rng;
 
 mod motion;
+mod style;
 mod world;
 pub use motion::*;
+pub use style::*;
 pub use world::*;
 
 /// Size and content of a synthetic scene.
@@ -33,6 +35,11 @@ pub struct SynthConfig {
     pub motion: Motion,
     /// Which square: 0 the built-in one, others generated ([`World::generated`]).
     pub world: u64,
+    /// The look it is rendered in (the geometry and the poses do not change with it).
+    pub style: Style,
+    /// Render the training split's images too; without them the folder is a styled test
+    /// set: both label files, the test images only.
+    pub render_train: bool,
 }
 
 /// The built-in scene's default split: many short walks (3 600 training frames), so the
@@ -61,6 +68,8 @@ impl Default for SynthConfig {
             supersample: 2,
             motion: Motion::Walk,
             world: 0,
+            style: Style::Original,
+            render_train: true,
         }
     }
 }
@@ -83,12 +92,14 @@ pub fn write_scene_once(dir: &Path, config: &SynthConfig) -> Result<Option<(Vec<
 
 pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<Frame>)> {
     let mut rng = Rng::new(config.seed);
-    let world = World::generated(config.world);
+    let world = config.style.apply(&World::generated(config.world));
     let (mut train, mut test) = (Vec::new(), Vec::new());
     let total = config.train_sequences + config.test_sequences;
     for seq in 1..=total {
         let dir = out.join(format!("seq{seq}"));
-        std::fs::create_dir_all(&dir).map_err(|source| Error::Io { path: dir.clone(), source })?;
+        if seq > config.train_sequences || config.render_train {
+            std::fs::create_dir_all(&dir).map_err(|source| Error::Io { path: dir.clone(), source })?;
+        }
         let poses = match config.motion {
             Motion::Walk => walk(&world, &mut rng, config.frames_per_sequence),
             Motion::Wander => wander(&world, &mut rng, config.frames_per_sequence),
@@ -96,6 +107,11 @@ pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<
         };
         for (i, pose) in poses.iter().enumerate() {
             let name = format!("seq{seq}/frame{:05}.png", i + 1);
+            let frame = Frame { name: name.clone(), sequence: format!("seq{seq}"), pose: *pose };
+            if seq <= config.train_sequences && !config.render_train {
+                train.push(frame);
+                continue;
+            }
             let path = out.join(&name);
             let pixels = world.render(pose, config.width, config.height, config.supersample);
             let img = image::RgbImage::from_raw(config.width as u32, config.height as u32, pixels)
@@ -104,7 +120,6 @@ pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<
             img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
                 .map_err(|e| Error::Format { path: path.clone(), message: format!("encoding PNG: {e}") })?;
             crate::fs::write_atomically(&path, &bytes)?;
-            let frame = Frame { name, sequence: format!("seq{seq}"), pose: *pose };
             if seq <= config.train_sequences {
                 train.push(frame);
             } else {
@@ -115,7 +130,7 @@ pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<
     write_labels(&out.join("dataset_train.txt"), &train)?;
     write_labels(&out.join("dataset_test.txt"), &test)?;
     let readme = format!(
-        "Synthetic town square {} rendered by `relmobnet synth` (seed {}, {}×{}, FOV {CAMBRIDGE_FOV_DEG}°, {:?}).\n\
+        "Synthetic town square {} rendered by `relmobnet synth` (seed {}, {}×{}, FOV {CAMBRIDGE_FOV_DEG}°, {:?}, style {}{}).\n\
          Cambridge Landmarks format: camera centre X Y Z (metres, z up) and the world-to-camera quaternion W P Q R.\n\
          Training sequences: seq1..seq{}; test sequences: seq{}..seq{}.\n",
         config.world,
@@ -123,6 +138,8 @@ pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<
         config.width,
         config.height,
         config.motion,
+        config.style.name(),
+        if config.render_train { "" } else { "; test images only: a styled test set" },
         config.train_sequences,
         config.train_sequences + 1,
         total

@@ -122,6 +122,8 @@ pub struct World {
     pub texture_seed: u64,
     /// Where a walk steers when the way ahead is blocked.
     pub steer_to: DVec3,
+    /// Light, sky and finish ([`super::Style`] changes them).
+    pub look: super::Look,
 }
 
 impl World {
@@ -137,6 +139,7 @@ impl World {
             // The centre, as the built-in square's walks always have (its fountain is there,
             // and the walks turn before they reach it).
             steer_to: DVec3::new(SQUARE_X / 2.0, SQUARE_Y / 2.0, 0.0),
+            look: super::Look::default(),
         }
     }
 
@@ -189,6 +192,7 @@ impl World {
             paving: [jitter(&mut rng, [0.66, 0.62, 0.55], 0.1), jitter(&mut rng, [0.42, 0.36, 0.33], 0.1)],
             texture_seed: id,
             steer_to: farthest_quarter_from(centre),
+            look: super::Look::default(),
         }
     }
 }
@@ -219,6 +223,10 @@ fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
 
 fn shade(c: [f32; 3], k: f32) -> [f32; 3] {
     [c[0] * k, c[1] * k, c[2] * k]
+}
+
+fn tinted(c: [f32; 3], tint: [f32; 3]) -> [f32; 3] {
+    [c[0] * tint[0], c[1] * tint[1], c[2] * tint[2]]
 }
 
 /// A known point of the built-in square: the middle of façade `index`'s sign (below its
@@ -375,14 +383,14 @@ impl World {
     /// Light on a surface with outward normal `n`: ambient sky light plus direct sun.
     fn light(&self, n: DVec3, in_shadow: bool) -> f32 {
         let direct = if in_shadow { 0.0 } else { n.dot(self.sun).max(0.0) };
-        (0.62 + 0.5 * direct) as f32
+        (self.look.ambient + self.look.sun * direct) as f32
     }
 
     fn sky_color(&self, d: DVec3) -> [f32; 3] {
         let t = d.z.clamp(0.0, 1.0) as f32;
-        let base = mix([0.78, 0.85, 0.95], [0.35, 0.55, 0.85], t.sqrt());
-        let glow = d.dot(self.sun).max(0.0).powi(6) as f32;
-        mix(base, [1.0, 0.97, 0.88], 0.7 * glow)
+        let base = mix(self.look.sky[0], self.look.sky[1], t.sqrt());
+        let glow = d.dot(self.sun).max(0.0).powi(6) as f32 * (self.look.sun.min(0.5) * 2.0) as f32;
+        mix(base, tinted([1.0, 0.97, 0.88], self.look.tint), 0.7 * glow)
     }
 
     /// The nearest surface a ray (origin, unit direction) hits: distance, surface, outward normal.
@@ -449,7 +457,7 @@ impl World {
         };
         // Distance haze, so far surfaces lose a little contrast as in real footage.
         let haze = (1.0 - (-t / 120.0).exp()) as f32;
-        (surface, p, mix(shade(color, lit), [0.75, 0.8, 0.88], haze))
+        (surface, p, mix(tinted(shade(color, lit), self.look.tint), self.look.haze, haze))
     }
 
     /// Renders one frame: interleaved RGB8.
@@ -475,8 +483,12 @@ impl World {
                             }
                         }
                     }
-                    for v in acc {
-                        row.push((v / (s * s) as f32 * 255.0).round().clamp(0.0, 255.0) as u8);
+                    let mut c = acc.map(|v| v / (s * s) as f32);
+                    if let Some(levels) = self.look.levels {
+                        c = super::posterise(c, levels);
+                    }
+                    for v in c {
+                        row.push((v * 255.0).round().clamp(0.0, 255.0) as u8);
                     }
                 }
                 row
