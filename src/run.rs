@@ -133,8 +133,7 @@ pub const SHIPPED_BACKBONE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights
 
 /// Where the built-in scene lives at a training height: `data/synth-WxH`.
 pub fn synth_dir(height: usize) -> PathBuf {
-    let c = crate::data::synth::SynthConfig::at_height(height);
-    PathBuf::from(format!("data/synth-{}x{}", c.width, c.height))
+    crate::data::synth::default_dir(height)
 }
 
 fn default_scene(height: usize, progress: &Progress) -> Result<PathBuf> {

@@ -23,7 +23,7 @@ pub struct StyledBlock {
 /// The built-in scene's test split at `height` in `style`, rendered once into
 /// `data/synth-WxH-STYLE` (test images only).
 pub fn styled_test_set(height: usize, style: Style) -> Result<PathBuf> {
-    let dir = PathBuf::from(format!("{}-{}", crate::run::synth_dir(height).display(), style.name()));
+    let dir = PathBuf::from(format!("{}-{}", synth::default_dir(height).display(), style.name()));
     let config = SynthConfig { style, render_train: false, ..SynthConfig::at_height(height) };
     synth::write_scene_once(&dir, &config)?;
     Ok(dir)

@@ -49,6 +49,12 @@ pub const DEFAULT_TRAIN_SEQUENCES: usize = 120;
 pub const DEFAULT_TEST_SEQUENCES: usize = 10;
 pub const DEFAULT_FRAMES_PER_SEQUENCE: usize = 30;
 
+/// Where the main job keeps the built-in scene rendered at a training height: `data/synth-WxH`.
+pub fn default_dir(height: usize) -> std::path::PathBuf {
+    let c = SynthConfig::at_height(height);
+    std::path::PathBuf::from(format!("data/synth-{}x{}", c.width, c.height))
+}
+
 impl SynthConfig {
     /// The built-in scene rendered at a training height (16:9, so no resizing on load).
     pub fn at_height(height: usize) -> SynthConfig {
