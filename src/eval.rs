@@ -132,13 +132,19 @@ fn summary_of(scene: &str, rs: &[&PairResult]) -> Summary {
 
 /// Per-scene summaries, then "all" when there are several scenes.
 pub fn summarize(results: &[PairResult]) -> Vec<Summary> {
-    let mut by_scene: BTreeMap<&str, Vec<&PairResult>> = BTreeMap::new();
-    for r in results {
-        by_scene.entry(r.scene.as_str()).or_default().push(r);
+    per_scene(results, |r| r.scene.as_str(), summary_of)
+}
+
+/// `summary` of each scene's items in scene order, then of all items ("all") when there
+/// are several scenes.
+pub fn per_scene<T, S>(items: &[T], scene: impl Fn(&T) -> &str, summary: impl Fn(&str, &[&T]) -> S) -> Vec<S> {
+    let mut by_scene: BTreeMap<&str, Vec<&T>> = BTreeMap::new();
+    for item in items {
+        by_scene.entry(scene(item)).or_default().push(item);
     }
-    let mut out: Vec<Summary> = by_scene.iter().map(|(s, rs)| summary_of(s, rs)).collect();
+    let mut out: Vec<S> = by_scene.iter().map(|(s, group)| summary(s, group)).collect();
     if by_scene.len() > 1 {
-        out.push(summary_of("all", &results.iter().collect::<Vec<_>>()));
+        out.push(summary("all", &items.iter().collect::<Vec<_>>()));
     }
     out
 }

@@ -1,7 +1,6 @@
 //! The baseline's summaries and tables: medians over all pairs (a failure at 180°) and over
 //! the solved ones, the share of failures, and the row it adds to the models' table.
 
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -73,15 +72,7 @@ fn summary_of(scene: &str, rs: &[&ClassicalResult]) -> ClassicalSummary {
 
 /// Per-scene summaries, then "all" when there are several scenes.
 pub fn summarize(results: &[ClassicalResult]) -> Vec<ClassicalSummary> {
-    let mut by_scene: BTreeMap<&str, Vec<&ClassicalResult>> = BTreeMap::new();
-    for r in results {
-        by_scene.entry(r.scene.as_str()).or_default().push(r);
-    }
-    let mut out: Vec<ClassicalSummary> = by_scene.iter().map(|(s, rs)| summary_of(s, rs)).collect();
-    if by_scene.len() > 1 {
-        out.push(summary_of("all", &results.iter().collect::<Vec<_>>()));
-    }
-    out
+    eval::per_scene(results, |r| r.scene.as_str(), summary_of)
 }
 
 /// The baseline's own table (Markdown): solved share and both kinds of median.
