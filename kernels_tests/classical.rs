@@ -198,7 +198,7 @@ fn the_epipolar_figure_has_four_panels() {
     }
     assert!(p[1] != p[2] && p[2] != p[3] && p[1] != p[3], "each pose draws its own lines");
     // Without a classical pose the third panel is image 2 dimmed, with no lines.
-    relmobnet::epipolar::figure(&fig, &p1, &p2, &truth, Err("failed".into()), &model, 10).unwrap();
+    relmobnet::epipolar::figure(&fig, &p1, &p2, &truth, Err("failed"), &model, 10).unwrap();
     let dimmed: Vec<u8> = image2.as_raw().iter().map(|v| 128 + v / 2).collect();
     assert_eq!(panels(&fig, w, h)[2].as_raw(), &dimmed);
     std::fs::remove_dir_all(&dir).unwrap();

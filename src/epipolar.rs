@@ -126,7 +126,7 @@ fn lines_panel(image2: &RgbImage, corners: &[(f64, f64)], rel: Option<&RelPose>,
 
 /// The classical estimate for the figure's third panel: its pose, or why there is none
 /// (the pair was not solved, or the build has no baseline).
-pub type ClassicalPanel<'a> = std::result::Result<&'a RelPose, String>;
+pub type ClassicalPanel<'a> = std::result::Result<&'a RelPose, &'a str>;
 
 /// Writes the four-panel figure: image 1 with keypoints | image 2 with epipolar lines from
 /// the ground truth | from SIFT + LMedS | from the model. Returns the keypoints used.

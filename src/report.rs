@@ -103,10 +103,9 @@ fn epipolar_for(
     scenes: &[PathBuf],
     path: &Path,
 ) -> Result<bool> {
-    let solved = |r: &&PairResult| {
-        classical
-            .is_some_and(|c| c.results.iter().any(|x| x.name1 == r.name1 && x.name2 == r.name2 && x.solved().is_some()))
-    };
+    let classical_of =
+        |r: &PairResult| classical.and_then(|c| c.results.iter().find(|x| x.name1 == r.name1 && x.name2 == r.name2));
+    let solved = |r: &&PairResult| classical_of(r).is_some_and(|x| x.solved().is_some());
     let Some(r) = model.results.iter().find(solved).or(model.results.first()) else { return Ok(false) };
     let root = scenes
         .iter()
@@ -121,19 +120,14 @@ fn epipolar_for(
         translation: glam::DVec3::from(r.t_pred),
         rotation: pose::quat_wxyz(r.q_pred[0], r.q_pred[1], r.q_pred[2], r.q_pred[3]),
     };
-    let estimate = classical
-        .and_then(|c| c.results.iter().find(|x| x.name1 == r.name1 && x.name2 == r.name2))
-        .map(|x| match &x.outcome {
-            classical::Outcome::Solved(e) => Ok(e.rel_pose()),
-            classical::Outcome::Failed { .. } => Err("failed".to_string()),
-        })
-        .unwrap_or_else(|| Err(if classical::AVAILABLE { "not run" } else { "not in this build" }.to_string()));
+    let missing = if classical::AVAILABLE { "not run" } else { "not in this build" };
+    let estimate = classical_of(r).map_or(Err(missing), |x| x.outcome.pose().ok_or("failed"));
     crate::epipolar::figure(
         path,
         &root.join(&r.name1),
         &root.join(&r.name2),
         &truth,
-        estimate.as_ref().map_err(|e| e.clone()),
+        estimate.as_ref().map_err(|e| *e),
         &predicted,
         10,
     )?;

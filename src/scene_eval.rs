@@ -167,7 +167,7 @@ pub fn epipolar_figure(args: &EpipolarArgs) -> Result<()> {
         &args.data.join(&s.name1),
         &args.data.join(&s.name2),
         &s.rel,
-        estimate.as_ref().map_err(|e| e.clone()),
+        estimate.as_ref().map_err(String::as_str),
         &predicted,
         args.keypoints,
     )?;

@@ -109,6 +109,16 @@ pub enum Outcome {
     Failed { reason: String, matches: usize },
 }
 
+impl Outcome {
+    /// The estimated pose (unit translation), if the pair was solved.
+    pub fn pose(&self) -> Option<RelPose> {
+        match self {
+            Outcome::Solved(e) => Some(e.rel_pose()),
+            Outcome::Failed { .. } => None,
+        }
+    }
+}
+
 /// Estimates the relative pose of two grey images taken with intrinsics `k` (both).
 pub fn estimate_pair(
     image1: &image::GrayImage,
