@@ -7,10 +7,12 @@
 //   forward_tiled    one thread per output position and 8 output channels: each input tap
 //                    is loaded once and used for 8 channels (Cin·k·k loads for 8·Cin·k·k FMAs).
 //   backward_input   dx as a gather over the outputs that read each input (no atomics).
+//   transposed_forward  torch.nn.ConvTranspose2d: the same gather, plus a bias.
 //   backward_weight  dw: one workgroup per (co, ci); each thread sums the k·k products over a
 //                    strided share of the N·OH·OW positions, then a fixed-order tree.
 // Bindings: forward:          0 = Params, 1 = x, 2 = w, 3 = bias (any buffer if has_bias = 0), 4 = y
-//           backward_input:   0 = Params, 1 = g (dy), 2 = w, 3 = dx
+//           backward_input:   0 = Params, 1 = dy, 2 = w, 3 = dx
+//           transposed_forward: as forward (1 = x, 2 = w [Cin_t, Cout_t, k, k], 3 = bias, 4 = y)
 //           backward_weight:  0 = Params, 1 = g (dy), 2 = x, 3 = dw
 
 struct Params {
@@ -118,16 +120,10 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     }
 }
 
-// dx[n, ci, iy, ix] = Σ_co Σ_{ky,kx} dy[n, co, oy, ox] · w[co, ci, ky, kx] over oy·s − pad + ky = iy.
-@compute @workgroup_size(WG)
-fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                  @builtin(local_invocation_index) lid: u32) {
-    let e = linear_index(wid, nwg, lid);
-    if (e >= p.n * p.cin * p.h * p.w) { return; }
-    let ix = e % p.w;
-    let iy = (e / p.w) % p.h;
-    let ci = (e / (p.w * p.h)) % p.cin;
-    let n = e / (p.w * p.h * p.cin);
+// Σ_co Σ_{ky,kx} x[n, co, oy, ox] · w[co, ci, ky, kx] over oy·s − pad + ky = iy (and ox
+// likewise), binding 1 read as the [N, Cout, OH, OW] tensor: the gather of a convolution's
+// input gradient, which is also the transposed convolution of binding 1.
+fn gather_transposed(n: u32, ci: u32, iy: u32, ix: u32) -> f32 {
     var acc = 0.0;
     for (var ky = 0u; ky < p.k; ky++) {
         let ny = i32(iy + p.pad) - i32(ky);
@@ -140,11 +136,42 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
             let ox = u32(nx) / p.stride;
             if (ox >= p.ow) { continue; }
             for (var co = 0u; co < p.cout; co++) {
-                acc += g[((n * p.cout + co) * p.oh + oy) * p.ow + ox] * wt[w_index(co, ci, ky, kx)];
+                acc += x[((n * p.cout + co) * p.oh + oy) * p.ow + ox] * wt[w_index(co, ci, ky, kx)];
             }
         }
     }
+    return acc;
+}
+
+// dx[n, ci, iy, ix] = gather_transposed(dy) (dy bound at 1).
+@compute @workgroup_size(WG)
+fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.cin * p.h * p.w) { return; }
+    let ix = e % p.w;
+    let iy = (e / p.w) % p.h;
+    let ci = (e / (p.w * p.h)) % p.cin;
+    let n = e / (p.w * p.h * p.cin);
+    let acc = gather_transposed(n, ci, iy, ix);
     if (p.accumulate != 0u) { grad_out[e] = grad_out[e] + acc; } else { grad_out[e] = acc; }
+}
+
+// torch.nn.ConvTranspose2d, weight [Cin_t, Cout_t, k, k]: the same gather with the roles
+// named for it — Params.cout/oh/ow describe the input x (Cin_t channels), Params.cin/h/w the
+// output y (Cout_t channels, any size, so output_padding needs nothing here), plus the bias.
+@compute @workgroup_size(WG)
+fn transposed_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                      @builtin(local_invocation_index) lid: u32) {
+    let e = linear_index(wid, nwg, lid);
+    if (e >= p.n * p.cin * p.h * p.w) { return; }
+    let ix = e % p.w;
+    let iy = (e / p.w) % p.h;
+    let ci = (e / (p.w * p.h)) % p.cin;
+    let n = e / (p.w * p.h * p.cin);
+    var acc = gather_transposed(n, ci, iy, ix);
+    if (p.has_bias != 0u) { acc += bias[ci]; }
+    y[e] = acc;
 }
 
 // dw[co, ci, ky, kx] = Σ_{n, oy, ox} dy[n, co, oy, ox] · x[n, ci, oy·s − pad + ky, ox·s − pad + kx].

@@ -1,6 +1,7 @@
 //! Dense convolution kernels (groups = 1; the MobileNetV3 stem): direct and
-//! output-channel-tiled forward, gather input gradient, per-(co, ci) weight gradient.
-//! Called by `conv::conv2d`.
+//! output-channel-tiled forward, gather input gradient, per-(co, ci) weight gradient, and the
+//! transposed convolution the input-gradient gather also is. Called by `conv::conv2d` and
+//! `conv_transpose::conv_transpose2d`.
 
 use crate::error::Result;
 use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
@@ -38,6 +39,7 @@ pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, R
 pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
+pub const TRANSPOSED_FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "transposed_forward", &[R, R, R, RW]);
 
 const WG: usize = 64;
 const CO_TILE: usize = 8;
@@ -123,4 +125,19 @@ pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tens
         grid((s.cout * s.cin) as u32),
     )?;
     Ok(fresh)
+}
+
+/// y = ConvTranspose2d(x) + bias: `s` describes the convolution whose input gradient this
+/// is — its output (`cout`, `oh`, `ow`) is x, its input (`cin`, `h`, `w`) is y.
+pub fn transposed_forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape) -> Result<Tensor> {
+    let y = Tensor::uninit(x.gpu(), [s.n, s.cin, s.h, s.w])?;
+    let b: Binding = bias.unwrap_or(w).binding();
+    x.gpu().dispatch(
+        &TRANSPOSED_FORWARD,
+        &overrides(),
+        &params(s, bias.is_some(), false),
+        &[x.binding(), w.binding(), b, y.binding()],
+        grid(groups_for(s.n * s.cin * s.h * s.w, WG)),
+    )?;
+    Ok(y)
 }

@@ -8,8 +8,10 @@ pub mod conv;
 pub mod conv_dense;
 pub mod conv_depthwise;
 pub mod conv_shape;
+pub mod conv_transpose;
 pub mod elementwise;
 pub mod frame;
+pub mod instance_norm;
 pub mod layout;
 pub mod loss;
 pub mod matmul;
@@ -19,6 +21,7 @@ pub mod peak;
 pub mod pool;
 pub mod reduce;
 pub mod registry;
+pub mod resample;
 pub mod squeeze_excite;
 
 use crate::gpu::Access;
@@ -42,6 +45,17 @@ pub mod variants {
     pub use super::matmul::GemmKernel;
     pub use super::pool::{global_pool_backward_with, PoolBackwardKernel};
     pub use super::squeeze_excite::{scale_gradient_with, ScaleGradKernel};
+}
+
+/// Refuses an op without a backward (the style network's: inference only) when autograd
+/// would record it, so a missing gradient is an error rather than a silent zero.
+pub(crate) fn inference_only(op: &'static str, inputs: &[&crate::tensor::Tensor]) -> crate::error::Result<()> {
+    if crate::autograd::grad_enabled() && inputs.iter().any(|t| t.requires_grad()) {
+        return Err(crate::error::Error::InvalidArgument(format!(
+            "{op} has no backward (inference only): run it under autograd::no_grad() or on tensors that do not require gradients"
+        )));
+    }
+    Ok(())
 }
 
 /// Workgroups needed for `n` items at `per_group` items each.
