@@ -28,6 +28,7 @@ mod reduce;
 mod runtime;
 mod shaders;
 mod squeeze_excite;
+mod style_net;
 mod style_ops;
 mod styles;
 mod synth;

@@ -13,20 +13,12 @@ use relmobnet::Tensor;
 
 use crate::common::*;
 
-fn splitmix64(z: u64) -> u64 {
-    let mut z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// The fixture weights: the same formula as `fixture_value` in tools/make_model_fixtures.py.
 fn fixture_value(index: usize, name: &str, shape: &[usize]) -> Vec<f32> {
     let n: usize = shape.iter().product();
     (0..n as u64)
         .map(|i| {
-            let z = splitmix64(i ^ ((index as u64) << 32));
-            let u = (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            let u = fixture_uniform(index, i);
             let v = if name.ends_with("running_mean") {
                 0.1 * u
             } else if name.ends_with("running_var") {

@@ -144,3 +144,38 @@ fn inference_only_ops_refuse_tensors_that_require_gradients() {
     let y = instance_norm::instance_norm(&x, &g, &b, 1e-5, Epilogue::default()).unwrap();
     assert_eq!(y.dims(), &[1, 1, 2, 2]);
 }
+
+#[test]
+fn style_ops_match_pytorch_fixtures() {
+    let f = Fixture::load("style_ops");
+    let y = instance_norm::instance_norm(
+        &f.tensor("in.input"),
+        &f.tensor("in.weight"),
+        &f.tensor("in.bias"),
+        instance_norm::EPS,
+        Epilogue::default(),
+    )
+    .unwrap();
+    assert_close("InstanceNorm2d", &y.to_vec().unwrap(), &f.f64("in.output"), 2e-5, 1e-4);
+    let y = resample::reflection_pad2d(&f.tensor("pad.input"), 3).unwrap();
+    assert_eq!(y.dims(), f.shape("pad.output"));
+    assert_close("ReflectionPad2d(3)", &y.to_vec().unwrap(), &f.f64("pad.output"), 0.0, 0.0);
+    for s in [2, 3] {
+        let y = resample::upsample_nearest2d(&f.tensor("up.input"), s).unwrap();
+        let key = format!("up.output{s}");
+        assert_eq!(y.dims(), f.shape(&key));
+        assert_close(&format!("interpolate nearest x{s}"), &y.to_vec().unwrap(), &f.f64(&key), 0.0, 0.0);
+    }
+    for (tag, cfg) in [
+        ("ct1", ConvTranspose2dConfig { stride: 2, padding: 1, output_padding: 1 }),
+        ("ct2", ConvTranspose2dConfig { stride: 3, padding: 2, output_padding: 2 }),
+    ] {
+        let bias = f.has(&format!("{tag}.bias")).then(|| f.tensor(&format!("{tag}.bias")));
+        let w = f.tensor(&format!("{tag}.weight"));
+        let y = conv_transpose::conv_transpose2d(&f.tensor(&format!("{tag}.input")), &w, bias.as_ref(), cfg).unwrap();
+        let key = format!("{tag}.output");
+        assert_eq!(y.dims(), f.shape(&key), "{tag}");
+        let k = w.dims()[0] * w.dims()[2] * w.dims()[3];
+        assert_close(&format!("ConvTranspose2d {tag}"), &y.to_vec().unwrap(), &f.f64(&key), dot_tolerance(k), 1e-4);
+    }
+}

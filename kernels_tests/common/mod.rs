@@ -101,6 +101,20 @@ pub fn dot_tolerance(k: usize) -> f64 {
     (4e-8 * k as f64).max(2e-6)
 }
 
+fn splitmix64(z: u64) -> u64 {
+    let mut z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Element `i` of fixture tensor number `index` in [−1, 1): `uniform` in
+/// tools/make_model_fixtures.py, so whole-model fixtures need not store their weights.
+pub fn fixture_uniform(index: usize, i: u64) -> f64 {
+    let z = splitmix64(i ^ ((index as u64) << 32));
+    (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+}
+
 /// A PyTorch fixture from kernels_tests/fixtures (written by tools/make_fixtures.py).
 pub struct Fixture {
     pub name: String,

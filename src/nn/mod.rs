@@ -4,6 +4,7 @@
 mod layers;
 mod mobilenet;
 mod relmobnet;
+mod transformer_net;
 
 pub use layers::{BatchNorm2d, Conv2d, ConvBnAct, Linear};
 pub use mobilenet::{
@@ -11,6 +12,7 @@ pub use mobilenet::{
     MOBILENET_V3_LARGE,
 };
 pub use relmobnet::{PendingPose, RelMobNet, RelativePose, FEATURES};
+pub use transformer_net::{detect_layout, ChannelOrder, TransformerNet, Upsampling};
 
 use std::sync::atomic::AtomicI64;
 
