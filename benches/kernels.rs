@@ -7,45 +7,16 @@
 //! criterion's report a summary prints each kernel's GFLOP/s and its share of the peak,
 //! measured in the same run.
 
-use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use relmobnet::ops::elementwise::{self, Activation, Launch};
 use relmobnet::ops::matmul::{Bias, Gemm, GemmKernel};
 use relmobnet::ops::peak;
-use relmobnet::rng::Rng;
-use relmobnet::{Gpu, Tensor};
+use relmobnet::Tensor;
 
-fn gpu() -> &'static Gpu {
-    static GPU: OnceLock<Gpu> = OnceLock::new();
-    GPU.get_or_init(|| {
-        let gpu = Gpu::new().unwrap_or_else(|e| panic!("{e}"));
-        eprintln!("benchmarks run on: {}", gpu.describe());
-        gpu
-    })
-}
-
-fn random(n: usize, seed: u64) -> Tensor {
-    Tensor::from_slice(gpu(), &Rng::new(seed).uniform_vec(n, -1.0, 1.0), [n]).unwrap()
-}
-
-/// Runs `launch` `iters` times between two device synchronisations.
-fn timed(iters: u64, mut launch: impl FnMut()) -> Duration {
-    gpu().synchronize().unwrap();
-    let start = Instant::now();
-    for _ in 0..iters {
-        launch();
-    }
-    gpu().synchronize().unwrap();
-    start.elapsed()
-}
-
-/// Best of `reps` timings of one launch, in seconds.
-fn best_seconds(reps: usize, mut launch: impl FnMut()) -> f64 {
-    launch();
-    (0..reps).map(|_| timed(1, &mut launch).as_secs_f64()).fold(f64::INFINITY, f64::min)
-}
+mod common;
+use common::*;
 
 /// Pointwise-convolution GEMMs of MobileNetV3-Large at 270×480, batch 8: (M, K, N) with
 /// M = output channels, K = input channels, N = batch × H × W; plus the classic 1024³.

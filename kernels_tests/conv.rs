@@ -4,6 +4,7 @@
 //! products in one output (Cin/groups·k² for y and dx, N·OH·OW for dw).
 
 use relmobnet::ops::conv::{self, reference, Conv2dConfig, ConvPath, ConvShape};
+use relmobnet::ops::variants::{self, DenseForward};
 use relmobnet::ops::{conv_dense, conv_depthwise, elementwise, reduce};
 use relmobnet::Tensor;
 
@@ -130,7 +131,7 @@ fn conv_paths_are_chosen_by_shape() {
 }
 
 #[test]
-fn direct_and_tiled_forward_variants_agree_with_reference() {
+fn forward_variants_agree_with_reference() {
     let mut rng = rng("conv_variants");
     let x = rng.uniform_vec(2 * 9 * 13 * 14, -1.0, 1.0);
     let xt = upload(&x, &[2, 9, 13, 14]);
@@ -145,17 +146,36 @@ fn direct_and_tiled_forward_variants_agree_with_reference() {
             assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
         }
     }
-    let w = rng.uniform_vec(11 * 9 * 9, -0.5, 0.5);
-    let wt = upload(&w, &[11, 9, 3, 3]);
-    let b = rng.uniform_vec(11, -1.0, 1.0);
-    let bt = upload(&b, &[11]);
-    let cfg = Conv2dConfig { stride: 2, padding: 1, groups: 1 };
-    let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
-    let want = reference::conv2d(&f64s(&x), &f64s(&w), Some(&f64s(&b)), &s);
-    for v in [conv_dense::Variant::Direct, conv_dense::Variant::Tiled] {
-        let y = conv_dense::forward(&xt, &wt, Some(&bt), &s, v).unwrap();
-        assert_close(&format!("dense {v:?}"), &y.to_vec().unwrap(), &want, dot_tolerance(81), 1e-4);
+    // Dense: (cout, k, stride, padding); the second fills more than one GEMM tile row.
+    for &(cout, k, stride, padding) in &[(11usize, 3usize, 2usize, 1usize), (37, 5, 1, 2), (3, 3, 1, 0)] {
+        let w = rng.uniform_vec(cout * 9 * k * k, -0.5, 0.5);
+        let wt = upload(&w, &[cout, 9, k, k]);
+        let b = rng.uniform_vec(cout, -1.0, 1.0);
+        let bt = upload(&b, &[cout]);
+        let cfg = Conv2dConfig { stride, padding, groups: 1 };
+        let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
+        let want = reference::conv2d(&f64s(&x), &f64s(&w), Some(&f64s(&b)), &s);
+        for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Im2colGemm] {
+            let y = variants::dense_forward_with(&xt, &wt, Some(&bt), &s, v).unwrap();
+            let label = format!("dense {v:?} cout={cout} k={k} s={stride} p={padding}");
+            assert_close(&label, &y.to_vec().unwrap(), &want, dot_tolerance(9 * k * k), 1e-4);
+        }
     }
+}
+
+#[test]
+fn dense_forward_kernel_is_chosen_by_shape() {
+    let shape = |n, cin, hw, cout, k| {
+        let x = Tensor::zeros(gpu(), [n, cin, hw, hw]).unwrap();
+        let w = Tensor::zeros(gpu(), [cout, cin, k, k]).unwrap();
+        ConvShape::new(&x, &w, None, Conv2dConfig { stride: 1, padding: k / 2, groups: 1 }).unwrap()
+    };
+    // The MobileNetV3 stem (16 output channels) stays on the tiled kernel.
+    assert_eq!(DenseForward::choose(gpu(), &shape(2, 3, 16, 16, 3)), DenseForward::Tiled);
+    assert_eq!(DenseForward::choose(gpu(), &shape(1, 32, 16, 3, 9)), DenseForward::Direct);
+    assert_eq!(DenseForward::choose(gpu(), &shape(1, 128, 16, 128, 3)), DenseForward::Im2colGemm);
+    // Patches over the 256 MiB budget: 2 · 32 · 81 · 200² floats = 830 MB.
+    assert_eq!(DenseForward::choose(gpu(), &shape(2, 32, 200, 32, 9)), DenseForward::Tiled);
 }
 
 #[test]

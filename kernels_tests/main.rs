@@ -31,6 +31,7 @@ mod squeeze_excite;
 mod style_net;
 mod style_ops;
 mod styles;
+mod stylize;
 mod synth;
 mod train;
 mod weights;

@@ -6,10 +6,11 @@
 //! - instance norm: the mean and variance are f32 sums of up to 13 000 values whose offset
 //!   (up to ±50) is large against their spread, so the mean carries ~1e-7 relative error,
 //!   ~5e-6 absolute, i.e. ~1e-5 in normalised units: rel L2 2e-5, max abs 1e-4.
-//! - transposed convolution: sums of Cin·k² f32 products (dot_tolerance).
+//! - transposed convolution (gather and im2col + GEMM): sums of Cin·k² f32 products
+//!   (dot_tolerance; the GEMM's extra products are exact zeros).
 
 use relmobnet::autograd;
-use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig};
+use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedForward};
 use relmobnet::ops::instance_norm::{self, Epilogue};
 use relmobnet::ops::resample;
 
@@ -97,13 +98,6 @@ fn conv_transpose_matches_the_scatter_reference() {
         let wt = rng.uniform_vec(cin * cout * k * k, -1.0, 1.0);
         let b = rng.uniform_vec(cout, -1.0, 1.0);
         let bt = upload(&b, &[cout]);
-        let y = conv_transpose::conv_transpose2d(
-            &upload(&x, &[n, cin, h, w]),
-            &upload(&wt, &[cin, cout, k, k]),
-            bias.then_some(&bt),
-            cfg,
-        )
-        .unwrap();
         let (want, oh, ow) = conv_transpose::reference::conv_transpose2d(
             &f64s(&x),
             &f64s(&wt),
@@ -113,9 +107,13 @@ fn conv_transpose_matches_the_scatter_reference() {
             k,
             cfg,
         );
-        assert_eq!(y.dims(), &[n, cout, oh, ow]);
-        let label = format!("conv_transpose {n}x{cin}x{h}x{w} -> {cout} k{k} s{s} p{p} op{op} bias={bias}");
-        assert_close(&label, &y.to_vec().unwrap(), &want, dot_tolerance(cin * k * k), 1e-4);
+        let (xt, wtt) = (upload(&x, &[n, cin, h, w]), upload(&wt, &[cin, cout, k, k]));
+        for v in [TransposedForward::Gather, TransposedForward::Im2colGemm] {
+            let y = conv_transpose::conv_transpose2d_with(&xt, &wtt, bias.then_some(&bt), cfg, v).unwrap();
+            assert_eq!(y.dims(), &[n, cout, oh, ow]);
+            let label = format!("conv_transpose {v:?} {n}x{cin}x{h}x{w} -> {cout} k{k} s{s} p{p} op{op} bias={bias}");
+            assert_close(&label, &y.to_vec().unwrap(), &want, dot_tolerance(cin * k * k), 1e-4);
+        }
     }
 }
 

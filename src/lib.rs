@@ -30,6 +30,7 @@ pub mod rng;
 pub mod run;
 pub mod scene_eval;
 pub mod styled;
+pub mod stylize;
 pub mod tensor;
 pub mod train;
 pub mod weights;

@@ -77,6 +77,9 @@ enum Command {
         #[arg(long, default_value_t = 0.3)]
         test_fraction: f64,
     },
+    /// Restyle a scene's test images with a fast-neural-style network (the paper's
+    /// texture-invariance sets): labels and pair lists copied, so `eval` runs on the output.
+    Stylize(relmobnet::stylize::StylizeArgs),
     /// Render the built-in synthetic town-square scene in the Cambridge Landmarks format.
     Synth(SynthArgs),
 }
@@ -264,6 +267,15 @@ fn main() -> anyhow::Result<()> {
             );
         }
         Command::Synth(args) => synth(args)?,
+        Command::Stylize(args) => {
+            let s = relmobnet::stylize::stylize(&args)?;
+            let resumed = if s.resumed > 0 {
+                format!(" ({} already there from an interrupted run)", s.resumed)
+            } else {
+                String::new()
+            };
+            println!("wrote {} restyled test images{resumed} to {}", s.written, args.out.display());
+        }
     }
     Ok(())
 }

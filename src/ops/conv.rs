@@ -295,6 +295,60 @@ impl Backward for Conv2dBackward {
     }
 }
 
+#[doc(hidden)]
+/// The forward kernels of a dense convolution (benchmarks and tests compare them).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DenseForward {
+    Direct,
+    /// 8 output channels per thread (`conv_dense::forward_tiled`).
+    Tiled,
+    /// im2col into [N, Cin·k², OH, OW], then the pointwise GEMM with the weight as
+    /// [Cout, Cin·k²]: the GEMM's tiles instead of a scalar loop per output.
+    Im2colGemm,
+}
+
+/// The patch matrix's budget: im2col multiplies the input by k² (81 for a 9×9 kernel).
+const IM2COL_MAX_BYTES: u64 = 256 << 20;
+
+impl DenseForward {
+    /// im2col + GEMM where the GEMM has rows and depth to fill its tiles (Cout ≥ 32, Cin·k² ≥
+    /// 64) and the patches fit the budget and the device's binding limit; the direct kernel
+    /// below 8 output channels (the tiled one would compute 8 and keep fewer); the tiled
+    /// kernel otherwise (the MobileNetV3 stem, 16 output channels, stays on it).
+    pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> DenseForward {
+        let bytes = (s.n * s.cin * s.k * s.k * s.oh * s.ow * 4) as u64;
+        let limit = IM2COL_MAX_BYTES.min(gpu.limits().max_storage_buffer_binding_size as u64);
+        if s.cout >= 32 && s.cin * s.k * s.k >= 64 && bytes <= limit {
+            DenseForward::Im2colGemm
+        } else if s.cout < 8 {
+            DenseForward::Direct
+        } else {
+            DenseForward::Tiled
+        }
+    }
+}
+
+#[doc(hidden)]
+/// A dense convolution's forward on a chosen kernel.
+pub fn dense_forward_with(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    which: DenseForward,
+) -> Result<Tensor> {
+    match which {
+        DenseForward::Direct => conv_dense::forward(x, w, bias, s, conv_dense::Variant::Direct),
+        DenseForward::Tiled => conv_dense::forward(x, w, bias, s, conv_dense::Variant::Tiled),
+        DenseForward::Im2colGemm => {
+            let depth = s.cin * s.k * s.k;
+            let patches = crate::ops::resample::im2col(x, s)?;
+            let ps = ConvShape::pointwise(s.n, depth, s.oh, s.ow, s.cout);
+            pointwise_forward(&patches, &w.reshape([s.cout, depth, 1, 1])?, bias, &ps, GemmKernel::Tiled)
+        }
+    }
+}
+
 /// 2-D convolution: x [N, Cin, H, W], weight [Cout, Cin/groups, k, k], optional bias [Cout].
 pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<Tensor> {
     x.check_same_gpu(w, "conv2d")?;
@@ -302,7 +356,7 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) 
     let y = match s.path {
         ConvPath::Pointwise => pointwise_forward(x, w, bias, &s, GemmKernel::Tiled)?,
         ConvPath::Depthwise => conv_depthwise::forward(x, w, bias, &s, conv_depthwise::Variant::Tiled)?,
-        ConvPath::Dense => conv_dense::forward(x, w, bias, &s, conv_dense::Variant::Tiled)?,
+        ConvPath::Dense => dense_forward_with(x, w, bias, &s, DenseForward::choose(x.gpu(), &s))?,
     };
     let mut inputs = vec![x, w];
     if let Some(b) = bias {

@@ -107,6 +107,12 @@ impl ConvShape {
         Ok(ConvShape { n, cin, h, w: wd, cout, k: kh, oh, ow, cfg, path })
     }
 
+    /// The 1×1 convolution of `cin` channels at h × w to `cout` channels.
+    pub fn pointwise(n: usize, cin: usize, h: usize, w: usize, cout: usize) -> ConvShape {
+        let cfg = Conv2dConfig::default();
+        ConvShape { n, cin, h, w, cout, k: 1, oh: h, ow: w, cfg, path: ConvPath::Pointwise }
+    }
+
     pub fn output_dims(&self) -> [usize; 4] {
         [self.n, self.cout, self.oh, self.ow]
     }

@@ -70,12 +70,62 @@ fn checked_shape(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: ConvTranspo
     })
 }
 
+#[doc(hidden)]
+/// The kernels of a transposed convolution (benchmarks and tests compare them).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TransposedForward {
+    /// One thread per output, a loop over the inputs that reach it.
+    Gather,
+    /// The patches of every output (zeros where stride does not divide) and the pointwise
+    /// GEMM: s² times the multiplications, on the GEMM's tiles.
+    Im2colGemm,
+}
+
+impl TransposedForward {
+    /// The GEMM where its rows pay for the patches (≥ 64 output channels: 1.5× at 128 → 64 on
+    /// lavapipe, no gain at 64 → 32, benches/style.rs) and the patches fit 256 MiB and the
+    /// device's binding limit; the gather otherwise.
+    pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> TransposedForward {
+        let bytes = (s.n * s.cout * s.k * s.k * s.h * s.w * 4) as u64;
+        let limit = (256u64 << 20).min(gpu.limits().max_storage_buffer_binding_size as u64);
+        if s.cin >= 64 && s.cout * s.k * s.k >= 64 && bytes <= limit {
+            TransposedForward::Im2colGemm
+        } else {
+            TransposedForward::Gather
+        }
+    }
+}
+
 /// ConvTranspose2d(x): [N, Cin, H, W] → [N, Cout, (H − 1)·s − 2p + k + op, …]. Inference
 /// only (no autograd node; refused on tensors that require gradients).
 pub fn conv_transpose2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: ConvTranspose2dConfig) -> Result<Tensor> {
-    crate::ops::inference_only("conv_transpose2d", &[x, w])?;
     let shape = checked_shape(x, w, bias, cfg)?;
-    crate::ops::conv_dense::transposed_forward(x, w, bias, &shape)
+    conv_transpose2d_with(x, w, bias, cfg, TransposedForward::choose(x.gpu(), &shape))
+}
+
+#[doc(hidden)]
+/// [`conv_transpose2d`] on a chosen kernel.
+pub fn conv_transpose2d_with(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    cfg: ConvTranspose2dConfig,
+    which: TransposedForward,
+) -> Result<Tensor> {
+    crate::ops::inference_only("conv_transpose2d", &[x, w])?;
+    let s = checked_shape(x, w, bias, cfg)?;
+    match which {
+        TransposedForward::Gather => crate::ops::conv_dense::transposed_forward(x, w, bias, &s),
+        TransposedForward::Im2colGemm => {
+            // Here s.cout is the input's channels, s.cin the output's (see checked_shape).
+            let depth = s.cout * s.k * s.k;
+            let patches = crate::ops::resample::im2col_transposed(x, &s)?;
+            let taps = s.k * s.k;
+            let w_rows = crate::ops::layout::swap01(w, s.cout, s.cin, taps, &[s.cin, depth, 1, 1])?;
+            let ps = ConvShape::pointwise(s.n, depth, s.h, s.w, s.cin);
+            crate::ops::conv::pointwise_forward(&patches, &w_rows, bias, &ps, crate::ops::matmul::GemmKernel::Tiled)
+        }
+    }
 }
 
 pub mod reference {

@@ -36,8 +36,8 @@ pub(crate) use output::grad_out;
 #[doc(hidden)]
 pub mod variants {
     pub use super::conv::{
-        pointwise_backward_input_with, pointwise_backward_weight_with, pointwise_forward_with, SmallPlanes,
-        WeightGradKernel,
+        dense_forward_with, pointwise_backward_input_with, pointwise_backward_weight_with, pointwise_forward_with,
+        DenseForward, SmallPlanes, WeightGradKernel,
     };
     pub use super::conv_dense::Variant as DenseVariant;
     pub use super::conv_depthwise::Variant as DepthwiseVariant;

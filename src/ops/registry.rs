@@ -80,6 +80,8 @@ pub static KERNELS: &[KernelSpec] = &[
     reduce::BROADCAST,
     resample::REFLECTION_PAD,
     resample::UPSAMPLE_NEAREST,
+    resample::IM2COL,
+    resample::IM2COL_TRANSPOSED,
     squeeze_excite::SCALE_FORWARD,
     squeeze_excite::SCALE_BACKWARD_INPUT,
     squeeze_excite::SCALE_BACKWARD_SCALE,

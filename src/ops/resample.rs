@@ -1,6 +1,7 @@
 //! Reflection padding (torch.nn.ReflectionPad2d) and nearest-neighbour upsampling by an
 //! integer factor (F.interpolate(mode="nearest", scale_factor=s)): the style network's
-//! padding and its upsampling variant. Inference only.
+//! padding and its upsampling variant (inference only); and im2col, the patches that let a
+//! dense convolution run as a GEMM.
 
 use crate::error::{Error, Result};
 use crate::gpu::{grid, KernelSpec, ShaderFamily};
@@ -25,12 +26,16 @@ crate::kernel_params! {
         pub ow: u32,
         pub pad: u32,
         pub scale: u32,
-        pub _pad: u32,
+        pub k: u32,
+        pub stride: u32,
+        pub _pad: [u32; 3],
     }
 }
 
 pub const REFLECTION_PAD: KernelSpec = KernelSpec::new(&FAMILY, "reflection_pad", &[R, RW]);
 pub const UPSAMPLE_NEAREST: KernelSpec = KernelSpec::new(&FAMILY, "upsample_nearest", &[R, RW]);
+pub const IM2COL: KernelSpec = KernelSpec::new(&FAMILY, "im2col", &[R, RW]);
+pub const IM2COL_TRANSPOSED: KernelSpec = KernelSpec::new(&FAMILY, "im2col_transposed", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -58,7 +63,7 @@ fn launch(
         ow: ow as u32,
         pad: pad as u32,
         scale: scale as u32,
-        _pad: 0,
+        ..Default::default()
     };
     x.gpu().dispatch(
         spec,
@@ -91,6 +96,41 @@ pub fn upsample_nearest2d(x: &Tensor, scale: usize) -> Result<Tensor> {
         return Err(Error::InvalidArgument("upsample_nearest2d: the scale factor must be at least 1".into()));
     }
     launch(&UPSAMPLE_NEAREST, x, dims, (h * scale, w * scale), 0, scale)
+}
+
+/// The patches of convolution `s` (zero padding, any stride) as [N, Cin·k², OH, OW]: the
+/// right-hand side of the convolution as one GEMM per image.
+pub fn im2col(x: &Tensor, s: &crate::ops::conv_shape::ConvShape) -> Result<Tensor> {
+    patches(&IM2COL, x, [s.n, s.cin, s.h, s.w], (s.oh, s.ow), s)
+}
+
+/// The patches of the transposed convolution whose gather is `s`'s input gradient (`s.cout`
+/// channels at `s.oh` × `s.ow` in, `s.h` × `s.w` out) as [N, Cout·k², H, W].
+pub fn im2col_transposed(x: &Tensor, s: &crate::ops::conv_shape::ConvShape) -> Result<Tensor> {
+    patches(&IM2COL_TRANSPOSED, x, [s.n, s.cout, s.oh, s.ow], (s.h, s.w), s)
+}
+
+fn patches(
+    spec: &KernelSpec,
+    x: &Tensor,
+    [n, c, h, w]: [usize; 4],
+    (oh, ow): (usize, usize),
+    s: &crate::ops::conv_shape::ConvShape,
+) -> Result<Tensor> {
+    let y = Tensor::uninit(x.gpu(), [n, c * s.k * s.k, oh, ow])?;
+    let params = Params {
+        planes: (n * c) as u32,
+        h: h as u32,
+        w: w as u32,
+        oh: oh as u32,
+        ow: ow as u32,
+        pad: s.cfg.padding as u32,
+        k: s.k as u32,
+        stride: s.cfg.stride as u32,
+        ..Default::default()
+    };
+    x.gpu().dispatch(spec, &[ov::WG.set(WG)], &params, &[x.binding(), y.binding()], grid(groups_for(y.numel(), WG)))?;
+    Ok(y)
 }
 
 pub mod reference {
