@@ -216,30 +216,6 @@ impl TransformerNet {
 }
 
 impl TransformerNet {
-    /// Loads a converted safetensors file: the layout from its names, the channel order
-    /// from its `channel_order` metadata (else the layout's own: BGR for rrmina's, RGB for
-    /// pytorch/examples'), every tensor checked by name and shape.
-    pub fn load(gpu: &Gpu, path: &std::path::Path) -> Result<TransformerNet> {
-        let bytes = std::fs::read(path).map_err(crate::fs::io_err(path))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| Error::Format {
-            path: path.to_path_buf(),
-            message: format!("not a valid safetensors file: {e}"),
-        })?;
-        let upsampling = detect_layout(path, &st.names())?;
-        let meta = crate::weights::read_metadata(path)?;
-        let channel_order = match meta.get("channel_order") {
-            Some(v) => ChannelOrder::parse(v).ok_or_else(|| Error::Format {
-                path: path.to_path_buf(),
-                message: format!("metadata channel_order = {v:?}; expected \"rgb\" or \"bgr\""),
-            })?,
-            None if upsampling == Upsampling::Transposed => ChannelOrder::Bgr,
-            None => ChannelOrder::Rgb,
-        };
-        let mut net = TransformerNet::new(gpu, upsampling, channel_order)?;
-        crate::weights::load(gpu, &mut net, path, crate::weights::LoadScope::Full)?;
-        Ok(net)
-    }
-
     /// Restyles one interleaved RGB8 image: in the network's channel order and [0, 255],
     /// through the network, cropped back to width × height, rounded and clamped.
     pub fn stylize_rgb8(&self, gpu: &Gpu, rgb: &[u8], width: usize, height: usize) -> Result<Vec<u8>> {
