@@ -1,5 +1,6 @@
-//! The PyTorch fixtures themselves: present, f32, and stamped with the torch and torchvision
-//! versions that made them (tools/make_fixtures.py).
+//! The PyTorch fixtures themselves: present, f32, and stamped with the torch (and, where
+//! torchvision made them, torchvision) versions that made them (tools/make_*fixtures.py; the
+//! style network's need no torchvision).
 
 use crate::common::Fixture;
 
@@ -11,12 +12,14 @@ fn every_fixture_records_the_pytorch_versions_that_made_it() {
         let name = entry.unwrap().file_name().to_string_lossy().into_owned();
         let Some(stem) = name.strip_suffix(".safetensors") else { continue };
         let f = Fixture::load(stem);
-        for key in ["torch", "torchvision"] {
+        let style = f.metadata.get("generator").is_some_and(|g| g == "tools/make_style_fixtures.py");
+        let keys: &[&str] = if style { &["torch"] } else { &["torch", "torchvision"] };
+        for &key in keys {
             let v = f.metadata.get(key).unwrap_or_else(|| panic!("{name} lacks the {key} version"));
             assert!(v.chars().next().is_some_and(|c| c.is_ascii_digit()), "{name}: {key} version {v:?}");
         }
         assert!(!f.keys().is_empty());
         count += 1;
     }
-    assert!(count >= 16, "expected the committed fixtures, found {count}");
+    assert!(count >= 18, "expected the committed fixtures, found {count}");
 }

@@ -46,32 +46,36 @@ fn nchw(op: &'static str, x: &Tensor) -> Result<[usize; 4]> {
     }
 }
 
+/// A launch's settings beyond the sizes; `k` > 0 makes it a patch matrix (C·k² channels out).
+#[derive(Default)]
+struct Settings {
+    pad: usize,
+    scale: usize,
+    k: usize,
+    stride: usize,
+}
+
 fn launch(
     spec: &KernelSpec,
     x: &Tensor,
     [n, c, h, w]: [usize; 4],
     (oh, ow): (usize, usize),
-    pad: usize,
-    scale: usize,
+    s: Settings,
 ) -> Result<Tensor> {
-    let y = Tensor::uninit(x.gpu(), [n, c, oh, ow])?;
+    let y = Tensor::uninit(x.gpu(), [n, c * s.k.max(1).pow(2), oh, ow])?;
     let params = Params {
         planes: (n * c) as u32,
         h: h as u32,
         w: w as u32,
         oh: oh as u32,
         ow: ow as u32,
-        pad: pad as u32,
-        scale: scale as u32,
-        ..Default::default()
+        pad: s.pad as u32,
+        scale: s.scale as u32,
+        k: s.k as u32,
+        stride: s.stride as u32,
+        _pad: [0; 3],
     };
-    x.gpu().dispatch(
-        spec,
-        &[ov::WG.set(WG)],
-        &params,
-        &[x.binding(), y.binding()],
-        grid(groups_for(n * c * oh * ow, WG)),
-    )?;
+    x.gpu().dispatch(spec, &[ov::WG.set(WG)], &params, &[x.binding(), y.binding()], grid(groups_for(y.numel(), WG)))?;
     Ok(y)
 }
 
@@ -85,7 +89,7 @@ pub fn reflection_pad2d(x: &Tensor, pad: usize) -> Result<Tensor> {
             format!("padding {pad} must be below the input's height and width (input {})", x.shape()),
         ));
     }
-    launch(&REFLECTION_PAD, x, dims, (h + 2 * pad, w + 2 * pad), pad, 1)
+    launch(&REFLECTION_PAD, x, dims, (h + 2 * pad, w + 2 * pad), Settings { pad, ..Default::default() })
 }
 
 /// [N, C, H, W] → [N, C, s·H, s·W], each value repeated in an s × s block; s ≥ 1.
@@ -95,42 +99,23 @@ pub fn upsample_nearest2d(x: &Tensor, scale: usize) -> Result<Tensor> {
     if scale == 0 {
         return Err(Error::InvalidArgument("upsample_nearest2d: the scale factor must be at least 1".into()));
     }
-    launch(&UPSAMPLE_NEAREST, x, dims, (h * scale, w * scale), 0, scale)
+    launch(&UPSAMPLE_NEAREST, x, dims, (h * scale, w * scale), Settings { scale, ..Default::default() })
 }
 
 /// The patches of convolution `s` (zero padding, any stride) as [N, Cin·k², OH, OW]: the
 /// right-hand side of the convolution as one GEMM per image.
 pub fn im2col(x: &Tensor, s: &crate::ops::conv_shape::ConvShape) -> Result<Tensor> {
-    patches(&IM2COL, x, [s.n, s.cin, s.h, s.w], (s.oh, s.ow), s)
+    launch(&IM2COL, x, [s.n, s.cin, s.h, s.w], (s.oh, s.ow), patch_settings(s))
 }
 
 /// The patches of the transposed convolution whose gather is `s`'s input gradient (`s.cout`
 /// channels at `s.oh` × `s.ow` in, `s.h` × `s.w` out) as [N, Cout·k², H, W].
 pub fn im2col_transposed(x: &Tensor, s: &crate::ops::conv_shape::ConvShape) -> Result<Tensor> {
-    patches(&IM2COL_TRANSPOSED, x, [s.n, s.cout, s.oh, s.ow], (s.h, s.w), s)
+    launch(&IM2COL_TRANSPOSED, x, [s.n, s.cout, s.oh, s.ow], (s.h, s.w), patch_settings(s))
 }
 
-fn patches(
-    spec: &KernelSpec,
-    x: &Tensor,
-    [n, c, h, w]: [usize; 4],
-    (oh, ow): (usize, usize),
-    s: &crate::ops::conv_shape::ConvShape,
-) -> Result<Tensor> {
-    let y = Tensor::uninit(x.gpu(), [n, c * s.k * s.k, oh, ow])?;
-    let params = Params {
-        planes: (n * c) as u32,
-        h: h as u32,
-        w: w as u32,
-        oh: oh as u32,
-        ow: ow as u32,
-        pad: s.cfg.padding as u32,
-        k: s.k as u32,
-        stride: s.cfg.stride as u32,
-        ..Default::default()
-    };
-    x.gpu().dispatch(spec, &[ov::WG.set(WG)], &params, &[x.binding(), y.binding()], grid(groups_for(y.numel(), WG)))?;
-    Ok(y)
+fn patch_settings(s: &crate::ops::conv_shape::ConvShape) -> Settings {
+    Settings { pad: s.cfg.padding, scale: 0, k: s.k, stride: s.cfg.stride }
 }
 
 pub mod reference {
