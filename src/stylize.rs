@@ -40,7 +40,7 @@ pub struct StylizeArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Restyle at this height (aspect ratio kept) instead of each image's own size: the
-    /// network's cost grows with the pixel count (~2.7 GFLOP per 100 000 pixels).
+    /// network's cost grows with the pixel count (~25 GFLOP per 100 000 pixels).
     #[arg(long)]
     pub height: Option<usize>,
     /// GPU adapter name (substring); default RELMOBNET_ADAPTER, then the best available.
