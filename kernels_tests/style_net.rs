@@ -2,9 +2,10 @@
 //! tools/make_style_fixtures.py, weights rebuilt from the fixtures' splitmix64 formula): both
 //! layouts' state_dict names and shapes, the network's output, loading a safetensors file
 //! (layout, channel order, errors) and the RGB8 wrapper (channel order, crop, rounding).
-//! Tolerance of the network: 16 convolutions in f32 with sums of up to 10 368 products,
-//! each renormalised by an instance norm: rel L2 < 1e-5 expected, limit 1e-4 (the issue's
-//! bound), max abs 1e-3 on outputs of unit scale.
+//! Tolerance of the network: 16 convolutions in f32 with sums of up to 2 592 products, each
+//! renormalised by an instance norm, so the error stays at f32 summation level: measured max
+//! abs 9.5e-6 on outputs up to 2.6 (rel ~4e-6); limits rel L2 1e-4 (the bound) and max
+//! abs 1e-4 (10× the measured error).
 
 use std::collections::HashMap;
 
@@ -76,7 +77,7 @@ fn network_output_matches_pytorch_in_both_layouts() {
             "style net {tag}: max abs error {max_abs:.2e} on outputs up to {:.2}",
             want.iter().fold(0.0f64, |m, v| m.max(v.abs()))
         );
-        assert_close(&format!("TransformerNet {tag}"), &got, &want, 1e-4, 1e-3);
+        assert_close(&format!("TransformerNet {tag}"), &got, &want, 1e-4, 1e-4);
     }
 }
 
@@ -120,6 +121,21 @@ fn loading_detects_the_layout_and_reads_the_channel_order() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The fixture network with its output layer scaled into image range (×60, +128), so the
+/// wrapper's rounding and clamping act on values across [0, 255] and beyond.
+fn image_range_net(order: ChannelOrder) -> TransformerNet {
+    let mut net = fixture_net(Upsampling::Transposed, order);
+    net.visit("", &mut |name, slot| {
+        let Slot::Buffer(t) = slot else { unreachable!() };
+        if let Some(kind) = name.strip_prefix("DeconvBlock.4.conv_layer.") {
+            let v: Vec<f32> =
+                t.to_vec().unwrap().iter().map(|v| if kind == "weight" { v * 60.0 } else { v + 128.0 }).collect();
+            *t = upload(&v, t.dims());
+        }
+    });
+    net
+}
+
 #[test]
 fn rgb8_wrapper_orders_channels_crops_and_rounds() {
     let f = Fixture::load("style_net");
@@ -129,7 +145,7 @@ fn rgb8_wrapper_orders_channels_crops_and_rounds() {
     let rgb: Vec<u8> =
         (0..h * w).flat_map(|i| (0..3).map(move |c| (i, c))).map(|(i, c)| x[c * h * w + i].round() as u8).collect();
     for order in [ChannelOrder::Rgb, ChannelOrder::Bgr] {
-        let net = fixture_net(Upsampling::Transposed, order);
+        let net = image_range_net(order);
         let src: [usize; 3] = if order == ChannelOrder::Rgb { [0, 1, 2] } else { [2, 1, 0] };
         let rgb = &rgb;
         let planar: Vec<f32> = src.iter().flat_map(|&s| (0..h * w).map(move |i| rgb[3 * i + s] as f32)).collect();
@@ -139,18 +155,21 @@ fn rgb8_wrapper_orders_channels_crops_and_rounds() {
         let raw = raw.to_vec().unwrap();
         let out = net.stylize_rgb8(gpu(), rgb, w, h).unwrap();
         assert_eq!(out.len(), rgb.len());
-        let mut off_by_one = 0;
+        let (mut clamped, mut levels) = (0, std::collections::BTreeSet::new());
         for y in 0..h {
             for xx in 0..w {
                 for (c, &dst) in src.iter().enumerate() {
-                    let want = raw[(c * oh + y) * ow + xx].round().clamp(0.0, 255.0);
-                    let got = out[3 * (y * w + xx) + dst] as f32;
-                    assert!((got - want).abs() <= 1.0, "{order:?} pixel ({xx}, {y}) channel {dst}: {got} vs {want}");
-                    off_by_one += (got != want) as usize;
+                    let v = raw[(c * oh + y) * ow + xx];
+                    clamped += !(0.0..=255.0).contains(&v) as usize;
+                    let want = v.round().clamp(0.0, 255.0) as u8;
+                    let got = out[3 * (y * w + xx) + dst];
+                    levels.insert(got);
+                    // The same kernels on the same input: bit-identical, so exactly equal.
+                    assert_eq!(got, want, "{order:?} pixel ({xx}, {y}) channel {dst} (network value {v})");
                 }
             }
         }
-        // Rounding ties may flip between two runs' summation orders, never more than a few.
-        assert!(off_by_one * 100 <= out.len(), "{off_by_one} of {} values differ by one", out.len());
+        assert!(levels.len() > 100, "outputs span the grey levels ({} distinct)", levels.len());
+        assert!(clamped > 0, "some outputs fall outside [0, 255], so clamping is exercised");
     }
 }

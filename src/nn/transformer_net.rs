@@ -56,57 +56,44 @@ struct StyleLayer {
     norm: Option<(Tensor, Tensor)>,
     k: usize,
     stride: usize,
-    /// ConvTranspose2d (weight [Cin, Cout, k, k]) instead of a reflection-padded Conv2d.
-    transposed: bool,
-    /// Nearest ×2 before the convolution.
-    upsample: bool,
+    /// How an upsampling layer doubles its input; `None` for the others.
+    up: Option<Upsampling>,
 }
 
 impl StyleLayer {
+    /// Zero weights; a `Transposed` layer's weight is [Cin, Cout, k, k] and its stride 2.
     fn new(
         gpu: &Gpu,
         names: (String, Option<String>),
         (cin, cout, k, stride): (usize, usize, usize, usize),
+        up: Option<Upsampling>,
     ) -> Result<Self> {
         let zeros = |shape: &[usize]| Tensor::zeros(gpu, shape.to_vec());
         let norm = match names.1 {
             Some(_) => Some((zeros(&[cout])?, zeros(&[cout])?)),
             None => None,
         };
+        let transposed = up == Some(Upsampling::Transposed);
+        let weight = if transposed { zeros(&[cin, cout, k, k])? } else { zeros(&[cout, cin, k, k])? };
         Ok(StyleLayer {
             conv_name: names.0,
             norm_name: names.1,
-            weight: zeros(&[cout, cin, k, k])?,
+            weight,
             bias: zeros(&[cout])?,
             norm,
             k,
-            stride,
-            transposed: false,
-            upsample: false,
+            stride: if transposed { 2 } else { stride },
+            up,
         })
-    }
-
-    /// The layer as an upsampling one of the given kind.
-    fn upsampling(mut self, gpu: &Gpu, kind: Upsampling) -> Result<Self> {
-        match kind {
-            Upsampling::Transposed => {
-                let [cout, cin, k, _] = [self.weight.dims()[0], self.weight.dims()[1], self.k, self.k];
-                self.weight = Tensor::zeros(gpu, [cin, cout, k, k])?;
-                self.transposed = true;
-                self.stride = 2;
-            }
-            Upsampling::NearestConv => self.upsample = true,
-        }
-        Ok(self)
     }
 
     /// conv → instance norm → ReLU or + residual (whichever the layer has).
     fn forward(&self, x: &Tensor, relu: bool, residual: Option<&Tensor>) -> Result<Tensor> {
-        let y = if self.transposed {
-            let cfg = ConvTranspose2dConfig { stride: 2, padding: 1, output_padding: 1 };
+        let y = if self.up == Some(Upsampling::Transposed) {
+            let cfg = ConvTranspose2dConfig { stride: self.stride, padding: self.k / 2, output_padding: 1 };
             conv_transpose::conv_transpose2d(x, &self.weight, Some(&self.bias), cfg)?
         } else {
-            let x = if self.upsample { resample::upsample_nearest2d(x, 2)? } else { x.clone() };
+            let x = if self.up.is_some() { resample::upsample_nearest2d(x, 2)? } else { x.clone() };
             let padded = resample::reflection_pad2d(&x, self.k / 2)?;
             let cfg = Conv2dConfig { stride: self.stride, padding: 0, groups: 1 };
             conv::conv2d(&padded, &self.weight, Some(&self.bias), cfg)?
@@ -139,6 +126,11 @@ pub struct TransformerNet {
 }
 
 const RESIDUAL_BLOCKS: usize = 5;
+/// The layers' places in `state_dict` order: 3 down, 2 per residual block, 2 up, the output.
+const DOWN: std::ops::Range<usize> = 0..3;
+const RESIDUAL: std::ops::Range<usize> = 3..3 + 2 * RESIDUAL_BLOCKS;
+const UP: std::ops::Range<usize> = RESIDUAL.end..RESIDUAL.end + 2;
+const OUTPUT: usize = UP.end;
 
 /// (conv prefix, norm prefix) of every layer under the layout's own names.
 fn layer_names(kind: Upsampling) -> Vec<(String, Option<String>)> {
@@ -188,9 +180,7 @@ impl TransformerNet {
     pub fn new(gpu: &Gpu, upsampling: Upsampling, channel_order: ChannelOrder) -> Result<TransformerNet> {
         let mut layers = Vec::new();
         for (i, (names, shape)) in layer_names(upsampling).into_iter().zip(layer_shapes()).enumerate() {
-            let layer = StyleLayer::new(gpu, names, shape)?;
-            let is_up = i == 13 || i == 14;
-            layers.push(if is_up { layer.upsampling(gpu, upsampling)? } else { layer });
+            layers.push(StyleLayer::new(gpu, names, shape, UP.contains(&i).then_some(upsampling))?);
         }
         Ok(TransformerNet { upsampling, channel_order, layers })
     }
@@ -201,17 +191,17 @@ impl TransformerNet {
         let _no_grad = crate::autograd::no_grad();
         let l = &self.layers;
         let mut y = x.clone();
-        for layer in &l[..3] {
+        for layer in &l[DOWN] {
             y = layer.forward(&y, true, None)?;
         }
-        for block in l[3..3 + 2 * RESIDUAL_BLOCKS].chunks(2) {
+        for block in l[RESIDUAL].chunks(2) {
             let h = block[0].forward(&y, true, None)?;
             y = block[1].forward(&h, false, Some(&y))?;
         }
-        for layer in &l[13..15] {
+        for layer in &l[UP] {
             y = layer.forward(&y, true, None)?;
         }
-        l[15].forward(&y, false, None)
+        l[OUTPUT].forward(&y, false, None)
     }
 }
 

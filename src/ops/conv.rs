@@ -307,18 +307,14 @@ pub enum DenseForward {
     Im2colGemm,
 }
 
-/// The patch matrix's budget: im2col multiplies the input by k² (81 for a 9×9 kernel).
-const IM2COL_MAX_BYTES: u64 = 256 << 20;
-
 impl DenseForward {
     /// im2col + GEMM where the GEMM has rows and depth to fill its tiles (Cout ≥ 32, Cin·k² ≥
-    /// 64) and the patches fit the budget and the device's binding limit; the direct kernel
+    /// 64) and the patches fit (`resample::patches_fit`); the direct kernel
     /// below 8 output channels (the tiled one would compute 8 and keep fewer); the tiled
     /// kernel otherwise (the MobileNetV3 stem, 16 output channels, stays on it).
     pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> DenseForward {
-        let bytes = (s.n * s.cin * s.k * s.k * s.oh * s.ow * 4) as u64;
-        let limit = IM2COL_MAX_BYTES.min(gpu.limits().max_storage_buffer_binding_size as u64);
-        if s.cout >= 32 && s.cin * s.k * s.k >= 64 && bytes <= limit {
+        let patches = s.n * s.cin * s.k * s.k * s.oh * s.ow;
+        if s.cout >= 32 && s.cin * s.k * s.k >= 64 && crate::ops::resample::patches_fit(gpu, patches) {
             DenseForward::Im2colGemm
         } else if s.cout < 8 {
             DenseForward::Direct

@@ -83,12 +83,11 @@ pub enum TransposedForward {
 
 impl TransposedForward {
     /// The GEMM where its rows pay for the patches (≥ 64 output channels: 1.5× at 128 → 64 on
-    /// lavapipe, no gain at 64 → 32, benches/style.rs) and the patches fit 256 MiB and the
-    /// device's binding limit; the gather otherwise.
+    /// lavapipe, no gain at 64 → 32, benches/style.rs) and the patches fit
+    /// (`resample::patches_fit`); the gather otherwise.
     pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> TransposedForward {
-        let bytes = (s.n * s.cout * s.k * s.k * s.h * s.w * 4) as u64;
-        let limit = (256u64 << 20).min(gpu.limits().max_storage_buffer_binding_size as u64);
-        if s.cin >= 64 && s.cout * s.k * s.k >= 64 && bytes <= limit {
+        let patches = s.n * s.cout * s.k * s.k * s.h * s.w;
+        if s.cin >= 64 && s.cout * s.k * s.k >= 64 && crate::ops::resample::patches_fit(gpu, patches) {
             TransposedForward::Im2colGemm
         } else {
             TransposedForward::Gather
@@ -99,8 +98,9 @@ impl TransposedForward {
 /// ConvTranspose2d(x): [N, Cin, H, W] → [N, Cout, (H − 1)·s − 2p + k + op, …]. Inference
 /// only (no autograd node; refused on tensors that require gradients).
 pub fn conv_transpose2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: ConvTranspose2dConfig) -> Result<Tensor> {
-    let shape = checked_shape(x, w, bias, cfg)?;
-    conv_transpose2d_with(x, w, bias, cfg, TransposedForward::choose(x.gpu(), &shape))
+    crate::ops::inference_only("conv_transpose2d", &[x, w])?;
+    let s = checked_shape(x, w, bias, cfg)?;
+    run(x, w, bias, &s, TransposedForward::choose(x.gpu(), &s))
 }
 
 #[doc(hidden)]
@@ -113,13 +113,16 @@ pub fn conv_transpose2d_with(
     which: TransposedForward,
 ) -> Result<Tensor> {
     crate::ops::inference_only("conv_transpose2d", &[x, w])?;
-    let s = checked_shape(x, w, bias, cfg)?;
+    run(x, w, bias, &checked_shape(x, w, bias, cfg)?, which)
+}
+
+fn run(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, which: TransposedForward) -> Result<Tensor> {
     match which {
-        TransposedForward::Gather => crate::ops::conv_dense::transposed_forward(x, w, bias, &s),
+        TransposedForward::Gather => crate::ops::conv_dense::transposed_forward(x, w, bias, s),
         TransposedForward::Im2colGemm => {
             // Here s.cout is the input's channels, s.cin the output's (see checked_shape).
             let depth = s.cout * s.k * s.k;
-            let patches = crate::ops::resample::im2col_transposed(x, &s)?;
+            let patches = crate::ops::resample::im2col_transposed(x, s)?;
             let taps = s.k * s.k;
             let w_rows = crate::ops::layout::swap01(w, s.cout, s.cin, taps, &[s.cin, depth, 1, 1])?;
             let ps = ConvShape::pointwise(s.n, depth, s.h, s.w, s.cin);

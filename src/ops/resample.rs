@@ -102,6 +102,15 @@ pub fn upsample_nearest2d(x: &Tensor, scale: usize) -> Result<Tensor> {
     launch(&UPSAMPLE_NEAREST, x, dims, (h * scale, w * scale), Settings { scale, ..Default::default() })
 }
 
+/// The patch matrices' budget: im2col multiplies its input by k² (81 for a 9×9 kernel).
+const PATCHES_MAX_BYTES: u64 = 256 << 20;
+
+/// Whether a patch matrix of `floats` values fits the budget and the device's binding limit
+/// (the GEMM paths that take patches fall back to direct kernels when it does not).
+pub fn patches_fit(gpu: &crate::gpu::Gpu, floats: usize) -> bool {
+    (floats as u64 * 4) <= PATCHES_MAX_BYTES.min(gpu.limits().max_storage_buffer_binding_size as u64)
+}
+
 /// The patches of convolution `s` (zero padding, any stride) as [N, Cin·k², OH, OW]: the
 /// right-hand side of the convolution as one GEMM per image.
 pub fn im2col(x: &Tensor, s: &crate::ops::conv_shape::ConvShape) -> Result<Tensor> {
