@@ -133,6 +133,7 @@ fn summary() {
 
 use relmobnet::ops::batchnorm::{self, BatchNormMode};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
+use relmobnet::ops::variants;
 use relmobnet::ops::{conv_dense, conv_depthwise, loss, matmul, pool, squeeze_excite};
 
 fn layer_group<'a>(
@@ -220,14 +221,14 @@ fn bench_stem(c: &mut Criterion) {
         });
     }
     // The input image needs no gradient: the stem's backward is the weight gradient only.
-    group.bench_function("forward_backward/tiled", |bench| {
-        bench.iter_custom(|iters| {
-            timed(iters, || {
-                drop(conv_dense::forward(&b.x, &b.w, None, &b.s, conv_dense::Variant::Tiled).unwrap());
-                drop(conv_dense::backward_weight(&b.dy, &b.x, &b.s, None).unwrap());
+    for dw in [variants::DenseWeightGradient::PerPair, variants::DenseWeightGradient::Tiled] {
+        let label = format!("{dw:?}").to_lowercase();
+        group.bench_function(format!("backward_weight/{label}"), |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || drop(variants::dense_backward_weight_with(&b.dy, &b.x, &b.s, None, dw).unwrap()))
             })
-        })
-    });
+        });
+    }
     group.finish();
 }
 

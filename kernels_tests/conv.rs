@@ -164,6 +164,41 @@ fn forward_variants_agree_with_reference() {
 }
 
 #[test]
+fn dense_weight_gradient_kernels_match_reference() {
+    use variants::DenseWeightGradient as Kernel;
+    let mut rng = rng("conv_dense_dw");
+    // (n, cin, cout, h, w, k, stride, pad): the stem at odd sizes, a wide 5×5, stride 3, and
+    // a 7×7 that only the per-pair kernel holds.
+    for (n, cin, cout, h, w, k, stride, pad) in [
+        (3usize, 3usize, 16usize, 37usize, 29usize, 3usize, 2usize, 1usize),
+        (2, 5, 7, 11, 13, 5, 1, 2),
+        (1, 2, 3, 13, 10, 3, 3, 0),
+        (2, 3, 4, 9, 11, 7, 1, 3),
+    ] {
+        let cfg = Conv2dConfig { stride, padding: pad, groups: 1 };
+        let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
+        let wv = rng.uniform_vec(cout * cin * k * k, -0.5, 0.5);
+        let (xt, wt) = (upload(&x, &[n, cin, h, w]), upload(&wv, &[cout, cin, k, k]));
+        let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
+        let dy = rng.uniform_vec(n * cout * s.oh * s.ow, -1.0, 1.0);
+        let gt = upload(&dy, &s.output_dims());
+        let (_, want, _) = reference::conv2d_backward(&f64s(&x), &f64s(&wv), &f64s(&dy), &s);
+        let fits = k <= 5;
+        assert_eq!(Kernel::choose(&s), if fits { Kernel::Tiled } else { Kernel::PerPair }, "k={k} s={stride}");
+        for kernel in [Kernel::PerPair, Kernel::Tiled] {
+            let label = format!("dense dW {kernel:?} {cin}->{cout} {h}x{w} k={k} s={stride}");
+            let got = variants::dense_backward_weight_with(&gt, &xt, &s, None, kernel);
+            if kernel == Kernel::Tiled && !fits {
+                assert!(got.is_err(), "{label}: a 7×7 kernel must be refused by the tiles");
+                continue;
+            }
+            let dw = got.unwrap().expect("a fresh gradient");
+            assert_close(&label, &dw.to_vec().unwrap(), &want, dot_tolerance(n * s.oh * s.ow), 1e-4);
+        }
+    }
+}
+
+#[test]
 fn dense_forward_kernel_is_chosen_by_shape() {
     let shape = |n, cin, hw, cout, k| {
         let x = Tensor::zeros(gpu(), [n, cin, hw, hw]).unwrap();

@@ -14,7 +14,10 @@
 //   backward_weight  dw: one workgroup per channel; each thread sums the k·k products over a
 //                    strided share of the output rows' 4-wide tiles (input windows reused
 //                    from registers), then a fixed-order tree in workgroup memory combines
-//                    the threads (deterministic).
+//                    the threads (deterministic). With DENSE_CIN > 0 it is a dense
+//                    convolution's weight gradient instead (the stem's): workgroup c is the
+//                    pair (co, ci) = (c / DENSE_CIN, c % DENSE_CIN), reading dy's channel co
+//                    and x's channel ci; the same correlation, so the same tiles.
 // Bindings: forward:          0 = Params, 1 = x, 2 = w, 3 = bias (any buffer if has_bias = 0), 4 = y
 //           backward_input:   0 = Params, 1 = g (dy), 2 = w, 3 = dx
 //           backward_weight:  0 = Params, 1 = g (dy), 2 = x, 3 = dw
@@ -181,13 +184,22 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
 // of TILE·(1 + k²). The kernel size and stride are the override constants KSIZE and STRIDE, so
 // the tap loops have constant bounds and the accumulators stay in registers. Items are
 // stepped by WG with the quotient and remainder computed once, and the image of an item's
-// row found by dividing by the constant OUT_H.
+// row found by dividing by the constant OUT_H. p.c counts the workgroups' channels (pairs).
+override DENSE_CIN: u32 = 0u;
+
 @compute @workgroup_size(WG)
 fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                    @builtin(local_invocation_index) lid: u32) {
     let c = wid.y * nwg.x + wid.x;
     // c is uniform across the workgroup, so returning here keeps the barriers uniform.
     if (c >= p.c) { return; }
+    // Which channel of dy and of x workgroup c correlates, and their channel counts.
+    let dense = DENSE_CIN > 0u;
+    let cin = max(DENSE_CIN, 1u);
+    let gc = select(c, c / cin, dense);
+    let xc = select(c, c % cin, dense);
+    let g_channels = select(p.c, p.c / cin, dense);
+    let x_channels = select(p.c, cin, dense);
     var acc: array<f32, MAX_TAPS>;
     for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
     let tiles = (p.ow + TILE - 1u) / TILE;
@@ -203,12 +215,12 @@ fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
         let n = r / OUT_H;
         let oy = r - n * OUT_H;
         let ox0 = tile * TILE;
-        let grow = ((n * p.c + c) * p.oh + oy) * p.ow;
+        let grow = ((n * g_channels + gc) * p.oh + oy) * p.ow;
         var gv = vec4<f32>(0.0);
         for (var j = 0u; j < TILE; j++) {
             if (ox0 + j < p.ow) { gv[j] = g[grow + ox0 + j]; }
         }
-        let x0 = (n * p.c + c) * p.h * p.w;
+        let x0 = (n * x_channels + xc) * p.h * p.w;
         let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
         for (var ky = 0u; ky < KSIZE; ky++) {
             let iy = i32(oy * STRIDE + ky) - i32(p.pad);

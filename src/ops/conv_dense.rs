@@ -108,7 +108,42 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
     Ok(fresh)
 }
 
+/// The weight-gradient kernels of a dense convolution (benchmarks and tests compare them).
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightGradient {
+    /// One workgroup per (co, ci) pair, one position per thread step, any kernel up to 7×7.
+    PerPair,
+    /// The depthwise weight gradient's 4-wide tiles with constant tap loops, per pair
+    /// (`conv_depthwise::dense_weight_gradient`): kernels up to 5×5.
+    Tiled,
+}
+
+impl WeightGradient {
+    pub fn choose(s: &ConvShape) -> Self {
+        if crate::ops::conv_depthwise::weight_gradient_fits(s.k, s.cfg.stride) {
+            Self::Tiled
+        } else {
+            Self::PerPair
+        }
+    }
+}
+
 pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
+    backward_weight_with(g, x, s, into, WeightGradient::choose(s))
+}
+
+/// [`backward_weight`] on a chosen kernel.
+pub fn backward_weight_with(
+    g: &Tensor,
+    x: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+    kernel: WeightGradient,
+) -> Result<Option<Tensor>> {
+    if kernel == WeightGradient::Tiled {
+        return crate::ops::conv_depthwise::dense_weight_gradient(g, x, s, into);
+    }
     if s.k * s.k > MAX_TAPS {
         return Err(crate::Error::InvalidArgument(format!(
             "dense weight gradient supports kernels up to 7×7, got {}×{}",

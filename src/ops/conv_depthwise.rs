@@ -11,7 +11,18 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_depthwise",
     include_str!("../../shaders/conv_depthwise.wgsl"),
     Params,
-    [ov::WG, ov::TILES_PER_ROW, ov::OUT_H, ov::CHANNELS, ov::STRIDE, ov::KSIZE, ov::IN_W, ov::IN_H, ov::FLIP]
+    [
+        ov::WG,
+        ov::TILES_PER_ROW,
+        ov::OUT_H,
+        ov::CHANNELS,
+        ov::STRIDE,
+        ov::KSIZE,
+        ov::IN_W,
+        ov::IN_H,
+        ov::FLIP,
+        ov::DENSE_CIN
+    ]
 );
 
 /// The family's override constants.
@@ -26,6 +37,7 @@ pub mod ov {
     pub const IN_W: Override<u32> = Override::<u32>::new("IN_W");
     pub const IN_H: Override<u32> = Override::<u32>::new("IN_H");
     pub const FLIP: Override<bool> = Override::<bool>::new("FLIP");
+    pub const DENSE_CIN: Override<u32> = Override::<u32>::new("DENSE_CIN");
 }
 
 crate::kernel_params! {
@@ -175,20 +187,56 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
 
 /// dw (one workgroup per channel), into a new tensor or added into `into`.
 pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    if s.k * s.k > MAX_TAPS || (TILE - 1) * s.cfg.stride + s.k > MAX_WINDOW {
+    tap_weight_gradient(g, x, s, into, None)
+}
+
+/// Whether [`backward_weight`]'s tiles hold a `k`×`k` kernel at `stride`.
+pub fn weight_gradient_fits(k: usize, stride: usize) -> bool {
+    k * k <= MAX_TAPS && (TILE - 1) * stride + k <= MAX_WINDOW
+}
+
+/// A dense convolution's weight gradient on the same tiles: each (co, ci) pair of its
+/// [cout, cin, k, k] weight is the correlation of dy's channel co with x's channel ci, which
+/// is what a depthwise weight gradient computes per channel (`conv_dense::backward_weight`
+/// calls it for kernels that fit).
+pub fn dense_weight_gradient(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
+    tap_weight_gradient(g, x, s, into, Some(s.cin))
+}
+
+/// dw for depthwise (`dense_cin` None: one channel per workgroup) or dense (one (co, ci)
+/// pair per workgroup) convolutions.
+fn tap_weight_gradient(
+    g: &Tensor,
+    x: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+    dense_cin: Option<usize>,
+) -> Result<Option<Tensor>> {
+    if !weight_gradient_fits(s.k, s.cfg.stride) {
         return Err(crate::Error::InvalidArgument(format!(
             "depthwise weight gradient supports kernels up to 5×5 and windows of {MAX_WINDOW} inputs, got {}×{} at stride {}",
             s.k, s.k, s.cfg.stride
         )));
     }
-    let (dw, fresh) = crate::ops::grad_out(g.gpu(), into, [s.cin, 1, s.k, s.k])?;
-    let p = params(s, false, into.is_some());
+    let (dims, workgroups) = match dense_cin {
+        None => ([s.cin, 1, s.k, s.k], s.cin),
+        Some(cin) => ([s.cout, cin, s.k, s.k], s.cout * cin),
+    };
+    let (dw, fresh) = crate::ops::grad_out(g.gpu(), into, dims)?;
+    let mut p = params(s, false, into.is_some());
+    p.c = workgroups as u32;
     g.gpu().dispatch(
         &BACKWARD_WEIGHT,
-        &[ov::WG.set(WG), ov::STRIDE.set(s.cfg.stride), ov::KSIZE.set(s.k), ov::OUT_H.set(s.oh)],
+        &[
+            ov::WG.set(WG),
+            ov::STRIDE.set(s.cfg.stride),
+            ov::KSIZE.set(s.k),
+            ov::OUT_H.set(s.oh),
+            ov::DENSE_CIN.set(dense_cin.unwrap_or(0)),
+        ],
         &p,
         &[g.binding(), x.binding(), dw.binding()],
-        grid(s.cin as u32),
+        grid(workgroups as u32),
     )?;
     Ok(fresh)
 }

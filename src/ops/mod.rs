@@ -39,7 +39,10 @@ pub mod variants {
         dense_forward_with, pointwise_backward_input_with, pointwise_backward_weight_with, pointwise_forward_with,
         DenseForward, SmallPlanes, WeightGradKernel,
     };
-    pub use super::conv_dense::Variant as DenseVariant;
+    pub use super::conv_dense::{
+        backward_weight_with as dense_backward_weight_with, Variant as DenseVariant,
+        WeightGradient as DenseWeightGradient,
+    };
     pub use super::conv_depthwise::Variant as DepthwiseVariant;
     pub use super::elementwise::activation_with;
     pub use super::matmul::GemmKernel;
