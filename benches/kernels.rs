@@ -10,7 +10,7 @@
 use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput};
-use relmobnet::ops::elementwise::{self, Activation, Launch};
+use relmobnet::ops::elementwise::{self, Activation, FusedActivation, Launch};
 use relmobnet::ops::matmul::{Bias, Gemm, GemmKernel};
 use relmobnet::ops::peak;
 use relmobnet::Tensor;
@@ -249,7 +249,16 @@ fn bench_pointwise(c: &mut Criterion) {
                     bench.iter_custom(|iters| {
                         timed(iters, || {
                             drop(
-                                conv::pointwise_forward_with(&b.x, &b.w, None, &b.s, GemmKernel::Tiled, small).unwrap(),
+                                conv::pointwise_forward_with(
+                                    &b.x,
+                                    &b.w,
+                                    None,
+                                    &b.s,
+                                    GemmKernel::Tiled,
+                                    small,
+                                    FusedActivation::None,
+                                )
+                                .unwrap(),
                             )
                         })
                     })
@@ -365,7 +374,28 @@ fn bench_conv_bn_eval(c: &mut Criterion) {
         group.bench_function("separate_batch_norm", |bench| {
             bench.iter_custom(|iters| timed(iters, || drop(layer.forward(&x, Mode::Eval).unwrap())))
         });
-        group.bench_function("folded", |bench| {
+        // The batch norm folded into the weights, the activation as its own pass.
+        group.bench_function("folded_then_activation", |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    let _g = relmobnet::autograd::no_grad();
+                    let bn = &layer.bn;
+                    let (w, b) = batchnorm::fold_into_conv(
+                        &layer.conv.weight,
+                        &bn.weight,
+                        &bn.bias,
+                        &bn.running_mean,
+                        &bn.running_var,
+                        bn.eps,
+                    )
+                    .unwrap();
+                    let y = conv::conv2d(&x, &w, Some(&b), layer.conv.config).unwrap();
+                    drop(elementwise::activation(&y, Activation::Hardswish).unwrap())
+                })
+            })
+        });
+        // What inference runs: folded, the activation in the convolution's stores.
+        group.bench_function("folded_fused_activation", |bench| {
             bench.iter_custom(|iters| {
                 timed(iters, || {
                     let _g = relmobnet::autograd::no_grad();

@@ -10,6 +10,7 @@ use criterion::{Criterion, Throughput};
 use relmobnet::nn::{ChannelOrder, TransformerNet, Upsampling};
 use relmobnet::ops::conv::{Conv2dConfig, ConvShape};
 use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedForward};
+use relmobnet::ops::elementwise::FusedActivation;
 use relmobnet::ops::variants::{dense_forward_with, DenseForward};
 
 fn group<'a>(
@@ -35,7 +36,9 @@ fn bench_dense(c: &mut Criterion) {
         let mut g = group(c, &format!("style_conv/{name}"), 2 * cout * s.oh * s.ow * cin * k * k);
         for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Im2colGemm] {
             g.bench_function(format!("forward/{v:?}").to_lowercase(), |b| {
-                b.iter_custom(|iters| timed(iters, || drop(dense_forward_with(&x, &wt, None, &s, v).unwrap())))
+                b.iter_custom(|iters| {
+                    timed(iters, || drop(dense_forward_with(&x, &wt, None, &s, v, FusedActivation::None).unwrap()))
+                })
             });
         }
         g.finish();

@@ -4,6 +4,7 @@
 //! products in one output (Cin/groups·k² for y and dx, N·OH·OW for dw).
 
 use relmobnet::ops::conv::{self, reference, Conv2dConfig, ConvPath, ConvShape};
+use relmobnet::ops::elementwise::{Activation, FusedActivation};
 use relmobnet::ops::variants::{self, DenseForward};
 use relmobnet::ops::{conv_dense, conv_depthwise, elementwise, reduce};
 use relmobnet::Tensor;
@@ -156,7 +157,7 @@ fn forward_variants_agree_with_reference() {
         let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), Some(&f64s(&b)), &s);
         for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Im2colGemm] {
-            let y = variants::dense_forward_with(&xt, &wt, Some(&bt), &s, v).unwrap();
+            let y = variants::dense_forward_with(&xt, &wt, Some(&bt), &s, v, FusedActivation::None).unwrap();
             let label = format!("dense {v:?} cout={cout} k={k} s={stride} p={padding}");
             assert_close(&label, &y.to_vec().unwrap(), &want, dot_tolerance(9 * k * k), 1e-4);
         }
@@ -196,6 +197,61 @@ fn dense_weight_gradient_kernels_match_reference() {
             assert_close(&label, &dw.to_vec().unwrap(), &want, dot_tolerance(n * s.oh * s.ow), 1e-4);
         }
     }
+}
+
+/// f64 activations as the fused kernels apply them (elementwise.wgsl's definitions).
+fn activate(a: Activation, v: f64) -> f64 {
+    match a {
+        Activation::Relu => v.max(0.0),
+        Activation::Hardswish => v * (v + 3.0).clamp(0.0, 6.0) / 6.0,
+        Activation::Hardsigmoid => (v + 3.0).clamp(0.0, 6.0) / 6.0,
+    }
+}
+
+#[test]
+fn fused_activation_matches_conv_then_activation() {
+    // Every forward kernel with the activation in its store, against the f64 convolution
+    // followed by the f64 activation (the unfused reference), outputs poisoned with NaN:
+    // (n, cin, cout, h, w, k, stride, groups) covering the pointwise paths (large planes:
+    // batched vec4 GEMM; 6×11 and 4×5 planes: gemm_planes and the vec4 planes mode; 7 output
+    // channels: the transposes and the scalar GEMM), depthwise (tiled, and direct for a
+    // window over 16 inputs) and dense (tiled stem, direct below 8 channels, im2col + GEMM).
+    let mut rng = rng("conv_fused_activation");
+    let cases = [
+        (2usize, 12usize, 20usize, 32usize, 36usize, 1usize, 1usize, 1usize),
+        (3, 16, 24, 6, 11, 1, 1, 1),
+        (3, 8, 36, 4, 5, 1, 1, 1),
+        (3, 9, 7, 6, 11, 1, 1, 1),
+        (2, 7, 7, 19, 23, 3, 2, 7),
+        (2, 5, 5, 13, 40, 11, 1, 5),
+        (2, 3, 16, 21, 29, 3, 2, 1),
+        (1, 4, 5, 9, 10, 3, 1, 1),
+        (1, 8, 40, 9, 13, 3, 1, 1),
+    ];
+    for (n, cin, cout, h, w, k, stride, groups) in cases {
+        let cfg = Conv2dConfig { stride, padding: k / 2, groups };
+        let x = rng.uniform_vec(n * cin * h * w, -2.0, 2.0);
+        let wv = rng.uniform_vec(cout * cin / groups * k * k, -1.0, 1.0);
+        let b = rng.uniform_vec(cout, -1.0, 1.0);
+        let (xt, wt, bt) = (upload(&x, &[n, cin, h, w]), upload(&wv, &[cout, cin / groups, k, k]), upload(&b, &[cout]));
+        let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
+        let z = reference::conv2d(&f64s(&x), &f64s(&wv), Some(&f64s(&b)), &s);
+        assert!(z.iter().any(|v| *v < -3.0) && z.iter().any(|v| *v > 3.0), "{s:?}: pre-activations span both kinks");
+        for act in [Activation::Relu, Activation::Hardswish] {
+            let y = conv::conv2d_activation(&xt, &wt, Some(&bt), cfg, Some(act)).unwrap();
+            let want: Vec<f64> = z.iter().map(|&v| activate(act, v)).collect();
+            let label = format!("{:?} {act:?} n={n} {cin}->{cout} {h}x{w} k={k} s={stride} g={groups}", s.path);
+            // The activation's slope is at most 1.5 (hard-swish at 3): the dot product's bound, ×2.
+            assert_close(&label, &y.to_vec().unwrap(), &want, 2.0 * dot_tolerance(cin / groups * k * k), 1e-4);
+        }
+    }
+    // Hard-sigmoid has no fused form; under autograd the fused op refuses parameters.
+    let (x, w) = (upload(&[0.5; 8], &[1, 2, 2, 2]), upload(&[0.5; 4], &[2, 2, 1, 1]));
+    let cfg = Conv2dConfig { stride: 1, padding: 0, groups: 1 };
+    assert!(conv::conv2d_activation(&x, &w, None, cfg, Some(Activation::Hardsigmoid)).is_err());
+    let e = conv::conv2d_activation(&x, &w.requires_grad_leaf(), None, cfg, Some(Activation::Relu)).unwrap_err();
+    assert!(e.to_string().contains("no backward"), "{e}");
+    assert_eq!(FusedActivation::of(None).unwrap(), FusedActivation::None);
 }
 
 #[test]

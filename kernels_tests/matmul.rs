@@ -4,6 +4,7 @@
 //! relative to the terms. For K ≤ 150 we allow rel L2 2e-6 and max abs 1e-4 (outputs up
 //! to ≈10); for larger K, `dot_tolerance` scales the limit with K.
 
+use relmobnet::ops::elementwise::FusedActivation;
 use relmobnet::ops::matmul::{self, reference, Bias, Gemm, GemmKernel};
 use relmobnet::ops::reduce;
 use relmobnet::Tensor;
@@ -266,7 +267,19 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
             } else {
                 Tensor::full(gpu(), [images, m, plane], f32::NAN).unwrap()
             };
-            matmul::gemm_planes(&at, &bt, with_bias.then_some(&biast), &c, m, k, plane, images, accumulate).unwrap();
+            matmul::gemm_planes(
+                &at,
+                &bt,
+                with_bias.then_some(&biast),
+                &c,
+                m,
+                k,
+                plane,
+                images,
+                accumulate,
+                FusedActivation::None,
+            )
+            .unwrap();
             let mut want = Vec::with_capacity(images * m * plane);
             for img in 0..images {
                 let bi = &b[img * k * plane..(img + 1) * k * plane];
@@ -300,6 +313,7 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
         4,
         1,
         false,
+        FusedActivation::None,
     )
     .unwrap_err();
     assert!(e.to_string().contains("multiple of 4"), "{e}");

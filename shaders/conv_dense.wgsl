@@ -31,6 +31,17 @@ struct Params {
 }
 
 override WG: u32 = 64u;
+
+// ACT: an activation applied to every stored output (inference's convolution + activation,
+// one pass over the activations fewer): 0 none, 1 ReLU, 2 hard-swish x·relu6(x + 3)/6, the
+// codes of batchnorm.wgsl's ACT_* (FusedActivation in src/ops/elementwise.rs).
+override ACT: u32 = 0u;
+
+fn act(v: f32) -> f32 {
+    if (ACT == 1u) { return max(v, 0.0); }
+    if (ACT == 2u) { return v * clamp(v + 3.0, 0.0, 6.0) / 6.0; }
+    return v;
+}
 const MAX_TAPS: u32 = 49u;  // kernels up to 7×7 in backward_weight
 const CO_TILE: u32 = 8u;
 
@@ -76,7 +87,7 @@ fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
             }
         }
     }
-    y[e] = acc;
+    y[e] = act(acc);
 }
 
 @compute @workgroup_size(WG)
@@ -116,7 +127,7 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
         if (co >= p.cout) { break; }
         var v = select(hi[j - 4u], lo[j], j < 4u);
         if (p.has_bias != 0u) { v += bias[co]; }
-        y[((n * p.cout + co) * p.oh + oy) * p.ow + ox] = v;
+        y[((n * p.cout + co) * p.oh + oy) * p.ow + ox] = act(v);
     }
 }
 

@@ -43,6 +43,17 @@ struct Params {
 }
 
 override WG: u32 = 64u;
+
+// ACT: an activation applied to every stored output (inference's convolution + activation,
+// one pass over the activations fewer): 0 none, 1 ReLU, 2 hard-swish x·relu6(x + 3)/6, the
+// codes of batchnorm.wgsl's ACT_* (FusedActivation in src/ops/elementwise.rs).
+override ACT: u32 = 0u;
+
+fn act(v: f32) -> f32 {
+    if (ACT == 1u) { return max(v, 0.0); }
+    if (ACT == 2u) { return v * clamp(v + 3.0, 0.0, 6.0) / 6.0; }
+    return v;
+}
 const MAX_TAPS: u32 = 25u;   // kernels up to 5×5 in backward_weight
 const TILE: u32 = 4u;        // outputs per thread in forward_tiled
 const MAX_WINDOW: u32 = 16u; // (TILE − 1)·stride + k for stride ≤ 2, k ≤ 7... checked by the launcher
@@ -84,7 +95,7 @@ fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
             acc += x[x0 + u32(iy) * p.w + u32(ix)] * wt[(c * p.k + ky) * p.k + kx];
         }
     }
-    y[e] = acc;
+    y[e] = act(acc);
 }
 
 // forward_tiled is specialised per layer shape: kernel size and stride (KSIZE, STRIDE: the
@@ -130,9 +141,10 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
         }
     }
     let y0 = row_index * p.ow + ox0;
+    let r = vec4<f32>(act(acc.x), act(acc.y), act(acc.z), act(acc.w));
     for (var j = 0u; j < TILE; j++) {
         if (ox0 + j < p.ow) {
-            if (p.accumulate != 0u) { y[y0 + j] = y[y0 + j] + acc[j]; } else { y[y0 + j] = acc[j]; }
+            if (p.accumulate != 0u) { y[y0 + j] = y[y0 + j] + acc[j]; } else { y[y0 + j] = r[j]; }
         }
     }
 }

@@ -52,6 +52,21 @@ struct Params {
 override TRANS_A: bool = false;
 override TRANS_B: bool = false;
 
+// ACT: an activation applied to every stored output (inference's convolution + activation,
+// one pass over the activations fewer): 0 none, 1 ReLU, 2 hard-swish x·relu6(x + 3)/6, the
+// codes of batchnorm.wgsl's ACT_* (FusedActivation in src/ops/elementwise.rs).
+override ACT: u32 = 0u;
+
+fn act(v: f32) -> f32 {
+    if (ACT == 1u) { return max(v, 0.0); }
+    if (ACT == 2u) { return v * clamp(v + 3.0, 0.0, 6.0) / 6.0; }
+    return v;
+}
+
+fn act4(v: vec4<f32>) -> vec4<f32> {
+    return vec4<f32>(act(v.x), act(v.y), act(v.z), act(v.w));
+}
+
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
@@ -79,7 +94,7 @@ fn epilogue(batch: u32, row: u32, col: u32, v: f32) {
     if (p.bias_mode == 2u) { r += bias[row]; }
     let idx = batch * p.c_batch_stride + row * p.n + col;
     if (p.accumulate != 0u) { r += c[idx]; }
-    c[idx] = r;
+    c[idx] = act(r);
 }
 
 @compute @workgroup_size(64)
@@ -161,7 +176,7 @@ fn store_row16(row: u32, col0: u32, o: vec4<u32>, row_stride: u32,
         if (p.bias_mode == 1u) { r += bias4[col0 / 4u + j]; }
         if (p.bias_mode == 2u) { r += vec4<f32>(bias4[row / 4u][row % 4u]); }
         if (p.accumulate != 0u) { r += c4[idx]; }
-        c4[idx] = r;
+        c4[idx] = act4(r);
     }
 }
 
@@ -372,7 +387,7 @@ fn plane_store_row(row: u32, col0: u32, o0: vec4<u32>, o1: vec4<u32>, o2: vec4<u
             if (col + i >= p.n) { return; }
             var v = r[i];
             if (p.accumulate != 0u) { v += c[o[i]]; }
-            c[o[i]] = v;
+            c[o[i]] = act(v);
         }
     }
 }

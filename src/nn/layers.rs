@@ -194,6 +194,10 @@ impl ConvBnAct {
                 &bn.running_var,
                 bn.eps,
             )?;
+            if crate::ops::elementwise::FusedActivation::of(self.activation).is_ok() {
+                // ... and the activation applied where the convolution stores its outputs.
+                return conv::conv2d_activation(x, &w, Some(&b), self.conv.config, self.activation);
+            }
             conv::conv2d(x, &w, Some(&b), self.conv.config)?
         } else {
             // Batch norm and the activation in the same passes (z is recomputed in backward).

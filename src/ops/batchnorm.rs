@@ -102,28 +102,7 @@ fn overrides() -> [crate::gpu::OverrideValue; 1] {
     [ov::WG.set(WG)]
 }
 
-/// The activation fused after the normalisation, as `Params.activation` encodes it
-/// (`ACT_NONE`, `ACT_RELU`, `ACT_HARDSWISH` in batchnorm.wgsl).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u32)]
-pub enum FusedActivation {
-    None = 0,
-    Relu = 1,
-    Hardswish = 2,
-}
-
-impl FusedActivation {
-    pub fn of(activation: Option<Activation>) -> Result<FusedActivation> {
-        match activation {
-            None => Ok(FusedActivation::None),
-            Some(Activation::Relu) => Ok(FusedActivation::Relu),
-            Some(Activation::Hardswish) => Ok(FusedActivation::Hardswish),
-            Some(other) => {
-                Err(Error::InvalidArgument(format!("batch_norm: {other:?} cannot be fused after batch norm")))
-            }
-        }
-    }
-}
+pub use crate::ops::elementwise::FusedActivation;
 
 /// The passes over the activations, specialised to the layer's plane size and channels.
 fn shape_overrides(d: &Dims) -> [crate::gpu::OverrideValue; 3] {

@@ -4,6 +4,7 @@
 
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::Result;
+use crate::ops::elementwise::{Activation, FusedActivation};
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
 use crate::ops::{conv_dense, conv_depthwise, layout, matmul, reduce};
 
@@ -31,15 +32,17 @@ fn folded_gemm(
     cols: usize,
     bias: Option<&Tensor>,
     which: GemmKernel,
+    act: FusedActivation,
 ) -> Result<Tensor> {
     let c = Tensor::uninit(a_kmajor.gpu(), [m, cols])?;
-    Gemm::new(m, cols, k, true, false).run(
+    Gemm::new(m, cols, k, true, false).run_act(
         a_kmajor,
         b_folded,
         bias.map_or(Bias::None, Bias::PerRow),
         &c,
         false,
         which,
+        act,
     )?;
     Ok(c)
 }
@@ -64,11 +67,12 @@ pub fn pointwise_forward(
     s: &ConvShape,
     which: GemmKernel,
 ) -> Result<Tensor> {
-    pointwise_forward_with(x, w, bias, s, which, SmallPlanes::default())
+    pointwise_forward_with(x, w, bias, s, which, SmallPlanes::default(), FusedActivation::None)
 }
 
 #[doc(hidden)]
-/// [`pointwise_forward`] with a chosen treatment of small planes.
+/// [`pointwise_forward`] with a chosen treatment of small planes and `act` applied to the
+/// outputs in the GEMM's epilogue.
 pub fn pointwise_forward_with(
     x: &Tensor,
     w: &Tensor,
@@ -76,17 +80,18 @@ pub fn pointwise_forward_with(
     s: &ConvShape,
     which: GemmKernel,
     small: SmallPlanes,
+    act: FusedActivation,
 ) -> Result<Tensor> {
     let hw = s.h * s.w;
     if folds(s) && which != GemmKernel::Naive {
         let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
         if small == SmallPlanes::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-            matmul::gemm_planes(&wt, x, bias, &y, s.cout, s.cin, hw, s.n, false)?;
+            matmul::gemm_planes(&wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act)?;
             return Ok(y);
         }
         let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
-        let yf = folded_gemm(&wt, &xf, s.cout, s.cin, s.n * hw, bias, which)?;
+        let yf = folded_gemm(&wt, &xf, s.cout, s.cin, s.n * hw, bias, which, act)?;
         return layout::swap01(&yf, s.cout, s.n, hw, &s.output_dims());
     }
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
@@ -103,7 +108,7 @@ pub fn pointwise_forward_with(
         c_batch_stride: s.cout * hw,
         sum_batches: false,
     };
-    g.run(&wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which)?;
+    g.run_act(&wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which, act)?;
     Ok(y)
 }
 
@@ -130,12 +135,21 @@ pub fn pointwise_backward_input_with(
     if folds(s) && small == SmallPlanes::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
         return write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
-            matmul::gemm_planes(&wk, g, None, dx, s.cin, s.cout, hw, s.n, accumulate)
+            matmul::gemm_planes(&wk, g, None, dx, s.cin, s.cout, hw, s.n, accumulate, FusedActivation::None)
         });
     }
     if folds(s) {
         let gf = layout::swap01(g, s.n, s.cout, hw, &[s.cout, s.n * hw])?;
-        let dxf = folded_gemm(&w.reshape([s.cout, s.cin])?, &gf, s.cin, s.cout, s.n * hw, None, GemmKernel::Tiled)?;
+        let dxf = folded_gemm(
+            &w.reshape([s.cout, s.cin])?,
+            &gf,
+            s.cin,
+            s.cout,
+            s.n * hw,
+            None,
+            GemmKernel::Tiled,
+            FusedActivation::None,
+        )?;
         let dx = layout::swap01(&dxf, s.cin, s.n, hw, &[s.n, s.cin, s.h, s.w])?;
         return add_or_return(into, dx);
     }
@@ -325,35 +339,65 @@ impl DenseForward {
 }
 
 #[doc(hidden)]
-/// A dense convolution's forward on a chosen kernel.
+/// A dense convolution's forward on a chosen kernel, `act` applied to its outputs.
 pub fn dense_forward_with(
     x: &Tensor,
     w: &Tensor,
     bias: Option<&Tensor>,
     s: &ConvShape,
     which: DenseForward,
+    act: FusedActivation,
 ) -> Result<Tensor> {
     match which {
-        DenseForward::Direct => conv_dense::forward(x, w, bias, s, conv_dense::Variant::Direct),
-        DenseForward::Tiled => conv_dense::forward(x, w, bias, s, conv_dense::Variant::Tiled),
+        DenseForward::Direct => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Direct, act),
+        DenseForward::Tiled => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Tiled, act),
         DenseForward::Im2colGemm => {
             let depth = s.cin * s.k * s.k;
             let patches = crate::ops::resample::im2col(x, s)?;
             let ps = ConvShape::pointwise(s.n, depth, s.oh, s.ow, s.cout);
-            pointwise_forward(&patches, &w.reshape([s.cout, depth, 1, 1])?, bias, &ps, GemmKernel::Tiled)
+            let w_rows = w.reshape([s.cout, depth, 1, 1])?;
+            pointwise_forward_with(&patches, &w_rows, bias, &ps, GemmKernel::Tiled, SmallPlanes::default(), act)
         }
     }
+}
+
+/// The forward kernels of `s`'s path, `act` applied to the outputs.
+fn forward_kernels(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    act: FusedActivation,
+) -> Result<Tensor> {
+    match s.path {
+        ConvPath::Pointwise => pointwise_forward_with(x, w, bias, s, GemmKernel::Tiled, SmallPlanes::default(), act),
+        ConvPath::Depthwise => conv_depthwise::forward_act(x, w, bias, s, conv_depthwise::Variant::Tiled, act),
+        ConvPath::Dense => dense_forward_with(x, w, bias, s, DenseForward::choose(x.gpu(), s), act),
+    }
+}
+
+/// act(conv2d(x)) with the activation applied where the convolution stores its outputs, one
+/// pass over them fewer than [`conv2d`] then the activation (inference: no backward).
+pub fn conv2d_activation(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    cfg: Conv2dConfig,
+    activation: Option<Activation>,
+) -> Result<Tensor> {
+    let mut inputs = vec![x, w];
+    inputs.extend(bias);
+    crate::ops::inference_only("conv2d_activation", &inputs)?;
+    x.check_same_gpu(w, "conv2d")?;
+    let s = ConvShape::new(x, w, bias, cfg)?;
+    forward_kernels(x, w, bias, &s, FusedActivation::of(activation)?)
 }
 
 /// 2-D convolution: x [N, Cin, H, W], weight [Cout, Cin/groups, k, k], optional bias [Cout].
 pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<Tensor> {
     x.check_same_gpu(w, "conv2d")?;
     let s = ConvShape::new(x, w, bias, cfg)?;
-    let y = match s.path {
-        ConvPath::Pointwise => pointwise_forward(x, w, bias, &s, GemmKernel::Tiled)?,
-        ConvPath::Depthwise => conv_depthwise::forward(x, w, bias, &s, conv_depthwise::Variant::Tiled)?,
-        ConvPath::Dense => dense_forward_with(x, w, bias, &s, DenseForward::choose(x.gpu(), &s))?,
-    };
+    let y = forward_kernels(x, w, bias, &s, FusedActivation::None)?;
     let mut inputs = vec![x, w];
     if let Some(b) = bias {
         inputs.push(b);

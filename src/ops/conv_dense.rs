@@ -6,15 +6,18 @@
 use crate::error::Result;
 use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
 use crate::ops::conv_shape::ConvShape;
+use crate::ops::elementwise::FusedActivation;
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily =
-    crate::shader_family!("conv_dense", include_str!("../../shaders/conv_dense.wgsl"), Params, [ov::WG]);
+    crate::shader_family!("conv_dense", include_str!("../../shaders/conv_dense.wgsl"), Params, [ov::WG, ov::ACT]);
 
 /// The family's override constants.
 pub mod ov {
+    use crate::gpu::Override;
     pub use crate::gpu::WG;
+    pub const ACT: Override<u32> = Override::<u32>::new("ACT");
 }
 
 crate::kernel_params! {
@@ -77,6 +80,18 @@ fn overrides() -> [crate::gpu::OverrideValue; 1] {
 }
 
 pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, variant: Variant) -> Result<Tensor> {
+    forward_act(x, w, bias, s, variant, FusedActivation::None)
+}
+
+/// [`forward`] with `act` applied to every output (inference only: no backward records it).
+pub fn forward_act(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    variant: Variant,
+    act: FusedActivation,
+) -> Result<Tensor> {
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let b: Binding = bias.unwrap_or(w).binding();
     let p = params(s, bias.is_some(), false);
@@ -87,7 +102,7 @@ pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, var
     };
     x.gpu().dispatch(
         &spec,
-        &overrides(),
+        &[ov::WG.set(WG), ov::ACT.set(act as usize)],
         &p,
         &[x.binding(), w.binding(), b, y.binding()],
         grid(groups_for(threads, WG)),

@@ -4,6 +4,7 @@
 use crate::error::Result;
 use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
 use crate::ops::conv_shape::ConvShape;
+use crate::ops::elementwise::FusedActivation;
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
@@ -21,7 +22,8 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
         ov::IN_W,
         ov::IN_H,
         ov::FLIP,
-        ov::DENSE_CIN
+        ov::DENSE_CIN,
+        ov::ACT
     ]
 );
 
@@ -38,6 +40,7 @@ pub mod ov {
     pub const IN_H: Override<u32> = Override::<u32>::new("IN_H");
     pub const FLIP: Override<bool> = Override::<bool>::new("FLIP");
     pub const DENSE_CIN: Override<u32> = Override::<u32>::new("DENSE_CIN");
+    pub const ACT: Override<u32> = Override::<u32>::new("ACT");
 }
 
 crate::kernel_params! {
@@ -104,6 +107,18 @@ fn overrides() -> [crate::gpu::OverrideValue; 1] {
 /// y = depthwise(x, w) (+ bias); the tiled variant falls back to direct for windows that do
 /// not fit its registers.
 pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, variant: Variant) -> Result<Tensor> {
+    forward_act(x, w, bias, s, variant, FusedActivation::None)
+}
+
+/// [`forward`] with `act` applied to every output (inference only: no backward records it).
+pub fn forward_act(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    variant: Variant,
+    act: FusedActivation,
+) -> Result<Tensor> {
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let b: Binding = bias.unwrap_or(w).binding();
     let p = params(s, bias.is_some(), false);
@@ -113,8 +128,9 @@ pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, var
     } else {
         (FORWARD, s.n * s.cin * s.oh * s.ow)
     };
-    let specialised =
+    let mut specialised =
         if tiled { tiled_overrides(s.k, s.cfg.stride, s.ow, s.oh, s.cin, false) } else { overrides().to_vec() };
+    specialised.push(ov::ACT.set(act as usize));
     x.gpu().dispatch(
         &spec,
         &specialised,

@@ -97,6 +97,30 @@ pub enum Activation {
     Hardsigmoid,
 }
 
+/// An activation fused into the kernel that produces its input, as its code: batch norm's
+/// `Params.activation` (`ACT_NONE`, `ACT_RELU`, `ACT_HARDSWISH` in batchnorm.wgsl) and the
+/// `ACT` override of the convolution kernels (matmul, conv_depthwise, conv_dense).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FusedActivation {
+    None = 0,
+    Relu = 1,
+    Hardswish = 2,
+}
+
+impl FusedActivation {
+    pub fn of(activation: Option<Activation>) -> Result<FusedActivation> {
+        match activation {
+            None => Ok(FusedActivation::None),
+            Some(Activation::Relu) => Ok(FusedActivation::Relu),
+            Some(Activation::Hardswish) => Ok(FusedActivation::Hardswish),
+            Some(other) => Err(crate::error::Error::InvalidArgument(format!(
+                "{other:?} cannot be fused into the kernel before it"
+            ))),
+        }
+    }
+}
+
 impl Activation {
     fn forward_spec(self) -> KernelSpec {
         match self {

@@ -3,6 +3,7 @@
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::gpu::{KernelSpec, ShaderFamily};
+use crate::ops::elementwise::FusedActivation;
 use crate::ops::output::{write_or_accumulate, Fresh};
 use crate::ops::{reduce, R, RW};
 use crate::tensor::{expect_shape, Tensor};
@@ -11,7 +12,7 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
     "matmul",
     include_str!("../../shaders/matmul.wgsl"),
     Params,
-    [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::TRANS_A, ov::TRANS_B]
+    [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::TRANS_A, ov::TRANS_B, ov::ACT]
 );
 
 /// The family's override constants.
@@ -23,6 +24,7 @@ pub mod ov {
     pub const PLANE: Override<u32> = Override::<u32>::new("PLANE");
     pub const TRANS_A: Override<bool> = Override::<bool>::new("TRANS_A");
     pub const TRANS_B: Override<bool> = Override::<bool>::new("TRANS_B");
+    pub const ACT: Override<u32> = Override::<u32>::new("ACT");
 }
 
 crate::kernel_params! {
@@ -74,7 +76,9 @@ pub fn gemm_planes(
     plane: usize,
     images: usize,
     accumulate: bool,
+    act: FusedActivation,
 ) -> Result<()> {
+    refuse_act_with_accumulate("gemm_planes", act, accumulate)?;
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
     if !m.is_multiple_of(4) || !aligned(a_kmajor) {
         return Err(Error::InvalidArgument(format!(
@@ -117,10 +121,11 @@ pub fn gemm_planes(
     let gpu = a_kmajor.gpu();
     if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
         // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
-        let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4)];
+        let overrides =
+            [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4), ov::ACT.set(act as usize)];
         return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
     }
-    let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane)];
+    let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane), ov::ACT.set(act as usize)];
     gpu.dispatch(&GEMM_PLANES, &overrides, &params, &bindings, groups)
 }
 
@@ -271,6 +276,22 @@ impl Gemm {
         accumulate: bool,
         which: GemmKernel,
     ) -> Result<()> {
+        self.run_act(a, b, bias, c, accumulate, which, FusedActivation::None)
+    }
+
+    /// [`Gemm::run`] with `act` applied to every stored value (not with `accumulate`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_act(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        bias: Bias<'_>,
+        c: &Tensor,
+        accumulate: bool,
+        which: GemmKernel,
+        act: FusedActivation,
+    ) -> Result<()> {
+        refuse_act_with_accumulate("gemm", act, accumulate)?;
         let need = |stride: usize, per: usize| {
             if self.batch == 0 {
                 0
@@ -322,14 +343,14 @@ impl Gemm {
             chunk: 0,
             _pad: 0,
         };
-        let transposes = [ov::TRANS_A.set(self.trans_a), ov::TRANS_B.set(self.trans_b)];
+        let transposes = [ov::TRANS_A.set(self.trans_a), ov::TRANS_B.set(self.trans_b), ov::ACT.set(act as usize)];
         let batch = if self.sum_batches { 1 } else { self.batch as u32 };
         let vec4 = which == GemmKernel::Tiled && self.vec4_compatible(a, b, c);
         let bindings = [a.binding(), b.binding(), bias_t.binding(), c.binding()];
         let gpu = a.gpu();
         if vec4 {
             let (cols, rows) = tile_shape(self.m);
-            let overrides = [ov::TILED_COLS.set(cols), ov::TILED_ROWS.set(rows)];
+            let overrides = [ov::TILED_COLS.set(cols), ov::TILED_ROWS.set(rows), ov::ACT.set(act as usize)];
             let groups = (self.n.div_ceil(16 * cols) as u32, self.m.div_ceil(8 * rows) as u32, batch);
             return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
         }
@@ -339,6 +360,14 @@ impl Gemm {
         };
         gpu.dispatch(&spec, &transposes, &params, &bindings, groups)
     }
+}
+
+/// An activation on a sum into existing values would not be the activation of the result.
+fn refuse_act_with_accumulate(op: &str, act: FusedActivation, accumulate: bool) -> Result<()> {
+    if accumulate && act != FusedActivation::None {
+        return Err(Error::InvalidArgument(format!("{op}: a fused activation cannot accumulate into C")));
+    }
+    Ok(())
 }
 
 fn dims2(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
