@@ -1,8 +1,9 @@
 // BatchNorm2d (torch.nn.BatchNorm2d, affine, track_running_stats), NCHW f32, per channel c
 // over the M = N·H·W values of that channel.
 //
-// Training: mean = Σx / M, var = Σ(x − mean)² / M (biased; two passes over x, so a large
-// mean does not cancel as in E[x²] − E[x]²), y = (x − mean)·invstd·γ + β with
+// Training: mean = Σx / M, var = Σ(x − mean)² / M (biased; one pass over x, each thread's
+// share by Welford's update and the threads combined by Chan's formula, so a large mean does
+// not cancel as in E[x²] − E[x]²), y = (x − mean)·invstd·γ + β with
 // invstd = 1/sqrt(var + eps); running_mean ← (1 − f)·running_mean + f·mean and
 // running_var ← (1 − f)·running_var + f·var·M/(M − 1) (unbiased), f = momentum (or 1/t for
 // the cumulative average). Evaluation: mean and var are the running statistics.
@@ -99,6 +100,7 @@ override PER_THREAD: u32 = 8u; // consecutive elements of a plane per thread in 
 
 var<workgroup> part_a: array<f32, WG>;
 var<workgroup> part_b: array<f32, WG>;
+var<workgroup> part_n: array<f32, WG>;
 
 fn activate(z: f32) -> f32 {
     if (p.activation == ACT_RELU) { return max(z, 0.0); }
@@ -144,30 +146,51 @@ fn tree_sum(lid: u32) {
     }
 }
 
+// Combines the threads' (count part_n, mean part_a, M2 part_b) in a fixed-order tree by
+// Chan's formula (deterministic); every thread must call it.
+fn chan_tree(lid: u32) {
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
+        if (lid < stride && part_n[lid + stride] > 0.0) {
+            let na = part_n[lid];
+            let nb = part_n[lid + stride];
+            let n = na + nb;
+            let d = part_a[lid + stride] - part_a[lid];
+            let f = nb / n;
+            part_a[lid] = part_a[lid] + d * f;
+            part_b[lid] = part_b[lid] + part_b[lid + stride] + d * d * na * f;
+            part_n[lid] = n;
+        }
+        workgroupBarrier();
+    }
+}
+
 @compute @workgroup_size(WG)
 fn stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
          @builtin(local_invocation_index) lid: u32) {
     let c = wid.y * nwg.x + wid.x;
-    // Uniform per workgroup, so the barriers in tree_sum stay uniform.
+    // Uniform per workgroup, so the barriers in chan_tree stay uniform.
     if (c >= p.c) { return; }
     let m = f32(p.n * p.hw);
     let count = p.n * HW;
-    var s = 0.0;
-    for (var j = lid; j < count; j += WG) { s += x_s[channel_element(c, j)]; }
-    part_a[lid] = s;
-    part_b[lid] = 0.0;
-    tree_sum(lid);
-    let mean = part_a[0] / m;
-    workgroupBarrier();
-    var q = 0.0;
+    // Welford over this thread's share: count, mean, Σ(x − mean)².
+    var k = 0.0;
+    var mean_t = 0.0;
+    var m2 = 0.0;
     for (var j = lid; j < count; j += WG) {
-        let d = x_s[channel_element(c, j)] - mean;
-        q += d * d;
+        let v = x_s[channel_element(c, j)];
+        k += 1.0;
+        let d = v - mean_t;
+        mean_t += d / k;
+        m2 += d * (v - mean_t);
     }
-    part_a[lid] = q;
-    tree_sum(lid);
+    part_n[lid] = k;
+    part_a[lid] = mean_t;
+    part_b[lid] = m2;
+    chan_tree(lid);
     if (lid == 0u) {
-        let var_biased = part_a[0] / m;
+        let mean = part_a[0];
+        let var_biased = part_b[0] / m;
         saved_s[2u * c] = mean;
         saved_s[2u * c + 1u] = 1.0 / sqrt(var_biased + p.eps);
         if (p.update_running != 0u) {
