@@ -190,7 +190,7 @@ fn bench_depthwise(c: &mut Criterion) {
     for (name, n, ch, h, w, k, stride) in shapes {
         let b = conv_bench(n, ch, ch, h, w, k, stride, ch);
         let mut group = layer_group(c, &format!("conv_depthwise/{name}"), b.flops());
-        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled] {
+        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled, conv_depthwise::Variant::Tiled8] {
             let label = format!("{v:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
                 bench.iter_custom(|iters| {

@@ -136,13 +136,14 @@ fn forward_variants_agree_with_reference() {
     let mut rng = rng("conv_variants");
     let x = rng.uniform_vec(2 * 9 * 13 * 14, -1.0, 1.0);
     let xt = upload(&x, &[2, 9, 13, 14]);
-    for &(k, stride) in &[(3usize, 1usize), (3, 2), (5, 1), (5, 2)] {
+    // (7, 3): a window over 24 inputs, where the 8-wide tiles fall back to the direct kernel.
+    for &(k, stride) in &[(3usize, 1usize), (3, 2), (5, 1), (5, 2), (7, 3)] {
         let cfg = Conv2dConfig { stride, padding: k / 2, groups: 9 };
         let w = rng.uniform_vec(9 * k * k, -0.5, 0.5);
         let wt = upload(&w, &[9, 1, k, k]);
         let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), None, &s);
-        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled] {
+        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled, conv_depthwise::Variant::Tiled8] {
             let y = conv_depthwise::forward(&xt, &wt, None, &s, v).unwrap();
             assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
         }

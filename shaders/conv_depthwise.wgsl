@@ -107,6 +107,20 @@ override FLIP: bool = false;
 override TILES_PER_ROW: u32 = 1u;
 override OUT_H: u32 = 1u;
 override CHANNELS: u32 = 1u;
+// Outputs per thread in forward_tiled (4 or 8): 8 loads each kernel row's window once for 8
+// outputs. Its window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked).
+override FWD_TILE: u32 = 4u;
+const MAX_FWD_WINDOW: u32 = 24u;
+
+// Stores 4 outputs of forward_tiled from y index y0 (column ox0), those inside the row.
+fn store_tile4(y0: u32, ox0: u32, acc: vec4<f32>) {
+    let r = vec4<f32>(act(acc.x), act(acc.y), act(acc.z), act(acc.w));
+    for (var j = 0u; j < 4u; j++) {
+        if (ox0 + j < p.ow) {
+            if (p.accumulate != 0u) { y[y0 + j] = y[y0 + j] + acc[j]; } else { y[y0 + j] = r[j]; }
+        }
+    }
+}
 
 @compute @workgroup_size(WG)
 fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -115,11 +129,13 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     let row_index = t / TILES_PER_ROW;     // (n·C + c)·OH + oy
     let nc = row_index / OUT_H;
     if (nc >= p.n * CHANNELS) { return; }
-    let ox0 = (t - row_index * TILES_PER_ROW) * TILE;
+    let ox0 = (t - row_index * TILES_PER_ROW) * FWD_TILE;
     let oy = row_index - nc * OUT_H;
     let c = nc % CHANNELS;
-    var acc = vec4<f32>(0.0);
-    if (p.has_bias != 0u) { acc = vec4<f32>(bias[c]); }
+    // Outputs ox0 .. ox0 + 3 in lo, ox0 + 4 .. ox0 + 7 in hi (FWD_TILE = 8).
+    var lo = vec4<f32>(0.0);
+    if (p.has_bias != 0u) { lo = vec4<f32>(bias[c]); }
+    var hi = lo;
     let x0 = nc * p.h * p.w;
     let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
     for (var ky = 0u; ky < KSIZE; ky++) {
@@ -127,8 +143,8 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
         if (iy < 0 || iy >= i32(p.h)) { continue; }
         let row = x0 + u32(iy) * p.w;
         // The input window of this row, zero outside the image.
-        var win: array<f32, MAX_WINDOW>;
-        for (var j = 0u; j < (TILE - 1u) * STRIDE + KSIZE; j++) {
+        var win: array<f32, MAX_FWD_WINDOW>;
+        for (var j = 0u; j < (FWD_TILE - 1u) * STRIDE + KSIZE; j++) {
             let ix = ix0 + i32(j);
             let inside = ix >= 0 && ix < i32(p.w);
             win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
@@ -137,16 +153,16 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
             var tap = (c * KSIZE + ky) * KSIZE + kx;
             if (FLIP) { tap = (c * KSIZE + (KSIZE - 1u - ky)) * KSIZE + (KSIZE - 1u - kx); }
             let wv = wt[tap];
-            acc += wv * vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
+            lo += wv * vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
+            if (FWD_TILE == 8u) {
+                hi += wv * vec4<f32>(win[4u * STRIDE + kx], win[5u * STRIDE + kx], win[6u * STRIDE + kx],
+                                     win[7u * STRIDE + kx]);
+            }
         }
     }
     let y0 = row_index * p.ow + ox0;
-    let r = vec4<f32>(act(acc.x), act(acc.y), act(acc.z), act(acc.w));
-    for (var j = 0u; j < TILE; j++) {
-        if (ox0 + j < p.ow) {
-            if (p.accumulate != 0u) { y[y0 + j] = y[y0 + j] + acc[j]; } else { y[y0 + j] = r[j]; }
-        }
-    }
+    store_tile4(y0, ox0, lo);
+    if (FWD_TILE == 8u) { store_tile4(y0 + 4u, ox0 + 4u, hi); }
 }
 
 // dx[n, c, iy, ix] = Σ_{ky,kx} dy[n, c, oy, ox] · w[c, ky, kx] over oy·s − pad + ky = iy (same for x).

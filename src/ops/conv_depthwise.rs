@@ -23,7 +23,8 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
         ov::IN_H,
         ov::FLIP,
         ov::DENSE_CIN,
-        ov::ACT
+        ov::ACT,
+        ov::FWD_TILE
     ]
 );
 
@@ -41,6 +42,7 @@ pub mod ov {
     pub const FLIP: Override<bool> = Override::<bool>::new("FLIP");
     pub const DENSE_CIN: Override<u32> = Override::<u32>::new("DENSE_CIN");
     pub const ACT: Override<u32> = Override::<u32>::new("ACT");
+    pub const FWD_TILE: Override<u32> = Override::<u32>::new("FWD_TILE");
 }
 
 crate::kernel_params! {
@@ -81,6 +83,27 @@ pub enum Variant {
     Direct,
     /// Four outputs of a row per thread, the input window reused from registers.
     Tiled,
+    /// Eight outputs of a row per thread (each window load serves twice the outputs).
+    Tiled8,
+}
+
+impl Variant {
+    /// Outputs per thread of the tiled variants.
+    fn tile(self) -> usize {
+        if self == Variant::Tiled8 {
+            8
+        } else {
+            TILE
+        }
+    }
+}
+
+/// Largest input window of `forward_tiled` (MAX_FWD_WINDOW in the shader).
+const MAX_FWD_WINDOW: usize = 24;
+
+/// Whether `forward_tiled` with `tile` outputs per thread holds a k-wide kernel at `stride`.
+fn window_fits(tile: usize, stride: usize, k: usize) -> bool {
+    (tile - 1) * stride + k <= MAX_FWD_WINDOW
 }
 
 fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
@@ -122,14 +145,15 @@ pub fn forward_act(
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let b: Binding = bias.unwrap_or(w).binding();
     let p = params(s, bias.is_some(), false);
-    let tiled = variant == Variant::Tiled && (TILE - 1) * s.cfg.stride + s.k <= MAX_WINDOW;
+    let tile = variant.tile();
+    let tiled = variant != Variant::Direct && window_fits(tile, s.cfg.stride, s.k);
     let (spec, threads) = if tiled {
-        (FORWARD_TILED, s.n * s.cin * s.oh * s.ow.div_ceil(TILE))
+        (FORWARD_TILED, s.n * s.cin * s.oh * s.ow.div_ceil(tile))
     } else {
         (FORWARD, s.n * s.cin * s.oh * s.ow)
     };
     let mut specialised =
-        if tiled { tiled_overrides(s.k, s.cfg.stride, s.ow, s.oh, s.cin, false) } else { overrides().to_vec() };
+        if tiled { tiled_overrides(s.k, s.cfg.stride, s.ow, s.oh, s.cin, false, tile) } else { overrides().to_vec() };
     specialised.push(ov::ACT.set(act as usize));
     x.gpu().dispatch(
         &spec,
@@ -150,13 +174,15 @@ fn tiled_overrides(
     oh: usize,
     channels: usize,
     flip: bool,
+    tile: usize,
 ) -> Vec<crate::gpu::OverrideValue> {
     vec![
+        ov::FWD_TILE.set(tile),
         ov::WG.set(WG),
         ov::KSIZE.set(k),
         ov::STRIDE.set(stride),
         ov::FLIP.set(flip),
-        ov::TILES_PER_ROW.set(ow.div_ceil(TILE)),
+        ov::TILES_PER_ROW.set(ow.div_ceil(tile)),
         ov::OUT_H.set(oh),
         ov::CHANNELS.set(channels),
     ]
@@ -165,7 +191,7 @@ fn tiled_overrides(
 /// dx (gather), into a new tensor or added into `into`.
 pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
     let (dx, fresh) = crate::ops::grad_out(g.gpu(), into, [s.n, s.cin, s.h, s.w])?;
-    if s.cfg.stride == 1 && s.cfg.padding < s.k && (TILE - 1) + s.k <= MAX_WINDOW {
+    if s.cfg.stride == 1 && s.cfg.padding < s.k && window_fits(TILE, 1, s.k) {
         // dx = correlation of dy (oh × ow) with the rotated kernel, padding k − 1 − pad,
         // giving h × w: forward_tiled's register window instead of the gather.
         let mut p = params(s, false, into.is_some());
@@ -174,7 +200,7 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         let threads = s.n * s.cin * s.h * s.w.div_ceil(TILE);
         g.gpu().dispatch(
             &FORWARD_TILED,
-            &tiled_overrides(s.k, 1, s.w, s.h, s.cin, true),
+            &tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, TILE),
             &p,
             &[g.binding(), w.binding(), w.binding(), dx.binding()],
             grid(groups_for(threads, WG)),
