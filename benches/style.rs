@@ -34,7 +34,7 @@ fn bench_dense(c: &mut Criterion) {
         let wt = random(cout * cin * k * k, 2).reshape([cout, cin, k, k]).unwrap();
         let s = ConvShape::new(&x, &wt, None, Conv2dConfig { stride: 1, padding: 0, groups: 1 }).unwrap();
         let mut g = group(c, &format!("style_conv/{name}"), 2 * cout * s.oh * s.ow * cin * k * k);
-        for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Im2colGemm] {
+        for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Rows, DenseForward::Im2colGemm] {
             g.bench_function(format!("forward/{v:?}").to_lowercase(), |b| {
                 b.iter_custom(|iters| {
                     timed(iters, || drop(dense_forward_with(&x, &wt, None, &s, v, FusedActivation::None).unwrap()))

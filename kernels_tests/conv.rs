@@ -148,8 +148,9 @@ fn forward_variants_agree_with_reference() {
             assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
         }
     }
-    // Dense: (cout, k, stride, padding); the second fills more than one GEMM tile row.
-    for &(cout, k, stride, padding) in &[(11usize, 3usize, 2usize, 1usize), (37, 5, 1, 2), (3, 3, 1, 0)] {
+    // Dense: (cout, k, stride, padding); the second fills more than one GEMM tile row, the
+    // last has a row window over 16 inputs (the row-tiled kernel falls back to the tiled one).
+    for &(cout, k, stride, padding) in &[(11usize, 3usize, 2usize, 1usize), (37, 5, 1, 2), (3, 3, 1, 0), (5, 7, 4, 3)] {
         let w = rng.uniform_vec(cout * 9 * k * k, -0.5, 0.5);
         let wt = upload(&w, &[cout, 9, k, k]);
         let b = rng.uniform_vec(cout, -1.0, 1.0);
@@ -157,7 +158,7 @@ fn forward_variants_agree_with_reference() {
         let cfg = Conv2dConfig { stride, padding, groups: 1 };
         let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), Some(&f64s(&b)), &s);
-        for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Im2colGemm] {
+        for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Rows, DenseForward::Im2colGemm] {
             let y = variants::dense_forward_with(&xt, &wt, Some(&bt), &s, v, FusedActivation::None).unwrap();
             let label = format!("dense {v:?} cout={cout} k={k} s={stride} p={padding}");
             assert_close(&label, &y.to_vec().unwrap(), &want, dot_tolerance(9 * k * k), 1e-4);
@@ -262,12 +263,12 @@ fn dense_forward_kernel_is_chosen_by_shape() {
         let w = Tensor::zeros(gpu(), [cout, cin, k, k]).unwrap();
         ConvShape::new(&x, &w, None, Conv2dConfig { stride: 1, padding: k / 2, groups: 1 }).unwrap()
     };
-    // The MobileNetV3 stem (16 output channels) stays on the tiled kernel.
-    assert_eq!(DenseForward::choose(gpu(), &shape(2, 3, 16, 16, 3)), DenseForward::Tiled);
+    // The MobileNetV3 stem (16 output channels) takes the row-tiled kernel.
+    assert_eq!(DenseForward::choose(gpu(), &shape(2, 3, 16, 16, 3)), DenseForward::Rows);
     assert_eq!(DenseForward::choose(gpu(), &shape(1, 32, 16, 3, 9)), DenseForward::Direct);
     assert_eq!(DenseForward::choose(gpu(), &shape(1, 128, 16, 128, 3)), DenseForward::Im2colGemm);
     // Patches over the 256 MiB budget: 2 · 32 · 81 · 200² floats = 830 MB.
-    assert_eq!(DenseForward::choose(gpu(), &shape(2, 32, 200, 32, 9)), DenseForward::Tiled);
+    assert_eq!(DenseForward::choose(gpu(), &shape(2, 32, 200, 32, 9)), DenseForward::Rows);
 }
 
 #[test]

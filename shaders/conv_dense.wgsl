@@ -6,6 +6,10 @@
 //   forward          one thread per output element: the baseline.
 //   forward_tiled    one thread per output position and 8 output channels: each input tap
 //                    is loaded once and used for 8 channels (Cin·k·k loads for 8·Cin·k·k FMAs).
+//   forward_rows     one thread per 4 consecutive outputs of a row and 8 output channels:
+//                    per (input channel, kernel row) the input window is loaded once into
+//                    registers for 4 outputs × 8 channels; kernel size and stride are override
+//                    constants (KSIZE, STRIDE), so the tap loops have constant bounds.
 //   backward_input   dx as a gather over the outputs that read each input (no atomics).
 //   transposed_forward  torch.nn.ConvTranspose2d: the same gather, plus a bias.
 //   backward_weight  dw: one workgroup per (co, ci); each thread sums the k·k products over a
@@ -152,6 +156,78 @@ fn gather_transposed(n: u32, ci: u32, iy: u32, ix: u32) -> f32 {
         }
     }
     return acc;
+}
+
+// forward_rows's specialisation: kernel size and stride, and the divisors of its thread
+// decoding (4-wide tiles per output row, output rows, groups of 8 output channels).
+override KSIZE: u32 = 3u;
+override STRIDE: u32 = 1u;
+override TILES_PER_ROW: u32 = 1u;
+override OUT_H: u32 = 1u;
+override CO_GROUPS: u32 = 1u;
+const MAX_ROW_WINDOW: u32 = 16u; // (4 − 1)·STRIDE + KSIZE, launcher-checked
+
+// Stores output channel co's 4 outputs ox0 .. ox0 + 3 of row oy (those inside the image).
+fn store_row4(n: u32, co: u32, oy: u32, ox0: u32, v: vec4<f32>) {
+    if (co >= p.cout) { return; }
+    var r = v;
+    if (p.has_bias != 0u) { r += vec4<f32>(bias[co]); }
+    let y0 = ((n * p.cout + co) * p.oh + oy) * p.ow + ox0;
+    for (var j = 0u; j < 4u; j++) {
+        if (ox0 + j < p.ow) { y[y0 + j] = act(r[j]); }
+    }
+}
+
+@compute @workgroup_size(WG)
+fn forward_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                @builtin(local_invocation_index) lid: u32) {
+    let t = linear_index(wid, nwg, lid);
+    let row_index = t / TILES_PER_ROW; // (n·CO_GROUPS + group)·OH + oy
+    let ng = row_index / OUT_H;
+    if (ng >= p.n * CO_GROUPS) { return; }
+    let ox0 = (t - row_index * TILES_PER_ROW) * 4u;
+    let oy = row_index - ng * OUT_H;
+    let n = ng / CO_GROUPS;
+    let co0 = (ng - n * CO_GROUPS) * CO_TILE;
+    // Output channels past cout read channel cout − 1's weights; they are never stored.
+    let last = p.cout - 1u;
+    let co0_ = min(co0, last); let co1 = min(co0 + 1u, last); let co2 = min(co0 + 2u, last); let co3 = min(co0 + 3u, last);
+    let co4 = min(co0 + 4u, last); let co5 = min(co0 + 5u, last); let co6 = min(co0 + 6u, last); let co7 = min(co0 + 7u, last);
+    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
+    var a4 = vec4<f32>(0.0); var a5 = vec4<f32>(0.0); var a6 = vec4<f32>(0.0); var a7 = vec4<f32>(0.0);
+    let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
+    for (var ci = 0u; ci < p.cin; ci++) {
+        let x0 = (n * p.cin + ci) * p.h * p.w;
+        for (var ky = 0u; ky < KSIZE; ky++) {
+            let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            let row = x0 + u32(iy) * p.w;
+            var win: array<f32, MAX_ROW_WINDOW>;
+            for (var j = 0u; j < 3u * STRIDE + KSIZE; j++) {
+                let ix = ix0 + i32(j);
+                win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], ix >= 0 && ix < i32(p.w));
+            }
+            for (var kx = 0u; kx < KSIZE; kx++) {
+                let xs = vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
+                a0 += wt[w_index(co0_, ci, ky, kx)] * xs;
+                a1 += wt[w_index(co1, ci, ky, kx)] * xs;
+                a2 += wt[w_index(co2, ci, ky, kx)] * xs;
+                a3 += wt[w_index(co3, ci, ky, kx)] * xs;
+                a4 += wt[w_index(co4, ci, ky, kx)] * xs;
+                a5 += wt[w_index(co5, ci, ky, kx)] * xs;
+                a6 += wt[w_index(co6, ci, ky, kx)] * xs;
+                a7 += wt[w_index(co7, ci, ky, kx)] * xs;
+            }
+        }
+    }
+    store_row4(n, co0 + 0u, oy, ox0, a0);
+    store_row4(n, co0 + 1u, oy, ox0, a1);
+    store_row4(n, co0 + 2u, oy, ox0, a2);
+    store_row4(n, co0 + 3u, oy, ox0, a3);
+    store_row4(n, co0 + 4u, oy, ox0, a4);
+    store_row4(n, co0 + 5u, oy, ox0, a5);
+    store_row4(n, co0 + 6u, oy, ox0, a6);
+    store_row4(n, co0 + 7u, oy, ox0, a7);
 }
 
 // dx[n, ci, iy, ix] = gather_transposed(dy) (dy bound at 1).

@@ -10,14 +10,23 @@ use crate::ops::elementwise::FusedActivation;
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub static FAMILY: ShaderFamily =
-    crate::shader_family!("conv_dense", include_str!("../../shaders/conv_dense.wgsl"), Params, [ov::WG, ov::ACT]);
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "conv_dense",
+    include_str!("../../shaders/conv_dense.wgsl"),
+    Params,
+    [ov::WG, ov::ACT, ov::KSIZE, ov::STRIDE, ov::TILES_PER_ROW, ov::OUT_H, ov::CO_GROUPS]
+);
 
 /// The family's override constants.
 pub mod ov {
     use crate::gpu::Override;
     pub use crate::gpu::WG;
     pub const ACT: Override<u32> = Override::<u32>::new("ACT");
+    pub const KSIZE: Override<u32> = Override::<u32>::new("KSIZE");
+    pub const STRIDE: Override<u32> = Override::<u32>::new("STRIDE");
+    pub const TILES_PER_ROW: Override<u32> = Override::<u32>::new("TILES_PER_ROW");
+    pub const OUT_H: Override<u32> = Override::<u32>::new("OUT_H");
+    pub const CO_GROUPS: Override<u32> = Override::<u32>::new("CO_GROUPS");
 }
 
 crate::kernel_params! {
@@ -42,11 +51,15 @@ pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, R
 pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
+pub const FORWARD_ROWS: KernelSpec = KernelSpec::new(&FAMILY, "forward_rows", &[R, R, R, RW]);
 pub const TRANSPOSED_FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "transposed_forward", &[R, R, R, RW]);
 
 const WG: usize = 64;
 const CO_TILE: usize = 8;
 const MAX_TAPS: usize = 49;
+/// forward_rows: outputs per thread along a row, and its largest input window.
+const ROW_TILE: usize = 4;
+const MAX_ROW_WINDOW: usize = 16;
 
 #[doc(hidden)]
 /// Forward kernel variant.
@@ -56,6 +69,9 @@ pub enum Variant {
     Direct,
     /// One thread per position and 8 output channels.
     Tiled,
+    /// One thread per 4 outputs of a row and 8 output channels, each input row window loaded
+    /// once (falls back to `Tiled` where the window exceeds 16 inputs).
+    Rows,
 }
 
 fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
@@ -96,13 +112,27 @@ pub fn forward_act(
     let b: Binding = bias.unwrap_or(w).binding();
     let p = params(s, bias.is_some(), false);
     let positions = s.n * s.oh * s.ow;
+    let groups = s.cout.div_ceil(CO_TILE);
+    let rows = variant == Variant::Rows && (ROW_TILE - 1) * s.cfg.stride + s.k <= MAX_ROW_WINDOW;
+    let mut overrides = vec![ov::WG.set(WG), ov::ACT.set(act as usize)];
     let (spec, threads) = match variant {
-        Variant::Tiled => (FORWARD_TILED, positions * s.cout.div_ceil(CO_TILE)),
+        _ if rows => {
+            let tiles = s.ow.div_ceil(ROW_TILE);
+            overrides.extend([
+                ov::KSIZE.set(s.k),
+                ov::STRIDE.set(s.cfg.stride),
+                ov::TILES_PER_ROW.set(tiles),
+                ov::OUT_H.set(s.oh),
+                ov::CO_GROUPS.set(groups),
+            ]);
+            (FORWARD_ROWS, s.n * groups * s.oh * tiles)
+        }
+        Variant::Tiled | Variant::Rows => (FORWARD_TILED, positions * groups),
         Variant::Direct => (FORWARD, positions * s.cout),
     };
     x.gpu().dispatch(
         &spec,
-        &[ov::WG.set(WG), ov::ACT.set(act as usize)],
+        &overrides,
         &p,
         &[x.binding(), w.binding(), b, y.binding()],
         grid(groups_for(threads, WG)),

@@ -37,6 +37,7 @@ pub static KERNELS: &[KernelSpec] = &[
     batchnorm::BACKWARD_INPUT,
     conv_dense::FORWARD,
     conv_dense::FORWARD_TILED,
+    conv_dense::FORWARD_ROWS,
     conv_dense::BACKWARD_INPUT,
     conv_dense::BACKWARD_WEIGHT,
     conv_dense::TRANSPOSED_FORWARD,
