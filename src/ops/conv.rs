@@ -24,6 +24,7 @@ fn folds(s: &ConvShape) -> bool {
 }
 
 /// C = A·B over the folded layout: A K-major [K, M] (M = rows of C), B [K, N·HW].
+#[allow(clippy::too_many_arguments)]
 fn folded_gemm(
     a_kmajor: &Tensor,
     b_folded: &Tensor,

@@ -108,7 +108,7 @@ const PATCHES_MAX_BYTES: u64 = 256 << 20;
 /// Whether a patch matrix of `floats` values fits the budget and the device's binding limit
 /// (the GEMM paths that take patches fall back to direct kernels when it does not).
 pub fn patches_fit(gpu: &crate::gpu::Gpu, floats: usize) -> bool {
-    (floats as u64 * 4) <= PATCHES_MAX_BYTES.min(gpu.limits().max_storage_buffer_binding_size as u64)
+    (floats as u64 * 4) <= PATCHES_MAX_BYTES.min(gpu.limits().max_storage_buffer_binding_size)
 }
 
 /// The patches of convolution `s` (zero padding, any stride) as [N, Cin·k², OH, OW]: the
