@@ -216,8 +216,9 @@ fn fused_activation_matches_conv_then_activation() {
     // followed by the f64 activation (the unfused reference), outputs poisoned with NaN:
     // (n, cin, cout, h, w, k, stride, groups) covering the pointwise paths (large planes:
     // batched vec4 GEMM; 6×11 and 4×5 planes: gemm_planes and the vec4 planes mode; 7 output
-    // channels: the transposes and the scalar GEMM), depthwise (tiled, and direct for a
-    // window over 16 inputs) and dense (tiled stem, direct below 8 channels, im2col + GEMM).
+    // channels: the transposes and the scalar GEMM), depthwise (8-wide tiles, and direct for
+    // a window over 24 inputs) and dense (row tiles for the stem, the tiled kernel for a row
+    // window over 16 inputs, direct below 8 channels, im2col + GEMM).
     let mut rng = rng("conv_fused_activation");
     let cases = [
         (2usize, 12usize, 20usize, 32usize, 36usize, 1usize, 1usize, 1usize),
@@ -225,8 +226,9 @@ fn fused_activation_matches_conv_then_activation() {
         (3, 8, 36, 4, 5, 1, 1, 1),
         (3, 9, 7, 6, 11, 1, 1, 1),
         (2, 7, 7, 19, 23, 3, 2, 7),
-        (2, 5, 5, 13, 40, 11, 1, 5),
+        (2, 5, 5, 13, 40, 13, 2, 5),
         (2, 3, 16, 21, 29, 3, 2, 1),
+        (1, 3, 16, 21, 29, 7, 4, 1),
         (1, 4, 5, 9, 10, 3, 1, 1),
         (1, 8, 40, 9, 13, 3, 1, 1),
     ];
@@ -243,7 +245,10 @@ fn fused_activation_matches_conv_then_activation() {
             let y = conv::conv2d_activation(&xt, &wt, Some(&bt), cfg, Some(act)).unwrap();
             let want: Vec<f64> = z.iter().map(|&v| activate(act, v)).collect();
             let label = format!("{:?} {act:?} n={n} {cin}->{cout} {h}x{w} k={k} s={stride} g={groups}", s.path);
-            // The activation's slope is at most 1.5 (hard-swish at 3): the dot product's bound, ×2.
+            // dot_tolerance(K) is the f32 dot product's a-priori bound relative to |z| (the
+            // errors measured sit well below it); the activation scales an error by its slope
+            // (≤ 1.5, hard-swish near 3) and keeps about 0.7 of the reference's norm (ReLU of
+            // values symmetric about 0): twice the bound.
             assert_close(&label, &y.to_vec().unwrap(), &want, 2.0 * dot_tolerance(cin / groups * k * k), 1e-4);
         }
     }

@@ -163,6 +163,19 @@ fn gemm_rejects_operands_too_small() {
 }
 
 #[test]
+fn fused_activation_refuses_to_accumulate() {
+    // act(C + A·B) is not C + act(A·B): both launchers refuse the combination.
+    let (a, c) = (upload(&[0.5; 16], &[4, 4]), upload(&[0.0; 16], &[4, 4]));
+    let relu = FusedActivation::Relu;
+    let g = Gemm::new(4, 4, 4, true, false);
+    let e = g.run_act(&a, &a, Bias::None, &c, true, GemmKernel::Tiled, relu).unwrap_err().to_string();
+    assert!(e.contains("cannot accumulate"), "{e}");
+    g.run_act(&a, &a, Bias::None, &c, false, GemmKernel::Tiled, relu).unwrap();
+    let e = matmul::gemm_planes(&a, &a, None, &c, 4, 4, 4, 1, true, relu).unwrap_err().to_string();
+    assert!(e.contains("cannot accumulate"), "{e}");
+}
+
+#[test]
 fn matmul_forward_and_gradients() {
     let mut rng = rng("matmul_grad");
     for &(m, n, k) in &[(1usize, 1usize, 1usize), (9, 70, 13), (66, 5, 65)] {

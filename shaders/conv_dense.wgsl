@@ -189,9 +189,10 @@ fn forward_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
     let oy = row_index - ng * OUT_H;
     let n = ng / CO_GROUPS;
     let co0 = (ng - n * CO_GROUPS) * CO_TILE;
-    // Output channels past cout read channel cout − 1's weights; they are never stored.
+    // Output channels past cout read channel cout − 1's weights; they are never stored
+    // (co0 itself is always below cout).
     let last = p.cout - 1u;
-    let co0_ = min(co0, last); let co1 = min(co0 + 1u, last); let co2 = min(co0 + 2u, last); let co3 = min(co0 + 3u, last);
+    let co1 = min(co0 + 1u, last); let co2 = min(co0 + 2u, last); let co3 = min(co0 + 3u, last);
     let co4 = min(co0 + 4u, last); let co5 = min(co0 + 5u, last); let co6 = min(co0 + 6u, last); let co7 = min(co0 + 7u, last);
     var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
     var a4 = vec4<f32>(0.0); var a5 = vec4<f32>(0.0); var a6 = vec4<f32>(0.0); var a7 = vec4<f32>(0.0);
@@ -209,7 +210,7 @@ fn forward_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
             }
             for (var kx = 0u; kx < KSIZE; kx++) {
                 let xs = vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
-                a0 += wt[w_index(co0_, ci, ky, kx)] * xs;
+                a0 += wt[w_index(co0, ci, ky, kx)] * xs;
                 a1 += wt[w_index(co1, ci, ky, kx)] * xs;
                 a2 += wt[w_index(co2, ci, ky, kx)] * xs;
                 a3 += wt[w_index(co3, ci, ky, kx)] * xs;
