@@ -6,6 +6,7 @@
 
 use relmobnet::ops::elementwise::FusedActivation;
 use relmobnet::ops::matmul::{self, reference, Bias, Gemm, GemmKernel};
+use relmobnet::ops::matmul_nchw;
 use relmobnet::ops::reduce;
 use relmobnet::Tensor;
 
@@ -27,6 +28,14 @@ const SHAPES: &[(usize, usize, usize)] = &[
     (16, 1028, 9),
 ];
 const KERNELS: [GemmKernel; 3] = [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::Tiled];
+/// The two load paths of the vec4 kernel, run where its layout applies (`Tiled` picks one).
+const VEC4_LOADS: [GemmKernel; 2] = [GemmKernel::TiledBuffers, GemmKernel::TiledTexels];
+
+/// The kernels to run on a problem: all three, and both vec4 load paths where they apply.
+fn kernels_for(vec4: bool) -> Vec<GemmKernel> {
+    let extra: &[GemmKernel] = if vec4 { &VEC4_LOADS } else { &[] };
+    KERNELS.iter().chain(extra).copied().collect()
+}
 
 #[test]
 fn gemm_variants_match_reference() {
@@ -39,7 +48,7 @@ fn gemm_variants_match_reference() {
             let (at, bt) = (upload(&a, &[m * k]), upload(&b, &[k * n]));
             let fast = Gemm::new(m, n, k, trans_a, trans_b).vec4_compatible(&at, &bt, &at);
             assert_eq!(fast, trans_a && !trans_b && m % 4 == 0 && n % 4 == 0, "vec4 path selection for {m}x{n}x{k}");
-            for which in KERNELS {
+            for which in kernels_for(fast) {
                 let c = Tensor::full(gpu(), [m * n], f32::NAN).unwrap();
                 Gemm::new(m, n, k, trans_a, trans_b).run(&at, &bt, Bias::None, &c, false, which).unwrap();
                 assert_close(
@@ -83,7 +92,7 @@ fn batched_case(rng: &mut relmobnet::rng::Rng, m: usize, n: usize, k: usize, bat
         c_batch_stride: m * n,
         sum_batches: false,
     };
-    for which in KERNELS {
+    for which in kernels_for(g.vec4_compatible(&at, &bt, &at)) {
         for (mode, bias) in [(1, Bias::PerColumn(&bct)), (2, Bias::PerRow(&brt))] {
             let c = upload(&start, &[batch * m * n]);
             g.run(&at, &bt, bias, &c, true, which).unwrap();
@@ -171,7 +180,8 @@ fn fused_activation_refuses_to_accumulate() {
     let e = g.run_act(&a, &a, Bias::None, &c, true, GemmKernel::Tiled, relu).unwrap_err().to_string();
     assert!(e.contains("cannot accumulate"), "{e}");
     g.run_act(&a, &a, Bias::None, &c, false, GemmKernel::Tiled, relu).unwrap();
-    let e = matmul::gemm_planes(&a, &a, None, &c, 4, 4, 4, 1, true, relu).unwrap_err().to_string();
+    let e =
+        matmul_nchw::gemm_planes(&a, &a, None, &c, 4, 4, 4, 1, true, relu, GemmKernel::Tiled).unwrap_err().to_string();
     assert!(e.contains("cannot accumulate"), "{e}");
 }
 
@@ -274,13 +284,15 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
         let bias = rng.uniform_vec(m, -1.0, 1.0);
         let start = rng.uniform_vec(images * m * plane, -1.0, 1.0);
         let (at, bt, biast) = (upload(&a, &[k, m]), upload(&b, &[images, k, plane]), upload(&bias, &[m]));
-        for (with_bias, accumulate) in [(false, false), (true, false), (false, true)] {
+        for (which, (with_bias, accumulate)) in
+            VEC4_LOADS.into_iter().flat_map(|w| [(false, false), (true, false), (false, true)].map(|c| (w, c)))
+        {
             let c = if accumulate {
                 upload(&start, &[images, m, plane])
             } else {
                 Tensor::full(gpu(), [images, m, plane], f32::NAN).unwrap()
             };
-            matmul::gemm_planes(
+            matmul_nchw::gemm_planes(
                 &at,
                 &bt,
                 with_bias.then_some(&biast),
@@ -291,6 +303,7 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
                 images,
                 accumulate,
                 FusedActivation::None,
+                which,
             )
             .unwrap();
             let mut want = Vec::with_capacity(images * m * plane);
@@ -310,13 +323,14 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
                     }
                 }
             }
-            let label =
-                format!("gemm_planes m={m} k={k} plane={plane} images={images} bias={with_bias} acc={accumulate}");
+            let label = format!(
+                "gemm_planes {which:?} m={m} k={k} plane={plane} images={images} bias={with_bias} acc={accumulate}"
+            );
             assert_close(&label, &c.to_vec().unwrap(), &want, 2e-6, 1e-4);
         }
     }
     // M must be a multiple of 4 (vec4 loads of A): a clear error, not a wrong result.
-    let e = matmul::gemm_planes(
+    let e = matmul_nchw::gemm_planes(
         &upload(&[0.0; 6], &[2, 3]),
         &upload(&[0.0; 4], &[1, 2, 2]),
         None,
@@ -327,6 +341,7 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
         1,
         false,
         FusedActivation::None,
+        GemmKernel::Tiled,
     )
     .unwrap_err();
     assert!(e.to_string().contains("multiple of 4"), "{e}");

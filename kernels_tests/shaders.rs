@@ -122,12 +122,22 @@ fn check_kernel(spec: &KernelSpec, module: &naga::Module, info: &naga::valid::Mo
                 Access::Read => "storage, read",
                 Access::ReadWrite => "storage, read_write",
                 Access::Texture => "texture_2d<f32>",
+                Access::Texels => "texture_storage_2d<rgba32float, read>",
             }),
         };
         let actual = match (var.space, &module.types[var.ty].inner) {
             (AddressSpace::Uniform, _) if module.types[var.ty].name.as_deref() == Some("Params") => "uniform Params",
             (AddressSpace::Storage { access }, _) if access == StorageAccess::LOAD => "storage, read",
             (AddressSpace::Storage { access }, _) if access.contains(StorageAccess::STORE) => "storage, read_write",
+            (
+                AddressSpace::Handle,
+                TypeInner::Image {
+                    class:
+                        naga::ImageClass::Storage { format: naga::StorageFormat::Rgba32Float, access: StorageAccess::LOAD },
+                    dim: naga::ImageDimension::D2,
+                    arrayed: false,
+                },
+            ) => "texture_storage_2d<rgba32float, read>",
             (AddressSpace::Handle, TypeInner::Image { .. }) => "texture_2d<f32>",
             _ => "something else",
         };

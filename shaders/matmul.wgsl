@@ -257,51 +257,100 @@ fn tile_step(t: ptr<function, Tile>, a0: vec4<f32>, a1: vec4<f32>, b0: vec4<f32>
 override TILED_COLS: u32 = 8u;
 override TILED_ROWS: u32 = 8u;
 
+// Where one gemm_tiled thread's block lies: its first row and column, A's two row groups,
+// B's column groups at k = 0 and their step per k, C's column groups in row 0 and their step
+// per row (all vec4 indices).
+struct TiledIndex {
+    row0: u32,
+    col0: u32,
+    a_base: u32,
+    ra0: u32,
+    ra1: u32,
+    m4: u32,
+    ob: vec4<u32>,
+    k_stride: u32,
+    oc: vec4<u32>,
+    row_stride: u32,
+}
+
+fn tiled_index(wid: vec3<u32>, lid: vec3<u32>) -> TiledIndex {
+    var ix: TiledIndex;
+    ix.col0 = (wid.x * TILED_COLS + lid.x) * 16u;
+    ix.row0 = (wid.y * TILED_ROWS + lid.y) * 8u;
+    let batch = wid.z;
+    ix.m4 = p.m / 4u;
+    let n4 = p.n / 4u;
+    ix.a_base = batch * p.a_batch_stride / 4u;
+    let bbase = batch * p.b_batch_stride / 4u;
+    // The two A row groups and the four B column groups, clamped.
+    ix.ra0 = min(ix.row0 / 4u, ix.m4 - 1u);
+    ix.ra1 = min(ix.row0 / 4u + 1u, ix.m4 - 1u);
+    let g0 = ix.col0 / 4u;
+    let cb = min(vec4<u32>(g0, g0 + 1u, g0 + 2u, g0 + 3u), vec4<u32>(n4 - 1u));
+    ix.ob = vec4<u32>(bbase) + cb;
+    ix.k_stride = n4;
+    ix.oc = vec4<u32>(batch * p.c_batch_stride / 4u + g0) + vec4<u32>(0u, 1u, 2u, 3u);
+    ix.row_stride = n4;
+    if (PLANE4 > 0u) {
+        ix.ob = vec4<u32>(plane_group(cb.x, p.k), plane_group(cb.y, p.k), plane_group(cb.z, p.k), plane_group(cb.w, p.k));
+        ix.k_stride = PLANE4;
+        ix.oc = vec4<u32>(plane_group(cb.x, p.m), plane_group(cb.y, p.m), plane_group(cb.z, p.m), plane_group(cb.w, p.m));
+        ix.row_stride = PLANE4;
+    }
+    return ix;
+}
+
+fn tiled_store(ix: TiledIndex, t: ptr<function, Tile>) {
+    let r = ix.row0;
+    let c = ix.col0;
+    store_row16(r, c, ix.oc, ix.row_stride, (*t).c0_0, (*t).c0_1, (*t).c0_2, (*t).c0_3);
+    store_row16(r + 1u, c, ix.oc, ix.row_stride, (*t).c1_0, (*t).c1_1, (*t).c1_2, (*t).c1_3);
+    store_row16(r + 2u, c, ix.oc, ix.row_stride, (*t).c2_0, (*t).c2_1, (*t).c2_2, (*t).c2_3);
+    store_row16(r + 3u, c, ix.oc, ix.row_stride, (*t).c3_0, (*t).c3_1, (*t).c3_2, (*t).c3_3);
+    store_row16(r + 4u, c, ix.oc, ix.row_stride, (*t).c4_0, (*t).c4_1, (*t).c4_2, (*t).c4_3);
+    store_row16(r + 5u, c, ix.oc, ix.row_stride, (*t).c5_0, (*t).c5_1, (*t).c5_2, (*t).c5_3);
+    store_row16(r + 6u, c, ix.oc, ix.row_stride, (*t).c6_0, (*t).c6_1, (*t).c6_2, (*t).c6_3);
+    store_row16(r + 7u, c, ix.oc, ix.row_stride, (*t).c7_0, (*t).c7_1, (*t).c7_2, (*t).c7_3);
+}
+
 @compute @workgroup_size(TILED_COLS, TILED_ROWS)
 fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let col0 = (wid.x * TILED_COLS + lid.x) * 16u;
-    let row0 = (wid.y * TILED_ROWS + lid.y) * 8u;
-    let batch = wid.z;
-    let m4 = p.m / 4u;
-    let n4 = p.n / 4u;
-    let abase = batch * p.a_batch_stride / 4u;
-    let bbase = batch * p.b_batch_stride / 4u;
-    // vec4 indices of the two A row groups and the four B column groups (clamped).
-    let ra0 = min(row0 / 4u, m4 - 1u);
-    let ra1 = min(row0 / 4u + 1u, m4 - 1u);
-    let g0 = col0 / 4u;
-    let cb = min(vec4<u32>(g0, g0 + 1u, g0 + 2u, g0 + 3u), vec4<u32>(n4 - 1u));
-    // B's vec4 index of each column group at k = 0, and its step per k.
-    var ob = vec4<u32>(bbase) + cb;
-    var k_stride = n4;
-    // C's vec4 index of each column group in row 0, and its step per row.
-    var oc = vec4<u32>(batch * p.c_batch_stride / 4u + g0) + vec4<u32>(0u, 1u, 2u, 3u);
-    var row_stride = n4;
-    if (PLANE4 > 0u) {
-        ob = vec4<u32>(plane_group(cb.x, p.k), plane_group(cb.y, p.k), plane_group(cb.z, p.k), plane_group(cb.w, p.k));
-        k_stride = PLANE4;
-        oc = vec4<u32>(plane_group(cb.x, p.m), plane_group(cb.y, p.m), plane_group(cb.z, p.m), plane_group(cb.w, p.m));
-        row_stride = PLANE4;
-    }
+    let ix = tiled_index(wid, lid);
     var t: Tile;
     for (var k = 0u; k < p.k; k++) {
-        let kb = k * k_stride;
-        let b0 = b4[ob.x + kb];
-        let b1 = b4[ob.y + kb];
-        let b2 = b4[ob.z + kb];
-        let b3 = b4[ob.w + kb];
-        let a0 = a4[abase + k * m4 + ra0];
-        let a1 = a4[abase + k * m4 + ra1];
-        tile_step(&t, a0, a1, b0, b1, b2, b3);
+        let kb = k * ix.k_stride;
+        let ka = ix.a_base + k * ix.m4;
+        tile_step(&t, a4[ka + ix.ra0], a4[ka + ix.ra1], b4[ix.ob.x + kb], b4[ix.ob.y + kb], b4[ix.ob.z + kb],
+                  b4[ix.ob.w + kb]);
     }
-    store_row16(row0, col0, oc, row_stride, t.c0_0, t.c0_1, t.c0_2, t.c0_3);
-    store_row16(row0 + 1u, col0, oc, row_stride, t.c1_0, t.c1_1, t.c1_2, t.c1_3);
-    store_row16(row0 + 2u, col0, oc, row_stride, t.c2_0, t.c2_1, t.c2_2, t.c2_3);
-    store_row16(row0 + 3u, col0, oc, row_stride, t.c3_0, t.c3_1, t.c3_2, t.c3_3);
-    store_row16(row0 + 4u, col0, oc, row_stride, t.c4_0, t.c4_1, t.c4_2, t.c4_3);
-    store_row16(row0 + 5u, col0, oc, row_stride, t.c5_0, t.c5_1, t.c5_2, t.c5_3);
-    store_row16(row0 + 6u, col0, oc, row_stride, t.c6_0, t.c6_1, t.c6_2, t.c6_3);
-    store_row16(row0 + 7u, col0, oc, row_stride, t.c7_0, t.c7_1, t.c7_2, t.c7_3);
+    tiled_store(ix, &t);
+}
+
+// gemm_tiled with A and B read through texel mirrors (src/gpu/texels.rs): the same vec4
+// indices, each a textureLoad of one rgba32float texel instead of a storage-buffer load.
+@group(0) @binding(1) var a_texels: texture_storage_2d<rgba32float, read>;
+@group(0) @binding(2) var b_texels: texture_storage_2d<rgba32float, read>;
+const TEXEL_ROW: u32 = 4096u; // gpu::texels::ROW
+
+fn a_texel(i: u32) -> vec4<f32> {
+    return textureLoad(a_texels, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW));
+}
+
+fn b_texel(i: u32) -> vec4<f32> {
+    return textureLoad(b_texels, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW));
+}
+
+@compute @workgroup_size(TILED_COLS, TILED_ROWS)
+fn gemm_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let ix = tiled_index(wid, lid);
+    var t: Tile;
+    for (var k = 0u; k < p.k; k++) {
+        let kb = k * ix.k_stride;
+        let ka = ix.a_base + k * ix.m4;
+        tile_step(&t, a_texel(ka + ix.ra0), a_texel(ka + ix.ra1), b_texel(ix.ob.x + kb), b_texel(ix.ob.y + kb),
+                  b_texel(ix.ob.z + kb), b_texel(ix.ob.w + kb));
+    }
+    tiled_store(ix, &t);
 }
 
 // Grid: x = blocks of 64 threads over the (M/4)·(N/4) output blocks, y (and z past 65 535) =
@@ -426,4 +475,69 @@ fn gemm_planes(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
     plane_store_row(row0 + 5u, col0, oc0, oc1, oc2, oc3, t.c5_0, t.c5_1, t.c5_2, t.c5_3);
     plane_store_row(row0 + 6u, col0, oc0, oc1, oc2, oc3, t.c6_0, t.c6_1, t.c6_2, t.c6_3);
     plane_store_row(row0 + 7u, col0, oc0, oc1, oc2, oc3, t.c7_0, t.c7_1, t.c7_2, t.c7_3);
+}
+
+// gemm_planes_texels: gemm_planes with A and B read through texel mirrors. A thread's 16
+// columns are 16 consecutive pixels of one image (ceil(PLANE / 16) column tiles per image,
+// the last one partial), so each k step needs the 16 consecutive values B[img, k, p0 ..
+// p0 + 15]: 5 aligned texels, shifted by the row's misalignment r = (start % 4) into four
+// vec4s, instead of 16 scalar loads. Shifted-in values past the plane's end only reach
+// columns that are never stored.
+fn shifted(lo: vec4<f32>, hi: vec4<f32>, r: u32) -> vec4<f32> {
+    let v1 = vec4<f32>(lo.yzw, hi.x);
+    let v2 = vec4<f32>(lo.zw, hi.xy);
+    let v3 = vec4<f32>(lo.w, hi.xyz);
+    return select(select(select(lo, v1, r == 1u), v2, r == 2u), v3, r == 3u);
+}
+
+// Stores the first `count` (≤ 16) of one row's 16 columns, which start at element `base`.
+fn plane_store_run(row: u32, base: u32, count: u32, v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
+    if (row >= p.m) { return; }
+    let vs = array<vec4<f32>, 4>(v0, v1, v2, v3);
+    var add = 0.0;
+    if (p.bias_mode == 2u) { add = bias[row]; }
+    let o = base + row * PLANE;
+    for (var j = 0u; j < count; j++) {
+        var v = vs[j / 4u][j % 4u] + add;
+        if (p.accumulate != 0u) { v += c[o + j]; }
+        c[o + j] = act(v);
+    }
+}
+
+@compute @workgroup_size(TILED_COLS, TILED_ROWS)
+fn gemm_planes_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let tiles = (PLANE + 15u) / 16u;
+    let tile = wid.x * TILED_COLS + lid.x;
+    let images = p.n / PLANE;
+    let img = min(tile / tiles, images - 1u);
+    let p0 = (tile % tiles) * 16u;
+    let row0 = (wid.y * TILED_ROWS + lid.y) * 8u;
+    let m4 = p.m / 4u;
+    let ra0 = min(row0 / 4u, m4 - 1u);
+    let ra1 = min(row0 / 4u + 1u, m4 - 1u);
+    var s = img * p.k * PLANE + p0; // element index of B[img, k, p0]
+    var t: Tile;
+    for (var k = 0u; k < p.k; k++) {
+        let q = s / 4u;
+        let r = s % 4u;
+        let x0 = b_texel(q);
+        let x1 = b_texel(q + 1u);
+        let x2 = b_texel(q + 2u);
+        let x3 = b_texel(q + 3u);
+        let x4 = b_texel(q + 4u);
+        tile_step(&t, a_texel(k * m4 + ra0), a_texel(k * m4 + ra1), shifted(x0, x1, r), shifted(x1, x2, r),
+                  shifted(x2, x3, r), shifted(x3, x4, r));
+        s += PLANE;
+    }
+    if (tile >= images * tiles) { return; }
+    let base = img * p.m * PLANE + p0;
+    let count = min(16u, PLANE - p0);
+    plane_store_run(row0, base, count, t.c0_0, t.c0_1, t.c0_2, t.c0_3);
+    plane_store_run(row0 + 1u, base, count, t.c1_0, t.c1_1, t.c1_2, t.c1_3);
+    plane_store_run(row0 + 2u, base, count, t.c2_0, t.c2_1, t.c2_2, t.c2_3);
+    plane_store_run(row0 + 3u, base, count, t.c3_0, t.c3_1, t.c3_2, t.c3_3);
+    plane_store_run(row0 + 4u, base, count, t.c4_0, t.c4_1, t.c4_2, t.c4_3);
+    plane_store_run(row0 + 5u, base, count, t.c5_0, t.c5_1, t.c5_2, t.c5_3);
+    plane_store_run(row0 + 6u, base, count, t.c6_0, t.c6_1, t.c6_2, t.c6_3);
+    plane_store_run(row0 + 7u, base, count, t.c7_0, t.c7_1, t.c7_2, t.c7_3);
 }

@@ -69,6 +69,22 @@ impl Gpu {
             )));
         }
         for (bound, access) in buffers.iter().zip(spec.storage) {
+            if *access == Access::Texels {
+                let Bound::Buffer(b) = bound else {
+                    return Err(Error::InvalidArgument(format!("{}: a texel binding takes a buffer", name())));
+                };
+                if !self.texels_fit(b) {
+                    return Err(Error::Limit(format!(
+                        "{}: a texel mirror of {} bytes does not fit {} (needs 16-byte multiples and \
+                         rgba32float storage textures of {} rows)",
+                        name(),
+                        b.size,
+                        self.describe(),
+                        super::texels::rows_for(b.size)
+                    )));
+                }
+                continue;
+            }
             if matches!(bound, Bound::Texture(_)) != (*access == Access::Texture) {
                 return Err(Error::InvalidArgument(format!(
                     "{}: binding kinds do not match the kernel's table",
@@ -117,6 +133,13 @@ impl Gpu {
         // upload buffers may still be read by pending commands (lock order: recorder, pool).
         self.inner.pool.lock().unwrap().mark_pending();
         let (params_buffer, params_offset) = rec.params.push(&self.inner.pool, params);
+        // Texel bindings: their ranges copied into the slots' textures before the dispatch.
+        let mut views = Vec::new();
+        for (slot, (b, access)) in buffers.iter().zip(spec.storage).enumerate() {
+            if let (Access::Texels, Bound::Buffer(b)) = (access, b) {
+                views.push((slot, rec.mirror(device, slot, b)?));
+            }
+        }
         let mut entries = Vec::with_capacity(buffers.len() + 1);
         entries.push(wgpu::BindGroupEntry {
             binding: 0,
@@ -128,6 +151,10 @@ impl Gpu {
         });
         for (i, b) in buffers.iter().enumerate() {
             let resource = match b {
+                _ if spec.storage[i] == Access::Texels => {
+                    let view = &views.iter().find(|(slot, _)| *slot == i).unwrap().1;
+                    wgpu::BindingResource::TextureView(view)
+                }
                 Bound::Buffer(b) => wgpu::BindingResource::Buffer(wgpu::BufferBinding {
                     buffer: b.buffer,
                     offset: b.offset,

@@ -15,6 +15,9 @@ pub enum Access {
     ReadWrite,
     /// `texture_2d<f32>` read with `textureLoad` (a host's rendered frame).
     Texture,
+    /// A storage-buffer range the dispatch mirrors into a `texture_storage_2d<rgba32float,
+    /// read>` (see `gpu::texels`): the caller binds the buffer, the shader reads texels.
+    Texels,
 }
 
 /// The scalar type of a `Params` field or an override constant.

@@ -10,6 +10,7 @@ mod pool;
 mod profile;
 mod readback;
 mod recorder;
+pub mod texels;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -81,6 +82,10 @@ struct GpuInner {
     recorder: Mutex<Recorder>,
     next_tensor_id: AtomicU64,
     poison_outputs: AtomicBool,
+    /// Whether the device can mirror buffers into read-only storage textures, and whether
+    /// kernels with a texel variant use it (see `texels`).
+    texels_supported: bool,
+    texels_on: AtomicBool,
     /// Per-kernel synchronised timings while profiling (`None` when off).
     profile: Mutex<Option<KernelProfile>>,
     profile_keys: Mutex<ProfileKeys>,
@@ -140,14 +145,35 @@ impl Gpu {
                 *slot = Some(Fault::DeviceLost(format!("device lost ({reason:?}): {message}")));
             }
         });
-        Ok(Gpu::assemble(device, queue, Some(info), fault))
+        let texels = texels::adapter_supports(&adapter);
+        let gpu = Gpu::assemble(device, queue, Some(info.clone()), fault, texels);
+        gpu.inner.texels_on.store(texels && texels::default_on(Some(info.device_type)), Ordering::Relaxed);
+        Ok(gpu)
     }
 
     /// Runs the engine on a host application's device and queue. Nothing global is touched:
     /// the host's uncaptured-error handler stays as it is, and the engine's own errors are
     /// caught with error scopes. Limits and features are read from the device.
+    /// Texel mirrors stay off (the adapter's format support is unknown): a host whose
+    /// adapter reads `rgba32float` storage textures may turn them on with
+    /// [`Gpu::enable_texels`].
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
-        Gpu::assemble(device, queue, None, Arc::new(Mutex::new(None)))
+        Gpu::assemble(device, queue, None, Arc::new(Mutex::new(None)), false)
+    }
+
+    /// For [`Gpu::from_device`]: declares that the host's adapter supports read-only
+    /// `rgba32float` storage textures (`wgpu::TextureFormatFeatureFlags::STORAGE_READ_ONLY`)
+    /// and turns texel mirrors on or off.
+    pub fn enable_texels(self, on: bool) -> Gpu {
+        let inner = match Arc::try_unwrap(self.inner) {
+            Ok(mut inner) => {
+                inner.texels_supported = on;
+                inner
+            }
+            Err(shared) => return Gpu { inner: shared },
+        };
+        inner.texels_on.store(on, Ordering::Relaxed);
+        Gpu { inner: Arc::new(inner) }
     }
 
     fn assemble(
@@ -155,6 +181,7 @@ impl Gpu {
         queue: wgpu::Queue,
         adapter_info: Option<wgpu::AdapterInfo>,
         fault: Arc<Mutex<Option<Fault>>>,
+        texels_supported: bool,
     ) -> Gpu {
         let limits = device.limits();
         let features = device.features();
@@ -171,6 +198,8 @@ impl Gpu {
                 features,
                 next_tensor_id: AtomicU64::new(1),
                 poison_outputs: AtomicBool::new(false),
+                texels_supported,
+                texels_on: AtomicBool::new(false),
                 profile: Mutex::new(None),
                 profile_keys: Mutex::new(ProfileKeys::Kernel),
                 fault,
@@ -224,6 +253,34 @@ impl Gpu {
 
     pub fn poison_outputs(&self) -> bool {
         self.inner.poison_outputs.load(Ordering::Relaxed)
+    }
+
+    /// Whether kernels with a texel variant read their inputs through texel mirrors
+    /// (on by default for CPU adapters that support them; see `gpu::texels`).
+    pub fn texels(&self) -> bool {
+        self.inner.texels_on.load(Ordering::Relaxed)
+    }
+
+    /// Turns texel mirrors on or off (benchmarks compare the two); an error where the
+    /// device cannot read `rgba32float` storage textures.
+    pub fn set_texels(&self, on: bool) -> Result<()> {
+        if on && !self.inner.texels_supported {
+            return Err(Error::InvalidArgument(format!(
+                "{} cannot read rgba32float storage textures: texel mirrors are unavailable",
+                self.describe()
+            )));
+        }
+        self.inner.texels_on.store(on, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Whether the device can mirror `b` (16-byte aligned, within the texture height
+    /// limit); kernels with a texel variant check this before choosing it.
+    pub fn texels_fit(&self, b: &Binding<'_>) -> bool {
+        let rows = |b: Binding<'_>| texels::rows_for(b.size) as u32;
+        // Mirrors grow to a power of two of rows: stay within the limit after rounding.
+        let max = self.inner.limits.max_texture_dimension_2d;
+        self.inner.texels_supported && texels::padded(b).is_some_and(|b| rows(b).next_power_of_two() <= max)
     }
 
     pub fn pool_stats(&self) -> PoolStats {

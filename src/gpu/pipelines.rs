@@ -85,6 +85,11 @@ impl PipelineCache {
                     view_dimension: wgpu::TextureViewDimension::D2,
                     multisampled: false,
                 },
+                Access::Texels => wgpu::BindingType::StorageTexture {
+                    access: wgpu::StorageTextureAccess::ReadOnly,
+                    format: super::texels::FORMAT,
+                    view_dimension: wgpu::TextureViewDimension::D2,
+                },
                 _ => wgpu::BindingType::Buffer {
                     ty: wgpu::BufferBindingType::Storage { read_only: *access == Access::Read },
                     has_dynamic_offset: false,

@@ -4,6 +4,7 @@
 use std::sync::{Arc, Mutex};
 
 use super::pool::{BufferKind, BufferPool, PooledBuffer};
+use super::texels::TexelMirrors;
 
 /// Size of one uniform chunk holding the parameters of many dispatches.
 const PARAMS_CHUNK_BYTES: u64 = 64 * 1024;
@@ -77,6 +78,8 @@ pub(crate) struct Recorder {
     pub(crate) encoder: Option<wgpu::CommandEncoder>,
     pub(crate) pass: Option<wgpu::ComputePass<'static>>,
     pub(crate) params: ParamsArena,
+    /// Textures that `Access::Texels` bindings are copied into.
+    pub(crate) mirrors: TexelMirrors,
     pub(crate) stats: RecorderStats,
     /// (family, entry) of the last recorded dispatch, for the kernel profiler.
     pub(crate) last_label: Option<(&'static str, &'static str, (u32, u32, u32))>,
@@ -88,6 +91,7 @@ impl Recorder {
             encoder: None,
             pass: None,
             params: ParamsArena::new(uniform_align),
+            mirrors: TexelMirrors::default(),
             stats: RecorderStats::default(),
             last_label: None,
         }
@@ -110,6 +114,19 @@ impl Recorder {
             self.stats.compute_passes += 1;
         }
         self.pass.as_mut().unwrap()
+    }
+
+    /// Records the copy of `b` into the texel mirror of binding `slot` (ends the pass).
+    pub(crate) fn mirror(
+        &mut self,
+        device: &wgpu::Device,
+        slot: usize,
+        b: &super::Binding<'_>,
+    ) -> crate::error::Result<wgpu::TextureView> {
+        self.encoder(device);
+        let encoder = self.encoder.as_mut().expect("encoder() created it");
+        self.stats.copies += 1;
+        self.mirrors.mirror(device, encoder, slot, b)
     }
 
     /// Ends the pass and hands out the encoder's commands, uploading the params first.

@@ -6,7 +6,7 @@ use crate::autograd::{record, Backward, GradSink};
 use crate::error::Result;
 use crate::ops::elementwise::{Activation, FusedActivation};
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
-use crate::ops::{conv_dense, conv_depthwise, layout, matmul, reduce};
+use crate::ops::{conv_dense, conv_depthwise, layout, matmul_nchw, reduce};
 
 pub use crate::ops::conv_shape::{output_size, Conv2dConfig, ConvPath, ConvShape};
 use crate::ops::output::{add_or_return, write_or_accumulate, Fresh};
@@ -88,7 +88,7 @@ pub fn pointwise_forward_with(
         let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
         if small == SmallPlanes::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-            matmul::gemm_planes(&wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act)?;
+            matmul_nchw::gemm_planes(&wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act, which)?;
             return Ok(y);
         }
         let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
@@ -136,7 +136,19 @@ pub fn pointwise_backward_input_with(
     if folds(s) && small == SmallPlanes::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
         return write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
-            matmul::gemm_planes(&wk, g, None, dx, s.cin, s.cout, hw, s.n, accumulate, FusedActivation::None)
+            matmul_nchw::gemm_planes(
+                &wk,
+                g,
+                None,
+                dx,
+                s.cin,
+                s.cout,
+                hw,
+                s.n,
+                accumulate,
+                FusedActivation::None,
+                GemmKernel::Tiled,
+            )
         });
     }
     if folds(s) {
@@ -175,7 +187,7 @@ pub fn pointwise_backward_input_with(
 const NT_DOT_CHUNK: usize = 512;
 
 /// Pointwise dW = Σ_n G[n]·X[n]ᵀ. Where H·W and both channel counts are multiples of 4: the
-/// NT-dot kernel on the operands in place, K split into chunks (`matmul::nt_dot_partials`).
+/// NT-dot kernel on the operands in place, K split into chunks (`matmul_nchw::nt_dot_partials`).
 /// Otherwise, for large images: one scalar-tiled GEMM summed over the
 /// images (K = H·W per image, B read transposed). For small images (see [`FOLD_BELOW_PIXELS`])
 /// both operands are first transposed to pixel-major rows ([N·H·W, C], NHWC), which makes
@@ -227,7 +239,8 @@ pub fn pointwise_backward_weight_with(
         let min_chunk = (s.n * hw * pair).div_ceil(16 << 20);
         let chunk = hw.min(NT_DOT_CHUNK.max(min_chunk)).next_multiple_of(4);
         let partials = Tensor::uninit(g.gpu(), [s.n * hw.div_ceil(chunk), pair])?;
-        let count = matmul::nt_dot_partials(g, x, &partials, s.cout, s.cin, hw, s.n, s.cout * hw, s.cin * hw, chunk)?;
+        let count =
+            matmul_nchw::nt_dot_partials(g, x, &partials, s.cout, s.cin, hw, s.n, s.cout * hw, s.cin * hw, chunk)?;
         let into_flat = into.map(|t| t.reshape([pair])).transpose()?;
         return reduce::sum_axis_into(&partials, 1, count, pair, 1.0, into_flat.as_ref())?
             .map(|t| t.reshape([s.cout, s.cin, 1, 1]))

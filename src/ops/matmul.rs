@@ -5,7 +5,7 @@ use crate::error::{Error, Result};
 use crate::gpu::{KernelSpec, ShaderFamily};
 use crate::ops::elementwise::FusedActivation;
 use crate::ops::output::{write_or_accumulate, Fresh};
-use crate::ops::{reduce, R, RW};
+use crate::ops::{reduce, R, RW, T};
 use crate::tensor::{expect_shape, Tensor};
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
@@ -50,145 +50,35 @@ pub const GEMM_TILED_SCALAR: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled_s
 pub const GEMM_TILED_VEC4: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled", &[R, R, R, RW]);
 pub const GEMM_NT_DOT: KernelSpec = KernelSpec::new(&FAMILY, "gemm_nt_dot", &[R, R, R, RW]);
 pub const GEMM_PLANES: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes", &[R, R, R, RW]);
+pub const GEMM_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled_texels", &[T, T, R, RW]);
+pub const GEMM_PLANES_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes_texels", &[T, T, R, RW]);
+
+/// Whether a vec4 kernel reads A and B through texel mirrors (`gpu::texels`): where the
+/// device has them on and both operands fit, unless `which` says otherwise.
+pub(crate) fn use_texels(a: &Tensor, b: &Tensor, which: GemmKernel) -> bool {
+    let gpu = a.gpu();
+    let fits = |t: &Tensor| gpu.texels_fit(&t.binding());
+    match which {
+        GemmKernel::TiledTexels => true,
+        GemmKernel::Tiled => gpu.texels() && fits(a) && fits(b),
+        _ => false,
+    }
+}
+
+pub(crate) fn vec4_spec(a: &Tensor, b: &Tensor, which: GemmKernel) -> &'static KernelSpec {
+    if use_texels(a, b, which) {
+        &GEMM_TILED_TEXELS
+    } else {
+        &GEMM_TILED_VEC4
+    }
+}
 
 /// Thread rows and columns of a 64-thread vec4 GEMM workgroup for `m` output rows: 8 rows
 /// per thread row, up to 8 thread rows, the rest of the threads along n (16 columns each),
 /// so a short M (a projection to 16 or 24 channels) computes no clamped rows.
-fn tile_shape(m: usize) -> (usize, usize) {
+pub(crate) fn tile_shape(m: usize) -> (usize, usize) {
     let rows = m.div_ceil(8).next_power_of_two().min(8);
     (64 / rows, rows)
-}
-
-/// A pointwise convolution's product over a batch of images in NCHW, in place:
-/// C[img] (+)= A_kmajorᵀ · B[img] (+ bias per row) for B [images, k, plane] and
-/// C [images, m, plane], A stored K-major [k, m] (m a multiple of 4). The images are the
-/// columns of one product, so small planes fill the tiles without the transposes to
-/// [k, images·plane] and back: the vec4 kernel in planes mode where `plane` is a multiple
-/// of 4, else `gemm_planes` (column-by-column loads and stores).
-#[allow(clippy::too_many_arguments)]
-pub fn gemm_planes(
-    a_kmajor: &Tensor,
-    b: &Tensor,
-    bias: Option<&Tensor>,
-    c: &Tensor,
-    m: usize,
-    k: usize,
-    plane: usize,
-    images: usize,
-    accumulate: bool,
-    act: FusedActivation,
-) -> Result<()> {
-    refuse_act_with_accumulate("gemm_planes", act, accumulate)?;
-    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
-    if !m.is_multiple_of(4) || !aligned(a_kmajor) {
-        return Err(Error::InvalidArgument(format!(
-            "gemm_planes needs m a multiple of 4 and a 16-byte aligned A, got m {m}"
-        )));
-    }
-    let cols = images * plane;
-    for (name, t, need) in [("A", a_kmajor, k * m), ("B", b, cols * k), ("C", c, cols * m)] {
-        if t.numel() != need {
-            return Err(Error::shape(
-                "gemm_planes",
-                format!("{name} has shape {} ({} elements), the product needs {need}", t.shape(), t.numel()),
-            ));
-        }
-    }
-    if let Some(t) = bias {
-        expect_shape("gemm_planes", "bias", t, &[m])?;
-    }
-    if cols == 0 || m == 0 {
-        return Ok(());
-    }
-    if cols * m.max(k) > u32::MAX as usize {
-        return Err(Error::Limit("gemm_planes: operands above 2^32 elements are not supported".into()));
-    }
-    let params = Params {
-        m: m as u32,
-        n: cols as u32,
-        k: k as u32,
-        batch: 1,
-        accumulate: accumulate as u32,
-        bias_mode: if bias.is_some() { 2 } else { 0 },
-        ..Params::default()
-    };
-    let (tc, tr) = tile_shape(m);
-    let groups = (cols.div_ceil(16 * tc) as u32, m.div_ceil(8 * tr) as u32, 1);
-    if groups.0 > 65_535 {
-        return Err(Error::Limit(format!("gemm_planes: {cols} columns exceed the workgroup grid")));
-    }
-    let bindings = [a_kmajor.binding(), b.binding(), bias.unwrap_or(a_kmajor).binding(), c.binding()];
-    let gpu = a_kmajor.gpu();
-    if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
-        // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
-        let overrides =
-            [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4), ov::ACT.set(act as usize)];
-        return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
-    }
-    let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane), ov::ACT.set(act as usize)];
-    gpu.dispatch(&GEMM_PLANES, &overrides, &params, &bindings, groups)
-}
-
-/// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
-/// (K contiguous; batch b at b·a_batch_stride and b·b_batch_stride), K split into chunks of
-/// `chunk`, written as [batch · ceil(k / chunk), m, n] into `partials` for a fixed-order sum.
-/// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4.
-#[allow(clippy::too_many_arguments)]
-pub fn nt_dot_partials(
-    a: &Tensor,
-    b: &Tensor,
-    partials: &Tensor,
-    m: usize,
-    n: usize,
-    k: usize,
-    batch: usize,
-    a_batch_stride: usize,
-    b_batch_stride: usize,
-    chunk: usize,
-) -> Result<usize> {
-    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
-    if [m, n, k, chunk, a_batch_stride, b_batch_stride].iter().any(|v| v % 4 != 0)
-        || chunk == 0
-        || !aligned(a)
-        || !aligned(b)
-        || !aligned(partials)
-    {
-        return Err(Error::InvalidArgument(format!(
-            "gemm_nt_dot needs multiples of 4 and 16-byte offsets: m {m}, n {n}, k {k}, chunk {chunk}"
-        )));
-    }
-    let chunks = k.div_ceil(chunk);
-    let count = batch * chunks;
-    if partials.numel() < count * m * n
-        || a.numel() < (batch - 1) * a_batch_stride + m * k
-        || b.numel() < (batch - 1) * b_batch_stride + n * k
-    {
-        return Err(Error::shape("gemm_nt_dot", format!("operands too small for {batch}×({m}×{k})·({n}×{k})ᵀ")));
-    }
-    let params = Params {
-        m: m as u32,
-        n: n as u32,
-        k: k as u32,
-        batch: batch as u32,
-        a_batch_stride: a_batch_stride as u32,
-        b_batch_stride: b_batch_stride as u32,
-        c_batch_stride: 0,
-        accumulate: 0,
-        bias_mode: 0,
-        sum_batches: 0,
-        chunk: chunk as u32,
-        _pad: 0,
-    };
-    let y = count.min(65_535);
-    let groups = ((m / 4 * (n / 4)).div_ceil(64) as u32, y as u32, count.div_ceil(y) as u32);
-    a.gpu().dispatch(
-        &GEMM_NT_DOT,
-        &[],
-        &params,
-        &[a.binding(), b.binding(), a.binding(), partials.binding()],
-        groups,
-    )?;
-    Ok(count)
 }
 
 #[doc(hidden)]
@@ -203,6 +93,11 @@ pub enum GemmKernel {
     Tiled,
     /// Always the scalar-load tiled kernel (tests and benchmarks).
     TiledScalar,
+    /// The vec4 kernel reading storage buffers, never texel mirrors (tests, benchmarks).
+    TiledBuffers,
+    /// The vec4 kernel reading A and B through texel mirrors; an error where the layout or
+    /// the device does not allow it (tests, benchmarks).
+    TiledTexels,
 }
 
 /// Where the bias goes.
@@ -345,14 +240,18 @@ impl Gemm {
         };
         let transposes = [ov::TRANS_A.set(self.trans_a), ov::TRANS_B.set(self.trans_b), ov::ACT.set(act as usize)];
         let batch = if self.sum_batches { 1 } else { self.batch as u32 };
-        let vec4 = which == GemmKernel::Tiled && self.vec4_compatible(a, b, c);
+        let vec4 = matches!(which, GemmKernel::Tiled | GemmKernel::TiledBuffers | GemmKernel::TiledTexels)
+            && self.vec4_compatible(a, b, c);
+        if which == GemmKernel::TiledTexels && !vec4 {
+            return Err(Error::InvalidArgument("gemm: texel loads need the vec4 kernel's layout".into()));
+        }
         let bindings = [a.binding(), b.binding(), bias_t.binding(), c.binding()];
         let gpu = a.gpu();
         if vec4 {
             let (cols, rows) = tile_shape(self.m);
             let overrides = [ov::TILED_COLS.set(cols), ov::TILED_ROWS.set(rows), ov::ACT.set(act as usize)];
             let groups = (self.n.div_ceil(16 * cols) as u32, self.m.div_ceil(8 * rows) as u32, batch);
-            return gpu.dispatch(&GEMM_TILED_VEC4, &overrides, &params, &bindings, groups);
+            return gpu.dispatch(vec4_spec(a, b, which), &overrides, &params, &bindings, groups);
         }
         let (spec, groups) = match which {
             GemmKernel::Naive => (GEMM_NAIVE, (self.n.div_ceil(64) as u32, self.m as u32, batch)),
@@ -363,7 +262,7 @@ impl Gemm {
 }
 
 /// An activation on a sum into existing values would not be the activation of the result.
-fn refuse_act_with_accumulate(op: &str, act: FusedActivation, accumulate: bool) -> Result<()> {
+pub(crate) fn refuse_act_with_accumulate(op: &str, act: FusedActivation, accumulate: bool) -> Result<()> {
     if accumulate && act != FusedActivation::None {
         return Err(Error::InvalidArgument(format!("{op}: a fused activation cannot accumulate into C")));
     }

@@ -15,6 +15,7 @@ pub mod instance_norm;
 pub mod layout;
 pub mod loss;
 pub mod matmul;
+pub mod matmul_nchw;
 pub mod norm;
 pub mod output;
 pub mod peak;
@@ -28,6 +29,8 @@ use crate::gpu::Access;
 
 pub(crate) const R: Access = Access::Read;
 pub(crate) const RW: Access = Access::ReadWrite;
+/// A buffer the dispatch mirrors into a read-only storage texture (`gpu::texels`).
+pub(crate) const T: Access = Access::Texels;
 
 pub(crate) use output::grad_out;
 

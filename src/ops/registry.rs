@@ -70,6 +70,8 @@ pub static KERNELS: &[KernelSpec] = &[
     matmul::GEMM_TILED_VEC4,
     matmul::GEMM_NT_DOT,
     matmul::GEMM_PLANES,
+    matmul::GEMM_TILED_TEXELS,
+    matmul::GEMM_PLANES_TEXELS,
     norm::FORWARD,
     norm::BACKWARD,
     peak::PEAK,
