@@ -167,6 +167,30 @@ fn forward_variants_agree_with_reference() {
 }
 
 #[test]
+fn pointwise_weight_gradient_kernels_match_reference() {
+    // dW = Σ_n dY[n]·X[n]ᵀ by the NT-dot kernel (through texel mirrors where the device has
+    // them, and with storage-buffer loads) and by the GEMM route, fresh outputs: planes
+    // whose K = H·W splits into several chunks with a partial last one (2·900 pixels), and
+    // a small plane folded to NHWC by the GEMM route.
+    use variants::WeightGradKernel as Kernel;
+    let mut rng = rng("conv_pointwise_dw");
+    for (n, cin, cout, h, w) in [(2usize, 12usize, 20usize, 30usize, 30usize), (3, 8, 4, 6, 10), (1, 16, 24, 17, 28)] {
+        let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
+        let wv = rng.uniform_vec(cout * cin, -0.5, 0.5);
+        let (xt, wt) = (upload(&x, &[n, cin, h, w]), upload(&wv, &[cout, cin, 1, 1]));
+        let s = ConvShape::new(&xt, &wt, None, Conv2dConfig::default()).unwrap();
+        let dy = rng.uniform_vec(n * cout * h * w, -1.0, 1.0);
+        let gt = upload(&dy, &s.output_dims());
+        let (_, want, _) = reference::conv2d_backward(&f64s(&x), &f64s(&wv), &f64s(&dy), &s);
+        for kernel in [Kernel::NtDot, Kernel::NtDotBuffers, Kernel::Gemm] {
+            let dw = variants::pointwise_backward_weight_with(&gt, &xt, &s, None, kernel).unwrap().expect("fresh");
+            let label = format!("pointwise dW {kernel:?} n={n} {cin}->{cout} {h}x{w}");
+            assert_close(&label, &dw.to_vec().unwrap(), &want, dot_tolerance(n * h * w), 1e-4);
+        }
+    }
+}
+
+#[test]
 fn dense_weight_gradient_kernels_match_reference() {
     use variants::DenseWeightGradient as Kernel;
     let mut rng = rng("conv_dense_dw");

@@ -355,40 +355,95 @@ fn gemm_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoc
 
 // Grid: x = blocks of 64 threads over the (M/4)·(N/4) output blocks, y (and z past 65 535) =
 // partial index b·chunks + j, chunks = ceil(K / chunk) per batch.
-@compute @workgroup_size(64)
-fn gemm_nt_dot(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-               @builtin(local_invocation_index) lid: u32) {
-    let blocks_n = p.n / 4u;
+// One gemm_nt_dot thread's block: its 4×4 outputs, and the vec4 ranges of A's and B's rows.
+struct NtIndex {
+    valid: bool,
+    out: u32,      // vec4 index of the block's first output row in the partials
+    blocks_n: u32,
+    a0: u32,
+    b0: u32,
+    kq: u32,       // vec4s per row
+    q0: u32,
+    q1: u32,
+}
+
+fn nt_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> NtIndex {
+    var ix: NtIndex;
+    ix.blocks_n = p.n / 4u;
     let t = wid.x * 64u + lid;
     let partial = wid.z * nwg.y + wid.y;
     let chunks = (p.k + p.chunk - 1u) / p.chunk;
-    if (t >= blocks_n * (p.m / 4u) || partial >= p.batch * chunks) { return; }
-    let n0 = (t % blocks_n) * 4u;
-    let m0 = (t / blocks_n) * 4u;
+    ix.valid = t < ix.blocks_n * (p.m / 4u) && partial < p.batch * chunks;
+    let n0 = (t % ix.blocks_n) * 4u;
+    let m0 = (t / ix.blocks_n) * 4u;
     let batch = partial / chunks;
     let k0 = (partial % chunks) * p.chunk;
-    let k1 = min(k0 + p.chunk, p.k);
-    let kq = p.k / 4u;
-    let a0 = (batch * p.a_batch_stride) / 4u + m0 * kq;
-    let b0 = (batch * p.b_batch_stride) / 4u + n0 * kq;
-    var c00 = vec4<f32>(0.0); var c01 = vec4<f32>(0.0); var c02 = vec4<f32>(0.0); var c03 = vec4<f32>(0.0);
-    var c10 = vec4<f32>(0.0); var c11 = vec4<f32>(0.0); var c12 = vec4<f32>(0.0); var c13 = vec4<f32>(0.0);
-    var c20 = vec4<f32>(0.0); var c21 = vec4<f32>(0.0); var c22 = vec4<f32>(0.0); var c23 = vec4<f32>(0.0);
-    var c30 = vec4<f32>(0.0); var c31 = vec4<f32>(0.0); var c32 = vec4<f32>(0.0); var c33 = vec4<f32>(0.0);
-    for (var q = k0 / 4u; q < k1 / 4u; q++) {
-        let x0 = a4[a0 + q]; let x1 = a4[a0 + kq + q]; let x2 = a4[a0 + 2u * kq + q]; let x3 = a4[a0 + 3u * kq + q];
-        let y0 = b4[b0 + q]; let y1 = b4[b0 + kq + q]; let y2 = b4[b0 + 2u * kq + q]; let y3 = b4[b0 + 3u * kq + q];
-        c00 = fma(x0, y0, c00); c01 = fma(x0, y1, c01); c02 = fma(x0, y2, c02); c03 = fma(x0, y3, c03);
-        c10 = fma(x1, y0, c10); c11 = fma(x1, y1, c11); c12 = fma(x1, y2, c12); c13 = fma(x1, y3, c13);
-        c20 = fma(x2, y0, c20); c21 = fma(x2, y1, c21); c22 = fma(x2, y2, c22); c23 = fma(x2, y3, c23);
-        c30 = fma(x3, y0, c30); c31 = fma(x3, y1, c31); c32 = fma(x3, y2, c32); c33 = fma(x3, y3, c33);
-    }
+    ix.kq = p.k / 4u;
+    ix.q0 = k0 / 4u;
+    ix.q1 = min(k0 + p.chunk, p.k) / 4u;
+    ix.a0 = (batch * p.a_batch_stride) / 4u + m0 * ix.kq;
+    ix.b0 = (batch * p.b_batch_stride) / 4u + n0 * ix.kq;
+    ix.out = (partial * p.m + m0) * ix.blocks_n + n0 / 4u;
+    return ix;
+}
+
+// The 4×4 block's 16 vec4 partial sums (each output is the sum of its vec4's lanes).
+struct NtTile {
+    c00: vec4<f32>, c01: vec4<f32>, c02: vec4<f32>, c03: vec4<f32>,
+    c10: vec4<f32>, c11: vec4<f32>, c12: vec4<f32>, c13: vec4<f32>,
+    c20: vec4<f32>, c21: vec4<f32>, c22: vec4<f32>, c23: vec4<f32>,
+    c30: vec4<f32>, c31: vec4<f32>, c32: vec4<f32>, c33: vec4<f32>,
+}
+
+fn nt_step(t: ptr<function, NtTile>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>,
+           y0: vec4<f32>, y1: vec4<f32>, y2: vec4<f32>, y3: vec4<f32>) {
+    (*t).c00 = fma(x0, y0, (*t).c00); (*t).c01 = fma(x0, y1, (*t).c01); (*t).c02 = fma(x0, y2, (*t).c02); (*t).c03 = fma(x0, y3, (*t).c03);
+    (*t).c10 = fma(x1, y0, (*t).c10); (*t).c11 = fma(x1, y1, (*t).c11); (*t).c12 = fma(x1, y2, (*t).c12); (*t).c13 = fma(x1, y3, (*t).c13);
+    (*t).c20 = fma(x2, y0, (*t).c20); (*t).c21 = fma(x2, y1, (*t).c21); (*t).c22 = fma(x2, y2, (*t).c22); (*t).c23 = fma(x2, y3, (*t).c23);
+    (*t).c30 = fma(x3, y0, (*t).c30); (*t).c31 = fma(x3, y1, (*t).c31); (*t).c32 = fma(x3, y2, (*t).c32); (*t).c33 = fma(x3, y3, (*t).c33);
+}
+
+fn nt_store(ix: NtIndex, t: ptr<function, NtTile>) {
     let one = vec4<f32>(1.0);
-    let o = (partial * p.m + m0) * blocks_n + n0 / 4u;
-    c4[o] = vec4<f32>(dot(c00, one), dot(c01, one), dot(c02, one), dot(c03, one));
-    c4[o + blocks_n] = vec4<f32>(dot(c10, one), dot(c11, one), dot(c12, one), dot(c13, one));
-    c4[o + 2u * blocks_n] = vec4<f32>(dot(c20, one), dot(c21, one), dot(c22, one), dot(c23, one));
-    c4[o + 3u * blocks_n] = vec4<f32>(dot(c30, one), dot(c31, one), dot(c32, one), dot(c33, one));
+    let o = ix.out;
+    let bn = ix.blocks_n;
+    c4[o] = vec4<f32>(dot((*t).c00, one), dot((*t).c01, one), dot((*t).c02, one), dot((*t).c03, one));
+    c4[o + bn] = vec4<f32>(dot((*t).c10, one), dot((*t).c11, one), dot((*t).c12, one), dot((*t).c13, one));
+    c4[o + 2u * bn] = vec4<f32>(dot((*t).c20, one), dot((*t).c21, one), dot((*t).c22, one), dot((*t).c23, one));
+    c4[o + 3u * bn] = vec4<f32>(dot((*t).c30, one), dot((*t).c31, one), dot((*t).c32, one), dot((*t).c33, one));
+}
+
+@compute @workgroup_size(64)
+fn gemm_nt_dot(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let ix = nt_index(wid, nwg, lid);
+    if (!ix.valid) { return; }
+    let a0 = ix.a0;
+    let b0 = ix.b0;
+    let kq = ix.kq;
+    var t: NtTile;
+    for (var q = ix.q0; q < ix.q1; q++) {
+        nt_step(&t, a4[a0 + q], a4[a0 + kq + q], a4[a0 + 2u * kq + q], a4[a0 + 3u * kq + q],
+                b4[b0 + q], b4[b0 + kq + q], b4[b0 + 2u * kq + q], b4[b0 + 3u * kq + q]);
+    }
+    nt_store(ix, &t);
+}
+
+// gemm_nt_dot with A and B read through texel mirrors (the same vec4 indices).
+@compute @workgroup_size(64)
+fn gemm_nt_dot_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                      @builtin(local_invocation_index) lid: u32) {
+    let ix = nt_index(wid, nwg, lid);
+    if (!ix.valid) { return; }
+    let a0 = ix.a0;
+    let b0 = ix.b0;
+    let kq = ix.kq;
+    var t: NtTile;
+    for (var q = ix.q0; q < ix.q1; q++) {
+        nt_step(&t, a_texel(a0 + q), a_texel(a0 + kq + q), a_texel(a0 + 2u * kq + q), a_texel(a0 + 3u * kq + q),
+                b_texel(b0 + q), b_texel(b0 + kq + q), b_texel(b0 + 2u * kq + q), b_texel(b0 + 3u * kq + q));
+    }
+    nt_store(ix, &t);
 }
 
 // gemm_planes: C = A·B for a pointwise convolution over a batch of small images without

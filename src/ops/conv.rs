@@ -207,8 +207,11 @@ pub fn pointwise_backward_weight(
 /// Kernel of the pointwise weight gradient (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WeightGradKernel {
-    /// `gemm_nt_dot` on the operands in place where the sizes allow, else `Gemm`.
+    /// `gemm_nt_dot` on the operands in place where the sizes allow, else `Gemm`; through
+    /// texel mirrors where the device has them on.
     NtDot,
+    /// `NtDot` with storage-buffer loads only.
+    NtDotBuffers,
     /// Per-image scalar-tiled GEMMs (large images) or transposes and a vec4 GEMM (small).
     Gemm,
 }
@@ -224,7 +227,7 @@ pub fn pointwise_backward_weight_with(
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
-    if kernel == WeightGradKernel::NtDot
+    if kernel != WeightGradKernel::Gemm
         && hw.is_multiple_of(4)
         && s.cout.is_multiple_of(4)
         && s.cin.is_multiple_of(4)
@@ -239,8 +242,20 @@ pub fn pointwise_backward_weight_with(
         let min_chunk = (s.n * hw * pair).div_ceil(16 << 20);
         let chunk = hw.min(NT_DOT_CHUNK.max(min_chunk)).next_multiple_of(4);
         let partials = Tensor::uninit(g.gpu(), [s.n * hw.div_ceil(chunk), pair])?;
-        let count =
-            matmul_nchw::nt_dot_partials(g, x, &partials, s.cout, s.cin, hw, s.n, s.cout * hw, s.cin * hw, chunk)?;
+        let loads = if kernel == WeightGradKernel::NtDotBuffers { GemmKernel::TiledBuffers } else { GemmKernel::Tiled };
+        let count = matmul_nchw::nt_dot_partials(
+            g,
+            x,
+            &partials,
+            s.cout,
+            s.cin,
+            hw,
+            s.n,
+            s.cout * hw,
+            s.cin * hw,
+            chunk,
+            loads,
+        )?;
         let into_flat = into.map(|t| t.reshape([pair])).transpose()?;
         return reduce::sum_axis_into(&partials, 1, count, pair, 1.0, into_flat.as_ref())?
             .map(|t| t.reshape([s.cout, s.cin, 1, 1]))

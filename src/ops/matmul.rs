@@ -51,6 +51,7 @@ pub const GEMM_TILED_VEC4: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled", &
 pub const GEMM_NT_DOT: KernelSpec = KernelSpec::new(&FAMILY, "gemm_nt_dot", &[R, R, R, RW]);
 pub const GEMM_PLANES: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes", &[R, R, R, RW]);
 pub const GEMM_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled_texels", &[T, T, R, RW]);
+pub const GEMM_NT_DOT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_nt_dot_texels", &[T, T, R, RW]);
 pub const GEMM_PLANES_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes_texels", &[T, T, R, RW]);
 
 /// Whether a vec4 kernel reads A and B through texel mirrors (`gpu::texels`): where the

@@ -5,8 +5,8 @@
 use crate::error::{Error, Result};
 use crate::ops::elementwise::FusedActivation;
 use crate::ops::matmul::{
-    ov, refuse_act_with_accumulate, tile_shape, use_texels, vec4_spec, GemmKernel, Params, GEMM_NT_DOT, GEMM_PLANES,
-    GEMM_PLANES_TEXELS,
+    ov, refuse_act_with_accumulate, tile_shape, use_texels, vec4_spec, GemmKernel, Params, GEMM_NT_DOT,
+    GEMM_NT_DOT_TEXELS, GEMM_PLANES, GEMM_PLANES_TEXELS,
 };
 use crate::tensor::{expect_shape, Tensor};
 
@@ -90,7 +90,9 @@ pub fn gemm_planes(
 /// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
 /// (K contiguous; batch b at b·a_batch_stride and b·b_batch_stride), K split into chunks of
 /// `chunk`, written as [batch · ceil(k / chunk), m, n] into `partials` for a fixed-order sum.
-/// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4.
+/// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4. `which`: `Tiled`
+/// reads through texel mirrors where the device has them, `TiledBuffers` / `TiledTexels`
+/// choose.
 #[allow(clippy::too_many_arguments)]
 pub fn nt_dot_partials(
     a: &Tensor,
@@ -103,6 +105,7 @@ pub fn nt_dot_partials(
     a_batch_stride: usize,
     b_batch_stride: usize,
     chunk: usize,
+    which: GemmKernel,
 ) -> Result<usize> {
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
     if [m, n, k, chunk, a_batch_stride, b_batch_stride].iter().any(|v| v % 4 != 0)
@@ -139,12 +142,7 @@ pub fn nt_dot_partials(
     };
     let y = count.min(65_535);
     let groups = ((m / 4 * (n / 4)).div_ceil(64) as u32, y as u32, count.div_ceil(y) as u32);
-    a.gpu().dispatch(
-        &GEMM_NT_DOT,
-        &[],
-        &params,
-        &[a.binding(), b.binding(), a.binding(), partials.binding()],
-        groups,
-    )?;
+    let spec = if use_texels(a, b, which) { &GEMM_NT_DOT_TEXELS } else { &GEMM_NT_DOT };
+    a.gpu().dispatch(spec, &[], &params, &[a.binding(), b.binding(), a.binding(), partials.binding()], groups)?;
     Ok(count)
 }

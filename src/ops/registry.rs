@@ -72,6 +72,7 @@ pub static KERNELS: &[KernelSpec] = &[
     matmul::GEMM_PLANES,
     matmul::GEMM_TILED_TEXELS,
     matmul::GEMM_PLANES_TEXELS,
+    matmul::GEMM_NT_DOT_TEXELS,
     norm::FORWARD,
     norm::BACKWARD,
     peak::PEAK,
