@@ -74,18 +74,29 @@ fn check(case: &Case, rng: &mut relmobnet::rng::Rng) {
 
 #[test]
 fn depthwise_conv_forward_and_backward() {
+    // On the test device (texel mirrors where it has them) and with storage-buffer loads.
     let mut rng = rng("conv_depthwise");
-    for &(n, c, h, w, k, stride) in &[
-        (1, 1, 1, 1, 3, 1),
-        (1, 7, 9, 13, 3, 1),
-        (3, 7, 17, 19, 3, 2),
-        (3, 72, 11, 13, 5, 2),
-        (1, 120, 9, 15, 5, 1),
-        (2, 16, 35, 30, 3, 2),
-    ] {
-        check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
+    for buffers in [false, true] {
+        let mut run = || {
+            for &(n, c, h, w, k, stride) in &[
+                (1, 1, 1, 1, 3, 1),
+                (1, 7, 9, 13, 3, 1),
+                (3, 7, 17, 19, 3, 2),
+                (3, 72, 11, 13, 5, 2),
+                (1, 120, 9, 15, 5, 1),
+                (2, 16, 35, 30, 3, 2),
+            ] {
+                check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
+            }
+            let case = Case { n: 3, cin: 7, cout: 7, h: 10, w: 11, k: 3, stride: 1, pad: 1, groups: 7, bias: true };
+            check(&case, &mut rng);
+        };
+        if buffers {
+            with_buffer_loads(run)
+        } else {
+            run()
+        }
     }
-    check(&Case { n: 3, cin: 7, cout: 7, h: 10, w: 11, k: 3, stride: 1, pad: 1, groups: 7, bias: true }, &mut rng);
 }
 
 #[test]
@@ -100,18 +111,29 @@ fn dense_conv_forward_and_backward() {
 
 #[test]
 fn pointwise_conv_forward_and_backward() {
+    // On the test device (texel mirrors where it has them) and with storage-buffer loads.
     let mut rng = rng("conv_pointwise");
-    for &(n, cin, cout, h, w) in &[
-        (1, 1, 1, 1, 1),
-        (3, 7, 5, 9, 15),
-        (2, 40, 120, 6, 10),
-        (1, 120, 72, 17, 19),
-        (3, 16, 24, 4, 5),
-        (2, 8, 12, 23, 28),
-    ] {
-        check(&Case { n, cin, cout, h, w, k: 1, stride: 1, pad: 0, groups: 1, bias: false }, &mut rng);
+    for buffers in [false, true] {
+        let mut run = || {
+            for &(n, cin, cout, h, w) in &[
+                (1, 1, 1, 1, 1),
+                (3, 7, 5, 9, 15),
+                (2, 40, 120, 6, 10),
+                (1, 120, 72, 17, 19),
+                (3, 16, 24, 4, 5),
+                (2, 8, 12, 23, 28),
+            ] {
+                check(&Case { n, cin, cout, h, w, k: 1, stride: 1, pad: 0, groups: 1, bias: false }, &mut rng);
+            }
+            let case = Case { n: 3, cin: 12, cout: 8, h: 5, w: 7, k: 1, stride: 1, pad: 0, groups: 1, bias: true };
+            check(&case, &mut rng);
+        };
+        if buffers {
+            with_buffer_loads(run)
+        } else {
+            run()
+        }
     }
-    check(&Case { n: 3, cin: 12, cout: 8, h: 5, w: 7, k: 1, stride: 1, pad: 0, groups: 1, bias: true }, &mut rng);
 }
 
 #[test]
@@ -143,7 +165,8 @@ fn forward_variants_agree_with_reference() {
         let wt = upload(&w, &[9, 1, k, k]);
         let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), None, &s);
-        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled, conv_depthwise::Variant::Tiled8] {
+        use conv_depthwise::Variant;
+        for v in [Variant::Direct, Variant::Tiled, Variant::Tiled8, Variant::Tiled8Texels] {
             let y = conv_depthwise::forward(&xt, &wt, None, &s, v).unwrap();
             assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
         }

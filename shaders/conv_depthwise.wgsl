@@ -122,47 +122,138 @@ fn store_tile4(y0: u32, ox0: u32, acc: vec4<f32>) {
     }
 }
 
+// Where one forward_tiled thread works: output row (n·C + c)·OH + oy, its first column,
+// and the channel.
+struct TileAt {
+    valid: bool,
+    row_index: u32,
+    nc: u32,
+    c: u32,
+    oy: u32,
+    ox0: u32,
+}
+
+fn tile_at(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> TileAt {
+    var at: TileAt;
+    let t = linear_index(wid, nwg, lid);
+    at.row_index = t / TILES_PER_ROW;     // (n·C + c)·OH + oy
+    at.nc = at.row_index / OUT_H;
+    at.valid = at.nc < p.n * CHANNELS;
+    at.ox0 = (t - at.row_index * TILES_PER_ROW) * FWD_TILE;
+    at.oy = at.row_index - at.nc * OUT_H;
+    at.c = at.nc % CHANNELS;
+    return at;
+}
+
+// Inputs of a window: (FWD_TILE − 1)·stride + k.
+fn fwd_span() -> u32 {
+    return (FWD_TILE - 1u) * STRIDE + KSIZE;
+}
+
+// One kernel row's taps on its input window: outputs ox0 .. ox0 + 3 in lo, + 4 .. + 7 in hi.
+fn row_taps(c: u32, ky: u32, win: ptr<function, array<f32, MAX_FWD_WINDOW>>, lo: ptr<function, vec4<f32>>,
+            hi: ptr<function, vec4<f32>>) {
+    for (var kx = 0u; kx < KSIZE; kx++) {
+        var tap = (c * KSIZE + ky) * KSIZE + kx;
+        if (FLIP) { tap = (c * KSIZE + (KSIZE - 1u - ky)) * KSIZE + (KSIZE - 1u - kx); }
+        let wv = wt[tap];
+        *lo += wv * vec4<f32>((*win)[kx], (*win)[STRIDE + kx], (*win)[2u * STRIDE + kx], (*win)[3u * STRIDE + kx]);
+        if (FWD_TILE == 8u) {
+            *hi += wv * vec4<f32>((*win)[4u * STRIDE + kx], (*win)[5u * STRIDE + kx], (*win)[6u * STRIDE + kx],
+                                  (*win)[7u * STRIDE + kx]);
+        }
+    }
+}
+
+fn tile_start(at: TileAt) -> vec4<f32> {
+    if (p.has_bias != 0u) { return vec4<f32>(bias[at.c]); }
+    return vec4<f32>(0.0);
+}
+
+fn tile_store(at: TileAt, lo: vec4<f32>, hi: vec4<f32>) {
+    let y0 = at.row_index * p.ow + at.ox0;
+    store_tile4(y0, at.ox0, lo);
+    if (FWD_TILE == 8u) { store_tile4(y0 + 4u, at.ox0 + 4u, hi); }
+}
+
 @compute @workgroup_size(WG)
 fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                  @builtin(local_invocation_index) lid: u32) {
-    let t = linear_index(wid, nwg, lid);
-    let row_index = t / TILES_PER_ROW;     // (n·C + c)·OH + oy
-    let nc = row_index / OUT_H;
-    if (nc >= p.n * CHANNELS) { return; }
-    let ox0 = (t - row_index * TILES_PER_ROW) * FWD_TILE;
-    let oy = row_index - nc * OUT_H;
-    let c = nc % CHANNELS;
-    // Outputs ox0 .. ox0 + 3 in lo, ox0 + 4 .. ox0 + 7 in hi (FWD_TILE = 8).
-    var lo = vec4<f32>(0.0);
-    if (p.has_bias != 0u) { lo = vec4<f32>(bias[c]); }
+    let at = tile_at(wid, nwg, lid);
+    if (!at.valid) { return; }
+    var lo = tile_start(at);
     var hi = lo;
-    let x0 = nc * p.h * p.w;
-    let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
+    let x0 = at.nc * p.h * p.w;
+    let ix0 = i32(at.ox0 * STRIDE) - i32(p.pad);
     for (var ky = 0u; ky < KSIZE; ky++) {
-        let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+        let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
         if (iy < 0 || iy >= i32(p.h)) { continue; }
         let row = x0 + u32(iy) * p.w;
         // The input window of this row, zero outside the image.
         var win: array<f32, MAX_FWD_WINDOW>;
-        for (var j = 0u; j < (FWD_TILE - 1u) * STRIDE + KSIZE; j++) {
+        for (var j = 0u; j < fwd_span(); j++) {
             let ix = ix0 + i32(j);
             let inside = ix >= 0 && ix < i32(p.w);
             win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
         }
-        for (var kx = 0u; kx < KSIZE; kx++) {
-            var tap = (c * KSIZE + ky) * KSIZE + kx;
-            if (FLIP) { tap = (c * KSIZE + (KSIZE - 1u - ky)) * KSIZE + (KSIZE - 1u - kx); }
-            let wv = wt[tap];
-            lo += wv * vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
-            if (FWD_TILE == 8u) {
-                hi += wv * vec4<f32>(win[4u * STRIDE + kx], win[5u * STRIDE + kx], win[6u * STRIDE + kx],
-                                     win[7u * STRIDE + kx]);
+        row_taps(at.c, ky, &win, &lo, &hi);
+    }
+    tile_store(at, lo, hi);
+}
+
+// forward_tiled with x read through a texel mirror (src/gpu/texels.rs): each row's window
+// of fwd_span() inputs from ⌈fwd_span() / 4⌉ + 1 aligned texels, shifted by the window's
+// misalignment, instead of fwd_span() scalar loads.
+@group(0) @binding(1) var x_texels: texture_storage_2d<rgba32float, read>;
+const TEXEL_ROW: u32 = 4096u; // gpu::texels::ROW
+
+fn x_texel(q: i32) -> vec4<f32> {
+    let i = u32(max(q, 0));
+    return textureLoad(x_texels, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW));
+}
+
+// The vec4 of elements 4g + r .. 4g + r + 3 from the texels holding them.
+fn shifted(lo: vec4<f32>, hi: vec4<f32>, r: u32) -> vec4<f32> {
+    let v1 = vec4<f32>(lo.yzw, hi.x);
+    let v2 = vec4<f32>(lo.zw, hi.xy);
+    let v3 = vec4<f32>(lo.w, hi.xyz);
+    return select(select(select(lo, v1, r == 1u), v2, r == 2u), v3, r == 3u);
+}
+
+@compute @workgroup_size(WG)
+fn forward_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                        @builtin(local_invocation_index) lid: u32) {
+    let at = tile_at(wid, nwg, lid);
+    if (!at.valid) { return; }
+    var lo = tile_start(at);
+    var hi = lo;
+    let x0 = at.nc * p.h * p.w;
+    let ix0 = i32(at.ox0 * STRIDE) - i32(p.pad);
+    for (var ky = 0u; ky < KSIZE; ky++) {
+        let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
+        if (iy < 0 || iy >= i32(p.h)) { continue; }
+        // The window starts at element `start` ≥ −pad; texels before the first are never
+        // inside the image (their values are replaced by zeros below).
+        let start = i32(x0 + u32(iy) * p.w) + ix0;
+        let q = (start + 8) / 4 - 2; // ⌊start / 4⌋ for start ≥ −8
+        let r = u32(start - 4 * q);
+        let span4 = (fwd_span() + 3u) / 4u;
+        var tx: array<vec4<f32>, 7>;
+        for (var g = 0u; g <= span4; g++) { tx[g] = x_texel(q + i32(g)); }
+        var win: array<f32, MAX_FWD_WINDOW>;
+        for (var g = 0u; g < span4; g++) {
+            let v = shifted(tx[g], tx[g + 1u], r);
+            for (var i = 0u; i < 4u; i++) {
+                let j = 4u * g + i;
+                if (j < fwd_span()) {
+                    let ix = ix0 + i32(j);
+                    win[j] = select(0.0, v[i], ix >= 0 && ix < i32(p.w));
+                }
             }
         }
+        row_taps(at.c, ky, &win, &lo, &hi);
     }
-    let y0 = row_index * p.ow + ox0;
-    store_tile4(y0, ox0, lo);
-    if (FWD_TILE == 8u) { store_tile4(y0 + 4u, ox0 + 4u, hi); }
+    tile_store(at, lo, hi);
 }
 
 // dx[n, c, iy, ix] = Σ_{ky,kx} dy[n, c, oy, ox] · w[c, ky, kx] over oy·s − pad + ky = iy (same for x).

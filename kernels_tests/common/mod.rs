@@ -3,6 +3,7 @@
 
 #![allow(dead_code)]
 
+use std::cell::Cell;
 use std::sync::OnceLock;
 
 use relmobnet::rng::Rng;
@@ -11,6 +12,9 @@ use relmobnet::{Gpu, Tensor};
 /// The test binary's GPU (outputs poisoned with NaN). Fails with install instructions when
 /// no adapter is found.
 pub fn gpu() -> &'static Gpu {
+    if BUFFER_LOADS.get() {
+        return buffer_loads_gpu();
+    }
     static GPU: OnceLock<Gpu> = OnceLock::new();
     GPU.get_or_init(|| {
         let gpu =
@@ -21,6 +25,31 @@ pub fn gpu() -> &'static Gpu {
         gpu.set_poison_outputs(true);
         gpu
     })
+}
+
+thread_local! {
+    static BUFFER_LOADS: Cell<bool> = const { Cell::new(false) };
+}
+
+/// A second device whose kernels read storage buffers only (texel mirrors off).
+fn buffer_loads_gpu() -> &'static Gpu {
+    static GPU: OnceLock<Gpu> = OnceLock::new();
+    GPU.get_or_init(|| {
+        let gpu = Gpu::new().unwrap();
+        gpu.set_texels(false).unwrap();
+        gpu.set_poison_outputs(true);
+        gpu
+    })
+}
+
+/// Runs `f` with `gpu()` (and so `upload`) on a device with texel mirrors off: where the
+/// test binary's adapter reads through mirrors by default (a CPU adapter), this covers the
+/// storage-buffer twins of those kernels.
+pub fn with_buffer_loads<R>(f: impl FnOnce() -> R) -> R {
+    BUFFER_LOADS.set(true);
+    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    BUFFER_LOADS.set(false);
+    out.unwrap_or_else(|e| std::panic::resume_unwind(e))
 }
 
 /// A fresh seed per run (printed, so a failure can be replayed with RELMOBNET_TEST_SEED).

@@ -403,7 +403,9 @@ fn forward_kernels(
 ) -> Result<Tensor> {
     match s.path {
         ConvPath::Pointwise => pointwise_forward_with(x, w, bias, s, GemmKernel::Tiled, SmallPlanes::default(), act),
-        ConvPath::Depthwise => conv_depthwise::forward_act(x, w, bias, s, conv_depthwise::Variant::Tiled8, act),
+        ConvPath::Depthwise => {
+            conv_depthwise::forward_act(x, w, bias, s, conv_depthwise::Variant::default_for(x.gpu()), act)
+        }
         ConvPath::Dense => dense_forward_with(x, w, bias, s, DenseForward::choose(x.gpu(), s), act),
     }
 }

@@ -5,7 +5,7 @@ use crate::error::Result;
 use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
 use crate::ops::conv_shape::ConvShape;
 use crate::ops::elementwise::FusedActivation;
-use crate::ops::{groups_for, R, RW};
+use crate::ops::{groups_for, R, RW, T};
 use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
@@ -65,6 +65,7 @@ crate::kernel_params! {
 
 pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, RW]);
 pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
+pub const FORWARD_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled_texels", &[T, R, R, RW]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
 
@@ -85,16 +86,36 @@ pub enum Variant {
     Tiled,
     /// Eight outputs of a row per thread (each window load serves twice the outputs).
     Tiled8,
+    /// `Tiled8` reading x through a texel mirror (`gpu::texels`), each window from aligned
+    /// texels; `Tiled8` where the device has no mirrors or x does not fit one.
+    Tiled8Texels,
 }
 
 impl Variant {
     /// Outputs per thread of the tiled variants.
     fn tile(self) -> usize {
-        if self == Variant::Tiled8 {
-            8
-        } else {
-            TILE
+        match self {
+            Variant::Tiled8 | Variant::Tiled8Texels => 8,
+            _ => TILE,
         }
+    }
+
+    /// The default: texels where the device has them on, else `Tiled8`.
+    pub fn default_for(gpu: &crate::Gpu) -> Variant {
+        if gpu.texels() {
+            Variant::Tiled8Texels
+        } else {
+            Variant::Tiled8
+        }
+    }
+}
+
+/// `forward_tiled`, or its texel twin where `texels` asks and `x` fits a mirror.
+fn tiled_spec(x: &Tensor, texels: bool) -> KernelSpec {
+    if texels && x.gpu().texels_fit(&x.binding()) {
+        FORWARD_TILED_TEXELS
+    } else {
+        FORWARD_TILED
     }
 }
 
@@ -148,7 +169,7 @@ pub fn forward_act(
     let tile = variant.tile();
     let tiled = variant != Variant::Direct && window_fits(tile, s.cfg.stride, s.k);
     let (spec, threads) = if tiled {
-        (FORWARD_TILED, s.n * s.cin * s.oh * s.ow.div_ceil(tile))
+        (tiled_spec(x, variant == Variant::Tiled8Texels), s.n * s.cin * s.oh * s.ow.div_ceil(tile))
     } else {
         (FORWARD, s.n * s.cin * s.oh * s.ow)
     };
@@ -199,7 +220,7 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         p.pad = (s.k - 1 - s.cfg.padding) as u32;
         let threads = s.n * s.cin * s.h * s.w.div_ceil(TILE);
         g.gpu().dispatch(
-            &FORWARD_TILED,
+            &tiled_spec(g, g.gpu().texels()),
             &tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, TILE),
             &p,
             &[g.binding(), w.binding(), w.binding(), dx.binding()],

@@ -43,6 +43,7 @@ pub static KERNELS: &[KernelSpec] = &[
     conv_dense::TRANSPOSED_FORWARD,
     conv_depthwise::FORWARD,
     conv_depthwise::FORWARD_TILED,
+    conv_depthwise::FORWARD_TILED_TEXELS,
     conv_depthwise::BACKWARD_INPUT,
     conv_depthwise::BACKWARD_WEIGHT,
     elementwise::FILL,
