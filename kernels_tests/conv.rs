@@ -215,8 +215,14 @@ fn pointwise_weight_gradient_kernels_match_reference() {
 
 #[test]
 fn dense_weight_gradient_kernels_match_reference() {
+    // On the test device (texel mirrors where it has them) and with storage-buffer loads.
+    dense_weight_gradient_case(false);
+    with_buffer_loads(|| dense_weight_gradient_case(true));
+}
+
+fn dense_weight_gradient_case(buffers: bool) {
     use variants::DenseWeightGradient as Kernel;
-    let mut rng = rng("conv_dense_dw");
+    let mut rng = rng(if buffers { "conv_dense_dw_buffers" } else { "conv_dense_dw" });
     // (n, cin, cout, h, w, k, stride, pad): the stem at odd sizes, a wide 5×5, stride 3, and
     // a 7×7 that only the per-pair kernel holds.
     for (n, cin, cout, h, w, k, stride, pad) in [

@@ -202,14 +202,36 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
 }
 
 // forward_tiled with x read through a texel mirror (src/gpu/texels.rs): each row's window
-// of fwd_span() inputs from ⌈fwd_span() / 4⌉ + 1 aligned texels, shifted by the window's
-// misalignment, instead of fwd_span() scalar loads.
+// from aligned texels (texel_window) instead of fwd_span() scalar loads.
 @group(0) @binding(1) var x_texels: texture_storage_2d<rgba32float, read>;
 const TEXEL_ROW: u32 = 4096u; // gpu::texels::ROW
 
-fn x_texel(q: i32) -> vec4<f32> {
+fn texel(t: texture_storage_2d<rgba32float, read>, q: i32) -> vec4<f32> {
     let i = u32(max(q, 0));
-    return textureLoad(x_texels, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW));
+    return textureLoad(t, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW));
+}
+
+// win[0 .. span] = elements start .. start + span of the mirrored tensor (start ≥ −8), those
+// whose column ix0 + j lies outside 0 .. p_w replaced by zeros: ⌈span / 4⌉ + 1 aligned
+// texels, shifted by start's misalignment. Texels before the first hold nothing of use, and
+// their values only reach the zeroed columns.
+fn texel_window(t: texture_storage_2d<rgba32float, read>, start: i32, span: u32, ix0: i32, p_w: u32,
+                win: ptr<function, array<f32, MAX_FWD_WINDOW>>) {
+    let q = (start + 8) / 4 - 2; // ⌊start / 4⌋ for start ≥ −8
+    let r = u32(start - 4 * q);
+    let span4 = (span + 3u) / 4u;
+    var tx: array<vec4<f32>, 7>;
+    for (var g = 0u; g <= span4; g++) { tx[g] = texel(t, q + i32(g)); }
+    for (var g = 0u; g < span4; g++) {
+        let v = shifted(tx[g], tx[g + 1u], r);
+        for (var i = 0u; i < 4u; i++) {
+            let j = 4u * g + i;
+            if (j < span) {
+                let ix = ix0 + i32(j);
+                (*win)[j] = select(0.0, v[i], ix >= 0 && ix < i32(p_w));
+            }
+        }
+    }
 }
 
 // The vec4 of elements 4g + r .. 4g + r + 3 from the texels holding them.
@@ -232,25 +254,9 @@ fn forward_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_work
     for (var ky = 0u; ky < KSIZE; ky++) {
         let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
         if (iy < 0 || iy >= i32(p.h)) { continue; }
-        // The window starts at element `start` ≥ −pad; texels before the first are never
-        // inside the image (their values are replaced by zeros below).
         let start = i32(x0 + u32(iy) * p.w) + ix0;
-        let q = (start + 8) / 4 - 2; // ⌊start / 4⌋ for start ≥ −8
-        let r = u32(start - 4 * q);
-        let span4 = (fwd_span() + 3u) / 4u;
-        var tx: array<vec4<f32>, 7>;
-        for (var g = 0u; g <= span4; g++) { tx[g] = x_texel(q + i32(g)); }
         var win: array<f32, MAX_FWD_WINDOW>;
-        for (var g = 0u; g < span4; g++) {
-            let v = shifted(tx[g], tx[g + 1u], r);
-            for (var i = 0u; i < 4u; i++) {
-                let j = 4u * g + i;
-                if (j < fwd_span()) {
-                    let ix = ix0 + i32(j);
-                    win[j] = select(0.0, v[i], ix >= 0 && ix < i32(p.w));
-                }
-            }
-        }
+        texel_window(x_texels, start, fwd_span(), ix0, p.w, &win);
         row_taps(at.c, ky, &win, &lo, &hi);
     }
     tile_store(at, lo, hi);
@@ -306,65 +312,61 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
 // row found by dividing by the constant OUT_H. p.c counts the workgroups' channels (pairs).
 override DENSE_CIN: u32 = 0u;
 
-@compute @workgroup_size(WG)
-fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                   @builtin(local_invocation_index) lid: u32) {
-    let c = wid.y * nwg.x + wid.x;
-    // c is uniform across the workgroup, so returning here keeps the barriers uniform.
-    if (c >= p.c) { return; }
-    // Which channel of dy and of x workgroup c correlates, and their channel counts.
+// Which channel of dy and of x workgroup c correlates, and their channel counts.
+struct WChannels {
+    gc: u32,
+    xc: u32,
+    g_channels: u32,
+    x_channels: u32,
+}
+
+fn w_channels(c: u32) -> WChannels {
     let dense = DENSE_CIN > 0u;
     let cin = max(DENSE_CIN, 1u);
-    let gc = select(c, c / cin, dense);
-    let xc = select(c, c % cin, dense);
-    let g_channels = select(p.c, p.c / cin, dense);
-    let x_channels = select(p.c, cin, dense);
-    var acc: array<f32, MAX_TAPS>;
-    for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
+    return WChannels(select(c, c / cin, dense), select(c, c % cin, dense), select(p.c, p.c / cin, dense),
+                     select(p.c, cin, dense));
+}
+
+// A thread's walk over the items (row r = n·OH + oy, tile): from item lid, stepping by WG.
+struct WItems {
+    tile: u32,
+    r: u32,
+    tiles: u32,
+    step_tiles: u32,
+    step_rows: u32,
+}
+
+fn w_items(lid: u32) -> WItems {
     let tiles = (p.ow + TILE - 1u) / TILE;
-    let rows = p.n * p.oh;
-    // Item i = (row r = n·OH + oy, tile): start at i = lid, step by WG.
-    var tile = lid % tiles;
-    var r = lid / tiles;
-    let step_tiles = WG % tiles;
-    let step_rows = WG / tiles;
-    let span = (TILE - 1u) * STRIDE + KSIZE;
-    loop {
-        if (r >= rows) { break; }
-        let n = r / OUT_H;
-        let oy = r - n * OUT_H;
-        let ox0 = tile * TILE;
-        let grow = ((n * g_channels + gc) * p.oh + oy) * p.ow;
-        var gv = vec4<f32>(0.0);
-        for (var j = 0u; j < TILE; j++) {
-            if (ox0 + j < p.ow) { gv[j] = g[grow + ox0 + j]; }
-        }
-        let x0 = (n * x_channels + xc) * p.h * p.w;
-        let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
-        for (var ky = 0u; ky < KSIZE; ky++) {
-            let iy = i32(oy * STRIDE + ky) - i32(p.pad);
-            if (iy < 0 || iy >= i32(p.h)) { continue; }
-            let xrow = x0 + u32(iy) * p.w;
-            var win: array<f32, MAX_WINDOW>;
-            for (var j = 0u; j < span; j++) {
-                let ix = ix0 + i32(j);
-                let inside = ix >= 0 && ix < i32(p.w);
-                win[j] = select(0.0, x_for_w[xrow + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
-            }
-            for (var kx = 0u; kx < KSIZE; kx++) {
-                let xs = vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
-                acc[ky * KSIZE + kx] += dot(gv, xs);
-            }
-        }
-        tile += step_tiles;
-        r += step_rows;
-        if (tile >= tiles) {
-            tile -= tiles;
-            r += 1u;
-        }
+    return WItems(lid % tiles, lid / tiles, tiles, WG % tiles, WG / tiles);
+}
+
+fn w_next(it: ptr<function, WItems>) {
+    (*it).tile += (*it).step_tiles;
+    (*it).r += (*it).step_rows;
+    if ((*it).tile >= (*it).tiles) {
+        (*it).tile -= (*it).tiles;
+        (*it).r += 1u;
     }
+}
+
+fn w_span() -> u32 {
+    return (TILE - 1u) * STRIDE + KSIZE;
+}
+
+// One kernel row's taps: the item's 4 output gradients against the row's input window.
+fn w_row_taps(acc: ptr<function, array<f32, MAX_TAPS>>, ky: u32, gv: vec4<f32>,
+              win: ptr<function, array<f32, MAX_FWD_WINDOW>>) {
+    for (var kx = 0u; kx < KSIZE; kx++) {
+        let xs = vec4<f32>((*win)[kx], (*win)[STRIDE + kx], (*win)[2u * STRIDE + kx], (*win)[3u * STRIDE + kx]);
+        (*acc)[ky * KSIZE + kx] += dot(gv, xs);
+    }
+}
+
+// Sums the threads' taps in a fixed-order tree and writes (or adds) channel c's gradient.
+fn w_reduce_store(c: u32, lid: u32, acc: ptr<function, array<f32, MAX_TAPS>>) {
     let taps = KSIZE * KSIZE;
-    for (var t = 0u; t < taps; t++) { partial[t * WG + lid] = acc[t]; }
+    for (var t = 0u; t < taps; t++) { partial[t * WG + lid] = (*acc)[t]; }
     workgroupBarrier();
     for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
         if (lid < stride) {
@@ -379,4 +381,79 @@ fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
         let v = partial[lid * WG];
         if (p.accumulate != 0u) { grad_out[o] = grad_out[o] + v; } else { grad_out[o] = v; }
     }
+}
+
+@compute @workgroup_size(WG)
+fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    // c is uniform across the workgroup, so returning here keeps the barriers uniform.
+    if (c >= p.c) { return; }
+    let ch = w_channels(c);
+    var acc: array<f32, MAX_TAPS>;
+    for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
+    var it = w_items(lid);
+    loop {
+        if (it.r >= p.n * p.oh) { break; }
+        let n = it.r / OUT_H;
+        let oy = it.r - n * OUT_H;
+        let ox0 = it.tile * TILE;
+        let grow = ((n * ch.g_channels + ch.gc) * p.oh + oy) * p.ow;
+        var gv = vec4<f32>(0.0);
+        for (var j = 0u; j < TILE; j++) {
+            if (ox0 + j < p.ow) { gv[j] = g[grow + ox0 + j]; }
+        }
+        let x0 = (n * ch.x_channels + ch.xc) * p.h * p.w;
+        let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
+        for (var ky = 0u; ky < KSIZE; ky++) {
+            let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            let xrow = x0 + u32(iy) * p.w;
+            var win: array<f32, MAX_FWD_WINDOW>;
+            for (var j = 0u; j < w_span(); j++) {
+                let ix = ix0 + i32(j);
+                let inside = ix >= 0 && ix < i32(p.w);
+                win[j] = select(0.0, x_for_w[xrow + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
+            }
+            w_row_taps(&acc, ky, gv, &win);
+        }
+        w_next(&it);
+    }
+    w_reduce_store(c, lid, &acc);
+}
+
+// backward_weight with dy and x read through texel mirrors: an item's 4 output gradients
+// and each row's input window from aligned texels (texel_window).
+@group(0) @binding(2) var x2_texels: texture_storage_2d<rgba32float, read>;
+
+@compute @workgroup_size(WG)
+fn backward_weight_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                          @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; }
+    let ch = w_channels(c);
+    var acc: array<f32, MAX_TAPS>;
+    for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
+    var it = w_items(lid);
+    loop {
+        if (it.r >= p.n * p.oh) { break; }
+        let n = it.r / OUT_H;
+        let oy = it.r - n * OUT_H;
+        let ox0 = it.tile * TILE;
+        let grow = ((n * ch.g_channels + ch.gc) * p.oh + oy) * p.ow;
+        var gw: array<f32, MAX_FWD_WINDOW>;
+        texel_window(x_texels, i32(grow + ox0), TILE, i32(ox0), p.ow, &gw);
+        let gv = vec4<f32>(gw[0], gw[1], gw[2], gw[3]);
+        let x0 = (n * ch.x_channels + ch.xc) * p.h * p.w;
+        let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
+        for (var ky = 0u; ky < KSIZE; ky++) {
+            let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            var win: array<f32, MAX_FWD_WINDOW>;
+            texel_window(x2_texels, i32(x0 + u32(iy) * p.w) + ix0, w_span(), ix0, p.w, &win);
+            w_row_taps(&acc, ky, gv, &win);
+        }
+        w_next(&it);
+    }
+    w_reduce_store(c, lid, &acc);
 }

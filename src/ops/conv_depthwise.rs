@@ -68,6 +68,7 @@ pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", 
 pub const FORWARD_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled_texels", &[T, R, R, RW]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
+pub const BACKWARD_WEIGHT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight_texels", &[T, T, RW]);
 
 const WG: usize = 64;
 /// Must match TILE and MAX_WINDOW in the shader.
@@ -288,8 +289,10 @@ fn tap_weight_gradient(
     let (dw, fresh) = crate::ops::grad_out(g.gpu(), into, dims)?;
     let mut p = params(s, false, into.is_some());
     p.c = workgroups as u32;
-    g.gpu().dispatch(
-        &BACKWARD_WEIGHT,
+    let gpu = g.gpu();
+    let texels = gpu.texels() && gpu.texels_fit(&g.binding()) && gpu.texels_fit(&x.binding());
+    gpu.dispatch(
+        if texels { &BACKWARD_WEIGHT_TEXELS } else { &BACKWARD_WEIGHT },
         &[
             ov::WG.set(WG),
             ov::STRIDE.set(s.cfg.stride),
