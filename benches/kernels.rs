@@ -50,7 +50,7 @@ fn bench_gemm(c: &mut Criterion) {
         group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3));
         group.throughput(Throughput::Elements((2 * m * n * k) as u64));
         let o = gemm_operands(m, k, n);
-        for which in [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::Tiled] {
+        for which in [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::TiledBuffers, GemmKernel::TiledTexels] {
             group.bench_function(BenchmarkId::from_parameter(format!("{which:?}").to_lowercase()), |bench| {
                 bench.iter_custom(|iters| timed(iters, || run_gemm(&o, which)))
             });
@@ -115,16 +115,19 @@ fn summary() {
         "{:<22} {:>10} {:>10} {:>10} {:>9} {:>12}",
         "gemm shape", "naive", "scalar", "tiled", "speed-up", "tiled/peak"
     );
+    println!("(tiled: the vec4 kernel with storage-buffer loads; texels: through texel mirrors)");
     for &(name, m, k, n) in GEMM_SHAPES {
         let o = gemm_operands(m, k, n);
         let flops = (2 * m * n * k) as f64;
         let naive = flops / best_seconds(2, || run_gemm(&o, GemmKernel::Naive)) / 1e9;
         let scalar = flops / best_seconds(3, || run_gemm(&o, GemmKernel::TiledScalar)) / 1e9;
-        let tiled = flops / best_seconds(3, || run_gemm(&o, GemmKernel::Tiled)) / 1e9;
+        let tiled = flops / best_seconds(3, || run_gemm(&o, GemmKernel::TiledBuffers)) / 1e9;
+        let texels = flops / best_seconds(3, || run_gemm(&o, GemmKernel::TiledTexels)) / 1e9;
         println!(
-            "{name:<22} {naive:>8.2} G {scalar:>8.2} G {tiled:>8.2} G {:>8.1}x {:>11.0}%",
+            "{name:<22} {naive:>8.2} G {scalar:>8.2} G {tiled:>8.2} G {:>8.1}x {:>11.0}%   texels {texels:>6.2} G {:>4.0}%",
             tiled / naive,
-            100.0 * tiled / peak_gflops
+            100.0 * tiled / peak_gflops,
+            100.0 * texels / peak_gflops
         );
     }
 }
@@ -190,11 +193,30 @@ fn bench_depthwise(c: &mut Criterion) {
     for (name, n, ch, h, w, k, stride) in shapes {
         let b = conv_bench(n, ch, ch, h, w, k, stride, ch);
         let mut group = layer_group(c, &format!("conv_depthwise/{name}"), b.flops());
-        for v in [conv_depthwise::Variant::Direct, conv_depthwise::Variant::Tiled, conv_depthwise::Variant::Tiled8] {
+        use conv_depthwise::Variant;
+        for v in [Variant::Direct, Variant::Tiled, Variant::Tiled8, Variant::Tiled8Texels] {
             let label = format!("{v:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
                 bench.iter_custom(|iters| {
                     timed(iters, || drop(conv_depthwise::forward(&b.x, &b.w, None, &b.s, v).unwrap()))
+                })
+            });
+        }
+        // The weight gradient and the input gradient reading storage buffers or texel mirrors.
+        for texels in [false, true] {
+            let label = if texels { "texels" } else { "buffers" };
+            group.bench_function(format!("backward_weight/{label}"), |bench| {
+                with_texels(texels, || {
+                    bench.iter_custom(|iters| {
+                        timed(iters, || drop(conv_depthwise::backward_weight(&b.dy, &b.x, &b.s, None).unwrap()))
+                    })
+                })
+            });
+            group.bench_function(format!("backward_input/{label}"), |bench| {
+                with_texels(texels, || {
+                    bench.iter_custom(|iters| {
+                        timed(iters, || drop(conv_depthwise::backward_input(&b.dy, &b.w, &b.s, None).unwrap()))
+                    })
                 })
             });
         }
@@ -272,7 +294,7 @@ fn bench_pointwise(c: &mut Criterion) {
                 });
             }
         }
-        for which in [GemmKernel::Naive, GemmKernel::Tiled] {
+        for which in [GemmKernel::Naive, GemmKernel::TiledBuffers, GemmKernel::TiledTexels] {
             let label = format!("{which:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
                 bench.iter_custom(|iters| {
@@ -280,7 +302,9 @@ fn bench_pointwise(c: &mut Criterion) {
                 })
             });
         }
-        for kernel in [conv::WeightGradKernel::Gemm, conv::WeightGradKernel::NtDot] {
+        for kernel in
+            [conv::WeightGradKernel::Gemm, conv::WeightGradKernel::NtDotBuffers, conv::WeightGradKernel::NtDot]
+        {
             let label = format!("{kernel:?}").to_lowercase();
             group.bench_function(format!("backward_weight/{label}"), |bench| {
                 bench.iter_custom(|iters| {

@@ -38,3 +38,13 @@ pub fn best_seconds(reps: usize, mut launch: impl FnMut()) -> f64 {
     launch();
     (0..reps).map(|_| timed(1, &mut launch).as_secs_f64()).fold(f64::INFINITY, f64::min)
 }
+
+/// Runs `f` with the benchmark GPU's texel mirrors on or off (restored afterwards), so a
+/// group can time a kernel's storage-buffer and texel variants side by side.
+pub fn with_texels<R>(on: bool, f: impl FnOnce() -> R) -> R {
+    let before = gpu().texels();
+    gpu().set_texels(on).unwrap();
+    let out = f();
+    gpu().set_texels(before).unwrap();
+    out
+}
