@@ -302,6 +302,62 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     if (p.accumulate != 0u) { grad_out[e] = grad_out[e] + acc; } else { grad_out[e] = acc; }
 }
 
+// backward_input_texels: the gather for a stride dividing 4 (the stride-2 layers), 4
+// consecutive input columns per thread with dy read through a texel mirror. ix0 is a
+// multiple of 4, so for each kernel row the outputs that reach ix0 .. ix0 + 3 are one run of
+// dy's row, ox0 = ix0 / STRIDE + ox_lead() .. + gather_span(), loaded once from aligned
+// texels; with the padding PAD constant, which tap of which output reaches which column is
+// constant too (the window index below).
+override PAD: u32 = 0u;
+
+// ⌈(PAD − k + 1) / STRIDE⌉ for PAD ≤ k − 1: the first contributing output, relative to ix0 / STRIDE.
+fn ox_lead() -> i32 {
+    return -i32((KSIZE - 1u - PAD) / STRIDE);
+}
+
+fn gather_span() -> u32 {
+    return u32(i32((3u + PAD) / STRIDE) - ox_lead() + 1);
+}
+
+@compute @workgroup_size(WG)
+fn backward_input_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                         @builtin(local_invocation_index) lid: u32) {
+    let tiles = (IN_W + 3u) / 4u;
+    let t = linear_index(wid, nwg, lid);
+    let row_index = t / tiles;      // (n·C + c)·H + iy
+    let nc = row_index / IN_H;
+    if (nc >= p.n * CHANNELS) { return; }
+    let ix0 = (t - row_index * tiles) * 4u;
+    let iy = row_index - nc * IN_H;
+    let c = nc % CHANNELS;
+    let g0 = nc * p.oh * p.ow;
+    let first = i32(ix0 / STRIDE) + ox_lead();
+    var acc = vec4<f32>(0.0);
+    for (var ky = 0u; ky < KSIZE; ky++) {
+        let ny = i32(iy + PAD) - i32(ky);
+        if (ny < 0 || ny % i32(STRIDE) != 0 || ny / i32(STRIDE) >= i32(p.oh)) { continue; }
+        var win: array<f32, MAX_FWD_WINDOW>;
+        texel_window(x_texels, i32(g0 + u32(ny) / STRIDE * p.ow) + first, gather_span(), first, p.ow, &win);
+        var wrow: array<f32, 7>;
+        for (var kx = 0u; kx < KSIZE; kx++) { wrow[kx] = wt[(c * KSIZE + ky) * KSIZE + kx]; }
+        for (var j = 0u; j < 4u; j++) {
+            for (var kx = 0u; kx < KSIZE; kx++) {
+                // Column ix0 + j takes tap kx of output (ix0 + j + PAD − kx) / STRIDE when that divides.
+                let num = j + PAD + STRIDE * KSIZE - kx; // ≡ ix0 + j + PAD − kx (mod STRIDE), ≥ 0
+                if (num % STRIDE == 0u) {
+                    acc[j] += win[i32(num / STRIDE) - i32(KSIZE) - ox_lead()] * wrow[kx];
+                }
+            }
+        }
+    }
+    let e = row_index * IN_W + ix0;
+    for (var j = 0u; j < 4u; j++) {
+        if (ix0 + j < IN_W) {
+            if (p.accumulate != 0u) { grad_out[e + j] = grad_out[e + j] + acc[j]; } else { grad_out[e + j] = acc[j]; }
+        }
+    }
+}
+
 // dw[c, ky, kx] = Σ_{n, oy, ox} dy[n, c, oy, ox] · x[n, c, oy·s − pad + ky, ox·s − pad + kx].
 // One workgroup per channel. Each thread takes items of TILE consecutive outputs of one row
 // (as forward_tiled): per kernel row it loads the input window once into registers and

@@ -24,7 +24,8 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
         ov::FLIP,
         ov::DENSE_CIN,
         ov::ACT,
-        ov::FWD_TILE
+        ov::FWD_TILE,
+        ov::PAD
     ]
 );
 
@@ -43,6 +44,7 @@ pub mod ov {
     pub const DENSE_CIN: Override<u32> = Override::<u32>::new("DENSE_CIN");
     pub const ACT: Override<u32> = Override::<u32>::new("ACT");
     pub const FWD_TILE: Override<u32> = Override::<u32>::new("FWD_TILE");
+    pub const PAD: Override<u32> = Override::<u32>::new("PAD");
 }
 
 crate::kernel_params! {
@@ -67,6 +69,7 @@ pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, R
 pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
 pub const FORWARD_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled_texels", &[T, R, R, RW]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
+pub const BACKWARD_INPUT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_input_texels", &[T, R, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
 pub const BACKWARD_WEIGHT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight_texels", &[T, T, RW]);
 
@@ -230,7 +233,7 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         return Ok(fresh);
     }
     let p = params(s, false, into.is_some());
-    let overrides = [
+    let mut overrides = vec![
         ov::WG.set(WG),
         ov::STRIDE.set(s.cfg.stride),
         ov::KSIZE.set(s.k),
@@ -238,8 +241,17 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         ov::IN_H.set(s.h),
         ov::CHANNELS.set(s.cin),
     ];
+    let gpu = g.gpu();
+    // Four columns per thread from dy's texels where the stride divides 4 (see the shader).
+    if gpu.texels() && 4 % s.cfg.stride == 0 && s.cfg.padding < s.k && s.k <= 7 && gpu.texels_fit(&g.binding()) {
+        overrides.push(ov::PAD.set(s.cfg.padding));
+        let threads = s.n * s.cin * s.h * s.w.div_ceil(4);
+        let bindings = [g.binding(), w.binding(), dx.binding()];
+        gpu.dispatch(&BACKWARD_INPUT_TEXELS, &overrides, &p, &bindings, grid(groups_for(threads, WG)))?;
+        return Ok(fresh);
+    }
     let threads = s.n * s.cin * s.h * s.w;
-    g.gpu().dispatch(
+    gpu.dispatch(
         &BACKWARD_INPUT,
         &overrides,
         &p,

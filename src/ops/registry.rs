@@ -45,6 +45,7 @@ pub static KERNELS: &[KernelSpec] = &[
     conv_depthwise::FORWARD_TILED,
     conv_depthwise::FORWARD_TILED_TEXELS,
     conv_depthwise::BACKWARD_INPUT,
+    conv_depthwise::BACKWARD_INPUT_TEXELS,
     conv_depthwise::BACKWARD_WEIGHT,
     conv_depthwise::BACKWARD_WEIGHT_TEXELS,
     elementwise::FILL,
