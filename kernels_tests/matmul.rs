@@ -346,3 +346,44 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
     .unwrap_err();
     assert!(e.to_string().contains("multiple of 4"), "{e}");
 }
+
+#[test]
+fn texel_mirrors_are_reused_until_their_buffer_is_written() {
+    // A private device (the shared one's counters move with other tests): a mirrored range
+    // is copied once, read again without a copy, copied again after a kernel writes its
+    // buffer or after a submit; every product stays right.
+    let gpu = relmobnet::Gpu::new().unwrap();
+    gpu.set_texels(true).unwrap();
+    let mut rng = rng("texel_mirror_reuse");
+    let (m, n, k) = (8, 12, 5);
+    let put = |v: &[f32]| Tensor::from_slice(&gpu, v, [v.len()]).unwrap();
+    let (a, b, a2) =
+        (rng.uniform_vec(k * m, -1.0, 1.0), rng.uniform_vec(k * n, -1.0, 1.0), rng.uniform_vec(m * k, -1.0, 1.0));
+    let (at, bt, a2t) = (put(&a), put(&b), put(&a2));
+    let g = Gemm::new(m, n, k, true, false);
+    let copies = || gpu.recorder_stats().copies;
+    let product = |c: &Tensor| g.run(&at, &bt, Bias::None, c, false, GemmKernel::TiledTexels).unwrap();
+    let start = copies();
+    let c1 = Tensor::zeros(&gpu, [m * n]).unwrap();
+    product(&c1);
+    assert_eq!(copies() - start, 2, "A and B mirrored");
+    let c2 = Tensor::zeros(&gpu, [m * n]).unwrap();
+    product(&c2);
+    assert_eq!(copies() - start, 2, "both mirrors reused");
+    // B += A2ᵀ·C1 ([k, n] = [m, k]ᵀ·[m, n]) through storage buffers: B's buffer is written.
+    Gemm::new(k, n, m, true, false).run(&a2t, &c1, Bias::None, &bt, true, GemmKernel::TiledBuffers).unwrap();
+    let c3 = Tensor::zeros(&gpu, [m * n]).unwrap();
+    product(&c3);
+    assert_eq!(copies() - start, 3, "only B copied again");
+    let b_new = bt.to_vec().unwrap(); // submits
+    let want = reference::gemm(&f64s(&a), &f64s(&b), m, n, k, true, false);
+    let want_new = reference::gemm(&f64s(&a), &f64s(&b_new), m, n, k, true, false);
+    assert_close("first product", &c1.to_vec().unwrap(), &want, 2e-6, 1e-5);
+    assert_close("mirrors reused", &c2.to_vec().unwrap(), &want, 2e-6, 1e-5);
+    assert_close("B re-mirrored", &c3.to_vec().unwrap(), &want_new, 2e-6, 1e-5);
+    let before = copies();
+    let c4 = Tensor::zeros(&gpu, [m * n]).unwrap();
+    product(&c4);
+    assert_eq!(copies() - before, 2, "a submit forgets every mirror");
+    assert_close("after the submit", &c4.to_vec().unwrap(), &want_new, 2e-6, 1e-5);
+}

@@ -174,6 +174,12 @@ impl Gpu {
         rec.stats.bind_groups_created += 1;
         rec.stats.dispatches += 1;
         rec.last_label = Some((spec.family.name, spec.entry, workgroups));
+        // Mirrors of the buffers this dispatch writes are stale after it.
+        for (b, access) in buffers.iter().zip(spec.storage) {
+            if let (Access::ReadWrite, Bound::Buffer(b)) = (access, b) {
+                rec.mirrors.invalidate(b.buffer);
+            }
+        }
         let pass = rec.pass(device);
         pass.set_pipeline(&cached.pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
@@ -186,6 +192,7 @@ impl Gpu {
         let mut rec = self.inner.recorder.lock().unwrap();
         self.inner.pool.lock().unwrap().mark_pending();
         rec.stats.copies += 1;
+        rec.mirrors.invalidate(dst);
         rec.encoder(&self.inner.device).copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
     }
 }

@@ -125,13 +125,15 @@ impl Recorder {
     ) -> crate::error::Result<wgpu::TextureView> {
         self.encoder(device);
         let encoder = self.encoder.as_mut().expect("encoder() created it");
-        self.stats.copies += 1;
-        self.mirrors.mirror(device, encoder, slot, b)
+        let (view, copied) = self.mirrors.mirror(device, encoder, slot, b)?;
+        self.stats.copies += copied as u64;
+        Ok(view)
     }
 
     /// Ends the pass and hands out the encoder's commands, uploading the params first.
     pub(crate) fn finish(&mut self, queue: &wgpu::Queue) -> Option<wgpu::CommandBuffer> {
         self.pass = None;
+        self.mirrors.invalidate_all();
         let encoder = self.encoder.take();
         if encoder.is_some() || !self.params.is_empty() {
             self.params.flush(queue);

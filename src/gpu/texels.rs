@@ -55,25 +55,32 @@ struct Mirror {
     rows: u32,
     texture: wgpu::Texture,
     view: wgpu::TextureView,
+    /// The range the texture holds a copy of, while that range is unchanged.
+    holds: Option<(wgpu::Buffer, u64, u64)>,
 }
 
 /// One texture per binding slot, kept and grown to the largest range mirrored there.
 /// Commands in one encoder run in order (wgpu inserts the barriers), so the next
 /// dispatch's copy into a slot's texture lands after the previous dispatch has read it.
+/// A slot that already holds the range is not copied again (batch norm's two passes read
+/// the same tensors at the same bindings): the dispatch invalidates the slots of every
+/// buffer it writes, a buffer copy those of its destination, a submit all of them (the host
+/// may write buffers between submits).
 #[derive(Default)]
 pub(crate) struct TexelMirrors {
     slots: Vec<Option<Mirror>>,
 }
 
 impl TexelMirrors {
-    /// Records the copy of `b` into the texture of `slot` and returns the texture's view.
+    /// Records the copy of `b` into the texture of `slot` (unless it holds `b` already) and
+    /// returns the texture's view and whether a copy was recorded.
     pub(crate) fn mirror(
         &mut self,
         device: &wgpu::Device,
         encoder: &mut wgpu::CommandEncoder,
         slot: usize,
         b: &Binding<'_>,
-    ) -> Result<wgpu::TextureView> {
+    ) -> Result<(wgpu::TextureView, bool)> {
         let Some(b) = padded(b) else {
             return Err(Error::InvalidArgument(format!(
                 "a texel mirror needs a 16-byte aligned range, got offset {} and {} bytes",
@@ -88,6 +95,11 @@ impl TexelMirrors {
             Some(m) if m.rows >= rows => m,
             entry => entry.insert(new_mirror(device, rows.next_power_of_two())),
         };
+        let range = (b.buffer.clone(), b.offset, b.size);
+        if mirror.holds.as_ref() == Some(&range) {
+            return Ok((mirror.view.clone(), false));
+        }
+        mirror.holds = Some(range);
         let full_rows = (b.size / ROW_BYTES) as u32;
         let copy = |encoder: &mut wgpu::CommandEncoder, offset: u64, origin_y: u32, width: u32, height: u32| {
             encoder.copy_buffer_to_texture(
@@ -115,7 +127,23 @@ impl TexelMirrors {
         if rest > 0 {
             copy(encoder, b.offset + full_rows as u64 * ROW_BYTES, full_rows, rest, 1);
         }
-        Ok(mirror.view.clone())
+        Ok((mirror.view.clone(), true))
+    }
+
+    /// Forgets the copies of `buffer` (it is about to be written).
+    pub(crate) fn invalidate(&mut self, buffer: &wgpu::Buffer) {
+        for m in self.slots.iter_mut().flatten() {
+            if m.holds.as_ref().is_some_and(|(b, _, _)| b == buffer) {
+                m.holds = None;
+            }
+        }
+    }
+
+    /// Forgets every copy.
+    pub(crate) fn invalidate_all(&mut self) {
+        for m in self.slots.iter_mut().flatten() {
+            m.holds = None;
+        }
     }
 }
 
@@ -131,5 +159,5 @@ fn new_mirror(device: &wgpu::Device, rows: u32) -> Mirror {
         view_formats: &[],
     });
     let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
-    Mirror { rows, texture, view }
+    Mirror { rows, texture, view, holds: None }
 }
