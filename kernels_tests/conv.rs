@@ -197,7 +197,16 @@ fn pointwise_weight_gradient_kernels_match_reference() {
     // a small plane folded to NHWC by the GEMM route.
     use variants::WeightGradKernel as Kernel;
     let mut rng = rng("conv_pointwise_dw");
-    for (n, cin, cout, h, w) in [(2usize, 12usize, 20usize, 30usize, 30usize), (3, 8, 4, 6, 10), (1, 16, 24, 17, 28)] {
+    // Planes not a multiple of 4 (510, 135, 1035), which the NT-dot kernels leave to the
+    // GEMM route.
+    for (n, cin, cout, h, w) in [
+        (2usize, 12usize, 20usize, 30usize, 30usize),
+        (3, 8, 4, 6, 10),
+        (1, 16, 24, 17, 28),
+        (2, 12, 8, 17, 30),
+        (3, 4, 8, 9, 15),
+        (1, 8, 4, 23, 45),
+    ] {
         let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
         let wv = rng.uniform_vec(cout * cin, -0.5, 0.5);
         let (xt, wt) = (upload(&x, &[n, cin, h, w]), upload(&wv, &[cout, cin, 1, 1]));
