@@ -154,26 +154,10 @@ impl Gpu {
     /// Runs the engine on a host application's device and queue. Nothing global is touched:
     /// the host's uncaptured-error handler stays as it is, and the engine's own errors are
     /// caught with error scopes. Limits and features are read from the device.
-    /// Texel mirrors stay off (the adapter's format support is unknown): a host whose
-    /// adapter reads `rgba32float` storage textures may turn them on with
-    /// [`Gpu::enable_texels`].
+    /// Texel mirrors stay off (`gpu::texels`: a software-adapter optimisation, and the host
+    /// adapter's format support is unknown here).
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
         Gpu::assemble(device, queue, None, Arc::new(Mutex::new(None)), false)
-    }
-
-    /// For [`Gpu::from_device`]: declares that the host's adapter supports read-only
-    /// `rgba32float` storage textures (`wgpu::TextureFormatFeatureFlags::STORAGE_READ_ONLY`)
-    /// and turns texel mirrors on or off.
-    pub fn enable_texels(self, on: bool) -> Gpu {
-        let inner = match Arc::try_unwrap(self.inner) {
-            Ok(mut inner) => {
-                inner.texels_supported = on;
-                inner
-            }
-            Err(shared) => return Gpu { inner: shared },
-        };
-        inner.texels_on.store(on, Ordering::Relaxed);
-        Gpu { inner: Arc::new(inner) }
     }
 
     fn assemble(
