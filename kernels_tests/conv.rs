@@ -76,27 +76,20 @@ fn check(case: &Case, rng: &mut relmobnet::rng::Rng) {
 fn depthwise_conv_forward_and_backward() {
     // On the test device (texel mirrors where it has them) and with storage-buffer loads.
     let mut rng = rng("conv_depthwise");
-    for buffers in [false, true] {
-        let mut run = || {
-            for &(n, c, h, w, k, stride) in &[
-                (1, 1, 1, 1, 3, 1),
-                (1, 7, 9, 13, 3, 1),
-                (3, 7, 17, 19, 3, 2),
-                (3, 72, 11, 13, 5, 2),
-                (1, 120, 9, 15, 5, 1),
-                (2, 16, 35, 30, 3, 2),
-            ] {
-                check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
-            }
-            let case = Case { n: 3, cin: 7, cout: 7, h: 10, w: 11, k: 3, stride: 1, pad: 1, groups: 7, bias: true };
-            check(&case, &mut rng);
-        };
-        if buffers {
-            with_buffer_loads(run)
-        } else {
-            run()
+    on_both_load_paths(|| {
+        for &(n, c, h, w, k, stride) in &[
+            (1, 1, 1, 1, 3, 1),
+            (1, 7, 9, 13, 3, 1),
+            (3, 7, 17, 19, 3, 2),
+            (3, 72, 11, 13, 5, 2),
+            (1, 120, 9, 15, 5, 1),
+            (2, 16, 35, 30, 3, 2),
+        ] {
+            check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
         }
-    }
+        let case = Case { n: 3, cin: 7, cout: 7, h: 10, w: 11, k: 3, stride: 1, pad: 1, groups: 7, bias: true };
+        check(&case, &mut rng);
+    });
 }
 
 #[test]
@@ -113,27 +106,20 @@ fn dense_conv_forward_and_backward() {
 fn pointwise_conv_forward_and_backward() {
     // On the test device (texel mirrors where it has them) and with storage-buffer loads.
     let mut rng = rng("conv_pointwise");
-    for buffers in [false, true] {
-        let mut run = || {
-            for &(n, cin, cout, h, w) in &[
-                (1, 1, 1, 1, 1),
-                (3, 7, 5, 9, 15),
-                (2, 40, 120, 6, 10),
-                (1, 120, 72, 17, 19),
-                (3, 16, 24, 4, 5),
-                (2, 8, 12, 23, 28),
-            ] {
-                check(&Case { n, cin, cout, h, w, k: 1, stride: 1, pad: 0, groups: 1, bias: false }, &mut rng);
-            }
-            let case = Case { n: 3, cin: 12, cout: 8, h: 5, w: 7, k: 1, stride: 1, pad: 0, groups: 1, bias: true };
-            check(&case, &mut rng);
-        };
-        if buffers {
-            with_buffer_loads(run)
-        } else {
-            run()
+    on_both_load_paths(|| {
+        for &(n, cin, cout, h, w) in &[
+            (1, 1, 1, 1, 1),
+            (3, 7, 5, 9, 15),
+            (2, 40, 120, 6, 10),
+            (1, 120, 72, 17, 19),
+            (3, 16, 24, 4, 5),
+            (2, 8, 12, 23, 28),
+        ] {
+            check(&Case { n, cin, cout, h, w, k: 1, stride: 1, pad: 0, groups: 1, bias: false }, &mut rng);
         }
-    }
+        let case = Case { n: 3, cin: 12, cout: 8, h: 5, w: 7, k: 1, stride: 1, pad: 0, groups: 1, bias: true };
+        check(&case, &mut rng);
+    });
 }
 
 #[test]
@@ -229,13 +215,12 @@ fn pointwise_weight_gradient_kernels_match_reference() {
 #[test]
 fn dense_weight_gradient_kernels_match_reference() {
     // On the test device (texel mirrors where it has them) and with storage-buffer loads.
-    dense_weight_gradient_case(false);
-    with_buffer_loads(|| dense_weight_gradient_case(true));
+    let mut rng = rng("conv_dense_dw");
+    on_both_load_paths(|| dense_weight_gradient_case(&mut rng));
 }
 
-fn dense_weight_gradient_case(buffers: bool) {
+fn dense_weight_gradient_case(rng: &mut relmobnet::rng::Rng) {
     use variants::DenseWeightGradient as Kernel;
-    let mut rng = rng(if buffers { "conv_dense_dw_buffers" } else { "conv_dense_dw" });
     // (n, cin, cout, h, w, k, stride, pad): the stem at odd sizes, a wide 5×5, stride 3, and
     // a 7×7 that only the per-pair kernel holds.
     for (n, cin, cout, h, w, k, stride, pad) in [

@@ -376,6 +376,8 @@ fn texel_mirrors_are_reused_until_their_buffer_is_written() {
     product(&c3);
     assert_eq!(copies() - start, 3, "only B copied again");
     let b_new = bt.to_vec().unwrap(); // submits
+                                      // K = 5 terms of [−1, 1] (B's new values up to ≈ 10): a few ulp of the result, as the
+                                      // GEMM tests' K ≤ 150 limits (rel L2 2e-6) with the max abs scaled to these small sums.
     let want = reference::gemm(&f64s(&a), &f64s(&b), m, n, k, true, false);
     let want_new = reference::gemm(&f64s(&a), &f64s(&b_new), m, n, k, true, false);
     assert_close("first product", &c1.to_vec().unwrap(), &want, 2e-6, 1e-5);

@@ -56,7 +56,6 @@ fn act(v: f32) -> f32 {
 }
 const MAX_TAPS: u32 = 25u;   // kernels up to 5×5 in backward_weight
 const TILE: u32 = 4u;        // outputs per thread in forward_tiled
-const MAX_WINDOW: u32 = 16u; // (TILE − 1)·stride + k for stride ≤ 2, k ≤ 7... checked by the launcher
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
@@ -406,6 +405,24 @@ fn w_next(it: ptr<function, WItems>) {
     }
 }
 
+// Where an item lies: its output row oy and first column ox0, dy's row start, x's plane
+// start and the window's first input column.
+struct WItemAt {
+    oy: u32,
+    ox0: u32,
+    grow: u32,
+    x0: u32,
+    ix0: i32,
+}
+
+fn w_item_at(it: WItems, ch: WChannels) -> WItemAt {
+    let n = it.r / OUT_H;
+    let oy = it.r - n * OUT_H;
+    let ox0 = it.tile * TILE;
+    return WItemAt(oy, ox0, ((n * ch.g_channels + ch.gc) * p.oh + oy) * p.ow, (n * ch.x_channels + ch.xc) * p.h * p.w,
+                   i32(ox0 * STRIDE) - i32(p.pad));
+}
+
 fn w_span() -> u32 {
     return (TILE - 1u) * STRIDE + KSIZE;
 }
@@ -446,28 +463,22 @@ fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     // c is uniform across the workgroup, so returning here keeps the barriers uniform.
     if (c >= p.c) { return; }
     let ch = w_channels(c);
-    var acc: array<f32, MAX_TAPS>;
-    for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
+    var acc: array<f32, MAX_TAPS>; // zero-initialised
     var it = w_items(lid);
     loop {
         if (it.r >= p.n * p.oh) { break; }
-        let n = it.r / OUT_H;
-        let oy = it.r - n * OUT_H;
-        let ox0 = it.tile * TILE;
-        let grow = ((n * ch.g_channels + ch.gc) * p.oh + oy) * p.ow;
+        let at = w_item_at(it, ch);
         var gv = vec4<f32>(0.0);
         for (var j = 0u; j < TILE; j++) {
-            if (ox0 + j < p.ow) { gv[j] = g[grow + ox0 + j]; }
+            if (at.ox0 + j < p.ow) { gv[j] = g[at.grow + at.ox0 + j]; }
         }
-        let x0 = (n * ch.x_channels + ch.xc) * p.h * p.w;
-        let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
         for (var ky = 0u; ky < KSIZE; ky++) {
-            let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+            let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
             if (iy < 0 || iy >= i32(p.h)) { continue; }
-            let xrow = x0 + u32(iy) * p.w;
+            let xrow = at.x0 + u32(iy) * p.w;
             var win: array<f32, MAX_FWD_WINDOW>;
             for (var j = 0u; j < w_span(); j++) {
-                let ix = ix0 + i32(j);
+                let ix = at.ix0 + i32(j);
                 let inside = ix >= 0 && ix < i32(p.w);
                 win[j] = select(0.0, x_for_w[xrow + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
             }
@@ -488,25 +499,19 @@ fn backward_weight_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wo
     let c = wid.y * nwg.x + wid.x;
     if (c >= p.c) { return; }
     let ch = w_channels(c);
-    var acc: array<f32, MAX_TAPS>;
-    for (var t = 0u; t < KSIZE * KSIZE; t++) { acc[t] = 0.0; }
+    var acc: array<f32, MAX_TAPS>; // zero-initialised
     var it = w_items(lid);
     loop {
         if (it.r >= p.n * p.oh) { break; }
-        let n = it.r / OUT_H;
-        let oy = it.r - n * OUT_H;
-        let ox0 = it.tile * TILE;
-        let grow = ((n * ch.g_channels + ch.gc) * p.oh + oy) * p.ow;
+        let at = w_item_at(it, ch);
         var gw: array<f32, MAX_FWD_WINDOW>;
-        texel_window(x_texels, i32(grow + ox0), TILE, i32(ox0), p.ow, &gw);
+        texel_window(x_texels, i32(at.grow + at.ox0), TILE, i32(at.ox0), p.ow, &gw);
         let gv = vec4<f32>(gw[0], gw[1], gw[2], gw[3]);
-        let x0 = (n * ch.x_channels + ch.xc) * p.h * p.w;
-        let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
         for (var ky = 0u; ky < KSIZE; ky++) {
-            let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+            let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
             if (iy < 0 || iy >= i32(p.h)) { continue; }
             var win: array<f32, MAX_FWD_WINDOW>;
-            texel_window(x2_texels, i32(x0 + u32(iy) * p.w) + ix0, w_span(), ix0, p.w, &win);
+            texel_window(x2_texels, i32(at.x0 + u32(iy) * p.w) + at.ix0, w_span(), at.ix0, p.w, &win);
             w_row_taps(&acc, ky, gv, &win);
         }
         w_next(&it);

@@ -52,6 +52,13 @@ pub fn with_buffer_loads<R>(f: impl FnOnce() -> R) -> R {
     out.unwrap_or_else(|e| std::panic::resume_unwind(e))
 }
 
+/// Runs `f` on the test device (texel mirrors where it has them) and again with
+/// storage-buffer loads only ([`with_buffer_loads`]).
+pub fn on_both_load_paths(mut f: impl FnMut()) {
+    f();
+    with_buffer_loads(&mut f);
+}
+
 /// A fresh seed per run (printed, so a failure can be replayed with RELMOBNET_TEST_SEED).
 pub fn rng(test: &str) -> Rng {
     let seed = std::env::var("RELMOBNET_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {

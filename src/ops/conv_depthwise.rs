@@ -74,7 +74,8 @@ pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weigh
 pub const BACKWARD_WEIGHT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight_texels", &[T, T, RW]);
 
 const WG: usize = 64;
-/// Must match TILE and MAX_WINDOW in the shader.
+/// TILE must match the shader's; MAX_WINDOW bounds backward_weight's window (the shader's
+/// window arrays hold MAX_FWD_WINDOW ≥ MAX_WINDOW).
 const TILE: usize = 4;
 const MAX_WINDOW: usize = 16;
 /// Largest kernel of backward_weight (MAX_TAPS = 25).
