@@ -328,7 +328,9 @@ fn bench_pointwise(c: &mut Criterion) {
 }
 
 fn bench_batchnorm(c: &mut Criterion) {
-    for (name, ch, h, w) in [("c64_135x240", 64, 135, 240), ("c120_34x60", 120, 34, 60)] {
+    use relmobnet::ops::batchnorm::Passes;
+    // 17×30: planes that are not whole vec4s (the reductions stay scalar there).
+    for (name, ch, h, w) in [("c64_135x240", 64, 135, 240), ("c120_34x60", 120, 34, 60), ("c672_17x30", 672, 17, 30)] {
         let x = random(8 * ch * h * w, 21).reshape([8, ch, h, w]).unwrap();
         let gamma = random(ch, 22).requires_grad_leaf();
         let beta = random(ch, 23).requires_grad_leaf();
@@ -338,28 +340,28 @@ fn bench_batchnorm(c: &mut Criterion) {
         group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
         group.throughput(Throughput::Bytes((x.numel() * 4 * 2) as u64));
         let mode = BatchNormMode::Train { factor: 0.01, update_running: true };
-        group.bench_function("train_forward", |bench| {
-            bench.iter_custom(|iters| {
-                timed(iters, || drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap()))
-            })
-        });
-        group.bench_function("eval_forward", |bench| {
-            bench.iter_custom(|iters| {
-                timed(iters, || {
-                    drop(batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, BatchNormMode::Eval, 1e-3).unwrap())
-                })
-            })
-        });
         let xg = x.requires_grad_leaf();
-        group.bench_function("train_forward_backward", |bench| {
-            bench.iter_custom(|iters| {
-                timed(iters, || {
-                    let y = batchnorm::batch_norm(&xg, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap();
-                    let loss = relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap();
-                    drop(loss.backward().unwrap());
+        // The scalar passes (one value per access) beside the vec4 ones.
+        for passes in [Passes::Scalar, Passes::Auto] {
+            let label = if passes == Passes::Scalar { "scalar" } else { "vec4" };
+            let bn =
+                |x: &Tensor, mode| batchnorm::batch_norm_with(x, &gamma, &beta, &rm, &rv, mode, 1e-3, None, passes);
+            group.bench_function(format!("train_forward/{label}"), |bench| {
+                bench.iter_custom(|iters| timed(iters, || drop(bn(&x, mode).unwrap())))
+            });
+            group.bench_function(format!("eval_forward/{label}"), |bench| {
+                bench.iter_custom(|iters| timed(iters, || drop(bn(&x, BatchNormMode::Eval).unwrap())))
+            });
+            group.bench_function(format!("train_forward_backward/{label}"), |bench| {
+                bench.iter_custom(|iters| {
+                    timed(iters, || {
+                        let y = bn(&xg, mode).unwrap();
+                        let loss = relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap();
+                        drop(loss.backward().unwrap());
+                    })
                 })
-            })
-        });
+            });
+        }
         // Batch norm then hard-swish in training: two ops, or one fused op.
         for fused in [false, true] {
             let label = if fused { "fused" } else { "separate" };

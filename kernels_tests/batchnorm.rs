@@ -4,7 +4,7 @@
 //! Tolerances: normalised outputs are O(1) and each is a few f32 operations on statistics
 //! that are sums of M terms: rel L2 1e-5; gradients sum M terms: `dot_tolerance(M)`.
 
-use relmobnet::ops::batchnorm::{self, reference, BatchNormMode};
+use relmobnet::ops::batchnorm::{self, reference, BatchNormMode, Passes};
 use relmobnet::ops::{elementwise, reduce};
 
 use crate::common::*;
@@ -12,7 +12,15 @@ use crate::common::*;
 const EPS: f64 = 1e-3;
 const MOMENTUM: f32 = 0.01;
 
+/// One case on both kernel sets: the vec4 passes where the shape allows them, and the scalar
+/// twins.
 fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmobnet::rng::Rng) {
+    for passes in [Passes::Auto, Passes::Scalar] {
+        run_case_with(n, c, h, w, offset, rng, passes);
+    }
+}
+
+fn run_case_with(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmobnet::rng::Rng, passes: Passes) {
     let hw = h * w;
     let x: Vec<f32> = (0..n * c * hw).map(|_| (offset + rng.range(-2.0, 2.0)) as f32).collect();
     let gamma = rng.uniform_vec(c, 0.5, 1.5);
@@ -23,18 +31,10 @@ fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmo
     let gt = upload(&gamma, &[c]).requires_grad_leaf();
     let bt = upload(&beta, &[c]).requires_grad_leaf();
     let (rm, rv) = (upload(&rm0, &[c]), upload(&rv0, &[c]));
-    let label = format!("bn {n}x{c}x{h}x{w} offset {offset}");
+    let label = format!("bn {n}x{c}x{h}x{w} offset {offset} {passes:?}");
 
-    let y = batchnorm::batch_norm(
-        &xt,
-        &gt,
-        &bt,
-        &rm,
-        &rv,
-        BatchNormMode::Train { factor: MOMENTUM, update_running: true },
-        EPS as f32,
-    )
-    .unwrap();
+    let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: true };
+    let y = batchnorm::batch_norm_with(&xt, &gt, &bt, &rm, &rv, mode, EPS as f32, None, passes).unwrap();
     let x64 = f64s(&x);
     let st = reference::stats(&x64, n, c, hw);
     let want = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
@@ -89,7 +89,8 @@ fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmo
 
     // Evaluation mode: the running statistics, which must stay as they are.
     let before = (rm.to_vec().unwrap(), rv.to_vec().unwrap());
-    let ye = batchnorm::batch_norm(&xt, &gt, &bt, &rm, &rv, BatchNormMode::Eval, EPS as f32).unwrap();
+    let ye =
+        batchnorm::batch_norm_with(&xt, &gt, &bt, &rm, &rv, BatchNormMode::Eval, EPS as f32, None, passes).unwrap();
     let run_stats: Vec<(f64, f64)> = before.0.iter().zip(&before.1).map(|(a, b)| (*a as f64, *b as f64)).collect();
     let want_e = reference::normalize(&x64, &run_stats, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
     assert_close(&format!("{label} eval forward"), &ye.to_vec().unwrap(), &want_e, 1e-5, 1e-5 * (offset + 1.0) * 10.0);
@@ -113,6 +114,8 @@ fn batchnorm_small_and_odd_sizes() {
     run_case(3, 7, 5, 3, 0.0, &mut rng);
     run_case(1, 72, 9, 15, 0.0, &mut rng);
     run_case(3, 120, 4, 5, 0.0, &mut rng);
+    // Planes of whole vec4s at an odd channel count: the vec4 reductions.
+    run_case(3, 7, 4, 6, 0.0, &mut rng);
     // Planes of 3 values: each thread's 8 consecutive elements span three channels.
     run_case(2, 5, 1, 3, 0.0, &mut rng);
 }
@@ -128,6 +131,44 @@ fn batchnorm_is_sound_with_a_large_mean() {
     // E[x²] − E[x]² in f32 would lose every digit of the variance here.
     let mut rng = rng("batchnorm_offset");
     run_case(2, 3, 33, 31, 1000.0, &mut rng);
+    // ... and where the statistics take the vec4 path (planes of whole vec4s).
+    run_case(2, 3, 32, 31, 1000.0, &mut rng);
+}
+
+#[test]
+fn vec4_passes_give_the_scalar_passes_values_bit_for_bit() {
+    // In evaluation mode the statistics are the running ones, so normalize and the input
+    // gradient do the same f32 operations per value in both kernel sets: equal bits, also
+    // where a plane ends inside a vec4 (HW 135, 21, 5) and with either activation.
+    use relmobnet::ops::elementwise::Activation;
+    let mut rng = rng("batchnorm_vec4_bits");
+    for &(n, c, h, w) in &[(2, 6, 9, 15), (4, 3, 3, 7), (4, 5, 1, 5), (2, 8, 4, 6)] {
+        for act in [None, Some(Activation::Relu), Some(Activation::Hardswish)] {
+            let x = rng.uniform_vec(n * c * h * w, -4.0, 4.0);
+            let dy = upload(&rng.uniform_vec(x.len(), -1.0, 1.0), &[n, c, h, w]);
+            let gamma = upload(&rng.uniform_vec(c, 0.5, 1.5), &[c]);
+            let beta = upload(&rng.uniform_vec(c, -0.5, 0.5), &[c]);
+            let rm = upload(&rng.uniform_vec(c, -0.3, 0.3), &[c]);
+            let rv = upload(&rng.uniform_vec(c, 0.5, 1.5), &[c]);
+            let run = |passes| {
+                let xt = upload(&x, &[n, c, h, w]).requires_grad_leaf();
+                let y =
+                    batchnorm::batch_norm_with(&xt, &gamma, &beta, &rm, &rv, BatchNormMode::Eval, 1e-3, act, passes)
+                        .unwrap();
+                let grads = reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap().backward().unwrap();
+                (y.to_vec().unwrap(), grads.get(&xt).unwrap().to_vec().unwrap())
+            };
+            let (vec4, scalar) = (run(Passes::Auto), run(Passes::Scalar));
+            let label = format!("{n}x{c}x{h}x{w} {act:?}");
+            assert!(vec4.0.iter().all(|v| v.is_finite()), "{label}: a forward output was not written");
+            assert_eq!(bits(&vec4.0), bits(&scalar.0), "{label}: forward");
+            assert_eq!(bits(&vec4.1), bits(&scalar.1), "{label}: input gradient");
+        }
+    }
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
 }
 
 #[test]
@@ -267,8 +308,12 @@ fn inference_folds_batch_norm_into_the_convolution() {
 fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
     use relmobnet::ops::elementwise::{reference as act_ref, Activation};
     let mut rng = rng("batchnorm_activation");
-    for act in [Activation::Relu, Activation::Hardswish] {
-        for &(n, c, h, w) in &[(3, 7, 5, 3), (2, 13, 9, 11)] {
+    for (act, passes) in
+        [Activation::Relu, Activation::Hardswish].into_iter().flat_map(|a| [(a, Passes::Auto), (a, Passes::Scalar)])
+    {
+        // The last two shapes take the vec4 passes under Auto (a plane ends inside a vec4 in
+        // the first of them).
+        for &(n, c, h, w) in &[(3, 7, 5, 3), (2, 13, 9, 11), (2, 6, 9, 15), (3, 5, 4, 6)] {
             let hw = h * w;
             // Spread so that hard-swish's ±3 kinks and ReLU's 0 are all crossed.
             let x = rng.uniform_vec(n * c * hw, -3.0, 3.0);
@@ -279,11 +324,11 @@ fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
             let bt = upload(&beta, &[c]).requires_grad_leaf();
             let (rm, rv) = (upload(&vec![0.0; c], &[c]), upload(&vec![1.0; c], &[c]));
             let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: true };
-            let y = batchnorm::batch_norm_activation(&xt, &gt, &bt, &rm, &rv, mode, EPS as f32, Some(act)).unwrap();
+            let y = batchnorm::batch_norm_with(&xt, &gt, &bt, &rm, &rv, mode, EPS as f32, Some(act), passes).unwrap();
             let x64 = f64s(&x);
             let st = reference::stats(&x64, n, c, hw);
             let z = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
-            let label = format!("bn+{act:?} {n}x{c}x{h}x{w}");
+            let label = format!("bn+{act:?} {n}x{c}x{h}x{w} {passes:?}");
             let want: Vec<f64> = z.iter().map(|&v| act_ref::activation(v, act)).collect();
             // A handful of f32 operations on O(1) values: a few ulp, so 1e-5 relative L2.
             assert_close(&format!("{label} forward"), &y.to_vec().unwrap(), &want, 1e-5, 1e-4);

@@ -171,7 +171,6 @@ fn stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     let c = wid.y * nwg.x + wid.x;
     // Uniform per workgroup, so the barriers in chan_tree stay uniform.
     if (c >= p.c) { return; }
-    let m = f32(p.n * p.hw);
     let count = p.n * HW;
     // Welford over this thread's share: count, mean, Σ(x − mean)².
     var k = 0.0;
@@ -189,15 +188,20 @@ fn stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     part_b[lid] = m2;
     chan_tree(lid);
     if (lid == 0u) {
-        let mean = part_a[0];
-        let var_biased = part_b[0] / m;
-        saved_s[2u * c] = mean;
-        saved_s[2u * c + 1u] = 1.0 / sqrt(var_biased + p.eps);
-        if (p.update_running != 0u) {
-            let unbiased = var_biased * m / max(m - 1.0, 1.0);
-            running_mean_s[c] = (1.0 - p.factor) * running_mean_s[c] + p.factor * mean;
-            running_var_s[c] = (1.0 - p.factor) * running_var_s[c] + p.factor * unbiased;
-        }
+        store_stats(c, part_a[0], part_b[0]);
+    }
+}
+
+// Channel c's (mean, invstd) from its mean and Σ(x − mean)², and the running statistics.
+fn store_stats(c: u32, mean: f32, m2: f32) {
+    let m = f32(p.n * p.hw);
+    let var_biased = m2 / m;
+    saved_s[2u * c] = mean;
+    saved_s[2u * c + 1u] = 1.0 / sqrt(var_biased + p.eps);
+    if (p.update_running != 0u) {
+        let unbiased = var_biased * m / max(m - 1.0, 1.0);
+        running_mean_s[c] = (1.0 - p.factor) * running_mean_s[c] + p.factor * mean;
+        running_var_s[c] = (1.0 - p.factor) * running_var_s[c] + p.factor * unbiased;
     }
 }
 
@@ -222,11 +226,15 @@ fn cursor_at(e0: u32) -> PlaneCursor {
     return PlaneCursor(plane % CHANNELS, (plane + 1u) * HW);
 }
 
+fn next_plane(cur: ptr<function, PlaneCursor>) {
+    (*cur).c = select((*cur).c + 1u, 0u, (*cur).c + 1u == CHANNELS);
+    (*cur).end += HW;
+}
+
 // Moves to the next plane when e is its first element; true when the channel changed.
 fn cursor_step(cur: ptr<function, PlaneCursor>, e: u32) -> bool {
     if (e != (*cur).end) { return false; }
-    (*cur).c = select((*cur).c + 1u, 0u, (*cur).c + 1u == CHANNELS);
-    (*cur).end += HW;
+    next_plane(cur);
     return true;
 }
 
@@ -275,15 +283,20 @@ fn backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     part_b[lid] = sgx;
     tree_sum(lid);
     if (lid == 0u) {
-        sums_rw[2u * c] = part_a[0];
-        sums_rw[2u * c + 1u] = part_b[0];
-        if (p.accumulate_params != 0u) {
-            dbeta[c] = dbeta[c] + part_a[0];
-            dgamma[c] = dgamma[c] + part_b[0];
-        } else {
-            dbeta[c] = part_a[0];
-            dgamma[c] = part_b[0];
-        }
+        store_sums(c, part_a[0], part_b[0]);
+    }
+}
+
+// Channel c's (Σ g, Σ g·x̂), and dβ, dγ (added to where asked).
+fn store_sums(c: u32, sg: f32, sgx: f32) {
+    sums_rw[2u * c] = sg;
+    sums_rw[2u * c + 1u] = sgx;
+    if (p.accumulate_params != 0u) {
+        dbeta[c] = dbeta[c] + sg;
+        dgamma[c] = dgamma[c] + sgx;
+    } else {
+        dbeta[c] = sg;
+        dgamma[c] = sgx;
     }
 }
 
@@ -348,4 +361,180 @@ fn fold(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let scale = fold_gamma[o] / sqrt(fold_var[o] + p.eps);
     folded_w[e] = conv_w[e] * scale;
     if (e % p.hw == 0u) { folded_b[o] = fold_beta[o] - fold_mean[o] * scale; }
+}
+
+// The per-element passes four elements at a time (normalize4, backward_input4): the flat
+// tensor as vec4s (N·C·HW a multiple of 4, HW ≥ 4, so a vec4 holds values of at most two
+// planes). A thread takes PER_THREAD consecutive vec4s; where a plane ends inside a vec4 its
+// later components take the next channel's constants. One storage-buffer access per four
+// values instead of one per value, and one plane check per four.
+@group(0) @binding(1) var<storage, read> x4_n: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read_write> y4_n: array<vec4<f32>>;
+
+fn activate4(z: vec4<f32>) -> vec4<f32> {
+    if (p.activation == ACT_RELU) { return max(z, vec4<f32>(0.0)); }
+    if (p.activation == ACT_HARDSWISH) { return z * clamp(z + 3.0, vec4<f32>(0.0), vec4<f32>(6.0)) / 6.0; }
+    return z;
+}
+
+// Components of the vec4 at element e that lie past the current plane's end.
+fn past_end(e: u32, end: u32) -> vec4<bool> {
+    return vec4<u32>(e) + vec4<u32>(0u, 1u, 2u, 3u) >= vec4<u32>(end);
+}
+
+@compute @workgroup_size(WG)
+fn normalize4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) lid: u32) {
+    let total = p.n * CHANNELS * HW;
+    let e0 = linear_index(wid, nwg, lid) * PER_THREAD * 4u;
+    if (e0 >= total) { return; }
+    var cur = cursor_at(e0);
+    var k = normalize_constants(cur.c);
+    for (var j = 0u; j < PER_THREAD; j++) {
+        let e = e0 + 4u * j;
+        if (e >= total) { break; }
+        var scale = vec4<f32>(k.x);
+        var shift = vec4<f32>(k.y);
+        if (e + 4u > cur.end) {
+            let past = past_end(e, cur.end);
+            next_plane(&cur);
+            k = normalize_constants(cur.c);
+            scale = select(scale, vec4<f32>(k.x), past);
+            shift = select(shift, vec4<f32>(k.y), past);
+        }
+        y4_n[e / 4u] = activate4(x4_n[e / 4u] * scale + shift);
+    }
+}
+
+@group(0) @binding(1) var<storage, read> g4: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> x4_b: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read_write> dx4: array<vec4<f32>>;
+
+// activate_grad per component (the same expressions, so the same values).
+fn activate_grad4(z: vec4<f32>) -> vec4<f32> {
+    if (p.activation == ACT_RELU) { return select(vec4<f32>(0.0), vec4<f32>(1.0), z > vec4<f32>(0.0)); }
+    if (p.activation == ACT_HARDSWISH) {
+        let inner = select(z / 3.0 + 0.5, vec4<f32>(1.0), z >= vec4<f32>(3.0));
+        return select(inner, vec4<f32>(0.0), z <= vec4<f32>(-3.0));
+    }
+    return vec4<f32>(1.0);
+}
+
+// backward_input's constants for the 4 components of a vec4: the current channel's, and
+// the next channel's where `past`.
+struct InputConstants4 {
+    a: vec4<f32>,
+    shift: vec4<f32>,
+    b: vec4<f32>,
+    d: vec4<f32>,
+}
+
+fn splat_constants(k: InputConstants) -> InputConstants4 {
+    return InputConstants4(vec4<f32>(k.a), vec4<f32>(k.shift), vec4<f32>(k.b), vec4<f32>(k.d));
+}
+
+fn take_past(k: InputConstants4, next: InputConstants, past: vec4<bool>) -> InputConstants4 {
+    let n = splat_constants(next);
+    return InputConstants4(select(k.a, n.a, past), select(k.shift, n.shift, past), select(k.b, n.b, past),
+                           select(k.d, n.d, past));
+}
+
+@compute @workgroup_size(WG)
+fn backward_input4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) lid: u32) {
+    let total = p.n * CHANNELS * HW;
+    let e0 = linear_index(wid, nwg, lid) * PER_THREAD * 4u;
+    if (e0 >= total) { return; }
+    var cur = cursor_at(e0);
+    var k = input_constants(cur.c);
+    for (var j = 0u; j < PER_THREAD; j++) {
+        let e = e0 + 4u * j;
+        if (e >= total) { break; }
+        var k4 = splat_constants(k);
+        if (e + 4u > cur.end) {
+            let past = past_end(e, cur.end);
+            next_plane(&cur);
+            k = input_constants(cur.c);
+            k4 = take_past(k4, k, past);
+        }
+        let i = e / 4u;
+        let xv = x4_b[i];
+        var gv = g4[i];
+        if (p.activation != 0u) { gv = gv * activate_grad4(xv * k4.a + k4.shift); }
+        let v = k4.a * gv + k4.b * xv + k4.d;
+        if (p.accumulate_input != 0u) { dx4[i] = dx4[i] + v; } else { dx4[i] = v; }
+    }
+}
+
+// The reductions four values at a time where HW is a multiple of 4 (a plane is whole
+// vec4s): the j-th vec4 of channel c's N·HW/4.
+fn channel_vec4(c: u32, j: u32) -> u32 {
+    let hw4 = HW / 4u;
+    let n = j / hw4;
+    return (n * CHANNELS + c) * hw4 + (j - n * hw4);
+}
+
+@group(0) @binding(1) var<storage, read> x4_s: array<vec4<f32>>;
+
+// stats with four Welford accumulators per thread (one per component), merged by Chan's
+// formula before the workgroup's tree.
+@compute @workgroup_size(WG)
+fn stats4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; }
+    let count = p.n * (HW / 4u);
+    var k = 0.0;
+    var mean4 = vec4<f32>(0.0);
+    var m2_4 = vec4<f32>(0.0);
+    for (var j = lid; j < count; j += WG) {
+        let v = x4_s[channel_vec4(c, j)];
+        k += 1.0;
+        let d = v - mean4;
+        mean4 += d / k;
+        m2_4 += d * (v - mean4);
+    }
+    // Chan's merge of the four equal-count accumulators: pairs (x, y), (z, w), then the two.
+    let d01 = mean4.y - mean4.x;
+    let d23 = mean4.w - mean4.z;
+    let mean01 = mean4.x + d01 * 0.5;
+    let mean23 = mean4.z + d23 * 0.5;
+    let m2_01 = m2_4.x + m2_4.y + d01 * d01 * k * 0.5;
+    let m2_23 = m2_4.z + m2_4.w + d23 * d23 * k * 0.5;
+    let d = mean23 - mean01;
+    part_n[lid] = 4.0 * k;
+    part_a[lid] = mean01 + d * 0.5;
+    part_b[lid] = m2_01 + m2_23 + d * d * k;
+    chan_tree(lid);
+    if (lid == 0u) {
+        store_stats(c, part_a[0], part_b[0]);
+    }
+}
+
+// backward_reduce with vec4 accumulators, summed across components before the tree.
+@compute @workgroup_size(WG)
+fn backward_reduce4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                    @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; }
+    let mean = saved_b[2u * c];
+    let invstd = saved_b[2u * c + 1u];
+    let scale = invstd * gamma_r[c];
+    let shift = beta_r[c] - mean * scale;
+    var sg = vec4<f32>(0.0);
+    var sgx = vec4<f32>(0.0);
+    for (var j = lid; j < p.n * (HW / 4u); j += WG) {
+        let i = channel_vec4(c, j);
+        let xv = x4_b[i];
+        var gv = g4[i];
+        if (p.activation != 0u) { gv = gv * activate_grad4(xv * scale + shift); }
+        sg += gv;
+        sgx += gv * (xv - mean) * invstd;
+    }
+    part_a[lid] = (sg.x + sg.y) + (sg.z + sg.w);
+    part_b[lid] = (sgx.x + sgx.y) + (sgx.z + sgx.w);
+    tree_sum(lid);
+    if (lid == 0u) {
+        store_sums(c, part_a[0], part_b[0]);
+    }
 }

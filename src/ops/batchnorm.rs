@@ -48,14 +48,56 @@ pub const EVAL_STATS: KernelSpec = KernelSpec::new(&FAMILY, "eval_stats", &[R, R
 pub const NORMALIZE: KernelSpec = KernelSpec::new(&FAMILY, "normalize", &[R, R, R, R, RW]);
 pub const BACKWARD_REDUCE: KernelSpec = KernelSpec::new(&FAMILY, "backward_reduce", &[R, R, R, RW, RW, RW, R, R]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, R, R, R, RW, R]);
+pub const STATS4: KernelSpec = KernelSpec::new(&FAMILY, "stats4", &[R, RW, RW, RW]);
+pub const NORMALIZE4: KernelSpec = KernelSpec::new(&FAMILY, "normalize4", &[R, R, R, R, RW]);
+pub const BACKWARD_REDUCE4: KernelSpec = KernelSpec::new(&FAMILY, "backward_reduce4", &[R, R, R, RW, RW, RW, R, R]);
+pub const BACKWARD_INPUT4: KernelSpec = KernelSpec::new(&FAMILY, "backward_input4", &[R, R, R, R, R, RW, R]);
 
 const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
 const PER_THREAD: usize = 8;
 
-/// The per-element passes' grid: PER_THREAD consecutive elements per thread, flat.
-fn element_grid(d: &Dims) -> (u32, u32, u32) {
-    grid(groups_for((d.n * d.c * d.hw).div_ceil(PER_THREAD), WG))
+/// Which kernels make the passes over the activations.
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Passes {
+    /// Four values per storage-buffer access where the tensor allows it (see
+    /// [`Passes::vec4_fits`]), else one.
+    #[default]
+    Auto,
+    /// One value per access: the twin the vec4 kernels are tested against.
+    Scalar,
+}
+
+/// How a pass reads the activations: one value or four per access.
+#[derive(Clone, Copy, PartialEq)]
+enum Width {
+    One,
+    Four,
+}
+
+impl Passes {
+    /// The flat passes (normalize, input gradient) read vec4s when the tensor is whole vec4s
+    /// of at most two planes each (N·C·HW a multiple of 4, HW ≥ 4) and every operand is
+    /// 16-byte aligned; the reductions also need whole vec4s per plane (HW a multiple of 4).
+    fn width(self, d: &Dims, operands: &[&Tensor], reduction: bool) -> Width {
+        let fits = self == Passes::Auto
+            && d.hw >= 4
+            && (d.n * d.c * d.hw).is_multiple_of(4)
+            && (!reduction || d.hw.is_multiple_of(4))
+            && operands.iter().all(|t| t.buffer().1.is_multiple_of(16));
+        if fits {
+            Width::Four
+        } else {
+            Width::One
+        }
+    }
+}
+
+/// The per-element passes' grid: PER_THREAD consecutive elements (or vec4s) per thread, flat.
+fn element_grid(d: &Dims, width: Width) -> (u32, u32, u32) {
+    let per_thread = if width == Width::Four { 4 * PER_THREAD } else { PER_THREAD };
+    grid(groups_for((d.n * d.c * d.hw).div_ceil(per_thread), WG))
 }
 
 /// Training or evaluation behaviour.
@@ -116,6 +158,7 @@ struct BatchNormBackward {
     eps: f32,
     /// The fused activation's code (0 none).
     activation: u32,
+    passes: Passes,
 }
 
 impl Backward for BatchNormBackward {
@@ -132,8 +175,9 @@ impl Backward for BatchNormBackward {
         let mut p = base_params(&d, self.eps);
         p.training = self.training as u32;
         p.activation = self.activation;
+        let width = self.passes.width(&d, &[g, x], true);
         gpu.dispatch(
-            &BACKWARD_REDUCE,
+            if width == Width::Four { &BACKWARD_REDUCE4 } else { &BACKWARD_REDUCE },
             &shape_overrides(&d),
             &p,
             &[
@@ -152,8 +196,9 @@ impl Backward for BatchNormBackward {
             let (dx, fresh) = crate::ops::grad_out(gpu, into, x.shape().clone())?;
             let mut p = p;
             p.accumulate_input = into.is_some() as u32;
+            let width = self.passes.width(&d, &[g, x, &dx], false);
             gpu.dispatch(
-                &BACKWARD_INPUT,
+                if width == Width::Four { &BACKWARD_INPUT4 } else { &BACKWARD_INPUT },
                 &shape_overrides(&d),
                 &p,
                 &[
@@ -165,7 +210,7 @@ impl Backward for BatchNormBackward {
                     dx.binding(),
                     beta.binding(),
                 ],
-                element_grid(&d),
+                element_grid(&d, width),
             )?;
             Ok(fresh)
         })?;
@@ -202,6 +247,24 @@ pub fn batch_norm_activation(
     eps: f32,
     activation: Option<Activation>,
 ) -> Result<Tensor> {
+    batch_norm_with(x, gamma, beta, running_mean, running_var, mode, eps, activation, Passes::Auto)
+}
+
+/// [`batch_norm_activation`] with the choice of kernels for the passes over the activations
+/// (tests and benchmarks).
+#[doc(hidden)]
+#[allow(clippy::too_many_arguments)]
+pub fn batch_norm_with(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &Tensor,
+    running_var: &Tensor,
+    mode: BatchNormMode,
+    eps: f32,
+    activation: Option<Activation>,
+    passes: Passes,
+) -> Result<Tensor> {
     let activation_code = FusedActivation::of(activation)? as u32;
     let d = dims(x)?;
     for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
@@ -223,8 +286,9 @@ pub fn batch_norm_activation(
             p.factor = factor;
             p.update_running = update_running as u32;
             p.training = 1;
+            let stats = if passes.width(&d, &[x], true) == Width::Four { &STATS4 } else { &STATS };
             gpu.dispatch(
-                &STATS,
+                stats,
                 &shape_overrides(&d),
                 &p,
                 &[x.binding(), saved.binding(), running_mean.binding(), running_var.binding()],
@@ -244,15 +308,16 @@ pub fn batch_norm_activation(
         }
     };
     let y = Tensor::uninit(gpu, x.shape().clone())?;
+    let width = passes.width(&d, &[x, &y], false);
     gpu.dispatch(
-        &NORMALIZE,
+        if width == Width::Four { &NORMALIZE4 } else { &NORMALIZE },
         &shape_overrides(&d),
         &p,
         &[x.binding(), saved.binding(), gamma.binding(), beta.binding(), y.binding()],
-        element_grid(&d),
+        element_grid(&d, width),
     )?;
     Ok(record(y, &[x, gamma, beta], || {
-        Box::new(BatchNormBackward { saved, training, eps, activation: activation_code })
+        Box::new(BatchNormBackward { saved, training, eps, activation: activation_code, passes })
     }))
 }
 
