@@ -110,6 +110,7 @@ override CHANNELS: u32 = 1u;
 // outputs. Its window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked).
 override FWD_TILE: u32 = 4u;
 const MAX_FWD_WINDOW: u32 = 24u;
+const MAX_FWD_TAPS: u32 = 49u; // kernels up to 7×7 (launcher-checked)
 
 // Stores 4 outputs of forward_tiled from y index y0 (column ox0), those inside the row.
 fn store_tile4(y0: u32, ox0: u32, acc: vec4<f32>) {
@@ -149,13 +150,19 @@ fn fwd_span() -> u32 {
     return (FWD_TILE - 1u) * STRIDE + KSIZE;
 }
 
+// Channel c's k² taps from the weight buffer.
+fn buffer_taps(c: u32, taps: ptr<function, array<f32, MAX_FWD_TAPS>>) {
+    for (var t = 0u; t < KSIZE * KSIZE; t++) { (*taps)[t] = wt[c * KSIZE * KSIZE + t]; }
+}
+
 // One kernel row's taps on its input window: outputs ox0 .. ox0 + 3 in lo, + 4 .. + 7 in hi.
-fn row_taps(c: u32, ky: u32, win: ptr<function, array<f32, MAX_FWD_WINDOW>>, lo: ptr<function, vec4<f32>>,
-            hi: ptr<function, vec4<f32>>) {
+// FLIP rotates the kernel by 180°: tap (ky, kx) is then k² − 1 − (ky·k + kx).
+fn row_taps(taps: ptr<function, array<f32, MAX_FWD_TAPS>>, ky: u32, win: ptr<function, array<f32, MAX_FWD_WINDOW>>,
+            lo: ptr<function, vec4<f32>>, hi: ptr<function, vec4<f32>>) {
     for (var kx = 0u; kx < KSIZE; kx++) {
-        var tap = (c * KSIZE + ky) * KSIZE + kx;
-        if (FLIP) { tap = (c * KSIZE + (KSIZE - 1u - ky)) * KSIZE + (KSIZE - 1u - kx); }
-        let wv = wt[tap];
+        var tap = ky * KSIZE + kx;
+        if (FLIP) { tap = KSIZE * KSIZE - 1u - tap; }
+        let wv = (*taps)[tap];
         *lo += wv * vec4<f32>((*win)[kx], (*win)[STRIDE + kx], (*win)[2u * STRIDE + kx], (*win)[3u * STRIDE + kx]);
         if (FWD_TILE == 8u) {
             *hi += wv * vec4<f32>((*win)[4u * STRIDE + kx], (*win)[5u * STRIDE + kx], (*win)[6u * STRIDE + kx],
@@ -184,6 +191,8 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     var hi = lo;
     let x0 = at.nc * p.h * p.w;
     let ix0 = i32(at.ox0 * STRIDE) - i32(p.pad);
+    var taps: array<f32, MAX_FWD_TAPS>;
+    buffer_taps(at.c, &taps);
     for (var ky = 0u; ky < KSIZE; ky++) {
         let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
         if (iy < 0 || iy >= i32(p.h)) { continue; }
@@ -195,14 +204,16 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
             let inside = ix >= 0 && ix < i32(p.w);
             win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
         }
-        row_taps(at.c, ky, &win, &lo, &hi);
+        row_taps(&taps, ky, &win, &lo, &hi);
     }
     tile_store(at, lo, hi);
 }
 
-// forward_tiled with x read through a texel mirror (src/gpu/texels.rs): each row's window
-// from aligned texels (texel_window) instead of fwd_span() scalar loads.
+// forward_tiled with x and w read through texel mirrors (src/gpu/texels.rs): each row's
+// window from aligned texels (texel_window) instead of fwd_span() scalar loads, the taps from
+// ⌈k² / 4⌉ + 1 texels (texel_taps) instead of k² scalar loads.
 @group(0) @binding(1) var x_texels: texture_storage_2d<rgba32float, read>;
+@group(0) @binding(2) var w_texels: texture_storage_2d<rgba32float, read>;
 const TEXEL_ROW: u32 = 4096u; // gpu::texels::ROW
 
 fn texel(t: texture_storage_2d<rgba32float, read>, q: i32) -> vec4<f32> {
@@ -241,6 +252,24 @@ fn shifted(lo: vec4<f32>, hi: vec4<f32>, r: u32) -> vec4<f32> {
     return select(select(select(lo, v1, r == 1u), v2, r == 2u), v3, r == 3u);
 }
 
+// Channel c's k² taps (elements c·k² ..) from the texels holding them, shifted by the
+// misalignment of c·k². The texel after the last one needed only feeds unused lanes.
+fn texel_taps(c: u32, taps: ptr<function, array<f32, MAX_FWD_TAPS>>) {
+    let kk = KSIZE * KSIZE;
+    let start = c * kk;
+    let q = i32(start / 4u);
+    let r = start % 4u;
+    let n4 = (kk + 3u) / 4u; // ≤ 13 for kk ≤ 49
+    var tx: array<vec4<f32>, 14>;
+    for (var g = 0u; g <= n4; g++) { tx[g] = texel(w_texels, q + i32(g)); }
+    for (var g = 0u; g < n4; g++) {
+        let v = shifted(tx[g], tx[g + 1u], r);
+        for (var i = 0u; i < 4u; i++) {
+            if (4u * g + i < kk) { (*taps)[4u * g + i] = v[i]; }
+        }
+    }
+}
+
 @compute @workgroup_size(WG)
 fn forward_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                         @builtin(local_invocation_index) lid: u32) {
@@ -250,13 +279,15 @@ fn forward_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_work
     var hi = lo;
     let x0 = at.nc * p.h * p.w;
     let ix0 = i32(at.ox0 * STRIDE) - i32(p.pad);
+    var taps: array<f32, MAX_FWD_TAPS>;
+    texel_taps(at.c, &taps);
     for (var ky = 0u; ky < KSIZE; ky++) {
         let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
         if (iy < 0 || iy >= i32(p.h)) { continue; }
         let start = i32(x0 + u32(iy) * p.w) + ix0;
         var win: array<f32, MAX_FWD_WINDOW>;
         texel_window(x_texels, start, fwd_span(), ix0, p.w, &win);
-        row_taps(at.c, ky, &win, &lo, &hi);
+        row_taps(&taps, ky, &win, &lo, &hi);
     }
     tile_store(at, lo, hi);
 }

@@ -67,7 +67,7 @@ crate::kernel_params! {
 
 pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, RW]);
 pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
-pub const FORWARD_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled_texels", &[T, R, R, RW]);
+pub const FORWARD_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled_texels", &[T, T, R, RW]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
 pub const BACKWARD_INPUT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_input_texels", &[T, R, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
@@ -116,8 +116,8 @@ impl Variant {
 }
 
 /// `forward_tiled`, or its texel twin where `texels` asks and `x` fits a mirror.
-fn tiled_spec(x: &Tensor, texels: bool) -> KernelSpec {
-    if texels && x.gpu().texels_fit(&x.binding()) {
+fn tiled_spec(x: &Tensor, w: &Tensor, texels: bool) -> KernelSpec {
+    if texels && x.gpu().texels_fit(&x.binding()) && x.gpu().texels_fit(&w.binding()) {
         FORWARD_TILED_TEXELS
     } else {
         FORWARD_TILED
@@ -127,9 +127,12 @@ fn tiled_spec(x: &Tensor, texels: bool) -> KernelSpec {
 /// Largest input window of `forward_tiled` (MAX_FWD_WINDOW in the shader).
 const MAX_FWD_WINDOW: usize = 24;
 
+/// Largest kernel of `forward_tiled` (MAX_FWD_TAPS = 49 in the shader: up to 7×7).
+const MAX_FWD_TAPS: usize = 49;
+
 /// Whether `forward_tiled` with `tile` outputs per thread holds a k-wide kernel at `stride`.
 fn window_fits(tile: usize, stride: usize, k: usize) -> bool {
-    (tile - 1) * stride + k <= MAX_FWD_WINDOW
+    (tile - 1) * stride + k <= MAX_FWD_WINDOW && k * k <= MAX_FWD_TAPS
 }
 
 fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
@@ -174,7 +177,7 @@ pub fn forward_act(
     let tile = variant.tile();
     let tiled = variant != Variant::Direct && window_fits(tile, s.cfg.stride, s.k);
     let (spec, threads) = if tiled {
-        (tiled_spec(x, variant == Variant::Tiled8Texels), s.n * s.cin * s.oh * s.ow.div_ceil(tile))
+        (tiled_spec(x, w, variant == Variant::Tiled8Texels), s.n * s.cin * s.oh * s.ow.div_ceil(tile))
     } else {
         (FORWARD, s.n * s.cin * s.oh * s.ow)
     };
@@ -225,7 +228,7 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         p.pad = (s.k - 1 - s.cfg.padding) as u32;
         let threads = s.n * s.cin * s.h * s.w.div_ceil(TILE);
         g.gpu().dispatch(
-            &tiled_spec(g, g.gpu().texels()),
+            &tiled_spec(g, w, g.gpu().texels()),
             &tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, TILE),
             &p,
             &[g.binding(), w.binding(), w.binding(), dx.binding()],
