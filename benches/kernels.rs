@@ -455,6 +455,17 @@ fn squeeze_excite_group(c: &mut Criterion, name: &str, ch: usize, h: usize, w: u
         bench
             .iter_custom(|iters| timed(iters, || drop(squeeze_excite::squeeze_excite(&x, &w1, &b1, &w2, &b2).unwrap())))
     });
+    // The channel-wise multiply, one value or four per access (its input gradient is the same
+    // kernel with an optional accumulate).
+    let s = random(n * ch, 37).reshape([n, ch]).unwrap();
+    for kernel in [squeeze_excite::ScaleKernel::Scalar, squeeze_excite::ScaleKernel::Auto] {
+        let label = if kernel == squeeze_excite::ScaleKernel::Scalar { "scalar" } else { "vec4" };
+        group.bench_function(format!("scale_forward/{label}"), |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || drop(squeeze_excite::scale_channels_with(&x, &s, kernel).unwrap()))
+            })
+        });
+    }
     for kernel in [squeeze_excite::ScaleGradKernel::WorkgroupPerPlane, squeeze_excite::ScaleGradKernel::ThreadPerPlane]
     {
         let label = format!("{kernel:?}").to_lowercase();

@@ -5,7 +5,7 @@
 //! rel L2 1e-5 for values, and for gradients compared with finite differences of the f64
 //! reference (themselves accurate to ≈1e-9) rel L2 1e-4.
 
-use relmobnet::ops::squeeze_excite::{scale_channels, squeeze_excite};
+use relmobnet::ops::squeeze_excite::{scale_channels_with, squeeze_excite, ScaleKernel};
 use relmobnet::ops::{elementwise, reduce};
 
 use crate::common::*;
@@ -13,25 +13,28 @@ use crate::common::*;
 #[test]
 fn scale_channels_forward_and_backward() {
     let mut rng = rng("se_scale");
-    // 600 planes take the thread-per-plane scale gradient, the others a workgroup per plane.
-    for &(n, c, h, w) in
-        &[(1usize, 1usize, 1usize, 1usize), (3, 7, 5, 9), (2, 72, 17, 30), (1, 120, 9, 15), (2, 300, 3, 5)]
-    {
+    // 600 planes take the thread-per-plane scale gradient, the others a workgroup per plane;
+    // under Auto, the shapes with N·C·HW a multiple of 4 take the vec4 multiply (in all but
+    // 2×72×17×30 a plane ends inside a vec4), the others stay scalar.
+    let shapes = [(1usize, 1usize, 1usize, 1usize), (3, 7, 5, 9), (2, 72, 17, 30), (4, 120, 9, 15), (2, 300, 3, 5)];
+    for (&(n, c, h, w), kernel) in shapes.iter().flat_map(|s| [(s, ScaleKernel::Auto), (s, ScaleKernel::Scalar)]) {
         let hw = h * w;
         let x = rng.uniform_vec(n * c * hw, -1.0, 1.0);
         let s = rng.uniform_vec(n * c, 0.0, 1.0);
         let xt = upload(&x, &[n, c, h, w]).requires_grad_leaf();
         let st = upload(&s, &[n, c]).requires_grad_leaf();
-        let y = scale_channels(&xt, &st).unwrap();
+        let y = scale_channels_with(&xt, &st, kernel).unwrap();
         let want: Vec<f64> = x.iter().enumerate().map(|(e, v)| *v as f64 * s[e / hw] as f64).collect();
-        assert_close("scale_channels", &y.to_vec().unwrap(), &want, 1e-6, 1e-6);
+        let label = format!("scale_channels {n}x{c}x{h}x{w} {kernel:?}");
+        assert_close(&label, &y.to_vec().unwrap(), &want, 1e-6, 1e-6);
         let dy = rng.uniform_vec(x.len(), -1.0, 1.0);
         let grads = reduce::sum(&elementwise::mul(&y, &upload(&dy, y.dims())).unwrap()).unwrap().backward().unwrap();
         let dx: Vec<f64> = dy.iter().enumerate().map(|(e, g)| *g as f64 * s[e / hw] as f64).collect();
         let ds: Vec<f64> =
             (0..n * c).map(|p| (0..hw).map(|i| dy[p * hw + i] as f64 * x[p * hw + i] as f64).sum()).collect();
-        assert_close("scale_channels dx", &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 1e-6, 1e-6);
-        assert_close("scale_channels ds", &grads.get(&st).unwrap().to_vec().unwrap(), &ds, dot_tolerance(hw), 1e-4);
+        assert_close(&format!("{label} dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 1e-6, 1e-6);
+        let ds_got = grads.get(&st).unwrap().to_vec().unwrap();
+        assert_close(&format!("{label} ds"), &ds_got, &ds, dot_tolerance(hw), 1e-4);
     }
 }
 

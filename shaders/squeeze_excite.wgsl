@@ -90,3 +90,38 @@ fn backward_scale_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workg
     for (var i = 0u; i < HW; i++) { acc += a[base + i] * b[base + i]; }
     if (p.accumulate != 0u) { out[plane] = out[plane] + acc; } else { out[plane] = acc; }
 }
+
+// forward and backward_input four values at a time (forward4, backward_input4): the flat
+// tensor as vec4s (N·C·HW a multiple of 4, HW ≥ 4, so a vec4 spans at most two planes and
+// takes the second plane's scale in its later components). One storage-buffer access per
+// four values of a and out instead of one per value.
+@group(0) @binding(1) var<storage, read> a4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> out4: array<vec4<f32>>;
+
+fn scaled4(i: u32) -> vec4<f32> {
+    let e = 4u * i;
+    let plane = e / HW;
+    var s = vec4<f32>(b[plane]);
+    let end = (plane + 1u) * HW;
+    if (e + 4u > end) {
+        let past = vec4<u32>(e) + vec4<u32>(0u, 1u, 2u, 3u) >= vec4<u32>(end);
+        s = select(s, vec4<f32>(b[plane + 1u]), past);
+    }
+    return a4[i] * s;
+}
+
+@compute @workgroup_size(WG)
+fn forward4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+            @builtin(local_invocation_index) lid: u32) {
+    let i = linear_index(wid, nwg, lid);
+    if (i >= p.planes * HW / 4u) { return; }
+    out4[i] = scaled4(i);
+}
+
+@compute @workgroup_size(WG)
+fn backward_input4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) lid: u32) {
+    let i = linear_index(wid, nwg, lid);
+    if (i >= p.planes * HW / 4u) { return; }
+    if (p.accumulate != 0u) { out4[i] = out4[i] + scaled4(i); } else { out4[i] = scaled4(i); }
+}

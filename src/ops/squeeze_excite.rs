@@ -35,6 +35,8 @@ crate::kernel_params! {
 
 pub const SCALE_FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, RW]);
 pub const SCALE_BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
+pub const SCALE_FORWARD4: KernelSpec = KernelSpec::new(&FAMILY, "forward4", &[R, R, RW]);
+pub const SCALE_BACKWARD_INPUT4: KernelSpec = KernelSpec::new(&FAMILY, "backward_input4", &[R, R, RW]);
 pub const SCALE_BACKWARD_SCALE: KernelSpec = KernelSpec::new(&FAMILY, "backward_scale", &[R, R, RW]);
 pub const SCALE_BACKWARD_SCALE_ROWS: KernelSpec = KernelSpec::new(&FAMILY, "backward_scale_rows", &[R, R, RW]);
 
@@ -52,7 +54,43 @@ fn plane_dims(x: &Tensor) -> Result<(usize, usize, usize)> {
     }
 }
 
-struct ScaleBackward;
+/// Kernels of the channel-wise multiply and its input gradient.
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ScaleKernel {
+    /// Four values per storage-buffer access where the tensor allows it, else one.
+    #[default]
+    Auto,
+    /// One value per access: the twin the vec4 kernels are tested against.
+    Scalar,
+}
+
+impl ScaleKernel {
+    /// The vec4 kernels need whole vec4s of at most two planes (N·C·HW a multiple of 4,
+    /// HW ≥ 4) and 16-byte aligned x (or dy) and output.
+    fn spec(
+        self,
+        (n, c, hw): (usize, usize, usize),
+        [a, out]: [&Tensor; 2],
+        forward: bool,
+    ) -> (&'static KernelSpec, u32) {
+        let elements = n * c * hw;
+        let vec4 = self == ScaleKernel::Auto
+            && hw >= 4
+            && elements.is_multiple_of(4)
+            && [a, out].iter().all(|t| t.buffer().1.is_multiple_of(16));
+        match (vec4, forward) {
+            (true, true) => (&SCALE_FORWARD4, groups_for(elements / 4, WG)),
+            (true, false) => (&SCALE_BACKWARD_INPUT4, groups_for(elements / 4, WG)),
+            (false, true) => (&SCALE_FORWARD, groups_for(elements, WG)),
+            (false, false) => (&SCALE_BACKWARD_INPUT, groups_for(elements, WG)),
+        }
+    }
+}
+
+struct ScaleBackward {
+    kernel: ScaleKernel,
+}
 
 impl Backward for ScaleBackward {
     fn name(&self) -> &'static str {
@@ -64,7 +102,8 @@ impl Backward for ScaleBackward {
         let gpu = x.gpu();
         grads.accumulate_with(x, |into| {
             let (out, fresh) = crate::ops::grad_out(gpu, into, x.shape().clone())?;
-            launch(&SCALE_BACKWARD_INPUT, [g, s, &out], (n, c, hw), into.is_some(), groups_for(n * c * hw, WG))?;
+            let (spec, groups) = self.kernel.spec((n, c, hw), [g, &out], false);
+            launch(spec, [g, s, &out], (n, c, hw), into.is_some(), groups)?;
             Ok(fresh)
         })?;
         grads.accumulate_with(s, |into| {
@@ -139,6 +178,13 @@ pub fn scale_gradient_with(g: &Tensor, x: &Tensor, kernel: ScaleGradKernel) -> R
 
 /// y[n, c, h, w] = x[n, c, h, w] · s[n, c].
 pub fn scale_channels(x: &Tensor, s: &Tensor) -> Result<Tensor> {
+    scale_channels_with(x, s, ScaleKernel::Auto)
+}
+
+/// [`scale_channels`] with a chosen kernel for the multiply and its input gradient (tests and
+/// benchmarks).
+#[doc(hidden)]
+pub fn scale_channels_with(x: &Tensor, s: &Tensor, kernel: ScaleKernel) -> Result<Tensor> {
     x.check_same_gpu(s, "scale_channels")?;
     let (n, c, hw) = plane_dims(x)?;
     if s.numel() != n * c || s.dims()[0] != n {
@@ -148,8 +194,9 @@ pub fn scale_channels(x: &Tensor, s: &Tensor) -> Result<Tensor> {
         ));
     }
     let y = Tensor::uninit(x.gpu(), x.shape().clone())?;
-    launch(&SCALE_FORWARD, [x, s, &y], (n, c, hw), false, groups_for(y.numel(), WG))?;
-    Ok(record(y, &[x, s], || Box::new(ScaleBackward)))
+    let (spec, groups) = kernel.spec((n, c, hw), [x, &y], true);
+    launch(spec, [x, s, &y], (n, c, hw), false, groups)?;
+    Ok(record(y, &[x, s], || Box::new(ScaleBackward { kernel })))
 }
 
 /// The whole block: fc1 weight [S, C] (or torchvision's [S, C, 1, 1]), bias [S]; fc2 weight
