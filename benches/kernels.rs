@@ -500,7 +500,9 @@ fn bench_pool(c: &mut Criterion) {
         group.bench_function("forward", |bench| {
             bench.iter_custom(|iters| timed(iters, || drop(pool::adaptive_avg_pool2d(&x, 1, 1).unwrap())))
         });
-        for kernel in [pool::PoolBackwardKernel::General, pool::PoolBackwardKernel::Global] {
+        for kernel in
+            [pool::PoolBackwardKernel::General, pool::PoolBackwardKernel::Global, pool::PoolBackwardKernel::Global4]
+        {
             let label = format!("{kernel:?}").to_lowercase();
             group.bench_function(format!("backward/{label}"), |bench| {
                 bench.iter_custom(|iters| {

@@ -81,3 +81,30 @@ fn adaptive_avg_pool_matches_pytorch_fixtures() {
         );
     }
 }
+
+#[test]
+fn global_pool_backward_kernels_match_reference() {
+    use relmobnet::ops::pool::{global_pool_backward_with, PoolBackwardKernel};
+    let mut rng = rng("pool_global_backward");
+    // HW 135 and 35: planes end inside vec4s; 4×6: whole vec4s; 3×7 with N·C·HW = 42: no
+    // vec4 path (Global4 falls back to Global).
+    for &(n, c, h, w) in &[(3, 120, 9, 15), (2, 6, 5, 7), (2, 8, 4, 6), (1, 2, 3, 7)] {
+        let dy = rng.uniform_vec(n * c, -1.0, 1.0);
+        let want = pool_backward(&f64s(&dy), n * c, h, w, 1, 1);
+        for kernel in [PoolBackwardKernel::General, PoolBackwardKernel::Global, PoolBackwardKernel::Global4] {
+            let dx = global_pool_backward_with(&upload(&dy, &[n, c, 1, 1]), [n, c, h, w], kernel).unwrap();
+            // One multiply by 1/HW per value: exact up to that rounding.
+            assert_close(&format!("{n}x{c}x{h}x{w} {kernel:?}"), &dx.to_vec().unwrap(), &want, 1e-6, 1e-6);
+        }
+    }
+    // Into an existing gradient (x also feeds a second term): dx = dy/HW + 3.
+    let (n, c, h, w) = (2, 6, 5, 7);
+    let xt = upload(&rng.uniform_vec(n * c * h * w, -1.0, 1.0), &[n, c, h, w]).requires_grad_leaf();
+    let dy = rng.uniform_vec(n * c, -1.0, 1.0);
+    let pooled = pool::adaptive_avg_pool2d(&xt, 1, 1).unwrap();
+    let first = reduce::sum(&elementwise::mul(&pooled, &upload(&dy, &[n, c, 1, 1])).unwrap()).unwrap();
+    let second = reduce::sum(&elementwise::scale(&xt, 3.0).unwrap()).unwrap();
+    let grads = elementwise::add(&first, &second).unwrap().backward().unwrap();
+    let want: Vec<f64> = pool_backward(&f64s(&dy), n * c, h, w, 1, 1).iter().map(|v| v + 3.0).collect();
+    assert_close("accumulated pool backward", &grads.get(&xt).unwrap().to_vec().unwrap(), &want, 1e-6, 1e-6);
+}

@@ -87,3 +87,25 @@ fn backward_global(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     let v = src[e / HW] * (1.0 / f32(HW));
     if (p.accumulate != 0u) { dst[e] = dst[e] + v; } else { dst[e] = v; }
 }
+
+// backward_global four values at a time (N·C·HW a multiple of 4, HW ≥ 4): a vec4 spans at
+// most two planes and takes the second plane's dy in its later components. One storage-buffer
+// access per four values of dx instead of one per value.
+@group(0) @binding(2) var<storage, read_write> dst4: array<vec4<f32>>;
+
+@compute @workgroup_size(WG)
+fn backward_global4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                    @builtin(local_invocation_index) lid: u32) {
+    let i = linear_index(wid, nwg, lid);
+    if (i >= p.planes * HW / 4u) { return; }
+    let e = 4u * i;
+    let plane = e / HW;
+    var g = vec4<f32>(src[plane]);
+    let end = (plane + 1u) * HW;
+    if (e + 4u > end) {
+        let past = vec4<u32>(e) + vec4<u32>(0u, 1u, 2u, 3u) >= vec4<u32>(end);
+        g = select(g, vec4<f32>(src[plane + 1u]), past);
+    }
+    let v = g * (1.0 / f32(HW));
+    if (p.accumulate != 0u) { dst4[i] = dst4[i] + v; } else { dst4[i] = v; }
+}

@@ -32,6 +32,7 @@ crate::kernel_params! {
 pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, RW]);
 pub const BACKWARD: KernelSpec = KernelSpec::new(&FAMILY, "backward", &[R, RW]);
 pub const BACKWARD_GLOBAL: KernelSpec = KernelSpec::new(&FAMILY, "backward_global", &[R, RW]);
+pub const BACKWARD_GLOBAL4: KernelSpec = KernelSpec::new(&FAMILY, "backward_global4", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -46,7 +47,7 @@ impl Backward for PoolBackward {
     fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
         let x = &inputs[0];
         let kernel = if self.params.oh == 1 && self.params.ow == 1 {
-            PoolBackwardKernel::Global
+            PoolBackwardKernel::Global4
         } else {
             PoolBackwardKernel::General
         };
@@ -66,14 +67,24 @@ pub enum PoolBackwardKernel {
     General,
     /// Global pooling only (1×1 output): a broadcast of dy / (H·W).
     Global,
+    /// `Global` writing four values per access where dx is whole vec4s of at most two planes
+    /// (N·C·H·W a multiple of 4, H·W ≥ 4) and 16-byte aligned, else `Global`.
+    Global4,
 }
 
 fn launch_backward(g: &Tensor, dx: &Tensor, p: Params, kernel: PoolBackwardKernel) -> Result<()> {
-    let (spec, overrides) = match kernel {
-        PoolBackwardKernel::Global => (&BACKWARD_GLOBAL, vec![ov::WG.set(WG), ov::HW.set(p.h * p.w)]),
-        PoolBackwardKernel::General => (&BACKWARD, vec![ov::WG.set(WG)]),
+    let hw = (p.h * p.w) as usize;
+    let vec4 = hw >= 4 && dx.numel().is_multiple_of(4) && dx.buffer().1.is_multiple_of(16);
+    let (spec, overrides, threads) = match kernel {
+        PoolBackwardKernel::Global4 if vec4 => {
+            (&BACKWARD_GLOBAL4, vec![ov::WG.set(WG), ov::HW.set(hw)], dx.numel() / 4)
+        }
+        PoolBackwardKernel::Global | PoolBackwardKernel::Global4 => {
+            (&BACKWARD_GLOBAL, vec![ov::WG.set(WG), ov::HW.set(hw)], dx.numel())
+        }
+        PoolBackwardKernel::General => (&BACKWARD, vec![ov::WG.set(WG)], dx.numel()),
     };
-    g.gpu().dispatch(spec, &overrides, &p, &[g.binding(), dx.binding()], grid(groups_for(dx.numel(), WG)))
+    g.gpu().dispatch(spec, &overrides, &p, &[g.binding(), dx.binding()], grid(groups_for(threads, WG)))
 }
 
 #[doc(hidden)]
