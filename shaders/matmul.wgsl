@@ -163,9 +163,33 @@ fn gemm_tiled_scalar(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoc
     }
 }
 
+// The bias terms of one thread's 8×16 block, loaded once: per row (bias_mode 2, rows
+// row0 .. row0 + 7 in two vec4s) or per column group (bias_mode 1). Clamped groups only
+// reach rows and columns that are never stored.
+struct BlockBias {
+    rows0: vec4<f32>,
+    rows1: vec4<f32>,
+    cols: array<vec4<f32>, 4>,
+}
+
+fn block_bias(row0: u32, col0: u32) -> BlockBias {
+    var bb: BlockBias; // zero-initialised
+    let m4 = p.m / 4u;
+    let n4 = p.n / 4u;
+    if (p.bias_mode == 2u) {
+        bb.rows0 = bias4[min(row0 / 4u, m4 - 1u)];
+        bb.rows1 = bias4[min(row0 / 4u + 1u, m4 - 1u)];
+    }
+    if (p.bias_mode == 1u) {
+        for (var j = 0u; j < 4u; j++) { bb.cols[j] = bias4[min(col0 / 4u + j, n4 - 1u)]; }
+    }
+    return bb;
+}
+
 // Stores columns col0 .. col0 + 15 of one row of C from four vec4 accumulators; `o` holds
-// the vec4 index of each group of 4 columns in row 0, `row_stride` the vec4s per row.
-fn store_row16(row: u32, col0: u32, o: vec4<u32>, row_stride: u32,
+// the vec4 index of each group of 4 columns in row 0, `row_stride` the vec4s per row;
+// `row_bias` and `cols` are the row's terms of block_bias.
+fn store_row16(row: u32, col0: u32, o: vec4<u32>, row_stride: u32, row_bias: f32, cols: array<vec4<f32>, 4>,
                v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
     if (row >= p.m) { return; }
     let vs = array<vec4<f32>, 4>(v0, v1, v2, v3);
@@ -173,8 +197,8 @@ fn store_row16(row: u32, col0: u32, o: vec4<u32>, row_stride: u32,
         if (col0 + 4u * j >= p.n) { return; }
         let idx = o[j] + row * row_stride;
         var r = vs[j];
-        if (p.bias_mode == 1u) { r += bias4[col0 / 4u + j]; }
-        if (p.bias_mode == 2u) { r += vec4<f32>(bias4[row / 4u][row % 4u]); }
+        if (p.bias_mode == 1u) { r += cols[j]; }
+        if (p.bias_mode == 2u) { r += vec4<f32>(row_bias); }
         if (p.accumulate != 0u) { r += c4[idx]; }
         c4[idx] = act4(r);
     }
@@ -303,14 +327,18 @@ fn tiled_index(wid: vec3<u32>, lid: vec3<u32>) -> TiledIndex {
 fn tiled_store(ix: TiledIndex, t: ptr<function, Tile>) {
     let r = ix.row0;
     let c = ix.col0;
-    store_row16(r, c, ix.oc, ix.row_stride, (*t).c0_0, (*t).c0_1, (*t).c0_2, (*t).c0_3);
-    store_row16(r + 1u, c, ix.oc, ix.row_stride, (*t).c1_0, (*t).c1_1, (*t).c1_2, (*t).c1_3);
-    store_row16(r + 2u, c, ix.oc, ix.row_stride, (*t).c2_0, (*t).c2_1, (*t).c2_2, (*t).c2_3);
-    store_row16(r + 3u, c, ix.oc, ix.row_stride, (*t).c3_0, (*t).c3_1, (*t).c3_2, (*t).c3_3);
-    store_row16(r + 4u, c, ix.oc, ix.row_stride, (*t).c4_0, (*t).c4_1, (*t).c4_2, (*t).c4_3);
-    store_row16(r + 5u, c, ix.oc, ix.row_stride, (*t).c5_0, (*t).c5_1, (*t).c5_2, (*t).c5_3);
-    store_row16(r + 6u, c, ix.oc, ix.row_stride, (*t).c6_0, (*t).c6_1, (*t).c6_2, (*t).c6_3);
-    store_row16(r + 7u, c, ix.oc, ix.row_stride, (*t).c7_0, (*t).c7_1, (*t).c7_2, (*t).c7_3);
+    let bb = block_bias(r, c);
+    let o = ix.oc;
+    let rs = ix.row_stride;
+    let cb = bb.cols;
+    store_row16(r, c, o, rs, bb.rows0.x, cb, (*t).c0_0, (*t).c0_1, (*t).c0_2, (*t).c0_3);
+    store_row16(r + 1u, c, o, rs, bb.rows0.y, cb, (*t).c1_0, (*t).c1_1, (*t).c1_2, (*t).c1_3);
+    store_row16(r + 2u, c, o, rs, bb.rows0.z, cb, (*t).c2_0, (*t).c2_1, (*t).c2_2, (*t).c2_3);
+    store_row16(r + 3u, c, o, rs, bb.rows0.w, cb, (*t).c3_0, (*t).c3_1, (*t).c3_2, (*t).c3_3);
+    store_row16(r + 4u, c, o, rs, bb.rows1.x, cb, (*t).c4_0, (*t).c4_1, (*t).c4_2, (*t).c4_3);
+    store_row16(r + 5u, c, o, rs, bb.rows1.y, cb, (*t).c5_0, (*t).c5_1, (*t).c5_2, (*t).c5_3);
+    store_row16(r + 6u, c, o, rs, bb.rows1.z, cb, (*t).c6_0, (*t).c6_1, (*t).c6_2, (*t).c6_3);
+    store_row16(r + 7u, c, o, rs, bb.rows1.w, cb, (*t).c7_0, (*t).c7_1, (*t).c7_2, (*t).c7_3);
 }
 
 @compute @workgroup_size(TILED_COLS, TILED_ROWS)
