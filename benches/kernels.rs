@@ -88,6 +88,24 @@ fn bench_elementwise(c: &mut Criterion) {
         });
     }
     group.finish();
+    // NCHW → NHWC per image before a small-plane pointwise weight gradient: dy of a
+    // projection to 112 channels at 17×30, 16 images.
+    let (b, rows, cols) = (16, 112, 510);
+    let t = random(b * rows * cols, 6);
+    let mut group = c.benchmark_group("layout/transpose_batched_16x112x510");
+    group.sample_size(10).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(2));
+    group.throughput(Throughput::Bytes((b * rows * cols * 8) as u64));
+    for kernel in [relmobnet::ops::layout::TransposeKernel::Scalar, relmobnet::ops::layout::TransposeKernel::Auto] {
+        let label = if kernel == relmobnet::ops::layout::TransposeKernel::Scalar { "scalar" } else { "vec4" };
+        group.bench_function(label, |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    drop(relmobnet::ops::layout::transpose_batched_with(&t, b, rows, cols, kernel).unwrap())
+                })
+            })
+        });
+    }
+    group.finish();
 }
 
 const PEAK_THREADS: usize = 65_536;

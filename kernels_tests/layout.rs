@@ -68,16 +68,20 @@ fn transpose_matches_reference() {
 fn batched_transpose_and_axis_swap_match_reference() {
     // The test GPU poisons new outputs with NaN, so an unwritten element fails.
     let mut rng = rng("transpose_batched");
-    for &(b, r, c) in &[(1usize, 1usize, 1usize), (3, 7, 5), (16, 160, 18), (2, 13, 66)] {
+    // Rows a multiple of 4 (16×160×18, 3×8×5) take the vec4 kernel under Auto.
+    for &(b, r, c) in &[(1usize, 1usize, 1usize), (3, 7, 5), (16, 160, 18), (2, 13, 66), (3, 8, 5)] {
         let x = rng.uniform_vec(b * r * c, -1.0, 1.0);
         let xt = upload(&x, &[b, r, c]);
-        let t = layout::transpose_batched(&xt, b, r, c).unwrap();
-        assert_eq!(t.dims(), &[b * c, r]);
         let want: Vec<f64> = (0..b * c * r)
             .map(|e| (e / (c * r), (e / r) % c, e % r))
             .map(|(bi, j, i)| x[(bi * r + i) * c + j] as f64)
             .collect();
-        assert_close(&format!("transpose_batched {b}x{r}x{c}"), &t.to_vec().unwrap(), &want, 0.0, 0.0);
+        for kernel in [layout::TransposeKernel::Auto, layout::TransposeKernel::Scalar] {
+            let t = layout::transpose_batched_with(&xt, b, r, c, kernel).unwrap();
+            assert_eq!(t.dims(), &[b * c, r]);
+            let label = format!("transpose_batched {b}x{r}x{c} {kernel:?}");
+            assert_close(&label, &t.to_vec().unwrap(), &want, 0.0, 0.0);
+        }
         let s = layout::swap01(&xt, b, r, c, &[r, b, c]).unwrap();
         let want: Vec<f64> = (0..b * r * c)
             .map(|e| (e / (b * c), (e / c) % b, e % c))

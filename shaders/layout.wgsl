@@ -103,3 +103,21 @@ fn transpose_batched(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgro
     let j = bj - b * T_COLS;
     dst[e] = src[(b * T_ROWS + i) * T_COLS + j];
 }
+
+// transpose_batched writing four values per access where I is a multiple of 4: destination
+// vec4 q holds dst[b, j, i .. i + 3] (one row j of one matrix), gathered from four rows of src.
+@group(0) @binding(2) var<storage, read_write> dst4: array<vec4<f32>>;
+
+@compute @workgroup_size(WG)
+fn transpose_batched4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                      @builtin(local_invocation_index) lid: u32) {
+    let q = linear_index(wid, nwg, lid);
+    let e = 4u * q;                          // (b·J + j)·I + i, i a multiple of 4
+    let bj = e / T_ROWS;
+    let b = bj / T_COLS;
+    if (b >= p.batches) { return; }
+    let i = e - bj * T_ROWS;
+    let j = bj - b * T_COLS;
+    let s = (b * T_ROWS + i) * T_COLS + j;
+    dst4[q] = vec4<f32>(src[s], src[s + T_COLS], src[s + 2u * T_COLS], src[s + 3u * T_COLS]);
+}

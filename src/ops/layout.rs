@@ -41,6 +41,7 @@ pub const EXTRACT: KernelSpec = KernelSpec::new(&FAMILY, "extract", &[R, RW]);
 pub const TRANSPOSE: KernelSpec = KernelSpec::new(&FAMILY, "transpose", &[R, RW]);
 pub const SWAP01: KernelSpec = KernelSpec::new(&FAMILY, "swap01", &[R, RW]);
 pub const TRANSPOSE_BATCHED: KernelSpec = KernelSpec::new(&FAMILY, "transpose_batched", &[R, RW]);
+pub const TRANSPOSE_BATCHED4: KernelSpec = KernelSpec::new(&FAMILY, "transpose_batched4", &[R, RW]);
 
 const WG: usize = 64;
 
@@ -238,6 +239,29 @@ pub fn swap01(x: &Tensor, a: usize, b: usize, rest: usize, out_shape: &[usize]) 
 /// Transposes each [rows, cols] matrix of a batch: x viewed as [batch, rows, cols] becomes a
 /// new [batch·cols, rows] tensor (NCHW → NHWC rows). No autograd: used inside ops.
 pub fn transpose_batched(x: &Tensor, batch: usize, rows: usize, cols: usize) -> Result<Tensor> {
+    transpose_batched_with(x, batch, rows, cols, TransposeKernel::Auto)
+}
+
+/// Kernel of [`transpose_batched`].
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum TransposeKernel {
+    /// Four destination values per store where `rows` is a multiple of 4, else one.
+    #[default]
+    Auto,
+    /// One value per store: the twin the vec4 kernel is tested against.
+    Scalar,
+}
+
+/// [`transpose_batched`] with a chosen kernel (tests and benchmarks).
+#[doc(hidden)]
+pub fn transpose_batched_with(
+    x: &Tensor,
+    batch: usize,
+    rows: usize,
+    cols: usize,
+    kernel: TransposeKernel,
+) -> Result<Tensor> {
     if batch * rows * cols != x.numel() {
         return Err(Error::shape(
             "transpose_batched",
@@ -254,12 +278,14 @@ pub fn transpose_batched(x: &Tensor, batch: usize, rows: usize, cols: usize) -> 
         batches: batch as u32,
         _pad: [0; 2],
     };
+    let vec4 = kernel == TransposeKernel::Auto && rows.is_multiple_of(4) && out.buffer().1.is_multiple_of(16);
+    let (spec, threads) = if vec4 { (&TRANSPOSE_BATCHED4, x.numel() / 4) } else { (&TRANSPOSE_BATCHED, x.numel()) };
     x.gpu().dispatch(
-        &TRANSPOSE_BATCHED,
+        spec,
         &[ov::WG.set(WG), ov::T_ROWS.set(rows), ov::T_COLS.set(cols)],
         &params,
         &[x.binding(), out.binding()],
-        grid(groups_for(x.numel(), WG)),
+        grid(groups_for(threads, WG)),
     )?;
     Ok(out)
 }
