@@ -28,6 +28,8 @@
 //   backward_reduce: 1 = g, 2 = x, 3 = saved, 4 = sums (rw), 5 = dgamma (rw), 6 = dbeta (rw),
 //                    7 = gamma, 8 = beta
 //   backward_input:  1 = g, 2 = x, 3 = saved, 4 = sums, 5 = gamma, 6 = dx (rw), 7 = beta
+//   stats4, normalize4, backward_reduce4, backward_input4: as their scalar twins, with x, y,
+//                    g and dx read and written as vec4s (see "four elements at a time" below)
 //
 // With activation ≠ 0 the activation that follows the batch norm is fused in: normalize
 // writes act(z) for z = x·scale + shift, and the backward kernels take the gradient of act(z),

@@ -61,8 +61,8 @@ const PER_THREAD: usize = 8;
 #[doc(hidden)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Passes {
-    /// Four values per storage-buffer access where the tensor allows it (see
-    /// [`Passes::vec4_fits`]), else one.
+    /// Four values per storage-buffer access where the tensor allows it (`Passes::width`),
+    /// else one.
     #[default]
     Auto,
     /// One value per access: the twin the vec4 kernels are tested against.
