@@ -114,8 +114,10 @@ fn batchnorm_small_and_odd_sizes() {
     run_case(3, 7, 5, 3, 0.0, &mut rng);
     run_case(1, 72, 9, 15, 0.0, &mut rng);
     run_case(3, 120, 4, 5, 0.0, &mut rng);
-    // Planes of whole vec4s at an odd channel count: the vec4 reductions.
+    // Planes of whole vec4s at an odd channel count: the vec4 reductions; 1×72×9×15 above
+    // and 8×3×17×30 take the masked ones (planes that are not whole vec4s).
     run_case(3, 7, 4, 6, 0.0, &mut rng);
+    run_case(8, 3, 17, 30, 0.0, &mut rng);
     // Planes of 3 values: each thread's 8 consecutive elements span three channels.
     run_case(2, 5, 1, 3, 0.0, &mut rng);
 }
@@ -131,8 +133,10 @@ fn batchnorm_is_sound_with_a_large_mean() {
     // E[x²] − E[x]² in f32 would lose every digit of the variance here.
     let mut rng = rng("batchnorm_offset");
     run_case(2, 3, 33, 31, 1000.0, &mut rng);
-    // ... and where the statistics take the vec4 path (planes of whole vec4s).
+    // ... and where the statistics take the vec4 paths (planes of whole vec4s; planes that
+    // are not, masked).
     run_case(2, 3, 32, 31, 1000.0, &mut rng);
+    run_case(4, 3, 33, 31, 1000.0, &mut rng);
 }
 
 #[test]

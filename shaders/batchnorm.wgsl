@@ -28,8 +28,9 @@
 //   backward_reduce: 1 = g, 2 = x, 3 = saved, 4 = sums (rw), 5 = dgamma (rw), 6 = dbeta (rw),
 //                    7 = gamma, 8 = beta
 //   backward_input:  1 = g, 2 = x, 3 = saved, 4 = sums, 5 = gamma, 6 = dx (rw), 7 = beta
-//   stats4, normalize4, backward_reduce4, backward_input4: as their scalar twins, with x, y,
-//                    g and dx read and written as vec4s (see "four elements at a time" below)
+//   stats4, normalize4, backward_reduce4, backward_input4, stats4_masked,
+//   backward_reduce4_masked: as their scalar twins, with x, y, g and dx read and written as
+//                    vec4s (see "four elements at a time" below)
 //
 // With activation ≠ 0 the activation that follows the batch norm is fused in: normalize
 // writes act(z) for z = x·scale + shift, and the backward kernels take the gradient of act(z),
@@ -532,6 +533,96 @@ fn backward_reduce4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
         if (p.activation != 0u) { gv = gv * activate_grad4(xv * scale + shift); }
         sg += gv;
         sgx += gv * (xv - mean) * invstd;
+    }
+    part_a[lid] = (sg.x + sg.y) + (sg.z + sg.w);
+    part_b[lid] = (sgx.x + sgx.y) + (sgx.z + sgx.w);
+    tree_sum(lid);
+    if (lid == 0u) {
+        store_sums(c, part_a[0], part_b[0]);
+    }
+}
+
+// The reductions four values at a time where planes are not whole vec4s (stats4_masked,
+// backward_reduce4_masked; N·C·HW a multiple of 4): plane n of channel c, elements
+// s .. s + HW − 1 with s = (n·C + c)·HW, lies in at most MASKED_SLOTS aligned vec4s from ⌊s/4⌋;
+// a vec4's components outside the plane (a neighbouring plane's values) are masked out.
+fn masked_slots() -> u32 {
+    return (HW + 2u) / 4u + 1u;
+}
+
+struct MaskedSlot {
+    v: u32,              // vec4 index, clamped to the tensor (a clamped slot is all masked)
+    valid: vec4<bool>,
+}
+
+fn masked_slot(c: u32, j: u32) -> MaskedSlot {
+    let slots = masked_slots();
+    let n = j / slots;
+    let s = (n * CHANNELS + c) * HW;
+    let v = s / 4u + (j - n * slots);
+    let e = vec4<u32>(4u * v) + vec4<u32>(0u, 1u, 2u, 3u);
+    let valid = (e >= vec4<u32>(s)) & (e < vec4<u32>(s + HW));
+    return MaskedSlot(min(v, p.n * CHANNELS * HW / 4u - 1u), valid);
+}
+
+// Chan's merge of (count, mean, M2) accumulators a and b, either possibly empty.
+fn chan_merge(a: vec3<f32>, b: vec3<f32>) -> vec3<f32> {
+    if (b.x == 0.0) { return a; }
+    if (a.x == 0.0) { return b; }
+    let n = a.x + b.x;
+    let d = b.y - a.y;
+    let f = b.x / n;
+    return vec3<f32>(n, a.y + d * f, a.z + b.z + d * d * a.x * f);
+}
+
+// stats4 with a count per component (masked components do not count).
+@compute @workgroup_size(WG)
+fn stats4_masked(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; }
+    var k4 = vec4<f32>(0.0);
+    var mean4 = vec4<f32>(0.0);
+    var m2_4 = vec4<f32>(0.0);
+    for (var j = lid; j < p.n * masked_slots(); j += WG) {
+        let sl = masked_slot(c, j);
+        let v = x4_s[sl.v];
+        k4 += select(vec4<f32>(0.0), vec4<f32>(1.0), sl.valid);
+        let d = v - mean4;
+        mean4 += select(vec4<f32>(0.0), d / max(k4, vec4<f32>(1.0)), sl.valid);
+        m2_4 += select(vec4<f32>(0.0), d * (v - mean4), sl.valid);
+    }
+    let lo = chan_merge(vec3<f32>(k4.x, mean4.x, m2_4.x), vec3<f32>(k4.y, mean4.y, m2_4.y));
+    let hi = chan_merge(vec3<f32>(k4.z, mean4.z, m2_4.z), vec3<f32>(k4.w, mean4.w, m2_4.w));
+    let all = chan_merge(lo, hi);
+    part_n[lid] = all.x;
+    part_a[lid] = all.y;
+    part_b[lid] = all.z;
+    chan_tree(lid);
+    if (lid == 0u) {
+        store_stats(c, part_a[0], part_b[0]);
+    }
+}
+
+// backward_reduce4 with the components outside the channel's planes masked out.
+@compute @workgroup_size(WG)
+fn backward_reduce4_masked(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                           @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; }
+    let mean = saved_b[2u * c];
+    let invstd = saved_b[2u * c + 1u];
+    let scale = invstd * gamma_r[c];
+    let shift = beta_r[c] - mean * scale;
+    var sg = vec4<f32>(0.0);
+    var sgx = vec4<f32>(0.0);
+    for (var j = lid; j < p.n * masked_slots(); j += WG) {
+        let sl = masked_slot(c, j);
+        let xv = x4_b[sl.v];
+        var gv = g4[sl.v];
+        if (p.activation != 0u) { gv = gv * activate_grad4(xv * scale + shift); }
+        sg += select(vec4<f32>(0.0), gv, sl.valid);
+        sgx += select(vec4<f32>(0.0), gv * (xv - mean) * invstd, sl.valid);
     }
     part_a[lid] = (sg.x + sg.y) + (sg.z + sg.w);
     part_b[lid] = (sgx.x + sgx.y) + (sgx.z + sgx.w);

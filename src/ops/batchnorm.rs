@@ -52,6 +52,9 @@ pub const STATS4: KernelSpec = KernelSpec::new(&FAMILY, "stats4", &[R, RW, RW, R
 pub const NORMALIZE4: KernelSpec = KernelSpec::new(&FAMILY, "normalize4", &[R, R, R, R, RW]);
 pub const BACKWARD_REDUCE4: KernelSpec = KernelSpec::new(&FAMILY, "backward_reduce4", &[R, R, R, RW, RW, RW, R, R]);
 pub const BACKWARD_INPUT4: KernelSpec = KernelSpec::new(&FAMILY, "backward_input4", &[R, R, R, R, R, RW, R]);
+pub const STATS4_MASKED: KernelSpec = KernelSpec::new(&FAMILY, "stats4_masked", &[R, RW, RW, RW]);
+pub const BACKWARD_REDUCE4_MASKED: KernelSpec =
+    KernelSpec::new(&FAMILY, "backward_reduce4_masked", &[R, R, R, RW, RW, RW, R, R]);
 
 const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
@@ -77,20 +80,28 @@ enum Width {
 }
 
 impl Passes {
-    /// The flat passes (normalize, input gradient) read vec4s when the tensor is whole vec4s
-    /// of at most two planes each (N·C·HW a multiple of 4, HW ≥ 4) and every operand is
-    /// 16-byte aligned; the reductions also need whole vec4s per plane (HW a multiple of 4).
-    fn width(self, d: &Dims, operands: &[&Tensor], reduction: bool) -> Width {
+    /// The passes read vec4s when the tensor is whole vec4s of at most two planes each
+    /// (N·C·HW a multiple of 4, HW ≥ 4) and every operand is 16-byte aligned.
+    fn width(self, d: &Dims, operands: &[&Tensor]) -> Width {
         let fits = self == Passes::Auto
             && d.hw >= 4
             && (d.n * d.c * d.hw).is_multiple_of(4)
-            && (!reduction || d.hw.is_multiple_of(4))
             && operands.iter().all(|t| t.buffer().1.is_multiple_of(16));
         if fits {
             Width::Four
         } else {
             Width::One
         }
+    }
+}
+
+/// A reduction's kernel: [scalar, vec4, vec4 masked]; the masked one where planes are not
+/// whole vec4s (its vec4s also hold a neighbouring plane's values).
+fn reduction_kernel(width: Width, d: &Dims, [scalar, whole, masked]: [&'static KernelSpec; 3]) -> &'static KernelSpec {
+    match width {
+        Width::One => scalar,
+        Width::Four if d.hw.is_multiple_of(4) => whole,
+        Width::Four => masked,
     }
 }
 
@@ -175,9 +186,9 @@ impl Backward for BatchNormBackward {
         let mut p = base_params(&d, self.eps);
         p.training = self.training as u32;
         p.activation = self.activation;
-        let width = self.passes.width(&d, &[g, x], true);
+        let width = self.passes.width(&d, &[g, x]);
         gpu.dispatch(
-            if width == Width::Four { &BACKWARD_REDUCE4 } else { &BACKWARD_REDUCE },
+            reduction_kernel(width, &d, [&BACKWARD_REDUCE, &BACKWARD_REDUCE4, &BACKWARD_REDUCE4_MASKED]),
             &shape_overrides(&d),
             &p,
             &[
@@ -196,7 +207,7 @@ impl Backward for BatchNormBackward {
             let (dx, fresh) = crate::ops::grad_out(gpu, into, x.shape().clone())?;
             let mut p = p;
             p.accumulate_input = into.is_some() as u32;
-            let width = self.passes.width(&d, &[g, x, &dx], false);
+            let width = self.passes.width(&d, &[g, x, &dx]);
             gpu.dispatch(
                 if width == Width::Four { &BACKWARD_INPUT4 } else { &BACKWARD_INPUT },
                 &shape_overrides(&d),
@@ -286,7 +297,7 @@ pub fn batch_norm_with(
             p.factor = factor;
             p.update_running = update_running as u32;
             p.training = 1;
-            let stats = if passes.width(&d, &[x], true) == Width::Four { &STATS4 } else { &STATS };
+            let stats = reduction_kernel(passes.width(&d, &[x]), &d, [&STATS, &STATS4, &STATS4_MASKED]);
             gpu.dispatch(
                 stats,
                 &shape_overrides(&d),
@@ -308,7 +319,7 @@ pub fn batch_norm_with(
         }
     };
     let y = Tensor::uninit(gpu, x.shape().clone())?;
-    let width = passes.width(&d, &[x, &y], false);
+    let width = passes.width(&d, &[x, &y]);
     gpu.dispatch(
         if width == Width::Four { &NORMALIZE4 } else { &NORMALIZE },
         &shape_overrides(&d),
