@@ -363,19 +363,20 @@ fn backward_input_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wor
     let g0 = nc * p.oh * p.ow;
     let first = i32(ix0 / STRIDE) + ox_lead();
     var acc = vec4<f32>(0.0);
+    // The channel's taps once, from the weight mirror (see texel_taps).
+    var taps: array<f32, MAX_FWD_TAPS>;
+    texel_taps(c, &taps);
     for (var ky = 0u; ky < KSIZE; ky++) {
         let ny = i32(iy + PAD) - i32(ky);
         if (ny < 0 || ny % i32(STRIDE) != 0 || ny / i32(STRIDE) >= i32(p.oh)) { continue; }
         var win: array<f32, MAX_FWD_WINDOW>;
         texel_window(x_texels, i32(g0 + u32(ny) / STRIDE * p.ow) + first, gather_span(), first, p.ow, &win);
-        var wrow: array<f32, 7>;
-        for (var kx = 0u; kx < KSIZE; kx++) { wrow[kx] = wt[(c * KSIZE + ky) * KSIZE + kx]; }
         for (var j = 0u; j < 4u; j++) {
             for (var kx = 0u; kx < KSIZE; kx++) {
                 // Column ix0 + j takes tap kx of output (ix0 + j + PAD − kx) / STRIDE when that divides.
                 let num = j + PAD + STRIDE * KSIZE - kx; // ≡ ix0 + j + PAD − kx (mod STRIDE), ≥ 0
                 if (num % STRIDE == 0u) {
-                    acc[j] += win[i32(num / STRIDE) - i32(KSIZE) - ox_lead()] * wrow[kx];
+                    acc[j] += win[i32(num / STRIDE) - i32(KSIZE) - ox_lead()] * taps[ky * KSIZE + kx];
                 }
             }
         }

@@ -69,7 +69,7 @@ pub const FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "forward", &[R, R, R, R
 pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", &[R, R, R, RW]);
 pub const FORWARD_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled_texels", &[T, T, R, RW]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
-pub const BACKWARD_INPUT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_input_texels", &[T, R, RW]);
+pub const BACKWARD_INPUT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_input_texels", &[T, T, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
 pub const BACKWARD_WEIGHT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight_texels", &[T, T, RW]);
 
@@ -247,7 +247,13 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
     ];
     let gpu = g.gpu();
     // Four columns per thread from dy's texels where the stride divides 4 (see the shader).
-    if gpu.texels() && 4 % s.cfg.stride == 0 && s.cfg.padding < s.k && s.k <= 7 && gpu.texels_fit(&g.binding()) {
+    if gpu.texels()
+        && 4 % s.cfg.stride == 0
+        && s.cfg.padding < s.k
+        && s.k <= 7
+        && gpu.texels_fit(&g.binding())
+        && gpu.texels_fit(&w.binding())
+    {
         overrides.push(ov::PAD.set(s.cfg.padding));
         let threads = s.n * s.cin * s.h * s.w.div_ceil(4);
         let bindings = [g.binding(), w.binding(), dx.binding()];
