@@ -28,9 +28,8 @@
 //   backward_reduce: 1 = g, 2 = x, 3 = saved, 4 = sums (rw), 5 = dgamma (rw), 6 = dbeta (rw),
 //                    7 = gamma, 8 = beta
 //   backward_input:  1 = g, 2 = x, 3 = saved, 4 = sums, 5 = gamma, 6 = dx (rw), 7 = beta
-//   stats4, normalize4, backward_reduce4, backward_input4, stats4_masked,
-//   backward_reduce4_masked: as their scalar twins, with x, y, g and dx read and written as
-//                    vec4s (see "four elements at a time" below)
+//   stats4, normalize4, backward_reduce4, backward_input4: as their scalar twins, with x, y,
+//                    g and dx read and written as vec4s (see "four elements at a time" below)
 //
 // With activation ≠ 0 the activation that follows the batch norm is fused in: normalize
 // writes act(z) for z = x·scale + shift, and the backward kernels take the gradient of act(z),
@@ -469,84 +468,15 @@ fn backward_input4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     }
 }
 
-// The reductions four values at a time where HW is a multiple of 4 (a plane is whole
-// vec4s): the j-th vec4 of channel c's N·HW/4.
-fn channel_vec4(c: u32, j: u32) -> u32 {
-    let hw4 = HW / 4u;
-    let n = j / hw4;
-    return (n * CHANNELS + c) * hw4 + (j - n * hw4);
-}
-
 @group(0) @binding(1) var<storage, read> x4_s: array<vec4<f32>>;
 
-// stats with four Welford accumulators per thread (one per component), merged by Chan's
-// formula before the workgroup's tree.
-@compute @workgroup_size(WG)
-fn stats4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-          @builtin(local_invocation_index) lid: u32) {
-    let c = wid.y * nwg.x + wid.x;
-    if (c >= p.c) { return; }
-    let count = p.n * (HW / 4u);
-    var k = 0.0;
-    var mean4 = vec4<f32>(0.0);
-    var m2_4 = vec4<f32>(0.0);
-    for (var j = lid; j < count; j += WG) {
-        let v = x4_s[channel_vec4(c, j)];
-        k += 1.0;
-        let d = v - mean4;
-        mean4 += d / k;
-        m2_4 += d * (v - mean4);
-    }
-    // Chan's merge of the four equal-count accumulators: pairs (x, y), (z, w), then the two.
-    let d01 = mean4.y - mean4.x;
-    let d23 = mean4.w - mean4.z;
-    let mean01 = mean4.x + d01 * 0.5;
-    let mean23 = mean4.z + d23 * 0.5;
-    let m2_01 = m2_4.x + m2_4.y + d01 * d01 * k * 0.5;
-    let m2_23 = m2_4.z + m2_4.w + d23 * d23 * k * 0.5;
-    let d = mean23 - mean01;
-    part_n[lid] = 4.0 * k;
-    part_a[lid] = mean01 + d * 0.5;
-    part_b[lid] = m2_01 + m2_23 + d * d * k;
-    chan_tree(lid);
-    if (lid == 0u) {
-        store_stats(c, part_a[0], part_b[0]);
-    }
-}
-
-// backward_reduce with vec4 accumulators, summed across components before the tree.
-@compute @workgroup_size(WG)
-fn backward_reduce4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                    @builtin(local_invocation_index) lid: u32) {
-    let c = wid.y * nwg.x + wid.x;
-    if (c >= p.c) { return; }
-    let mean = saved_b[2u * c];
-    let invstd = saved_b[2u * c + 1u];
-    let scale = invstd * gamma_r[c];
-    let shift = beta_r[c] - mean * scale;
-    var sg = vec4<f32>(0.0);
-    var sgx = vec4<f32>(0.0);
-    for (var j = lid; j < p.n * (HW / 4u); j += WG) {
-        let i = channel_vec4(c, j);
-        let xv = x4_b[i];
-        var gv = g4[i];
-        if (p.activation != 0u) { gv = gv * activate_grad4(xv * scale + shift); }
-        sg += gv;
-        sgx += gv * (xv - mean) * invstd;
-    }
-    part_a[lid] = (sg.x + sg.y) + (sg.z + sg.w);
-    part_b[lid] = (sgx.x + sgx.y) + (sgx.z + sgx.w);
-    tree_sum(lid);
-    if (lid == 0u) {
-        store_sums(c, part_a[0], part_b[0]);
-    }
-}
-
-// The reductions four values at a time where planes are not whole vec4s (stats4_masked,
-// backward_reduce4_masked; N·C·HW a multiple of 4): plane n of channel c, elements
-// s .. s + HW − 1 with s = (n·C + c)·HW, lies in at most MASKED_SLOTS aligned vec4s from ⌊s/4⌋;
-// a vec4's components outside the plane (a neighbouring plane's values) are masked out.
+// The reductions four values at a time (stats4, backward_reduce4; N·C·HW a multiple of 4):
+// plane n of channel c, elements s .. s + HW − 1 with s = (n·C + c)·HW, lies in at most
+// masked_slots() aligned vec4s from ⌊s/4⌋; a vec4's components outside the plane (a
+// neighbouring plane's values) are masked out. Where HW is a multiple of 4 the slots are
+// exactly the plane's vec4s and nothing is masked.
 fn masked_slots() -> u32 {
+    if (HW % 4u == 0u) { return HW / 4u; }
     return (HW + 2u) / 4u + 1u;
 }
 
@@ -575,10 +505,11 @@ fn chan_merge(a: vec3<f32>, b: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(n, a.y + d * f, a.z + b.z + d * d * a.x * f);
 }
 
-// stats4 with a count per component (masked components do not count).
+// stats with four Welford accumulators per thread, one per component (masked components do
+// not count), merged by Chan's formula before the workgroup's tree.
 @compute @workgroup_size(WG)
-fn stats4_masked(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                 @builtin(local_invocation_index) lid: u32) {
+fn stats4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_index) lid: u32) {
     let c = wid.y * nwg.x + wid.x;
     if (c >= p.c) { return; }
     var k4 = vec4<f32>(0.0);
@@ -604,10 +535,11 @@ fn stats4_masked(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     }
 }
 
-// backward_reduce4 with the components outside the channel's planes masked out.
+// backward_reduce with vec4 accumulators (components outside the channel's planes masked
+// out), summed across components before the tree.
 @compute @workgroup_size(WG)
-fn backward_reduce4_masked(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                           @builtin(local_invocation_index) lid: u32) {
+fn backward_reduce4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                    @builtin(local_invocation_index) lid: u32) {
     let c = wid.y * nwg.x + wid.x;
     if (c >= p.c) { return; }
     let mean = saved_b[2u * c];

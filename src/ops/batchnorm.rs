@@ -52,9 +52,6 @@ pub const STATS4: KernelSpec = KernelSpec::new(&FAMILY, "stats4", &[R, RW, RW, R
 pub const NORMALIZE4: KernelSpec = KernelSpec::new(&FAMILY, "normalize4", &[R, R, R, R, RW]);
 pub const BACKWARD_REDUCE4: KernelSpec = KernelSpec::new(&FAMILY, "backward_reduce4", &[R, R, R, RW, RW, RW, R, R]);
 pub const BACKWARD_INPUT4: KernelSpec = KernelSpec::new(&FAMILY, "backward_input4", &[R, R, R, R, R, RW, R]);
-pub const STATS4_MASKED: KernelSpec = KernelSpec::new(&FAMILY, "stats4_masked", &[R, RW, RW, RW]);
-pub const BACKWARD_REDUCE4_MASKED: KernelSpec =
-    KernelSpec::new(&FAMILY, "backward_reduce4_masked", &[R, R, R, RW, RW, RW, R, R]);
 
 const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
@@ -92,16 +89,6 @@ impl Passes {
         } else {
             Width::One
         }
-    }
-}
-
-/// A reduction's kernel: [scalar, vec4, vec4 masked]; the masked one where planes are not
-/// whole vec4s (its vec4s also hold a neighbouring plane's values).
-fn reduction_kernel(width: Width, d: &Dims, [scalar, whole, masked]: [&'static KernelSpec; 3]) -> &'static KernelSpec {
-    match width {
-        Width::One => scalar,
-        Width::Four if d.hw.is_multiple_of(4) => whole,
-        Width::Four => masked,
     }
 }
 
@@ -188,7 +175,7 @@ impl Backward for BatchNormBackward {
         p.activation = self.activation;
         let width = self.passes.width(&d, &[g, x]);
         gpu.dispatch(
-            reduction_kernel(width, &d, [&BACKWARD_REDUCE, &BACKWARD_REDUCE4, &BACKWARD_REDUCE4_MASKED]),
+            if width == Width::Four { &BACKWARD_REDUCE4 } else { &BACKWARD_REDUCE },
             &shape_overrides(&d),
             &p,
             &[
@@ -297,7 +284,7 @@ pub fn batch_norm_with(
             p.factor = factor;
             p.update_running = update_running as u32;
             p.training = 1;
-            let stats = reduction_kernel(passes.width(&d, &[x]), &d, [&STATS, &STATS4, &STATS4_MASKED]);
+            let stats = if passes.width(&d, &[x]) == Width::Four { &STATS4 } else { &STATS };
             gpu.dispatch(
                 stats,
                 &shape_overrides(&d),

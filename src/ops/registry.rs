@@ -39,8 +39,6 @@ pub static KERNELS: &[KernelSpec] = &[
     batchnorm::NORMALIZE4,
     batchnorm::BACKWARD_REDUCE4,
     batchnorm::BACKWARD_INPUT4,
-    batchnorm::STATS4_MASKED,
-    batchnorm::BACKWARD_REDUCE4_MASKED,
     conv_dense::FORWARD,
     conv_dense::FORWARD_TILED,
     conv_dense::FORWARD_ROWS,
