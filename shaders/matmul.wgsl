@@ -275,6 +275,51 @@ fn tile_step(t: ptr<function, Tile>, a0: vec4<f32>, a1: vec4<f32>, b0: vec4<f32>
     (*t).c7_0 = fma(s, b0, (*t).c7_0); (*t).c7_1 = fma(s, b1, (*t).c7_1); (*t).c7_2 = fma(s, b2, (*t).c7_2); (*t).c7_3 = fma(s, b3, (*t).c7_3);
 }
 
+// One k step's operands of the tile: A's two row vec4s, B's four column groups.
+struct Step {
+    a0: vec4<f32>,
+    a1: vec4<f32>,
+    b0: vec4<f32>,
+    b1: vec4<f32>,
+    b2: vec4<f32>,
+    b3: vec4<f32>,
+}
+
+// c + a.x·b0 + a.y·b1 + a.z·b2 + a.w·b3, fused in that order (tile_step's order over k).
+fn fma4(c: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> vec4<f32> {
+    return fma(vec4<f32>(a.w), b3, fma(vec4<f32>(a.z), b2, fma(vec4<f32>(a.y), b1, fma(vec4<f32>(a.x), b0, c))));
+}
+
+// Four k steps of the tile, each accumulator written once: lavapipe masks every write to a
+// variable carried by a loop (a load, a blend and a store), so tile_step's 32 writes per k
+// cost more than its FMAs; here they are 32 per four k, and the sums keep tile_step's order.
+fn tile_step4(t: ptr<function, Tile>, s0: Step, s1: Step, s2: Step, s3: Step) {
+    let r0 = vec4<f32>(s0.a0.x, s1.a0.x, s2.a0.x, s3.a0.x);
+    (*t).c0_0 = fma4((*t).c0_0, r0, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c0_1 = fma4((*t).c0_1, r0, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c0_2 = fma4((*t).c0_2, r0, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c0_3 = fma4((*t).c0_3, r0, s0.b3, s1.b3, s2.b3, s3.b3);
+    let r1 = vec4<f32>(s0.a0.y, s1.a0.y, s2.a0.y, s3.a0.y);
+    (*t).c1_0 = fma4((*t).c1_0, r1, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c1_1 = fma4((*t).c1_1, r1, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c1_2 = fma4((*t).c1_2, r1, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c1_3 = fma4((*t).c1_3, r1, s0.b3, s1.b3, s2.b3, s3.b3);
+    let r2 = vec4<f32>(s0.a0.z, s1.a0.z, s2.a0.z, s3.a0.z);
+    (*t).c2_0 = fma4((*t).c2_0, r2, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c2_1 = fma4((*t).c2_1, r2, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c2_2 = fma4((*t).c2_2, r2, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c2_3 = fma4((*t).c2_3, r2, s0.b3, s1.b3, s2.b3, s3.b3);
+    let r3 = vec4<f32>(s0.a0.w, s1.a0.w, s2.a0.w, s3.a0.w);
+    (*t).c3_0 = fma4((*t).c3_0, r3, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c3_1 = fma4((*t).c3_1, r3, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c3_2 = fma4((*t).c3_2, r3, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c3_3 = fma4((*t).c3_3, r3, s0.b3, s1.b3, s2.b3, s3.b3);
+    let r4 = vec4<f32>(s0.a1.x, s1.a1.x, s2.a1.x, s3.a1.x);
+    (*t).c4_0 = fma4((*t).c4_0, r4, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c4_1 = fma4((*t).c4_1, r4, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c4_2 = fma4((*t).c4_2, r4, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c4_3 = fma4((*t).c4_3, r4, s0.b3, s1.b3, s2.b3, s3.b3);
+    let r5 = vec4<f32>(s0.a1.y, s1.a1.y, s2.a1.y, s3.a1.y);
+    (*t).c5_0 = fma4((*t).c5_0, r5, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c5_1 = fma4((*t).c5_1, r5, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c5_2 = fma4((*t).c5_2, r5, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c5_3 = fma4((*t).c5_3, r5, s0.b3, s1.b3, s2.b3, s3.b3);
+    let r6 = vec4<f32>(s0.a1.z, s1.a1.z, s2.a1.z, s3.a1.z);
+    (*t).c6_0 = fma4((*t).c6_0, r6, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c6_1 = fma4((*t).c6_1, r6, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c6_2 = fma4((*t).c6_2, r6, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c6_3 = fma4((*t).c6_3, r6, s0.b3, s1.b3, s2.b3, s3.b3);
+    let r7 = vec4<f32>(s0.a1.w, s1.a1.w, s2.a1.w, s3.a1.w);
+    (*t).c7_0 = fma4((*t).c7_0, r7, s0.b0, s1.b0, s2.b0, s3.b0); (*t).c7_1 = fma4((*t).c7_1, r7, s0.b1, s1.b1, s2.b1, s3.b1);
+    (*t).c7_2 = fma4((*t).c7_2, r7, s0.b2, s1.b2, s2.b2, s3.b2); (*t).c7_3 = fma4((*t).c7_3, r7, s0.b3, s1.b3, s2.b3, s3.b3);
+}
+
 // The workgroup's shape (threads along n × along m, 64 in all) is specialised to the matrix:
 // a short M (a projection to 16 or 24 channels) gets fewer thread rows and more columns, so
 // no thread recomputes clamped rows that are never stored.
@@ -372,13 +417,23 @@ fn b_texel(i: u32) -> vec4<f32> {
 fn gemm_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let ix = tiled_index(wid, lid);
     var t: Tile;
-    for (var k = 0u; k < p.k; k++) {
-        let kb = k * ix.k_stride;
-        let ka = ix.a_base + k * ix.m4;
-        tile_step(&t, a_texel(ka + ix.ra0), a_texel(ka + ix.ra1), b_texel(ix.ob.x + kb), b_texel(ix.ob.y + kb),
-                  b_texel(ix.ob.z + kb), b_texel(ix.ob.w + kb));
+    var k = 0u;
+    for (; k + 4u <= p.k; k += 4u) {
+        tile_step4(&t, texel_step(ix, k), texel_step(ix, k + 1u), texel_step(ix, k + 2u), texel_step(ix, k + 3u));
+    }
+    for (; k < p.k; k++) {
+        let s = texel_step(ix, k);
+        tile_step(&t, s.a0, s.a1, s.b0, s.b1, s.b2, s.b3);
     }
     tiled_store(ix, &t);
+}
+
+// The operands of k step k of a gemm_tiled_texels thread.
+fn texel_step(ix: TiledIndex, k: u32) -> Step {
+    let kb = k * ix.k_stride;
+    let ka = ix.a_base + k * ix.m4;
+    return Step(a_texel(ka + ix.ra0), a_texel(ka + ix.ra1), b_texel(ix.ob.x + kb), b_texel(ix.ob.y + kb),
+                b_texel(ix.ob.z + kb), b_texel(ix.ob.w + kb));
 }
 
 // Grid: x = blocks of 64 threads over the (M/4)·(N/4) output blocks, y (and z past 65 535) =
@@ -573,6 +628,21 @@ fn shifted(lo: vec4<f32>, hi: vec4<f32>, r: u32) -> vec4<f32> {
     return select(select(select(lo, v1, r == 1u), v2, r == 2u), v3, r == 3u);
 }
 
+// The operands of k step k of a gemm_planes_texels thread whose B row 0 starts at element s.
+// (Four steps per loop iteration, as gemm_tiled_texels, measured 0–20 % slower here.)
+fn planes_step(s: u32, k: u32, m4: u32, ra0: u32, ra1: u32) -> Step {
+    let e = s + k * PLANE;
+    let q = e / 4u;
+    let r = e % 4u;
+    let x0 = b_texel(q);
+    let x1 = b_texel(q + 1u);
+    let x2 = b_texel(q + 2u);
+    let x3 = b_texel(q + 3u);
+    let x4 = b_texel(q + 4u);
+    return Step(a_texel(k * m4 + ra0), a_texel(k * m4 + ra1), shifted(x0, x1, r), shifted(x1, x2, r), shifted(x2, x3, r),
+                shifted(x3, x4, r));
+}
+
 // Stores the first `count` (≤ 16) of one row's 16 columns, which start at element `base`.
 fn plane_store_run(row: u32, base: u32, count: u32, v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
     if (row >= p.m) { return; }
@@ -598,19 +668,11 @@ fn gemm_planes_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
     let m4 = p.m / 4u;
     let ra0 = min(row0 / 4u, m4 - 1u);
     let ra1 = min(row0 / 4u + 1u, m4 - 1u);
-    var s = img * p.k * PLANE + p0; // element index of B[img, k, p0]
+    let s = img * p.k * PLANE + p0; // element index of B[img, 0, p0]
     var t: Tile;
     for (var k = 0u; k < p.k; k++) {
-        let q = s / 4u;
-        let r = s % 4u;
-        let x0 = b_texel(q);
-        let x1 = b_texel(q + 1u);
-        let x2 = b_texel(q + 2u);
-        let x3 = b_texel(q + 3u);
-        let x4 = b_texel(q + 4u);
-        tile_step(&t, a_texel(k * m4 + ra0), a_texel(k * m4 + ra1), shifted(x0, x1, r), shifted(x1, x2, r),
-                  shifted(x2, x3, r), shifted(x3, x4, r));
-        s += PLANE;
+        let st = planes_step(s, k, m4, ra0, ra1);
+        tile_step(&t, st.a0, st.a1, st.b0, st.b1, st.b2, st.b3);
     }
     if (tile >= images * tiles) { return; }
     let base = img * p.m * PLANE + p0;
