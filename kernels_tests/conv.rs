@@ -84,6 +84,9 @@ fn depthwise_conv_forward_and_backward() {
             (3, 72, 11, 13, 5, 2),
             (1, 120, 9, 15, 5, 1),
             (2, 16, 35, 30, 3, 2),
+            // Rows of ≥ 24 outputs: the weight gradient's items of 8 (rows not a multiple of 8).
+            (1, 5, 7, 53, 3, 1),
+            (2, 6, 9, 61, 5, 2),
         ] {
             check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
         }
@@ -98,8 +101,11 @@ fn dense_conv_forward_and_backward() {
     // The stem (3 → 16, 3×3, stride 2, pad 1) at odd sizes (135 → 68), and other dense cases.
     check(&Case { n: 1, cin: 3, cout: 16, h: 135, w: 41, k: 3, stride: 2, pad: 1, groups: 1, bias: false }, &mut rng);
     check(&Case { n: 3, cin: 3, cout: 16, h: 17, w: 23, k: 3, stride: 2, pad: 1, groups: 1, bias: true }, &mut rng);
+    check(&Case { n: 1, cin: 3, cout: 16, h: 19, w: 57, k: 3, stride: 2, pad: 1, groups: 1, bias: false }, &mut rng);
     check(&Case { n: 2, cin: 5, cout: 7, h: 8, w: 9, k: 5, stride: 1, pad: 2, groups: 1, bias: true }, &mut rng);
     check(&Case { n: 1, cin: 2, cout: 3, h: 6, w: 6, k: 3, stride: 3, pad: 0, groups: 1, bias: false }, &mut rng);
+    // Stride 4: the weight gradient's window of 8 outputs (31 inputs) does not fit, so items of 4.
+    check(&Case { n: 2, cin: 2, cout: 3, h: 13, w: 29, k: 3, stride: 4, pad: 1, groups: 1, bias: false }, &mut rng);
 }
 
 #[test]

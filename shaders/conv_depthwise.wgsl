@@ -55,7 +55,9 @@ fn act(v: f32) -> f32 {
     return v;
 }
 const MAX_TAPS: u32 = 25u;   // kernels up to 5×5 in backward_weight
-const TILE: u32 = 4u;        // outputs per thread in forward_tiled
+// Outputs per item of backward_weight: 4 or 8, its window (W_TILE − 1)·stride + k ≤
+// MAX_FWD_WINDOW inputs (launcher-checked).
+override W_TILE: u32 = 4u;
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
@@ -390,10 +392,10 @@ fn backward_input_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wor
 }
 
 // dw[c, ky, kx] = Σ_{n, oy, ox} dy[n, c, oy, ox] · x[n, c, oy·s − pad + ky, ox·s − pad + kx].
-// One workgroup per channel. Each thread takes items of TILE consecutive outputs of one row
+// One workgroup per channel. Each thread takes items of W_TILE consecutive outputs of one row
 // (as forward_tiled): per kernel row it loads the input window once into registers and
-// reuses it for the TILE outputs, so 4 outputs cost TILE + k·((TILE − 1)·s + k) loads instead
-// of TILE·(1 + k²). The kernel size and stride are the override constants KSIZE and STRIDE, so
+// reuses it for the W_TILE outputs, so T outputs cost T + k·((T − 1)·s + k) loads instead
+// of T·(1 + k²). The kernel size and stride are the override constants KSIZE and STRIDE, so
 // the tap loops have constant bounds and the accumulators stay in registers. Items are
 // stepped by WG with the quotient and remainder computed once, and the image of an item's
 // row found by dividing by the constant OUT_H. p.c counts the workgroups' channels (pairs).
@@ -424,7 +426,7 @@ struct WItems {
 }
 
 fn w_items(lid: u32) -> WItems {
-    let tiles = (p.ow + TILE - 1u) / TILE;
+    let tiles = (p.ow + W_TILE - 1u) / W_TILE;
     return WItems(lid % tiles, lid / tiles, tiles, WG % tiles, WG / tiles);
 }
 
@@ -450,21 +452,30 @@ struct WItemAt {
 fn w_item_at(it: WItems, ch: WChannels) -> WItemAt {
     let n = it.r / OUT_H;
     let oy = it.r - n * OUT_H;
-    let ox0 = it.tile * TILE;
+    let ox0 = it.tile * W_TILE;
     return WItemAt(oy, ox0, ((n * ch.g_channels + ch.gc) * p.oh + oy) * p.ow, (n * ch.x_channels + ch.xc) * p.h * p.w,
                    i32(ox0 * STRIDE) - i32(p.pad));
 }
 
 fn w_span() -> u32 {
-    return (TILE - 1u) * STRIDE + KSIZE;
+    return (W_TILE - 1u) * STRIDE + KSIZE;
 }
 
-// One kernel row's taps: the item's 4 output gradients against the row's input window.
-fn w_row_taps(acc: ptr<function, array<f32, MAX_TAPS>>, ky: u32, gv: vec4<f32>,
+// One kernel row's taps: the item's output gradients (gw[0 .. W_TILE]) against the row's
+// input window. With 8 outputs an accumulator is written once per 8 products: lavapipe
+// masks every write to a variable carried by the item loop (a load, a blend and a store).
+fn w_row_taps(acc: ptr<function, array<f32, MAX_TAPS>>, ky: u32, gw: ptr<function, array<f32, MAX_FWD_WINDOW>>,
               win: ptr<function, array<f32, MAX_FWD_WINDOW>>) {
+    let lo = vec4<f32>((*gw)[0], (*gw)[1], (*gw)[2], (*gw)[3]);
+    let hi = vec4<f32>((*gw)[4], (*gw)[5], (*gw)[6], (*gw)[7]);
     for (var kx = 0u; kx < KSIZE; kx++) {
         let xs = vec4<f32>((*win)[kx], (*win)[STRIDE + kx], (*win)[2u * STRIDE + kx], (*win)[3u * STRIDE + kx]);
-        (*acc)[ky * KSIZE + kx] += dot(gv, xs);
+        var v = dot(lo, xs);
+        if (W_TILE == 8u) {
+            let s4 = 4u * STRIDE + kx;
+            v += dot(hi, vec4<f32>((*win)[s4], (*win)[s4 + STRIDE], (*win)[s4 + 2u * STRIDE], (*win)[s4 + 3u * STRIDE]));
+        }
+        (*acc)[ky * KSIZE + kx] += v;
     }
 }
 
@@ -500,9 +511,9 @@ fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     loop {
         if (it.r >= p.n * p.oh) { break; }
         let at = w_item_at(it, ch);
-        var gv = vec4<f32>(0.0);
-        for (var j = 0u; j < TILE; j++) {
-            if (at.ox0 + j < p.ow) { gv[j] = g[at.grow + at.ox0 + j]; }
+        var gw: array<f32, MAX_FWD_WINDOW>; // zero past the row's end
+        for (var j = 0u; j < W_TILE; j++) {
+            if (at.ox0 + j < p.ow) { gw[j] = g[at.grow + at.ox0 + j]; }
         }
         for (var ky = 0u; ky < KSIZE; ky++) {
             let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
@@ -514,7 +525,7 @@ fn backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
                 let inside = ix >= 0 && ix < i32(p.w);
                 win[j] = select(0.0, x_for_w[xrow + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
             }
-            w_row_taps(&acc, ky, gv, &win);
+            w_row_taps(&acc, ky, &gw, &win);
         }
         w_next(&it);
     }
@@ -537,14 +548,13 @@ fn backward_weight_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wo
         if (it.r >= p.n * p.oh) { break; }
         let at = w_item_at(it, ch);
         var gw: array<f32, MAX_FWD_WINDOW>;
-        texel_window(x_texels, i32(at.grow + at.ox0), TILE, i32(at.ox0), p.ow, &gw);
-        let gv = vec4<f32>(gw[0], gw[1], gw[2], gw[3]);
+        texel_window(x_texels, i32(at.grow + at.ox0), W_TILE, i32(at.ox0), p.ow, &gw);
         for (var ky = 0u; ky < KSIZE; ky++) {
             let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
             if (iy < 0 || iy >= i32(p.h)) { continue; }
             var win: array<f32, MAX_FWD_WINDOW>;
             texel_window(x2_texels, i32(at.x0 + u32(iy) * p.w) + at.ix0, w_span(), at.ix0, p.w, &win);
-            w_row_taps(&acc, ky, gv, &win);
+            w_row_taps(&acc, ky, &gw, &win);
         }
         w_next(&it);
     }

@@ -25,7 +25,8 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
         ov::DENSE_CIN,
         ov::ACT,
         ov::FWD_TILE,
-        ov::PAD
+        ov::PAD,
+        ov::W_TILE
     ]
 );
 
@@ -44,6 +45,7 @@ pub mod ov {
     pub const DENSE_CIN: Override<u32> = Override::<u32>::new("DENSE_CIN");
     pub const ACT: Override<u32> = Override::<u32>::new("ACT");
     pub const FWD_TILE: Override<u32> = Override::<u32>::new("FWD_TILE");
+    pub const W_TILE: Override<u32> = Override::<u32>::new("W_TILE");
     pub const PAD: Override<u32> = Override::<u32>::new("PAD");
 }
 
@@ -281,6 +283,18 @@ pub fn weight_gradient_fits(k: usize, stride: usize) -> bool {
     k * k <= MAX_TAPS && (TILE - 1) * stride + k <= MAX_WINDOW
 }
 
+/// Outputs per item of the weight gradient: 8 (half the accumulator writes per product)
+/// where the window of 8 fits the shader's arrays and rows are long enough to fill items of
+/// 8; else 4 (on short rows, such as 15 columns, fewer items leave the workgroup's fixed-order
+/// tree a larger share: measured slower).
+fn weight_gradient_tile(k: usize, stride: usize, ow: usize) -> usize {
+    if 7 * stride + k <= MAX_FWD_WINDOW && ow >= 24 {
+        8
+    } else {
+        TILE
+    }
+}
+
 /// A dense convolution's weight gradient on the same tiles: each (co, ci) pair of its
 /// [cout, cin, k, k] weight is the correlation of dy's channel co with x's channel ci, which
 /// is what a depthwise weight gradient computes per channel (`conv_dense::backward_weight`
@@ -321,6 +335,7 @@ fn tap_weight_gradient(
             ov::KSIZE.set(s.k),
             ov::OUT_H.set(s.oh),
             ov::DENSE_CIN.set(dense_cin.unwrap_or(0)),
+            ov::W_TILE.set(weight_gradient_tile(s.k, s.cfg.stride, s.ow)),
         ],
         &p,
         &[g.binding(), x.binding(), dw.binding()],
