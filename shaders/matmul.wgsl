@@ -18,7 +18,8 @@
 //                with M, N, the batch strides and the offsets multiples of 4: every load is
 //                a vec4, each thread computes an 8×16 block (32 vec4 accumulators held in
 //                named variables, which lavapipe keeps in registers where arrays spill), and
-//                stores are vec4. Per k: 2 + 4 vec4 loads feed 32 vec4 FMAs.
+//                stores are vec4. Per k: 2 + 4 vec4 loads feed 32 vec4 FMAs (through texel
+//                mirrors four k steps per loop iteration, see tile_step4).
 //                With PLANE4 > 0 (planes mode) B and C are NCHW batches of images whose
 //                planes are 4·PLANE4 pixels, side by side as the columns of one product.
 //   gemm_nt_dot  partial products P[b·chunks + j] = A[b][:, K_j] · B[b][:, K_j]ᵀ for A [M, K]
@@ -628,21 +629,6 @@ fn shifted(lo: vec4<f32>, hi: vec4<f32>, r: u32) -> vec4<f32> {
     return select(select(select(lo, v1, r == 1u), v2, r == 2u), v3, r == 3u);
 }
 
-// The operands of k step k of a gemm_planes_texels thread whose B row 0 starts at element s.
-// (Four steps per loop iteration, as gemm_tiled_texels, measured 0–20 % slower here.)
-fn planes_step(s: u32, k: u32, m4: u32, ra0: u32, ra1: u32) -> Step {
-    let e = s + k * PLANE;
-    let q = e / 4u;
-    let r = e % 4u;
-    let x0 = b_texel(q);
-    let x1 = b_texel(q + 1u);
-    let x2 = b_texel(q + 2u);
-    let x3 = b_texel(q + 3u);
-    let x4 = b_texel(q + 4u);
-    return Step(a_texel(k * m4 + ra0), a_texel(k * m4 + ra1), shifted(x0, x1, r), shifted(x1, x2, r), shifted(x2, x3, r),
-                shifted(x3, x4, r));
-}
-
 // Stores the first `count` (≤ 16) of one row's 16 columns, which start at element `base`.
 fn plane_store_run(row: u32, base: u32, count: u32, v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
     if (row >= p.m) { return; }
@@ -668,11 +654,21 @@ fn gemm_planes_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
     let m4 = p.m / 4u;
     let ra0 = min(row0 / 4u, m4 - 1u);
     let ra1 = min(row0 / 4u + 1u, m4 - 1u);
-    let s = img * p.k * PLANE + p0; // element index of B[img, 0, p0]
+    var s = img * p.k * PLANE + p0; // element index of B[img, k, p0]
     var t: Tile;
+    // One k step per iteration: gemm_tiled_texels' four (tile_step4) measured 0–20 % slower
+    // here, the four steps' 20 texels and their shifts spilling.
     for (var k = 0u; k < p.k; k++) {
-        let st = planes_step(s, k, m4, ra0, ra1);
-        tile_step(&t, st.a0, st.a1, st.b0, st.b1, st.b2, st.b3);
+        let q = s / 4u;
+        let r = s % 4u;
+        let x0 = b_texel(q);
+        let x1 = b_texel(q + 1u);
+        let x2 = b_texel(q + 2u);
+        let x3 = b_texel(q + 3u);
+        let x4 = b_texel(q + 4u);
+        tile_step(&t, a_texel(k * m4 + ra0), a_texel(k * m4 + ra1), shifted(x0, x1, r), shifted(x1, x2, r),
+                  shifted(x2, x3, r), shifted(x3, x4, r));
+        s += PLANE;
     }
     if (tile >= images * tiles) { return; }
     let base = img * p.m * PLANE + p0;
