@@ -108,6 +108,22 @@ fn bench_elementwise(c: &mut Criterion) {
     group.finish();
 }
 
+/// The residual add (a projection's output plus the block's input), scalar and four values
+/// per access: 16 images × 40 channels at 34×60.
+fn bench_add(c: &mut Criterion) {
+    let n = 16 * 40 * 34 * 60;
+    let (a, b, out) = (random(n, 7), random(n, 8), random(n, 9));
+    let mut group = c.benchmark_group("elementwise/add_16x40x34x60");
+    group.sample_size(10).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(2));
+    group.throughput(Throughput::Bytes((n * 12) as u64));
+    for (label, vec4) in [("scalar", false), ("vec4", true)] {
+        group.bench_function(label, |bench| {
+            bench.iter_custom(|iters| timed(iters, || elementwise::add_into(&a, &b, &out, vec4).unwrap()))
+        });
+    }
+    group.finish();
+}
+
 const PEAK_THREADS: usize = 65_536;
 const PEAK_ITERS: usize = 2_000;
 
@@ -587,6 +603,7 @@ fn main() {
     bench_peak(&mut c);
     bench_gemm(&mut c);
     bench_elementwise(&mut c);
+    bench_add(&mut c);
     bench_stem(&mut c);
     bench_depthwise(&mut c);
     bench_pointwise(&mut c);

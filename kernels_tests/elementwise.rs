@@ -142,6 +142,26 @@ fn add_mul_scale_forward_and_backward() {
 }
 
 #[test]
+fn add_kernels_write_the_exact_sum_into_poisoned_outputs() {
+    // The scalar kernel and add4 (four values per access, sizes that are multiples of 4) on
+    // NaN-poisoned outputs: an f32 addition is correctly rounded, so each output must be the
+    // CPU's f32 sum bit for bit (tolerance none).
+    let mut rng = rng("add_kernels");
+    for &n in &[1usize, 63, 64, 260, 4099, 65536] {
+        let (a, b) = (rng.uniform_vec(n, -3.0, 3.0), rng.uniform_vec(n, -3.0, 3.0));
+        let (at, bt) = (upload(&a, &[n]), upload(&b, &[n]));
+        let want: Vec<u32> = a.iter().zip(&b).map(|(&x, &y)| (x + y).to_bits()).collect();
+        for vec4 in [false, true] {
+            let out = relmobnet::Tensor::full(gpu(), [n], f32::NAN).unwrap();
+            elementwise::add_into(&at, &bt, &out, vec4).unwrap();
+            let got: Vec<u32> = out.to_vec().unwrap().iter().map(|v| v.to_bits()).collect();
+            let wrong = got.iter().zip(&want).position(|(g, w)| g != w);
+            assert!(wrong.is_none(), "add n={n} vec4={vec4}: element {wrong:?} is not the f32 sum");
+        }
+    }
+}
+
+#[test]
 fn fill_and_add_assign() {
     let mut rng = rng("fill_add_assign");
     for &n in SIZES {

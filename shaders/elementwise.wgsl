@@ -6,7 +6,8 @@
 //                                            (0 at x = -3 and 1 at x = 3, as PyTorch 2.x: the
 //                                            kinks take the outer slope; checked by a fixture)
 //   hardsigmoid(x) = relu6(x + 3) / 6;       d/dx = 1/6 if -3 < x < 3 else 0
-// plus add, mul, scale, fill and the in-place accumulate dst += alpha * src.
+// plus add (also four values per access: add4), mul, scale, fill and the in-place
+// accumulate dst += alpha * src.
 //
 // Threading: one invocation handles PER_THREAD consecutive elements; workgroups form a
 // 2-D grid (x fastest) so more than 65 535 workgroups fit one dispatch.
@@ -80,6 +81,19 @@ fn add(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let i = start + j;
         if (i < p.n) { out3[i] = in0[i] + in1[i]; }
     }
+}
+
+// add four values per access (N a multiple of 4, every operand 16-byte aligned): one vec4
+// per thread, 3 vec4 accesses instead of 12 scalar ones and their bounds checks.
+@group(0) @binding(1) var<storage, read> in0_4: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> in1_4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> out3_4: array<vec4<f32>>;
+
+@compute @workgroup_size(WG)
+fn add4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    if (i < p.n / 4u) { out3_4[i] = in0_4[i] + in1_4[i]; }
 }
 
 @compute @workgroup_size(WG)

@@ -353,6 +353,7 @@ pub const fn elementwise_spec(entry: &'static str, storage: &'static [crate::gpu
 pub const FILL: KernelSpec = elementwise_spec("fill", &[RW]);
 pub const ADD_ASSIGN: KernelSpec = elementwise_spec("add_assign", &[R, RW]);
 pub const ADD: KernelSpec = elementwise_spec("add", &[R, R, RW]);
+pub const ADD4: KernelSpec = elementwise_spec("add4", &[R, R, RW]);
 
 const WG: u32 = 64;
 
@@ -417,8 +418,19 @@ pub fn add_assign(dst: &Tensor, src: &Tensor) -> Result<()> {
 
 /// `a + b` into a fresh tensor (no autograd).
 pub fn add_new(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    same_shape("add", a, b)?;
     let out = Tensor::uninit(a.gpu(), a.shape().clone())?;
-    launch_elementwise(&ADD, &[a, b, &out], a.numel(), false, 0.0, ElementwiseLaunch::default())?;
+    add_into(a, b, &out, true)?;
     Ok(out)
+}
+
+/// `out = a + b`, four values per access where `vec4` allows it and the sizes and offsets
+/// do (`add4`), else the scalar kernel; tests run both.
+#[doc(hidden)]
+pub fn add_into(a: &Tensor, b: &Tensor, out: &Tensor, vec4: bool) -> Result<()> {
+    same_shape("add", a, b)?;
+    same_shape("add", a, out)?;
+    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
+    let spec = if vec4 && a.numel().is_multiple_of(4) && [a, b, out].iter().all(|t| aligned(t)) { &ADD4 } else { &ADD };
+    // add4 takes one vec4 per invocation: 4 elements, as the scalar kernel's default.
+    launch_elementwise(spec, &[a, b, out], a.numel(), false, 0.0, ElementwiseLaunch::default())
 }

@@ -9,8 +9,9 @@ use crate::ops::{R, RW};
 use crate::tensor::Tensor;
 
 pub use crate::tensor::{
-    add_assign, axpy_assign, elementwise_ov as ov, elementwise_spec as spec, fill, launch_elementwise as launch,
-    same_shape, ElementwiseLaunch as Launch, ElementwiseParams as Params, ADD, ADD_ASSIGN, ELEMENTWISE as FAMILY, FILL,
+    add_assign, add_into, axpy_assign, elementwise_ov as ov, elementwise_spec as spec, fill,
+    launch_elementwise as launch, same_shape, ElementwiseLaunch as Launch, ElementwiseParams as Params, ADD, ADD4,
+    ADD_ASSIGN, ELEMENTWISE as FAMILY, FILL,
 };
 
 pub const SCALE: KernelSpec = spec("scale", &[R, RW]);

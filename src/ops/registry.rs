@@ -56,6 +56,7 @@ pub static KERNELS: &[KernelSpec] = &[
     elementwise::SCALE,
     elementwise::ADD_ASSIGN,
     elementwise::ADD,
+    elementwise::ADD4,
     elementwise::MUL,
     elementwise::RELU_FORWARD,
     elementwise::HARDSWISH_FORWARD,
