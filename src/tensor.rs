@@ -431,6 +431,7 @@ pub fn add_into(a: &Tensor, b: &Tensor, out: &Tensor, vec4: bool) -> Result<()> 
     same_shape("add", a, out)?;
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
     let spec = if vec4 && a.numel().is_multiple_of(4) && [a, b, out].iter().all(|t| aligned(t)) { &ADD4 } else { &ADD };
-    // add4 takes one vec4 per invocation: 4 elements, as the scalar kernel's default.
-    launch_elementwise(spec, &[a, b, out], a.numel(), false, 0.0, ElementwiseLaunch::default())
+    // add4 takes one vec4 per invocation, so the grid is sized for 4 elements per thread
+    // (the scalar kernel then takes its 4 consecutive elements).
+    launch_elementwise(spec, &[a, b, out], a.numel(), false, 0.0, ElementwiseLaunch { per_thread: 4 })
 }

@@ -76,9 +76,12 @@ pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weigh
 pub const BACKWARD_WEIGHT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight_texels", &[T, T, RW]);
 
 const WG: usize = 64;
-/// TILE must match the shader's; MAX_WINDOW bounds backward_weight's window (the shader's
-/// window arrays hold MAX_FWD_WINDOW ≥ MAX_WINDOW).
+/// Outputs per thread of the 4-wide tiled kernels (forward_tiled's FWD_TILE and
+/// backward_weight's W_TILE default); MAX_WINDOW bounds backward_weight's window at that
+/// width (the shader's window arrays hold MAX_FWD_WINDOW ≥ MAX_WINDOW).
 const TILE: usize = 4;
+/// backward_weight's wide items (W_TILE = 8), used where `weight_gradient_tile` allows.
+const WIDE_W_TILE: usize = 8;
 const MAX_WINDOW: usize = 16;
 /// Largest kernel of backward_weight (MAX_TAPS = 25).
 const MAX_TAPS: usize = 25;
@@ -288,8 +291,8 @@ pub fn weight_gradient_fits(k: usize, stride: usize) -> bool {
 /// 8; else 4 (on short rows, such as 15 columns, fewer items leave the workgroup's fixed-order
 /// tree a larger share: measured slower).
 fn weight_gradient_tile(k: usize, stride: usize, ow: usize) -> usize {
-    if 7 * stride + k <= MAX_FWD_WINDOW && ow >= 24 {
-        8
+    if (WIDE_W_TILE - 1) * stride + k <= MAX_FWD_WINDOW && ow >= 24 {
+        WIDE_W_TILE
     } else {
         TILE
     }
