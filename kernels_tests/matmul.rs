@@ -13,7 +13,8 @@ use relmobnet::Tensor;
 use crate::common::*;
 
 /// (m, n, k): odd sizes for the scalar kernels, and multiples of 4 (with ragged tiles) that
-/// take the vec4 kernel when A is K-major.
+/// take the vec4 kernel when A is K-major, on each workgroup shape `tile_shape` picks
+/// (8 × 8 thread columns × rows: 24×36; 16 × 4: 68×132; 32 × 2: 16×1028; 64 × 1: 40×2000).
 const SHAPES: &[(usize, usize, usize)] = &[
     (1, 1, 1),
     (7, 13, 5),
@@ -26,6 +27,7 @@ const SHAPES: &[(usize, usize, usize)] = &[
     (132, 20, 3),
     (24, 36, 17),
     (16, 1028, 9),
+    (40, 2000, 6),
 ];
 const KERNELS: [GemmKernel; 3] = [GemmKernel::Naive, GemmKernel::TiledScalar, GemmKernel::Tiled];
 /// The two load paths of the vec4 kernel, run where its layout applies (`Tiled` picks one).
@@ -278,6 +280,9 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
         (64, 9, 13, 7),
         (40, 16, 264, 2),
         (8, 5, 20, 3),
+        // 40 rows over 128 column tiles: one thread row of 64 columns per workgroup.
+        (40, 5, 510, 4),
+        (40, 3, 68, 30),
     ] {
         let a = rng.uniform_vec(k * m, -1.0, 1.0);
         let b = rng.uniform_vec(images * k * plane, -1.0, 1.0);

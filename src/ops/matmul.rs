@@ -74,12 +74,48 @@ pub(crate) fn vec4_spec(a: &Tensor, b: &Tensor, which: GemmKernel) -> &'static K
     }
 }
 
-/// Thread rows and columns of a 64-thread vec4 GEMM workgroup for `m` output rows: 8 rows
-/// per thread row, up to 8 thread rows, the rest of the threads along n (16 columns each),
-/// so a short M (a projection to 16 or 24 channels) computes no clamped rows.
-pub(crate) fn tile_shape(m: usize) -> (usize, usize) {
-    let rows = m.div_ceil(8).next_power_of_two().min(8);
+/// Thread columns and rows of a 64-thread vec4 GEMM workgroup for `m` output rows and
+/// `col_tiles` thread tiles of 16 columns: each thread computes 8 rows × 16 columns, and the
+/// shape (8 thread rows and 8 columns, or 4 × 16, 2 × 32, 1 × 64) is the one that launches
+/// the fewest threads, clamped rows and columns included (ties: more thread rows). M = 80
+/// on 8 thread rows would compute 128 rows, 48 of them discarded; on 2 it computes 80.
+pub(crate) fn tile_shape(m: usize, col_tiles: usize) -> (usize, usize) {
+    let launched = |rows: usize| {
+        let cols = 64 / rows;
+        m.div_ceil(8 * rows) * rows * col_tiles.div_ceil(cols) * cols
+    };
+    let rows = [8, 4, 2, 1].into_iter().min_by_key(|&r| launched(r)).unwrap_or(8);
     (64 / rows, rows)
+}
+
+#[cfg(test)]
+mod tile_shape_tests {
+    use super::tile_shape;
+
+    /// Threads launched for m rows over col_tiles column tiles with a (cols, rows) shape.
+    fn launched(m: usize, col_tiles: usize, (cols, rows): (usize, usize)) -> usize {
+        m.div_ceil(8 * rows) * rows * col_tiles.div_ceil(cols) * cols
+    }
+
+    #[test]
+    fn the_shape_launches_no_more_threads_than_any_other_and_fits_the_rows() {
+        // The shapes the kernel tests rely on (kernels_tests/matmul.rs SHAPES).
+        assert_eq!(tile_shape(24, 3), (8, 8));
+        assert_eq!(tile_shape(68, 9), (16, 4));
+        assert_eq!(tile_shape(16, 65), (32, 2));
+        assert_eq!(tile_shape(40, 125), (64, 1));
+        // The model's short M: 80 rows on 2 thread rows (16 per workgroup), not 128 on 8.
+        assert_eq!(tile_shape(80, 1020), (32, 2));
+        for m in (4..=1024).step_by(4) {
+            for col_tiles in [1, 7, 64, 255, 1021] {
+                let shape = tile_shape(m, col_tiles);
+                assert_eq!(shape.0 * shape.1, 64, "m {m}");
+                for other in [(8, 8), (16, 4), (32, 2), (64, 1)] {
+                    assert!(launched(m, col_tiles, shape) <= launched(m, col_tiles, other), "m {m} {col_tiles}");
+                }
+            }
+        }
+    }
 }
 
 #[doc(hidden)]
@@ -249,7 +285,7 @@ impl Gemm {
         let bindings = [a.binding(), b.binding(), bias_t.binding(), c.binding()];
         let gpu = a.gpu();
         if vec4 {
-            let (cols, rows) = tile_shape(self.m);
+            let (cols, rows) = tile_shape(self.m, self.n.div_ceil(16));
             let overrides = [ov::TILED_COLS.set(cols), ov::TILED_ROWS.set(rows), ov::ACT.set(act as usize)];
             let groups = (self.n.div_ceil(16 * cols) as u32, self.m.div_ceil(8 * rows) as u32, batch);
             return gpu.dispatch(vec4_spec(a, b, which), &overrides, &params, &bindings, groups);

@@ -64,27 +64,33 @@ pub fn gemm_planes(
         bias_mode: if bias.is_some() { 2 } else { 0 },
         ..Params::default()
     };
-    let (tc, tr) = tile_shape(m);
-    let groups = (cols.div_ceil(16 * tc) as u32, m.div_ceil(8 * tr) as u32, 1);
-    if groups.0 > 65_535 {
-        return Err(Error::Limit(format!("gemm_planes: {cols} columns exceed the workgroup grid")));
-    }
     let bindings = [a_kmajor.binding(), b.binding(), bias.unwrap_or(a_kmajor).binding(), c.binding()];
     let gpu = a_kmajor.gpu();
     if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
         // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
+        let (tc, tr) = tile_shape(m, cols.div_ceil(16));
+        let groups = (cols.div_ceil(16 * tc) as u32, m.div_ceil(8 * tr) as u32, 1);
         let overrides =
             [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4), ov::ACT.set(act as usize)];
-        return gpu.dispatch(vec4_spec(a_kmajor, b, which), &overrides, &params, &bindings, groups);
+        return gpu.dispatch(vec4_spec(a_kmajor, b, which), &overrides, &params, &bindings, check_grid(groups, cols)?);
     }
+    // The texel kernel's column tiles of 16 pixels stay inside one image (gemm_planes_texels);
+    // the buffer kernel's run on across images.
+    let texels = use_texels(a_kmajor, b, which);
+    let col_tiles = if texels { images * plane.div_ceil(16) } else { cols.div_ceil(16) };
+    let (tc, tr) = tile_shape(m, col_tiles);
+    let groups = (col_tiles.div_ceil(tc) as u32, m.div_ceil(8 * tr) as u32, 1);
     let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane), ov::ACT.set(act as usize)];
-    if use_texels(a_kmajor, b, which) {
-        // Column tiles of 16 pixels inside one image (see gemm_planes_texels).
-        let tiles = images * plane.div_ceil(16);
-        let groups = (tiles.div_ceil(tc) as u32, groups.1, 1);
-        return gpu.dispatch(&GEMM_PLANES_TEXELS, &overrides, &params, &bindings, groups);
+    let spec = if texels { &GEMM_PLANES_TEXELS } else { &GEMM_PLANES };
+    gpu.dispatch(spec, &overrides, &params, &bindings, check_grid(groups, cols)?)
+}
+
+/// The grid's x dimension holds the column tiles; beyond the device's 65 535 an error.
+fn check_grid(groups: (u32, u32, u32), cols: usize) -> Result<(u32, u32, u32)> {
+    if groups.0 > 65_535 {
+        return Err(Error::Limit(format!("gemm_planes: {cols} columns exceed the workgroup grid")));
     }
-    gpu.dispatch(&GEMM_PLANES, &overrides, &params, &bindings, groups)
+    Ok(groups)
 }
 
 /// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
