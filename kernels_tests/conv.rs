@@ -198,6 +198,10 @@ fn pointwise_weight_gradient_kernels_match_reference() {
         (2, 12, 8, 17, 30),
         (3, 4, 8, 9, 15),
         (1, 8, 4, 23, 45),
+        // The GEMM route's K split into chunks of whole images: 8 chunks of 510 rows (dW),
+        // 2 chunks of 270 (dWᵀ, Cin < Cout).
+        (8, 8, 4, 17, 30),
+        (4, 4, 12, 9, 15),
     ] {
         let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
         let wv = rng.uniform_vec(cout * cin, -0.5, 0.5);

@@ -6,7 +6,7 @@ use crate::autograd::{record, Backward, GradSink};
 use crate::error::Result;
 use crate::ops::elementwise::{Activation, FusedActivation};
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
-use crate::ops::{conv_dense, conv_depthwise, layout, matmul_nchw, reduce};
+use crate::ops::{conv_dense, conv_depthwise, layout, matmul, matmul_nchw, reduce};
 
 pub use crate::ops::conv_shape::{output_size, Conv2dConfig, ConvPath, ConvShape};
 use crate::ops::output::{add_or_return, write_or_accumulate, Fresh};
@@ -273,19 +273,69 @@ pub fn pointwise_backward_weight_with(
             .map(|t| t.reshape([s.cout, s.cin, 1, 1]))
             .transpose();
     }
-    let k = s.n * hw;
+    small_planes_weight_gradient(g, x, s, into)
+}
+
+/// Rows of K (pixels) per chunk of the small-plane weight gradient's split K, at least.
+const SPLIT_MIN_ROWS: usize = 256;
+/// Workgroups the split aims for (a GEMM of a few hundred outputs per side is a handful).
+const SPLIT_WORKGROUPS: usize = 64;
+
+/// dW of a pointwise convolution over small planes: both operands transposed to [K, C]
+/// (K = images·H·W), then the vec4 GEMM over K split into chunks of whole images, one
+/// partial dW per chunk, summed in a fixed order. Unsplit, a 80×184 dW is 3 workgroups
+/// streaming K = 8160 rows each (one core idle a third of the time, B's rows out of cache
+/// by the next SIMD group); split, each workgroup's rows stay in L2.
+fn small_planes_weight_gradient(
+    g: &Tensor,
+    x: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    let hw = s.h * s.w;
     let xt = layout::transpose_batched(x, s.n, s.cin, hw)?; // [K, Cin]
     let gt = layout::transpose_batched(g, s.n, s.cout, hw)?; // [K, Cout]
-    let dw = if s.cin >= s.cout {
-        let dw = Tensor::uninit(g.gpu(), [s.cout, s.cin, 1, 1])?;
-        Gemm::new(s.cout, s.cin, k, true, false).run(&gt, &xt, Bias::None, &dw, false, GemmKernel::Tiled)?;
-        dw
-    } else {
-        let dwt = Tensor::uninit(g.gpu(), [s.cin, s.cout])?;
-        Gemm::new(s.cin, s.cout, k, true, false).run(&xt, &gt, Bias::None, &dwt, false, GemmKernel::Tiled)?;
-        layout::transpose2d(&dwt)?.reshape([s.cout, s.cin, 1, 1])?
+                                                             // The product's M is the smaller channel count (fewer clamped rows), dW or dWᵀ.
+    let direct = s.cin >= s.cout;
+    let (a, b, m, n) = if direct { (&gt, &xt, s.cout, s.cin) } else { (&xt, &gt, s.cin, s.cout) };
+    let (cols, rows) = matmul::tile_shape(m, n.div_ceil(16));
+    let splits = k_splits(s.n, hw, n.div_ceil(16 * cols) * m.div_ceil(8 * rows));
+    let kc = s.n / splits * hw;
+    let gemm = Gemm {
+        m,
+        n,
+        k: kc,
+        batch: splits,
+        trans_a: true,
+        trans_b: false,
+        a_batch_stride: kc * m,
+        b_batch_stride: kc * n,
+        c_batch_stride: m * n,
+        sum_batches: false,
     };
-    add_or_return(into, dw)
+    let partial = Tensor::uninit(g.gpu(), [splits, m * n])?;
+    gemm.run(a, b, Bias::None, &partial, false, GemmKernel::Tiled)?;
+    if direct {
+        let into_flat = into.map(|t| t.reshape([m * n])).transpose()?;
+        return reduce::sum_axis_into(&partial, 1, splits, m * n, 1.0, into_flat.as_ref())?
+            .map(|t| t.reshape([s.cout, s.cin, 1, 1]))
+            .transpose();
+    }
+    let dwt = reduce::sum_axis_into(&partial, 1, splits, m * n, 1.0, None)?.unwrap().reshape([m, n])?;
+    add_or_return(into, layout::transpose2d(&dwt)?.reshape([s.cout, s.cin, 1, 1])?)
+}
+
+/// Chunks of whole images to split K = images·hw into: the fewest that give the GEMM
+/// (`groups` workgroups unsplit) SPLIT_WORKGROUPS, with chunks of at least SPLIT_MIN_ROWS.
+fn k_splits(images: usize, hw: usize, groups: usize) -> usize {
+    let mut splits = 1;
+    for s in (2..=images).filter(|s| images.is_multiple_of(*s)) {
+        if splits * groups >= SPLIT_WORKGROUPS || images / s * hw < SPLIT_MIN_ROWS {
+            break;
+        }
+        splits = s;
+    }
+    splits
 }
 
 /// Bias gradient of any convolution: Σ over images and positions, per output channel.
