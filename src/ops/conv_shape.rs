@@ -4,6 +4,12 @@
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 
+/// Below this many pixels per image (or when H·W is not a multiple of 4), pointwise
+/// convolutions fold the images into the GEMM's N: [N, C, HW] → [C, N·HW] and back. Per-image
+/// GEMMs of a 3×6 map fill a 64×128 tile to 14 %; folded, 16 images fill it, and the vec4
+/// kernel applies. Above it the two extra copies cost more than the better tiles save.
+pub const FOLD_BELOW_PIXELS: usize = 1024;
+
 /// Stride, zero padding and groups of a convolution (square kernels, as in MobileNetV3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Conv2dConfig {

@@ -7,6 +7,7 @@ pub mod batchnorm;
 pub mod conv;
 pub mod conv_dense;
 pub mod conv_depthwise;
+pub mod conv_pointwise_weight;
 pub mod conv_shape;
 pub mod conv_transpose;
 pub mod elementwise;
