@@ -62,10 +62,15 @@ impl PipelineCache {
         let constants: Vec<(&str, f64)> = overrides.iter().map(|o| (o.name, o.value)).collect();
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = self.modules.entry(family.name).or_insert_with(|| {
-            device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            let desc = wgpu::ShaderModuleDescriptor {
                 label: Some(family.name),
                 source: wgpu::ShaderSource::Wgsl(family.source.into()),
-            })
+            };
+            // SAFETY: force_loop_bounding may be off only for shaders without infinite loops.
+            // These are the project's own WGSL (`shaders/`, embedded at build time), in which
+            // every loop is a `for` over a counter bounded by a uniform or override value.
+            // Bounds checks and the other runtime checks stay on.
+            unsafe { device.create_shader_module_trusted(desc, runtime_checks()) }
         });
         let mut entries = vec![wgpu::BindGroupLayoutEntry {
             binding: 0,
@@ -128,4 +133,12 @@ impl PipelineCache {
         self.pipelines.insert(key, cached.clone());
         Ok(cached)
     }
+}
+
+/// The runtime checks kernels are compiled with: all of wgpu's except the loop bound naga
+/// adds to every loop. On lavapipe that bound (a counter carried by each loop and a break
+/// on it) keeps LLVM from unrolling the constant-bound loops and adds a masked write per
+/// iteration: the vec4 GEMM ran 1.5× slower with it (docs/PERFORMANCE.md, seventh round).
+fn runtime_checks() -> wgpu::ShaderRuntimeChecks {
+    wgpu::ShaderRuntimeChecks { force_loop_bounding: false, ..wgpu::ShaderRuntimeChecks::checked() }
 }
