@@ -120,7 +120,8 @@ fn small_planes_weight_gradient(
     let hw = s.h * s.w;
     let xt = layout::transpose_batched(x, s.n, s.cin, hw)?; // [K, Cin]
     let gt = layout::transpose_batched(g, s.n, s.cout, hw)?; // [K, Cout]
-                                                             // The product's M is the smaller channel count (fewer clamped rows), dW or dWᵀ.
+
+    // The product's M is the smaller channel count (fewer clamped rows): dW or dWᵀ.
     let direct = s.cin >= s.cout;
     let (a, b, m, n) = if direct { (&gt, &xt, s.cout, s.cin) } else { (&xt, &gt, s.cin, s.cout) };
     let (cols, rows) = matmul::tile_shape(m, n.div_ceil(16));
