@@ -124,8 +124,9 @@ fn small_planes_weight_gradient(
     // The product's M is the smaller channel count (fewer clamped rows): dW or dWᵀ.
     let direct = s.cin >= s.cout;
     let (a, b, m, n) = if direct { (&gt, &xt, s.cout, s.cin) } else { (&xt, &gt, s.cin, s.cout) };
-    let (cols, rows) = matmul::tile_shape(m, n.div_ceil(16));
-    let splits = k_splits(s.n, hw, n.div_ceil(16 * cols) * m.div_ceil(8 * rows));
+    let col_tiles = n.div_ceil(16);
+    let (gx, gy) = matmul::tiled_groups(m, col_tiles, matmul::tile_shape(m, col_tiles));
+    let splits = k_splits(s.n, hw, gx * gy);
     let kc = s.n / splits * hw;
     let gemm = Gemm {
         m,

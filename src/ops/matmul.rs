@@ -80,22 +80,25 @@ pub(crate) fn vec4_spec(a: &Tensor, b: &Tensor, which: GemmKernel) -> &'static K
 /// the fewest threads, clamped rows and columns included (ties: more thread rows). M = 80
 /// on 8 thread rows would compute 128 rows, 48 of them discarded; on 2 it computes 80.
 pub(crate) fn tile_shape(m: usize, col_tiles: usize) -> (usize, usize) {
-    let launched = |rows: usize| {
-        let cols = 64 / rows;
-        m.div_ceil(8 * rows) * rows * col_tiles.div_ceil(cols) * cols
-    };
-    let rows = [8, 4, 2, 1].into_iter().min_by_key(|&r| launched(r)).unwrap_or(8);
+    let rows = [8, 4, 2, 1].into_iter().min_by_key(|&r| threads_launched(m, col_tiles, (64 / r, r))).unwrap_or(8);
     (64 / rows, rows)
+}
+
+/// Workgroups along the columns and the rows for `m` rows and `col_tiles` column tiles with
+/// the (cols, rows) shape.
+pub(crate) fn tiled_groups(m: usize, col_tiles: usize, (cols, rows): (usize, usize)) -> (usize, usize) {
+    (col_tiles.div_ceil(cols), m.div_ceil(8 * rows))
+}
+
+/// Threads a (cols, rows) workgroup shape launches, clamped rows and columns included.
+fn threads_launched(m: usize, col_tiles: usize, shape: (usize, usize)) -> usize {
+    let (x, y) = tiled_groups(m, col_tiles, shape);
+    x * y * 64
 }
 
 #[cfg(test)]
 mod tile_shape_tests {
-    use super::tile_shape;
-
-    /// Threads launched for m rows over col_tiles column tiles with a (cols, rows) shape.
-    fn launched(m: usize, col_tiles: usize, (cols, rows): (usize, usize)) -> usize {
-        m.div_ceil(8 * rows) * rows * col_tiles.div_ceil(cols) * cols
-    }
+    use super::{threads_launched, tile_shape};
 
     #[test]
     fn the_shape_launches_no_more_threads_than_any_other_and_fits_the_rows() {
@@ -111,7 +114,8 @@ mod tile_shape_tests {
                 let shape = tile_shape(m, col_tiles);
                 assert_eq!(shape.0 * shape.1, 64, "m {m}");
                 for other in [(8, 8), (16, 4), (32, 2), (64, 1)] {
-                    assert!(launched(m, col_tiles, shape) <= launched(m, col_tiles, other), "m {m} {col_tiles}");
+                    let (mine, theirs) = (threads_launched(m, col_tiles, shape), threads_launched(m, col_tiles, other));
+                    assert!(mine <= theirs, "m {m} {col_tiles}");
                 }
             }
         }
@@ -285,9 +289,11 @@ impl Gemm {
         let bindings = [a.binding(), b.binding(), bias_t.binding(), c.binding()];
         let gpu = a.gpu();
         if vec4 {
-            let (cols, rows) = tile_shape(self.m, self.n.div_ceil(16));
+            let col_tiles = self.n.div_ceil(16);
+            let (cols, rows) = tile_shape(self.m, col_tiles);
             let overrides = [ov::TILED_COLS.set(cols), ov::TILED_ROWS.set(rows), ov::ACT.set(act as usize)];
-            let groups = (self.n.div_ceil(16 * cols) as u32, self.m.div_ceil(8 * rows) as u32, batch);
+            let (gx, gy) = tiled_groups(self.m, col_tiles, (cols, rows));
+            let groups = (gx as u32, gy as u32, batch);
             return gpu.dispatch(vec4_spec(a, b, which), &overrides, &params, &bindings, groups);
         }
         let (spec, groups) = match which {

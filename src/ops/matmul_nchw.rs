@@ -5,7 +5,7 @@
 use crate::error::{Error, Result};
 use crate::ops::elementwise::FusedActivation;
 use crate::ops::matmul::{
-    ov, refuse_act_with_accumulate, tile_shape, use_texels, vec4_spec, GemmKernel, Params, GEMM_NT_DOT,
+    ov, refuse_act_with_accumulate, tile_shape, tiled_groups, use_texels, vec4_spec, GemmKernel, Params, GEMM_NT_DOT,
     GEMM_NT_DOT_TEXELS, GEMM_PLANES, GEMM_PLANES_TEXELS,
 };
 use crate::tensor::{expect_shape, Tensor};
@@ -69,28 +69,30 @@ pub fn gemm_planes(
     if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
         // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
         let (tc, tr) = tile_shape(m, cols.div_ceil(16));
-        let groups = (cols.div_ceil(16 * tc) as u32, m.div_ceil(8 * tr) as u32, 1);
+        let groups = planes_grid(m, cols.div_ceil(16), (tc, tr), cols)?;
         let overrides =
             [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4), ov::ACT.set(act as usize)];
-        return gpu.dispatch(vec4_spec(a_kmajor, b, which), &overrides, &params, &bindings, check_grid(groups, cols)?);
+        return gpu.dispatch(vec4_spec(a_kmajor, b, which), &overrides, &params, &bindings, groups);
     }
     // The texel kernel's column tiles of 16 pixels stay inside one image (gemm_planes_texels);
     // the buffer kernel's run on across images.
     let texels = use_texels(a_kmajor, b, which);
     let col_tiles = if texels { images * plane.div_ceil(16) } else { cols.div_ceil(16) };
     let (tc, tr) = tile_shape(m, col_tiles);
-    let groups = (col_tiles.div_ceil(tc) as u32, m.div_ceil(8 * tr) as u32, 1);
+    let groups = planes_grid(m, col_tiles, (tc, tr), cols)?;
     let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane), ov::ACT.set(act as usize)];
     let spec = if texels { &GEMM_PLANES_TEXELS } else { &GEMM_PLANES };
-    gpu.dispatch(spec, &overrides, &params, &bindings, check_grid(groups, cols)?)
+    gpu.dispatch(spec, &overrides, &params, &bindings, groups)
 }
 
-/// The grid's x dimension holds the column tiles; beyond the device's 65 535 an error.
-fn check_grid(groups: (u32, u32, u32), cols: usize) -> Result<(u32, u32, u32)> {
-    if groups.0 > 65_535 {
+/// The planes GEMM's grid: the column tiles along x, which must stay within the device's
+/// 65 535 workgroups (an error otherwise).
+fn planes_grid(m: usize, col_tiles: usize, shape: (usize, usize), cols: usize) -> Result<(u32, u32, u32)> {
+    let (gx, gy) = tiled_groups(m, col_tiles, shape);
+    if gx > 65_535 {
         return Err(Error::Limit(format!("gemm_planes: {cols} columns exceed the workgroup grid")));
     }
-    Ok(groups)
+    Ok((gx as u32, gy as u32, 1))
 }
 
 /// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
