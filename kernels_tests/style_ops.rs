@@ -5,7 +5,9 @@
 //! - padding and upsampling copy values: exact (max abs 0).
 //! - instance norm: the mean and variance are f32 sums of up to 13 000 values whose offset
 //!   (up to ±50) is large against their spread, so the mean carries ~1e-7 relative error,
-//!   ~5e-6 absolute, i.e. ~1e-5 in normalised units: rel L2 2e-5, max abs 1e-4.
+//!   ~5e-6 absolute, i.e. ~1e-5 in normalised units: rel L2 2e-5, max abs 1e-4, both
+//!   growing with the plane's conditioning (|offset| + 1)/σ where that is large (a 3-value
+//!   plane can have a small σ; see the test).
 //! - transposed convolution (gather and im2col + GEMM): sums of Cin·k² f32 products
 //!   (dot_tolerance; the GEMM's extra products are exact zeros).
 
@@ -52,8 +54,25 @@ fn instance_norm_with_relu_and_residual_matches_reference() {
             residual.then_some(f64s(&r)).as_deref(),
         );
         let label = format!("instance_norm {n}x{c}x{h}x{w} relu={relu} residual={residual}");
-        assert_close(&label, &y.to_vec().unwrap(), &want, 2e-5, 1e-4);
+        // The plane's f32 mean is off by ≈ u·(|offset| + 1) (u = 2⁻²⁴) and normalising
+        // divides that by σ, so x̂'s error grows with cond = (|offset| + 1)/σ: the limit is
+        // 6u·cond where that exceeds the fixed 2e-5 (cond > 56). Planes of many values have
+        // σ ≈ 0.58 (cond ≤ 90); the 3-value plane can have a small σ (a seed with cond 222
+        // measured 3.0e-5 = 2.3u·cond, against the fixed 2e-5).
+        let cond = (offset.abs() as f64 + 1.0) / min_plane_std(&x, h * w);
+        let rel = 2e-5f64.max(6.0 * 2f64.powi(-24) * cond);
+        assert_close(&label, &y.to_vec().unwrap(), &want, rel, 1e-4f64.max(3.0 * rel));
     }
+}
+
+/// The smallest standard deviation (biased, as instance norm's) over the planes of `x`.
+fn min_plane_std(x: &[f32], plane: usize) -> f64 {
+    x.chunks(plane)
+        .map(|p| {
+            let mean = p.iter().map(|&v| v as f64).sum::<f64>() / p.len() as f64;
+            (p.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / p.len() as f64).sqrt()
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 #[test]
