@@ -270,7 +270,12 @@ fn bench_depthwise(c: &mut Criterion) {
 fn bench_stem(c: &mut Criterion) {
     let b = conv_bench(8, 3, 16, 270, 480, 3, 2, 1);
     let mut group = layer_group(c, "conv_dense/stem_3to16_270x480", b.flops());
-    for v in [conv_dense::Variant::Direct, conv_dense::Variant::Tiled, conv_dense::Variant::Rows] {
+    for v in [
+        conv_dense::Variant::Direct,
+        conv_dense::Variant::Tiled,
+        conv_dense::Variant::Rows,
+        conv_dense::Variant::RowsTexels,
+    ] {
         let label = format!("{v:?}").to_lowercase();
         group.bench_function(format!("forward/{label}"), |bench| {
             bench.iter_custom(|iters| timed(iters, || drop(conv_dense::forward(&b.x, &b.w, None, &b.s, v).unwrap())))

@@ -173,11 +173,60 @@ fn forward_variants_agree_with_reference() {
         let cfg = Conv2dConfig { stride, padding, groups: 1 };
         let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), Some(&f64s(&b)), &s);
-        for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Rows, DenseForward::Im2colGemm] {
+        for v in [
+            DenseForward::Direct,
+            DenseForward::Tiled,
+            DenseForward::Rows,
+            DenseForward::RowsTexels,
+            DenseForward::Im2colGemm,
+        ] {
             let y = variants::dense_forward_with(&xt, &wt, Some(&bt), &s, v, FusedActivation::None).unwrap();
             let label = format!("dense {v:?} cout={cout} k={k} s={stride} p={padding}");
             assert_close(&label, &y.to_vec().unwrap(), &want, dot_tolerance(9 * k * k), 1e-4);
         }
+    }
+}
+
+#[test]
+fn stem_forward_through_texels_matches_reference() {
+    // forward_rows_texels (x's windows and the K-major weights through texel mirrors) on a
+    // device of its own, whose kernel profile proves it ran and did not fall back: the stem
+    // at odd sizes (135 × 41 → 68 × 21, 19 × 57), Cout 12 and 20 (the second texel group of
+    // the last 8 channels clamped), a 5×5 stride-1 kernel, a bias and the stem's fused
+    // hard-swish. Tolerance dot_tolerance(Cin·k²) as the other dense forwards, the same f32
+    // products summed in a different order.
+    let gpu = relmobnet::Gpu::new().unwrap();
+    gpu.set_texels(true).expect("the test adapter reads through texel mirrors");
+    gpu.set_poison_outputs(true);
+    let mut rng = rng("conv_dense_rows_texels");
+    let hardswish = |v: f64| v * (v + 3.0).clamp(0.0, 6.0) / 6.0;
+    for &(n, cin, cout, h, w, k, stride, pad) in &[
+        (2usize, 3usize, 16usize, 135usize, 41usize, 3usize, 2usize, 1usize),
+        (1, 3, 12, 19, 57, 3, 2, 1),
+        (3, 2, 20, 9, 13, 5, 1, 2),
+    ] {
+        let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
+        let wv = rng.uniform_vec(cout * cin * k * k, -0.5, 0.5);
+        let b = rng.uniform_vec(cout, -1.0, 1.0);
+        let (xt, wt) = (
+            Tensor::from_slice(&gpu, &x, [n, cin, h, w]).unwrap(),
+            Tensor::from_slice(&gpu, &wv, [cout, cin, k, k]).unwrap(),
+        );
+        let bt = Tensor::from_slice(&gpu, &b, [cout]).unwrap();
+        let s = ConvShape::new(&xt, &wt, Some(&bt), Conv2dConfig { stride, padding: pad, groups: 1 }).unwrap();
+        let want: Vec<f64> =
+            reference::conv2d(&f64s(&x), &f64s(&wv), Some(&f64s(&b)), &s).into_iter().map(hardswish).collect();
+        gpu.profile_kernels(true).unwrap();
+        let y =
+            variants::dense_forward_with(&xt, &wt, Some(&bt), &s, DenseForward::RowsTexels, FusedActivation::Hardswish)
+                .unwrap();
+        let ran = gpu.profile_kernels(false).unwrap();
+        assert!(
+            ran.iter().any(|(kernel, _, _)| kernel == "conv_dense::forward_rows_texels"),
+            "the texel kernel did not run for cout {cout}: {ran:?}"
+        );
+        let label = format!("rows through texels n={n} cout={cout} {h}x{w} k={k} s={stride}");
+        assert_close(&label, &y.to_vec().unwrap(), &want, dot_tolerance(cin * k * k), 1e-4);
     }
 }
 
@@ -329,12 +378,16 @@ fn dense_forward_kernel_is_chosen_by_shape() {
         let w = Tensor::zeros(gpu(), [cout, cin, k, k]).unwrap();
         ConvShape::new(&x, &w, None, Conv2dConfig { stride: 1, padding: k / 2, groups: 1 }).unwrap()
     };
-    // The MobileNetV3 stem (16 output channels) takes the row-tiled kernel.
-    assert_eq!(DenseForward::choose(gpu(), &shape(2, 3, 16, 16, 3)), DenseForward::Rows);
-    assert_eq!(DenseForward::choose(gpu(), &shape(1, 32, 16, 3, 9)), DenseForward::Direct);
-    assert_eq!(DenseForward::choose(gpu(), &shape(1, 128, 16, 128, 3)), DenseForward::Im2colGemm);
-    // Patches over the 256 MiB budget: 2 · 32 · 81 · 200² floats = 830 MB.
-    assert_eq!(DenseForward::choose(gpu(), &shape(2, 32, 200, 32, 9)), DenseForward::Rows);
+    // The MobileNetV3 stem (16 output channels) takes the row-tiled kernel, through texel
+    // mirrors where the device has them (and on the storage-buffer device not).
+    on_both_load_paths(|| {
+        let rows = if gpu().texels() { DenseForward::RowsTexels } else { DenseForward::Rows };
+        assert_eq!(DenseForward::choose(gpu(), &shape(2, 3, 16, 16, 3)), rows);
+        assert_eq!(DenseForward::choose(gpu(), &shape(1, 32, 16, 3, 9)), DenseForward::Direct);
+        assert_eq!(DenseForward::choose(gpu(), &shape(1, 128, 16, 128, 3)), DenseForward::Im2colGemm);
+        // Patches over the 256 MiB budget: 2 · 32 · 81 · 200² floats = 830 MB.
+        assert_eq!(DenseForward::choose(gpu(), &shape(2, 32, 200, 32, 9)), rows);
+    });
 }
 
 #[test]

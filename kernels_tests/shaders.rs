@@ -170,10 +170,30 @@ fn every_shader_file_is_a_registered_family() {
         .collect();
     let registered: BTreeSet<String> = FAMILIES.iter().map(|f| f.name.to_string()).collect();
     assert_eq!(on_disk, registered, "shaders/ and ops::registry::FAMILIES must list the same families");
+    // A family's source is its file, then any of the snippets in shaders/lib/ it appends.
+    let snippets: Vec<String> = std::fs::read_dir(dir.join("lib"))
+        .unwrap()
+        .map(|e| std::fs::read_to_string(e.unwrap().path()).unwrap())
+        .collect();
+    let mut appended = vec![0; snippets.len()];
     for f in FAMILIES {
         let on_file = std::fs::read_to_string(dir.join(format!("{}.wgsl", f.name))).unwrap();
-        assert_eq!(on_file, f.source, "{}: the embedded source is not shaders/{}.wgsl", f.name, f.name);
+        let mut rest = f
+            .source
+            .strip_prefix(on_file.as_str())
+            .unwrap_or_else(|| panic!("{}: the embedded source does not start with shaders/{}.wgsl", f.name, f.name));
+        while !rest.is_empty() {
+            let i = snippets.iter().position(|s| rest.starts_with(s.as_str())).unwrap_or_else(|| {
+                panic!(
+                    "{}: the embedded source goes on past shaders/{}.wgsl with no snippet of shaders/lib/",
+                    f.name, f.name
+                )
+            });
+            rest = &rest[snippets[i].len()..];
+            appended[i] += 1;
+        }
     }
+    assert!(appended.iter().all(|&n| n > 0), "every snippet in shaders/lib/ is appended by a family: {appended:?}");
 }
 
 #[test]

@@ -10,11 +10,13 @@
 //                    per (input channel, kernel row) the input window is loaded once into
 //                    registers for 4 outputs × 8 channels; kernel size and stride are override
 //                    constants (KSIZE, STRIDE), so the tap loops have constant bounds.
+//   forward_rows_texels  forward_rows reading x and the weights (K-major) through texel mirrors.
 //   backward_input   dx as a gather over the outputs that read each input (no atomics).
 //   transposed_forward  torch.nn.ConvTranspose2d: the same gather, plus a bias.
 //   backward_weight  dw: one workgroup per (co, ci); each thread sums the k·k products over a
 //                    strided share of the N·OH·OW positions, then a fixed-order tree.
 // Bindings: forward:          0 = Params, 1 = x, 2 = w, 3 = bias (any buffer if has_bias = 0), 4 = y
+//           forward_rows_texels: as forward, 1 = x's texels, 2 = the texels of wk [cin·k², cout]
 //           backward_input:   0 = Params, 1 = dy, 2 = w, 3 = dx
 //           transposed_forward: as forward (1 = x, 2 = w [Cin_t, Cout_t, k, k], 3 = bias, 4 = y)
 //           backward_weight:  0 = Params, 1 = g (dy), 2 = x, 3 = dw
@@ -178,17 +180,48 @@ fn store_row4(n: u32, co: u32, oy: u32, ox0: u32, v: vec4<f32>) {
     }
 }
 
-@compute @workgroup_size(WG)
-fn forward_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                @builtin(local_invocation_index) lid: u32) {
+// Where one forward_rows thread works: image n, its first output channel co0, output row oy
+// and first column ox0.
+struct RowsAt {
+    valid: bool,
+    n: u32,
+    co0: u32,
+    oy: u32,
+    ox0: u32,
+}
+
+fn rows_at(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> RowsAt {
+    var at: RowsAt;
     let t = linear_index(wid, nwg, lid);
     let row_index = t / TILES_PER_ROW; // (n·CO_GROUPS + group)·OH + oy
     let ng = row_index / OUT_H;
-    if (ng >= p.n * CO_GROUPS) { return; }
-    let ox0 = (t - row_index * TILES_PER_ROW) * 4u;
-    let oy = row_index - ng * OUT_H;
-    let n = ng / CO_GROUPS;
-    let co0 = (ng - n * CO_GROUPS) * CO_TILE;
+    at.valid = ng < p.n * CO_GROUPS;
+    at.ox0 = (t - row_index * TILES_PER_ROW) * 4u;
+    at.oy = row_index - ng * OUT_H;
+    at.n = ng / CO_GROUPS;
+    at.co0 = (ng - at.n * CO_GROUPS) * CO_TILE;
+    return at;
+}
+
+// The 8 channels' 4 outputs each (channels from cout on are not stored).
+fn store_rows8(at: RowsAt, a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>, a4: vec4<f32>,
+               a5: vec4<f32>, a6: vec4<f32>, a7: vec4<f32>) {
+    store_row4(at.n, at.co0 + 0u, at.oy, at.ox0, a0);
+    store_row4(at.n, at.co0 + 1u, at.oy, at.ox0, a1);
+    store_row4(at.n, at.co0 + 2u, at.oy, at.ox0, a2);
+    store_row4(at.n, at.co0 + 3u, at.oy, at.ox0, a3);
+    store_row4(at.n, at.co0 + 4u, at.oy, at.ox0, a4);
+    store_row4(at.n, at.co0 + 5u, at.oy, at.ox0, a5);
+    store_row4(at.n, at.co0 + 6u, at.oy, at.ox0, a6);
+    store_row4(at.n, at.co0 + 7u, at.oy, at.ox0, a7);
+}
+
+@compute @workgroup_size(WG)
+fn forward_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                @builtin(local_invocation_index) lid: u32) {
+    let at = rows_at(wid, nwg, lid);
+    if (!at.valid) { return; }
+    let n = at.n; let co0 = at.co0; let oy = at.oy; let ox0 = at.ox0;
     // Output channels past cout read channel cout − 1's weights; they are never stored
     // (co0 itself is always below cout).
     let last = p.cout - 1u;
@@ -221,14 +254,47 @@ fn forward_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
             }
         }
     }
-    store_row4(n, co0 + 0u, oy, ox0, a0);
-    store_row4(n, co0 + 1u, oy, ox0, a1);
-    store_row4(n, co0 + 2u, oy, ox0, a2);
-    store_row4(n, co0 + 3u, oy, ox0, a3);
-    store_row4(n, co0 + 4u, oy, ox0, a4);
-    store_row4(n, co0 + 5u, oy, ox0, a5);
-    store_row4(n, co0 + 6u, oy, ox0, a6);
-    store_row4(n, co0 + 7u, oy, ox0, a7);
+    store_rows8(at, a0, a1, a2, a3, a4, a5, a6, a7);
+}
+
+// forward_rows with x's row windows from aligned texels (texel_window) instead of 3·stride + k
+// scalar loads each, and the weights K-major, wk [cin·k², cout] (cout a multiple of 4,
+// launcher-checked), so a tap's 8 output channels are 2 texels instead of 8 scalar loads.
+@group(0) @binding(1) var x_texels: texture_storage_2d<rgba32float, read>;
+@group(0) @binding(2) var wk_texels: texture_storage_2d<rgba32float, read>;
+// (texel, texel_window and shifted: shaders/lib/texel_window.wgsl, appended to this file.)
+
+@compute @workgroup_size(WG)
+fn forward_rows_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                       @builtin(local_invocation_index) lid: u32) {
+    let at = rows_at(wid, nwg, lid);
+    if (!at.valid) { return; }
+    // Texels of a tap: cout / 4 per tap; the second group past cout repeats the first (its
+    // sums are never stored).
+    let per_tap = p.cout / 4u;
+    let g0 = at.co0 / 4u;
+    let g1 = min(g0 + 1u, per_tap - 1u);
+    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
+    var a4 = vec4<f32>(0.0); var a5 = vec4<f32>(0.0); var a6 = vec4<f32>(0.0); var a7 = vec4<f32>(0.0);
+    let ix0 = i32(at.ox0 * STRIDE) - i32(p.pad);
+    for (var ci = 0u; ci < p.cin; ci++) {
+        let x0 = (at.n * p.cin + ci) * p.h * p.w;
+        for (var ky = 0u; ky < KSIZE; ky++) {
+            let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            var win: array<f32, MAX_FWD_WINDOW>;
+            texel_window(x_texels, i32(x0 + u32(iy) * p.w) + ix0, 3u * STRIDE + KSIZE, ix0, p.w, &win);
+            let tap0 = (ci * KSIZE + ky) * KSIZE;
+            for (var kx = 0u; kx < KSIZE; kx++) {
+                let xs = vec4<f32>(win[kx], win[STRIDE + kx], win[2u * STRIDE + kx], win[3u * STRIDE + kx]);
+                let lo = texel(wk_texels, i32((tap0 + kx) * per_tap + g0));
+                let hi = texel(wk_texels, i32((tap0 + kx) * per_tap + g1));
+                a0 += lo.x * xs; a1 += lo.y * xs; a2 += lo.z * xs; a3 += lo.w * xs;
+                a4 += hi.x * xs; a5 += hi.y * xs; a6 += hi.z * xs; a7 += hi.w * xs;
+            }
+        }
+    }
+    store_rows8(at, a0, a1, a2, a3, a4, a5, a6, a7);
 }
 
 // dx[n, ci, iy, ix] = gather_transposed(dy) (dy bound at 1).

@@ -109,9 +109,9 @@ override TILES_PER_ROW: u32 = 1u;
 override OUT_H: u32 = 1u;
 override CHANNELS: u32 = 1u;
 // Outputs per thread in forward_tiled (4 or 8): 8 loads each kernel row's window once for 8
-// outputs. Its window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked).
+// outputs. Its window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked;
+// the constant is in shaders/lib/texel_window.wgsl).
 override FWD_TILE: u32 = 4u;
-const MAX_FWD_WINDOW: u32 = 24u;
 const MAX_FWD_TAPS: u32 = 49u; // kernels up to 7×7 (launcher-checked)
 
 // Stores 4 outputs of forward_tiled from y index y0 (column ox0), those inside the row.
@@ -216,43 +216,7 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
 // ⌈k² / 4⌉ + 1 texels (texel_taps) instead of k² scalar loads.
 @group(0) @binding(1) var x_texels: texture_storage_2d<rgba32float, read>;
 @group(0) @binding(2) var w_texels: texture_storage_2d<rgba32float, read>;
-const TEXEL_ROW: u32 = 4096u; // gpu::texels::ROW
-
-fn texel(t: texture_storage_2d<rgba32float, read>, q: i32) -> vec4<f32> {
-    let i = u32(max(q, 0));
-    return textureLoad(t, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW));
-}
-
-// win[0 .. span] = elements start .. start + span of the mirrored tensor (start ≥ −8), those
-// whose column ix0 + j lies outside 0 .. p_w replaced by zeros: ⌈span / 4⌉ + 1 aligned
-// texels, shifted by start's misalignment. Texels before the first hold nothing of use, and
-// their values only reach the zeroed columns.
-fn texel_window(t: texture_storage_2d<rgba32float, read>, start: i32, span: u32, ix0: i32, p_w: u32,
-                win: ptr<function, array<f32, MAX_FWD_WINDOW>>) {
-    let q = (start + 8) / 4 - 2; // ⌊start / 4⌋ for start ≥ −8
-    let r = u32(start - 4 * q);
-    let span4 = (span + 3u) / 4u;
-    var tx: array<vec4<f32>, 7>;
-    for (var g = 0u; g <= span4; g++) { tx[g] = texel(t, q + i32(g)); }
-    for (var g = 0u; g < span4; g++) {
-        let v = shifted(tx[g], tx[g + 1u], r);
-        for (var i = 0u; i < 4u; i++) {
-            let j = 4u * g + i;
-            if (j < span) {
-                let ix = ix0 + i32(j);
-                (*win)[j] = select(0.0, v[i], ix >= 0 && ix < i32(p_w));
-            }
-        }
-    }
-}
-
-// The vec4 of elements 4g + r .. 4g + r + 3 from the texels holding them.
-fn shifted(lo: vec4<f32>, hi: vec4<f32>, r: u32) -> vec4<f32> {
-    let v1 = vec4<f32>(lo.yzw, hi.x);
-    let v2 = vec4<f32>(lo.zw, hi.xy);
-    let v3 = vec4<f32>(lo.w, hi.xyz);
-    return select(select(select(lo, v1, r == 1u), v2, r == 2u), v3, r == 3u);
-}
+// (texel, texel_window and shifted: shaders/lib/texel_window.wgsl, appended to this file.)
 
 // Channel c's k² taps (elements c·k² ..) from the texels holding them, shifted by the
 // misalignment of c·k². The texel after the last one needed only feeds unused lanes.

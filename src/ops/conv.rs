@@ -229,6 +229,9 @@ pub enum DenseForward {
     Tiled,
     /// 4 outputs of a row × 8 output channels per thread (`conv_dense::forward_rows`).
     Rows,
+    /// `Rows` through texel mirrors, the weights K-major (`conv_dense::forward_rows_texels`;
+    /// `Rows` where that does not apply).
+    RowsTexels,
     /// im2col into [N, Cin·k², OH, OW], then the pointwise GEMM with the weight as
     /// [Cout, Cin·k²]: the GEMM's tiles instead of a scalar loop per output.
     Im2colGemm,
@@ -238,13 +241,16 @@ impl DenseForward {
     /// im2col + GEMM where the GEMM has rows and depth to fill its tiles (Cout ≥ 32, Cin·k² ≥
     /// 64) and the patches fit (`resample::patches_fit`); the direct kernel
     /// below 8 output channels (the tiled ones compute 8 and keep fewer); the row-tiled
-    /// kernel otherwise (the MobileNetV3 stem, 16 output channels).
+    /// kernel otherwise (the MobileNetV3 stem, 16 output channels), through texel mirrors where
+    /// the device has them.
     pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> DenseForward {
         let patches = s.n * s.cin * s.k * s.k * s.oh * s.ow;
         if s.cout >= 32 && s.cin * s.k * s.k >= 64 && crate::ops::resample::patches_fit(gpu, patches) {
             DenseForward::Im2colGemm
         } else if s.cout < 8 {
             DenseForward::Direct
+        } else if gpu.texels() {
+            DenseForward::RowsTexels
         } else {
             DenseForward::Rows
         }
@@ -265,6 +271,7 @@ pub fn dense_forward_with(
         DenseForward::Direct => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Direct, act),
         DenseForward::Tiled => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Tiled, act),
         DenseForward::Rows => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Rows, act),
+        DenseForward::RowsTexels => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::RowsTexels, act),
         DenseForward::Im2colGemm => {
             let depth = s.cin * s.k * s.k;
             let patches = crate::ops::resample::im2col(x, s)?;

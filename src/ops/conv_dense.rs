@@ -7,12 +7,12 @@ use crate::error::Result;
 use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
 use crate::ops::conv_shape::ConvShape;
 use crate::ops::elementwise::FusedActivation;
-use crate::ops::{groups_for, R, RW};
+use crate::ops::{groups_for, R, RW, T};
 use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_dense",
-    include_str!("../../shaders/conv_dense.wgsl"),
+    concat!(include_str!("../../shaders/conv_dense.wgsl"), include_str!("../../shaders/lib/texel_window.wgsl")),
     Params,
     [ov::WG, ov::ACT, ov::KSIZE, ov::STRIDE, ov::TILES_PER_ROW, ov::OUT_H, ov::CO_GROUPS]
 );
@@ -52,6 +52,7 @@ pub const FORWARD_TILED: KernelSpec = KernelSpec::new(&FAMILY, "forward_tiled", 
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
 pub const FORWARD_ROWS: KernelSpec = KernelSpec::new(&FAMILY, "forward_rows", &[R, R, R, RW]);
+pub const FORWARD_ROWS_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "forward_rows_texels", &[T, T, R, RW]);
 pub const TRANSPOSED_FORWARD: KernelSpec = KernelSpec::new(&FAMILY, "transposed_forward", &[R, R, R, RW]);
 
 const WG: usize = 64;
@@ -72,6 +73,10 @@ pub enum Variant {
     /// One thread per 4 outputs of a row and 8 output channels, each input row window loaded
     /// once (falls back to `Tiled` where the window exceeds 16 inputs).
     Rows,
+    /// `Rows` reading x and a K-major copy of the weights through texel mirrors (falls back
+    /// to `Rows` where the device has no mirrors, Cout is not a multiple of 4, the padding
+    /// exceeds 8 or an operand does not fit a mirror).
+    RowsTexels,
 }
 
 fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
@@ -113,7 +118,15 @@ pub fn forward_act(
     let p = params(s, bias.is_some(), false);
     let positions = s.n * s.oh * s.ow;
     let groups = s.cout.div_ceil(CO_TILE);
-    let rows = variant == Variant::Rows && (ROW_TILE - 1) * s.cfg.stride + s.k <= MAX_ROW_WINDOW;
+    let rows =
+        matches!(variant, Variant::Rows | Variant::RowsTexels) && (ROW_TILE - 1) * s.cfg.stride + s.k <= MAX_ROW_WINDOW;
+    // The K-major weights [Cin·k², Cout]: a tap's output channels side by side in texels.
+    let w_kmajor = if rows && variant == Variant::RowsTexels && rows_texels_apply(x, s) {
+        let wk = crate::ops::layout::transpose2d(&w.reshape([s.cout, s.cin * s.k * s.k])?)?;
+        x.gpu().texels_fit(&wk.binding()).then_some(wk)
+    } else {
+        None
+    };
     let mut overrides = vec![ov::WG.set(WG), ov::ACT.set(act as usize)];
     let (spec, threads) = match variant {
         _ if rows => {
@@ -125,19 +138,27 @@ pub fn forward_act(
                 ov::OUT_H.set(s.oh),
                 ov::CO_GROUPS.set(groups),
             ]);
-            (FORWARD_ROWS, s.n * groups * s.oh * tiles)
+            let spec = if w_kmajor.is_some() { FORWARD_ROWS_TEXELS } else { FORWARD_ROWS };
+            (spec, s.n * groups * s.oh * tiles)
         }
-        Variant::Tiled | Variant::Rows => (FORWARD_TILED, positions * groups),
+        Variant::Tiled | Variant::Rows | Variant::RowsTexels => (FORWARD_TILED, positions * groups),
         Variant::Direct => (FORWARD, positions * s.cout),
     };
     x.gpu().dispatch(
         &spec,
         &overrides,
         &p,
-        &[x.binding(), w.binding(), b, y.binding()],
+        &[x.binding(), w_kmajor.as_ref().unwrap_or(w).binding(), b, y.binding()],
         grid(groups_for(threads, WG)),
     )?;
     Ok(y)
+}
+
+/// Whether `forward_rows_texels` can run `s` on x's device: mirrors on, Cout a multiple of 4
+/// (whole texels per tap), padding within texel_window's reach (8) and x fitting a mirror.
+fn rows_texels_apply(x: &Tensor, s: &ConvShape) -> bool {
+    let gpu = x.gpu();
+    gpu.texels() && s.cout.is_multiple_of(4) && s.cfg.padding <= 8 && gpu.texels_fit(&x.binding())
 }
 
 pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {

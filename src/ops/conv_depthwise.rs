@@ -10,7 +10,7 @@ use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_depthwise",
-    include_str!("../../shaders/conv_depthwise.wgsl"),
+    concat!(include_str!("../../shaders/conv_depthwise.wgsl"), include_str!("../../shaders/lib/texel_window.wgsl")),
     Params,
     [
         ov::WG,

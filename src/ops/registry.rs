@@ -42,6 +42,7 @@ pub static KERNELS: &[KernelSpec] = &[
     conv_dense::FORWARD,
     conv_dense::FORWARD_TILED,
     conv_dense::FORWARD_ROWS,
+    conv_dense::FORWARD_ROWS_TEXELS,
     conv_dense::BACKWARD_INPUT,
     conv_dense::BACKWARD_WEIGHT,
     conv_dense::TRANSPOSED_FORWARD,
