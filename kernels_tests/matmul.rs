@@ -223,7 +223,14 @@ fn linear_loss(x: &[f64], wt: &[f64], b: &[f64], w: &[f64], batch: usize, fin: u
 #[test]
 fn linear_forward_and_gradients_match_reference_and_finite_differences() {
     let mut rng = rng("linear");
-    for &(batch, fin, fout) in &[(1usize, 1usize, 1usize), (3, 7, 5), (16, 67, 129), (2, 1920, 4)] {
+    // Multiples of 4 (the squeeze-excite's 16 × 672 → 168, 4 × 12 → 8) take the NT-dot
+    // kernel, through texel mirrors and storage buffers; the others the tiled GEMM.
+    let shapes = [(1usize, 1usize, 1usize), (3, 7, 5), (16, 67, 129), (2, 1920, 4), (16, 672, 168), (4, 12, 8)];
+    on_both_load_paths(|| linear_cases(&mut rng, &shapes));
+}
+
+fn linear_cases(rng: &mut relmobnet::rng::Rng, shapes: &[(usize, usize, usize)]) {
+    for &(batch, fin, fout) in shapes {
         let x = rng.uniform_vec(batch * fin, -1.0, 1.0);
         let wt = rng.uniform_vec(fout * fin, -0.5, 0.5);
         let b = rng.uniform_vec(fout, -1.0, 1.0);
@@ -254,6 +261,25 @@ fn linear_forward_and_gradients_match_reference_and_finite_differences() {
             let fd_b = finite_diff(|bv| linear_loss(&x64, &wt64, bv, &w64, batch, fin, fout), &b64, 1e-6);
             assert_close_f64("fd db", &fd_b, &db, 1e-7);
         }
+    }
+}
+
+#[test]
+fn linear_takes_the_nt_dot_kernel_on_multiples_of_4() {
+    // On a device of its own, whose kernel profile shows which GEMM ran.
+    let gpu = relmobnet::Gpu::new().unwrap();
+    for ((batch, fin, fout), kernel) in [((16, 672, 168), "gemm_nt_dot"), ((3, 8, 4), "gemm_tiled_scalar")] {
+        let x = Tensor::zeros(&gpu, [batch, fin]).unwrap();
+        let w = Tensor::zeros(&gpu, [fout, fin]).unwrap();
+        let b = Tensor::zeros(&gpu, [fout]).unwrap();
+        gpu.profile_kernels(true).unwrap();
+        matmul::linear(&x, &w, Some(&b)).unwrap();
+        let ran = gpu.profile_kernels(false).unwrap();
+        assert!(
+            ran.iter().all(|(k, _, _)| k.starts_with(&format!("matmul::{kernel}"))),
+            "{batch}x{fin}->{fout}: {ran:?}"
+        );
+        assert!(!ran.is_empty(), "no kernel ran for {batch}x{fin}->{fout}");
     }
 }
 

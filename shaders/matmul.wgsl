@@ -27,7 +27,9 @@
 //                X per image: its weight gradient), K split into chunks of `chunk`: each
 //                thread computes a 4×4 block from vec4 loads along K (8 loads feed 16 vec4
 //                FMAs), so a small M×N still spreads over many threads; the caller sums the
-//                partials in a fixed order. Needs M, N, K and chunk multiples of 4.
+//                partials in a fixed order. Needs M, N, K and chunk multiples of 4. In one
+//                chunk with bias_mode 1 it is a linear layer's y = x·Wᵀ + b (x [M, K],
+//                W [N, K]).
 //   gemm_planes  gemm_tiled's planes mode for planes that are not a multiple of 4 pixels:
 //                a pointwise convolution over a batch of small images in NCHW, read and
 //                written in place column by column, so no transposes fill the tiles.
@@ -443,6 +445,7 @@ fn texel_step(ix: TiledIndex, k: u32) -> Step {
 struct NtIndex {
     valid: bool,
     out: u32,      // vec4 index of the block's first output row in the partials
+    n0: u32,       // the block's first column
     blocks_n: u32,
     a0: u32,
     b0: u32,
@@ -468,6 +471,7 @@ fn nt_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> NtIndex {
     ix.a0 = (batch * p.a_batch_stride) / 4u + m0 * ix.kq;
     ix.b0 = (batch * p.b_batch_stride) / 4u + n0 * ix.kq;
     ix.out = (partial * p.m + m0) * ix.blocks_n + n0 / 4u;
+    ix.n0 = n0;
     return ix;
 }
 
@@ -487,14 +491,18 @@ fn nt_step(t: ptr<function, NtTile>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>
     (*t).c30 = fma(x3, y0, (*t).c30); (*t).c31 = fma(x3, y1, (*t).c31); (*t).c32 = fma(x3, y2, (*t).c32); (*t).c33 = fma(x3, y3, (*t).c33);
 }
 
+// With bias_mode 1 (one value per column n: a linear layer's product in one chunk, which the
+// launcher checks) the bias is added to every row.
 fn nt_store(ix: NtIndex, t: ptr<function, NtTile>) {
     let one = vec4<f32>(1.0);
     let o = ix.out;
     let bn = ix.blocks_n;
-    c4[o] = vec4<f32>(dot((*t).c00, one), dot((*t).c01, one), dot((*t).c02, one), dot((*t).c03, one));
-    c4[o + bn] = vec4<f32>(dot((*t).c10, one), dot((*t).c11, one), dot((*t).c12, one), dot((*t).c13, one));
-    c4[o + 2u * bn] = vec4<f32>(dot((*t).c20, one), dot((*t).c21, one), dot((*t).c22, one), dot((*t).c23, one));
-    c4[o + 3u * bn] = vec4<f32>(dot((*t).c30, one), dot((*t).c31, one), dot((*t).c32, one), dot((*t).c33, one));
+    var bv = vec4<f32>(0.0);
+    if (p.bias_mode == 1u) { bv = bias4[ix.n0 / 4u]; }
+    c4[o] = bv + vec4<f32>(dot((*t).c00, one), dot((*t).c01, one), dot((*t).c02, one), dot((*t).c03, one));
+    c4[o + bn] = bv + vec4<f32>(dot((*t).c10, one), dot((*t).c11, one), dot((*t).c12, one), dot((*t).c13, one));
+    c4[o + 2u * bn] = bv + vec4<f32>(dot((*t).c20, one), dot((*t).c21, one), dot((*t).c22, one), dot((*t).c23, one));
+    c4[o + 3u * bn] = bv + vec4<f32>(dot((*t).c30, one), dot((*t).c31, one), dot((*t).c32, one), dot((*t).c33, one));
 }
 
 @compute @workgroup_size(64)

@@ -69,8 +69,9 @@ pub fn pointwise_backward_weight_with(
         let partials = Tensor::uninit(g.gpu(), [s.n * hw.div_ceil(chunk), pair])?;
         let loads = if kernel == WeightGradKernel::NtDotBuffers { GemmKernel::TiledBuffers } else { GemmKernel::Tiled };
         let strides = (s.cout * hw, s.cin * hw);
-        let count =
-            matmul_nchw::nt_dot_partials(g, x, &partials, s.cout, s.cin, hw, s.n, strides.0, strides.1, chunk, loads)?;
+        let count = matmul_nchw::nt_dot_partials(
+            g, x, None, &partials, s.cout, s.cin, hw, s.n, strides.0, strides.1, chunk, loads,
+        )?;
         let into_flat = into.map(|t| t.reshape([pair])).transpose()?;
         return reduce::sum_axis_into(&partials, 1, count, pair, 1.0, into_flat.as_ref())?
             .map(|t| t.reshape([s.cout, s.cin, 1, 1]))

@@ -399,12 +399,34 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
         }
         None => Bias::None,
     };
-    Gemm::new(batch, fout, fin, false, true).run(x, w, bias, &out, false, GemmKernel::Tiled)?;
+    linear_forward(x, w, bias, &out, (batch, fin, fout))?;
     let mut inputs = vec![x, w];
     if let Some(b) = b {
         inputs.push(b);
     }
     Ok(record(out, &inputs, || Box::new(LinearBackward { has_bias: b.is_some() })))
+}
+
+/// out = x·Wᵀ (+ b): the NT-dot kernel in one chunk where batch, in and out are multiples of
+/// 4 (vec4 loads along K from both operands, 4×4 outputs per thread: a squeeze-excite's
+/// [16, 672]·[168, 672]ᵀ is 168 threads where the scalar tiled kernel ran 3 of its 64×64
+/// tiles), else the tiled GEMM with B transposed.
+fn linear_forward(x: &Tensor, w: &Tensor, bias: Bias<'_>, out: &Tensor, dims: (usize, usize, usize)) -> Result<()> {
+    let (batch, fin, fout) = dims;
+    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
+    let bias_t = match bias {
+        Bias::PerColumn(t) => Some(t),
+        _ => None,
+    };
+    if [batch, fin, fout].iter().all(|&d| d > 0 && d % 4 == 0) && [x, w, out].into_iter().chain(bias_t).all(aligned) {
+        let (a_stride, b_stride) = (batch * fin, fout * fin);
+        let which = GemmKernel::Tiled;
+        crate::ops::matmul_nchw::nt_dot_partials(
+            x, w, bias_t, out, batch, fout, fin, 1, a_stride, b_stride, fin, which,
+        )?;
+        return Ok(());
+    }
+    Gemm::new(batch, fout, fin, false, true).run(x, w, bias, out, false, GemmKernel::Tiled)
 }
 
 /// f64 references.

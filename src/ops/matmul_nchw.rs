@@ -100,11 +100,13 @@ fn planes_grid(m: usize, col_tiles: usize, shape: (usize, usize), cols: usize) -
 /// `chunk`, written as [batch · ceil(k / chunk), m, n] into `partials` for a fixed-order sum.
 /// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4. `which`: `Tiled`
 /// reads through texel mirrors where the device has them, `TiledBuffers` / `TiledTexels`
-/// choose.
+/// choose. A `bias` [n] is added to every row, in one chunk only (chunk ≥ k): a linear
+/// layer's x·Wᵀ + b.
 #[allow(clippy::too_many_arguments)]
 pub fn nt_dot_partials(
     a: &Tensor,
     b: &Tensor,
+    bias: Option<&Tensor>,
     partials: &Tensor,
     m: usize,
     n: usize,
@@ -126,6 +128,14 @@ pub fn nt_dot_partials(
             "gemm_nt_dot needs multiples of 4 and 16-byte offsets: m {m}, n {n}, k {k}, chunk {chunk}"
         )));
     }
+    if let Some(t) = bias {
+        expect_shape("gemm_nt_dot", "bias", t, &[n])?;
+        if chunk < k || !aligned(t) {
+            return Err(Error::InvalidArgument(format!(
+                "gemm_nt_dot adds a bias in one chunk from a 16-byte offset: chunk {chunk}, k {k}"
+            )));
+        }
+    }
     let chunks = k.div_ceil(chunk);
     let count = batch * chunks;
     if partials.numel() < count * m * n
@@ -143,7 +153,7 @@ pub fn nt_dot_partials(
         b_batch_stride: b_batch_stride as u32,
         c_batch_stride: 0,
         accumulate: 0,
-        bias_mode: 0,
+        bias_mode: if bias.is_some() { 1 } else { 0 },
         sum_batches: 0,
         chunk: chunk as u32,
         _pad: 0,
@@ -151,6 +161,7 @@ pub fn nt_dot_partials(
     let y = count.min(65_535);
     let groups = ((m / 4 * (n / 4)).div_ceil(64) as u32, y as u32, count.div_ceil(y) as u32);
     let spec = if use_texels(a, b, which) { &GEMM_NT_DOT_TEXELS } else { &GEMM_NT_DOT };
-    a.gpu().dispatch(spec, &[], &params, &[a.binding(), b.binding(), a.binding(), partials.binding()], groups)?;
+    let bindings = [a.binding(), b.binding(), bias.unwrap_or(a).binding(), partials.binding()];
+    a.gpu().dispatch(spec, &[], &params, &bindings, groups)?;
     Ok(count)
 }
