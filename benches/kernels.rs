@@ -171,7 +171,7 @@ fn summary() {
 use relmobnet::ops::batchnorm::{self, BatchNormMode};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
 use relmobnet::ops::variants;
-use relmobnet::ops::{conv_dense, conv_depthwise, loss, matmul, pool, squeeze_excite};
+use relmobnet::ops::{conv_dense, conv_depthwise, linear, loss, pool, squeeze_excite};
 
 fn layer_group<'a>(
     c: &'a mut Criterion,
@@ -587,8 +587,8 @@ fn bench_heads_and_loss(c: &mut Criterion) {
     let (t1, t2, q1, q2) = (layer(1920, 128, 52), layer(128, 3, 54), layer(1920, 128, 56), layer(128, 4, 58));
     let (t, q) = (random(b * 3, 60).reshape([b, 3]).unwrap(), random(b * 4, 61).reshape([b, 4]).unwrap());
     let head = |x: &Tensor, (w1, b1): &(Tensor, Tensor), (w2, b2): &(Tensor, Tensor)| {
-        let h = elementwise::relu(&matmul::linear(x, w1, Some(b1)).unwrap()).unwrap();
-        matmul::linear(&h, w2, Some(b2)).unwrap()
+        let h = elementwise::relu(&linear::linear(x, w1, Some(b1)).unwrap()).unwrap();
+        linear::linear(&h, w2, Some(b2)).unwrap()
     };
     let mut group = c.benchmark_group("heads_and_loss/batch8");
     group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));

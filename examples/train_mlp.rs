@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use relmobnet::ops::{elementwise, matmul, reduce};
+use relmobnet::ops::{elementwise, linear, matmul, reduce};
 use relmobnet::optim::{Adam, AdamConfig};
 use relmobnet::rng::Rng;
 use relmobnet::{Gpu, Tensor};
@@ -41,8 +41,8 @@ fn main() -> relmobnet::Result<()> {
     let start = Instant::now();
     let steps = 500;
     for step in 1..=steps {
-        let h = elementwise::relu(&matmul::linear(&xt, &params[0], Some(&params[1]))?)?;
-        let out = matmul::linear(&h, &params[2], Some(&params[3]))?;
+        let h = elementwise::relu(&linear::linear(&xt, &params[0], Some(&params[1]))?)?;
+        let out = linear::linear(&h, &params[2], Some(&params[3]))?;
         let diff = elementwise::add(&out, &neg_y)?;
         let loss = reduce::mean(&elementwise::mul(&diff, &diff)?)?;
         let grads = loss.backward()?;

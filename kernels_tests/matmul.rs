@@ -6,8 +6,8 @@
 
 use relmobnet::ops::elementwise::FusedActivation;
 use relmobnet::ops::matmul::{self, reference, Bias, Gemm, GemmKernel};
-use relmobnet::ops::matmul_nchw;
 use relmobnet::ops::reduce;
+use relmobnet::ops::{linear, matmul_nchw};
 use relmobnet::Tensor;
 
 use crate::common::*;
@@ -238,7 +238,7 @@ fn linear_cases(rng: &mut relmobnet::rng::Rng, shapes: &[(usize, usize, usize)])
         let xt = upload(&x, &[batch, fin]).requires_grad_leaf();
         let wtt = upload(&wt, &[fout, fin]).requires_grad_leaf();
         let bt = upload(&b, &[fout]).requires_grad_leaf();
-        let y = matmul::linear(&xt, &wtt, Some(&bt)).unwrap();
+        let y = linear::linear(&xt, &wtt, Some(&bt)).unwrap();
         let want = reference::linear(&f64s(&x), &f64s(&wt), Some(&f64s(&b)), batch, fin, fout);
         assert_close(&format!("linear {batch}x{fin}->{fout}"), &y.to_vec().unwrap(), &want, dot_tolerance(fin), 2e-4);
 
@@ -273,7 +273,7 @@ fn linear_takes_the_nt_dot_kernel_on_multiples_of_4() {
         let w = Tensor::zeros(&gpu, [fout, fin]).unwrap();
         let b = Tensor::zeros(&gpu, [fout]).unwrap();
         gpu.profile_kernels(true).unwrap();
-        matmul::linear(&x, &w, Some(&b)).unwrap();
+        linear::linear(&x, &w, Some(&b)).unwrap();
         let ran = gpu.profile_kernels(false).unwrap();
         assert!(
             ran.iter().all(|(k, _, _)| k.starts_with(&format!("matmul::{kernel}"))),
@@ -287,7 +287,7 @@ fn linear_takes_the_nt_dot_kernel_on_multiples_of_4() {
 fn linear_rejects_mismatched_features() {
     let x = upload(&[0.0; 6], &[2, 3]);
     let w = upload(&[0.0; 8], &[2, 4]);
-    let e = matmul::linear(&x, &w, None).unwrap_err().to_string();
+    let e = linear::linear(&x, &w, None).unwrap_err().to_string();
     assert!(e.contains("[2, 3]") && e.contains("[2, 4]"), "{e}");
     let _ = reduce::sum(&x);
 }

@@ -7,7 +7,7 @@
 //! loss is compared at every step within 1 % relative (the observed gap is far smaller) and
 //! the final weights within rel L2 1e-2.
 
-use relmobnet::ops::{elementwise, matmul, reduce};
+use relmobnet::ops::{elementwise, linear, matmul, reduce};
 use relmobnet::optim::{reference as adam_ref, Adam, AdamConfig};
 use relmobnet::rng::Rng;
 use relmobnet::Tensor;
@@ -80,8 +80,8 @@ fn mlp_training_lowers_the_loss_tenfold_and_tracks_the_cpu_reference() {
     let x64 = f64s(&x);
     let mut losses = Vec::new();
     for step in 1..=300u64 {
-        let h = elementwise::relu(&matmul::linear(&xt, &params[0], Some(&params[1])).unwrap()).unwrap();
-        let out = matmul::linear(&h, &params[2], Some(&params[3])).unwrap();
+        let h = elementwise::relu(&linear::linear(&xt, &params[0], Some(&params[1])).unwrap()).unwrap();
+        let out = linear::linear(&h, &params[2], Some(&params[3])).unwrap();
         let diff = elementwise::add(&out, &elementwise::scale(&yt, -1.0).unwrap()).unwrap();
         let loss = reduce::mean(&elementwise::mul(&diff, &diff).unwrap()).unwrap();
         let grads = loss.backward().unwrap();

@@ -3,7 +3,7 @@
 
 use relmobnet::autograd::Grads;
 use relmobnet::gpu::Binding;
-use relmobnet::ops::{elementwise, loss, matmul, reduce};
+use relmobnet::ops::{elementwise, linear, loss, reduce};
 use relmobnet::optim::{Adam, AdamConfig};
 use relmobnet::rng::Rng;
 use relmobnet::{Gpu, GpuOptions, Tensor};
@@ -45,15 +45,15 @@ impl Mlp {
     }
     /// A pose-like loss on a split 7-wide output.
     fn loss(&self, x: &Tensor, t: &Tensor, q: &Tensor) -> Tensor {
-        let h = elementwise::relu(&matmul::linear(x, &self.w1, Some(&self.b1)).unwrap()).unwrap();
-        let y = matmul::linear(&h, &self.w2, Some(&self.b2)).unwrap();
+        let h = elementwise::relu(&linear::linear(x, &self.w1, Some(&self.b1)).unwrap()).unwrap();
+        let y = linear::linear(&h, &self.w2, Some(&self.b2)).unwrap();
         // Split [B, 7] into t [B, 3] and q [B, 4] by two more linear maps with fixed selectors.
         let batch = x.dims()[0];
         let sel_t: Vec<f32> = (0..3 * 7).map(|i| if i / 7 == i % 7 { 1.0 } else { 0.0 }).collect();
         let sel_q: Vec<f32> = (0..4 * 7).map(|i| if i % 7 == i / 7 + 3 { 1.0 } else { 0.0 }).collect();
         let gpu = x.gpu();
-        let th = matmul::linear(&y, &Tensor::from_slice(gpu, &sel_t, [3, 7]).unwrap(), None).unwrap();
-        let qh = matmul::linear(&y, &Tensor::from_slice(gpu, &sel_q, [4, 7]).unwrap(), None).unwrap();
+        let th = linear::linear(&y, &Tensor::from_slice(gpu, &sel_t, [3, 7]).unwrap(), None).unwrap();
+        let qh = linear::linear(&y, &Tensor::from_slice(gpu, &sel_q, [4, 7]).unwrap(), None).unwrap();
         assert_eq!(th.dims(), &[batch, 3]);
         loss::pose_loss(&th, &qh, t, q).unwrap()
     }
@@ -141,8 +141,8 @@ fn a_tensor_used_twice_accumulates_both_gradients() {
     let wt = upload(&w, &[5, 4]).requires_grad_leaf();
     // The same weight reads two inputs (the siamese branches): dW = Σ over both.
     let x2 = elementwise::scale(&xt, 2.0).unwrap();
-    let y1 = matmul::linear(&xt, &wt, None).unwrap();
-    let y2 = matmul::linear(&x2, &wt, None).unwrap();
+    let y1 = linear::linear(&xt, &wt, None).unwrap();
+    let y2 = linear::linear(&x2, &wt, None).unwrap();
     let loss = reduce::sum(&elementwise::add(&y1, &y2).unwrap()).unwrap();
     let grads = loss.backward().unwrap();
     // dW[o, i] = Σ_b 3 x[b, i]
@@ -157,10 +157,10 @@ fn gradients_accumulate_over_micro_batches() {
     let x = rng.uniform_vec(6 * 4, -1.0, 1.0);
     let w = rng.uniform_vec(3 * 4, -1.0, 1.0);
     let wt = upload(&w, &[3, 4]).requires_grad_leaf();
-    let full = reduce::sum(&matmul::linear(&upload(&x, &[6, 4]), &wt, None).unwrap()).unwrap().backward().unwrap();
+    let full = reduce::sum(&linear::linear(&upload(&x, &[6, 4]), &wt, None).unwrap()).unwrap().backward().unwrap();
     let mut acc = Grads::new();
     for half in x.chunks(12) {
-        reduce::sum(&matmul::linear(&upload(half, &[3, 4]), &wt, None).unwrap())
+        reduce::sum(&linear::linear(&upload(half, &[3, 4]), &wt, None).unwrap())
             .unwrap()
             .backward_into(&mut acc)
             .unwrap();
@@ -173,15 +173,15 @@ fn gradients_accumulate_over_micro_batches() {
 fn inference_mode_records_nothing() {
     let wt = upload(&[1.0; 4], &[2, 2]).requires_grad_leaf();
     let x = upload(&[1.0; 2], &[1, 2]);
-    let with_grad = matmul::linear(&x, &wt, None).unwrap();
+    let with_grad = linear::linear(&x, &wt, None).unwrap();
     assert!(with_grad.requires_grad());
     {
         let _guard = relmobnet::autograd::no_grad();
-        let y = matmul::linear(&x, &wt, None).unwrap();
+        let y = linear::linear(&x, &wt, None).unwrap();
         assert!(!y.requires_grad(), "no node under no_grad");
         assert!(reduce::sum(&y).unwrap().backward().is_err());
     }
-    let plain = matmul::linear(&x, &x.reshape([2, 1]).unwrap().reshape([1, 2]).unwrap(), None).unwrap();
+    let plain = linear::linear(&x, &x.reshape([2, 1]).unwrap().reshape([1, 2]).unwrap(), None).unwrap();
     assert!(!plain.requires_grad(), "no node when no input requires gradients");
 }
 

@@ -548,6 +548,8 @@ fn gemm_nt_dot_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
 // are used (a resource may be bound to one variable per entry point).
 // p.n = images·PLANE; bias_mode 0 or 2 (per row); accumulate adds to C.
 override PLANE: u32 = 1u;
+// gemm_planes_texels: two k steps per loop iteration (see there).
+override PLANE_K2: bool = false;
 
 // Offsets of the columns c .. c + 3 (clamped to the last) in a [images, rows, PLANE] tensor.
 fn plane_offset(c: u32, rows: u32) -> u32 {
@@ -637,6 +639,56 @@ fn shifted(lo: vec4<f32>, hi: vec4<f32>, r: u32) -> vec4<f32> {
     return select(select(select(lo, v1, r == 1u), v2, r == 2u), v3, r == 3u);
 }
 
+// One k step's operands of gemm_planes_texels: A's two row groups at k, and B's 16 columns
+// from element s on (5 aligned texels shifted by s's misalignment).
+fn plane_step(s: u32, k: u32, m4: u32, ra0: u32, ra1: u32) -> Step {
+    let q = s / 4u;
+    let r = s % 4u;
+    let x0 = b_texel(q);
+    let x1 = b_texel(q + 1u);
+    let x2 = b_texel(q + 2u);
+    let x3 = b_texel(q + 3u);
+    let x4 = b_texel(q + 4u);
+    return Step(a_texel(k * m4 + ra0), a_texel(k * m4 + ra1), shifted(x0, x1, r), shifted(x1, x2, r),
+                shifted(x2, x3, r), shifted(x3, x4, r));
+}
+
+// Two k steps of the tile, each accumulator written once (tile_step's order over k).
+fn tile_step2(t: ptr<function, Tile>, s0: Step, s1: Step) {
+    (*t).c0_0 = fma(vec4(s1.a0.x), s1.b0, fma(vec4(s0.a0.x), s0.b0, (*t).c0_0));
+    (*t).c0_1 = fma(vec4(s1.a0.x), s1.b1, fma(vec4(s0.a0.x), s0.b1, (*t).c0_1));
+    (*t).c0_2 = fma(vec4(s1.a0.x), s1.b2, fma(vec4(s0.a0.x), s0.b2, (*t).c0_2));
+    (*t).c0_3 = fma(vec4(s1.a0.x), s1.b3, fma(vec4(s0.a0.x), s0.b3, (*t).c0_3));
+    (*t).c1_0 = fma(vec4(s1.a0.y), s1.b0, fma(vec4(s0.a0.y), s0.b0, (*t).c1_0));
+    (*t).c1_1 = fma(vec4(s1.a0.y), s1.b1, fma(vec4(s0.a0.y), s0.b1, (*t).c1_1));
+    (*t).c1_2 = fma(vec4(s1.a0.y), s1.b2, fma(vec4(s0.a0.y), s0.b2, (*t).c1_2));
+    (*t).c1_3 = fma(vec4(s1.a0.y), s1.b3, fma(vec4(s0.a0.y), s0.b3, (*t).c1_3));
+    (*t).c2_0 = fma(vec4(s1.a0.z), s1.b0, fma(vec4(s0.a0.z), s0.b0, (*t).c2_0));
+    (*t).c2_1 = fma(vec4(s1.a0.z), s1.b1, fma(vec4(s0.a0.z), s0.b1, (*t).c2_1));
+    (*t).c2_2 = fma(vec4(s1.a0.z), s1.b2, fma(vec4(s0.a0.z), s0.b2, (*t).c2_2));
+    (*t).c2_3 = fma(vec4(s1.a0.z), s1.b3, fma(vec4(s0.a0.z), s0.b3, (*t).c2_3));
+    (*t).c3_0 = fma(vec4(s1.a0.w), s1.b0, fma(vec4(s0.a0.w), s0.b0, (*t).c3_0));
+    (*t).c3_1 = fma(vec4(s1.a0.w), s1.b1, fma(vec4(s0.a0.w), s0.b1, (*t).c3_1));
+    (*t).c3_2 = fma(vec4(s1.a0.w), s1.b2, fma(vec4(s0.a0.w), s0.b2, (*t).c3_2));
+    (*t).c3_3 = fma(vec4(s1.a0.w), s1.b3, fma(vec4(s0.a0.w), s0.b3, (*t).c3_3));
+    (*t).c4_0 = fma(vec4(s1.a1.x), s1.b0, fma(vec4(s0.a1.x), s0.b0, (*t).c4_0));
+    (*t).c4_1 = fma(vec4(s1.a1.x), s1.b1, fma(vec4(s0.a1.x), s0.b1, (*t).c4_1));
+    (*t).c4_2 = fma(vec4(s1.a1.x), s1.b2, fma(vec4(s0.a1.x), s0.b2, (*t).c4_2));
+    (*t).c4_3 = fma(vec4(s1.a1.x), s1.b3, fma(vec4(s0.a1.x), s0.b3, (*t).c4_3));
+    (*t).c5_0 = fma(vec4(s1.a1.y), s1.b0, fma(vec4(s0.a1.y), s0.b0, (*t).c5_0));
+    (*t).c5_1 = fma(vec4(s1.a1.y), s1.b1, fma(vec4(s0.a1.y), s0.b1, (*t).c5_1));
+    (*t).c5_2 = fma(vec4(s1.a1.y), s1.b2, fma(vec4(s0.a1.y), s0.b2, (*t).c5_2));
+    (*t).c5_3 = fma(vec4(s1.a1.y), s1.b3, fma(vec4(s0.a1.y), s0.b3, (*t).c5_3));
+    (*t).c6_0 = fma(vec4(s1.a1.z), s1.b0, fma(vec4(s0.a1.z), s0.b0, (*t).c6_0));
+    (*t).c6_1 = fma(vec4(s1.a1.z), s1.b1, fma(vec4(s0.a1.z), s0.b1, (*t).c6_1));
+    (*t).c6_2 = fma(vec4(s1.a1.z), s1.b2, fma(vec4(s0.a1.z), s0.b2, (*t).c6_2));
+    (*t).c6_3 = fma(vec4(s1.a1.z), s1.b3, fma(vec4(s0.a1.z), s0.b3, (*t).c6_3));
+    (*t).c7_0 = fma(vec4(s1.a1.w), s1.b0, fma(vec4(s0.a1.w), s0.b0, (*t).c7_0));
+    (*t).c7_1 = fma(vec4(s1.a1.w), s1.b1, fma(vec4(s0.a1.w), s0.b1, (*t).c7_1));
+    (*t).c7_2 = fma(vec4(s1.a1.w), s1.b2, fma(vec4(s0.a1.w), s0.b2, (*t).c7_2));
+    (*t).c7_3 = fma(vec4(s1.a1.w), s1.b3, fma(vec4(s0.a1.w), s0.b3, (*t).c7_3));
+}
+
 // Stores the first `count` (≤ 16) of one row's 16 columns, which start at element `base`.
 fn plane_store_run(row: u32, base: u32, count: u32, v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) {
     if (row >= p.m) { return; }
@@ -664,18 +716,18 @@ fn gemm_planes_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
     let ra1 = min(row0 / 4u + 1u, m4 - 1u);
     var s = img * p.k * PLANE + p0; // element index of B[img, k, p0]
     var t: Tile;
-    // One k step per iteration: gemm_tiled_texels' four (tile_step4) measured 0–20 % slower
-    // here, the four steps' 20 texels and their shifts spilling.
-    for (var k = 0u; k < p.k; k++) {
-        let q = s / 4u;
-        let r = s % 4u;
-        let x0 = b_texel(q);
-        let x1 = b_texel(q + 1u);
-        let x2 = b_texel(q + 2u);
-        let x3 = b_texel(q + 3u);
-        let x4 = b_texel(q + 4u);
-        tile_step(&t, a_texel(k * m4 + ra0), a_texel(k * m4 + ra1), shifted(x0, x1, r), shifted(x1, x2, r),
-                  shifted(x2, x3, r), shifted(x3, x4, r));
+    // With PLANE_K2, two k steps per iteration (tile_step2: each accumulator written once per
+    // two k), 7–10 % faster on planes of 510 pixels and 10 % slower on 135 (launcher's choice);
+    // gemm_tiled_texels' four (tile_step4) measured 0–20 % slower here, the four steps' 20
+    // texels and their shifts spilling.
+    let k2 = select(0u, p.k & ~1u, PLANE_K2);
+    for (var k = 0u; k < k2; k += 2u) {
+        tile_step2(&t, plane_step(s, k, m4, ra0, ra1), plane_step(s + PLANE, k + 1u, m4, ra0, ra1));
+        s += 2u * PLANE;
+    }
+    for (var k = k2; k < p.k; k++) {
+        let st = plane_step(s, k, m4, ra0, ra1);
+        tile_step(&t, st.a0, st.a1, st.b0, st.b1, st.b2, st.b3);
         s += PLANE;
     }
     if (tile >= images * tiles) { return; }

@@ -9,7 +9,7 @@ use crate::gpu::Gpu;
 use crate::ops::batchnorm::{self, BatchNormMode};
 use crate::ops::conv::{self, Conv2dConfig};
 use crate::ops::elementwise::{self, Activation};
-use crate::ops::matmul;
+use crate::ops::linear;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 
@@ -138,7 +138,7 @@ impl Linear {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        matmul::linear(x, &self.weight, Some(&self.bias))
+        linear::linear(x, &self.weight, Some(&self.bias))
     }
 }
 

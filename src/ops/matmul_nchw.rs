@@ -80,10 +80,20 @@ pub fn gemm_planes(
     let col_tiles = if texels { images * plane.div_ceil(16) } else { cols.div_ceil(16) };
     let (tc, tr) = tile_shape(m, col_tiles);
     let groups = planes_grid(m, col_tiles, (tc, tr), cols)?;
-    let overrides = [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane), ov::ACT.set(act as usize)];
+    let overrides = [
+        ov::TILED_COLS.set(tc),
+        ov::TILED_ROWS.set(tr),
+        ov::PLANE.set(plane),
+        ov::PLANE_K2.set(plane >= PLANE_K2_FROM),
+        ov::ACT.set(act as usize),
+    ];
     let spec = if texels { &GEMM_PLANES_TEXELS } else { &GEMM_PLANES };
     gpu.dispatch(spec, &overrides, &params, &bindings, groups)
 }
+
+/// Planes from which `gemm_planes_texels` takes two k steps per loop iteration: measured
+/// 7–10 % faster at 17×30 (510 pixels) and 10 % slower at 9×15 (135).
+pub const PLANE_K2_FROM: usize = 256;
 
 /// The planes GEMM's grid: the column tiles along x, which must stay within the device's
 /// 65 535 workgroups (an error otherwise).

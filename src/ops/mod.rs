@@ -14,6 +14,7 @@ pub mod elementwise;
 pub mod frame;
 pub mod instance_norm;
 pub mod layout;
+pub mod linear;
 pub mod loss;
 pub mod matmul;
 pub mod matmul_nchw;

@@ -6,7 +6,7 @@
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::gpu::{grid, KernelSpec, ShaderFamily};
-use crate::ops::{elementwise, groups_for, matmul, pool, R, RW};
+use crate::ops::{elementwise, groups_for, linear, pool, R, RW};
 use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
@@ -207,7 +207,7 @@ pub fn squeeze_excite(x: &Tensor, fc1_w: &Tensor, fc1_b: &Tensor, fc2_w: &Tensor
     let w1 = fc1_w.reshape([squeeze, fc1_w.numel() / squeeze.max(1)])?;
     let w2 = fc2_w.reshape([fc2_w.dims()[0], fc2_w.numel() / fc2_w.dims()[0].max(1)])?;
     let pooled = pool::adaptive_avg_pool2d(x, 1, 1)?.reshape([n, c])?;
-    let hidden = elementwise::relu(&matmul::linear(&pooled, &w1, Some(fc1_b))?)?;
-    let scale = elementwise::hardsigmoid(&matmul::linear(&hidden, &w2, Some(fc2_b))?)?;
+    let hidden = elementwise::relu(&linear::linear(&pooled, &w1, Some(fc1_b))?)?;
+    let scale = elementwise::hardsigmoid(&linear::linear(&hidden, &w2, Some(fc2_b))?)?;
     scale_channels(x, &scale)
 }

@@ -1,0 +1,78 @@
+//! `linear` (torch.nn.functional.linear: y = x·Wᵀ + b) with backward, on the NT-dot kernel
+//! where the shapes allow it and the tiled GEMM otherwise.
+
+use crate::autograd::{record, Backward, GradSink};
+use crate::error::{Error, Result};
+use crate::ops::matmul::{dims2, product, Bias, Gemm, GemmKernel};
+use crate::ops::{matmul_nchw, reduce};
+use crate::tensor::{expect_shape, Tensor};
+
+struct LinearBackward {
+    has_bias: bool,
+}
+impl Backward for LinearBackward {
+    fn name(&self) -> &'static str {
+        "linear"
+    }
+    fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
+        let (x, w) = (&inputs[0], &inputs[1]);
+        let (batch, fin) = (x.dims()[0], x.dims()[1]);
+        let fout = w.dims()[0];
+        // dx [B, in] = g [B, out] · W [out, in]
+        grads.accumulate_with(x, |into| product(g, w, Gemm::new(batch, fin, fout, false, false), into))?;
+        // dW [out, in] = gᵀ · x  (g stored [B, out] = [K', M']: trans_a)
+        grads.accumulate_with(w, |into| product(g, x, Gemm::new(fout, fin, batch, true, false), into))?;
+        if self.has_bias {
+            let b = &inputs[2];
+            grads.accumulate_with(b, |into| reduce::sum_axis_into(g, 1, batch, fout, 1.0, into))?;
+        }
+        Ok(())
+    }
+}
+
+/// `y = x·Wᵀ + b` with x [B, in], W [out, in] (PyTorch's layout) and b [out].
+pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
+    x.check_same_gpu(w, "linear")?;
+    let (batch, fin) = dims2("linear", "input", x)?;
+    let (fout, win) = dims2("linear", "weight", w)?;
+    if fin != win {
+        return Err(Error::shape(
+            "linear",
+            format!("input {} has {fin} features but weight {} expects {win}", x.shape(), w.shape()),
+        ));
+    }
+    let out = Tensor::uninit(x.gpu(), [batch, fout])?;
+    let bias = match b {
+        Some(b) => {
+            expect_shape("linear", "bias", b, &[fout])?;
+            Bias::PerColumn(b)
+        }
+        None => Bias::None,
+    };
+    linear_forward(x, w, bias, &out, (batch, fin, fout))?;
+    let mut inputs = vec![x, w];
+    if let Some(b) = b {
+        inputs.push(b);
+    }
+    Ok(record(out, &inputs, || Box::new(LinearBackward { has_bias: b.is_some() })))
+}
+
+/// out = x·Wᵀ (+ b): the NT-dot kernel in one chunk where batch, in and out are multiples of
+/// 4 (vec4 loads along K from both operands, 4×4 outputs per thread: a squeeze-excite's
+/// [16, 672]·[168, 672]ᵀ is 168 threads where the scalar tiled kernel ran 3 of its 64×64
+/// tiles), else the tiled GEMM with B transposed.
+fn linear_forward(x: &Tensor, w: &Tensor, bias: Bias<'_>, out: &Tensor, dims: (usize, usize, usize)) -> Result<()> {
+    let (batch, fin, fout) = dims;
+    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
+    let bias_t = match bias {
+        Bias::PerColumn(t) => Some(t),
+        _ => None,
+    };
+    if [batch, fin, fout].iter().all(|&d| d > 0 && d % 4 == 0) && [x, w, out].into_iter().chain(bias_t).all(aligned) {
+        let (a_stride, b_stride) = (batch * fin, fout * fin);
+        let which = GemmKernel::Tiled;
+        matmul_nchw::nt_dot_partials(x, w, bias_t, out, batch, fout, fin, 1, a_stride, b_stride, fin, which)?;
+        return Ok(());
+    }
+    Gemm::new(batch, fout, fin, false, true).run(x, w, bias, out, false, GemmKernel::Tiled)
+}
