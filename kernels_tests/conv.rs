@@ -87,6 +87,12 @@ fn depthwise_conv_forward_and_backward() {
             // Rows of ≥ 24 outputs: the weight gradient's items of 8 (rows not a multiple of 8).
             (1, 5, 7, 53, 3, 1),
             (2, 6, 9, 61, 5, 2),
+            // Rows a multiple of 4 wide: every window's misalignment is fixed (WIN_SHIFT),
+            // pads 1 and 2 at strides 1 and 2 (and dx at stride 1 through the rotated kernel).
+            (2, 5, 7, 12, 3, 1),
+            (1, 9, 9, 20, 5, 1),
+            (2, 4, 11, 16, 3, 2),
+            (1, 3, 6, 24, 5, 2),
         ] {
             check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
         }
@@ -192,8 +198,8 @@ fn stem_forward_through_texels_matches_reference() {
     // forward_rows_texels (x's windows and the K-major weights through texel mirrors) on a
     // device of its own, whose kernel profile proves it ran and did not fall back: the stem
     // at odd sizes (135 × 41 → 68 × 21, 19 × 57), Cout 12 and 20 (the second texel group of
-    // the last 8 channels clamped), a 5×5 stride-1 kernel, a bias and the stem's fused
-    // hard-swish. Tolerance dot_tolerance(Cin·k²) as the other dense forwards, the same f32
+    // the last 8 channels clamped), a 5×5 stride-1 kernel, rows a multiple of 4 wide (48, 12:
+    // the windows' fixed misalignment, WIN_SHIFT), a bias and the stem's fused hard-swish. Tolerance dot_tolerance(Cin·k²) as the other dense forwards, the same f32
     // products summed in a different order.
     let gpu = relmobnet::Gpu::new().unwrap();
     gpu.set_texels(true).expect("the test adapter reads through texel mirrors");
@@ -204,6 +210,8 @@ fn stem_forward_through_texels_matches_reference() {
         (2usize, 3usize, 16usize, 135usize, 41usize, 3usize, 2usize, 1usize),
         (1, 3, 12, 19, 57, 3, 2, 1),
         (3, 2, 20, 9, 13, 5, 1, 2),
+        (1, 3, 16, 23, 48, 3, 2, 1),
+        (2, 2, 8, 7, 12, 5, 1, 2),
     ] {
         let x = rng.uniform_vec(n * cin * h * w, -1.0, 1.0);
         let wv = rng.uniform_vec(cout * cin * k * k, -0.5, 0.5);

@@ -6,6 +6,10 @@
 const TEXEL_ROW: u32 = 4096u; // gpu::texels::ROW
 // The longest row window a kernel reads into registers (launcher-checked).
 const MAX_FWD_WINDOW: u32 = 24u;
+// Every window's misalignment (start % 4) where the launcher knows it is the same for all
+// (rows a multiple of 4 wide, windows starting at a multiple of 4 minus the padding), so the
+// shifts are fixed swizzles instead of selects per lane; 4: computed per window.
+override WIN_SHIFT: u32 = 4u;
 
 fn texel(t: texture_storage_2d<rgba32float, read>, q: i32) -> vec4<f32> {
     let i = u32(max(q, 0));
@@ -19,7 +23,8 @@ fn texel(t: texture_storage_2d<rgba32float, read>, q: i32) -> vec4<f32> {
 fn texel_window(t: texture_storage_2d<rgba32float, read>, start: i32, span: u32, ix0: i32, p_w: u32,
                 win: ptr<function, array<f32, MAX_FWD_WINDOW>>) {
     let q = (start + 8) / 4 - 2; // ⌊start / 4⌋ for start ≥ −8
-    let r = u32(start - 4 * q);
+    var r = u32(start - 4 * q);
+    if (WIN_SHIFT < 4u) { r = WIN_SHIFT; }
     let span4 = (span + 3u) / 4u;
     var tx: array<vec4<f32>, 7>;
     for (var g = 0u; g <= span4; g++) { tx[g] = texel(t, q + i32(g)); }

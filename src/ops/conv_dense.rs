@@ -14,7 +14,7 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_dense",
     concat!(include_str!("../../shaders/conv_dense.wgsl"), include_str!("../../shaders/lib/texel_window.wgsl")),
     Params,
-    [ov::WG, ov::ACT, ov::KSIZE, ov::STRIDE, ov::TILES_PER_ROW, ov::OUT_H, ov::CO_GROUPS]
+    [ov::WG, ov::ACT, ov::KSIZE, ov::STRIDE, ov::TILES_PER_ROW, ov::OUT_H, ov::CO_GROUPS, ov::WIN_SHIFT]
 );
 
 /// The family's override constants.
@@ -27,6 +27,7 @@ pub mod ov {
     pub const TILES_PER_ROW: Override<u32> = Override::<u32>::new("TILES_PER_ROW");
     pub const OUT_H: Override<u32> = Override::<u32>::new("OUT_H");
     pub const CO_GROUPS: Override<u32> = Override::<u32>::new("CO_GROUPS");
+    pub use crate::ops::conv_depthwise::ov::WIN_SHIFT;
 }
 
 crate::kernel_params! {
@@ -138,6 +139,7 @@ pub fn forward_act(
                 ov::OUT_H.set(s.oh),
                 ov::CO_GROUPS.set(groups),
             ]);
+            overrides.push(ov::WIN_SHIFT.set(crate::ops::conv_depthwise::window_shift(s.w, s.cfg.padding)));
             let spec = if w_kmajor.is_some() { FORWARD_ROWS_TEXELS } else { FORWARD_ROWS };
             (spec, s.n * groups * s.oh * tiles)
         }

@@ -26,7 +26,8 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
         ov::ACT,
         ov::FWD_TILE,
         ov::PAD,
-        ov::W_TILE
+        ov::W_TILE,
+        ov::WIN_SHIFT
     ]
 );
 
@@ -47,6 +48,18 @@ pub mod ov {
     pub const FWD_TILE: Override<u32> = Override::<u32>::new("FWD_TILE");
     pub const W_TILE: Override<u32> = Override::<u32>::new("W_TILE");
     pub const PAD: Override<u32> = Override::<u32>::new("PAD");
+    pub const WIN_SHIFT: Override<u32> = Override::<u32>::new("WIN_SHIFT");
+}
+
+/// texel_window's WIN_SHIFT for windows that start `pad` before a multiple of 4 in rows
+/// `width` wide: every start ≡ −pad (mod 4) where the rows (and so the planes) are whole
+/// texels; 4 (computed per window) otherwise.
+pub(crate) fn window_shift(width: usize, pad: usize) -> usize {
+    if width.is_multiple_of(4) {
+        (4 - pad % 4) % 4
+    } else {
+        4
+    }
 }
 
 crate::kernel_params! {
@@ -189,6 +202,9 @@ pub fn forward_act(
     let mut specialised =
         if tiled { tiled_overrides(s.k, s.cfg.stride, s.ow, s.oh, s.cin, false, tile) } else { overrides().to_vec() };
     specialised.push(ov::ACT.set(act as usize));
+    if tiled {
+        specialised.push(ov::WIN_SHIFT.set(window_shift(s.w, s.cfg.padding)));
+    }
     x.gpu().dispatch(
         &spec,
         &specialised,
@@ -232,9 +248,11 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         (p.h, p.w, p.oh, p.ow) = (s.oh as u32, s.ow as u32, s.h as u32, s.w as u32);
         p.pad = (s.k - 1 - s.cfg.padding) as u32;
         let threads = s.n * s.cin * s.h * s.w.div_ceil(TILE);
+        let mut specialised = tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, TILE);
+        specialised.push(ov::WIN_SHIFT.set(window_shift(s.ow, p.pad as usize)));
         g.gpu().dispatch(
             &tiled_spec(g, w, g.gpu().texels()),
-            &tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, TILE),
+            &specialised,
             &p,
             &[g.binding(), w.binding(), w.binding(), dx.binding()],
             grid(groups_for(threads, WG)),
