@@ -228,7 +228,7 @@ fn bench_depthwise(c: &mut Criterion) {
         let b = conv_bench(n, ch, ch, h, w, k, stride, ch);
         let mut group = layer_group(c, &format!("conv_depthwise/{name}"), b.flops());
         use conv_depthwise::Variant;
-        for v in [Variant::Direct, Variant::Tiled, Variant::Tiled8, Variant::Tiled8Texels] {
+        for v in [Variant::Direct, Variant::Tiled, Variant::Tiled8, Variant::Tiled8Texels, Variant::Tiled16Texels] {
             let label = format!("{v:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
                 bench.iter_custom(|iters| {

@@ -108,8 +108,8 @@ override FLIP: bool = false;
 override TILES_PER_ROW: u32 = 1u;
 override OUT_H: u32 = 1u;
 override CHANNELS: u32 = 1u;
-// Outputs per thread in forward_tiled (4 or 8): 8 loads each kernel row's window once for 8
-// outputs. Its window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked;
+// Outputs per thread in forward_tiled (4, 8 or 16): 8 loads each kernel row's window once for
+// 8 outputs, 16 for 16 (stride 1: a window of 15 + k). Its window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked;
 // the constant is in shaders/lib/texel_window.wgsl).
 override FWD_TILE: u32 = 4u;
 const MAX_FWD_TAPS: u32 = 49u; // kernels up to 7×7 (launcher-checked)
@@ -157,31 +157,52 @@ fn buffer_taps(c: u32, taps: ptr<function, array<f32, MAX_FWD_TAPS>>) {
     for (var t = 0u; t < KSIZE * KSIZE; t++) { (*taps)[t] = wt[c * KSIZE * KSIZE + t]; }
 }
 
-// One kernel row's taps on its input window: outputs ox0 .. ox0 + 3 in lo, + 4 .. + 7 in hi.
-// FLIP rotates the kernel by 180°: tap (ky, kx) is then k² − 1 − (ky·k + kx).
+// A forward_tiled thread's sums: outputs ox0 + 4i .. ox0 + 4i + 3 in q[i] (named fields, which
+// lavapipe keeps in registers), those past FWD_TILE unused.
+struct FwdAcc {
+    q0: vec4<f32>,
+    q1: vec4<f32>,
+    q2: vec4<f32>,
+    q3: vec4<f32>,
+}
+
+// Outputs 4i .. 4i + 3's inputs of window column kx.
+fn win4(win: ptr<function, array<f32, MAX_FWD_WINDOW>>, i: u32, kx: u32) -> vec4<f32> {
+    let j = 4u * i * STRIDE + kx;
+    return vec4<f32>((*win)[j], (*win)[j + STRIDE], (*win)[j + 2u * STRIDE], (*win)[j + 3u * STRIDE]);
+}
+
+// One kernel row's taps on its input window. FLIP rotates the kernel by 180°: tap (ky, kx) is
+// then k² − 1 − (ky·k + kx).
 fn row_taps(taps: ptr<function, array<f32, MAX_FWD_TAPS>>, ky: u32, win: ptr<function, array<f32, MAX_FWD_WINDOW>>,
-            lo: ptr<function, vec4<f32>>, hi: ptr<function, vec4<f32>>) {
+            acc: ptr<function, FwdAcc>) {
     for (var kx = 0u; kx < KSIZE; kx++) {
         var tap = ky * KSIZE + kx;
         if (FLIP) { tap = KSIZE * KSIZE - 1u - tap; }
         let wv = (*taps)[tap];
-        *lo += wv * vec4<f32>((*win)[kx], (*win)[STRIDE + kx], (*win)[2u * STRIDE + kx], (*win)[3u * STRIDE + kx]);
-        if (FWD_TILE == 8u) {
-            *hi += wv * vec4<f32>((*win)[4u * STRIDE + kx], (*win)[5u * STRIDE + kx], (*win)[6u * STRIDE + kx],
-                                  (*win)[7u * STRIDE + kx]);
+        (*acc).q0 += wv * win4(win, 0u, kx);
+        if (FWD_TILE >= 8u) { (*acc).q1 += wv * win4(win, 1u, kx); }
+        if (FWD_TILE == 16u) {
+            (*acc).q2 += wv * win4(win, 2u, kx);
+            (*acc).q3 += wv * win4(win, 3u, kx);
         }
     }
 }
 
-fn tile_start(at: TileAt) -> vec4<f32> {
-    if (p.has_bias != 0u) { return vec4<f32>(bias[at.c]); }
-    return vec4<f32>(0.0);
+fn tile_start(at: TileAt) -> FwdAcc {
+    var b = vec4<f32>(0.0);
+    if (p.has_bias != 0u) { b = vec4<f32>(bias[at.c]); }
+    return FwdAcc(b, b, b, b);
 }
 
-fn tile_store(at: TileAt, lo: vec4<f32>, hi: vec4<f32>) {
+fn tile_store(at: TileAt, acc: FwdAcc) {
     let y0 = at.row_index * p.ow + at.ox0;
-    store_tile4(y0, at.ox0, lo);
-    if (FWD_TILE == 8u) { store_tile4(y0 + 4u, at.ox0 + 4u, hi); }
+    store_tile4(y0, at.ox0, acc.q0);
+    if (FWD_TILE >= 8u) { store_tile4(y0 + 4u, at.ox0 + 4u, acc.q1); }
+    if (FWD_TILE == 16u) {
+        store_tile4(y0 + 8u, at.ox0 + 8u, acc.q2);
+        store_tile4(y0 + 12u, at.ox0 + 12u, acc.q3);
+    }
 }
 
 @compute @workgroup_size(WG)
@@ -189,8 +210,7 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
                  @builtin(local_invocation_index) lid: u32) {
     let at = tile_at(wid, nwg, lid);
     if (!at.valid) { return; }
-    var lo = tile_start(at);
-    var hi = lo;
+    var acc = tile_start(at);
     let x0 = at.nc * p.h * p.w;
     let ix0 = i32(at.ox0 * STRIDE) - i32(p.pad);
     var taps: array<f32, MAX_FWD_TAPS>;
@@ -206,9 +226,9 @@ fn forward_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
             let inside = ix >= 0 && ix < i32(p.w);
             win[j] = select(0.0, x[row + u32(clamp(ix, 0, i32(p.w) - 1))], inside);
         }
-        row_taps(&taps, ky, &win, &lo, &hi);
+        row_taps(&taps, ky, &win, &acc);
     }
-    tile_store(at, lo, hi);
+    tile_store(at, acc);
 }
 
 // forward_tiled with x and w read through texel mirrors (src/gpu/texels.rs): each row's
@@ -241,8 +261,7 @@ fn forward_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_work
                         @builtin(local_invocation_index) lid: u32) {
     let at = tile_at(wid, nwg, lid);
     if (!at.valid) { return; }
-    var lo = tile_start(at);
-    var hi = lo;
+    var acc = tile_start(at);
     let x0 = at.nc * p.h * p.w;
     let ix0 = i32(at.ox0 * STRIDE) - i32(p.pad);
     var taps: array<f32, MAX_FWD_TAPS>;
@@ -253,9 +272,9 @@ fn forward_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_work
         let start = i32(x0 + u32(iy) * p.w) + ix0;
         var win: array<f32, MAX_FWD_WINDOW>;
         texel_window(x_texels, start, fwd_span(), ix0, p.w, &win);
-        row_taps(&taps, ky, &win, &lo, &hi);
+        row_taps(&taps, ky, &win, &acc);
     }
-    tile_store(at, lo, hi);
+    tile_store(at, acc);
 }
 
 // dx[n, c, iy, ix] = Σ_{ky,kx} dy[n, c, oy, ox] · w[c, ky, kx] over oy·s − pad + ky = iy (same for x).

@@ -112,21 +112,29 @@ pub enum Variant {
     /// `Tiled8` reading x through a texel mirror (`gpu::texels`), each window from aligned
     /// texels; `Tiled8` where the device has no mirrors or x does not fit one.
     Tiled8Texels,
+    /// `Tiled8Texels` with 16 outputs per thread where the window (15·stride + k) fits: a
+    /// stride-1 row's 16 outputs from 3 + ⌈(15 + k) / 4⌉ texels instead of twice 4.
+    Tiled16Texels,
 }
 
 impl Variant {
-    /// Outputs per thread of the tiled variants.
-    fn tile(self) -> usize {
+    /// Outputs per thread of the tiled variants for a k-wide kernel at `stride`.
+    fn tile(self, stride: usize, k: usize) -> usize {
         match self {
-            Variant::Tiled8 | Variant::Tiled8Texels => 8,
+            Variant::Tiled16Texels if window_fits(16, stride, k) => 16,
+            Variant::Tiled8 | Variant::Tiled8Texels | Variant::Tiled16Texels => 8,
             _ => TILE,
         }
+    }
+
+    fn texels(self) -> bool {
+        matches!(self, Variant::Tiled8Texels | Variant::Tiled16Texels)
     }
 
     /// The default: texels where the device has them on, else `Tiled8`.
     pub fn default_for(gpu: &crate::Gpu) -> Variant {
         if gpu.texels() {
-            Variant::Tiled8Texels
+            Variant::Tiled16Texels
         } else {
             Variant::Tiled8
         }
@@ -192,10 +200,10 @@ pub fn forward_act(
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let b: Binding = bias.unwrap_or(w).binding();
     let p = params(s, bias.is_some(), false);
-    let tile = variant.tile();
+    let tile = variant.tile(s.cfg.stride, s.k);
     let tiled = variant != Variant::Direct && window_fits(tile, s.cfg.stride, s.k);
     let (spec, threads) = if tiled {
-        (tiled_spec(x, w, variant == Variant::Tiled8Texels), s.n * s.cin * s.oh * s.ow.div_ceil(tile))
+        (tiled_spec(x, w, variant.texels()), s.n * s.cin * s.oh * s.ow.div_ceil(tile))
     } else {
         (FORWARD, s.n * s.cin * s.oh * s.ow)
     };
