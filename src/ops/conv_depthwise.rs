@@ -255,11 +255,14 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         let mut p = params(s, false, into.is_some());
         (p.h, p.w, p.oh, p.ow) = (s.oh as u32, s.ow as u32, s.h as u32, s.w as u32);
         p.pad = (s.k - 1 - s.cfg.padding) as u32;
-        let threads = s.n * s.cin * s.h * s.w.div_ceil(TILE);
-        let mut specialised = tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, TILE);
+        // 16 outputs per thread through texel mirrors (as the forward's default), else 4.
+        let texels = g.gpu().texels();
+        let tile = if texels && window_fits(16, 1, s.k) { 16 } else { TILE };
+        let threads = s.n * s.cin * s.h * s.w.div_ceil(tile);
+        let mut specialised = tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, tile);
         specialised.push(ov::WIN_SHIFT.set(window_shift(s.ow, p.pad as usize)));
         g.gpu().dispatch(
-            &tiled_spec(g, w, g.gpu().texels()),
+            &tiled_spec(g, w, texels),
             &specialised,
             &p,
             &[g.binding(), w.binding(), w.binding(), dx.binding()],
