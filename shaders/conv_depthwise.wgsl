@@ -108,9 +108,9 @@ override FLIP: bool = false;
 override TILES_PER_ROW: u32 = 1u;
 override OUT_H: u32 = 1u;
 override CHANNELS: u32 = 1u;
-// Outputs per thread in forward_tiled (4, 8 or 16): 8 loads each kernel row's window once for
-// 8 outputs, 16 for 16 (stride 1: a window of 15 + k). Its window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked;
-// the constant is in shaders/lib/texel_window.wgsl).
+// Outputs per thread in forward_tiled (4, 8 or 16): 8 and 16 load each kernel row's window
+// once for that many outputs. The window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW
+// inputs (launcher-checked; the constant is in shaders/lib/texel_window.wgsl).
 override FWD_TILE: u32 = 4u;
 const MAX_FWD_TAPS: u32 = 49u; // kernels up to 7×7 (launcher-checked)
 

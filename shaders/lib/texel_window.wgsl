@@ -5,7 +5,7 @@
 
 const TEXEL_ROW: u32 = 4096u; // gpu::texels::ROW
 // The longest row window a kernel reads into registers (launcher-checked).
-const MAX_FWD_WINDOW: u32 = 24u;
+const MAX_FWD_WINDOW: u32 = 36u;
 // Every window's misalignment (start % 4) where the launcher knows it is the same for all
 // (rows a multiple of 4 wide, windows starting at a multiple of 4 minus the padding), so the
 // shifts are fixed swizzles instead of selects per lane; 4: computed per window.
@@ -26,7 +26,7 @@ fn texel_window(t: texture_storage_2d<rgba32float, read>, start: i32, span: u32,
     var r = u32(start - 4 * q);
     if (WIN_SHIFT < 4u) { r = WIN_SHIFT; }
     let span4 = (span + 3u) / 4u;
-    var tx: array<vec4<f32>, 7>;
+    var tx: array<vec4<f32>, 10>; // ⌈MAX_FWD_WINDOW / 4⌉ + 1
     for (var g = 0u; g <= span4; g++) { tx[g] = texel(t, q + i32(g)); }
     for (var g = 0u; g < span4; g++) {
         let v = shifted(tx[g], tx[g + 1u], r);

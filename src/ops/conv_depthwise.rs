@@ -112,8 +112,9 @@ pub enum Variant {
     /// `Tiled8` reading x through a texel mirror (`gpu::texels`), each window from aligned
     /// texels; `Tiled8` where the device has no mirrors or x does not fit one.
     Tiled8Texels,
-    /// `Tiled8Texels` with 16 outputs per thread where the window (15·stride + k) fits: a
-    /// stride-1 row's 16 outputs from 3 + ⌈(15 + k) / 4⌉ texels instead of twice 4.
+    /// `Tiled8Texels` with 16 outputs per thread where the window (15·stride + k ≤ 36) fits:
+    /// a 3×3 stride-1 row's 16 outputs from 6 texels instead of twice 4 (strides 1 and 2 up
+    /// to 5×5).
     Tiled16Texels,
 }
 
@@ -151,7 +152,7 @@ fn tiled_spec(x: &Tensor, w: &Tensor, texels: bool) -> KernelSpec {
 }
 
 /// Largest input window of `forward_tiled` (MAX_FWD_WINDOW in the shader).
-const MAX_FWD_WINDOW: usize = 24;
+const MAX_FWD_WINDOW: usize = 36;
 
 /// Largest kernel of `forward_tiled` (MAX_FWD_TAPS = 49 in the shader: up to 7×7).
 const MAX_FWD_TAPS: usize = 49;
