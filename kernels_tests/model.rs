@@ -248,3 +248,41 @@ fn texel_mirrors_change_no_value_of_a_training_step() {
     let differ = texels.iter().zip(&buffers).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
     assert_eq!(differ, 0, "{differ} of {} values differ (loss {} vs {})", texels.len(), texels[0], buffers[0]);
 }
+
+#[test]
+fn inference_adds_the_projection_into_the_skip_connection_in_place() {
+    // An inverted-residual block at inference, with x held by no one else, returns x's own
+    // elements with the projection added (conv2d_add_into), bit for bit the separate add;
+    // with a clone of x held it leaves x alone. Blocks 11 (squeeze-excite, 17 × 30: small
+    // planes) and 3 (the batched vec4 GEMM at 34 × 60) of MobileNetV3-Large, random weights and
+    // running statistics so the folded batch norm is not the identity.
+    use relmobnet::nn::{InvertedResidual, MOBILENET_V3_LARGE};
+    let mut rng = rng("residual_in_place");
+    for (block, h, w) in [(11, 17, 30), (2, 34, 60)] {
+        let config = MOBILENET_V3_LARGE[block];
+        let mut b = InvertedResidual::new(gpu(), &mut rng, config).unwrap();
+        assert!(b.has_residual());
+        let mut fill = |_name: String, slot: Slot| match slot {
+            Slot::Param(t) | Slot::Buffer(t) => {
+                let v = rng.uniform_vec(t.numel(), 0.5, 1.5);
+                *t = upload(&v, t.dims());
+            }
+            Slot::Counter(_) => {}
+        };
+        b.visit("", &mut fill);
+        let _g = relmobnet::autograd::no_grad();
+        let xv = rng.uniform_vec(2 * config.input * h * w, -1.0, 1.0);
+        let want = b.forward(&upload(&xv, &[2, config.input, h, w]), Mode::Eval).unwrap().to_vec().unwrap();
+        let x = upload(&xv, &[2, config.input, h, w]);
+        let id = x.id();
+        let y = b.forward_owned(x, Mode::Eval).unwrap();
+        assert_eq!(y.id(), id, "block {block}: the sum went to a new tensor");
+        assert_eq!(y.to_vec().unwrap(), want, "block {block}: in place differs from conv then add");
+        let x = upload(&xv, &[2, config.input, h, w]);
+        let held = x.clone();
+        let y = b.forward_owned(x, Mode::Eval).unwrap();
+        assert_ne!(y.id(), held.id(), "block {block}: wrote into a shared input");
+        assert_eq!(held.to_vec().unwrap(), xv, "block {block}: the held input changed");
+        assert_eq!(y.to_vec().unwrap(), want);
+    }
+}

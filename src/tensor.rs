@@ -272,6 +272,12 @@ impl Tensor {
         Tensor::assemble(self.gpu(), self.inner.storage.clone(), self.shape().clone(), false, None)
     }
 
+    /// Whether this handle is the only one to its elements (no clone, reshape or autograd
+    /// node shares them), so writing them in place is seen by no one else.
+    pub fn is_sole_owner(&self) -> bool {
+        Arc::strong_count(&self.inner) == 1 && Arc::strong_count(&self.inner.storage) == 1
+    }
+
     /// The same elements under another shape with the same element count (no copy).
     /// Gradients flow through unchanged.
     pub fn reshape(&self, shape: impl Into<Shape>) -> Result<Tensor> {

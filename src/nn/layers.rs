@@ -210,6 +210,32 @@ impl ConvBnAct {
     }
 }
 
+impl ConvBnAct {
+    /// Inference with no activation: `into += bn(conv(x))`, the batch norm folded into the
+    /// convolution and the sum in the GEMM's epilogue (`conv::conv2d_add_into`). Returns
+    /// false, `into` untouched, in training mode, under autograd, with an activation or where
+    /// the convolution cannot accumulate in place.
+    pub fn forward_add_into(&self, x: &Tensor, mode: Mode, into: &Tensor) -> Result<bool> {
+        if mode != Mode::Eval
+            || crate::autograd::grad_enabled()
+            || self.activation.is_some()
+            || self.conv.bias.is_some()
+        {
+            return Ok(false);
+        }
+        let bn = &self.bn;
+        let (w, b) = crate::ops::batchnorm::fold_into_conv(
+            &self.conv.weight,
+            &bn.weight,
+            &bn.bias,
+            &bn.running_mean,
+            &bn.running_var,
+            bn.eps,
+        )?;
+        conv::conv2d_add_into(x, &w, Some(&b), self.conv.config, into)
+    }
+}
+
 impl Module for ConvBnAct {
     fn visit<'a>(&'a mut self, prefix: &str, f: &mut dyn FnMut(String, Slot<'a>)) {
         self.conv.visit(&join(prefix, "0"), f);

@@ -154,6 +154,31 @@ impl InvertedResidual {
     }
 
     pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        let y = self.forward_to_projection(x, mode)?;
+        let y = self.project.forward(&y, mode)?;
+        if self.has_residual() {
+            return elementwise::add(&y, x);
+        }
+        Ok(y)
+    }
+
+    /// [`InvertedResidual::forward`] taking its input: at inference, where no one else holds
+    /// x, the projection is added into x's elements in place (no separate pass for the skip
+    /// connection; the same values).
+    pub fn forward_owned(&self, x: Tensor, mode: Mode) -> Result<Tensor> {
+        if !self.has_residual() || mode != Mode::Eval || crate::autograd::grad_enabled() {
+            return self.forward(&x, mode);
+        }
+        let y = self.forward_to_projection(&x, mode)?;
+        if x.is_sole_owner() && self.project.forward_add_into(&y, mode, &x)? {
+            return Ok(x);
+        }
+        let y = self.project.forward(&y, mode)?;
+        elementwise::add(&y, &x)
+    }
+
+    /// Expansion, depthwise convolution and squeeze-excite: the projection's input.
+    fn forward_to_projection(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
         let mut y = match &self.expand {
             Some(e) => e.forward(x, mode)?,
             None => x.clone(),
@@ -162,10 +187,6 @@ impl InvertedResidual {
         if let Some(se) = &self.se {
             let (b1, b2) = (se.fc1.bias.as_ref().unwrap(), se.fc2.bias.as_ref().unwrap());
             y = squeeze_excite::squeeze_excite(&y, &se.fc1.weight, b1, &se.fc2.weight, b2)?;
-        }
-        y = self.project.forward(&y, mode)?;
-        if self.has_residual() {
-            y = elementwise::add(&y, x)?;
         }
         Ok(y)
     }
@@ -226,7 +247,7 @@ impl MobileNetV3Large {
         }
         let mut y = self.stem.forward(x, mode)?;
         for b in &self.blocks {
-            y = b.forward(&y, mode)?;
+            y = b.forward_owned(y, mode)?;
         }
         self.last.forward(&y, mode)
     }

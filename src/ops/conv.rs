@@ -316,6 +316,50 @@ pub fn conv2d_activation(
     forward_kernels(x, w, bias, &s, FusedActivation::of(activation)?)
 }
 
+/// `into += conv2d(x, w, bias)` for a pointwise convolution, in the GEMM's epilogue (an
+/// inverted-residual block's projection and its skip connection in one pass at inference;
+/// the sum is the same f32 operations as the convolution and then the add). Returns false,
+/// leaving `into` untouched, where the shape is not one the GEMM accumulates in place
+/// (not pointwise, or small planes whose Cout is not a multiple of 4).
+pub fn conv2d_add_into(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    cfg: Conv2dConfig,
+    into: &Tensor,
+) -> Result<bool> {
+    let mut inputs = vec![x, w, into];
+    inputs.extend(bias);
+    crate::ops::inference_only("conv2d_add_into", &inputs)?;
+    x.check_same_gpu(w, "conv2d")?;
+    let s = ConvShape::new(x, w, bias, cfg)?;
+    crate::tensor::expect_shape("conv2d_add_into", "into", into, &s.output_dims())?;
+    if s.path != ConvPath::Pointwise || (folds(&s) && !s.cout.is_multiple_of(4)) {
+        return Ok(false);
+    }
+    let hw = s.h * s.w;
+    let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
+    if folds(&s) {
+        let none = FusedActivation::None;
+        matmul_nchw::gemm_planes(&wt, x, bias, into, s.cout, s.cin, hw, s.n, true, none, GemmKernel::Tiled)?;
+        return Ok(true);
+    }
+    let g = Gemm {
+        m: s.cout,
+        n: hw,
+        k: s.cin,
+        batch: s.n,
+        trans_a: true,
+        trans_b: false,
+        a_batch_stride: 0,
+        b_batch_stride: s.cin * hw,
+        c_batch_stride: s.cout * hw,
+        sum_batches: false,
+    };
+    g.run(&wt, x, bias.map_or(Bias::None, Bias::PerRow), into, true, GemmKernel::Tiled)?;
+    Ok(true)
+}
+
 /// 2-D convolution: x [N, Cin, H, W], weight [Cout, Cin/groups, k, k], optional bias [Cout].
 pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<Tensor> {
     x.check_same_gpu(w, "conv2d")?;
