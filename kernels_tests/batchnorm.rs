@@ -263,10 +263,14 @@ fn inference_folds_batch_norm_into_the_convolution() {
     use relmobnet::ops::conv::{reference as conv_ref, ConvShape};
     use relmobnet::ops::elementwise::Activation;
     let mut rng = rng("batchnorm_fold");
-    // (n, cin, cout, h, w, k, stride, groups): pointwise, depthwise (odd sizes), dense stem.
-    for &(n, cin, cout, h, w, k, stride, groups) in
-        &[(2, 12, 20, 7, 9, 1, 1, 1), (3, 13, 13, 11, 10, 3, 2, 13), (1, 3, 7, 9, 13, 3, 2, 1)]
-    {
+    // (n, cin, cout, h, w, k, stride, groups): pointwise (small planes and the batched GEMM's
+    // 32 × 36, both from the K-major fold), depthwise (odd sizes), dense stem.
+    for &(n, cin, cout, h, w, k, stride, groups) in &[
+        (2, 12, 20, 7, 9, 1, 1, 1),
+        (1, 8, 12, 32, 36, 1, 1, 1),
+        (3, 13, 13, 11, 10, 3, 2, 13),
+        (1, 3, 7, 9, 13, 3, 2, 1),
+    ] {
         let mut layer =
             ConvBnAct::new(gpu(), &mut rng, cin, cout, k, stride, groups, Some(Activation::Hardswish)).unwrap();
         let mean = rng.uniform_vec(cout, -0.5, 0.5);
@@ -356,4 +360,30 @@ fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
     let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: false };
     assert!(batchnorm::batch_norm_activation(&x, &one, &zero, &zero, &one, mode, 1e-3, Some(Activation::Hardsigmoid))
         .is_err());
+}
+
+#[test]
+fn the_k_major_fold_is_the_transposed_fold() {
+    // fold_into_pointwise_kmajor writes the same values as fold_into_conv, transposed to
+    // [Cin, Cout] (bit for bit: the same product per weight), and refuses a 3×3 weight.
+    use relmobnet::ops::batchnorm::{fold_into_conv, fold_into_pointwise_kmajor};
+    let mut rng = rng("batchnorm_fold_kmajor");
+    let (cout, cin) = (13, 7);
+    let w = upload(&rng.uniform_vec(cout * cin, -1.0, 1.0), &[cout, cin, 1, 1]);
+    let stats: Vec<relmobnet::Tensor> = [(0.5, 1.5), (-0.5, 0.5), (-0.5, 0.5), (0.2, 2.0)]
+        .iter()
+        .map(|&(lo, hi)| upload(&rng.uniform_vec(cout, lo, hi), &[cout]))
+        .collect();
+    let (g, b, m, v) = (&stats[0], &stats[1], &stats[2], &stats[3]);
+    let (plain_w, plain_b) = fold_into_conv(&w, g, b, m, v, 1e-3).unwrap();
+    let (kmajor_w, kmajor_b) = fold_into_pointwise_kmajor(&w, g, b, m, v, 1e-3).unwrap();
+    assert_eq!(kmajor_w.dims(), &[cin, cout]);
+    let (plain, kmajor) = (plain_w.to_vec().unwrap(), kmajor_w.to_vec().unwrap());
+    for (co, ci) in (0..cout).flat_map(|co| (0..cin).map(move |ci| (co, ci))) {
+        assert_eq!(kmajor[ci * cout + co].to_bits(), plain[co * cin + ci].to_bits(), "({co}, {ci})");
+    }
+    assert_eq!(kmajor_b.to_vec().unwrap(), plain_b.to_vec().unwrap());
+    let w3 = upload(&vec![0.0; cout * 9], &[cout, 1, 3, 3]);
+    let e = fold_into_pointwise_kmajor(&w3, g, b, m, v, 1e-3).unwrap_err().to_string();
+    assert!(e.contains("[13, 1, 3, 3]"), "{e}");
 }

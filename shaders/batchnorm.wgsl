@@ -346,6 +346,7 @@ fn backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     }
 }
 
+override FOLD_KMAJOR: bool = false;
 @group(0) @binding(1) var<storage, read> conv_w: array<f32>;
 @group(0) @binding(2) var<storage, read> fold_mean: array<f32>;
 @group(0) @binding(3) var<storage, read> fold_var: array<f32>;
@@ -361,7 +362,10 @@ fn fold(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if (e >= p.n) { return; }
     let o = e / p.hw;
     let scale = fold_gamma[o] / sqrt(fold_var[o] + p.eps);
-    folded_w[e] = conv_w[e] * scale;
+    // FOLD_KMAJOR: a pointwise weight [Cout, Cin] written as [Cin, Cout], the layout the
+    // GEMM reads (no transpose after the fold).
+    let dst = select(e, (e - o * p.hw) * p.c + o, FOLD_KMAJOR);
+    folded_w[dst] = conv_w[e] * scale;
     if (e % p.hw == 0u) { folded_b[o] = fold_beta[o] - fold_mean[o] * scale; }
 }
 

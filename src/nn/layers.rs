@@ -185,6 +185,11 @@ impl ConvBnAct {
         let y = if mode == Mode::Eval && !crate::autograd::grad_enabled() && self.conv.bias.is_none() {
             // Inference: the batch norm folded into the convolution's weights, one pass over
             // the activations fewer.
+            if self.is_pointwise() && crate::ops::elementwise::FusedActivation::of(self.activation).is_ok() {
+                // A pointwise convolution's folded weight written K-major: no transpose.
+                let (wt, b) = self.fold_kmajor()?;
+                return conv::pointwise_kmajor_activation(x, &wt, Some(&b), self.activation);
+            }
             let bn = &self.bn;
             let (w, b) = crate::ops::batchnorm::fold_into_conv(
                 &self.conv.weight,
@@ -223,16 +228,24 @@ impl ConvBnAct {
         {
             return Ok(false);
         }
+        if !self.is_pointwise() {
+            return Ok(false);
+        }
+        let (wt, b) = self.fold_kmajor()?;
+        conv::pointwise_kmajor_add_into(x, &wt, Some(&b), into)
+    }
+
+    /// A 1×1 convolution, stride 1, no padding and no groups: the GEMM path.
+    fn is_pointwise(&self) -> bool {
+        let c = self.conv.config;
+        self.conv.weight.dims()[2..] == [1, 1] && c.stride == 1 && c.padding == 0 && c.groups == 1
+    }
+
+    /// The batch norm folded into the pointwise weight, written K-major [Cin, Cout].
+    fn fold_kmajor(&self) -> Result<(Tensor, Tensor)> {
         let bn = &self.bn;
-        let (w, b) = crate::ops::batchnorm::fold_into_conv(
-            &self.conv.weight,
-            &bn.weight,
-            &bn.bias,
-            &bn.running_mean,
-            &bn.running_var,
-            bn.eps,
-        )?;
-        conv::conv2d_add_into(x, &w, Some(&b), self.conv.config, into)
+        let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
+        crate::ops::batchnorm::fold_into_pointwise_kmajor(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
     }
 }
 

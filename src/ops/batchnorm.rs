@@ -13,7 +13,7 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
     "batchnorm",
     include_str!("../../shaders/batchnorm.wgsl"),
     Params,
-    [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS]
+    [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS, ov::FOLD_KMAJOR]
 );
 
 /// The family's override constants.
@@ -23,6 +23,7 @@ pub mod ov {
     pub const PER_THREAD: Override<u32> = Override::<u32>::new("PER_THREAD");
     pub const HW: Override<u32> = Override::<u32>::new("HW");
     pub const CHANNELS: Override<u32> = Override::<u32>::new("CHANNELS");
+    pub const FOLD_KMAJOR: Override<bool> = Override::<bool>::new("FOLD_KMAJOR");
 }
 
 crate::kernel_params! {
@@ -330,13 +331,40 @@ pub fn fold_into_conv(
     running_var: &Tensor,
     eps: f32,
 ) -> Result<(Tensor, Tensor)> {
+    fold_with(w, [gamma, beta, running_mean, running_var], eps, false)
+}
+
+/// [`fold_into_conv`] for a pointwise convolution's weight [Cout, Cin, 1, 1], the folded
+/// weight written K-major, [Cin, Cout] (what `conv::pointwise_kmajor_activation` reads).
+pub fn fold_into_pointwise_kmajor(
+    w: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &Tensor,
+    running_var: &Tensor,
+    eps: f32,
+) -> Result<(Tensor, Tensor)> {
+    match w.dims() {
+        [_, _, 1, 1] => fold_with(w, [gamma, beta, running_mean, running_var], eps, true),
+        _ => Err(Error::shape(
+            "fold_into_pointwise_kmajor",
+            format!("weight must be [Cout, Cin, 1, 1], got {}", w.shape()),
+        )),
+    }
+}
+
+fn fold_with(w: &Tensor, stats: [&Tensor; 4], eps: f32, kmajor: bool) -> Result<(Tensor, Tensor)> {
+    let [gamma, beta, running_mean, running_var] = stats;
     let c = w.dims().first().copied().unwrap_or(0);
     for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
         w.check_same_gpu(t, "fold_into_conv")?;
         expect_shape("fold_into_conv", what, t, &[c])?;
     }
     let gpu = w.gpu();
-    let folded_w = Tensor::uninit(gpu, w.shape().clone())?;
+    let folded_w = match kmajor {
+        true => Tensor::uninit(gpu, [w.numel() / c.max(1), c])?,
+        false => Tensor::uninit(gpu, w.shape().clone())?,
+    };
     let folded_b = Tensor::uninit(gpu, [c])?;
     if c == 0 {
         return Ok((folded_w, folded_b));
@@ -344,7 +372,7 @@ pub fn fold_into_conv(
     let p = Params { n: w.numel() as u32, c: c as u32, hw: (w.numel() / c) as u32, eps, ..Default::default() };
     gpu.dispatch(
         &FOLD,
-        &overrides(),
+        &[ov::WG.set(WG), ov::FOLD_KMAJOR.set(kmajor)],
         &p,
         &[
             w.binding(),

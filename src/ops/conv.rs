@@ -3,7 +3,7 @@
 //! (groups = channels) and dense (groups = 1, e.g. the stem). Each path has its backward.
 
 use crate::autograd::{record, Backward, GradSink};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::ops::elementwise::{Activation, FusedActivation};
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
 use crate::ops::{conv_dense, conv_depthwise, layout, matmul_nchw, reduce};
@@ -80,20 +80,32 @@ pub fn pointwise_forward_with(
     small: SmallPlanes,
     act: FusedActivation,
 ) -> Result<Tensor> {
+    let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
+    pointwise_forward_kmajor(x, &wt, bias, s, which, small, act)
+}
+
+/// [`pointwise_forward_with`] from the weight already K-major, wt [Cin, Cout].
+fn pointwise_forward_kmajor(
+    x: &Tensor,
+    wt: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    which: GemmKernel,
+    small: SmallPlanes,
+    act: FusedActivation,
+) -> Result<Tensor> {
     let hw = s.h * s.w;
     if folds(s) && which != GemmKernel::Naive {
-        let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
         if small == SmallPlanes::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-            matmul_nchw::gemm_planes(&wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act, which)?;
+            matmul_nchw::gemm_planes(wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act, which)?;
             return Ok(y);
         }
         let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
-        let yf = folded_gemm(&wt, &xf, s.cout, s.cin, s.n * hw, bias, which, act)?;
+        let yf = folded_gemm(wt, &xf, s.cout, s.cin, s.n * hw, bias, which, act)?;
         return layout::swap01(&yf, s.cout, s.n, hw, &s.output_dims());
     }
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-    let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
     let g = Gemm {
         m: s.cout,
         n: hw,
@@ -106,7 +118,7 @@ pub fn pointwise_forward_with(
         c_batch_stride: s.cout * hw,
         sum_batches: false,
     };
-    g.run_act(&wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which, act)?;
+    g.run_act(wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which, act)?;
     Ok(y)
 }
 
@@ -316,32 +328,59 @@ pub fn conv2d_activation(
     forward_kernels(x, w, bias, &s, FusedActivation::of(activation)?)
 }
 
-/// `into += conv2d(x, w, bias)` for a pointwise convolution, in the GEMM's epilogue (an
-/// inverted-residual block's projection and its skip connection in one pass at inference;
-/// the sum is the same f32 operations as the convolution and then the add). Returns false,
-/// leaving `into` untouched, where the shape is not one the GEMM accumulates in place
-/// (not pointwise, or small planes whose Cout is not a multiple of 4).
-pub fn conv2d_add_into(
+/// The pointwise convolution of x [N, Cin, H, W] by the K-major weight wt [Cin, Cout] (a
+/// folded batch norm's `batchnorm::fold_into_pointwise_kmajor`), `activation` applied where
+/// the GEMM stores: inference only, no transpose of the weight.
+pub fn pointwise_kmajor_activation(
     x: &Tensor,
-    w: &Tensor,
+    wt: &Tensor,
     bias: Option<&Tensor>,
-    cfg: Conv2dConfig,
-    into: &Tensor,
-) -> Result<bool> {
-    let mut inputs = vec![x, w, into];
+    activation: Option<Activation>,
+) -> Result<Tensor> {
+    let s = kmajor_shape("pointwise_kmajor_activation", x, wt, bias, &[])?;
+    let act = FusedActivation::of(activation)?;
+    pointwise_forward_kmajor(x, wt, bias, &s, GemmKernel::Tiled, SmallPlanes::default(), act)
+}
+
+/// The pointwise shape of x and a K-major weight, the operands checked (inference only).
+fn kmajor_shape(
+    op: &'static str,
+    x: &Tensor,
+    wt: &Tensor,
+    bias: Option<&Tensor>,
+    more: &[&Tensor],
+) -> Result<ConvShape> {
+    let mut inputs = vec![x, wt];
     inputs.extend(bias);
-    crate::ops::inference_only("conv2d_add_into", &inputs)?;
-    x.check_same_gpu(w, "conv2d")?;
-    let s = ConvShape::new(x, w, bias, cfg)?;
-    crate::tensor::expect_shape("conv2d_add_into", "into", into, &s.output_dims())?;
-    if s.path != ConvPath::Pointwise || (folds(&s) && !s.cout.is_multiple_of(4)) {
+    inputs.extend(more);
+    crate::ops::inference_only(op, &inputs)?;
+    x.check_same_gpu(wt, op)?;
+    match (x.dims(), wt.dims()) {
+        ([n, c, h, w], [cin, cout]) if c == cin => {
+            if let Some(b) = bias {
+                crate::tensor::expect_shape(op, "bias", b, &[*cout])?;
+            }
+            Ok(ConvShape::pointwise(*n, *c, *h, *w, *cout))
+        }
+        _ => Err(Error::shape(op, format!("x {} and K-major weight {} do not chain", x.shape(), wt.shape()))),
+    }
+}
+
+/// `into += conv(x)` for the pointwise convolution by the K-major weight wt [Cin, Cout], in
+/// the GEMM's epilogue (an inverted-residual block's projection and its skip connection in
+/// one pass at inference; the same f32 operations as the convolution and then the add).
+/// Returns false, leaving `into` untouched, for small planes whose Cout is not a multiple
+/// of 4 (the GEMM cannot accumulate there in place).
+pub fn pointwise_kmajor_add_into(x: &Tensor, wt: &Tensor, bias: Option<&Tensor>, into: &Tensor) -> Result<bool> {
+    let s = kmajor_shape("pointwise_kmajor_add_into", x, wt, bias, &[into])?;
+    crate::tensor::expect_shape("pointwise_kmajor_add_into", "into", into, &s.output_dims())?;
+    if folds(&s) && !s.cout.is_multiple_of(4) {
         return Ok(false);
     }
     let hw = s.h * s.w;
-    let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
     if folds(&s) {
         let none = FusedActivation::None;
-        matmul_nchw::gemm_planes(&wt, x, bias, into, s.cout, s.cin, hw, s.n, true, none, GemmKernel::Tiled)?;
+        matmul_nchw::gemm_planes(wt, x, bias, into, s.cout, s.cin, hw, s.n, true, none, GemmKernel::Tiled)?;
         return Ok(true);
     }
     let g = Gemm {
@@ -356,7 +395,7 @@ pub fn conv2d_add_into(
         c_batch_stride: s.cout * hw,
         sum_batches: false,
     };
-    g.run(&wt, x, bias.map_or(Bias::None, Bias::PerRow), into, true, GemmKernel::Tiled)?;
+    g.run(wt, x, bias.map_or(Bias::None, Bias::PerRow), into, true, GemmKernel::Tiled)?;
     Ok(true)
 }
 
