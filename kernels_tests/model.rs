@@ -252,7 +252,7 @@ fn texel_mirrors_change_no_value_of_a_training_step() {
 #[test]
 fn inference_adds_the_projection_into_the_skip_connection_in_place() {
     // An inverted-residual block at inference, with x held by no one else, returns x's own
-    // elements with the projection added (conv2d_add_into), bit for bit the separate add;
+    // elements with the projection added (conv::pointwise_kmajor_add_into), bit for bit the separate add;
     // with a clone of x held it leaves x alone. Blocks 11 (squeeze-excite, 17 × 30: small
     // planes) and 3 (the batched vec4 GEMM at 34 × 60) of MobileNetV3-Large, random weights and
     // running statistics so the folded batch norm is not the identity.

@@ -59,7 +59,7 @@ fn instance_norm_with_relu_and_residual_matches_reference() {
         // 6u·cond where that exceeds the fixed 2e-5 (cond > 56). Planes of many values have
         // σ ≈ 0.58 (cond ≤ 90); the 3-value plane can have a small σ (a seed with cond 222
         // measured 3.0e-5 = 2.3u·cond, against the fixed 2e-5).
-        let cond = (offset.abs() as f64 + 1.0) / min_plane_std(&x, h * w);
+        let cond = (offset.abs() + 1.0) / min_plane_std(&x, h * w);
         let rel = 2e-5f64.max(6.0 * 2f64.powi(-24) * cond);
         assert_close(&label, &y.to_vec().unwrap(), &want, rel, 1e-4f64.max(3.0 * rel));
     }

@@ -217,18 +217,13 @@ impl ConvBnAct {
 
 impl ConvBnAct {
     /// Inference with no activation: `into += bn(conv(x))`, the batch norm folded into the
-    /// convolution and the sum in the GEMM's epilogue (`conv::conv2d_add_into`). Returns
-    /// false, `into` untouched, in training mode, under autograd, with an activation or where
-    /// the convolution cannot accumulate in place.
+    /// pointwise convolution and the sum in the GEMM's epilogue
+    /// (`conv::pointwise_kmajor_add_into`). Returns false, `into` untouched, in training mode,
+    /// under autograd, with an activation, for a convolution that is not pointwise or where
+    /// the GEMM cannot accumulate in place.
     pub fn forward_add_into(&self, x: &Tensor, mode: Mode, into: &Tensor) -> Result<bool> {
-        if mode != Mode::Eval
-            || crate::autograd::grad_enabled()
-            || self.activation.is_some()
-            || self.conv.bias.is_some()
-        {
-            return Ok(false);
-        }
-        if !self.is_pointwise() {
+        let inference = mode == Mode::Eval && !crate::autograd::grad_enabled();
+        if !inference || self.activation.is_some() || self.conv.bias.is_some() || !self.is_pointwise() {
             return Ok(false);
         }
         let (wt, b) = self.fold_kmajor()?;
