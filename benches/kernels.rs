@@ -603,6 +603,47 @@ fn bench_heads_and_loss(c: &mut Criterion) {
     group.finish();
 }
 
+/// The squeeze-excite's first FC at inference (16 images, 672 → 168): the NT-dot kernel that
+/// `linear` takes on multiples of 4, beside the tiled GEMM with B transposed it replaced.
+fn bench_linear(c: &mut Criterion) {
+    let (batch, fin, fout) = (16, 672, 168);
+    let (x, w, b) = (random(batch * fin, 1), random(fout * fin, 2), random(fout, 3));
+    let (x, w) = (x.reshape([batch, fin]).unwrap(), w.reshape([fout, fin]).unwrap());
+    let out = Tensor::zeros(gpu(), [batch, fout]).unwrap();
+    let mut group = c.benchmark_group("linear/se_fc_16x672to168");
+    group.bench_function("tiled_scalar", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let g = Gemm::new(batch, fout, fin, false, true);
+                g.run(&x, &w, Bias::PerColumn(&b), &out, false, GemmKernel::Tiled).unwrap()
+            })
+        })
+    });
+    group.bench_function("nt_dot", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let (sa, sb) = (batch * fin, fout * fin);
+                relmobnet::ops::matmul_nchw::nt_dot_partials(
+                    &x,
+                    &w,
+                    Some(&b),
+                    &out,
+                    batch,
+                    fout,
+                    fin,
+                    1,
+                    sa,
+                    sb,
+                    fin,
+                    GemmKernel::Tiled,
+                )
+                .unwrap();
+            })
+        })
+    });
+    group.finish();
+}
+
 fn main() {
     let mut c = Criterion::default().configure_from_args();
     bench_peak(&mut c);
@@ -618,6 +659,7 @@ fn main() {
     bench_pool(&mut c);
     bench_adam(&mut c);
     bench_heads_and_loss(&mut c);
+    bench_linear(&mut c);
     c.final_summary();
     if std::env::args().all(|a| a != "--list") {
         summary();
