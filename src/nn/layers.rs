@@ -213,9 +213,7 @@ impl ConvBnAct {
             None => Ok(y),
         }
     }
-}
 
-impl ConvBnAct {
     /// Inference with no activation: `into += bn(conv(x))`, the batch norm folded into the
     /// pointwise convolution and the sum in the GEMM's epilogue
     /// (`conv::pointwise_kmajor_add_into`). Returns false, `into` untouched, in training mode,

@@ -106,20 +106,26 @@ fn pointwise_forward_kmajor(
         return layout::swap01(&yf, s.cout, s.n, hw, &s.output_dims());
     }
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-    let g = Gemm {
-        m: s.cout,
+    let g = per_image_gemm(s.cout, s.cin, hw, s.n);
+    g.run_act(wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which, act)?;
+    Ok(y)
+}
+
+/// The per-image product of a pointwise convolution over NCHW: C[n] [rows, hw] =
+/// Aᵀ·B[n] with A K-major [depth, rows] shared by all images and B[n] [depth, hw].
+fn per_image_gemm(rows: usize, depth: usize, hw: usize, images: usize) -> Gemm {
+    Gemm {
+        m: rows,
         n: hw,
-        k: s.cin,
-        batch: s.n,
+        k: depth,
+        batch: images,
         trans_a: true,
         trans_b: false,
         a_batch_stride: 0,
-        b_batch_stride: s.cin * hw,
-        c_batch_stride: s.cout * hw,
+        b_batch_stride: depth * hw,
+        c_batch_stride: rows * hw,
         sum_batches: false,
-    };
-    g.run_act(wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which, act)?;
-    Ok(y)
+    }
 }
 
 /// Pointwise dX[n] = Wᵀ·G[n] (W [Cout, Cin] is already K-major for this product).
@@ -175,18 +181,7 @@ pub fn pointwise_backward_input_with(
         let dx = layout::swap01(&dxf, s.cin, s.n, hw, &[s.n, s.cin, s.h, s.w])?;
         return add_or_return(into, dx);
     }
-    let gemm = Gemm {
-        m: s.cin,
-        n: hw,
-        k: s.cout,
-        batch: s.n,
-        trans_a: true,
-        trans_b: false,
-        a_batch_stride: 0,
-        b_batch_stride: s.cout * hw,
-        c_batch_stride: s.cin * hw,
-        sum_batches: false,
-    };
+    let gemm = per_image_gemm(s.cin, s.cout, hw, s.n);
     write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
         gemm.run(w, g, Bias::None, dx, accumulate, GemmKernel::Tiled)
     })
@@ -383,18 +378,7 @@ pub fn pointwise_kmajor_add_into(x: &Tensor, wt: &Tensor, bias: Option<&Tensor>,
         matmul_nchw::gemm_planes(wt, x, bias, into, s.cout, s.cin, hw, s.n, true, none, GemmKernel::Tiled)?;
         return Ok(true);
     }
-    let g = Gemm {
-        m: s.cout,
-        n: hw,
-        k: s.cin,
-        batch: s.n,
-        trans_a: true,
-        trans_b: false,
-        a_batch_stride: 0,
-        b_batch_stride: s.cin * hw,
-        c_batch_stride: s.cout * hw,
-        sum_batches: false,
-    };
+    let g = per_image_gemm(s.cout, s.cin, hw, s.n);
     g.run(wt, x, bias.map_or(Bias::None, Bias::PerRow), into, true, GemmKernel::Tiled)?;
     Ok(true)
 }

@@ -41,15 +41,11 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
             format!("input {} has {fin} features but weight {} expects {win}", x.shape(), w.shape()),
         ));
     }
+    if let Some(b) = b {
+        expect_shape("linear", "bias", b, &[fout])?;
+    }
     let out = Tensor::uninit(x.gpu(), [batch, fout])?;
-    let bias = match b {
-        Some(b) => {
-            expect_shape("linear", "bias", b, &[fout])?;
-            Bias::PerColumn(b)
-        }
-        None => Bias::None,
-    };
-    linear_forward(x, w, bias, &out, (batch, fin, fout))?;
+    linear_forward(x, w, b, &out, (batch, fin, fout))?;
     let mut inputs = vec![x, w];
     if let Some(b) = b {
         inputs.push(b);
@@ -61,18 +57,15 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
 /// 4 (vec4 loads along K from both operands, 4×4 outputs per thread: a squeeze-excite's
 /// [16, 672]·[168, 672]ᵀ is 168 threads where the scalar tiled kernel ran 3 of its 64×64
 /// tiles), else the tiled GEMM with B transposed.
-fn linear_forward(x: &Tensor, w: &Tensor, bias: Bias<'_>, out: &Tensor, dims: (usize, usize, usize)) -> Result<()> {
+fn linear_forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, out: &Tensor, dims: (usize, usize, usize)) -> Result<()> {
     let (batch, fin, fout) = dims;
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
-    let bias_t = match bias {
-        Bias::PerColumn(t) => Some(t),
-        _ => None,
-    };
-    if [batch, fin, fout].iter().all(|&d| d > 0 && d % 4 == 0) && [x, w, out].into_iter().chain(bias_t).all(aligned) {
+    if [batch, fin, fout].iter().all(|&d| d > 0 && d % 4 == 0) && [x, w, out].into_iter().chain(b).all(aligned) {
         let (a_stride, b_stride) = (batch * fin, fout * fin);
         let which = GemmKernel::Tiled;
-        matmul_nchw::nt_dot_partials(x, w, bias_t, out, batch, fout, fin, 1, a_stride, b_stride, fin, which)?;
+        matmul_nchw::nt_dot_partials(x, w, b, out, batch, fout, fin, 1, a_stride, b_stride, fin, which)?;
         return Ok(());
     }
+    let bias = b.map_or(Bias::None, Bias::PerColumn);
     Gemm::new(batch, fout, fin, false, true).run(x, w, bias, out, false, GemmKernel::Tiled)
 }
