@@ -282,7 +282,11 @@ fn bench_stem(c: &mut Criterion) {
         });
     }
     // The input image needs no gradient: the stem's backward is the weight gradient only.
-    for dw in [variants::DenseWeightGradient::PerPair, variants::DenseWeightGradient::Tiled] {
+    for dw in [
+        variants::DenseWeightGradient::PerPair,
+        variants::DenseWeightGradient::Tiled,
+        variants::DenseWeightGradient::ChannelGroups,
+    ] {
         let label = format!("{dw:?}").to_lowercase();
         group.bench_function(format!("backward_weight/{label}"), |bench| {
             bench.iter_custom(|iters| {

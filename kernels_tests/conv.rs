@@ -288,11 +288,14 @@ fn dense_weight_gradient_kernels_match_reference() {
 
 fn dense_weight_gradient_case(rng: &mut relmobnet::rng::Rng) {
     use variants::DenseWeightGradient as Kernel;
-    // (n, cin, cout, h, w, k, stride, pad): the stem at odd sizes, a wide 5×5, stride 3, and
-    // a 7×7 that only the per-pair kernel holds.
+    // (n, cin, cout, h, w, k, stride, pad): the stem at odd sizes (rows of 15 outputs: items
+    // of 4; of 25: items of 8), a wide 5×5, stride 3, and a 7×7 that only the per-pair kernel
+    // holds; cout 16 and 4 run the channel groups, 7 and 3 fall back to one pair per group.
     for (n, cin, cout, h, w, k, stride, pad) in [
         (3usize, 3usize, 16usize, 37usize, 29usize, 3usize, 2usize, 1usize),
+        (2, 3, 16, 11, 49, 3, 2, 1),
         (2, 5, 7, 11, 13, 5, 1, 2),
+        (2, 2, 4, 9, 26, 5, 1, 2),
         (1, 2, 3, 13, 10, 3, 3, 0),
         (2, 3, 4, 9, 11, 7, 1, 3),
     ] {
@@ -305,17 +308,52 @@ fn dense_weight_gradient_case(rng: &mut relmobnet::rng::Rng) {
         let gt = upload(&dy, &s.output_dims());
         let (_, want, _) = reference::conv2d_backward(&f64s(&x), &f64s(&wv), &f64s(&dy), &s);
         let fits = k <= 5;
-        assert_eq!(Kernel::choose(&s), if fits { Kernel::Tiled } else { Kernel::PerPair }, "k={k} s={stride}");
-        for kernel in [Kernel::PerPair, Kernel::Tiled] {
+        assert_eq!(Kernel::choose(&s), if fits { Kernel::ChannelGroups } else { Kernel::PerPair }, "k={k} s={stride}");
+        let mut tiled = None;
+        for kernel in [Kernel::PerPair, Kernel::Tiled, Kernel::ChannelGroups] {
             let label = format!("dense dW {kernel:?} {cin}->{cout} {h}x{w} k={k} s={stride}");
             let got = variants::dense_backward_weight_with(&gt, &xt, &s, None, kernel);
-            if kernel == Kernel::Tiled && !fits {
+            if kernel != Kernel::PerPair && !fits {
                 assert!(got.is_err(), "{label}: a 7×7 kernel must be refused by the tiles");
                 continue;
             }
-            let dw = got.unwrap().expect("a fresh gradient");
-            assert_close(&label, &dw.to_vec().unwrap(), &want, dot_tolerance(n * s.oh * s.ow), 1e-4);
+            let dw = got.unwrap().expect("a fresh gradient").to_vec().unwrap();
+            assert_close(&label, &dw, &want, dot_tolerance(n * s.oh * s.ow), 1e-4);
+            // The groups walk each pair's items and sum them as the per-pair tiles do.
+            match kernel {
+                Kernel::Tiled => tiled = Some(dw),
+                Kernel::ChannelGroups => assert!(tiled.as_ref() == Some(&dw), "{label}: not the tiles' bits"),
+                Kernel::PerPair => {}
+            }
         }
+    }
+}
+
+#[test]
+fn dense_weight_channel_groups_run_where_they_apply() {
+    // On a device of its own, whose kernel profile shows which weight gradient ran: the
+    // channel groups where cout is a multiple of 4 (checked against the f64 reference by
+    // dense_weight_gradient_kernels_match_reference), the per-pair tiles otherwise.
+    let gpu = relmobnet::Gpu::new().unwrap();
+    gpu.set_poison_outputs(true);
+    gpu.set_texels(true).expect("the test adapter reads through texel mirrors");
+    let mut rng = rng("conv_dense_dw_groups");
+    for (cout, grouped) in [(16usize, true), (8, true), (7, false), (2, false)] {
+        let (n, cin, h, w, k) = (2usize, 3usize, 15usize, 50usize, 3usize);
+        let cfg = Conv2dConfig { stride: 2, padding: 1, groups: 1 };
+        let x = Tensor::from_slice(&gpu, &rng.uniform_vec(n * cin * h * w, -1.0, 1.0), [n, cin, h, w]).unwrap();
+        let wt = Tensor::zeros(&gpu, [cout, cin, k, k]).unwrap();
+        let s = ConvShape::new(&x, &wt, None, cfg).unwrap();
+        let dy = rng.uniform_vec(n * cout * s.oh * s.ow, -1.0, 1.0);
+        let g = Tensor::from_slice(&gpu, &dy, s.output_dims()).unwrap();
+        gpu.profile_kernels(true).unwrap();
+        let dw = variants::dense_backward_weight_with(&g, &x, &s, None, variants::DenseWeightGradient::ChannelGroups);
+        let ran = gpu.profile_kernels(false).unwrap();
+        dw.unwrap().expect("a fresh gradient");
+        let names: Vec<&str> = ran.iter().map(|(name, _, _)| name.as_str()).filter(|n| n.starts_with("conv")).collect();
+        let want =
+            if grouped { "conv_depthwise::dense_weight_texels" } else { "conv_depthwise::backward_weight_texels" };
+        assert_eq!(names, [want], "cout {cout}");
     }
 }
 

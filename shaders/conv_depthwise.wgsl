@@ -543,3 +543,66 @@ fn backward_weight_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wo
     }
     w_reduce_store(c, lid, &acc);
 }
+
+// The dense weight gradient with CO_TILE (≤ MAX_CO_TILE) output channels per workgroup, dy
+// and x through texel mirrors: workgroup c correlates x's channel ci = c % DENSE_CIN with
+// dy's channels co0 .. co0 + CO_TILE (co0 = c / DENSE_CIN · CO_TILE), so each row window of
+// x, fetched once, serves CO_TILE pairs where backward_weight_texels fetches it once per
+// pair (16 times for the stem). A thread's items, sums and tree are those of the per-pair
+// kernel, so each pair's gradient is the same bits. p.c counts the workgroups.
+override CO_TILE: u32 = 4u;
+const MAX_CO_TILE: u32 = 4u;
+
+// w_row_taps for member t of the group: its output gradients lo (and hi where W_TILE = 8)
+// against the row's input window, into taps t·KSIZE² .. of acc.
+fn group_row_taps(acc: ptr<function, array<f32, 100>>, t: u32, ky: u32, lo: vec4<f32>, hi: vec4<f32>,
+                  win: ptr<function, array<f32, MAX_FWD_WINDOW>>) {
+    for (var kx = 0u; kx < KSIZE; kx++) {
+        let xs = vec4<f32>((*win)[kx], (*win)[STRIDE + kx], (*win)[2u * STRIDE + kx], (*win)[3u * STRIDE + kx]);
+        var v = dot(lo, xs);
+        if (W_TILE == 8u) {
+            let s4 = 4u * STRIDE + kx;
+            v += dot(hi, vec4<f32>((*win)[s4], (*win)[s4 + STRIDE], (*win)[s4 + 2u * STRIDE], (*win)[s4 + 3u * STRIDE]));
+        }
+        (*acc)[(t * KSIZE + ky) * KSIZE + kx] += v;
+    }
+}
+
+@compute @workgroup_size(WG)
+fn dense_weight_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                       @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; } // uniform across the workgroup: the barriers stay uniform
+    let ci = c % DENSE_CIN;
+    let co0 = c / DENSE_CIN * CO_TILE;
+    let ch = WChannels(co0, ci, p.c / DENSE_CIN * CO_TILE, DENSE_CIN);
+    let plane = p.oh * p.ow;
+    var acc: array<f32, 100>; // MAX_CO_TILE × MAX_TAPS, zero-initialised
+    var it = w_items(lid);
+    loop {
+        if (it.r >= p.n * p.oh) { break; }
+        let at = w_item_at(it, ch);
+        var lo: array<vec4<f32>, MAX_CO_TILE>;
+        var hi: array<vec4<f32>, MAX_CO_TILE>;
+        for (var t = 0u; t < CO_TILE; t++) {
+            var gw: array<f32, MAX_FWD_WINDOW>;
+            texel_window(x_texels, i32(at.grow + t * plane + at.ox0), W_TILE, i32(at.ox0), p.ow, &gw);
+            lo[t] = vec4<f32>(gw[0], gw[1], gw[2], gw[3]);
+            hi[t] = vec4<f32>(gw[4], gw[5], gw[6], gw[7]);
+        }
+        for (var ky = 0u; ky < KSIZE; ky++) {
+            let iy = i32(at.oy * STRIDE + ky) - i32(p.pad);
+            if (iy < 0 || iy >= i32(p.h)) { continue; }
+            var win: array<f32, MAX_FWD_WINDOW>;
+            texel_window(x2_texels, i32(at.x0 + u32(iy) * p.w) + at.ix0, w_span(), at.ix0, p.w, &win);
+            for (var t = 0u; t < CO_TILE; t++) { group_row_taps(&acc, t, ky, lo[t], hi[t], &win); }
+        }
+        w_next(&it);
+    }
+    for (var t = 0u; t < CO_TILE; t++) {
+        var taps: array<f32, MAX_TAPS>;
+        for (var i = 0u; i < KSIZE * KSIZE; i++) { taps[i] = acc[t * KSIZE * KSIZE + i]; }
+        w_reduce_store((co0 + t) * DENSE_CIN + ci, lid, &taps);
+        workgroupBarrier(); // the next member's tree reuses `partial`
+    }
+}

@@ -185,12 +185,15 @@ pub enum WeightGradient {
     /// The depthwise weight gradient's 4-wide tiles with constant tap loops, per pair
     /// (`conv_depthwise::dense_weight_gradient`): kernels up to 5×5.
     Tiled,
+    /// `Tiled` with 4 output channels per workgroup through texel mirrors, each x window
+    /// fetched once for the 4 (cout a multiple of 4; `Tiled` otherwise): the same bits.
+    ChannelGroups,
 }
 
 impl WeightGradient {
     pub fn choose(s: &ConvShape) -> Self {
         if crate::ops::conv_depthwise::weight_gradient_fits(s.k, s.cfg.stride) {
-            Self::Tiled
+            Self::ChannelGroups
         } else {
             Self::PerPair
         }
@@ -209,8 +212,9 @@ pub fn backward_weight_with(
     into: Option<&Tensor>,
     kernel: WeightGradient,
 ) -> Result<Option<Tensor>> {
-    if kernel == WeightGradient::Tiled {
-        return crate::ops::conv_depthwise::dense_weight_gradient(g, x, s, into);
+    if kernel != WeightGradient::PerPair {
+        let groups = kernel == WeightGradient::ChannelGroups;
+        return crate::ops::conv_depthwise::dense_weight_gradient(g, x, s, into, groups);
     }
     if s.k * s.k > MAX_TAPS {
         return Err(crate::Error::InvalidArgument(format!(

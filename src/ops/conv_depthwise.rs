@@ -27,7 +27,8 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
         ov::FWD_TILE,
         ov::PAD,
         ov::W_TILE,
-        ov::WIN_SHIFT
+        ov::WIN_SHIFT,
+        ov::CO_TILE
     ]
 );
 
@@ -49,6 +50,7 @@ pub mod ov {
     pub const W_TILE: Override<u32> = Override::<u32>::new("W_TILE");
     pub const PAD: Override<u32> = Override::<u32>::new("PAD");
     pub const WIN_SHIFT: Override<u32> = Override::<u32>::new("WIN_SHIFT");
+    pub const CO_TILE: Override<u32> = Override::<u32>::new("CO_TILE");
 }
 
 /// texel_window's WIN_SHIFT for windows that start `pad` before a multiple of 4 in rows
@@ -87,6 +89,7 @@ pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input"
 pub const BACKWARD_INPUT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_input_texels", &[T, T, RW]);
 pub const BACKWARD_WEIGHT: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight", &[R, R, RW]);
 pub const BACKWARD_WEIGHT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "backward_weight_texels", &[T, T, RW]);
+pub const DENSE_WEIGHT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "dense_weight_texels", &[T, T, RW]);
 
 const WG: usize = 64;
 /// Outputs per thread of the 4-wide tiled kernels (forward_tiled's FWD_TILE and
@@ -98,6 +101,8 @@ const WIDE_W_TILE: usize = 8;
 const MAX_WINDOW: usize = 16;
 /// Largest kernel of backward_weight (MAX_TAPS = 25).
 const MAX_TAPS: usize = 25;
+/// Output channels per workgroup of `dense_weight_texels` (its CO_TILE ≤ MAX_CO_TILE).
+pub const DENSE_CO_TILE: usize = 4;
 
 #[doc(hidden)]
 /// Forward kernel variant.
@@ -308,7 +313,7 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
 
 /// dw (one workgroup per channel), into a new tensor or added into `into`.
 pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    tap_weight_gradient(g, x, s, into, None)
+    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise)
 }
 
 /// Whether [`backward_weight`]'s tiles hold a `k`×`k` kernel at `stride`.
@@ -331,19 +336,44 @@ fn weight_gradient_tile(k: usize, stride: usize, ow: usize) -> usize {
 /// A dense convolution's weight gradient on the same tiles: each (co, ci) pair of its
 /// [cout, cin, k, k] weight is the correlation of dy's channel co with x's channel ci, which
 /// is what a depthwise weight gradient computes per channel (`conv_dense::backward_weight`
-/// calls it for kernels that fit).
-pub fn dense_weight_gradient(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    tap_weight_gradient(g, x, s, into, Some(s.cin))
+/// calls it for kernels that fit). `channel_groups`: [`DENSE_CO_TILE`] output channels per
+/// workgroup, each x window fetched once for all of them, where the device reads through
+/// texel mirrors and cout is a multiple of it (the same bits as one pair per workgroup, to
+/// which it falls back otherwise).
+pub fn dense_weight_gradient(
+    g: &Tensor,
+    x: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+    channel_groups: bool,
+) -> Result<Option<Tensor>> {
+    let grouped = channel_groups && s.cout.is_multiple_of(DENSE_CO_TILE) && reads_texels(g, x);
+    tap_weight_gradient(g, x, s, into, if grouped { TapPairs::ChannelGroups } else { TapPairs::Dense })
 }
 
-/// dw for depthwise (`dense_cin` None: one channel per workgroup) or dense (one (co, ci)
-/// pair per workgroup) convolutions.
+/// Which channels a weight-gradient workgroup correlates.
+#[derive(Clone, Copy, PartialEq)]
+enum TapPairs {
+    /// Channel c of dy with channel c of x.
+    Depthwise,
+    /// One (co, ci) pair.
+    Dense,
+    /// x's channel ci with DENSE_CO_TILE channels of dy (texel mirrors only).
+    ChannelGroups,
+}
+
+fn reads_texels(g: &Tensor, x: &Tensor) -> bool {
+    let gpu = g.gpu();
+    gpu.texels() && gpu.texels_fit(&g.binding()) && gpu.texels_fit(&x.binding())
+}
+
+/// dw for depthwise or dense convolutions, one workgroup per `pairs`.
 fn tap_weight_gradient(
     g: &Tensor,
     x: &Tensor,
     s: &ConvShape,
     into: Option<&Tensor>,
-    dense_cin: Option<usize>,
+    pairs: TapPairs,
 ) -> Result<Option<Tensor>> {
     if !weight_gradient_fits(s.k, s.cfg.stride) {
         return Err(crate::Error::InvalidArgument(format!(
@@ -351,24 +381,29 @@ fn tap_weight_gradient(
             s.k, s.k, s.cfg.stride
         )));
     }
-    let (dims, workgroups) = match dense_cin {
-        None => ([s.cin, 1, s.k, s.k], s.cin),
-        Some(cin) => ([s.cout, cin, s.k, s.k], s.cout * cin),
+    let (dims, workgroups) = match pairs {
+        TapPairs::Depthwise => ([s.cin, 1, s.k, s.k], s.cin),
+        TapPairs::Dense => ([s.cout, s.cin, s.k, s.k], s.cout * s.cin),
+        TapPairs::ChannelGroups => ([s.cout, s.cin, s.k, s.k], s.cout / DENSE_CO_TILE * s.cin),
     };
     let (dw, fresh) = crate::ops::grad_out(g.gpu(), into, dims)?;
     let mut p = params(s, false, into.is_some());
     p.c = workgroups as u32;
-    let gpu = g.gpu();
-    let texels = gpu.texels() && gpu.texels_fit(&g.binding()) && gpu.texels_fit(&x.binding());
-    gpu.dispatch(
-        if texels { &BACKWARD_WEIGHT_TEXELS } else { &BACKWARD_WEIGHT },
+    let spec = match pairs {
+        TapPairs::ChannelGroups => &DENSE_WEIGHT_TEXELS,
+        _ if reads_texels(g, x) => &BACKWARD_WEIGHT_TEXELS,
+        _ => &BACKWARD_WEIGHT,
+    };
+    g.gpu().dispatch(
+        spec,
         &[
             ov::WG.set(WG),
             ov::STRIDE.set(s.cfg.stride),
             ov::KSIZE.set(s.k),
             ov::OUT_H.set(s.oh),
-            ov::DENSE_CIN.set(dense_cin.unwrap_or(0)),
+            ov::DENSE_CIN.set(if pairs == TapPairs::Depthwise { 0 } else { s.cin }),
             ov::W_TILE.set(weight_gradient_tile(s.k, s.cfg.stride, s.ow)),
+            ov::CO_TILE.set(DENSE_CO_TILE),
         ],
         &p,
         &[g.binding(), x.binding(), dw.binding()],

@@ -53,6 +53,7 @@ pub static KERNELS: &[KernelSpec] = &[
     conv_depthwise::BACKWARD_INPUT_TEXELS,
     conv_depthwise::BACKWARD_WEIGHT,
     conv_depthwise::BACKWARD_WEIGHT_TEXELS,
+    conv_depthwise::DENSE_WEIGHT_TEXELS,
     elementwise::FILL,
     elementwise::SCALE,
     elementwise::ADD_ASSIGN,
