@@ -239,13 +239,19 @@ fn bench_depthwise(c: &mut Criterion) {
         // The weight gradient and the input gradient reading storage buffers or texel mirrors.
         for texels in [false, true] {
             let label = if texels { "texels" } else { "buffers" };
-            group.bench_function(format!("backward_weight/{label}"), |bench| {
-                with_texels(texels, || {
-                    bench.iter_custom(|iters| {
-                        timed(iters, || drop(conv_depthwise::backward_weight(&b.dy, &b.x, &b.s, None).unwrap()))
+            // Items of at most 8 outputs beside the default (16 where they fit).
+            for wide in [false, true] {
+                let items = if wide { "" } else { "_items8" };
+                group.bench_function(format!("backward_weight/{label}{items}"), |bench| {
+                    with_texels(texels, || {
+                        bench.iter_custom(|iters| {
+                            timed(iters, || {
+                                drop(conv_depthwise::backward_weight_with(&b.dy, &b.x, &b.s, None, wide).unwrap())
+                            })
+                        })
                     })
-                })
-            });
+                });
+            }
             group.bench_function(format!("backward_input/{label}"), |bench| {
                 with_texels(texels, || {
                     bench.iter_custom(|iters| {

@@ -87,6 +87,11 @@ fn depthwise_conv_forward_and_backward() {
             // Rows of ≥ 24 outputs: the weight gradient's items of 8 (rows not a multiple of 8).
             (1, 5, 7, 53, 3, 1),
             (2, 6, 9, 61, 5, 2),
+            // Rows of ≥ 48 outputs: items of 16 (not a multiple of 16; 3×3 and 5×5 at
+            // strides 1 and 2, the 5×5 stride-2 window 35 inputs wide).
+            (1, 3, 5, 50, 5, 1),
+            (2, 4, 5, 101, 3, 2),
+            (1, 3, 7, 97, 5, 2),
             // Rows a multiple of 4 wide: every window's misalignment is fixed (WIN_SHIFT),
             // pads 1 and 2 at strides 1 and 2 (and dx at stride 1 through the rotated kernel).
             (2, 5, 7, 12, 3, 1),

@@ -55,7 +55,7 @@ fn act(v: f32) -> f32 {
     return v;
 }
 const MAX_TAPS: u32 = 25u;   // kernels up to 5×5 in backward_weight
-// Outputs per item of backward_weight: 4 or 8, its window (W_TILE − 1)·stride + k ≤
+// Outputs per item of backward_weight: 4, 8 or 16, its window (W_TILE − 1)·stride + k ≤
 // MAX_FWD_WINDOW inputs (launcher-checked).
 override W_TILE: u32 = 4u;
 
@@ -445,21 +445,22 @@ fn w_span() -> u32 {
 }
 
 // One kernel row's taps: the item's output gradients (gw[0 .. W_TILE]) against the row's
-// input window. With 8 outputs an accumulator is written once per 8 products: lavapipe
-// masks every write to a variable carried by the item loop (a load, a blend and a store).
+// input window, four outputs per dot product. With 8 or 16 outputs an accumulator is
+// written once per 8 or 16 products: lavapipe masks every write to a variable carried by
+// the item loop (a load, a blend and a store).
 fn w_row_taps(acc: ptr<function, array<f32, MAX_TAPS>>, ky: u32, gw: ptr<function, array<f32, MAX_FWD_WINDOW>>,
               win: ptr<function, array<f32, MAX_FWD_WINDOW>>) {
-    let lo = vec4<f32>((*gw)[0], (*gw)[1], (*gw)[2], (*gw)[3]);
-    let hi = vec4<f32>((*gw)[4], (*gw)[5], (*gw)[6], (*gw)[7]);
     for (var kx = 0u; kx < KSIZE; kx++) {
-        let xs = vec4<f32>((*win)[kx], (*win)[STRIDE + kx], (*win)[2u * STRIDE + kx], (*win)[3u * STRIDE + kx]);
-        var v = dot(lo, xs);
-        if (W_TILE == 8u) {
-            let s4 = 4u * STRIDE + kx;
-            v += dot(hi, vec4<f32>((*win)[s4], (*win)[s4 + STRIDE], (*win)[s4 + 2u * STRIDE], (*win)[s4 + 3u * STRIDE]));
-        }
+        var v = dot(w_quad(gw, 0u, 1u, 0u), w_quad(win, 0u, STRIDE, kx));
+        for (var q = 1u; q < W_TILE / 4u; q++) { v += dot(w_quad(gw, q, 1u, 0u), w_quad(win, q, STRIDE, kx)); }
         (*acc)[ky * KSIZE + kx] += v;
     }
+}
+
+// Elements (4q + i)·step + offset, i = 0 .. 3, of a window.
+fn w_quad(a: ptr<function, array<f32, MAX_FWD_WINDOW>>, q: u32, step: u32, offset: u32) -> vec4<f32> {
+    let s = 4u * q * step + offset;
+    return vec4<f32>((*a)[s], (*a)[s + step], (*a)[s + 2u * step], (*a)[s + 3u * step]);
 }
 
 // Sums the threads' taps in a fixed-order tree and writes (or adds) channel c's gradient.

@@ -96,8 +96,11 @@ const WG: usize = 64;
 /// backward_weight's W_TILE default); MAX_WINDOW bounds backward_weight's window at that
 /// width (the shader's window arrays hold MAX_FWD_WINDOW ≥ MAX_WINDOW).
 const TILE: usize = 4;
-/// backward_weight's wide items (W_TILE = 8), used where `weight_gradient_tile` allows.
+/// backward_weight's wide items (W_TILE = 8 or 16), used where `weight_gradient_tile` allows.
 const WIDE_W_TILE: usize = 8;
+const WIDEST_W_TILE: usize = 16;
+/// Output rows from which the depthwise weight gradient takes items of 16.
+pub const WIDEST_W_TILE_FROM: usize = 48;
 const MAX_WINDOW: usize = 16;
 /// Largest kernel of backward_weight (MAX_TAPS = 25).
 const MAX_TAPS: usize = 25;
@@ -313,7 +316,20 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
 
 /// dw (one workgroup per channel), into a new tensor or added into `into`.
 pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise)
+    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise { wide: true })
+}
+
+#[doc(hidden)]
+/// [`backward_weight`] with items of at most 8 outputs (`wide` false): the twin the items of
+/// 16 are measured against.
+pub fn backward_weight_with(
+    g: &Tensor,
+    x: &Tensor,
+    s: &ConvShape,
+    into: Option<&Tensor>,
+    wide: bool,
+) -> Result<Option<Tensor>> {
+    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise { wide })
 }
 
 /// Whether [`backward_weight`]'s tiles hold a `k`×`k` kernel at `stride`.
@@ -321,12 +337,15 @@ pub fn weight_gradient_fits(k: usize, stride: usize) -> bool {
     k * k <= MAX_TAPS && (TILE - 1) * stride + k <= MAX_WINDOW
 }
 
-/// Outputs per item of the weight gradient: 8 (half the accumulator writes per product)
-/// where the window of 8 fits the shader's arrays and rows are long enough to fill items of
-/// 8; else 4 (on short rows, such as 15 columns, fewer items leave the workgroup's fixed-order
-/// tree a larger share: measured slower).
-fn weight_gradient_tile(k: usize, stride: usize, ow: usize) -> usize {
-    if (WIDE_W_TILE - 1) * stride + k <= MAX_FWD_WINDOW && ow >= 24 {
+/// Outputs per item of the weight gradient: 16 (`wide`) or 8 where the window fits the
+/// shader's arrays and rows are long enough to fill such items (an accumulator written once
+/// per 16 or 8 products); else 4 (on short rows, such as 15 columns, fewer items leave the
+/// workgroup's fixed-order tree a larger share: measured slower).
+fn weight_gradient_tile(k: usize, stride: usize, ow: usize, wide: bool) -> usize {
+    let fits = |tile: usize| (tile - 1) * stride + k <= MAX_FWD_WINDOW;
+    if wide && fits(WIDEST_W_TILE) && ow >= WIDEST_W_TILE_FROM {
+        WIDEST_W_TILE
+    } else if fits(WIDE_W_TILE) && ow >= 24 {
         WIDE_W_TILE
     } else {
         TILE
@@ -354,8 +373,8 @@ pub fn dense_weight_gradient(
 /// Which channels a weight-gradient workgroup correlates.
 #[derive(Clone, Copy, PartialEq)]
 enum TapPairs {
-    /// Channel c of dy with channel c of x.
-    Depthwise,
+    /// Channel c of dy with channel c of x; `wide`: items of 16 outputs where they fit.
+    Depthwise { wide: bool },
     /// One (co, ci) pair.
     Dense,
     /// x's channel ci with DENSE_CO_TILE channels of dy (texel mirrors only).
@@ -382,7 +401,7 @@ fn tap_weight_gradient(
         )));
     }
     let (dims, workgroups) = match pairs {
-        TapPairs::Depthwise => ([s.cin, 1, s.k, s.k], s.cin),
+        TapPairs::Depthwise { .. } => ([s.cin, 1, s.k, s.k], s.cin),
         TapPairs::Dense => ([s.cout, s.cin, s.k, s.k], s.cout * s.cin),
         TapPairs::ChannelGroups => ([s.cout, s.cin, s.k, s.k], s.cout / DENSE_CO_TILE * s.cin),
     };
@@ -401,8 +420,8 @@ fn tap_weight_gradient(
             ov::STRIDE.set(s.cfg.stride),
             ov::KSIZE.set(s.k),
             ov::OUT_H.set(s.oh),
-            ov::DENSE_CIN.set(if pairs == TapPairs::Depthwise { 0 } else { s.cin }),
-            ov::W_TILE.set(weight_gradient_tile(s.k, s.cfg.stride, s.ow)),
+            ov::DENSE_CIN.set(if let TapPairs::Depthwise { .. } = pairs { 0 } else { s.cin }),
+            ov::W_TILE.set(weight_gradient_tile(s.k, s.cfg.stride, s.ow, pairs == TapPairs::Depthwise { wide: true })),
             ov::CO_TILE.set(DENSE_CO_TILE),
         ],
         &p,
