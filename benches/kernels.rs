@@ -434,6 +434,31 @@ fn bench_batchnorm(c: &mut Criterion) {
     }
 }
 
+/// Training forward of a pointwise conv-BN-activation layer: the batch statistics from a
+/// pass over the convolution's output, or from its GEMM's epilogue (`conv_stats`), on the
+/// per-image GEMM (34×60) and the planes kernel (17×30).
+fn bench_conv_bn_train(c: &mut Criterion) {
+    use relmobnet::nn::{ConvBnAct, Mode};
+    let mut rng = relmobnet::rng::Rng::new(33);
+    for (name, cin, cout, h, w) in
+        [("pointwise_40to120_34x60", 40, 120, 34, 60), ("pointwise_80to200_17x30", 80, 200, 17, 30)]
+    {
+        let layer = ConvBnAct::new(gpu(), &mut rng, cin, cout, 1, 1, 1, Some(Activation::Hardswish)).unwrap();
+        let x = random(16 * cin * h * w, 34).reshape([16, cin, h, w]).unwrap();
+        let mut group = c.benchmark_group(format!("conv_bn_train/{name}"));
+        group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+        for gemm_statistics in [false, true] {
+            let label = if gemm_statistics { "gemm_statistics" } else { "statistics_pass" };
+            group.bench_function(format!("forward/{label}"), |bench| {
+                gpu().set_gemm_statistics(gemm_statistics);
+                bench.iter_custom(|iters| timed(iters, || drop(layer.forward(&x, Mode::Train).unwrap())));
+                gpu().set_gemm_statistics(true);
+            });
+        }
+        group.finish();
+    }
+}
+
 /// Inference of a conv-BN-activation layer: batch norm as its own pass over the activations
 /// (grad mode) against folded into the convolution's weights (no_grad, the inference path).
 fn bench_conv_bn_eval(c: &mut Criterion) {
@@ -455,7 +480,7 @@ fn bench_conv_bn_eval(c: &mut Criterion) {
                 timed(iters, || {
                     let _g = relmobnet::autograd::no_grad();
                     let bn = &layer.bn;
-                    let (w, b) = batchnorm::fold_into_conv(
+                    let (w, b) = relmobnet::ops::batchnorm_fold::fold_into_conv(
                         &layer.conv.weight,
                         &bn.weight,
                         &bn.bias,
@@ -664,6 +689,7 @@ fn main() {
     bench_depthwise(&mut c);
     bench_pointwise(&mut c);
     bench_batchnorm(&mut c);
+    bench_conv_bn_train(&mut c);
     bench_conv_bn_eval(&mut c);
     bench_squeeze_excite(&mut c);
     bench_pool(&mut c);

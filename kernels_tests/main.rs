@@ -10,6 +10,7 @@ mod classical;
 mod cli;
 mod colmap;
 mod conv;
+mod conv_stats;
 mod data;
 mod device_check;
 mod elementwise;

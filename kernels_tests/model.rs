@@ -221,20 +221,26 @@ fn both_images_share_one_set_of_weights() {
 
 #[test]
 fn texel_mirrors_change_no_value_of_a_training_step() {
-    // The same model, inputs and loss on the test device (texel mirrors on a CPU adapter)
-    // and on a device with storage-buffer loads only: the texel kernels read the same values
-    // and sum in the same order, so the loss and every gradient agree bit for bit. (Where
-    // the test device is a GPU both runs take the buffer path and agree trivially.)
+    // The same model, inputs and loss on a device with texel mirrors (on a CPU adapter) and
+    // on one with storage-buffer loads only: the texel kernels read the same values and sum
+    // in the same order, so the loss and every gradient agree bit for bit. The batch-norm
+    // statistics from the GEMM (`conv_stats`, texel kernels only, another summation order:
+    // tested in conv_stats.rs and by the PyTorch fixtures) are off on both. (Where the
+    // adapter is a GPU both runs take the buffer path and agree trivially.)
     let cpu = gpu().adapter_info().is_some_and(|i| i.device_type == relmobnet::wgpu::DeviceType::Cpu);
     assert!(!cpu || gpu().texels(), "a CPU adapter reads through texel mirrors by default");
     let mut rng = rng("texel_mirror_step");
     let images = rng.uniform_vec(4 * 3 * 40 * 48, -1.0, 1.0);
-    let run = || {
-        let mut model = RelMobNet::new(gpu(), 7).unwrap();
-        let x = upload(&images, &[4, 3, 40, 48]);
+    let run = |texels: bool| {
+        let dev = relmobnet::Gpu::new().unwrap();
+        dev.set_texels(texels && gpu().texels()).unwrap();
+        dev.set_gemm_statistics(false);
+        let put = |v: &[f32], dims: &[usize]| Tensor::from_slice(&dev, v, dims.to_vec()).unwrap();
+        let mut model = RelMobNet::new(&dev, 7).unwrap();
+        let x = put(&images, &[4, 3, 40, 48]);
         let out = model.forward_stacked(&x, Mode::Train).unwrap();
-        let t = upload(&[0.3, -0.2, 0.9, 0.1, 0.5, -0.7], &[2, 3]);
-        let q = upload(&[0.9, 0.1, -0.3, 0.2, 0.5, 0.5, 0.5, 0.5], &[2, 4]);
+        let t = put(&[0.3, -0.2, 0.9, 0.1, 0.5, -0.7], &[2, 3]);
+        let q = put(&[0.9, 0.1, -0.3, 0.2, 0.5, 0.5, 0.5, 0.5], &[2, 4]);
         let l = loss::pose_loss(&out.translation, &out.rotation, &t, &q).unwrap();
         let grads = l.backward().unwrap();
         let mut values = vec![l.item().unwrap()];
@@ -243,7 +249,7 @@ fn texel_mirrors_change_no_value_of_a_training_step() {
         }
         values
     };
-    let (texels, buffers) = (run(), with_buffer_loads(run));
+    let (texels, buffers) = (run(true), run(false));
     assert_eq!(texels.len(), buffers.len());
     let differ = texels.iter().zip(&buffers).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
     assert_eq!(differ, 0, "{differ} of {} values differ (loss {} vs {})", texels.len(), texels[0], buffers[0]);

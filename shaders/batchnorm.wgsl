@@ -567,3 +567,28 @@ fn backward_reduce4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
         store_sums(c, part_a[0], part_b[0]);
     }
 }
+
+// stats from partial statistics instead of a pass over x: binding 1 holds, for each channel c,
+// PARTS (count, mean, M2, −) triples of disjoint parts of its values, written by the
+// convolution that produced x (matmul.wgsl's *_stats kernels) at c·PARTS + q. Each thread
+// merges a strided share in order by Chan's formula, then the workgroup's fixed-order tree;
+// the rest is stats' (p.n·p.hw values per channel).
+override PARTS: u32 = 1u;
+
+@compute @workgroup_size(WG)
+fn stats_merge(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let c = wid.y * nwg.x + wid.x;
+    if (c >= p.c) { return; } // uniform per workgroup: chan_tree's barriers stay uniform
+    var acc = vec3<f32>(0.0);
+    for (var j = lid; j < PARTS; j += WG) {
+        acc = chan_merge(acc, x4_s[c * PARTS + j].xyz);
+    }
+    part_n[lid] = acc.x;
+    part_a[lid] = acc.y;
+    part_b[lid] = acc.z;
+    chan_tree(lid);
+    if (lid == 0u) {
+        store_stats(c, part_a[0], part_b[0]);
+    }
+}

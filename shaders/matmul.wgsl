@@ -420,15 +420,78 @@ fn b_texel(i: u32) -> vec4<f32> {
 fn gemm_tiled_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let ix = tiled_index(wid, lid);
     var t: Tile;
+    texel_products(ix, &t);
+    tiled_store(ix, &t);
+}
+
+// The k loop of gemm_tiled_texels: four k steps per iteration, then the rest one by one.
+fn texel_products(ix: TiledIndex, t: ptr<function, Tile>) {
     var k = 0u;
     for (; k + 4u <= p.k; k += 4u) {
-        tile_step4(&t, texel_step(ix, k), texel_step(ix, k + 1u), texel_step(ix, k + 2u), texel_step(ix, k + 3u));
+        tile_step4(t, texel_step(ix, k), texel_step(ix, k + 1u), texel_step(ix, k + 2u), texel_step(ix, k + 3u));
     }
     for (; k < p.k; k++) {
         let s = texel_step(ix, k);
-        tile_step(&t, s.a0, s.a1, s.b0, s.b1, s.b2, s.b3);
+        tile_step(t, s.a0, s.a1, s.b0, s.b1, s.b2, s.b3);
     }
+}
+
+// ---- Batch-norm statistics in the epilogue (the *_stats kernels) ----
+// The GEMM that produces a batch norm's input (a pointwise convolution: rows = channels) also
+// writes, for every row and thread column q, the (count, mean, M2) of the values it stored
+// there, into stats_out[row · P + q] (P thread columns in all); batchnorm.wgsl's stats_merge
+// combines a channel's P triples by Chan's formula, so the statistics need no pass over the
+// activations. The launcher allows neither bias, accumulation nor an activation, so the
+// stored values are the accumulators.
+@group(0) @binding(5) var<storage, read_write> stats_out: array<vec4<f32>>;
+
+// (count, mean, M2) of the values of one row's 16 accumulators whose columns col0 + j lie
+// below `end`: the mean first, then the squared deviations from it (no cancellation).
+fn row_stats(col0: u32, end: u32, v0: vec4<f32>, v1: vec4<f32>, v2: vec4<f32>, v3: vec4<f32>) -> vec4<f32> {
+    let lane = vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u);
+    let e = vec4<u32>(end);
+    let in0 = lane < e;
+    let in1 = lane + vec4<u32>(4u) < e;
+    let in2 = lane + vec4<u32>(8u) < e;
+    let in3 = lane + vec4<u32>(12u) < e;
+    let zero = vec4<f32>(0.0);
+    let one = vec4<f32>(1.0);
+    let count = dot(select(zero, one, in0) + select(zero, one, in1) + select(zero, one, in2) + select(zero, one, in3), one);
+    let sum = dot(select(zero, v0, in0), one) + dot(select(zero, v1, in1), one) + dot(select(zero, v2, in2), one) +
+              dot(select(zero, v3, in3), one);
+    let mean = sum / count;
+    let d0 = select(zero, v0 - vec4<f32>(mean), in0);
+    let d1 = select(zero, v1 - vec4<f32>(mean), in1);
+    let d2 = select(zero, v2 - vec4<f32>(mean), in2);
+    let d3 = select(zero, v3 - vec4<f32>(mean), in3);
+    return vec4<f32>(count, mean, dot(d0, d0) + dot(d1, d1) + dot(d2, d2) + dot(d3, d3), 0.0);
+}
+
+// The tile's 8 rows of statistics at thread column q, for columns col0 .. below `end`.
+fn tile_stats(row0: u32, col0: u32, end: u32, q: u32, parts: u32, t: ptr<function, Tile>) {
+    let r = row0;
+    let o = q + r * parts;
+    if (r < p.m) { stats_out[o] = row_stats(col0, end, (*t).c0_0, (*t).c0_1, (*t).c0_2, (*t).c0_3); }
+    if (r + 1u < p.m) { stats_out[o + parts] = row_stats(col0, end, (*t).c1_0, (*t).c1_1, (*t).c1_2, (*t).c1_3); }
+    if (r + 2u < p.m) { stats_out[o + 2u * parts] = row_stats(col0, end, (*t).c2_0, (*t).c2_1, (*t).c2_2, (*t).c2_3); }
+    if (r + 3u < p.m) { stats_out[o + 3u * parts] = row_stats(col0, end, (*t).c3_0, (*t).c3_1, (*t).c3_2, (*t).c3_3); }
+    if (r + 4u < p.m) { stats_out[o + 4u * parts] = row_stats(col0, end, (*t).c4_0, (*t).c4_1, (*t).c4_2, (*t).c4_3); }
+    if (r + 5u < p.m) { stats_out[o + 5u * parts] = row_stats(col0, end, (*t).c5_0, (*t).c5_1, (*t).c5_2, (*t).c5_3); }
+    if (r + 6u < p.m) { stats_out[o + 6u * parts] = row_stats(col0, end, (*t).c6_0, (*t).c6_1, (*t).c6_2, (*t).c6_3); }
+    if (r + 7u < p.m) { stats_out[o + 7u * parts] = row_stats(col0, end, (*t).c7_0, (*t).c7_1, (*t).c7_2, (*t).c7_3); }
+}
+
+// gemm_tiled_texels and the statistics: thread column q = batch · ⌈n/16⌉ + column tile, so
+// P = batch · ⌈n/16⌉ (threads whose columns start past n store nothing).
+@compute @workgroup_size(TILED_COLS, TILED_ROWS)
+fn gemm_tiled_texels_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let ix = tiled_index(wid, lid);
+    var t: Tile;
+    texel_products(ix, &t);
     tiled_store(ix, &t);
+    if (ix.col0 >= p.n) { return; }
+    let col_tiles = (p.n + 15u) / 16u;
+    tile_stats(ix.row0, ix.col0, p.n, wid.z * col_tiles + ix.col0 / 16u, p.batch * col_tiles, &t);
 }
 
 // The operands of k step k of a gemm_tiled_texels thread.
@@ -703,42 +766,83 @@ fn plane_store_run(row: u32, base: u32, count: u32, v0: vec4<f32>, v1: vec4<f32>
     }
 }
 
-@compute @workgroup_size(TILED_COLS, TILED_ROWS)
-fn gemm_planes_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let tiles = (PLANE + 15u) / 16u;
-    let tile = wid.x * TILED_COLS + lid.x;
-    let images = p.n / PLANE;
-    let img = min(tile / tiles, images - 1u);
-    let p0 = (tile % tiles) * 16u;
-    let row0 = (wid.y * TILED_ROWS + lid.y) * 8u;
-    let m4 = p.m / 4u;
-    let ra0 = min(row0 / 4u, m4 - 1u);
-    let ra1 = min(row0 / 4u + 1u, m4 - 1u);
-    var s = img * p.k * PLANE + p0; // element index of B[img, k, p0]
-    var t: Tile;
-    // With PLANE_K2, two k steps per iteration (tile_step2: each accumulator written once per
-    // two k), 7–10 % faster on planes of 510 pixels and 10 % slower on 135 (launcher's choice);
-    // gemm_tiled_texels' four (tile_step4) measured 0–20 % slower here, the four steps' 20
-    // texels and their shifts spilling.
+// Where a gemm_planes_texels thread's block lies: its column tile (16 pixels of one image),
+// image, first pixel and first row, and A's row groups.
+struct PlaneTile {
+    tile: u32,
+    tiles: u32,
+    images: u32,
+    img: u32,
+    p0: u32,
+    row0: u32,
+    m4: u32,
+    ra0: u32,
+    ra1: u32,
+}
+
+fn plane_tile(wid: vec3<u32>, lid: vec3<u32>) -> PlaneTile {
+    var pt: PlaneTile;
+    pt.tiles = (PLANE + 15u) / 16u;
+    pt.tile = wid.x * TILED_COLS + lid.x;
+    pt.images = p.n / PLANE;
+    pt.img = min(pt.tile / pt.tiles, pt.images - 1u);
+    pt.p0 = (pt.tile % pt.tiles) * 16u;
+    pt.row0 = (wid.y * TILED_ROWS + lid.y) * 8u;
+    pt.m4 = p.m / 4u;
+    pt.ra0 = min(pt.row0 / 4u, pt.m4 - 1u);
+    pt.ra1 = min(pt.row0 / 4u + 1u, pt.m4 - 1u);
+    return pt;
+}
+
+// The k loop of gemm_planes_texels. With PLANE_K2, two k steps per iteration (tile_step2:
+// each accumulator written once per two k), 7–10 % faster on planes of 510 pixels and 10 %
+// slower on 135 (launcher's choice); gemm_tiled_texels' four (tile_step4) measured 0–20 %
+// slower here, the four steps' 20 texels and their shifts spilling.
+fn plane_products(pt: PlaneTile, t: ptr<function, Tile>) {
+    var s = pt.img * p.k * PLANE + pt.p0; // element index of B[img, k, p0]
     let k2 = select(0u, p.k & ~1u, PLANE_K2);
     for (var k = 0u; k < k2; k += 2u) {
-        tile_step2(&t, plane_step(s, k, m4, ra0, ra1), plane_step(s + PLANE, k + 1u, m4, ra0, ra1));
+        tile_step2(t, plane_step(s, k, pt.m4, pt.ra0, pt.ra1), plane_step(s + PLANE, k + 1u, pt.m4, pt.ra0, pt.ra1));
         s += 2u * PLANE;
     }
     for (var k = k2; k < p.k; k++) {
-        let st = plane_step(s, k, m4, ra0, ra1);
-        tile_step(&t, st.a0, st.a1, st.b0, st.b1, st.b2, st.b3);
+        let st = plane_step(s, k, pt.m4, pt.ra0, pt.ra1);
+        tile_step(t, st.a0, st.a1, st.b0, st.b1, st.b2, st.b3);
         s += PLANE;
     }
-    if (tile >= images * tiles) { return; }
-    let base = img * p.m * PLANE + p0;
-    let count = min(16u, PLANE - p0);
-    plane_store_run(row0, base, count, t.c0_0, t.c0_1, t.c0_2, t.c0_3);
-    plane_store_run(row0 + 1u, base, count, t.c1_0, t.c1_1, t.c1_2, t.c1_3);
-    plane_store_run(row0 + 2u, base, count, t.c2_0, t.c2_1, t.c2_2, t.c2_3);
-    plane_store_run(row0 + 3u, base, count, t.c3_0, t.c3_1, t.c3_2, t.c3_3);
-    plane_store_run(row0 + 4u, base, count, t.c4_0, t.c4_1, t.c4_2, t.c4_3);
-    plane_store_run(row0 + 5u, base, count, t.c5_0, t.c5_1, t.c5_2, t.c5_3);
-    plane_store_run(row0 + 6u, base, count, t.c6_0, t.c6_1, t.c6_2, t.c6_3);
-    plane_store_run(row0 + 7u, base, count, t.c7_0, t.c7_1, t.c7_2, t.c7_3);
+}
+
+fn plane_store(pt: PlaneTile, t: ptr<function, Tile>) {
+    let base = pt.img * p.m * PLANE + pt.p0;
+    let count = min(16u, PLANE - pt.p0);
+    let r = pt.row0;
+    plane_store_run(r, base, count, (*t).c0_0, (*t).c0_1, (*t).c0_2, (*t).c0_3);
+    plane_store_run(r + 1u, base, count, (*t).c1_0, (*t).c1_1, (*t).c1_2, (*t).c1_3);
+    plane_store_run(r + 2u, base, count, (*t).c2_0, (*t).c2_1, (*t).c2_2, (*t).c2_3);
+    plane_store_run(r + 3u, base, count, (*t).c3_0, (*t).c3_1, (*t).c3_2, (*t).c3_3);
+    plane_store_run(r + 4u, base, count, (*t).c4_0, (*t).c4_1, (*t).c4_2, (*t).c4_3);
+    plane_store_run(r + 5u, base, count, (*t).c5_0, (*t).c5_1, (*t).c5_2, (*t).c5_3);
+    plane_store_run(r + 6u, base, count, (*t).c6_0, (*t).c6_1, (*t).c6_2, (*t).c6_3);
+    plane_store_run(r + 7u, base, count, (*t).c7_0, (*t).c7_1, (*t).c7_2, (*t).c7_3);
+}
+
+@compute @workgroup_size(TILED_COLS, TILED_ROWS)
+fn gemm_planes_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let pt = plane_tile(wid, lid);
+    var t: Tile;
+    plane_products(pt, &t);
+    if (pt.tile >= pt.images * pt.tiles) { return; }
+    plane_store(pt, &t);
+}
+
+// gemm_planes_texels and the statistics (see gemm_tiled_texels_stats): thread column q = the
+// column tile, P = images · ⌈PLANE/16⌉.
+@compute @workgroup_size(TILED_COLS, TILED_ROWS)
+fn gemm_planes_texels_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let pt = plane_tile(wid, lid);
+    var t: Tile;
+    plane_products(pt, &t);
+    if (pt.tile >= pt.images * pt.tiles) { return; }
+    plane_store(pt, &t);
+    tile_stats(pt.row0, pt.p0, PLANE, pt.tile, pt.images * pt.tiles, &t);
 }

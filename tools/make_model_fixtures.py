@@ -13,6 +13,12 @@ weights need not be stored), and records:
                                 the training step.
   relmobnet_65x97.safetensors   the same at the odd size 3×65×97, without parameter gradients.
 
+Gradients are discontinuous at the activations' kinks (ReLU at 0, hard-swish and hard-sigmoid
+at ±3): an input within rounding of one gives a gradient that a change in f32 summation order
+flips (measured: 3e-3 of the input gradient for one flip). So the inputs are drawn until every
+train-mode activation input lies at least MIN_KINK_MARGIN from a kink; the seed attempt and the
+margin are in the metadata.
+
 Convention (as in the Rust model): both images go through the backbone as one batch of 2B,
 image-1s first, then image-2s; features = cat([f(image1), f(image2)], dim=1).
 Loss: sum_i ||t_hat_i - t_i||_2 + ||q_hat_i - q_i||_2.
@@ -21,6 +27,7 @@ Loss: sum_i ||t_hat_i - t_i||_2 + ||q_hat_i - q_i||_2.
 """
 
 import argparse
+import copy
 import math
 import os
 
@@ -101,12 +108,49 @@ def build():
     return model
 
 
+# Each activation module type and the inputs where its derivative jumps.
+KINKS = {torch.nn.ReLU: (0.0,), torch.nn.Hardswish: (-3.0, 3.0), torch.nn.Hardsigmoid: (-3.0, 3.0)}
+# f32 summation order moves an activation input by ~1e-7 of its scale: a margin 20× that.
+MIN_KINK_MARGIN = 2e-6
+
+
+def kink_margin(model, x1, x2):
+    """The smallest distance of any train-mode activation input from its function's kinks
+    (the model's state restored afterwards: training updates the running statistics)."""
+    margins = []
+
+    def hook(module, inputs):  # before the module: torchvision's ReLUs work in place
+        z = inputs[0].detach()
+        margins.extend((z - k).abs().min().item() for k in KINKS[type(module)])
+
+    handles = [m.register_forward_pre_hook(hook) for m in model.modules() if type(m) in KINKS]
+    state = copy.deepcopy(model.state_dict())
+    model.train()
+    with torch.no_grad():
+        model(x1, x2)
+    model.load_state_dict(state)
+    for handle in handles:
+        handle.remove()
+    return min(margins)
+
+
+def draw_inputs(model, h, w):
+    """Inputs and targets from the first seed whose activations keep MIN_KINK_MARGIN."""
+    for attempt in range(200):
+        g = torch.Generator().manual_seed(h * 1000 + w + 7919 * attempt)
+        x1 = torch.randn(2, 3, h, w, generator=g)
+        x2 = torch.randn(2, 3, h, w, generator=g)
+        margin = kink_margin(model, x1, x2)
+        if margin >= MIN_KINK_MARGIN:
+            t = torch.randn(2, 3, generator=g)
+            q = torch.nn.functional.normalize(torch.randn(2, 4, generator=g), dim=1)
+            return (x1, x2, t, q), attempt, margin
+    raise SystemExit(f"no inputs at {h}x{w} keep every activation {MIN_KINK_MARGIN} from a kink")
+
+
 def record(model, h, w, with_param_grads):
-    g = torch.Generator().manual_seed(h * 1000 + w)
-    x1 = torch.randn(2, 3, h, w, generator=g)
-    x2 = torch.randn(2, 3, h, w, generator=g)
-    t = torch.randn(2, 3, generator=g)
-    q = torch.nn.functional.normalize(torch.randn(2, 4, generator=g), dim=1)
+    (x1, x2, t, q), attempt, margin = draw_inputs(model, h, w)
+    print(f"{h}x{w}: seed attempt {attempt}, kink margin {margin:.3g}")
     out = {"input1": x1, "input2": x2, "target_t": t, "target_q": q}
     model.eval()
     with torch.no_grad():
@@ -124,7 +168,8 @@ def record(model, h, w, with_param_grads):
             out[f"grad.{name}"] = p.grad
     for name, b in model.named_buffers():
         out[f"after.{name}"] = b.to(torch.float32)
-    return {k: v.detach().contiguous().to(torch.float32) for k, v in out.items()}
+    tensors = {k: v.detach().contiguous().to(torch.float32) for k, v in out.items()}
+    return tensors, {"seed_attempt": str(attempt), "kink_margin": f"{margin:.3g}"}
 
 
 def main():
@@ -133,8 +178,8 @@ def main():
     args = ap.parse_args()
     meta = {"torch": torch.__version__, "torchvision": torchvision.__version__, "generator": "tools/make_model_fixtures.py"}
     for (h, w, grads) in [(64, 96, True), (65, 97, False)]:
-        tensors = record(build(), h, w, grads)
-        save_file(tensors, os.path.join(args.out, f"relmobnet_{h}x{w}.safetensors"), metadata=meta)
+        tensors, inputs = record(build(), h, w, grads)
+        save_file(tensors, os.path.join(args.out, f"relmobnet_{h}x{w}.safetensors"), metadata={**meta, **inputs})
     # The state_dict names and shapes, for the naming test.
     names = build().state_dict()
     with open(os.path.join(args.out, "relmobnet_state_dict.txt"), "w") as f:

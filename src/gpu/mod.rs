@@ -86,6 +86,8 @@ struct GpuInner {
     /// kernels with a texel variant use it (see `texels`).
     texels_supported: bool,
     texels_on: AtomicBool,
+    /// Pointwise GEMMs write the batch-norm statistics of their output (`ops::conv_stats`).
+    gemm_statistics_on: AtomicBool,
     /// Per-kernel synchronised timings while profiling (`None` when off).
     profile: Mutex<Option<KernelProfile>>,
     profile_keys: Mutex<ProfileKeys>,
@@ -184,6 +186,7 @@ impl Gpu {
                 poison_outputs: AtomicBool::new(false),
                 texels_supported,
                 texels_on: AtomicBool::new(false),
+                gemm_statistics_on: AtomicBool::new(true),
                 profile: Mutex::new(None),
                 profile_keys: Mutex::new(ProfileKeys::Kernel),
                 fault,
@@ -256,6 +259,18 @@ impl Gpu {
         }
         self.inner.texels_on.store(on, Ordering::Relaxed);
         Ok(())
+    }
+
+    /// Whether a training-mode batch norm after a pointwise convolution takes its statistics
+    /// from the convolution's GEMM (`ops::conv_stats`, where a statistics kernel applies)
+    /// instead of a pass over the activations; on by default.
+    pub fn gemm_statistics(&self) -> bool {
+        self.inner.gemm_statistics_on.load(Ordering::Relaxed)
+    }
+
+    /// Turns the statistics from the GEMM on or off (tests and benchmarks compare the two).
+    pub fn set_gemm_statistics(&self, on: bool) {
+        self.inner.gemm_statistics_on.store(on, Ordering::Relaxed);
     }
 
     /// Whether the device can mirror `b` (16-byte aligned, within the texture height

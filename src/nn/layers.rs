@@ -90,11 +90,7 @@ impl BatchNorm2d {
     /// The batch norm followed by `activation`, fused into the same kernels.
     pub fn forward_activation(&self, x: &Tensor, mode: Mode, activation: Option<Activation>) -> Result<Tensor> {
         let bn_mode = match mode {
-            Mode::Train => {
-                let tracked = self.num_batches_tracked.fetch_add(1, Ordering::Relaxed) + 1;
-                let factor = self.momentum.unwrap_or(1.0 / tracked as f32);
-                BatchNormMode::Train { factor, update_running: true }
-            }
+            Mode::Train => self.count_training_batch(),
             Mode::Eval => BatchNormMode::Eval,
         };
         batchnorm::batch_norm_activation(
@@ -107,6 +103,35 @@ impl BatchNorm2d {
             self.eps,
             activation,
         )
+    }
+
+    /// [`BatchNorm2d::forward_activation`] in training mode, the batch statistics merged
+    /// from `partials`, written by the convolution that produced x.
+    pub fn forward_train_from_partials(
+        &self,
+        x: &Tensor,
+        partials: &batchnorm::ChannelPartials,
+        activation: Option<Activation>,
+    ) -> Result<Tensor> {
+        let bn_mode = self.count_training_batch();
+        batchnorm::batch_norm_activation_from_partials(
+            x,
+            partials,
+            &self.weight,
+            &self.bias,
+            &self.running_mean,
+            &self.running_var,
+            bn_mode,
+            self.eps,
+            activation,
+        )
+    }
+
+    /// A training batch: counted, and the running statistics' update factor for it.
+    fn count_training_batch(&self) -> BatchNormMode {
+        let tracked = self.num_batches_tracked.fetch_add(1, Ordering::Relaxed) + 1;
+        let factor = self.momentum.unwrap_or(1.0 / tracked as f32);
+        BatchNormMode::Train { factor, update_running: true }
     }
 }
 
@@ -191,7 +216,7 @@ impl ConvBnAct {
                 return conv::pointwise_kmajor_activation(x, &wt, Some(&b), self.activation);
             }
             let bn = &self.bn;
-            let (w, b) = crate::ops::batchnorm::fold_into_conv(
+            let (w, b) = crate::ops::batchnorm_fold::fold_into_conv(
                 &self.conv.weight,
                 &bn.weight,
                 &bn.bias,
@@ -205,6 +230,12 @@ impl ConvBnAct {
             }
             conv::conv2d(x, &w, Some(&b), self.conv.config)?
         } else {
+            if mode == Mode::Train && self.conv.bias.is_none() {
+                // A pointwise convolution's GEMM writes the batch statistics beside y.
+                if let Some((y, partials)) = conv::conv2d_with_stats(x, &self.conv.weight, self.conv.config)? {
+                    return self.bn.forward_train_from_partials(&y, &partials, self.activation);
+                }
+            }
             // Batch norm and the activation in the same passes (z is recomputed in backward).
             return self.bn.forward_activation(&self.conv.forward(x)?, mode, self.activation);
         };
@@ -238,7 +269,7 @@ impl ConvBnAct {
     fn fold_kmajor(&self) -> Result<(Tensor, Tensor)> {
         let bn = &self.bn;
         let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
-        crate::ops::batchnorm::fold_into_pointwise_kmajor(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
+        crate::ops::batchnorm_fold::fold_into_pointwise_kmajor(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
     }
 }
 

@@ -5,6 +5,7 @@
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::gpu::{grid, KernelSpec, ShaderFamily};
+pub use crate::ops::conv_stats::ChannelPartials;
 use crate::ops::elementwise::Activation;
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::{expect_shape, Tensor};
@@ -13,7 +14,7 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
     "batchnorm",
     include_str!("../../shaders/batchnorm.wgsl"),
     Params,
-    [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS, ov::FOLD_KMAJOR]
+    [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS, ov::FOLD_KMAJOR, ov::PARTS]
 );
 
 /// The family's override constants.
@@ -24,6 +25,7 @@ pub mod ov {
     pub const HW: Override<u32> = Override::<u32>::new("HW");
     pub const CHANNELS: Override<u32> = Override::<u32>::new("CHANNELS");
     pub const FOLD_KMAJOR: Override<bool> = Override::<bool>::new("FOLD_KMAJOR");
+    pub const PARTS: Override<u32> = Override::<u32>::new("PARTS");
 }
 
 crate::kernel_params! {
@@ -49,12 +51,13 @@ pub const EVAL_STATS: KernelSpec = KernelSpec::new(&FAMILY, "eval_stats", &[R, R
 pub const NORMALIZE: KernelSpec = KernelSpec::new(&FAMILY, "normalize", &[R, R, R, R, RW]);
 pub const BACKWARD_REDUCE: KernelSpec = KernelSpec::new(&FAMILY, "backward_reduce", &[R, R, R, RW, RW, RW, R, R]);
 pub const BACKWARD_INPUT: KernelSpec = KernelSpec::new(&FAMILY, "backward_input", &[R, R, R, R, R, RW, R]);
+pub const STATS_MERGE: KernelSpec = KernelSpec::new(&FAMILY, "stats_merge", &[R, RW, RW, RW]);
 pub const STATS4: KernelSpec = KernelSpec::new(&FAMILY, "stats4", &[R, RW, RW, RW]);
 pub const NORMALIZE4: KernelSpec = KernelSpec::new(&FAMILY, "normalize4", &[R, R, R, R, RW]);
 pub const BACKWARD_REDUCE4: KernelSpec = KernelSpec::new(&FAMILY, "backward_reduce4", &[R, R, R, RW, RW, RW, R, R]);
 pub const BACKWARD_INPUT4: KernelSpec = KernelSpec::new(&FAMILY, "backward_input4", &[R, R, R, R, R, RW, R]);
 
-const WG: usize = 64;
+pub(crate) const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
 const PER_THREAD: usize = 8;
 
@@ -264,6 +267,39 @@ pub fn batch_norm_with(
     activation: Option<Activation>,
     passes: Passes,
 ) -> Result<Tensor> {
+    batch_norm_from(x, [gamma, beta, running_mean, running_var], mode, eps, activation, passes, None)
+}
+
+/// [`batch_norm_activation`] in training mode with the batch statistics merged from the
+/// partial statistics the convolution that produced x wrote beside it
+/// ([`crate::ops::conv_stats`]) instead of a pass over x.
+#[allow(clippy::too_many_arguments)]
+pub fn batch_norm_activation_from_partials(
+    x: &Tensor,
+    partials: &ChannelPartials,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &Tensor,
+    running_var: &Tensor,
+    mode: BatchNormMode,
+    eps: f32,
+    activation: Option<Activation>,
+) -> Result<Tensor> {
+    let params = [gamma, beta, running_mean, running_var];
+    batch_norm_from(x, params, mode, eps, activation, Passes::Auto, Some(partials))
+}
+
+/// The forward of [`batch_norm_with`], the training statistics from a pass over x or from
+/// `partials`.
+fn batch_norm_from(
+    x: &Tensor,
+    [gamma, beta, running_mean, running_var]: [&Tensor; 4],
+    mode: BatchNormMode,
+    eps: f32,
+    activation: Option<Activation>,
+    passes: Passes,
+    partials: Option<&ChannelPartials>,
+) -> Result<Tensor> {
     let activation_code = FusedActivation::of(activation)? as u32;
     let d = dims(x)?;
     for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
@@ -285,15 +321,24 @@ pub fn batch_norm_with(
             p.factor = factor;
             p.update_running = update_running as u32;
             p.training = 1;
-            let stats = if passes.width(&d, &[x]) == Width::Four { &STATS4 } else { &STATS };
-            gpu.dispatch(
-                stats,
-                &shape_overrides(&d),
-                &p,
-                &[x.binding(), saved.binding(), running_mean.binding(), running_var.binding()],
-                grid(d.c as u32),
-            )?;
+            let outputs = [saved.binding(), running_mean.binding(), running_var.binding()];
+            match partials {
+                Some(parts) => {
+                    parts.check(x)?;
+                    let overrides = [ov::WG.set(WG), ov::PARTS.set(parts.parts)];
+                    let bindings = [parts.tensor.binding(), outputs[0], outputs[1], outputs[2]];
+                    gpu.dispatch(&STATS_MERGE, &overrides, &p, &bindings, grid(d.c as u32))?;
+                }
+                None => {
+                    let stats = if passes.width(&d, &[x]) == Width::Four { &STATS4 } else { &STATS };
+                    let bindings = [x.binding(), outputs[0], outputs[1], outputs[2]];
+                    gpu.dispatch(stats, &shape_overrides(&d), &p, &bindings, grid(d.c as u32))?;
+                }
+            }
             true
+        }
+        BatchNormMode::Eval if partials.is_some() => {
+            return Err(Error::InvalidArgument("batch_norm: partial statistics serve training mode only".into()));
         }
         BatchNormMode::Eval => {
             gpu.dispatch(
@@ -318,74 +363,6 @@ pub fn batch_norm_with(
     Ok(record(y, &[x, gamma, beta], || {
         Box::new(BatchNormBackward { saved, training, eps, activation: activation_code, passes })
     }))
-}
-
-/// Evaluation-mode batch norm folded into the convolution weight `w` [C, ...] before it:
-/// (w', b') with conv(x, w') + b' = batch_norm_eval(conv(x, w)) (PyTorch's
-/// `fuse_conv_bn_eval`). No autograd: for inference.
-pub fn fold_into_conv(
-    w: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    running_mean: &Tensor,
-    running_var: &Tensor,
-    eps: f32,
-) -> Result<(Tensor, Tensor)> {
-    fold_with(w, [gamma, beta, running_mean, running_var], eps, false)
-}
-
-/// [`fold_into_conv`] for a pointwise convolution's weight [Cout, Cin, 1, 1], the folded
-/// weight written K-major, [Cin, Cout] (what `conv::pointwise_kmajor_activation` reads).
-pub fn fold_into_pointwise_kmajor(
-    w: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    running_mean: &Tensor,
-    running_var: &Tensor,
-    eps: f32,
-) -> Result<(Tensor, Tensor)> {
-    match w.dims() {
-        [_, _, 1, 1] => fold_with(w, [gamma, beta, running_mean, running_var], eps, true),
-        _ => Err(Error::shape(
-            "fold_into_pointwise_kmajor",
-            format!("weight must be [Cout, Cin, 1, 1], got {}", w.shape()),
-        )),
-    }
-}
-
-fn fold_with(w: &Tensor, stats: [&Tensor; 4], eps: f32, kmajor: bool) -> Result<(Tensor, Tensor)> {
-    let [gamma, beta, running_mean, running_var] = stats;
-    let c = w.dims().first().copied().unwrap_or(0);
-    for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
-        w.check_same_gpu(t, "fold_into_conv")?;
-        expect_shape("fold_into_conv", what, t, &[c])?;
-    }
-    let gpu = w.gpu();
-    let folded_w = match kmajor {
-        true => Tensor::uninit(gpu, [w.numel() / c.max(1), c])?,
-        false => Tensor::uninit(gpu, w.shape().clone())?,
-    };
-    let folded_b = Tensor::uninit(gpu, [c])?;
-    if c == 0 {
-        return Ok((folded_w, folded_b));
-    }
-    let p = Params { n: w.numel() as u32, c: c as u32, hw: (w.numel() / c) as u32, eps, ..Default::default() };
-    gpu.dispatch(
-        &FOLD,
-        &[ov::WG.set(WG), ov::FOLD_KMAJOR.set(kmajor)],
-        &p,
-        &[
-            w.binding(),
-            running_mean.binding(),
-            running_var.binding(),
-            gamma.binding(),
-            beta.binding(),
-            folded_w.binding(),
-            folded_b.binding(),
-        ],
-        grid(groups_for(w.numel(), WG)),
-    )?;
-    Ok((folded_w, folded_b))
 }
 
 /// f64 references.

@@ -324,7 +324,7 @@ pub fn conv2d_activation(
 }
 
 /// The pointwise convolution of x [N, Cin, H, W] by the K-major weight wt [Cin, Cout] (a
-/// folded batch norm's `batchnorm::fold_into_pointwise_kmajor`), `activation` applied where
+/// folded batch norm's `batchnorm_fold::fold_into_pointwise_kmajor`), `activation` applied where
 /// the GEMM stores: inference only, no transpose of the weight.
 pub fn pointwise_kmajor_activation(
     x: &Tensor,
@@ -393,6 +393,21 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) 
         inputs.push(b);
     }
     Ok(record(y, &inputs, || Box::new(Conv2dBackward { shape: s, has_bias: bias.is_some() })))
+}
+
+/// [`conv2d`] of a pointwise convolution without bias whose GEMM also writes each output
+/// channel's partial statistics, for the training-mode batch norm after it
+/// (`batchnorm::batch_norm_activation_from_partials`): one pass over the activations fewer.
+/// None where no such kernel applies (`conv_stats`); the caller then runs [`conv2d`].
+pub fn conv2d_with_stats(
+    x: &Tensor,
+    w: &Tensor,
+    cfg: Conv2dConfig,
+) -> Result<Option<(Tensor, crate::ops::conv_stats::ChannelPartials)>> {
+    x.check_same_gpu(w, "conv2d")?;
+    let s = ConvShape::new(x, w, None, cfg)?;
+    let Some((y, partials)) = crate::ops::conv_stats::pointwise_forward(x, w, &s)? else { return Ok(None) };
+    Ok(Some((record(y, &[x, w], || Box::new(Conv2dBackward { shape: s, has_bias: false })), partials)))
 }
 
 /// f64 reference of conv2d (any groups), for tests and benchmarks.

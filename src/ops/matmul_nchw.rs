@@ -97,7 +97,7 @@ pub const PLANE_K2_FROM: usize = 256;
 
 /// The planes GEMM's grid: the column tiles along x, which must stay within the device's
 /// 65 535 workgroups (an error otherwise).
-fn planes_grid(m: usize, col_tiles: usize, shape: (usize, usize), cols: usize) -> Result<(u32, u32, u32)> {
+pub(crate) fn planes_grid(m: usize, col_tiles: usize, shape: (usize, usize), cols: usize) -> Result<(u32, u32, u32)> {
     let (gx, gy) = tiled_groups(m, col_tiles, shape);
     if gx > 65_535 {
         return Err(Error::Limit(format!("gemm_planes: {cols} columns exceed the workgroup grid")));

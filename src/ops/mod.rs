@@ -4,11 +4,13 @@
 
 pub mod adam;
 pub mod batchnorm;
+pub mod batchnorm_fold;
 pub mod conv;
 pub mod conv_dense;
 pub mod conv_depthwise;
 pub mod conv_pointwise_weight;
 pub mod conv_shape;
+pub mod conv_stats;
 pub mod conv_transpose;
 pub mod elementwise;
 pub mod frame;
