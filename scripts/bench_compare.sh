@@ -31,6 +31,7 @@ out, rounds = sys.argv[1], int(sys.argv[2])
 print("| shape | ours train | PyTorch NCHW | ratio | PyTorch best | ratio | ours inference | PyTorch NCHW | ratio | PyTorch best | ratio |")
 print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
 memory = []
+spread = []  # the rounds behind each median: runs an hour apart differ by ±10 %
 for h, w, b in ((270, 480, 8), (135, 240, 32)):
     ours = [json.load(open(f"{out}/ours-{h}-{r}.json")) for r in range(1, rounds + 1)]
     torch = [json.load(open(f"{out}/torch-{h}-{r}.json")) for r in range(1, rounds + 1)]
@@ -44,8 +45,13 @@ for h, w, b in ((270, 480, 8), (135, 240, 32)):
         cells += [f"{statistics.median(mine):.2f}", f"{statistics.median(nchw):.2f}", f"{ratio_nchw:.3f}",
                   f"{statistics.median(best):.2f}", f"{ratio_best:.3f}"]
     print(f"| {w}×{h} b{b} | " + " | ".join(cells) + " |")
+    spread.append(f"{w}×{h} b{b} per-round ratios to NCHW: training "
+                  + ", ".join(f"{o['train_pairs_per_s'] / t['nchw_train']:.3f}" for o, t in zip(ours, torch))
+                  + "; inference "
+                  + ", ".join(f"{o['inference_pairs_per_s'] / t['nchw_inference']:.3f}" for o, t in zip(ours, torch)))
     rss = (statistics.median(o["process_peak_rss_mib"] for o in ours), statistics.median(t["peak_rss_mib"] for t in torch))
     memory.append(f"peak RSS at {w}×{h} b{b}: ours {rss[0]:.0f} MiB, PyTorch {rss[1]:.0f} MiB (its four configurations in one process)")
+print("\n" + "\n".join(spread))
 print("\n" + "\n".join(memory))
 print(f"\n(pairs/s, median of {rounds} alternating rounds; ratio = ours ÷ PyTorch, median of the per-round ratios)")
 print("adapter:", ours[0]["adapter"], "| torch", torch[0]["torch"])
