@@ -3,14 +3,14 @@
 # tools/bench_pytorch.py --json alternately ROUNDS times per shape and prints the median
 # ratio ours ÷ PyTorch (pairs/s) against PyTorch's default NCHW and its best configuration.
 # Run it on a quiet machine (any other load skews both sides).
-#   scripts/bench_compare.sh [ROUNDS] [PYTHON]      (PYTHON: one with torch + torchvision)
+#   scripts/bench_compare.sh [ROUNDS] [PYTHON]      (PYTHON: one with torch, torchvision, safetensors)
 # Shapes: 270×480 batch 8 and 135×240 batch 32, as in docs/PERFORMANCE.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-3}
 python=${2:-python3}
-"$python" -c "import torch, torchvision" 2>/dev/null || {
-    echo "error: $python cannot import torch and torchvision (pip install torch torchvision)" >&2
+"$python" -c "import torch, torchvision, safetensors" 2>/dev/null || {
+    echo "error: $python cannot import torch, torchvision and safetensors (pip install torch torchvision safetensors)" >&2
     exit 1
 }
 cargo build --release --quiet --bin relmobnet
