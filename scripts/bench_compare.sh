@@ -16,9 +16,12 @@ python=${2:-python3}
 cargo build --release --quiet --bin relmobnet
 out=runs/bench-compare-$(date +%Y%m%d-%H%M%S) # the raw JSON of every run stays here
 mkdir -p "$out"
-# One discarded run first: on a fresh machine the first process's timed step also pays
-# first-use costs (a 90 s step where the next process took 9 s at 480×270 batch 8).
-target/release/relmobnet bench --height 135 --width 240 --batch 8 --steps 1 --json >"$out/warm-up.json"
+# One discarded run per shape first: on a fresh machine the first process's timed step also
+# paid first-use costs (a 90 s step where the next process took 9 s at 480×270 batch 8).
+for shape in "270 480 8" "135 240 32"; do
+    read -r h w b <<<"$shape"
+    target/release/relmobnet bench --height "$h" --width "$w" --batch "$b" --steps 1 --json >"$out/warm-up-$h.json"
+done
 for shape in "270 480 8" "135 240 32"; do
     read -r h w b <<<"$shape"
     for r in $(seq 1 "$rounds"); do
