@@ -9,6 +9,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-3}
 python=${2:-python3}
+[[ "$rounds" =~ ^[1-9][0-9]*$ ]] || {
+    echo "error: ROUNDS must be a whole number of at least 1, got '$rounds'" >&2
+    exit 1
+}
 "$python" -c "import torch, torchvision, safetensors" 2>/dev/null || {
     echo "error: $python cannot import torch, torchvision and safetensors (pip install torch torchvision safetensors)" >&2
     exit 1
