@@ -20,13 +20,14 @@ python=${2:-python3}
 cargo build --release --quiet --bin relmobnet
 out=runs/bench-compare-$(date +%Y%m%d-%H%M%S) # the raw JSON of every run stays here
 mkdir -p "$out"
+shapes=("270 480 8" "135 240 32") # height width batch
 # One discarded run per shape first: on a fresh machine the first process's timed step also
 # paid first-use costs (a 90 s step where the next process took 9 s at 480×270 batch 8).
-for shape in "270 480 8" "135 240 32"; do
+for shape in "${shapes[@]}"; do
     read -r h w b <<<"$shape"
     target/release/relmobnet bench --height "$h" --width "$w" --batch "$b" --steps 1 --json >"$out/warm-up-$h.json"
 done
-for shape in "270 480 8" "135 240 32"; do
+for shape in "${shapes[@]}"; do
     read -r h w b <<<"$shape"
     for r in $(seq 1 "$rounds"); do
         target/release/relmobnet bench --height "$h" --width "$w" --batch "$b" --steps 3 --json \
@@ -35,14 +36,15 @@ for shape in "270 480 8" "135 240 32"; do
             >"$out/torch-$h-$r.json"
     done
 done
-"$python" - "$out" "$rounds" <<'PY'
+"$python" - "$out" "$rounds" "${shapes[@]}" <<'PY'
 import json, statistics, sys
 out, rounds = sys.argv[1], int(sys.argv[2])
+shapes = [tuple(int(v) for v in shape.split()) for shape in sys.argv[3:]]
 print("| shape | ours train | PyTorch NCHW | ratio | PyTorch best | ratio | ours inference | PyTorch NCHW | ratio | PyTorch best | ratio |")
 print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
 memory = []
 spread = []  # the rounds behind each median: runs an hour apart differ by ±10 %
-for h, w, b in ((270, 480, 8), (135, 240, 32)):
+for h, w, b in shapes:
     ours = [json.load(open(f"{out}/ours-{h}-{r}.json")) for r in range(1, rounds + 1)]
     torch = [json.load(open(f"{out}/torch-{h}-{r}.json")) for r in range(1, rounds + 1)]
     cells = []
