@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 
 use relmobnet::data::synth::{self, SynthConfig};
 use relmobnet::nn::RelMobNet;
-use relmobnet::train::{self, Progress, Schedule, TrainConfig, TrainEvent};
+use relmobnet::train::{self, Departures, Progress, Schedule, TrainConfig, TrainEvent};
 use relmobnet::weights::{self, LoadScope};
 
 use crate::common::gpu;
@@ -51,6 +51,7 @@ fn tiny_config(name: &str, schedule: Schedule, stage1: usize, stage2: usize) -> 
         recalibrate_bn: true,
         recalibrate_pairs: None,
         units: "m".into(),
+        departures: Departures::default(),
     }
 }
 

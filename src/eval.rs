@@ -30,12 +30,27 @@ pub struct EpochRecord {
     pub seconds: f64,
 }
 
+/// One training step's loss, its two terms apart, per pair.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    pub stage: String,
+    pub epoch: usize,
+    /// The step within its epoch, from 1.
+    pub step: usize,
+    /// Mean of ‖t̂ − t‖ over the step's pairs (in the stage's translation units).
+    pub translation: f64,
+    /// Mean of ‖q̂ − q‖ over the step's pairs.
+    pub rotation: f64,
+}
+
 /// A finished model's evaluation, for the report and the figures.
 pub struct ModelReport {
     pub label: String,
     pub results: Vec<PairResult>,
     pub summaries: Vec<Summary>,
     pub history: Vec<EpochRecord>,
+    /// Every training step's loss terms (empty for what was not trained here).
+    pub steps: Vec<StepRecord>,
 }
 
 #[derive(Clone, Debug)]

@@ -68,6 +68,20 @@ impl Adam {
     /// One update of every parameter that has a gradient in `grads` (others are skipped,
     /// as PyTorch skips parameters whose .grad is None). Records the dispatches only.
     pub fn step(&mut self, params: &[&Tensor], grads: &Grads) -> Result<()> {
+        self.step_scaled(params, grads, &[])
+    }
+
+    /// [`Adam::step`] with parameter `i`'s learning rate multiplied by `rate_scales[i]`
+    /// (PyTorch's parameter groups of other `lr`s; an empty slice scales nothing). A scale of
+    /// 0 still advances the moments, as a group at lr 0 does.
+    pub fn step_scaled(&mut self, params: &[&Tensor], grads: &Grads, rate_scales: &[f64]) -> Result<()> {
+        if !rate_scales.is_empty() && rate_scales.len() != params.len() {
+            return Err(Error::InvalidArgument(format!(
+                "adam: {} rate scales for {} parameters",
+                rate_scales.len(),
+                params.len()
+            )));
+        }
         self.step += 1;
         let c = self.config;
         let t = self.step as i32;
@@ -101,7 +115,7 @@ impl Adam {
                 one_minus_beta2: (1.0 - c.beta2) as f32,
                 eps: c.eps as f32,
                 weight_decay: c.weight_decay as f32,
-                step_size: (c.lr / bc1) as f32,
+                step_size: (c.lr * rate_scales.get(slot).copied().unwrap_or(1.0) / bc1) as f32,
                 bias_correction2_sqrt: bc2.sqrt() as f32,
             };
             update(&hyper, slot, g, p, &s.exp_avg, &s.exp_avg_sq, &status)?;

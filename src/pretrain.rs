@@ -126,6 +126,7 @@ fn phase_config(
         recalibrate_bn: true,
         recalibrate_pairs: Some(crate::run::DEFAULT_RECALIBRATE_PAIRS),
         units: crate::pose::DEFAULT_UNITS.into(),
+        departures: crate::train::Departures::default(),
     }
 }
 

@@ -49,6 +49,7 @@ pub fn mean_pose_report(cfg: &TrainConfig) -> Result<(ModelReport, PairSet, Vec<
         summaries: eval::summarize(&baseline),
         results: baseline,
         history: Vec::new(),
+        steps: Vec::new(),
     };
     Ok((report, test_set, scene_data))
 }

@@ -105,6 +105,88 @@ pub struct TrainOptions {
     /// The classical baseline's robust estimator of the essential matrix.
     #[arg(long, value_enum, default_value_t = crate::classical::Robust::Lmeds)]
     pub classical_method: crate::classical::Robust,
+    #[command(flatten)]
+    pub recipe: RecipeOptions,
+}
+
+/// When the heads are fitted on frozen features.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum HeadFitOption {
+    /// Never: the paper's procedure.
+    None,
+    /// Before each stage fine-tunes.
+    Before,
+    /// Once, on the final features.
+    After,
+    /// Before each stage and at the end.
+    Both,
+}
+
+/// The translation head at the stage switch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SwitchOption {
+    /// Multiplied by the ratio of the labels' mean lengths.
+    Rescale,
+    /// Fitted to the metric labels on frozen features.
+    Refit,
+}
+
+/// Fine-tuning departures from the paper's procedure (docs/TRAINING.md measures each). The
+/// default preset uses DEFAULT_RECIPE's; `--preset paper` none.
+#[derive(Args, Clone, Debug, Default)]
+pub struct RecipeOptions {
+    /// Fit the heads on frozen features (linear probing) before each stage, after the last
+    /// one, both, or never (`none`: the paper's start).
+    #[arg(long, value_enum)]
+    pub head_fit: Option<HeadFitOption>,
+    /// Training pairs the head fits see.
+    #[arg(long)]
+    pub head_fit_pairs: Option<usize>,
+    /// Adam steps of each head fit.
+    #[arg(long)]
+    pub head_fit_steps: Option<usize>,
+    /// The translation head at the switch to metric labels: rescaled, or refitted on frozen features.
+    #[arg(long, value_enum)]
+    pub switch: Option<SwitchOption>,
+    /// The backbone's learning rate as a share of the heads' (1: the paper's single rate).
+    #[arg(long)]
+    pub backbone_lr_scale: Option<f64>,
+    /// Steps of linear learning-rate warm-up at each stage start.
+    #[arg(long)]
+    pub warmup: Option<usize>,
+}
+
+impl RecipeOptions {
+    /// The departures these options give on top of a preset's.
+    pub fn departures(&self, preset: Preset) -> crate::train::Departures {
+        use crate::train::{HeadFitPlan, StageSwitch};
+        let mut d = if preset == Preset::Paper { crate::train::Departures::default() } else { default_recipe() };
+        if let Some(h) = self.head_fit {
+            d.head_fit = match h {
+                HeadFitOption::None => HeadFitPlan::None,
+                HeadFitOption::Before => HeadFitPlan::Before,
+                HeadFitOption::After => HeadFitPlan::After,
+                HeadFitOption::Both => HeadFitPlan::Both,
+            };
+        }
+        if let Some(s) = self.switch {
+            d.switch = if s == SwitchOption::Refit { StageSwitch::Refit } else { StageSwitch::Rescale };
+        }
+        d.head_fit_config.pairs = self.head_fit_pairs.unwrap_or(d.head_fit_config.pairs);
+        d.head_fit_config.steps = self.head_fit_steps.unwrap_or(d.head_fit_config.steps);
+        d.backbone_lr_scale = self.backbone_lr_scale.unwrap_or(d.backbone_lr_scale);
+        d.warmup_steps = self.warmup.unwrap_or(d.warmup_steps);
+        d
+    }
+}
+
+/// The default preset's departures from the paper's fine-tuning (docs/TRAINING.md, "The
+/// third round": each measured with the twin on three seeds, then on the engine).
+pub fn default_recipe() -> crate::train::Departures {
+    crate::train::Departures {
+        head_fit: crate::train::HeadFitPlan::Both,
+        ..crate::train::Departures::default()
+    }
 }
 
 /// The example's and `relmobnet train`'s arguments.
@@ -138,12 +220,12 @@ pub fn synth_dir(height: usize) -> PathBuf {
 
 fn default_scene(height: usize, progress: &Progress) -> Result<PathBuf> {
     let dir = synth_dir(height);
-    if dir.join("dataset_test.txt").is_file() {
+    let config = crate::data::synth::SynthConfig::at_height(height);
+    if crate::data::synth::is_rendered(&dir, &config) {
         return Ok(dir);
     }
     let t = Instant::now();
     progress.line(&format!("rendering the built-in synthetic scene into {} (once)…", dir.display()));
-    let config = crate::data::synth::SynthConfig::at_height(height);
     let Some((train, test)) = crate::data::synth::write_scene_once(&dir, &config)? else { return Ok(dir) };
     progress.line(&format!(
         "rendered {} training and {} test frames in {:.1} s",
@@ -215,6 +297,7 @@ impl TrainOptions {
             recalibrate_bn: !self.no_recalibrate,
             recalibrate_pairs: self.recalibrate_pairs.or(if paper { None } else { Some(DEFAULT_RECALIBRATE_PAIRS) }),
             units: scene_units(scenes),
+            departures: self.recipe.departures(self.preset),
         }
     }
 }
@@ -346,6 +429,7 @@ fn train_schedule(
         results: outcome.results,
         summaries: outcome.summaries,
         history: outcome.history,
+        steps: outcome.steps,
     };
     Ok((report, outcome.final_checkpoint))
 }

@@ -105,7 +105,7 @@ pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
     let scene_units = info.translation_units.clone().unwrap_or_else(|| crate::pose::DEFAULT_UNITS.into());
     let units = labels.units(&scene_units).to_string();
     let label = args.weights.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
-    let model_report = ModelReport { label, results, summaries: sums.clone(), history: Vec::new() };
+    let model_report = ModelReport { label, results, summaries: sums.clone(), history: Vec::new(), steps: Vec::new() };
     let classical = match args.classical {
         true => Some(report::classical_report(&scenes, &set.samples, &classical_options)?),
         false => None,

@@ -9,6 +9,13 @@ lr 1e-3, RPNet's pair rule, heads started at the label means, two stages (unit t
 then metric ones, the translation output rescaled between them), batch-norm statistics
 recalibrated over the training set before each evaluation. Prints, every --eval-every steps,
 the test medians next to the mean-pose baseline's (--json-out: the same as JSON lines).
+
+The fine-tuning levers of docs/TRAINING.md (each off by default, which is the paper's
+procedure): heads fitted on frozen features before each stage and at the end (--head-fit,
+tools/head_fit.py), the translation head refitted to the metric labels at the stage switch
+instead of rescaled (--switch refit), a lower backbone rate (--backbone-lr-scale), frozen
+early blocks (--freeze-blocks), a penalty toward the starting backbone (--l2sp), a warm-up
+at each stage start (--warmup), Adam's moments reset or kept at the switch (--adam).
 """
 
 import argparse
@@ -20,6 +27,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from head_fit import fit_heads
 from make_model_fixtures import RelMobNet, pose_loss
 from relative_labels import quat_mul, quat_to_matrix
 
@@ -96,6 +104,14 @@ class Split:
     def __len__(self):
         return len(self.first)
 
+    def head(self, n):
+        """The first n pairs (a random sample: the pairs are shuffled), sharing the images."""
+        part = object.__new__(Split)
+        part.images = self.images
+        for k in ("first", "second", "t", "q", "unit_t"):
+            setattr(part, k, getattr(self, k)[:n])
+        return part
+
 
 def errors(t_hat, q_hat, t, q):
     q_hat = q_hat / q_hat.norm(dim=1, keepdim=True)
@@ -103,15 +119,18 @@ def errors(t_hat, q_hat, t, q):
     return (t_hat - t).norm(dim=1), torch.rad2deg(2 * torch.acos(dot))
 
 
-def recalibrate(model, train, batch, pairs=None):
+def recalibrate(model, train, batch, pairs=None, seed=0):
+    """Batch-norm statistics as a cumulative average over `pairs` training pairs drawn
+    uniformly at random (seeded), in mixed batches."""
     for m in model.modules():
         if isinstance(m, torch.nn.BatchNorm2d):
             m.reset_running_stats()
             m.momentum = None
     model.train()
+    pick = torch.randperm(len(train), generator=torch.Generator().manual_seed(seed))[: pairs or len(train)]
     with torch.no_grad():
-        for s in range(0, min(len(train), pairs or len(train)), batch):
-            i = slice(s, s + batch)
+        for s in range(0, len(pick), batch):
+            i = pick[s : s + batch]
             model(train.images[train.first[i]], train.images[train.second[i]])
     for m in model.modules():
         if isinstance(m, torch.nn.BatchNorm2d):
@@ -131,8 +150,7 @@ def evaluate(model, test, batch):
     return torch.cat(te).median().item(), torch.cat(re).median().item()
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(ap):
     ap.add_argument("scene", nargs="+", help="one or more scene folders (trained on together)")
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--batch", type=int, default=8)
@@ -146,7 +164,22 @@ def main():
     ap.add_argument("--max-rotation-deg", type=float, help="keep only pairs turning less than this")
     ap.add_argument("--recalibrate-pairs", type=int, help="batch-norm statistics over this many training pairs (all)")
     ap.add_argument("--stages", type=int, default=2, choices=(1, 2), help="1: stage 1 (unit t) only")
-    ap.add_argument("--stage2-lr", type=float, help="Adam's learning rate in stage 2 (default 1e-3, the paper's)")
+    ap.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate of the heads (and backbone)")
+    ap.add_argument("--stage2-lr", type=float, help="Adam's learning rate in stage 2 (default --lr, the paper's)")
+    ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="the backbone's rate as a share of the heads'")
+    ap.add_argument("--freeze-blocks", type=int, default=0, help="features[0..K] take no steps (their batch norms "
+                    "still normalise by batch statistics in training)")
+    ap.add_argument("--l2sp", type=float, default=0.0, help="weight of the penalty (alpha/2)·||w - w0||² toward the "
+                    "starting backbone (L2-SP: Li et al., ICML 2018), summed over the backbone's weights")
+    ap.add_argument("--warmup", type=int, default=0, help="steps of linear learning-rate warm-up at each stage start")
+    ap.add_argument("--adam", choices=("reset", "keep"), default="reset", help="Adam's moments at the stage switch")
+    ap.add_argument("--head-fit", choices=("none", "before", "after", "both"), default="none",
+                    help="fit the heads on frozen features before each stage, after the last one, or both")
+    ap.add_argument("--head-fit-pairs", type=int, default=4000, help="training pairs the head fits use")
+    ap.add_argument("--head-fit-steps", type=int, default=2000, help="Adam steps of each head fit")
+    ap.add_argument("--head-fit-batch", type=int, default=64)
+    ap.add_argument("--switch", choices=("rescale", "refit"), default="rescale", help="at the stage switch: rescale "
+                    "the translation head (the paper's procedure here) or refit it to the metric labels on frozen features")
     ap.add_argument("--one-stage", action="store_true", help="the one-stage ablation: metric translations for --steps")
     ap.add_argument("--keep-heads", choices=("all", "rotation"), help="with --init of a full model: keep its heads "
                     "(all) or its rotation head only (the translation head starts new)")
@@ -155,26 +188,19 @@ def main():
                     "features only, heads new)")
     ap.add_argument("--save", help="write the final state_dict here (.pt and .safetensors)")
     ap.add_argument("--json-out")
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
-    torch.manual_seed(a.seed)
-    rng = random.Random(a.seed)
-    train = Split(a.scene, "dataset_train.txt", a.height, a.train_pairs, rng, a.max_rotation_deg)
-    test = Split(a.scene, "dataset_test.txt", a.height, a.test_pairs, rng, a.max_rotation_deg)
-    base_t, base_q = errors(train.t.mean(0).expand_as(test.t), train.q.mean(0).expand_as(test.q), test.t, test.q)
-    baseline = (base_t.median().item(), base_q.median().item())
-    print(f"{len(train)} training pairs, {len(test)} test pairs; baseline {baseline[0]:.3f} m / {baseline[1]:.2f} deg")
-    out = open(a.json_out, "w") if a.json_out else None
 
-    model = RelMobNet()
-    if a.init and a.init.endswith(".safetensors"):
+
+def load_init(model, path):
+    if path.endswith(".safetensors"):
         from safetensors.torch import load_file
-        state = {k: v.float() for k, v in load_file(a.init).items()}
+        state = {k: v.float() for k, v in load_file(path).items()}
         missing, unexpected = model.load_state_dict(state, strict=False)
         assert not unexpected and all(not k.startswith("features.") for k in missing), (missing, unexpected)
-    elif a.init:
-        model.load_state_dict(torch.load(a.init))
-    first_t = train.t if a.one_stage else train.unit_t
+    else:
+        model.load_state_dict(torch.load(path))
+
+
+def start_heads(model, a, train, first_t):
     with torch.no_grad():
         for head, mean, kept in ((model.t_head, first_t.mean(0), a.keep_heads == "all"),
                                  (model.q_head, train.q.mean(0), a.keep_heads is not None)):
@@ -190,19 +216,114 @@ def main():
             back = 1.0 / train.t.norm(dim=1).mean()
             model.t_head[2].weight.mul_(back)
             model.t_head[2].bias.mul_(back)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+
+def optimizer(model, a, lr):
+    frozen = {f"features.{k}." for k in range(a.freeze_blocks)}
+    backbone = [p for n, p in model.named_parameters()
+                if n.startswith("features.") and not any(n.startswith(f) for f in frozen)]
+    for n, p in model.named_parameters():
+        p.requires_grad_(not any(n.startswith(f) for f in frozen))
+    heads = [p for n, p in model.named_parameters() if not n.startswith("features.")]
+    groups = [{"params": heads, "lr": lr, "base": lr},
+              {"params": backbone, "lr": lr * a.backbone_lr_scale, "base": lr * a.backbone_lr_scale}]
+    return torch.optim.Adam(groups, lr=lr)
+
+
+def set_stage_lr(opt, a, lr):
+    opt.param_groups[0]["base"] = lr
+    opt.param_groups[1]["base"] = lr * a.backbone_lr_scale
+
+
+def warm(opt, a, step):
+    f = min(1.0, step / a.warmup) if a.warmup else 1.0
+    for g in opt.param_groups:
+        g["lr"] = g["base"] * f
+
+
+def l2sp_penalty(model, start):
+    return sum(((p - start[n]) ** 2).sum() for n, p in model.named_parameters() if n in start and p.requires_grad)
+
+
+class Reporter:
+    def __init__(self, a, train, test, baseline):
+        self.a, self.train, self.test, self.baseline = a, train, test, baseline
+        self.out = open(a.json_out, "w") if a.json_out else None
+        self.start = time.time()
+
+    def __call__(self, model, stage, step, running, phase="train"):
+        """Evaluates on statistics recalibrated over training pairs; the model's own state
+        (running statistics) is restored afterwards."""
+        a = self.a
+        state = {k: v.clone() for k, v in model.state_dict().items()}
+        recalibrate(model, self.train, a.batch, a.recalibrate_pairs, a.seed)
+        mt, mr = evaluate(model, self.test, a.batch)
+        if stage == 1:
+            mt = float("nan")
+        model.load_state_dict(state)
+        row = {"stage": stage, "step": step, "phase": phase,
+               "train_loss": float(np.mean(running)) if running else float("nan"), "median_t": mt,
+               "median_r_deg": mr, "baseline_t": self.baseline[0], "baseline_r_deg": self.baseline[1],
+               "t_ratio": mt / self.baseline[0], "r_ratio": mr / self.baseline[1], "seconds": time.time() - self.start}
+        print(json.dumps(row), flush=True)
+        if self.out:
+            self.out.write(json.dumps(row) + "\n")
+            self.out.flush()
+
+
+def head_fit(model, a, train, fit_set, labels, heads=("t", "q")):
+    """Fits heads on the features under the statistics the evaluation uses (recalibrated over
+    the training pairs, the same sample)."""
+    recalibrate(model, train, a.batch, a.recalibrate_pairs, a.seed)
+    return fit_heads(model, fit_set, labels, a.head_fit_steps, a.head_fit_batch, a.lr, heads, a.seed)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    rng = random.Random(a.seed)
+    fit_pairs = max(a.train_pairs, a.head_fit_pairs) if a.head_fit != "none" or a.switch == "refit" else a.train_pairs
+    pool = Split(a.scene, "dataset_train.txt", a.height, fit_pairs, rng, a.max_rotation_deg)
+    test = Split(a.scene, "dataset_test.txt", a.height, a.test_pairs, rng, a.max_rotation_deg)
+    train = pool.head(a.train_pairs)
+    fit_set = pool.head(a.head_fit_pairs)
+    base_t, base_q = errors(train.t.mean(0).expand_as(test.t), train.q.mean(0).expand_as(test.q), test.t, test.q)
+    baseline = (base_t.median().item(), base_q.median().item())
+    print(f"{len(train)} training pairs ({len(fit_set)} for head fits), {len(test)} test pairs; "
+          f"baseline {baseline[0]:.3f} m / {baseline[1]:.2f} deg")
+    report = Reporter(a, train, test, baseline)
+
+    model = RelMobNet()
+    if a.init:
+        load_init(model, a.init)
+    first_t = train.t if a.one_stage else train.unit_t
+    start_heads(model, a, train, first_t)
+    start = {n: p.detach().clone() for n, p in model.named_parameters() if n.startswith("features.")}
+    opt = optimizer(model, a, a.lr)
     gen = torch.Generator().manual_seed(a.seed)
-    start = time.time()
     stages = ((2, train.t),) if a.one_stage else ((1, train.unit_t), (2, train.t))[: a.stages]
-    for stage, labels in stages:
-        if stage == 2 and a.stage2_lr is not None:
-            for g in opt.param_groups:
-                g["lr"] = a.stage2_lr
-        if stage == 2 and not a.one_stage:
-            scale = train.t.norm(dim=1).mean() / train.unit_t.norm(dim=1).mean()
-            with torch.no_grad():
-                model.t_head[2].weight.mul_(scale)
-                model.t_head[2].bias.mul_(scale)
+    for si, (stage, labels) in enumerate(stages):
+        fit_labels = fit_set.t if stage == 2 else fit_set.unit_t
+        if si > 0:
+            if a.switch == "refit":
+                loss = head_fit(model, a, train, fit_set, fit_labels, heads=("t",))
+                print(f"stage {stage}: translation head refitted to the metric labels (loss {loss:.4f})")
+            else:
+                scale = train.t.norm(dim=1).mean() / train.unit_t.norm(dim=1).mean()
+                with torch.no_grad():
+                    model.t_head[2].weight.mul_(scale)
+                    model.t_head[2].bias.mul_(scale)
+            lr = a.stage2_lr if a.stage2_lr is not None else a.lr
+            if a.adam == "reset":
+                opt = optimizer(model, a, lr)
+            set_stage_lr(opt, a, lr)
+        if a.head_fit in ("before", "both"):
+            loss = head_fit(model, a, train, fit_set, fit_labels)
+            print(f"stage {stage}: heads fitted on frozen features (loss {loss:.4f})")
+            report(model, stage, 0, [], "head-fit")
         order = torch.empty(0, dtype=torch.long)
         running = []
         steps = a.stage2_steps if stage == 2 and a.stage2_steps is not None else a.steps
@@ -210,28 +331,25 @@ def main():
             if len(order) < a.batch:
                 order = torch.cat([order, torch.randperm(len(train), generator=gen)])
             i, order = order[: a.batch], order[a.batch :]
+            warm(opt, a, step)
             model.train()
             opt.zero_grad()
             th, qh, _ = model(train.images[train.first[i]], train.images[train.second[i]])
             loss = pose_loss(th, qh, labels[i], train.q[i]) / a.batch
-            loss.backward()
+            total = loss + 0.5 * a.l2sp * l2sp_penalty(model, start) if a.l2sp else loss
+            total.backward()
             opt.step()
             running.append(loss.item())
-            if step % a.eval_every == 0:
-                state = {k: v.clone() for k, v in model.state_dict().items()}
-                recalibrate(model, train, a.batch, a.recalibrate_pairs)
-                mt, mr = evaluate(model, test, a.batch) if stage == 2 else (float("nan"), evaluate(model, test, a.batch)[1])
-                model.load_state_dict(state)
-                row = {"stage": stage, "step": step, "train_loss": float(np.mean(running)), "median_t": mt,
-                       "median_r_deg": mr, "baseline_t": baseline[0], "baseline_r_deg": baseline[1],
-                       "seconds": time.time() - start}
+            if step % a.eval_every == 0 or step == steps:
+                report(model, stage, step, running)
                 running = []
-                print(json.dumps(row), flush=True)
-                if out:
-                    out.write(json.dumps(row) + "\n")
-                    out.flush()
+    if a.head_fit in ("after", "both"):
+        last_labels = fit_set.t if stages[-1][0] == 2 else fit_set.unit_t
+        loss = head_fit(model, a, train, fit_set, last_labels)
+        print(f"final: heads fitted on the final frozen features (loss {loss:.4f})")
+        report(model, stages[-1][0], 0, [], "final-head-fit")
     if a.save:
-        recalibrate(model, train, a.batch, a.recalibrate_pairs)
+        recalibrate(model, train, a.batch, a.recalibrate_pairs, a.seed)
         torch.save(model.state_dict(), a.save)
         from safetensors.torch import save_file
         save_file({k: v.contiguous() for k, v in model.state_dict().items()}, a.save.rsplit(".", 1)[0] + ".safetensors")

@@ -151,9 +151,13 @@ impl RelMobNet {
         // [f(image 1), f(image 2)]: rows 0..B and B..2B of the pooled features, side by side.
         let (f1, f2) = layout::split_rows(&pooled, b)?;
         let features = layout::concat(&[&f1, &f2])?;
-        let translation = self.t_head.forward(&features)?;
-        let rotation = self.q_head.forward(&features)?;
+        let (translation, rotation) = self.heads_forward(&features)?;
         Ok(RelMobNetOutput { translation, rotation, features })
+    }
+
+    /// The two heads on [B, 1920] pair features: (translation [B, 3], raw quaternion [B, 4]).
+    pub fn heads_forward(&self, features: &Tensor) -> Result<(Tensor, Tensor)> {
+        Ok((self.t_head.forward(features)?, self.q_head.forward(features)?))
     }
 
     /// Relative poses of a batch of pairs, in evaluation mode, recording no autograd graph.

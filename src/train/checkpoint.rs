@@ -10,7 +10,7 @@ use super::config::TrainConfig;
 use super::fail;
 use super::schedule::{Stage, StageId};
 use crate::error::{Error, Result};
-use crate::eval::EpochRecord;
+use crate::eval::{EpochRecord, StepRecord};
 use crate::fs::{io_err, write_atomically, write_atomically_then};
 use crate::gpu::Gpu;
 use crate::nn::{Module, RelMobNet};
@@ -31,6 +31,9 @@ pub struct RunState {
     /// The number of the checkpoint that holds this state (`checkpoint-NNNN.safetensors`).
     #[serde(default)]
     pub checkpoint: usize,
+    /// Every finished step's loss terms (absent in older runs).
+    #[serde(default)]
+    pub steps: Vec<StepRecord>,
 }
 
 /// Paths inside a run directory.
@@ -75,6 +78,9 @@ impl RunDir {
     }
     pub fn metrics(&self) -> PathBuf {
         self.root.join("metrics.csv")
+    }
+    pub fn step_losses(&self) -> PathBuf {
+        self.root.join("steps.csv")
     }
 }
 
@@ -229,6 +235,15 @@ pub fn checkpoint_info(cfg: &TrainConfig, stage: &Stage) -> CheckpointInfo {
         ),
         engine_version: None,
     }
+}
+
+/// `steps.csv`: one row per finished step of the finished epochs.
+pub fn write_step_losses(path: &Path, steps: &[StepRecord]) -> Result<()> {
+    let mut s = String::from("stage,epoch,step,translation_loss,rotation_loss\n");
+    for r in steps {
+        s.push_str(&format!("{},{},{},{:.6},{:.6}\n", r.stage, r.epoch, r.step, r.translation, r.rotation));
+    }
+    write_atomically(path, s.as_bytes())
 }
 
 /// `metrics.csv`: one row per finished epoch.

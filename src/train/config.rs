@@ -15,6 +15,124 @@ pub enum Schedule {
     FirstStageOnly,
 }
 
+/// When the heads are fitted on frozen features ([`super::head_fit`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum HeadFitPlan {
+    /// Never: the paper's procedure (new heads at the label means, fine-tuned with the backbone).
+    #[default]
+    None,
+    /// Before each stage fine-tunes (the LP of LP-FT).
+    Before,
+    /// Once, on the final features, before the final evaluation.
+    After,
+    /// Before each stage and once more at the end.
+    Both,
+}
+
+impl HeadFitPlan {
+    pub fn before(self) -> bool {
+        matches!(self, HeadFitPlan::Before | HeadFitPlan::Both)
+    }
+    pub fn after(self) -> bool {
+        matches!(self, HeadFitPlan::After | HeadFitPlan::Both)
+    }
+}
+
+/// What the translation head does at the switch from unit to metric labels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum StageSwitch {
+    /// Its output is multiplied by the ratio of the labels' mean lengths.
+    #[default]
+    Rescale,
+    /// It is fitted to the metric labels on frozen features (the rotation head is kept).
+    Refit,
+}
+
+/// Fine-tuning departures from the paper's procedure; the default is the paper's.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Departures {
+    pub head_fit: HeadFitPlan,
+    pub head_fit_config: super::head_fit::HeadFitConfig,
+    pub switch: StageSwitch,
+    /// The backbone's learning rate as a share of the heads' (discriminative rates).
+    pub backbone_lr_scale: f64,
+    /// Steps of linear learning-rate warm-up at each stage start (0: none).
+    pub warmup_steps: usize,
+}
+
+impl Default for Departures {
+    fn default() -> Self {
+        Departures {
+            head_fit: HeadFitPlan::None,
+            head_fit_config: super::head_fit::HeadFitConfig { pairs: 4000, steps: 2000, batch: 64, lr: 1e-3 },
+            switch: StageSwitch::Rescale,
+            backbone_lr_scale: 1.0,
+            warmup_steps: 0,
+        }
+    }
+}
+
+impl Departures {
+    /// The learning-rate factor of a stage's step `step` (from 0): linear from 1/warmup to 1.
+    pub fn warmup_factor(&self, step: usize) -> f64 {
+        if self.warmup_steps == 0 {
+            1.0
+        } else {
+            ((step + 1) as f64 / self.warmup_steps as f64).min(1.0)
+        }
+    }
+
+    /// Whether the run is the paper's procedure (no departure at all).
+    pub fn is_paper(&self) -> bool {
+        self.head_fit == HeadFitPlan::None
+            && self.switch == StageSwitch::Rescale
+            && self.backbone_lr_scale == 1.0
+            && self.warmup_steps == 0
+    }
+
+    /// Every departure in words, for reports ("none" for the paper's procedure).
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        let f = &self.head_fit_config;
+        let fit = format!("{} pairs, {} Adam steps of {} at lr {}", f.pairs, f.steps, f.batch, f.lr);
+        match self.head_fit {
+            HeadFitPlan::None => {}
+            HeadFitPlan::Before => parts.push(format!("heads fitted on frozen features before each stage ({fit})")),
+            HeadFitPlan::After => parts.push(format!("heads fitted on the final frozen features ({fit})")),
+            HeadFitPlan::Both => {
+                parts.push(format!("heads fitted on frozen features before each stage and at the end ({fit})"))
+            }
+        }
+        if self.switch == StageSwitch::Refit {
+            parts.push("translation head refitted to the metric labels at the stage switch".into());
+        }
+        if self.backbone_lr_scale != 1.0 {
+            parts.push(format!("backbone at {}× the heads' learning rate", self.backbone_lr_scale));
+        }
+        if self.warmup_steps > 0 {
+            parts.push(format!("{}-step linear warm-up at each stage start", self.warmup_steps));
+        }
+        if parts.is_empty() {
+            "none (the paper's procedure)".into()
+        } else {
+            parts.join("; ")
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if !(self.backbone_lr_scale >= 0.0 && self.backbone_lr_scale.is_finite()) {
+            return Err(Error::InvalidArgument(format!(
+                "--backbone-lr-scale must be ≥ 0 (got {})",
+                self.backbone_lr_scale
+            )));
+        }
+        if self.head_fit != HeadFitPlan::None || self.switch == StageSwitch::Refit {
+            self.head_fit_config.validate()?;
+        }
+        Ok(())
+    }
+}
+
 /// Everything a run needs; written to `config.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -37,12 +155,15 @@ pub struct TrainConfig {
     /// Recompute the batch-norm running statistics over the training set (cumulative
     /// average) before every evaluation: each epoch's and each stage's final one.
     pub recalibrate_bn: bool,
-    /// Recalibrate over the first this many training pairs (a seeded random subset, since
-    /// the training set is one) instead of all of them.
+    /// Recalibrate over this many training pairs, drawn uniformly at random over every
+    /// scene and walk (seeded, `train::recalibration_sample`), instead of all of them.
     #[serde(default)]
     pub recalibrate_pairs: Option<usize>,
     /// Units of the metric translation labels (from the scenes).
     pub units: String,
+    /// Departures from the paper's fine-tuning procedure (absent in older runs: none).
+    #[serde(default)]
+    pub departures: Departures,
 }
 
 impl TrainConfig {
@@ -78,6 +199,7 @@ impl TrainConfig {
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return bad(format!("--lr must be positive (got {})", self.lr));
         }
+        self.departures.validate()?;
         if self.max_train_pairs == Some(0) || self.max_test_pairs == Some(0) || self.recalibrate_pairs == Some(0) {
             return bad("pair limits must be at least 1".into());
         }

@@ -58,17 +58,29 @@ pub fn evaluate(
     Ok((results, total_loss / set.samples.len().max(1) as f64))
 }
 
-/// Recomputes every batch-norm running statistic over the first `pairs` training pairs (all
-/// when `None`) as a cumulative average (PyTorch's momentum = None), then restores the
-/// layers' momentum. Returns the number of pairs used.
+/// The training pairs a recalibration runs over, in the order it batches them: `pairs` of
+/// them (all when `None`) drawn uniformly at random over the whole set, every scene and walk,
+/// with a seeded shuffle. A pair set is stored sorted by (scene, frame), so its first pairs
+/// are neighbours on one walk of the first scene: never a sample.
+pub fn recalibration_sample(set_len: usize, pairs: Option<usize>, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..set_len).collect();
+    crate::rng::Rng::new(seed ^ 0xba7c_4a11).shuffle(&mut order);
+    order.truncate(pairs.unwrap_or(usize::MAX).min(set_len));
+    order
+}
+
+/// Recomputes every batch-norm running statistic over a random sample of `pairs` training
+/// pairs ([`recalibration_sample`]; all when `None`) as a cumulative average (PyTorch's
+/// momentum = None), then restores the layers' momentum. Returns the number of pairs used.
 pub fn recalibrate_batch_norm(
     gpu: &Gpu,
     model: &mut RelMobNet,
     train: &PairSet,
     pairs: Option<usize>,
     batch: usize,
+    seed: u64,
 ) -> Result<usize> {
-    let used = pairs.unwrap_or(usize::MAX).min(train.samples.len());
+    let sample = recalibration_sample(train.samples.len(), pairs, seed);
     let mut saved = Vec::new();
     for bn in model.features.batch_norms_mut() {
         let c = bn.running_mean.numel();
@@ -79,8 +91,7 @@ pub fn recalibrate_batch_norm(
     }
     {
         let _g = crate::autograd::no_grad();
-        let idx: Vec<usize> = (0..used).collect();
-        for chunk in idx.chunks(batch.max(1)) {
+        for chunk in sample.chunks(batch.max(1)) {
             let b = train.batch(chunk, LabelSet::MetricTranslation);
             let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
             model.features.forward(&x, Mode::Train)?;
@@ -90,5 +101,32 @@ pub fn recalibrate_batch_norm(
     for (bn, m) in model.features.batch_norms_mut().into_iter().zip(saved) {
         bn.momentum = m;
     }
-    Ok(used)
+    Ok(sample.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::recalibration_sample;
+
+    /// A set stored as two scenes of 1 000 pairs each (sorted, as pair sets are): a sample of
+    /// 400 must draw from both in proportion and mix them within its batches, where the first
+    /// 400 pairs would all be scene 0's.
+    #[test]
+    fn recalibration_sample_is_uniform_over_a_sorted_set() {
+        let sample = recalibration_sample(2000, Some(400), 7);
+        assert_eq!(sample.len(), 400);
+        let mut seen = sample.clone();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen.len(), 400, "pairs repeat in the sample");
+        let second_scene = sample.iter().filter(|&&i| i >= 1000).count();
+        // Hypergeometric: mean 200, sd 8.9; ±50 is 5.6 sd.
+        assert!((150..=250).contains(&second_scene), "{second_scene} of 400 from the second scene");
+        let mixed = sample.chunks(8).filter(|b| b.iter().any(|&i| i < 1000) && b.iter().any(|&i| i >= 1000)).count();
+        assert!(mixed >= 40, "only {mixed} of 50 batches of 8 hold both scenes");
+        assert_eq!(sample, recalibration_sample(2000, Some(400), 7), "not reproducible from its seed");
+        assert_ne!(sample, recalibration_sample(2000, Some(400), 8), "the seed is not used");
+        assert_eq!(recalibration_sample(300, None, 7).len(), 300);
+        assert_eq!(recalibration_sample(300, Some(400), 7).len(), 300);
+    }
 }

@@ -11,6 +11,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod evaluate;
 pub mod fail;
+pub mod head_fit;
 mod prepare;
 pub mod progress;
 pub mod schedule;
@@ -20,19 +21,20 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub use checkpoint::{RunDir, RunState};
-pub use config::{test_sample_seed, Schedule, TrainConfig};
-pub use evaluate::{evaluate, recalibrate_batch_norm};
+pub use config::{test_sample_seed, Departures, HeadFitPlan, Schedule, StageSwitch, TrainConfig};
+pub use evaluate::{evaluate, recalibrate_batch_norm, recalibration_sample};
 pub use progress::Progress;
 pub use schedule::{Stage, StageId};
 pub use step::{StepOutcome, Trainer};
 
 use crate::data::dataset::PairSet;
 use crate::error::{Error, Result};
-use crate::eval::{self, EpochRecord, PairResult, Summary};
+use crate::eval::{self, EpochRecord, PairResult, StepRecord, Summary};
 use crate::gpu::Gpu;
 use crate::nn::RelMobNet;
 use crate::weights::{self, LoadScope};
-use checkpoint::{checkpoint_info, save_checkpoint, write_metrics};
+use checkpoint::{checkpoint_info, save_checkpoint, write_metrics, write_step_losses};
+use head_fit::FitHeads;
 
 /// The result of a finished run.
 #[derive(Debug)]
@@ -42,6 +44,8 @@ pub struct TrainOutcome {
     pub results: Vec<PairResult>,
     pub summaries: Vec<Summary>,
     pub history: Vec<EpochRecord>,
+    /// Every step's loss terms.
+    pub steps: Vec<StepRecord>,
     pub seconds: f64,
 }
 
@@ -113,6 +117,7 @@ pub fn train_observed(
         results: final_results,
         summaries,
         history: run.state.history,
+        steps: run.state.steps,
         seconds: start.elapsed().as_secs_f64(),
     })
 }
@@ -124,6 +129,8 @@ pub(crate) struct Run<'g> {
     dir: RunDir,
     train_set: PairSet,
     test_set: PairSet,
+    /// The pairs the head fits see (None when the run fits no heads).
+    fit_set: Option<PairSet>,
     trainer: Trainer,
     state: RunState,
     /// Whether the heads came from a checkpoint (a full model), not from initialisation.
@@ -136,8 +143,9 @@ pub(crate) struct Run<'g> {
 }
 
 impl Run<'_> {
-    /// A stage's start: a fresh optimizer, the heads at the label means (first stage of a
-    /// fresh model) or the translation head rescaled to the new labels' length.
+    /// A stage's start: a fresh optimizer, then the heads: at the label means (first stage of
+    /// a fresh model), or the translation head rescaled or refitted to the new labels (the
+    /// switch); then, where the run fits heads before its stages, both fitted on frozen features.
     fn start_stage(&mut self, si: usize, stages: &[Stage], progress: &Progress) -> Result<()> {
         let stage = &stages[si];
         self.trainer.reset_optimizer()?;
@@ -149,6 +157,8 @@ impl Run<'_> {
                 "stage {}: heads start at the training labels' mean pose (t {t_mean:.3?}, q {q_mean:.3?})",
                 stage.id
             ));
+        } else if si > 0 && self.cfg.departures.switch == StageSwitch::Refit {
+            self.fit_heads(stage, FitHeads::Translation, progress)?;
         } else if si > 0 {
             let (_, _, prev_len) = self.train_set.label_means(stages[si - 1].labels);
             let scale = if prev_len > 1e-12 && t_len > 1e-12 { t_len / prev_len } else { 1.0 };
@@ -160,6 +170,32 @@ impl Run<'_> {
                 ));
             }
         }
+        if self.cfg.departures.head_fit.before() {
+            self.fit_heads(stage, FitHeads::Both, progress)?;
+        }
+        Ok(())
+    }
+
+    /// Fits heads on the frozen features of the fit set, under the recalibrated statistics
+    /// the evaluation uses.
+    fn fit_heads(&mut self, stage: &Stage, which: FitHeads, progress: &Progress) -> Result<()> {
+        let t = Instant::now();
+        self.recalibrate(stage, progress)?;
+        let set = self.fit_set.as_ref().ok_or_else(|| Error::InvalidArgument("a head fit needs its pair set".into()))?;
+        let model = &mut self.trainer.model;
+        let features = head_fit::image_features(self.gpu, model, set, self.cfg.micro_batch.max(8))?;
+        let cfg = &self.cfg.departures.head_fit_config;
+        let loss = head_fit::fit_heads(self.gpu, model, set, &features, stage.labels, which, cfg, self.cfg.seed)?;
+        self.last_eval = None;
+        let heads = if which == FitHeads::Both { "heads" } else { "translation head" };
+        progress.line(&format!(
+            "stage {}: {heads} fitted on the frozen features of {} pairs ({} frames), {} steps: loss {loss:.4} a pair ({:.0} s)",
+            stage.id,
+            set.samples.len(),
+            set.frames,
+            cfg.steps,
+            t.elapsed().as_secs_f64()
+        ));
         Ok(())
     }
 
@@ -177,9 +213,11 @@ impl Run<'_> {
         let steps = order.len().div_ceil(self.cfg.batch);
         progress.start_epoch(&format!("stage {} epoch {}/{}", stage.id, epoch + 1, stage.epochs), steps as u64);
         let mut loss_sum = 0.0;
+        let mut step_records = Vec::with_capacity(steps);
         for (k, chunk) in order.chunks(self.cfg.batch).enumerate() {
             let micro: Vec<_> =
                 chunk.chunks(self.cfg.micro_batch).map(|m| self.train_set.batch(m, stage.labels)).collect();
+            self.trainer.lr_factor = self.cfg.departures.warmup_factor(epoch * steps + k);
             let pending = self.trainer.record_step(self.gpu, &micro)?;
             self.stats_fresh = false;
             self.last_eval = None;
@@ -188,6 +226,13 @@ impl Run<'_> {
             let outcome = pending.wait()?;
             self.check_finite(&outcome, stage, epoch, k)?;
             loss_sum += outcome.loss_sum;
+            step_records.push(StepRecord {
+                stage: stage.id.to_string(),
+                epoch: epoch + 1,
+                step: k + 1,
+                translation: outcome.translation_sum / chunk.len() as f64,
+                rotation: outcome.rotation_sum / chunk.len() as f64,
+            });
             let done = (k + 1) * self.cfg.batch.min(order.len());
             progress.step(
                 (k + 1) as u64,
@@ -213,9 +258,11 @@ impl Run<'_> {
             record.seconds
         ));
         self.state.history.push(record);
+        self.state.steps.extend(step_records);
         self.state.stage_index = si;
         self.state.epochs_done = epoch + 1;
         self.save_last(stage)?;
+        write_step_losses(&self.dir.step_losses(), &self.state.steps)?;
         write_metrics(&self.dir.metrics(), &self.state.history)
     }
 
@@ -286,7 +333,7 @@ impl Run<'_> {
         }
         let t = Instant::now();
         let (model, set) = (&mut self.trainer.model, &self.train_set);
-        let pairs = recalibrate_batch_norm(self.gpu, model, set, self.cfg.recalibrate_pairs, self.cfg.micro_batch)?;
+        let pairs = recalibrate_batch_norm(self.gpu, model, set, self.cfg.recalibrate_pairs, self.cfg.micro_batch, self.cfg.seed)?;
         self.stats_fresh = true;
         progress.line(&format!(
             "stage {}: batch-norm statistics recalibrated over {pairs} training pairs ({:.0} s)",
@@ -299,6 +346,10 @@ impl Run<'_> {
     /// A stage's end: recalibration, the final evaluation, the stage checkpoint and predictions.
     fn finish_stage(&mut self, si: usize, stage: &Stage, progress: &Progress) -> Result<Vec<PairResult>> {
         self.recalibrate(stage, progress)?;
+        let last = si + 1 == self.cfg.stages().len();
+        if last && self.cfg.departures.head_fit.after() {
+            self.fit_heads(stage, FitHeads::Both, progress)?;
+        }
         let (results, test_loss) = self.test_evaluation(stage)?;
         let cfg = &self.cfg;
         let sums = eval::summarize(&results);

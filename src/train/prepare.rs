@@ -36,9 +36,11 @@ pub(super) fn prepare<'g>(
         require_empty_output(run_dir, "choose another --name or pass --resume")?;
     }
     let (train_set, test_set) = load_data(cfg, progress)?;
+    let fit_set = load_fit_set(cfg, progress)?;
     let (w, h) = train_set.image_size();
     let model = RelMobNet::new(gpu, cfg.seed)?;
     let mut trainer = Trainer::new(model, cfg.lr)?;
+    trainer.backbone_lr_scale = cfg.departures.backbone_lr_scale;
     // A resumed run with no finished epoch yet starts like a fresh one.
     let latest = if resume { dir.latest_checkpoint()? } else { None };
     let fresh = latest.is_none();
@@ -79,6 +81,7 @@ pub(super) fn prepare<'g>(
         dir,
         train_set,
         test_set,
+        fit_set,
         trainer,
         state,
         head_loaded,
@@ -108,6 +111,20 @@ fn load_data(cfg: &TrainConfig, progress: &Progress) -> Result<(PairSet, PairSet
         train_set.sources
     ));
     Ok((train_set, test_set))
+}
+
+/// The pairs the head fits see, when the run fits heads: a seeded sample of the training
+/// split that holds the training pairs (the same shuffle, taken further).
+fn load_fit_set(cfg: &TrainConfig, progress: &Progress) -> Result<Option<PairSet>> {
+    let d = &cfg.departures;
+    if d.head_fit == super::config::HeadFitPlan::None && d.switch == super::config::StageSwitch::Rescale {
+        return Ok(None);
+    }
+    let scenes = crate::data::dataset::open_scenes(&cfg.scenes)?;
+    let pairs = d.head_fit_config.pairs.max(cfg.max_train_pairs.unwrap_or(0));
+    let set = PairSet::load(&scenes, Split::Train, cfg.height, Some(pairs), cfg.seed)?;
+    progress.line(&format!("head fits: {} training pairs ({} frames)", set.samples.len(), set.frames));
+    Ok(Some(set))
 }
 
 /// `--weights` into a fresh model: a full checkpoint, else a backbone. Whether the heads

@@ -15,13 +15,21 @@ use crate::tensor::Tensor;
 pub struct Trainer {
     pub model: RelMobNet,
     pub adam: Adam,
+    /// The backbone's learning rate as a share of the heads' (1: one rate, the paper's).
+    pub backbone_lr_scale: f64,
+    /// The whole step's learning-rate factor (a warm-up sets it below 1).
+    pub lr_factor: f64,
 }
 
 /// What a step reports once its readbacks arrived.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepOutcome {
-    /// Σ of the per-pair losses over the batch.
+    /// Σ of the per-pair losses over the batch (`translation_sum + rotation_sum`).
     pub loss_sum: f64,
+    /// Σ over the batch of the translation term ‖t̂ − t‖.
+    pub translation_sum: f64,
+    /// Σ over the batch of the rotation term ‖q̂ − q‖.
+    pub rotation_sum: f64,
     /// Indices into [`Trainer::parameters`] of the tensors whose gradient was not finite.
     pub nonfinite: Vec<usize>,
 }
@@ -34,22 +42,25 @@ pub struct PendingStep {
 
 impl PendingStep {
     pub fn wait(self) -> Result<StepOutcome> {
-        let mut loss_sum = 0.0;
+        let (mut translation_sum, mut rotation_sum) = (0.0, 0.0);
         for read in self.losses {
-            loss_sum += bytemuck::pod_read_unaligned::<f32>(&read.wait()?[..4]) as f64;
+            let bytes = read.wait()?;
+            translation_sum += bytemuck::pod_read_unaligned::<f32>(&bytes[..4]) as f64;
+            rotation_sum += bytemuck::pod_read_unaligned::<f32>(&bytes[4..8]) as f64;
         }
         let nonfinite = match self.flags {
             Some(pending) => Adam::nonfinite_indices(&pending.wait()?),
             None => Vec::new(),
         };
-        Ok(StepOutcome { loss_sum, nonfinite })
+        Ok(StepOutcome { loss_sum: translation_sum + rotation_sum, translation_sum, rotation_sum, nonfinite })
     }
 }
 
 impl Trainer {
     /// A trainer with a fresh Adam at `lr` (PyTorch's other defaults).
     pub fn new(model: RelMobNet, lr: f64) -> Result<Trainer> {
-        Ok(Trainer { model, adam: Adam::new(AdamConfig { lr, ..AdamConfig::default() })? })
+        let adam = Adam::new(AdamConfig { lr, ..AdamConfig::default() })?;
+        Ok(Trainer { model, adam, backbone_lr_scale: 1.0, lr_factor: 1.0 })
     }
 
     /// Starts the optimizer afresh (each stage fine-tunes with a new Adam).
@@ -79,11 +90,18 @@ impl Trainer {
             let tt = Tensor::from_slice(gpu, &b.t, [pairs, 3])?;
             let tq = Tensor::from_slice(gpu, &b.q, [pairs, 4])?;
             let out = self.model.forward_stacked(&x, Mode::Train)?;
-            let l = crate::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq)?;
-            l.backward_into(&mut grads)?;
-            losses.push(l);
+            let d = crate::ops::loss::pose_distances(&out.translation, &out.rotation, &tt, &tq)?;
+            crate::ops::reduce::sum(&d)?.backward_into(&mut grads)?;
+            // [Σ‖t̂ − t‖, Σ‖q̂ − q‖]: the two terms apart, read back instead of their sum.
+            losses.push(crate::ops::reduce::sum_axis(&d.detach(), 0)?);
         }
-        self.adam.step(&param_refs, &grads)?;
+        let scales: Vec<f64> = if self.backbone_lr_scale == 1.0 && self.lr_factor == 1.0 {
+            Vec::new()
+        } else {
+            let backbone = |name: &str| if name.starts_with("features.") { self.backbone_lr_scale } else { 1.0 };
+            params.iter().map(|(name, _)| self.lr_factor * backbone(name)).collect()
+        };
+        self.adam.step_scaled(&param_refs, &grads, &scales)?;
         gpu.submit()?;
         let flags = self.adam.nonfinite_flags().map(|f| f.read_async()).transpose()?;
         let losses = losses.iter().map(|l| l.read_async()).collect::<Result<Vec<_>>>()?;

@@ -43,10 +43,11 @@ pub struct SynthConfig {
 }
 
 /// The built-in scene's default split: many short walks (3 600 training frames), so the
-/// training set covers many headings, turns and viewpoints, and the test walks (2 400 pairs
-/// by RPNet's rule) are other walks.
+/// training set covers many headings, turns and viewpoints, and the test walks (20 of them,
+/// 4 800 pairs by RPNet's rule) are other walks, enough that one run's median is not inside
+/// the spread of the test sample.
 pub const DEFAULT_TRAIN_SEQUENCES: usize = 120;
-pub const DEFAULT_TEST_SEQUENCES: usize = 10;
+pub const DEFAULT_TEST_SEQUENCES: usize = 20;
 pub const DEFAULT_FRAMES_PER_SEQUENCE: usize = 30;
 
 /// Where the main job keeps the built-in scene rendered at a training height: `data/synth-WxH`.
@@ -80,22 +81,53 @@ impl Default for SynthConfig {
     }
 }
 
-/// Renders and writes a scene: `seqN/frameXXXXX.png`, `dataset_train.txt`,
-/// `dataset_test.txt`. Sequences 1..=train are the training split, the rest the test split.
-/// Renders a scene into `dir` unless it is there already: into `dir.partial` first, renamed
-/// when complete, so an interrupted render never looks like a scene. Returns the frames
-/// written, or `None` when `dir` already held the scene.
+/// Renders a scene into `dir` unless it holds this very scene already (its README.txt, which
+/// names every setting, is the one `config` writes): into `dir.partial` first, renamed when
+/// complete, so an interrupted render never looks like a scene. A folder rendered with other
+/// settings (an earlier built-in scene) is replaced once the new render is complete. Returns
+/// the frames written, or `None` when `dir` already held the scene.
 pub fn write_scene_once(dir: &Path, config: &SynthConfig) -> Result<Option<(Vec<Frame>, Vec<Frame>)>> {
-    if dir.join("dataset_test.txt").is_file() {
+    if is_rendered(dir, config) {
         return Ok(None);
     }
     let tmp = std::path::PathBuf::from(format!("{}.partial", dir.display()));
     let _ = std::fs::remove_dir_all(&tmp);
     let frames = write_scene(&tmp, config)?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(crate::fs::io_err(dir))?;
+    }
     std::fs::rename(&tmp, dir).map_err(crate::fs::io_err(dir))?;
     Ok(Some(frames))
 }
 
+/// Whether `dir` holds the complete scene `config` renders.
+pub fn is_rendered(dir: &Path, config: &SynthConfig) -> bool {
+    dir.join("dataset_test.txt").is_file()
+        && std::fs::read_to_string(dir.join("README.txt")).is_ok_and(|r| r == scene_readme(config))
+}
+
+/// The README.txt of a rendered scene: every setting that makes it.
+fn scene_readme(config: &SynthConfig) -> String {
+    let total = config.train_sequences + config.test_sequences;
+    format!(
+        "Synthetic town square {} rendered by `relmobnet synth` (seed {}, {}×{}, FOV {CAMBRIDGE_FOV_DEG}°, {:?}, style {}{}).\n\
+         Cambridge Landmarks format: camera centre X Y Z (metres, z up) and the world-to-camera quaternion W P Q R.\n\
+         Training sequences: seq1..seq{}; test sequences: seq{}..seq{}.\n",
+        config.world,
+        config.seed,
+        config.width,
+        config.height,
+        config.motion,
+        config.style.name(),
+        if config.render_train { "" } else { "; test images only: a styled test set" },
+        config.train_sequences,
+        config.train_sequences + 1,
+        total
+    )
+}
+
+/// Renders and writes a scene: `seqN/frameXXXXX.png`, `dataset_train.txt`,
+/// `dataset_test.txt`. Sequences 1..=train are the training split, the rest the test split.
 pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<Frame>)> {
     let mut rng = Rng::new(config.seed);
     let world = config.style.apply(&World::generated(config.world));
@@ -135,21 +167,7 @@ pub fn write_scene(out: &Path, config: &SynthConfig) -> Result<(Vec<Frame>, Vec<
     }
     write_labels(&out.join("dataset_train.txt"), &train)?;
     write_labels(&out.join("dataset_test.txt"), &test)?;
-    let readme = format!(
-        "Synthetic town square {} rendered by `relmobnet synth` (seed {}, {}×{}, FOV {CAMBRIDGE_FOV_DEG}°, {:?}, style {}{}).\n\
-         Cambridge Landmarks format: camera centre X Y Z (metres, z up) and the world-to-camera quaternion W P Q R.\n\
-         Training sequences: seq1..seq{}; test sequences: seq{}..seq{}.\n",
-        config.world,
-        config.seed,
-        config.width,
-        config.height,
-        config.motion,
-        config.style.name(),
-        if config.render_train { "" } else { "; test images only: a styled test set" },
-        config.train_sequences,
-        config.train_sequences + 1,
-        total
-    );
+    let readme = scene_readme(config);
     crate::fs::write_atomically(&out.join("README.txt"), readme.as_bytes())?;
     Ok((train, test))
 }

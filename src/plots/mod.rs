@@ -10,9 +10,12 @@ use plotters::prelude::*;
 use crate::error::{Error, Result};
 use crate::eval::ModelReport;
 
-const FONT: &[u8] = include_bytes!("../assets/DejaVuSansMono.ttf");
+mod loss_curves;
+pub use loss_curves::loss_curves;
 
-fn register_font() {
+const FONT: &[u8] = include_bytes!("../../assets/DejaVuSansMono.ttf");
+
+pub(crate) fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The bundled font is valid; registering it cannot fail for it.
@@ -20,11 +23,11 @@ fn register_font() {
     });
 }
 
-fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
+pub(crate) fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::Format { path: path.to_path_buf(), message: format!("drawing the figure: {e}") }
 }
 
-const COLORS: [RGBColor; 6] = [
+pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -34,11 +37,11 @@ const COLORS: [RGBColor; 6] = [
 ];
 
 /// Writes into a temporary file and renames it into place.
-fn finish(tmp: &Path, path: &Path) -> Result<()> {
+pub(crate) fn finish(tmp: &Path, path: &Path) -> Result<()> {
     std::fs::rename(tmp, path).map_err(|source| Error::Io { path: path.to_path_buf(), source })
 }
 
-fn tmp_path(path: &Path) -> PathBuf {
+pub(crate) fn tmp_path(path: &Path) -> PathBuf {
     // plotters picks the encoder from the extension, so keep ".png" last.
     path.with_file_name(format!(".tmp.{}", path.file_name().unwrap().to_string_lossy()))
 }
@@ -209,66 +212,6 @@ pub fn box_plot(path: &Path, title: &str, y_label: &str, groups: &[(String, Vec<
     finish(&tmp, path)
 }
 
-/// Training and test loss per epoch for each model (both stages on one axis).
-pub fn loss_curves(path: &Path, reports: &[&ModelReport]) -> Result<()> {
-    register_font();
-    let tmp = tmp_path(path);
-    {
-        let root = BitMapBackend::new(&tmp, (800, 520)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
-        let epochs = reports.iter().map(|r| r.history.len()).max().unwrap_or(1).max(1);
-        let ymax = reports
-            .iter()
-            .flat_map(|r| r.history.iter().flat_map(|h| [h.train_loss, h.test_loss]))
-            .filter(|v| v.is_finite())
-            .fold(1e-6, f64::max)
-            * 1.1;
-        let mut chart = ChartBuilder::on(&root)
-            .caption("Loss per epoch (stage 2 follows stage 1)", ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.5..(epochs as f64 + 0.5), 0.0..ymax)
-            .map_err(|e| plot_err(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc("epoch")
-            .y_desc("loss per pair")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| plot_err(path, e))?;
-        for (i, r) in reports.iter().enumerate() {
-            for (k, (what, pick)) in [("train", 0usize), ("test", 1)].into_iter().enumerate() {
-                let color = COLORS[(2 * i + k) % COLORS.len()];
-                let pts: Vec<(f64, f64)> = r
-                    .history
-                    .iter()
-                    .enumerate()
-                    .map(|(e, h)| ((e + 1) as f64, if pick == 0 { h.train_loss } else { h.test_loss }))
-                    .collect();
-                chart
-                    .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
-                    .map_err(|e| plot_err(path, e))?
-                    .label(format!("{} {what}", r.label))
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
-                chart
-                    .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
-                    .map_err(|e| plot_err(path, e))?;
-            }
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(|e| plot_err(path, e))?;
-        root.present().map_err(|e| plot_err(path, e))?;
-    }
-    finish(&tmp, path)
-}
-
 /// The figures of an experiment; returns their paths. `extra_rotation` adds rotation-error
 /// series of methods that are no model (the classical baseline) to the rotation figures.
 pub fn experiment_figures(
@@ -308,7 +251,7 @@ pub fn experiment_figures(
         &series_t,
     )?;
     box_plot(&paths[2], "Rotation error per scene and model", "rotation error (°)", &boxes)?;
-    let trained: Vec<&ModelReport> = reports.iter().filter(|r| !r.history.is_empty()).collect();
+    let trained: Vec<&ModelReport> = reports.iter().filter(|r| !r.steps.is_empty()).collect();
     loss_curves(&paths[3], &trained)?;
     Ok(paths.to_vec())
 }

@@ -1,0 +1,162 @@
+//! Heads fitted on frozen features (linear probing, the LP of LP-FT: Kumar et al., ICLR 2022).
+//!
+//! The backbone runs once over every image of a pair set in evaluation mode, under the
+//! batch-norm statistics the evaluation uses, and its 960 pooled features per image are kept
+//! on the host; the heads are then fitted with their own Adam on the cached 1 920-feature
+//! pairs under the paper's loss. A head step is two small GEMMs a head instead of a backbone
+//! pass, so thousands of them cost seconds, on far more pairs than fine-tuning can see. The
+//! backbone is not touched. `tools/head_fit.py` is the same procedure in PyTorch.
+
+use serde::{Deserialize, Serialize};
+
+use crate::data::dataset::PairSet;
+use crate::error::{Error, Result};
+use crate::gpu::Gpu;
+use crate::nn::{Mode, Module, RelMobNet, FEATURES};
+use crate::optim::{Adam, AdamConfig};
+use crate::pose::LabelSet;
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+/// How a head fit runs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeadFitConfig {
+    /// Training pairs the fit sees (a seeded sample of the split, the training pairs among them).
+    pub pairs: usize,
+    /// Adam steps.
+    pub steps: usize,
+    /// Pairs per step.
+    pub batch: usize,
+    /// Adam's learning rate.
+    pub lr: f64,
+}
+
+impl HeadFitConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.pairs == 0 || self.steps == 0 || self.batch == 0 || !(self.lr > 0.0 && self.lr.is_finite()) {
+            return Err(Error::InvalidArgument(format!(
+                "a head fit needs positive pairs, steps, batch and learning rate (got {self:?})"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Which heads a fit moves (the other keeps its weights).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FitHeads {
+    Both,
+    /// The translation head alone (the stage switch: the rotation labels do not change).
+    Translation,
+}
+
+/// The pooled backbone features of every image of `set`, in evaluation mode under the model's
+/// current running statistics: `FEATURES` values per image, in `set.images` order.
+pub fn image_features(gpu: &Gpu, model: &RelMobNet, set: &PairSet, batch: usize) -> Result<Vec<f32>> {
+    let _g = crate::autograd::no_grad();
+    let (w, h) = set.image_size();
+    let mut out = Vec::with_capacity(set.images.len() * FEATURES);
+    for chunk in set.images.chunks(batch.max(1)) {
+        let mut x = Vec::with_capacity(chunk.len() * 3 * w * h);
+        chunk.iter().for_each(|im| x.extend_from_slice(&im.data));
+        let x = Tensor::from_slice(gpu, &x, [chunk.len(), 3, h, w])?;
+        let f = model.features.forward(&x, Mode::Eval)?;
+        let pooled = crate::ops::pool::adaptive_avg_pool2d(&f, 1, 1)?;
+        out.extend(pooled.to_vec()?);
+    }
+    Ok(out)
+}
+
+/// Fits `which` heads of `model` on the cached `features` of `set`'s images ([`image_features`])
+/// against `labels`, from their current weights, with a fresh Adam. Returns the mean loss per
+/// pair over the last steps (up to 50).
+pub fn fit_heads(
+    gpu: &Gpu,
+    model: &mut RelMobNet,
+    set: &PairSet,
+    features: &[f32],
+    labels: LabelSet,
+    which: FitHeads,
+    cfg: &HeadFitConfig,
+    seed: u64,
+) -> Result<f64> {
+    cfg.validate()?;
+    if features.len() != set.images.len() * FEATURES {
+        return Err(Error::shape(
+            "fit_heads",
+            format!("{} cached features for {} images of {FEATURES}", features.len(), set.images.len()),
+        ));
+    }
+    let params: Vec<Tensor> = model
+        .parameters()
+        .into_iter()
+        .filter(|(name, _)| name.starts_with("t_head.") || (which == FitHeads::Both && name.starts_with("q_head.")))
+        .map(|(_, t)| t)
+        .collect();
+    let refs: Vec<&Tensor> = params.iter().collect();
+    let mut adam = Adam::new(AdamConfig { lr: cfg.lr, ..AdamConfig::default() })?;
+    let mut order = PairOrder::new(set.samples.len(), seed);
+    let mut tail = Vec::new();
+    for step in 0..cfg.steps {
+        let idx = order.next(cfg.batch);
+        let (x, t, q) = pair_batch(set, features, &idx, labels);
+        let n = idx.len();
+        let x = Tensor::from_slice(gpu, &x, [n, 2 * FEATURES])?;
+        let (tt, tq) = (Tensor::from_slice(gpu, &t, [n, 3])?, Tensor::from_slice(gpu, &q, [n, 4])?);
+        let (t_hat, q_hat) = model.heads_forward(&x)?;
+        let loss = crate::ops::loss::pose_loss(&t_hat, &q_hat, &tt, &tq)?;
+        let grads = loss.backward()?;
+        adam.step(&refs, &grads)?;
+        gpu.submit()?;
+        if step + 50 >= cfg.steps {
+            tail.push((loss.read_async()?, n));
+        }
+    }
+    let (mut sum, mut pairs) = (0.0, 0usize);
+    for (read, n) in tail {
+        sum += bytemuck::pod_read_unaligned::<f32>(&read.wait()?[..4]) as f64;
+        pairs += n;
+    }
+    let mean = sum / pairs.max(1) as f64;
+    if !mean.is_finite() {
+        return Err(Error::NonFinite(format!("the head fit's loss is {mean} (lr {})", cfg.lr)));
+    }
+    Ok(mean)
+}
+
+/// The cached features of pairs `idx` side by side ([f(image 1), f(image 2)]) and their labels.
+fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (mut x, mut t, mut q) = (Vec::new(), Vec::new(), Vec::new());
+    let of = |image: usize| &features[image * FEATURES..(image + 1) * FEATURES];
+    for &i in idx {
+        let s = &set.samples[i];
+        x.extend_from_slice(of(s.image1));
+        x.extend_from_slice(of(s.image2));
+        let (lt, lq) = labels.label(&s.rel);
+        t.extend_from_slice(&lt);
+        q.extend_from_slice(&lq);
+    }
+    (x, t, q)
+}
+
+/// Epochs of seeded shuffles, dealt out in batches (a batch never straddles two epochs).
+struct PairOrder {
+    rng: Rng,
+    n: usize,
+    left: Vec<usize>,
+}
+
+impl PairOrder {
+    fn new(n: usize, seed: u64) -> PairOrder {
+        PairOrder { rng: Rng::new(seed ^ 0x4ead_f17), n, left: Vec::new() }
+    }
+
+    fn next(&mut self, batch: usize) -> Vec<usize> {
+        if self.left.is_empty() {
+            self.left = (0..self.n).collect();
+            self.rng.shuffle(&mut self.left);
+        }
+        let take = batch.min(self.left.len());
+        self.left.split_off(self.left.len() - take)
+    }
+}

@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""Runs tools/train_pytorch.py over fine-tuning levers and seeds, and tabulates the final
+medians against each seed's mean-pose baseline (docs/TRAINING.md's lever table).
+
+    python3 tools/sweep_levers.py SCENE --out DIR [--seeds 1,2,3] [--levers paper,lpft,...]
+    python3 tools/sweep_levers.py SCENE --out DIR --table      # the table of what DIR holds
+
+Each run writes DIR/<lever>-s<seed>.json (train_pytorch.py's JSON lines); a finished run is
+not run again, so an interrupted sweep resumes where it stopped.
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+COMMON = ["--init", "weights/relmobnet_backbone.safetensors", "--steps", "64", "--eval-every", "64",
+          "--train-pairs", "512", "--test-pairs", "500", "--recalibrate-pairs", "400"]
+LPFT = ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "2000"]
+# Every training pair of the built-in scene (28 800): features of all 3 600 frames cost about
+# what 4 000 pairs' (~3 000 frames) do.
+ALL = ["--head-fit", "both", "--head-fit-pairs", "30000", "--head-fit-steps", "2000"]
+LEVERS = {
+    "paper": [],
+    "adam-keep": ["--adam", "keep"],
+    "fit-after": ["--head-fit", "after", "--head-fit-pairs", "4000", "--head-fit-steps", "2000"],
+    "lpft": LPFT,
+    "lpft-refit": LPFT + ["--switch", "refit"],
+    "lpft-bb0.3": LPFT + ["--backbone-lr-scale", "0.3"],
+    "lpft-freeze6": LPFT + ["--freeze-blocks", "6"],
+    "lpft-warm16": LPFT + ["--warmup", "16"],
+    "lpft-s2lr3e-4": LPFT + ["--stage2-lr", "3e-4"],
+    "lpft-128": LPFT + ["--steps", "128", "--eval-every", "128"],
+    "lpft-one": LPFT + ["--one-stage", "--steps", "128", "--eval-every", "128"],
+    "paper-one": ["--one-stage", "--steps", "128", "--eval-every", "128"],
+    "lpft-all": ALL,
+    "lpft-all-refit": ALL + ["--switch", "refit"],
+    "lpft-all-bb0.3": ALL + ["--backbone-lr-scale", "0.3"],
+    "lpft-all-s2lr3e-4": ALL + ["--stage2-lr", "3e-4"],
+    "lpft-all-fast": ["--head-fit", "both", "--head-fit-pairs", "30000", "--head-fit-steps", "500",
+                      "--head-fit-batch", "256"],
+    "lpft-all-one": ALL + ["--one-stage", "--steps", "128", "--eval-every", "128"],
+}
+
+
+def rows(path):
+    return [json.loads(line) for line in open(path)] if os.path.exists(path) else []
+
+
+def finished(path, lever):
+    r = rows(path)
+    want = "final-head-fit" if "--head-fit" in LEVERS[lever] and LEVERS[lever][LEVERS[lever].index("--head-fit") + 1] in ("after", "both") else "train"
+    return bool(r) and r[-1]["phase"] == want and r[-1]["stage"] == 2
+
+
+def table(out, levers, seeds):
+    print("| lever | t ratio per seed | mean t | R ratio per seed | mean R |")
+    print("|---|---|---:|---|---:|")
+    for lever in levers:
+        finals = [rows(f"{out}/{lever}-s{s}.json") for s in seeds]
+        finals = [r[-1] for r in finals if r]
+        if not finals:
+            continue
+        t = [f["t_ratio"] for f in finals]
+        r = [f["r_ratio"] for f in finals]
+        sd = lambda v: f" (sd {statistics.stdev(v):.2f})" if len(v) > 1 else ""
+        print(f"| {lever} | {' / '.join(f'{v:.2f}' for v in t)} | {statistics.mean(t):.2f}{sd(t)} "
+              f"| {' / '.join(f'{v:.2f}' for v in r)} | {statistics.mean(r):.2f}{sd(r)} |")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scene")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seeds", default="1,2,3")
+    ap.add_argument("--levers", default=",".join(LEVERS))
+    ap.add_argument("--threads", default="2")
+    ap.add_argument("--table", action="store_true")
+    a = ap.parse_args()
+    seeds = [int(s) for s in a.seeds.split(",")]
+    levers = a.levers.split(",")
+    unknown = [lv for lv in levers if lv not in LEVERS]
+    if unknown:
+        sys.exit(f"unknown levers {unknown}; known: {', '.join(LEVERS)}")
+    os.makedirs(a.out, exist_ok=True)
+    here = os.path.dirname(os.path.abspath(__file__))
+    if not a.table:
+        for lever in levers:
+            for seed in seeds:
+                path = f"{a.out}/{lever}-s{seed}.json"
+                if finished(path, lever):
+                    continue
+                cmd = [sys.executable, f"{here}/train_pytorch.py", a.scene, *COMMON, *LEVERS[lever],
+                       "--seed", str(seed), "--threads", a.threads, "--json-out", path]
+                print(" ".join(cmd), flush=True)
+                subprocess.run(cmd, check=True, cwd=os.path.dirname(here), stdout=subprocess.DEVNULL)
+    table(a.out, levers, seeds)
+
+
+if __name__ == "__main__":
+    main()
