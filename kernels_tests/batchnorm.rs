@@ -59,10 +59,13 @@ fn run_case_with(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut 
     let (dx, dgamma, dbeta) = reference::backward_train(&x64, &f64s(&dy), &f64s(&gamma), n, c, hw, EPS);
     let gtol = dot_tolerance(n * hw) + offset * 1e-7;
     assert_close(&format!("{label} dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 10.0 * gtol, 1e-4);
-    // dγ and dβ are per-channel sums of n·h·w unit-scale terms (dy·x̂ and dy) that can cancel
-    // to nearly zero, where a relative error means nothing: judge each against the a-priori
-    // bound of an f32 sum, (k + 2)·2⁻²⁴·Σ|terms| (recursive summation; the kernel's tree is
-    // tighter), plus x̂'s own forward error for dγ, with a factor 2 to spare.
+    // dγ and dβ are per-channel sums of k = n·h·w unit-scale terms (dy·x̂ and dy) that can
+    // cancel to nearly zero, where a relative error means nothing: judge each against the
+    // error of an f32 sum of those terms. The worst case, (k + 2)·u·Σ|terms|, grows as k and
+    // at 8×3×135×240 (≈ 4 000) exceeds |dβ| itself (≈ 300), so it could not tell a zero
+    // gradient. Rounding errors of a sum grow as √k (Higham & Mary, SIAM J. Sci. Comput.
+    // 2019: |error| ≤ λ·√k·u·Σ|terms| with probability ≥ 1 − 2·exp(−λ²(1−u)²/2)); λ = 6 fails
+    // a correct kernel with probability 3e-8 per channel. For dγ add x̂'s own forward error.
     let k = n * hw;
     let (mut abs_dgamma, mut abs_dbeta) = (vec![0.0; c], vec![0.0; c]);
     for (i, &d) in dy.iter().enumerate() {
@@ -71,21 +74,28 @@ fn run_case_with(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut 
         abs_dgamma[ch] += (d as f64 * xhat).abs();
         abs_dbeta[ch] += (d as f64).abs();
     }
-    let sum_err = (k + 2) as f64 * f32::EPSILON as f64 / 2.0;
+    let sum_err = 6.0 * (k as f64).sqrt() * f32::EPSILON as f64 / 2.0;
     let got_dgamma = grads.get(&gt).unwrap().to_vec().unwrap();
     let got_dbeta = grads.get(&bt).unwrap().to_vec().unwrap();
+    let mut zero_would_fail = [false; 2];
     for ch in 0..c {
-        for (name, got, want, bound) in [
-            ("dgamma", got_dgamma[ch], dgamma[ch], 2.0 * (sum_err + tol) * abs_dgamma[ch] + 1e-12),
-            ("dbeta", got_dbeta[ch], dbeta[ch], 2.0 * sum_err * abs_dbeta[ch] + 1e-12),
-        ] {
+        for (which, (name, got, want, bound)) in [
+            ("dgamma", got_dgamma[ch], dgamma[ch], (sum_err + 2.0 * tol) * abs_dgamma[ch] + 1e-12),
+            ("dbeta", got_dbeta[ch], dbeta[ch], sum_err * abs_dbeta[ch] + 1e-12),
+        ]
+        .into_iter()
+        .enumerate()
+        {
             let err = (got as f64 - want).abs();
             assert!(
                 err <= bound,
                 "{label} {name}[{ch}]: got {got}, expected {want}: error {err:.3e} above the bound {bound:.3e}"
             );
+            zero_would_fail[which] |= want.abs() > bound;
         }
     }
+    // The bound must be able to fire: a kernel that returned zeros fails it on some channel.
+    assert!(zero_would_fail == [true, true], "{label}: the dγ/dβ bounds would pass a zero gradient");
 
     // Evaluation mode: the running statistics, which must stay as they are.
     let before = (rm.to_vec().unwrap(), rv.to_vec().unwrap());

@@ -17,6 +17,7 @@ mod elementwise;
 mod embedding;
 mod fixtures;
 mod fuzz_corpus;
+mod head_fit;
 mod layout;
 mod loss;
 mod matmul;

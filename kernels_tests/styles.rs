@@ -84,7 +84,7 @@ fn report(label: &str, scene: &str, r_error: f64) -> ModelReport {
     let q = glam::DQuat::from_rotation_z(r_error.to_radians());
     let results: Vec<PairResult> =
         (0..3).map(|_| PairResult::new(scene, "a", "b", &truth, [1.0, 0.5, 0.0], relmobnet::pose::wxyz(q))).collect();
-    ModelReport { label: label.into(), summaries: eval::summarize(&results), results, history: vec![] }
+    ModelReport { label: label.into(), summaries: eval::summarize(&results), results, history: vec![], steps: vec![] }
 }
 
 #[test]

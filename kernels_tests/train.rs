@@ -33,7 +33,7 @@ pub fn tiny_scene() -> &'static Path {
     })
 }
 
-fn tiny_config(name: &str, schedule: Schedule, stage1: usize, stage2: usize) -> TrainConfig {
+pub fn tiny_config(name: &str, schedule: Schedule, stage1: usize, stage2: usize) -> TrainConfig {
     TrainConfig {
         name: name.into(),
         scenes: vec![tiny_scene().to_path_buf()],
@@ -55,7 +55,7 @@ fn tiny_config(name: &str, schedule: Schedule, stage1: usize, stage2: usize) -> 
     }
 }
 
-fn run_dir(name: &str) -> PathBuf {
+pub fn run_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("relmobnet-run-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d

@@ -19,9 +19,14 @@ use crate::train::{self, Progress, Schedule, TrainConfig};
 pub enum Preset {
     /// Sized for a 2-core CPU with lavapipe, fine-tuning the shipped pretrained backbone as
     /// the paper fine-tunes ImageNet's: height 96, batch 8, 1 + 1 epochs of DEFAULT_TRAIN_PAIRS
-    /// training pairs, 250 test pairs from held-out walks.
+    /// training pairs, DEFAULT_TEST_PAIRS test pairs from held-out walks, and the
+    /// fine-tuning recipe of `default_recipe` (heads fitted on frozen features).
     Default,
-    /// The paper's settings: height 270, batch 64, 30 + 20 epochs, every pair (for real GPUs).
+    /// The default preset's recipe run 6× as long: 3 + 3 epochs of LONG_TRAIN_PAIRS pairs
+    /// (384 steps a stage; about an hour here, minutes on a GPU), to see where the curves go.
+    Long,
+    /// The paper's settings and procedure: height 270, batch 64, 30 + 20 epochs, every pair,
+    /// new heads fine-tuned at lr 1e-3 in both stages, no departure (for real GPUs).
     Paper,
 }
 
@@ -203,8 +208,10 @@ pub struct ExperimentArgs {
 /// The default preset's training pairs: 1 + 1 epochs of this many pairs is
 /// DEFAULT_TRAIN_PAIRS / 8 steps a stage.
 pub const DEFAULT_TRAIN_PAIRS: usize = 512;
+/// The long preset's training pairs (3 + 3 epochs of them: 384 steps a stage).
+pub const LONG_TRAIN_PAIRS: usize = 1024;
 /// The default preset's test pairs (a seeded sample of the held-out walks' pairs).
-pub const DEFAULT_TEST_PAIRS: usize = 250;
+pub const DEFAULT_TEST_PAIRS: usize = 500;
 /// The default preset's batch-norm recalibration pairs (the twin's research setting; not
 /// measured against all pairs).
 pub const DEFAULT_RECALIBRATE_PAIRS: usize = 400;
@@ -273,7 +280,10 @@ impl TrainOptions {
     /// The configuration of one schedule.
     pub fn config(&self, scenes: &[PathBuf], schedule: Schedule) -> TrainConfig {
         let paper = self.preset == Preset::Paper;
+        let long = self.preset == Preset::Long;
         let batch = self.batch.unwrap_or(if paper { 64 } else { 8 });
+        let epochs = if paper { (30, 20) } else if long { (3, 3) } else { (1, 1) };
+        let train_pairs = if long { LONG_TRAIN_PAIRS } else { DEFAULT_TRAIN_PAIRS };
         let weights = match &self.weights {
             Some(p) if p.as_os_str() == "none" => None,
             Some(p) => Some(p.clone()),
@@ -287,12 +297,12 @@ impl TrainOptions {
             height: self.height(),
             batch,
             micro_batch: self.micro_batch.unwrap_or(batch),
-            stage1_epochs: self.stage1_epochs.unwrap_or(if paper { 30 } else { 1 }),
-            stage2_epochs: self.stage2_epochs.unwrap_or(if paper { 20 } else { 1 }),
+            stage1_epochs: self.stage1_epochs.unwrap_or(epochs.0),
+            stage2_epochs: self.stage2_epochs.unwrap_or(epochs.1),
             lr: self.lr,
             seed: self.seed,
             weights,
-            max_train_pairs: self.train_pairs.or(if paper { None } else { Some(DEFAULT_TRAIN_PAIRS) }),
+            max_train_pairs: self.train_pairs.or(if paper { None } else { Some(train_pairs) }),
             max_test_pairs: self.test_pairs.or(if paper { None } else { Some(DEFAULT_TEST_PAIRS) }),
             recalibrate_bn: !self.no_recalibrate,
             recalibrate_pairs: self.recalibrate_pairs.or(if paper { None } else { Some(DEFAULT_RECALIBRATE_PAIRS) }),

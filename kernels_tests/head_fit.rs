@@ -1,0 +1,114 @@
+//! Heads fitted on frozen features (train::head_fit): the cached features are the model's own,
+//! a fit moves only the heads it names and lowers their loss, and a run's final fit changes its
+//! heads and nothing else.
+
+use relmobnet::data::dataset::{open_scenes, PairSet, Split};
+use relmobnet::nn::{Mode, Module, RelMobNet, FEATURES};
+use relmobnet::pose::LabelSet;
+use relmobnet::train::head_fit::{fit_heads, image_features, FitHeads, HeadFitConfig};
+use relmobnet::train::{self, Departures, HeadFitPlan, Progress, Schedule};
+use relmobnet::weights::{self, LoadScope};
+use relmobnet::Tensor;
+
+use crate::common::gpu;
+use crate::train::{run_dir, tiny_config, tiny_scene};
+
+fn tiny_pairs(n: usize) -> PairSet {
+    let scenes = open_scenes(&[tiny_scene()]).unwrap();
+    PairSet::load(&scenes, Split::Train, 32, Some(n), 3).unwrap()
+}
+
+/// Every parameter's values, by name, optionally only those whose name starts with `prefix`.
+fn values(model: &mut RelMobNet, prefix: &str) -> Vec<(String, Vec<f32>)> {
+    model.parameters().into_iter().filter(|(n, _)| n.starts_with(prefix)).map(|(n, t)| (n, t.to_vec().unwrap())).collect()
+}
+
+/// The cached per-image features are the pooled features the model's own evaluation-mode
+/// forward gives each image of a pair (1e-5 of their scale: the batch differs, so the GEMMs
+/// may choose other tiles and sum in another order).
+#[test]
+fn cached_features_are_the_models_pooled_features() {
+    let set = tiny_pairs(6);
+    let model = RelMobNet::new(gpu(), 11).unwrap();
+    let cached = image_features(gpu(), &model, &set, 4).unwrap();
+    assert_eq!(cached.len(), set.images.len() * FEATURES);
+    let idx: Vec<usize> = (0..set.samples.len()).collect();
+    let b = set.batch(&idx, LabelSet::MetricTranslation);
+    let x = Tensor::from_slice(gpu(), &b.images, b.dims).unwrap();
+    let _g = relmobnet::autograd::no_grad();
+    let out = model.forward_stacked(&x, Mode::Eval).unwrap().features.to_vec().unwrap();
+    let scale = out.iter().fold(0f32, |a, v| a.max(v.abs()));
+    assert!(scale > 0.0);
+    for (k, s) in set.samples.iter().enumerate() {
+        for (half, image) in [s.image1, s.image2].into_iter().enumerate() {
+            let want = &out[k * 2 * FEATURES + half * FEATURES..][..FEATURES];
+            let got = &cached[image * FEATURES..][..FEATURES];
+            let err = want.iter().zip(got).fold(0f32, |a, (w, g)| a.max((w - g).abs()));
+            assert!(err <= 1e-5 * scale, "pair {k} image {half}: error {err} (scale {scale})");
+        }
+    }
+}
+
+/// A translation-only fit changes the translation head alone and lowers the loss on its pairs.
+#[test]
+fn a_translation_fit_moves_that_head_alone_and_lowers_the_loss() {
+    let set = tiny_pairs(12);
+    let mut model = RelMobNet::new(gpu(), 12).unwrap();
+    let features = image_features(gpu(), &model, &set, 4).unwrap();
+    let (_, before) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation, 4).unwrap();
+    let (q0, f0, t0) = (values(&mut model, "q_head."), values(&mut model, "features."), values(&mut model, "t_head."));
+    let cfg = HeadFitConfig { pairs: 12, steps: 150, batch: 4, lr: 1e-2 };
+    fit_heads(gpu(), &mut model, &set, &features, LabelSet::MetricTranslation, FitHeads::Translation, &cfg, 1).unwrap();
+    let (_, after) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation, 4).unwrap();
+    assert_eq!(values(&mut model, "q_head."), q0, "the rotation head moved");
+    assert_eq!(values(&mut model, "features."), f0, "the backbone moved");
+    assert_ne!(values(&mut model, "t_head."), t0, "the translation head did not move");
+    // The loss holds the rotation term too, which this fit leaves as it was: 10 % of the whole
+    // (measured: 6.54 -> 5.30 a pair; an untouched head keeps it exactly).
+    assert!(after < 0.9 * before, "loss per pair {before} -> {after}");
+}
+
+/// Cached features of the wrong length are refused, naming both sizes.
+#[test]
+fn features_of_another_set_are_refused() {
+    let set = tiny_pairs(6);
+    let mut model = RelMobNet::new(gpu(), 13).unwrap();
+    let cfg = HeadFitConfig { pairs: 6, steps: 1, batch: 2, lr: 1e-3 };
+    let err = fit_heads(gpu(), &mut model, &set, &[0.0; 10], LabelSet::UnitTranslation, FitHeads::Both, &cfg, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("10 cached features") && err.contains(&format!("{} images", set.images.len())), "{err}");
+}
+
+/// The same run with and without a final head fit: identical backbones (the fit touches no
+/// backbone weight and no statistic), other heads, and a lower loss on the training pairs.
+#[test]
+fn a_runs_final_head_fit_changes_its_heads_and_nothing_else() {
+    let plain = tiny_config("fit-plain", Schedule::TwoStage, 1, 1);
+    let mut fitted = tiny_config("fit-after", Schedule::TwoStage, 1, 1);
+    fitted.departures = Departures {
+        head_fit: HeadFitPlan::After,
+        head_fit_config: HeadFitConfig { pairs: 12, steps: 150, batch: 4, lr: 1e-2 },
+        ..Departures::default()
+    };
+    let mut models = Vec::new();
+    for cfg in [&plain, &fitted] {
+        let dir = run_dir(&cfg.name);
+        train::train(gpu(), cfg, &dir, false, &mut Progress::new(true)).unwrap();
+        let mut m = RelMobNet::new(gpu(), 0).unwrap();
+        weights::load(gpu(), &mut m, &dir.join("checkpoints/stage2.safetensors"), LoadScope::Full).unwrap();
+        models.push(m);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let set = tiny_pairs(12);
+    let loss = |m: &RelMobNet| train::evaluate(gpu(), m, &set, LabelSet::MetricTranslation, 4).unwrap().1;
+    let (plain_loss, fitted_loss) = (loss(&models[0]), loss(&models[1]));
+    let [a, b] = &mut models[..] else { unreachable!() };
+    let stats = |m: &mut RelMobNet| {
+        m.features.batch_norms_mut().iter().flat_map(|bn| bn.running_mean.to_vec().unwrap()).collect::<Vec<f32>>()
+    };
+    assert_eq!(values(a, "features."), values(b, "features."), "the backbones differ");
+    assert_eq!(stats(a), stats(b), "the batch-norm statistics differ");
+    assert_ne!(values(a, "q_head."), values(b, "q_head."), "the final fit did not move the rotation head");
+    assert!(fitted_loss < plain_loss, "training-pair loss {plain_loss} without the fit, {fitted_loss} with it");
+}
