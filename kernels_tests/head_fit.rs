@@ -112,3 +112,23 @@ fn a_runs_final_head_fit_changes_its_heads_and_nothing_else() {
     assert_ne!(values(a, "q_head."), values(b, "q_head."), "the final fit did not move the rotation head");
     assert!(fitted_loss < plain_loss, "training-pair loss {plain_loss} without the fit, {fitted_loss} with it");
 }
+
+/// The feature cache reuses a pass only for the same backbone, bit for bit: a second call
+/// reuses it, one changed running mean computes anew.
+#[test]
+fn features_are_reused_only_for_the_same_backbone() {
+    use relmobnet::train::head_fit::{cached_image_features, FeatureSource};
+    let set = tiny_pairs(6);
+    let mut model = RelMobNet::new(gpu(), 14).unwrap();
+    let (first, s1) = cached_image_features(gpu(), &mut model, &set, 32).unwrap();
+    let (again, s2) = cached_image_features(gpu(), &mut model, &set, 32).unwrap();
+    assert_eq!((s1, s2), (FeatureSource::Computed, FeatureSource::Reused));
+    assert!(std::sync::Arc::ptr_eq(&first, &again));
+    let bn = &mut model.features.batch_norms_mut()[3];
+    let mut mean = bn.running_mean.to_vec().unwrap();
+    mean[0] += 0.5;
+    bn.running_mean = Tensor::from_slice(gpu(), &mean, [mean.len()]).unwrap();
+    let (moved, s3) = cached_image_features(gpu(), &mut model, &set, 32).unwrap();
+    assert_eq!(s3, FeatureSource::Computed);
+    assert_ne!(*moved, *first, "a changed statistic must change the features");
+}

@@ -125,6 +125,8 @@ pub enum HeadFitOption {
     After,
     /// Before each stage and at the end.
     Both,
+    /// Before the first stage and at the end (not at the stage switch).
+    FirstAndLast,
 }
 
 /// The translation head at the stage switch.
@@ -172,6 +174,7 @@ impl RecipeOptions {
                 HeadFitOption::Before => HeadFitPlan::Before,
                 HeadFitOption::After => HeadFitPlan::After,
                 HeadFitOption::Both => HeadFitPlan::Both,
+                HeadFitOption::FirstAndLast => HeadFitPlan::FirstAndLast,
             };
         }
         if let Some(s) = self.switch {

@@ -35,6 +35,10 @@ LEVERS = {
     "lpft-128": LPFT + ["--steps", "128", "--eval-every", "128"],
     "lpft-one": LPFT + ["--one-stage", "--steps", "128", "--eval-every", "128"],
     "paper-one": ["--one-stage", "--steps", "128", "--eval-every", "128"],
+    "lpft-ends": ["--head-fit", "first+after", "--head-fit-pairs", "4000", "--head-fit-steps", "2000"],
+    "lpft-ends-2k": ["--head-fit", "first+after", "--head-fit-pairs", "2000", "--head-fit-steps", "2000"],
+    "lpft-ends-fast": ["--head-fit", "first+after", "--head-fit-pairs", "4000", "--head-fit-steps", "500",
+                       "--head-fit-batch", "256"],
     "lpft-all": ALL,
     "lpft-all-refit": ALL + ["--switch", "refit"],
     "lpft-all-bb0.3": ALL + ["--backbone-lr-scale", "0.3"],
@@ -51,7 +55,9 @@ def rows(path):
 
 def finished(path, lever):
     r = rows(path)
-    want = "final-head-fit" if "--head-fit" in LEVERS[lever] and LEVERS[lever][LEVERS[lever].index("--head-fit") + 1] in ("after", "both") else "train"
+    args = LEVERS[lever]
+    fits_after = "--head-fit" in args and args[args.index("--head-fit") + 1] in ("after", "both", "first+after")
+    want = "final-head-fit" if fits_after else "train"
     return bool(r) and r[-1]["phase"] == want and r[-1]["stage"] == 2
 
 

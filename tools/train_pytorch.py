@@ -173,8 +173,9 @@ def add_arguments(ap):
                     "starting backbone (L2-SP: Li et al., ICML 2018), summed over the backbone's weights")
     ap.add_argument("--warmup", type=int, default=0, help="steps of linear learning-rate warm-up at each stage start")
     ap.add_argument("--adam", choices=("reset", "keep"), default="reset", help="Adam's moments at the stage switch")
-    ap.add_argument("--head-fit", choices=("none", "before", "after", "both"), default="none",
-                    help="fit the heads on frozen features before each stage, after the last one, or both")
+    ap.add_argument("--head-fit", choices=("none", "before", "after", "both", "first+after"), default="none",
+                    help="fit the heads on frozen features before each stage, after the last one, both, or "
+                    "before the first stage and after the last")
     ap.add_argument("--head-fit-pairs", type=int, default=4000, help="training pairs the head fits use")
     ap.add_argument("--head-fit-steps", type=int, default=2000, help="Adam steps of each head fit")
     ap.add_argument("--head-fit-batch", type=int, default=64)
@@ -320,7 +321,7 @@ def main():
             if a.adam == "reset":
                 opt = optimizer(model, a, lr)
             set_stage_lr(opt, a, lr)
-        if a.head_fit in ("before", "both"):
+        if a.head_fit in ("before", "both") or (a.head_fit == "first+after" and si == 0):
             loss = head_fit(model, a, train, fit_set, fit_labels)
             print(f"stage {stage}: heads fitted on frozen features (loss {loss:.4f})")
             report(model, stage, 0, [], "head-fit")
@@ -343,7 +344,7 @@ def main():
             if step % a.eval_every == 0 or step == steps:
                 report(model, stage, step, running)
                 running = []
-    if a.head_fit in ("after", "both"):
+    if a.head_fit in ("after", "both", "first+after"):
         last_labels = fit_set.t if stages[-1][0] == 2 else fit_set.unit_t
         loss = head_fit(model, a, train, fit_set, last_labels)
         print(f"final: heads fitted on the final frozen features (loss {loss:.4f})")

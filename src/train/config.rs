@@ -27,14 +27,17 @@ pub enum HeadFitPlan {
     After,
     /// Before each stage and once more at the end.
     Both,
+    /// Before the first stage and after the last (not at the switch between two stages).
+    FirstAndLast,
 }
 
 impl HeadFitPlan {
-    pub fn before(self) -> bool {
-        matches!(self, HeadFitPlan::Before | HeadFitPlan::Both)
+    /// Whether the heads are fitted before stage `index` (from 0) fine-tunes.
+    pub fn before(self, index: usize) -> bool {
+        matches!(self, HeadFitPlan::Before | HeadFitPlan::Both) || (self == HeadFitPlan::FirstAndLast && index == 0)
     }
     pub fn after(self) -> bool {
-        matches!(self, HeadFitPlan::After | HeadFitPlan::Both)
+        matches!(self, HeadFitPlan::After | HeadFitPlan::Both | HeadFitPlan::FirstAndLast)
     }
 }
 
@@ -102,6 +105,9 @@ impl Departures {
             HeadFitPlan::Both => {
                 parts.push(format!("heads fitted on frozen features before each stage and at the end ({fit})"))
             }
+            HeadFitPlan::FirstAndLast => parts.push(format!(
+                "heads fitted on frozen features before the first stage and on the final ones at the end ({fit})"
+            )),
         }
         if self.switch == StageSwitch::Refit {
             parts.push("translation head refitted to the metric labels at the stage switch".into());

@@ -67,6 +67,67 @@ pub fn image_features(gpu: &Gpu, model: &RelMobNet, set: &PairSet, batch: usize)
     Ok(out)
 }
 
+/// Images a feature pass runs at once: more than a training micro-batch, since evaluation
+/// keeps no activations for a backward pass, and small planes fill the GPU better in bulk.
+pub const FEATURE_BATCH: usize = 32;
+
+thread_local! {
+    /// The last features this thread computed, with the fingerprint of what they came from.
+    static LAST_FEATURES: std::cell::RefCell<Option<(u64, std::sync::Arc<Vec<f32>>)>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Whether [`cached_image_features`] ran the backbone or reused the last features.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FeatureSource {
+    Computed,
+    Reused,
+}
+
+/// [`image_features`] of a fit set, reused when this thread's last call saw the same
+/// backbone (weights and statistics, bit for bit) over the same pairs at the same height: the
+/// two-stage and the one-stage runs of an experiment both start from the pretrained backbone
+/// with the same recalibration, and a pass over the fit set costs a minute on a CPU.
+pub fn cached_image_features(
+    gpu: &Gpu,
+    model: &mut RelMobNet,
+    set: &PairSet,
+    height: usize,
+) -> Result<(std::sync::Arc<Vec<f32>>, FeatureSource)> {
+    let key = fingerprint(model, set, height)?;
+    let hit = LAST_FEATURES.with_borrow(|last| last.as_ref().filter(|(k, _)| *k == key).map(|(_, f)| f.clone()));
+    if let Some(features) = hit {
+        return Ok((features, FeatureSource::Reused));
+    }
+    let features = std::sync::Arc::new(image_features(gpu, model, set, FEATURE_BATCH)?);
+    LAST_FEATURES.with_borrow_mut(|last| *last = Some((key, features.clone())));
+    Ok((features, FeatureSource::Computed))
+}
+
+/// FNV-1a over the backbone's parameters and buffers (their bits), the pairs' images and the
+/// input height: equal fingerprints, equal features.
+fn fingerprint(model: &mut RelMobNet, set: &PairSet, height: usize) -> Result<u64> {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h = (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    let mut tensors = Vec::new();
+    crate::nn::Module::visit(&mut model.features, "features", &mut |_, slot| match slot {
+        crate::nn::Slot::Param(t) | crate::nn::Slot::Buffer(t) => tensors.push(t.clone()),
+        crate::nn::Slot::Counter(_) => {}
+    });
+    for t in tensors {
+        eat(bytemuck::cast_slice(&t.to_vec()?));
+    }
+    for s in &set.samples {
+        eat(format!("{}/{}/{};", set.scene_names[s.scene], s.name1, s.name2).as_bytes());
+    }
+    eat(&(height as u64).to_le_bytes());
+    Ok(h)
+}
+
 /// Fits `which` heads of `model` on the cached `features` of `set`'s images ([`image_features`])
 /// against `labels`, from their current weights, with a fresh Adam. Returns the mean loss per
 /// pair over the last steps (up to 50).

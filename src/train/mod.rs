@@ -170,7 +170,7 @@ impl Run<'_> {
                 ));
             }
         }
-        if self.cfg.departures.head_fit.before() {
+        if self.cfg.departures.head_fit.before(si) {
             self.fit_heads(stage, FitHeads::Both, progress)?;
         }
         Ok(())
@@ -183,13 +183,14 @@ impl Run<'_> {
         self.recalibrate(stage, progress)?;
         let set = self.fit_set.as_ref().ok_or_else(|| Error::InvalidArgument("a head fit needs its pair set".into()))?;
         let model = &mut self.trainer.model;
-        let features = head_fit::image_features(self.gpu, model, set, self.cfg.micro_batch.max(8))?;
+        let (features, source) = head_fit::cached_image_features(self.gpu, model, set, self.cfg.height)?;
         let cfg = &self.cfg.departures.head_fit_config;
-        let loss = head_fit::fit_heads(self.gpu, model, set, &features, stage.labels, which, cfg, self.cfg.seed)?;
+        let loss = head_fit::fit_heads(self.gpu, model, set, &features[..], stage.labels, which, cfg, self.cfg.seed)?;
         self.last_eval = None;
         let heads = if which == FitHeads::Both { "heads" } else { "translation head" };
+        let reused = if source == head_fit::FeatureSource::Reused { ", features reused" } else { "" };
         progress.line(&format!(
-            "stage {}: {heads} fitted on the frozen features of {} pairs ({} frames), {} steps: loss {loss:.4} a pair ({:.0} s)",
+            "stage {}: {heads} fitted on the frozen features of {} pairs ({} frames{reused}), {} steps: loss {loss:.4} a pair ({:.0} s)",
             stage.id,
             set.samples.len(),
             set.frames,
