@@ -125,6 +125,11 @@ fn a_run_aborted_at_any_write_point_resumes_to_the_same_weights() {
             "12",
             "--test-pairs",
             "6",
+            // The default recipe's head fits, small: the write points come after them too.
+            "--head-fit-pairs",
+            "12",
+            "--head-fit-steps",
+            "20",
         ]);
         c.args(["--stage1-epochs", "3", "--stage2-epochs", "1", "--schedules", "two-stage", "--name", name])
             .arg("--runs")
@@ -200,6 +205,7 @@ fn unwritable_output_locations_are_errors_naming_the_path() {
             .args(["train", "--data"])
             .arg(scene)
             .args(["--height", "32", "--batch", "4", "--train-pairs", "8", "--test-pairs", "4"])
+            .args(["--head-fit-pairs", "8", "--head-fit-steps", "10"])
             .args(["--stage1-epochs", "1", "--stage2-epochs", "1", "--schedules", "two-stage", "--runs"])
             .arg(&runs)
             .output()

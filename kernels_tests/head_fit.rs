@@ -114,7 +114,8 @@ fn a_runs_final_head_fit_changes_its_heads_and_nothing_else() {
 }
 
 /// The feature cache reuses a pass only for the same backbone, bit for bit: a second call
-/// reuses it, one changed running mean computes anew.
+/// reuses it, one changed running mean computes anew, and the first pass is still kept after
+/// two others (as the one-stage run needs the two-stage run's first after its three).
 #[test]
 fn features_are_reused_only_for_the_same_backbone() {
     use relmobnet::train::head_fit::{cached_image_features, FeatureSource};
@@ -126,9 +127,17 @@ fn features_are_reused_only_for_the_same_backbone() {
     assert!(std::sync::Arc::ptr_eq(&first, &again));
     let bn = &mut model.features.batch_norms_mut()[3];
     let mut mean = bn.running_mean.to_vec().unwrap();
+    let original = mean.clone();
     mean[0] += 0.5;
     bn.running_mean = Tensor::from_slice(gpu(), &mean, [mean.len()]).unwrap();
     let (moved, s3) = cached_image_features(gpu(), &mut model, &set, 32).unwrap();
     assert_eq!(s3, FeatureSource::Computed);
     assert_ne!(*moved, *first, "a changed statistic must change the features");
+    mean[0] += 0.5;
+    model.features.batch_norms_mut()[3].running_mean = Tensor::from_slice(gpu(), &mean, [mean.len()]).unwrap();
+    assert_eq!(cached_image_features(gpu(), &mut model, &set, 32).unwrap().1, FeatureSource::Computed);
+    model.features.batch_norms_mut()[3].running_mean = Tensor::from_slice(gpu(), &original, [mean.len()]).unwrap();
+    let (back, s4) = cached_image_features(gpu(), &mut model, &set, 32).unwrap();
+    assert_eq!(s4, FeatureSource::Reused, "the first pass was dropped after two others");
+    assert!(std::sync::Arc::ptr_eq(&back, &first));
 }

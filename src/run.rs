@@ -152,6 +152,9 @@ pub struct RecipeOptions {
     /// Adam steps of each head fit.
     #[arg(long)]
     pub head_fit_steps: Option<usize>,
+    /// Pairs per step of a head fit.
+    #[arg(long)]
+    pub head_fit_batch: Option<usize>,
     /// The translation head at the switch to metric labels: rescaled, or refitted on frozen features.
     #[arg(long, value_enum)]
     pub switch: Option<SwitchOption>,
@@ -182,6 +185,7 @@ impl RecipeOptions {
         }
         d.head_fit_config.pairs = self.head_fit_pairs.unwrap_or(d.head_fit_config.pairs);
         d.head_fit_config.steps = self.head_fit_steps.unwrap_or(d.head_fit_config.steps);
+        d.head_fit_config.batch = self.head_fit_batch.unwrap_or(d.head_fit_config.batch);
         d.backbone_lr_scale = self.backbone_lr_scale.unwrap_or(d.backbone_lr_scale);
         d.warmup_steps = self.warmup.unwrap_or(d.warmup_steps);
         d
@@ -341,6 +345,9 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let classical = classical_row(o, &scene_data, &test_set, &progress)?;
     let out = o.runs.join(format!("{}-report", o.base_name(&scenes)));
     let (table, mut figures) = report::write_report(&out, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
+    // The recipe heads the table: a reader must know which departures from the paper made it.
+    let table = format!("Fine-tuning departures from the paper's procedure: {}.\n\n{table}", cfg.departures.describe());
+    crate::fs::write_atomically(&out.join("results.md"), table.as_bytes())?;
     let styled = match o.data.is_empty() && !o.no_styles {
         true => {
             let blocks =

@@ -39,6 +39,8 @@ LEVERS = {
     "lpft-ends-2k": ["--head-fit", "first+after", "--head-fit-pairs", "2000", "--head-fit-steps", "2000"],
     "lpft-ends-fast": ["--head-fit", "first+after", "--head-fit-pairs", "4000", "--head-fit-steps", "500",
                        "--head-fit-batch", "256"],
+    "lpft-fast": ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "500",
+                  "--head-fit-batch", "256"],
     "lpft-all": ALL,
     "lpft-all-refit": ALL + ["--switch", "refit"],
     "lpft-all-bb0.3": ALL + ["--backbone-lr-scale", "0.3"],

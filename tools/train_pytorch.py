@@ -187,6 +187,8 @@ def add_arguments(ap):
     ap.add_argument("--init", help="start from this state_dict instead of random: a .pt (e.g. a pretraining --save) "
                     "or a .safetensors (a backbone file such as weights/relmobnet_backbone_*.safetensors: "
                     "features only, heads new)")
+    ap.add_argument("--grad-norms", help="write each step's gradient norm reaching the backbone (and the heads) "
+                    "to this JSON-lines file")
     ap.add_argument("--save", help="write the final state_dict here (.pt and .safetensors)")
     ap.add_argument("--json-out")
 
@@ -305,6 +307,7 @@ def main():
     start = {n: p.detach().clone() for n, p in model.named_parameters() if n.startswith("features.")}
     opt = optimizer(model, a, a.lr)
     gen = torch.Generator().manual_seed(a.seed)
+    grad_log = open(a.grad_norms, "w") if a.grad_norms else None
     stages = ((2, train.t),) if a.one_stage else ((1, train.unit_t), (2, train.t))[: a.stages]
     for si, (stage, labels) in enumerate(stages):
         fit_labels = fit_set.t if stage == 2 else fit_set.unit_t
@@ -339,6 +342,12 @@ def main():
             loss = pose_loss(th, qh, labels[i], train.q[i]) / a.batch
             total = loss + 0.5 * a.l2sp * l2sp_penalty(model, start) if a.l2sp else loss
             total.backward()
+            if grad_log:
+                norm = lambda pre: float(torch.sqrt(sum((p.grad ** 2).sum() for n, p in model.named_parameters()
+                                                        if n.startswith(pre) and p.grad is not None)))
+                grad_log.write(json.dumps({"stage": stage, "step": step, "backbone": norm("features."),
+                                           "t_head": norm("t_head."), "q_head": norm("q_head."),
+                                           "loss": loss.item()}) + "\n")
             opt.step()
             running.append(loss.item())
             if step % a.eval_every == 0 or step == steps:

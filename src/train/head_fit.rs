@@ -71,10 +71,14 @@ pub fn image_features(gpu: &Gpu, model: &RelMobNet, set: &PairSet, batch: usize)
 /// keeps no activations for a backward pass, and small planes fill the GPU better in bulk.
 pub const FEATURE_BATCH: usize = 32;
 
+/// Feature passes a thread keeps (12 MB each for the built-in scene's 4 000 fit pairs): an
+/// experiment's two-stage run makes three before the one-stage run asks for its first again.
+const KEPT_FEATURES: usize = 4;
+
 thread_local! {
-    /// The last features this thread computed, with the fingerprint of what they came from.
-    static LAST_FEATURES: std::cell::RefCell<Option<(u64, std::sync::Arc<Vec<f32>>)>> =
-        const { std::cell::RefCell::new(None) };
+    /// This thread's last feature passes, newest last, with the fingerprint of what each came from.
+    static LAST_FEATURES: std::cell::RefCell<Vec<(u64, std::sync::Arc<Vec<f32>>)>> =
+        const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// Whether [`cached_image_features`] ran the backbone or reused the last features.
@@ -84,8 +88,8 @@ pub enum FeatureSource {
     Reused,
 }
 
-/// [`image_features`] of a fit set, reused when this thread's last call saw the same
-/// backbone (weights and statistics, bit for bit) over the same pairs at the same height: the
+/// [`image_features`] of a fit set, reused when one of this thread's last KEPT_FEATURES calls
+/// saw the same backbone (weights and statistics, bit for bit) over the same pairs at the same height: the
 /// two-stage and the one-stage runs of an experiment both start from the pretrained backbone
 /// with the same recalibration, and a pass over the fit set costs a minute on a CPU.
 pub fn cached_image_features(
@@ -95,12 +99,17 @@ pub fn cached_image_features(
     height: usize,
 ) -> Result<(std::sync::Arc<Vec<f32>>, FeatureSource)> {
     let key = fingerprint(model, set, height)?;
-    let hit = LAST_FEATURES.with_borrow(|last| last.as_ref().filter(|(k, _)| *k == key).map(|(_, f)| f.clone()));
+    let hit = LAST_FEATURES.with_borrow(|kept| kept.iter().find(|(k, _)| *k == key).map(|(_, f)| f.clone()));
     if let Some(features) = hit {
         return Ok((features, FeatureSource::Reused));
     }
     let features = std::sync::Arc::new(image_features(gpu, model, set, FEATURE_BATCH)?);
-    LAST_FEATURES.with_borrow_mut(|last| *last = Some((key, features.clone())));
+    LAST_FEATURES.with_borrow_mut(|kept| {
+        if kept.len() == KEPT_FEATURES {
+            kept.remove(0);
+        }
+        kept.push((key, features.clone()));
+    });
     Ok((features, FeatureSource::Computed))
 }
 
