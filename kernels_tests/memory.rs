@@ -42,9 +42,8 @@ fn a_run_that_will_not_fit_is_refused_before_its_directory_appears() {
         .args(["train", "--data"])
         .arg(scene)
         .args(["--height", "32", "--batch", "4", "--stage1-epochs", "1", "--stage2-epochs", "1", "--runs"])
-        .args(["--head-fit", "none"])
         .arg(&run)
-        .args(["--name", "big", "--schedules", "two-stage"])
+        .args(["--name", "big", "--schedules", "two-stage", "--head-fit", "none"])
         .env("RELMOBNET_MEMORY_LIMIT", "64M")
         .output()
         .unwrap();
