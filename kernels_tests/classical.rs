@@ -15,10 +15,14 @@ fn render_rgb(world: &World, p: &CameraPose, w: usize, h: usize) -> image::RgbIm
 #[cfg(feature = "classical")]
 mod estimator {
     use super::*;
-    use relmobnet::classical::{self, ClassicalOptions, ClassicalResult, Outcome, Robust};
+    use relmobnet::classical::{self, ClassicalOptions, ClassicalResult, Gates, Outcome, Robust};
 
     fn gray(world: &World, p: &CameraPose, w: usize, h: usize) -> image::GrayImage {
-        image::DynamicImage::ImageRgb8(render_rgb(world, p, w, h)).to_luma8()
+        classical::gray_like_opencv(&render_rgb(world, p, w, h))
+    }
+
+    fn gated() -> ClassicalOptions {
+        ClassicalOptions { gates: Some(Gates::STRICT), ..Default::default() }
     }
 
     fn estimate(a: &image::GrayImage, b: &image::GrayImage, options: &ClassicalOptions) -> Outcome {
@@ -49,6 +53,61 @@ mod estimator {
         pairs
     }
 
+    /// Pairs that turn by 22–30° about the vertical while the camera moves 1–2 m, at 480×270:
+    /// there a translation reported in the wrong camera's frame errs by about the rotation.
+    fn turning_pairs() -> Vec<(image::GrayImage, image::GrayImage, pose::RelPose)> {
+        let world = World::square();
+        let mut rng = Rng::new(21);
+        (0..6)
+            .map(|i| {
+                let start = walk(&world, &mut rng, 1)[0];
+                let turn = (22.0 + 1.6 * i as f64).to_radians() * if i % 2 == 0 { 1.0 } else { -1.0 };
+                // World-to-camera R: the camera's axes are its rows; turning them about world z
+                // by `turn` is R · Rz(turn)ᵀ.
+                let rotation = start.rotation * glam::DQuat::from_rotation_z(-turn);
+                // Forward and sideways (away from the turn): a direction with parallax, not the
+                // epipole at the image centre that pure forward motion gives.
+                let (forward, right) = (rotation.inverse() * glam::DVec3::Z, rotation.inverse() * glam::DVec3::X);
+                let side = if turn > 0.0 { -1.0 } else { 1.0 };
+                let centre = start.centre + forward * (0.8 + 0.1 * i as f64) + right * (side * 1.2);
+                let end = CameraPose::new(centre, rotation);
+                (gray(&world, &start, 480, 270), gray(&world, &end, 480, 270), pose::relative(&start, &end))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn directions_are_in_the_second_cameras_frame() {
+        // Turning pairs: the solved pairs' median direction error must be under half their
+        // median true rotation; a direction expressed in the first camera's frame instead errs
+        // by about the whole rotation (checked on the truth itself below).
+        let pairs = turning_pairs();
+        let (mut solved, mut errors) = (0, Vec::new());
+        for (a, b, truth) in &pairs {
+            let angle = pose::rotation_error_deg(pose::wxyz(truth.rotation), [1.0, 0.0, 0.0, 0.0]);
+            let other_frame = truth.rotation.inverse() * truth.translation;
+            let wrong = pose::direction_error_deg(other_frame.to_array(), truth.translation.to_array());
+            assert!(angle > 20.0 && wrong > 0.75 * angle, "the pair must tell the frames apart: {angle}°, {wrong}°");
+            let r = ClassicalResult::new("s", "a", "b", *truth, estimate(a, b, &Default::default()));
+            if r.solved().is_some() {
+                solved += 1;
+                println!(
+                    "rotation {angle:.1}°: errors R {:.2}°, direction {:.2}°",
+                    r.r_error_deg, r.direction_error_deg
+                );
+                errors.push((angle, r.r_error_deg, r.direction_error_deg));
+            }
+        }
+        // Medians: LMedS takes a wrong decomposition on some façade-dominated pairs (seen: 82°
+        // and 40° direction errors on two of six), which a per-pair bound would turn into a
+        // test of the scene rather than of the frame.
+        let rotation = median(errors.iter().map(|e| e.0).collect());
+        let (r, d) = (median(errors.iter().map(|e| e.1).collect()), median(errors.iter().map(|e| e.2).collect()));
+        assert!(d < 0.5 * rotation, "median direction error {d}° at a median rotation of {rotation}°");
+        assert!(r < 0.25 * rotation, "median rotation error {r}° at a median rotation of {rotation}°");
+        assert!(solved >= 4, "solved only {solved} of {} turning pairs", pairs.len());
+    }
+
     #[test]
     fn sift_lmeds_recovers_the_pose_of_rendered_pairs() {
         let pairs = rendered_pairs();
@@ -76,24 +135,53 @@ mod estimator {
         assert!(d < 15.0, "median direction error {d}° over the solved pairs");
         for s in &solved {
             let e = s.solved().unwrap();
-            assert!(e.inliers >= 12 && e.inliers <= e.matches, "{e:?}");
+            assert!(e.matches >= 5 && e.inliers >= 1 && e.inliers <= e.matches, "{e:?}");
             assert!((e.direction.length() - 1.0).abs() < 1e-9 && (e.rotation.length() - 1.0).abs() < 1e-9);
         }
     }
 
     #[test]
-    fn unrelated_images_are_failures_not_poses() {
+    fn the_gates_fail_unrelated_images_and_opencvs_pipeline_does_not_gate() {
         let mut rng = Rng::new(11);
         let (home, other) = (World::square(), World::generated(3));
         let a = gray(&home, &walk(&home, &mut rng, 2)[0], 480, 270);
         let b = gray(&other, &walk(&other, &mut rng, 2)[0], 480, 270);
         let noise = image::GrayImage::from_fn(480, 270, |x, y| image::Luma([((x * 7919 + y * 104_729) % 251) as u8]));
         for (what, img) in [("another square", &b), ("noise", &noise)] {
+            match estimate(&a, img, &gated()) {
+                Outcome::Failed { reason, .. } => println!("gated, {what}: {reason}"),
+                Outcome::Solved(e) => panic!("gated, an image of {what} gave a pose: {e:?}"),
+            }
+            // OpenCV's own pipeline fails a pair only below the solver's five matches (or
+            // where it returns no essential matrix): chance matches give a pose.
             match estimate(&a, img, &Default::default()) {
-                Outcome::Failed { reason, .. } => println!("{what}: {reason}"),
-                Outcome::Solved(e) => panic!("an image of {what} gave a pose: {e:?}"),
+                Outcome::Failed { reason, matches } => {
+                    println!("OpenCV's, {what}: {reason}");
+                    assert!(
+                        matches < 5 || reason.contains("no essential matrix") || reason.contains("no pose"),
+                        "{reason}"
+                    );
+                }
+                Outcome::Solved(e) => {
+                    println!("OpenCV's, {what}: a pose from {} matches, {} inliers", e.matches, e.inliers);
+                    assert!(e.matches >= 5);
+                }
             }
         }
+        // The test must see a pair that OpenCV solves and the gates reject.
+        let rejected_only_by_gates = rendered_pairs()
+            .iter()
+            .chain(std::iter::once(&(
+                a.clone(),
+                b.clone(),
+                pose::RelPose { translation: glam::DVec3::X, rotation: glam::DQuat::IDENTITY },
+            )))
+            .filter(|(x, y, _)| {
+                matches!(estimate(x, y, &Default::default()), Outcome::Solved(_))
+                    && matches!(estimate(x, y, &gated()), Outcome::Failed { .. })
+            })
+            .count();
+        assert!(rejected_only_by_gates >= 1, "no pair told OpenCV's acceptance from the gates");
         // The result of a failure counts at 180°.
         let failed = Outcome::Failed { reason: "x".into(), matches: 0 };
         let r = ClassicalResult::new(
@@ -144,6 +232,29 @@ mod estimator {
         assert!(out.join("classical.md").is_file() && out.join("classical.csv").is_file());
         let _ = std::fs::remove_dir_all(&out);
     }
+}
+
+#[test]
+fn grey_levels_are_opencvs() {
+    // OpenCV 4.6's cvtColor(RGB2GRAY) on every cube corner and edge level and 4 096 random
+    // colours (tools/make_gray_fixture.py): exact, integer for integer.
+    let bytes =
+        std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels_tests/fixtures/gray_opencv.bin")).unwrap();
+    let n = bytes.len() / 4;
+    assert!(n > 4000 && bytes.len() == 4 * n);
+    let rgb = image::RgbImage::from_raw(n as u32, 1, bytes[..3 * n].to_vec()).unwrap();
+    let ours = relmobnet::classical::gray_like_opencv(&rgb);
+    let theirs = &bytes[3 * n..];
+    let wrong: Vec<usize> = (0..n).filter(|&i| ours.as_raw()[i] != theirs[i]).collect();
+    assert!(
+        wrong.is_empty(),
+        "{} of {n} grey levels differ, first at {:?}",
+        wrong.len(),
+        wrong.first().map(|&i| &bytes[3 * i..3 * i + 3])
+    );
+    // The check tells the weightings apart: the `image` crate's Rec. 709 grey differs.
+    let rec709 = image::DynamicImage::ImageRgb8(rgb).to_luma8();
+    assert!(rec709.as_raw().iter().zip(theirs).filter(|(a, b)| a != b).count() > n / 2);
 }
 
 #[cfg(not(feature = "classical"))]

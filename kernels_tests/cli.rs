@@ -255,9 +255,9 @@ fn pretrain_renders_other_squares_runs_both_phases_and_writes_a_backbone_with_it
     assert_eq!(cfg["scenes"].as_array().unwrap().len(), 2, "walks and turns: {cfg}");
     assert!(!weights::has_heads(&out).unwrap(), "a backbone");
     let meta = relmobnet::pretrain::pretraining_metadata(&out).unwrap();
-    for key in ["source", "command", "data", "steps", "seconds", "heldout"] {
-        assert!(meta.contains_key(&format!("relmobnet.pretraining.{key}")), "{key} missing from {meta:?}");
-    }
+    // The same contract as the shipped backbone's (kernels_tests/weights.rs).
+    relmobnet::pretrain::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{e}: {meta:?}"));
+    assert!(meta["relmobnet.pretraining.data"].starts_with("worlds 1:"), "{meta:?}");
     assert!(meta["relmobnet.pretraining.command"].contains("--turn-steps 2 --walk-steps 2"), "{meta:?}");
     let mut m = RelMobNet::new(gpu(), 1).unwrap();
     let report = weights::load(gpu(), &mut m, &out, weights::LoadScope::Backbone).unwrap();

@@ -161,9 +161,15 @@ fn non_blocking_readback_completes_when_the_host_polls() {
     let mut rng = rng("async_readback");
     let x1 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
     let x2 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
+    // Long work queued ahead of the pose: a forward pass over 8 pairs at 192×320, recorded
+    // and read back without waiting. The pose's readback lands behind it in the queue, and
+    // a mapping completes only when the device is polled: right after `predict_async`
+    // returns, with no poll in between, the pose cannot be there. (Were `predict_async` to
+    // wait for the GPU, it would be.)
+    let big = upload(&rng.uniform_vec(16 * 3 * 192 * 320, -1.0, 1.0), &[16, 3, 192, 320]);
+    let ahead = model.forward_stacked(&big, Mode::Eval).unwrap().rotation.read_async().unwrap();
     let mut pending = model.predict_async(&x1, &x2).unwrap();
-    // Whether the GPU has finished by now depends on its speed: the test asserts only that
-    // polling delivers the pose, and that it is the blocking prediction's.
+    assert!(pending.try_take().is_none(), "the pose was there before any poll: predict_async blocked");
     let start = std::time::Instant::now();
     let pose = loop {
         let _ = gpu().device().poll(wgpu::PollType::Poll);
@@ -173,6 +179,8 @@ fn non_blocking_readback_completes_when_the_host_polls() {
         assert!(start.elapsed().as_secs() < 120, "the readback never completed");
         std::thread::sleep(std::time::Duration::from_millis(5));
     };
+    assert!(ahead.is_ready(), "the work queued ahead of the pose finished first");
+    drop(ahead);
     assert_eq!(pose, model.predict(&x1, &x2).unwrap(), "the same pose as the blocking path");
     // Both one-pair entry points refuse a batch instead of answering for its first pair.
     let two = upload(&rng.uniform_vec(2 * 3 * 96 * 170, -1.0, 1.0), &[2, 3, 96, 170]);

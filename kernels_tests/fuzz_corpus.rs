@@ -22,3 +22,20 @@ fn every_committed_fuzz_input_passes_its_harness() {
     }
     eprintln!("replayed {replayed} fuzz inputs");
 }
+
+#[test]
+fn the_weights_corpus_reaches_the_success_path_and_both_value_checks() {
+    use relmobnet::fuzzing::{check_weights, WeightsScope};
+    let seed = |name: &str| {
+        std::fs::read(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/seeds/weights").join(name)).unwrap()
+    };
+    for scope in [WeightsScope::Full, WeightsScope::Backbone] {
+        let values = check_weights(&seed("valid.safetensors"), scope).unwrap_or_else(|e| panic!("{scope:?}: {e}"));
+        assert_eq!(values.len(), 4);
+        assert!(values[..3].iter().all(|v| v.is_some()), "{scope:?}: the backbone's tensors checked");
+        let nan = check_weights(&seed("nan.safetensors"), scope).unwrap_err().to_string();
+        assert!(nan.contains("NaN or infinite") && nan.contains("features.0.0.weight"), "{nan}");
+        let negative = check_weights(&seed("negative_counter.safetensors"), scope).unwrap_err().to_string();
+        assert!(negative.contains("cannot be negative") && negative.contains("num_batches_tracked"), "{negative}");
+    }
+}

@@ -20,7 +20,12 @@ fn tiny_pairs(n: usize) -> PairSet {
 
 /// Every parameter's values, by name, optionally only those whose name starts with `prefix`.
 fn values(model: &mut RelMobNet, prefix: &str) -> Vec<(String, Vec<f32>)> {
-    model.parameters().into_iter().filter(|(n, _)| n.starts_with(prefix)).map(|(n, t)| (n, t.to_vec().unwrap())).collect()
+    model
+        .parameters()
+        .into_iter()
+        .filter(|(n, _)| n.starts_with(prefix))
+        .map(|(n, t)| (n, t.to_vec().unwrap()))
+        .collect()
 }
 
 /// The cached per-image features are the pooled features the model's own evaluation-mode

@@ -192,11 +192,9 @@ fn the_shipped_backbone_loads_and_says_how_it_was_made() {
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap_or_default();
-    for key in ["source", "data", "steps", "seconds", "heldout", "commit"] {
-        let k = format!("relmobnet.pretraining.{key}");
-        assert!(meta.get(&k).is_some_and(|v| !v.is_empty()), "{k} missing from {meta:?}");
-    }
-    assert!(meta["relmobnet.pretraining.data"].contains("worlds 1-4"), "pretrained on other squares than world 0");
+    let meta: std::collections::HashMap<String, String> = meta.into_iter().collect();
+    relmobnet::pretrain::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{e}: {meta:?}"));
+    assert!(meta["relmobnet.pretraining.data"].starts_with("worlds 1-4"), "pretrained on the four generated squares");
     assert_eq!(path, std::path::Path::new(relmobnet::run::SHIPPED_BACKBONE), "the file the default preset fine-tunes");
     assert!(!weights::has_heads(&path).unwrap(), "a backbone: the pose heads start afresh");
     let mut m = RelMobNet::new(gpu(), 1).unwrap();

@@ -108,9 +108,26 @@ pub struct Summary {
     pub median_r: f64,
     pub mean_t: f64,
     pub mean_r: f64,
+    /// Over the pairs with a direction (see `no_direction`).
     pub median_direction: f64,
+    /// Pairs left out of `median_direction`: no true or no predicted direction.
+    pub no_direction: usize,
     pub t_under: Vec<f64>,
     pub r_under: Vec<f64>,
+}
+
+/// The median direction error over the pairs that have a direction (a NaN error: a pair that
+/// does not move, or a zero prediction), and how many had none.
+pub fn median_of_directions(errors: impl Iterator<Item = f64>) -> (f64, usize) {
+    let (mut with, mut without) = (Vec::new(), 0);
+    for e in errors {
+        if e.is_nan() {
+            without += 1;
+        } else {
+            with.push(e);
+        }
+    }
+    (median(&mut with), without)
 }
 
 pub fn median(v: &mut [f64]) -> f64 {
@@ -129,7 +146,7 @@ pub fn median(v: &mut [f64]) -> f64 {
 fn summary_of(scene: &str, rs: &[&PairResult]) -> Summary {
     let mut t: Vec<f64> = rs.iter().map(|r| r.t_error).collect();
     let mut r: Vec<f64> = rs.iter().map(|r| r.r_error_deg).collect();
-    let mut d: Vec<f64> = rs.iter().map(|r| r.direction_error_deg).collect();
+    let (median_direction, no_direction) = median_of_directions(rs.iter().map(|r| r.direction_error_deg));
     let n = rs.len().max(1) as f64;
     let share = |v: &[f64], thr: f64| v.iter().filter(|&&x| x <= thr).count() as f64 / n;
     Summary {
@@ -141,7 +158,8 @@ fn summary_of(scene: &str, rs: &[&PairResult]) -> Summary {
         r_under: R_THRESHOLDS.iter().map(|&x| share(&r, x)).collect(),
         median_t: median(&mut t),
         median_r: median(&mut r),
-        median_direction: median(&mut d),
+        median_direction,
+        no_direction,
     }
 }
 
@@ -231,6 +249,14 @@ pub fn table_markdown(rows: &[(String, Vec<Summary>)], units: &str) -> String {
             );
         }
     }
+    let without: usize = rows.iter().flat_map(|(_, sums)| sums.iter().map(|x| x.no_direction)).max().unwrap_or(0);
+    if without > 0 {
+        let _ = writeln!(
+            s,
+            "\nThe median direction leaves out pairs without a direction (cameras that do not move apart, \
+             or a zero prediction): up to {without} a row."
+        );
+    }
     s
 }
 
@@ -278,5 +304,21 @@ mod tests {
         assert_eq!(s.r_under, vec![1.0, 1.0, 1.0]);
         let m = mean_pose(&[truth, RelPose { translation: DVec3::new(3.0, 0.0, 0.0), rotation: -DQuat::IDENTITY }]);
         assert!((m.translation.x - 2.0).abs() < 1e-12 && (m.rotation.w - 1.0).abs() < 1e-12, "hemisphere-aligned mean");
+    }
+
+    #[test]
+    fn pairs_that_do_not_move_are_left_out_of_the_direction_not_counted_perfect() {
+        let moving = RelPose { translation: DVec3::new(1.0, 0.0, 0.0), rotation: DQuat::IDENTITY };
+        let still = RelPose { translation: DVec3::ZERO, rotation: DQuat::IDENTITY };
+        let results = vec![
+            PairResult::new("S", "a", "b", &moving, [0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0]), // 90°
+            PairResult::new("S", "a", "c", &moving, [1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0]), // 45°
+            PairResult::new("S", "a", "d", &still, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]),
+        ];
+        let s = &summarize(&results)[0];
+        assert_eq!(s.no_direction, 1);
+        assert!((s.median_direction - 67.5).abs() < 1e-9, "{}", s.median_direction);
+        let table = table_markdown(&[("m".into(), summarize(&results))], "m");
+        assert!(table.contains("up to 1 a row"), "{table}");
     }
 }

@@ -11,6 +11,7 @@ use crate::data::colmap::{
     Scale,
 };
 use crate::data::pairs::{parse_plain, parse_rpnet, Pair};
+pub use crate::weights::LoadScope as WeightsScope;
 use crate::weights::{check_file, Checked, Expected, LoadScope};
 
 /// A harness: arbitrary bytes in, a panic only on a broken invariant.
@@ -121,23 +122,35 @@ pub fn colmap_import(data: &[u8]) {
     }
 }
 
-/// safetensors weights: one checked value of the right size per expected tensor.
-pub fn weights(data: &[u8]) {
-    let expected = vec![
+/// The tensors the weights harness expects (the committed seeds `valid`, `nan` and
+/// `negative_counter` hold exactly these: tools/make_fuzz_seeds.py).
+fn expected_weights() -> Vec<(String, Expected)> {
+    vec![
         ("features.0.0.weight".to_string(), Expected::Floats(vec![4, 3, 3, 3])),
         ("features.0.1.running_mean".to_string(), Expected::Floats(vec![4])),
         ("features.0.1.num_batches_tracked".to_string(), Expected::Counter),
         ("regressor.weight".to_string(), Expected::Floats(vec![7, 2])),
-    ];
+    ]
+}
+
+/// The weights parser on fuzz bytes against [`expected_weights`].
+pub fn check_weights(data: &[u8], scope: LoadScope) -> crate::error::Result<Vec<Option<Checked>>> {
+    check_file(Path::new("fuzz/weights.safetensors"), data, &expected_weights(), scope).map(|(values, _)| values)
+}
+
+/// safetensors weights: one checked value of the right size per expected tensor.
+pub fn weights(data: &[u8]) {
+    let expected = expected_weights();
     for scope in [LoadScope::Full, LoadScope::Backbone] {
-        if let Ok((values, _)) = check_file(Path::new("fuzz/weights.safetensors"), data, &expected, scope) {
+        if let Ok(values) = check_weights(data, scope) {
             assert_eq!(values.len(), expected.len());
             for ((name, want), value) in expected.iter().zip(&values) {
                 match (want, value) {
                     (Expected::Floats(dims), Some(Checked::Floats(v))) => {
-                        assert_eq!(v.len(), dims.iter().product::<usize>(), "{name}")
+                        assert_eq!(v.len(), dims.iter().product::<usize>(), "{name}");
+                        assert!(v.iter().all(|x| x.is_finite()), "{name}: a non-finite value was accepted");
                     }
-                    (Expected::Counter, Some(Checked::Counter(_))) => {}
+                    (Expected::Counter, Some(Checked::Counter(c))) => assert!(*c >= 0, "{name}: negative count {c}"),
                     (_, None) => assert!(scope == LoadScope::Backbone && !name.starts_with("features."), "{name}"),
                     _ => panic!("{name}: value of the wrong kind"),
                 }

@@ -165,12 +165,14 @@ pub fn translation_error(predicted: [f64; 3], truth: [f64; 3]) -> f64 {
     (DVec3::from(predicted) - DVec3::from(truth)).length()
 }
 
-/// Angle in degrees between two translation directions (0 when either is zero).
+/// Angle in degrees between two translation directions; NaN when either is zero (a pair
+/// whose cameras do not move apart has no direction to get right: summaries count such
+/// pairs apart, [`crate::eval::median_of_directions`]).
 pub fn direction_error_deg(predicted: [f64; 3], truth: [f64; 3]) -> f64 {
     let (a, b) = (DVec3::from(predicted), DVec3::from(truth));
     let (na, nb) = (a.length(), b.length());
     if na == 0.0 || nb == 0.0 {
-        return 0.0;
+        return f64::NAN;
     }
     (a.dot(b) / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees()
 }
@@ -285,6 +287,9 @@ mod tests {
         let zero = RelPose { translation: DVec3::ZERO, rotation: DQuat::IDENTITY };
         assert_eq!(LabelSet::UnitTranslation.label(&zero).0, [0.0, 0.0, 0.0]);
         assert!((direction_error_deg([1.0, 0.0, 0.0], [0.0, 2.0, 0.0]) - 90.0).abs() < 1e-9);
+        // No direction is not a perfect direction.
+        assert!(direction_error_deg([1.0, 0.0, 0.0], [0.0; 3]).is_nan());
+        assert!(direction_error_deg([0.0; 3], [0.0, 0.0, 1.0]).is_nan());
         assert!((translation_error([1.0, 2.0, 2.0], [0.0, 0.0, 0.0]) - 3.0).abs() < 1e-12);
     }
 }

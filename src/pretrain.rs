@@ -216,7 +216,14 @@ fn metadata(
             args.seed
         ),
     );
-    put("data", format!("worlds {}: turning on the spot, then walks and turns; never world 0", worlds.join(", ")));
+    put(
+        "data",
+        format!(
+            "worlds {}: turning on the spot, then walks and turns (never the built-in square, world 0)",
+            worlds_label(&args.worlds)
+        ),
+    );
+    put("commit", source_commit());
     put(
         "steps",
         format!("{} turning + {} + {} walks and turns", args.turn_steps, args.walk_steps, args.walk_steps / 2),
@@ -235,8 +242,107 @@ fn metadata(
     m
 }
 
+/// Worlds as ranges: [1, 2, 3, 4, 7] → "1-4, 7".
+pub fn worlds_label(worlds: &[u64]) -> String {
+    let mut sorted = worlds.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < sorted.len() {
+        let mut j = i;
+        while j + 1 < sorted.len() && sorted[j + 1] == sorted[j] + 1 {
+            j += 1;
+        }
+        parts.push(if j > i { format!("{}-{}", sorted[i], sorted[j]) } else { sorted[i].to_string() });
+        i = j + 1;
+    }
+    parts.join(", ")
+}
+
+/// The commit of the source tree this binary was built from, "+dirty" when it had changes;
+/// "unknown" outside a git checkout.
+fn source_commit() -> String {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .arg("-C")
+            .arg(env!("CARGO_MANIFEST_DIR"))
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match git(&["rev-parse", "--short", "HEAD"]) {
+        Some(commit) if !commit.is_empty() => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            if dirty {
+                format!("{commit}+dirty")
+            } else {
+                commit
+            }
+        }
+        _ => "unknown (not built from a git checkout)".into(),
+    }
+}
+
+/// The metadata every backbone this project ships or `relmobnet pretrain` writes must carry:
+/// where it came from, the command, the data (generated worlds, never world 0), the steps,
+/// the time, the held-out results and the commit. The error names what is missing.
+pub fn check_backbone_metadata(meta: &HashMap<String, String>) -> std::result::Result<(), String> {
+    for key in ["source", "command", "data", "steps", "seconds", "heldout", "commit"] {
+        let k = format!("relmobnet.pretraining.{key}");
+        if meta.get(&k).is_none_or(|v| v.trim().is_empty()) {
+            return Err(format!("{k} is missing"));
+        }
+    }
+    let data = &meta["relmobnet.pretraining.data"];
+    let listed = data
+        .strip_prefix("worlds ")
+        .map(|rest| {
+            rest.split(|c: char| !(c.is_ascii_digit() || c == '-' || c == ',' || c == ' ')).next().unwrap_or("")
+        })
+        .ok_or_else(|| format!("the data does not begin by naming its worlds: {data}"))?;
+    let names_world_0 = listed.split([',', '-', ' ']).any(|w| w.trim() == "0");
+    if listed.trim().is_empty() || names_world_0 || !data.contains("never the built-in square, world 0") {
+        return Err(format!("the data must be generated worlds, never world 0: {data}"));
+    }
+    Ok(())
+}
+
 /// The `relmobnet.pretraining.*` metadata of a file (empty for other weights).
 pub fn pretraining_metadata(path: &Path) -> Result<HashMap<String, String>> {
     let meta = crate::weights::read_metadata(path)?;
     Ok(meta.into_iter().filter(|(k, _)| k.starts_with("relmobnet.pretraining.")).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn worlds_read_as_ranges() {
+        assert_eq!(worlds_label(&[1, 2, 3, 4]), "1-4");
+        assert_eq!(worlds_label(&[4, 1, 2, 7, 9, 8]), "1-2, 4, 7-9");
+        assert_eq!(worlds_label(&[3]), "3");
+    }
+
+    #[test]
+    fn the_metadata_contract_names_what_is_missing_or_wrong() {
+        let full = |data: &str| -> HashMap<String, String> {
+            ["source", "command", "steps", "seconds", "heldout", "commit"]
+                .iter()
+                .map(|k| (format!("relmobnet.pretraining.{k}"), "x".to_string()))
+                .chain([("relmobnet.pretraining.data".to_string(), data.to_string())])
+                .collect()
+        };
+        let good = "worlds 1-4: turning (never the built-in square, world 0)";
+        assert_eq!(check_backbone_metadata(&full(good)), Ok(()));
+        let mut no_commit = full(good);
+        no_commit.remove("relmobnet.pretraining.commit");
+        assert!(check_backbone_metadata(&no_commit).unwrap_err().contains("commit"));
+        for bad in ["worlds 0-4: (never the built-in square, world 0)", "worlds 1-4: walks", "squares 1-4"] {
+            assert!(check_backbone_metadata(&full(bad)).is_err(), "{bad}");
+        }
+    }
 }

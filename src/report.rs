@@ -23,7 +23,7 @@ pub struct ClassicalReport {
 pub fn classical_report(scenes: &[Scene], samples: &[Sample], options: &ClassicalOptions) -> Result<ClassicalReport> {
     let results = classical::evaluate(scenes, samples, options)?;
     Ok(ClassicalReport {
-        label: format!("SIFT + {}", options.method.name()),
+        label: format!("SIFT + {}{}", options.method.name(), if options.gates.is_some() { ", gated" } else { "" }),
         summaries: classical::summarize(&results),
         results,
     })

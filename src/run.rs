@@ -110,6 +110,10 @@ pub struct TrainOptions {
     /// The classical baseline's robust estimator of the essential matrix.
     #[arg(long, value_enum, default_value_t = crate::classical::Robust::Lmeds)]
     pub classical_method: crate::classical::Robust,
+    /// The classical baseline with the earlier reports' failure gates (12 matches, 12
+    /// inliers within 2 px) instead of OpenCV's own acceptance.
+    #[arg(long)]
+    pub classical_gated: bool,
     #[command(flatten)]
     pub recipe: RecipeOptions,
 }
@@ -195,10 +199,7 @@ impl RecipeOptions {
 /// The default preset's departures from the paper's fine-tuning (docs/TRAINING.md, "The
 /// third round": each measured with the twin on three seeds, then on the engine).
 pub fn default_recipe() -> crate::train::Departures {
-    crate::train::Departures {
-        head_fit: crate::train::HeadFitPlan::Both,
-        ..crate::train::Departures::default()
-    }
+    crate::train::Departures { head_fit: crate::train::HeadFitPlan::Both, ..crate::train::Departures::default() }
 }
 
 /// The example's and `relmobnet train`'s arguments.
@@ -289,7 +290,13 @@ impl TrainOptions {
         let paper = self.preset == Preset::Paper;
         let long = self.preset == Preset::Long;
         let batch = self.batch.unwrap_or(if paper { 64 } else { 8 });
-        let epochs = if paper { (30, 20) } else if long { (3, 3) } else { (1, 1) };
+        let epochs = if paper {
+            (30, 20)
+        } else if long {
+            (3, 3)
+        } else {
+            (1, 1)
+        };
         let train_pairs = if long { LONG_TRAIN_PAIRS } else { DEFAULT_TRAIN_PAIRS };
         let weights = match &self.weights {
             Some(p) if p.as_os_str() == "none" => None,
@@ -389,7 +396,11 @@ fn classical_row(
         return Ok(None);
     }
     let t = Instant::now();
-    let options = crate::classical::ClassicalOptions { method: o.classical_method, ..Default::default() };
+    let options = crate::classical::ClassicalOptions {
+        method: o.classical_method,
+        gates: o.classical_gated.then_some(crate::classical::Gates::STRICT),
+        ..Default::default()
+    };
     let c = report::classical_report(scenes, &test_set.samples, &options)?;
     progress.line(&format!("{} on {} test pairs in {:.1} s", c.label, c.results.len(), t.elapsed().as_secs_f64()));
     Ok(Some(c))

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use clap::Args;
 
-use crate::classical::{self, ClassicalOptions, Robust};
+use crate::classical::{self, ClassicalOptions, Gates, Robust};
 use crate::data::dataset::{open_scenes, PairSet, Split};
 use crate::error::{Error, Result};
 use crate::eval::{self, ModelReport, Summary};
@@ -27,6 +27,10 @@ pub struct ClassicalArgs {
     /// RANSAC's inlier threshold in pixels (LMedS needs none).
     #[arg(long, default_value_t = 1.0)]
     pub ransac_threshold: f64,
+    /// Fail pairs OpenCV would solve unless they have 12 matches and 12 inliers within 2 px
+    /// Sampson distance (the earlier reports' gates; OpenCV has none).
+    #[arg(long)]
+    pub gated: bool,
 }
 
 impl ClassicalArgs {
@@ -44,7 +48,7 @@ impl ClassicalArgs {
             method: self.method,
             ratio: self.ratio,
             ransac_threshold_px: self.ransac_threshold,
-            ..Default::default()
+            gates: self.gated.then_some(Gates::STRICT),
         })
     }
 }
@@ -229,7 +233,7 @@ pub fn classical_command(args: &ClassicalCommandArgs) -> Result<Vec<classical::C
     let start = Instant::now();
     let ClassicalReport { label, results, summaries } = report::classical_report(&scenes, &samples, &options)?;
     std::fs::create_dir_all(&args.out).map_err(crate::fs::io_err(&args.out))?;
-    let table = classical::table_markdown(&label, &summaries);
+    let table = format!("{}.\n\n{}", options.describe(), classical::table_markdown(&label, &summaries));
     crate::fs::write_atomically(&args.out.join("classical.md"), table.as_bytes())?;
     crate::fs::write_atomically(&args.out.join("classical.csv"), classical::table_csv(&label, &summaries).as_bytes())?;
     classical::write_results_csv(&args.out.join("predictions_classical.csv"), &results)?;

@@ -76,7 +76,13 @@ fn constant_on(baseline: &ModelReport, set: &PairSet) -> ModelReport {
         .iter()
         .map(|s| PairResult::new(&set.scene_names[s.scene], &s.name1, &s.name2, &s.rel, t, q))
         .collect();
-    ModelReport { label: baseline.label.clone(), summaries: eval::summarize(&results), results, history: vec![], steps: vec![] }
+    ModelReport {
+        label: baseline.label.clone(),
+        summaries: eval::summarize(&results),
+        results,
+        history: vec![],
+        steps: vec![],
+    }
 }
 
 /// Median translation / rotation of one model in one block, as "t / R°".

@@ -21,6 +21,7 @@ at each stage start (--warmup), Adam's moments reset or kept at the switch (--ad
 import argparse
 import json
 import random
+import sys
 import time
 
 import numpy as np
@@ -253,6 +254,11 @@ class Reporter:
         self.a, self.train, self.test, self.baseline = a, train, test, baseline
         self.out = open(a.json_out, "w") if a.json_out else None
         self.start = time.time()
+        if self.out:
+            # The run's own record of how it was made (weights/export_backbone.py reads it).
+            self.out.write(json.dumps({"phase": "config", "argv": sys.argv[1:], "args": vars(a),
+                                       "train_pairs": len(train), "test_pairs": len(test),
+                                       "baseline_t": baseline[0], "baseline_r_deg": baseline[1]}) + "\n")
 
     def __call__(self, model, stage, step, running, phase="train"):
         """Evaluates on statistics recalibrated over training pairs; the model's own state

@@ -1,34 +1,81 @@
-//! Shared helpers: one GPU per test binary, seeded random inputs, closeness checks with the
+//! Shared helpers: a GPU per test thread, seeded random inputs, closeness checks with the
 //! worst element named, and finite differences of f64 references.
 
 #![allow(dead_code)]
 
-use std::cell::Cell;
-use std::sync::OnceLock;
+use std::cell::{Cell, OnceCell};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, OnceLock};
 
 use relmobnet::rng::Rng;
 use relmobnet::{Gpu, Tensor};
 
-/// The test binary's GPU (outputs poisoned with NaN). Fails with install instructions when
-/// no adapter is found.
+/// The test's GPU (outputs poisoned with NaN). Fails with install instructions when no
+/// adapter is found.
+///
+/// The binary opens one device per test thread the harness runs (`RUST_TEST_THREADS`, else
+/// the cores) and gives each test thread the device that the fewest running tests hold.
+/// Why several: lavapipe compiles a kernel's LLVM code on its device's queue, one at a time,
+/// so with one shared device a fresh machine's suite (every pipeline compiled, the shader
+/// cache empty) ran on one core; devices compile side by side.
 pub fn gpu() -> &'static Gpu {
     if BUFFER_LOADS.get() {
         return buffer_loads_gpu();
     }
-    static GPU: OnceLock<Gpu> = OnceLock::new();
-    GPU.get_or_init(|| {
-        let gpu =
-            Gpu::new().unwrap_or_else(|e| panic!("cannot open a GPU adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
+    let index = LEASE.with(|lease| lease.get_or_init(DeviceLease::take).0);
+    &devices()[index]
+}
+
+fn devices() -> &'static [Gpu] {
+    static GPUS: OnceLock<Vec<Gpu>> = OnceLock::new();
+    GPUS.get_or_init(|| {
+        let count = std::env::var("RUST_TEST_THREADS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .clamp(1, 4);
+        let gpus: Vec<Gpu> = (0..count)
+            .map(|_| {
+                let gpu = Gpu::new()
+                    .unwrap_or_else(|e| panic!("cannot open a GPU adapter: {e}\n{}", relmobnet::gpu::INSTALL_HINT));
+                gpu.set_poison_outputs(true);
+                gpu
+            })
+            .collect();
         // Written to the raw stderr handle so it shows even though the harness captures output.
         use std::io::Write;
-        let _ = writeln!(std::io::stderr(), "kernel tests run on: {}", gpu.describe());
-        gpu.set_poison_outputs(true);
-        gpu
+        let _ = writeln!(std::io::stderr(), "kernel tests run on {count} device(s): {}", gpus[0].describe());
+        gpus
     })
+}
+
+/// Running tests per device.
+static HOLDERS: [AtomicUsize; 4] = [const { AtomicUsize::new(0) }; 4];
+
+/// A test thread's hold on one device, released when the thread ends (the harness runs
+/// each test on its own thread).
+struct DeviceLease(usize);
+
+impl DeviceLease {
+    fn take() -> DeviceLease {
+        static CHOOSING: Mutex<()> = Mutex::new(());
+        let _one_at_a_time = CHOOSING.lock().unwrap_or_else(|e| e.into_inner());
+        let count = devices().len();
+        let index = (0..count).min_by_key(|&i| HOLDERS[i].load(Ordering::SeqCst)).unwrap_or(0);
+        HOLDERS[index].fetch_add(1, Ordering::SeqCst);
+        DeviceLease(index)
+    }
+}
+
+impl Drop for DeviceLease {
+    fn drop(&mut self) {
+        HOLDERS[self.0].fetch_sub(1, Ordering::SeqCst);
+    }
 }
 
 thread_local! {
     static BUFFER_LOADS: Cell<bool> = const { Cell::new(false) };
+    static LEASE: OnceCell<DeviceLease> = const { OnceCell::new() };
 }
 
 /// A second device whose kernels read storage buffers only (texel mirrors off).

@@ -52,38 +52,66 @@ impl Robust {
     }
 }
 
-/// The baseline's settings.
+/// The baseline's settings. The default is OpenCV's pipeline as a user of OpenCV runs it:
+/// any pair with the five matches the five-point solver needs goes to `findEssentialMat`
+/// (LMedS, confidence 0.999), and `recoverPose` gets LMedS's own inlier mask; a pair fails
+/// only where OpenCV returns no pose.
 #[derive(Clone, Debug)]
 pub struct ClassicalOptions {
     pub method: Robust,
     /// Lowe's ratio test: a match is kept when its distance is below `ratio` times the
     /// second-best one's.
     pub ratio: f64,
-    /// Fewer ratio-test matches than this is a failure (the five-point solver needs 5;
-    /// a robust estimate needs more).
-    pub min_matches: usize,
-    /// Fewer inliers (matches within `inlier_threshold_px` of their epipolar lines, in front
-    /// of both cameras) than this is a failure: unrelated images still give chance matches,
-    /// and an essential matrix fits any five of them.
-    pub min_inliers: usize,
-    /// Sampson distance (pixels) within which a match agrees with the estimated geometry.
-    pub inlier_threshold_px: f64,
     /// RANSAC's inlier threshold (pixels); LMedS needs none.
     pub ransac_threshold_px: f64,
+    /// Extra failure gates that OpenCV does not have (none by default).
+    pub gates: Option<Gates>,
 }
 
 impl Default for ClassicalOptions {
     fn default() -> Self {
-        ClassicalOptions {
-            method: Robust::Lmeds,
-            ratio: 0.75,
-            min_matches: 12,
-            min_inliers: 12,
-            inlier_threshold_px: 2.0,
-            ransac_threshold_px: 1.0,
-        }
+        ClassicalOptions { method: Robust::Lmeds, ratio: 0.75, ransac_threshold_px: 1.0, gates: None }
     }
 }
+
+/// Stricter acceptance than OpenCV's (`--gated`): unrelated images still give chance matches,
+/// and an essential matrix fits any five of them, so a pose is only accepted with enough
+/// matches and enough matches that agree with it within a fixed Sampson distance. (LMedS's
+/// own mask is relative to its median residual: it keeps about half of any set of matches.)
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Gates {
+    /// Fewer ratio-test matches than this is a failure.
+    pub min_matches: usize,
+    /// Fewer matches within `inlier_threshold_px` of their epipolar lines and in front of
+    /// both cameras than this is a failure.
+    pub min_inliers: usize,
+    /// Sampson distance (pixels) within which a match agrees with the estimated geometry;
+    /// the mask `recoverPose` gets instead of LMedS's.
+    pub inlier_threshold_px: f64,
+}
+
+impl Gates {
+    /// The gates of the earlier reports: 12 matches, 12 inliers within 2 px.
+    pub const STRICT: Gates = Gates { min_matches: 12, min_inliers: 12, inlier_threshold_px: 2.0 };
+}
+
+impl ClassicalOptions {
+    /// How the options read in a report's heading.
+    pub fn describe(&self) -> String {
+        let mut s = format!("SIFT (ratio {}) + {}", self.ratio, self.method.name());
+        match &self.gates {
+            None => s.push_str(", OpenCV's acceptance (every pair with ≥ 5 matches that OpenCV solves)"),
+            Some(g) => s.push_str(&format!(
+                ", gated (≥ {} matches, ≥ {} inliers within {} px Sampson distance)",
+                g.min_matches, g.min_inliers, g.inlier_threshold_px
+            )),
+        }
+        s
+    }
+}
+
+/// The five-point solver's minimum: OpenCV refuses fewer matches.
+pub const SOLVER_MATCHES: usize = 5;
 
 /// A solved pair: the rotation and the unit translation direction (image 1 → image 2, the
 /// convention of [`RelPose`]), with the evidence behind them.
@@ -184,9 +212,24 @@ impl ClassicalResult {
     }
 }
 
-/// Reads an image as grey levels, naming the file when it cannot.
+/// Reads an image as grey levels (OpenCV's conversion, [`gray_like_opencv`]), naming the file
+/// when it cannot.
 pub fn read_gray(path: &std::path::Path) -> Result<image::GrayImage> {
-    Ok(image::DynamicImage::ImageRgb8(read_rgb(path)?).to_luma8())
+    Ok(gray_like_opencv(&read_rgb(path)?))
+}
+
+/// Grey levels as OpenCV's `cvtColor(RGB2GRAY)` makes them from 8-bit RGB: the weights 0.299,
+/// 0.587, 0.114 in 15-bit fixed point (9798, 19235, 3735), rounded — OpenCV 4's integer path,
+/// checked level for level against OpenCV 4.6 (kernels_tests/classical.rs). (The `image`
+/// crate's conversion weighs by Rec. 709 instead, 0.2126, 0.7152, 0.0722: other grey levels,
+/// other keypoints.)
+pub fn gray_like_opencv(rgb: &image::RgbImage) -> image::GrayImage {
+    const SHIFT: u32 = 15;
+    let (r, g, b) = (9798u32, 19235u32, 3735u32);
+    let grey = rgb
+        .pixels()
+        .map(|p| ((p[0] as u32 * r + p[1] as u32 * g + p[2] as u32 * b + (1 << (SHIFT - 1))) >> SHIFT) as u8);
+    image::GrayImage::from_raw(rgb.width(), rgb.height(), grey.collect()).expect("one grey level a pixel")
 }
 
 /// Reads an image as RGB, naming the file when it cannot.

@@ -5,7 +5,7 @@ use opencv::core::{self, DMatch, KeyPoint, Mat, Point2d, Vector};
 use opencv::prelude::*;
 use opencv::{calib3d, features2d};
 
-use super::{ClassicalOptions, Estimate, Outcome, Robust};
+use super::{ClassicalOptions, Estimate, Outcome, Robust, SOLVER_MATCHES};
 use crate::error::{Error, Result};
 
 fn cv_err(what: &str) -> impl Fn(opencv::Error) -> Error + '_ {
@@ -92,8 +92,9 @@ fn consistent(e: &DMat3, k: &DMat3, p1: &Vector<Point2d>, p2: &Vector<Point2d>, 
 }
 
 /// The essential matrices the robust estimator returns (the five-point solver can give up to
-/// ten, stacked), each with the pose that puts the most consistent matches in front of both
-/// cameras.
+/// ten, stacked), each with the pose `recoverPose` finds for it: with LMedS's own inlier mask
+/// (OpenCV's pipeline) or, gated, with the matches within a fixed Sampson distance. The pose
+/// that puts the most of those matches in front of both cameras wins.
 fn best_pose(
     p1: &Vector<Point2d>,
     p2: &Vector<Point2d>,
@@ -105,8 +106,8 @@ fn best_pose(
         Robust::Lmeds => calib3d::LMEDS,
         Robust::Ransac => calib3d::RANSAC,
     };
-    let mut mask = Mat::default();
-    let e = calib3d::find_essential_mat(p1, p2, k, method, 0.999, options.ransac_threshold_px, 1000, &mut mask)
+    let mut robust_mask = Mat::default();
+    let e = calib3d::find_essential_mat(p1, p2, k, method, 0.999, options.ransac_threshold_px, 1000, &mut robust_mask)
         .map_err(cv_err("essential matrix"))?;
     let mut best: Option<(DMat3, DVec3, usize)> = None;
     for i in 0..e.rows() / 3 {
@@ -114,7 +115,10 @@ fn best_pose(
             .row_range(&core::Range::new(3 * i, 3 * i + 3).map_err(cv_err("range"))?)
             .and_then(|m| m.try_clone())
             .map_err(cv_err("essential matrix"))?;
-        let mut inliers = consistent(&dmat3(&candidate)?, k_d, p1, p2, options.inlier_threshold_px)?;
+        let mut inliers = match &options.gates {
+            None => robust_mask.try_clone().map_err(cv_err("mask"))?,
+            Some(g) => consistent(&dmat3(&candidate)?, k_d, p1, p2, g.inlier_threshold_px)?,
+        };
         let (mut r, mut t) = (Mat::default(), Mat::default());
         let good = calib3d::recover_pose_estimated(&candidate, p1, p2, k, &mut r, &mut t, &mut inliers)
             .map_err(cv_err("recovering the pose"))? as usize;
@@ -143,18 +147,19 @@ pub(super) fn estimate(
     let ((k1, d1), (k2, d2)) = (sift(&gray_mat(image1)?)?, sift(&gray_mat(image2)?)?);
     let (p1, p2) = ratio_matches(&k1, &d1, &k2, &d2, options.ratio)?;
     let matches = p1.len();
-    if matches < options.min_matches.max(5) {
-        return Ok(Outcome::Failed {
-            reason: format!("{matches} matches (fewer than {})", options.min_matches),
-            matches,
-        });
+    let min_matches = options.gates.map_or(SOLVER_MATCHES, |g| g.min_matches.max(SOLVER_MATCHES));
+    if matches < min_matches {
+        return Ok(Outcome::Failed { reason: format!("{matches} matches (fewer than {min_matches})"), matches });
     }
     let Some((r, t, inliers)) = best_pose(&p1, &p2, k, options)? else {
         return Ok(Outcome::Failed { reason: "no essential matrix".into(), matches });
     };
-    if inliers < options.min_inliers || !t.is_finite() || t.length() < 1e-9 {
+    if !t.is_finite() || t.length() < 1e-9 || !r.is_finite() {
+        return Ok(Outcome::Failed { reason: "no pose from the essential matrix".into(), matches });
+    }
+    if let Some(g) = options.gates.filter(|g| inliers < g.min_inliers) {
         return Ok(Outcome::Failed {
-            reason: format!("{inliers} inliers in front of both cameras (fewer than {})", options.min_inliers),
+            reason: format!("{inliers} inliers in front of both cameras (fewer than {})", g.min_inliers),
             matches,
         });
     }

@@ -21,6 +21,8 @@ pub struct ClassicalSummary {
     /// Medians over the solved pairs only (NaN when none was solved).
     pub median_r_solved: f64,
     pub median_direction_solved: f64,
+    /// Pairs whose cameras do not move apart: left out of the direction medians.
+    pub no_direction: usize,
     pub median_inliers: f64,
     /// Shares of all pairs with a rotation error under [`R_THRESHOLDS`].
     pub r_under: Vec<f64>,
@@ -42,6 +44,7 @@ impl ClassicalSummary {
             mean_t: f64::NAN,
             mean_r: self.mean_r_all,
             median_direction: self.median_direction_all,
+            no_direction: self.no_direction,
             t_under: vec![f64::NAN; eval::T_THRESHOLDS.len()],
             r_under: self.r_under.clone(),
         }
@@ -51,9 +54,7 @@ impl ClassicalSummary {
 fn summary_of(scene: &str, rs: &[&ClassicalResult]) -> ClassicalSummary {
     let solved: Vec<&&ClassicalResult> = rs.iter().filter(|r| r.solved().is_some()).collect();
     let mut r_all: Vec<f64> = rs.iter().map(|r| r.r_error_deg).collect();
-    let mut d_all: Vec<f64> = rs.iter().map(|r| r.direction_error_deg).collect();
     let mut r_solved: Vec<f64> = solved.iter().map(|r| r.r_error_deg).collect();
-    let mut d_solved: Vec<f64> = solved.iter().map(|r| r.direction_error_deg).collect();
     let mut inliers: Vec<f64> = solved.iter().filter_map(|r| r.solved()).map(|e| e.inliers as f64).collect();
     let n = rs.len().max(1) as f64;
     ClassicalSummary {
@@ -63,9 +64,10 @@ fn summary_of(scene: &str, rs: &[&ClassicalResult]) -> ClassicalSummary {
         mean_r_all: r_all.iter().sum::<f64>() / n,
         r_under: R_THRESHOLDS.iter().map(|&t| r_all.iter().filter(|&&x| x <= t).count() as f64 / n).collect(),
         median_r_all: median(&mut r_all),
-        median_direction_all: median(&mut d_all),
+        median_direction_all: eval::median_of_directions(rs.iter().map(|r| r.direction_error_deg)).0,
         median_r_solved: median(&mut r_solved),
-        median_direction_solved: median(&mut d_solved),
+        median_direction_solved: eval::median_of_directions(solved.iter().map(|r| r.direction_error_deg)).0,
+        no_direction: eval::median_of_directions(rs.iter().map(|r| r.direction_error_deg)).1,
         median_inliers: median(&mut inliers),
     }
 }

@@ -99,10 +99,25 @@ fn threads_launched(m: usize, col_tiles: usize, shape: (usize, usize)) -> usize 
 
 #[cfg(test)]
 mod tile_shape_tests {
-    use super::{threads_launched, tile_shape};
+    use super::tile_shape;
+
+    /// Threads a dispatch of this shape launches, counted without `tiled_groups`: workgroups
+    /// are added along each axis until they cover the rows (8 a thread row) and the column
+    /// tiles, each workgroup 64 threads.
+    fn counted(m: usize, col_tiles: usize, (cols, rows): (usize, usize)) -> usize {
+        let covering = |need: usize, per_group: usize| {
+            let (mut groups, mut covered) = (0, 0);
+            while covered < need {
+                groups += 1;
+                covered += per_group;
+            }
+            groups
+        };
+        covering(m, 8 * rows) * covering(col_tiles, cols) * cols * rows
+    }
 
     #[test]
-    fn the_shape_launches_no_more_threads_than_any_other_and_fits_the_rows() {
+    fn the_shape_launches_the_fewest_threads_ties_going_to_more_rows() {
         // The shapes the kernel tests rely on (kernels_tests/matmul.rs SHAPES).
         assert_eq!(tile_shape(24, 3), (8, 8));
         assert_eq!(tile_shape(68, 9), (16, 4));
@@ -110,14 +125,13 @@ mod tile_shape_tests {
         assert_eq!(tile_shape(40, 125), (64, 1));
         // The model's short M: 80 rows on 2 thread rows (16 per workgroup), not 128 on 8.
         assert_eq!(tile_shape(80, 1020), (32, 2));
-        for m in (4..=1024).step_by(4) {
-            for col_tiles in [1, 7, 64, 255, 1021] {
-                let shape = tile_shape(m, col_tiles);
-                assert_eq!(shape.0 * shape.1, 64, "m {m}");
-                for other in [(8, 8), (16, 4), (32, 2), (64, 1)] {
-                    let (mine, theirs) = (threads_launched(m, col_tiles, shape), threads_launched(m, col_tiles, other));
-                    assert!(mine <= theirs, "m {m} {col_tiles}");
-                }
+        let shapes = [(8, 8), (16, 4), (32, 2), (64, 1)];
+        for m in 1..=1024 {
+            for col_tiles in [1, 2, 7, 9, 64, 255, 1021] {
+                let fewest = shapes.iter().map(|&s| counted(m, col_tiles, s)).min().unwrap();
+                // The first shape (most thread rows) that launches the fewest.
+                let expected = *shapes.iter().find(|&&s| counted(m, col_tiles, s) == fewest).unwrap();
+                assert_eq!(tile_shape(m, col_tiles), expected, "m {m}, {col_tiles} column tiles");
             }
         }
     }

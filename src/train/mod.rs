@@ -181,7 +181,8 @@ impl Run<'_> {
     fn fit_heads(&mut self, stage: &Stage, which: FitHeads, progress: &Progress) -> Result<()> {
         let t = Instant::now();
         self.recalibrate(stage, progress)?;
-        let set = self.fit_set.as_ref().ok_or_else(|| Error::InvalidArgument("a head fit needs its pair set".into()))?;
+        let set =
+            self.fit_set.as_ref().ok_or_else(|| Error::InvalidArgument("a head fit needs its pair set".into()))?;
         let model = &mut self.trainer.model;
         let (features, source) = head_fit::cached_image_features(self.gpu, model, set, self.cfg.height)?;
         let cfg = &self.cfg.departures.head_fit_config;
@@ -334,7 +335,14 @@ impl Run<'_> {
         }
         let t = Instant::now();
         let (model, set) = (&mut self.trainer.model, &self.train_set);
-        let pairs = recalibrate_batch_norm(self.gpu, model, set, self.cfg.recalibrate_pairs, self.cfg.micro_batch, self.cfg.seed)?;
+        let pairs = recalibrate_batch_norm(
+            self.gpu,
+            model,
+            set,
+            self.cfg.recalibrate_pairs,
+            self.cfg.micro_batch,
+            self.cfg.seed,
+        )?;
         self.stats_fresh = true;
         progress.line(&format!(
             "stage {}: batch-norm statistics recalibrated over {pairs} training pairs ({:.0} s)",
