@@ -161,12 +161,12 @@ fn non_blocking_readback_completes_when_the_host_polls() {
     let mut rng = rng("async_readback");
     let x1 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
     let x2 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
-    // Long work queued ahead of the pose: a forward pass over 8 pairs at 192×320, recorded
-    // and read back without waiting. The pose's readback lands behind it in the queue, and
+    // Long work queued ahead of the pose: a forward pass over 8 pairs at the pose's own size
+    // (the pipelines it compiles are the prediction's), recorded and read back without waiting. The pose's readback lands behind it in the queue, and
     // a mapping completes only when the device is polled: right after `predict_async`
     // returns, with no poll in between, the pose cannot be there. (Were `predict_async` to
     // wait for the GPU, it would be.)
-    let big = upload(&rng.uniform_vec(16 * 3 * 192 * 320, -1.0, 1.0), &[16, 3, 192, 320]);
+    let big = upload(&rng.uniform_vec(16 * 3 * 96 * 170, -1.0, 1.0), &[16, 3, 96, 170]);
     let ahead = model.forward_stacked(&big, Mode::Eval).unwrap().rotation.read_async().unwrap();
     let mut pending = model.predict_async(&x1, &x2).unwrap();
     assert!(pending.try_take().is_none(), "the pose was there before any poll: predict_async blocked");
@@ -200,10 +200,10 @@ fn kernels_run_within_webgpu_default_limits() {
         wgpu::Limits::default().max_storage_buffer_binding_size
     );
     let mut rng = rng("portable");
-    let data = rng.uniform_vec(2 * 3 * 64 * 80, -1.0, 1.0);
+    let data = rng.uniform_vec(2 * 3 * 64 * 96, -1.0, 1.0); // the model tests' size: kernels compiled once a run
     let run = |g: &Gpu| {
         let model = RelMobNet::new(g, 9).unwrap();
-        let x = Tensor::from_slice(g, &data, [2, 3, 64, 80]).unwrap().requires_grad_leaf();
+        let x = Tensor::from_slice(g, &data, [2, 3, 64, 96]).unwrap().requires_grad_leaf();
         let out = model.forward_stacked(&x, Mode::Train).unwrap();
         let t = Tensor::from_slice(g, &[0.1; 3], [1, 3]).unwrap();
         let q = Tensor::from_slice(g, &[1.0, 0.0, 0.0, 0.0], [1, 4]).unwrap();

@@ -170,8 +170,10 @@ fn both_images_share_one_set_of_weights() {
     // a backbone weight is the sum of what image 1 and image 2 contribute on their own.
     let mut rng = rng("siamese_sharing");
     let model = fixture_model();
-    let x1 = upload(&rng.uniform_vec(3 * 40 * 48, -1.0, 1.0), &[1, 3, 40, 48]);
-    let x2 = upload(&rng.uniform_vec(3 * 40 * 48, -1.0, 1.0), &[1, 3, 40, 48]);
+    // The fixtures' size: every model test that does not need a size of its own uses it, so
+    // a fresh machine compiles the network's shape-specialised kernels for it once.
+    let x1 = upload(&rng.uniform_vec(3 * 64 * 96, -1.0, 1.0), &[1, 3, 64, 96]);
+    let x2 = upload(&rng.uniform_vec(3 * 64 * 96, -1.0, 1.0), &[1, 3, 64, 96]);
     let t = upload(&[0.3, -0.2, 0.9], &[1, 3]);
     let q = upload(&[0.9, 0.1, -0.3, 0.2], &[1, 4]);
     let weight = model.features.blocks[3].depthwise.conv.weight.clone();
@@ -230,14 +232,14 @@ fn texel_mirrors_change_no_value_of_a_training_step() {
     let cpu = gpu().adapter_info().is_some_and(|i| i.device_type == relmobnet::wgpu::DeviceType::Cpu);
     assert!(!cpu || gpu().texels(), "a CPU adapter reads through texel mirrors by default");
     let mut rng = rng("texel_mirror_step");
-    let images = rng.uniform_vec(4 * 3 * 40 * 48, -1.0, 1.0);
+    let images = rng.uniform_vec(4 * 3 * 64 * 96, -1.0, 1.0); // the fixtures' size (kernels compiled once)
     let run = |texels: bool| {
         let dev = relmobnet::Gpu::new().unwrap();
         dev.set_texels(texels && gpu().texels()).unwrap();
         dev.set_gemm_statistics(false);
         let put = |v: &[f32], dims: &[usize]| Tensor::from_slice(&dev, v, dims.to_vec()).unwrap();
         let mut model = RelMobNet::new(&dev, 7).unwrap();
-        let x = put(&images, &[4, 3, 40, 48]);
+        let x = put(&images, &[4, 3, 64, 96]);
         let out = model.forward_stacked(&x, Mode::Train).unwrap();
         let t = put(&[0.3, -0.2, 0.9, 0.1, 0.5, -0.7], &[2, 3]);
         let q = put(&[0.9, 0.1, -0.3, 0.2, 0.5, 0.5, 0.5, 0.5], &[2, 4]);

@@ -16,7 +16,8 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 }
 
 fn input(seed: u64) -> Tensor {
-    upload(&relmobnet::rng::Rng::new(seed).uniform_vec(2 * 3 * 40 * 56, -1.0, 1.0), &[2, 3, 40, 56])
+    // The model tests' size (kernels_tests/model.rs): its kernels are compiled once a run.
+    upload(&relmobnet::rng::Rng::new(seed).uniform_vec(2 * 3 * 64 * 96, -1.0, 1.0), &[2, 3, 64, 96])
 }
 
 #[test]

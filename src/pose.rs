@@ -167,7 +167,7 @@ pub fn translation_error(predicted: [f64; 3], truth: [f64; 3]) -> f64 {
 
 /// Angle in degrees between two translation directions; NaN when either is zero (a pair
 /// whose cameras do not move apart has no direction to get right: summaries count such
-/// pairs apart, [`crate::eval::median_of_directions`]).
+/// pairs apart).
 pub fn direction_error_deg(predicted: [f64; 3], truth: [f64; 3]) -> f64 {
     let (a, b) = (DVec3::from(predicted), DVec3::from(truth));
     let (na, nb) = (a.length(), b.length());

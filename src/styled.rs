@@ -44,6 +44,7 @@ pub fn evaluate_styles(
         let scene = styled_test_set(cfg.height, style)?;
         let scenes = open_scenes(std::slice::from_ref(&scene))?;
         let set = PairSet::load(&scenes, Split::Test, cfg.height, cfg.max_test_pairs, cfg.test_seed())?;
+        same_pairs(baseline, &set.samples, &scene)?;
         let mut reports = Vec::new();
         for (label, checkpoint) in models {
             let (model, _) = crate::inference::load_model(gpu, checkpoint)?;
@@ -66,6 +67,30 @@ pub fn evaluate_styles(
         blocks.push(StyledBlock { style, scene, reports });
     }
     Ok(blocks)
+}
+
+/// A styled set must hold the original test pairs, in order, with the same poses: the styles
+/// change the look, and the comparison means something only on the same pairs. `original`
+/// is the mean-pose baseline's report on the run's test pairs.
+fn same_pairs(original: &ModelReport, samples: &[crate::data::dataset::Sample], scene: &Path) -> Result<()> {
+    let differs = |what: String| {
+        Err(crate::error::Error::InvalidArgument(format!(
+            "{}: the styled test pairs are not the run's test pairs ({what})",
+            scene.display()
+        )))
+    };
+    if original.results.len() != samples.len() {
+        return differs(format!("{} pairs against {}", samples.len(), original.results.len()));
+    }
+    for (i, (r, s)) in original.results.iter().zip(samples).enumerate() {
+        let rel = PairResult::new("", "", "", &s.rel, [0.0; 3], [1.0, 0.0, 0.0, 0.0]);
+        let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * (1.0 + x.abs()));
+        if r.name1 != s.name1 || r.name2 != s.name2 || !close(&r.t_true, &rel.t_true) || !close(&r.q_true, &rel.q_true)
+        {
+            return differs(format!("pair {i}: {} → {} against {} → {}", s.name1, s.name2, r.name1, r.name2));
+        }
+    }
+    Ok(())
 }
 
 /// The baseline's constant prediction on another set of pairs.
@@ -154,4 +179,48 @@ fn style_examples(out: &Path, original_scene: &Path, blocks: &[StyledBlock]) -> 
     let path = out.join("style_examples.png");
     crate::plots::save_png(&path, &crate::plots::side_by_side(&panels)?)?;
     Ok(Some(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::dataset::Sample;
+    use crate::pose::RelPose;
+
+    fn set(pairs: &[(&str, &str, f64)]) -> Vec<Sample> {
+        pairs
+            .iter()
+            .map(|&(a, b, x)| Sample {
+                scene: 0,
+                image1: 0,
+                image2: 1,
+                name1: a.into(),
+                name2: b.into(),
+                rel: RelPose { translation: glam::DVec3::new(x, 0.0, 0.0), rotation: glam::DQuat::IDENTITY },
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_styled_set_with_other_pairs_or_poses_is_refused() {
+        let original = [("a", "b", 1.0), ("a", "c", 2.0)];
+        let baseline = ModelReport {
+            label: "mean".into(),
+            results: set(&original)
+                .iter()
+                .map(|s| PairResult::new("S", &s.name1, &s.name2, &s.rel, [0.0; 3], [1.0, 0.0, 0.0, 0.0]))
+                .collect(),
+            summaries: vec![],
+            history: vec![],
+            steps: vec![],
+        };
+        let here = Path::new("styled");
+        assert!(same_pairs(&baseline, &set(&original), here).is_ok());
+        for other in
+            [vec![("a", "b", 1.0)], vec![("a", "c", 2.0), ("a", "b", 1.0)], vec![("a", "b", 1.0), ("a", "c", 2.5)]]
+        {
+            let e = same_pairs(&baseline, &set(&other), here).unwrap_err().to_string();
+            assert!(e.contains("styled") && e.contains("not the run's test pairs"), "{e}");
+        }
+    }
 }
