@@ -151,3 +151,57 @@ pub fn write_results_csv(path: &Path, results: &[ClassicalResult]) -> Result<()>
     }
     crate::fs::write_atomically(path, s.as_bytes())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use super::super::Estimate;
+    use crate::pose::RelPose;
+    use glam::{DQuat, DVec3};
+
+    /// A pair that moves along x, solved with a rotation error of `r_deg` about y and a
+    /// direction error of `d_deg` in the x–z plane, or failed.
+    fn result(scene: &str, solved: Option<(f64, f64)>) -> ClassicalResult {
+        let truth = RelPose { translation: DVec3::new(2.0, 0.0, 0.0), rotation: DQuat::IDENTITY };
+        let outcome = match solved {
+            Some((r, d)) => Outcome::Solved(Estimate {
+                rotation: DQuat::from_rotation_y(r.to_radians()),
+                direction: DVec3::new(d.to_radians().cos(), 0.0, d.to_radians().sin()),
+                matches: 40,
+                inliers: 20,
+            }),
+            None => Outcome::Failed { reason: "3 matches (fewer than 5)".into(), matches: 3 },
+        };
+        ClassicalResult::new(scene, "a", "b", truth, outcome)
+    }
+
+    #[test]
+    fn medians_count_failures_at_180_over_all_pairs_and_leave_them_out_over_the_solved() {
+        let rs = vec![
+            result("S", Some((1.0, 10.0))),
+            result("S", Some((4.0, 20.0))),
+            result("S", Some((8.0, 30.0))),
+            result("S", None),
+            result("T", Some((3.0, 5.0))),
+        ];
+        let sums = summarize(&rs);
+        assert_eq!(sums.iter().map(|s| s.scene.as_str()).collect::<Vec<_>>(), ["S", "T", "all"]);
+        let s = &sums[0];
+        assert_eq!((s.pairs, s.solved), (4, 3));
+        assert!((s.failure_share() - 0.25).abs() < 1e-12);
+        // All four: 1, 4, 8, 180 → 6; solved: 1, 4, 8 → 4.
+        assert!((s.median_r_all - 6.0).abs() < 1e-9 && (s.median_r_solved - 4.0).abs() < 1e-9, "{s:?}");
+        assert!((s.median_direction_all - 25.0).abs() < 1e-9 && (s.median_direction_solved - 20.0).abs() < 1e-9);
+        assert!((s.mean_r_all - (1.0 + 4.0 + 8.0 + 180.0) / 4.0).abs() < 1e-9);
+        // Shares of all pairs under 2°, 5°, 10°: 1 of 4, 2 of 4, 3 of 4.
+        assert_eq!(s.r_under, vec![0.25, 0.5, 0.75]);
+        assert_eq!(s.median_inliers, 20.0);
+        let all = &sums[2];
+        assert_eq!((all.pairs, all.solved), (5, 4));
+        assert!((all.median_r_all - 4.0).abs() < 1e-9, "1, 3, 4, 8, 180");
+        let row = all.as_model_row();
+        assert!(row.median_t.is_nan() && row.median_r == all.median_r_all);
+        let table = table_markdown("SIFT + LMedS", &sums);
+        assert!(table.contains("| SIFT + LMedS | S | 4 | 1 (25%) | 6.00 | 4.00 | 25.00 | 20.00 | 20 |"), "{table}");
+    }
+}

@@ -67,7 +67,9 @@ impl Default for Departures {
     fn default() -> Self {
         Departures {
             head_fit: HeadFitPlan::None,
-            head_fit_config: super::head_fit::HeadFitConfig { pairs: 4000, steps: 2000, batch: 64, lr: 1e-3 },
+            // 500 steps of 256 pairs: the same 128 000 pair-visits as 2 000 of 64 in a quarter of
+            // the Adam steps, where Adam over the heads is a fit's largest cost (docs/TRAINING.md).
+            head_fit_config: super::head_fit::HeadFitConfig { pairs: 4000, steps: 500, batch: 256, lr: 1e-3 },
             switch: StageSwitch::Rescale,
             backbone_lr_scale: 1.0,
             warmup_steps: 0,
