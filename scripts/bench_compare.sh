@@ -4,7 +4,8 @@
 # ratio ours ÷ PyTorch (pairs/s) against PyTorch's default NCHW and its best configuration.
 # Run it on a quiet machine (any other load skews both sides).
 #   scripts/bench_compare.sh [ROUNDS] [PYTHON]      (PYTHON: one with torch, torchvision, safetensors)
-# Shapes: 270×480 batch 8 and 135×240 batch 32, as in docs/PERFORMANCE.md.
+# Shapes: 270×480 batch 8 and 135×240 batch 32, as in docs/PERFORMANCE.md, and the main job's
+# own 96×170 batch 8.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-3}
@@ -20,7 +21,7 @@ python=${2:-python3}
 cargo build --release --quiet --bin relmobnet
 out=runs/bench-compare-$(date +%Y%m%d-%H%M%S) # the raw JSON of every run stays here
 mkdir -p "$out"
-shapes=("270 480 8" "135 240 32") # height width batch
+shapes=("270 480 8" "135 240 32" "96 170 8") # height width batch (heights distinct: they name the files)
 # One discarded run per shape first: on a fresh machine the first process's timed step also
 # paid first-use costs (a 90 s step where the next process took 9 s at 480×270 batch 8).
 for shape in "${shapes[@]}"; do
