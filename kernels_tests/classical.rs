@@ -214,6 +214,73 @@ mod estimator {
     }
 
     #[test]
+    fn eval_adds_the_classical_row_on_the_models_pairs_and_epipolar_draws_one_of_them() {
+        // A checkpoint that was never trained is enough: the paths under test are the
+        // commands' own (which pairs, which rows, which files), not the model's accuracy.
+        let scene = crate::train::tiny_scene();
+        let dir = std::env::temp_dir().join(format!("relmobnet-eval-classical-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let checkpoint = dir.join("model.safetensors");
+        let mut model = relmobnet::nn::RelMobNet::new(crate::common::gpu(), 5).unwrap();
+        let info = relmobnet::weights::CheckpointInfo { input_height: Some(32), ..Default::default() };
+        relmobnet::weights::save(&mut model, &checkpoint, &info).unwrap();
+        let bin = || std::process::Command::new(env!("CARGO_BIN_EXE_relmobnet"));
+        let out = dir.join("eval");
+        let run = bin()
+            .args(["eval", "--test-pairs", "6", "--classical", "--weights"])
+            .arg(&checkpoint)
+            .arg("--data")
+            .arg(scene)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let table = std::fs::read_to_string(out.join("results.md")).unwrap();
+        assert!(table.contains("| model |") && table.contains("| SIFT + LMedS (all pairs) |"), "{table}");
+        // The classical rows are the model's pairs, in the same order.
+        let pairs = |file: &str| -> Vec<String> {
+            std::fs::read_to_string(out.join(file))
+                .unwrap()
+                .lines()
+                .skip(1)
+                .map(|l| l.split(',').take(3).collect::<Vec<_>>().join(","))
+                .collect()
+        };
+        let (model_pairs, classical_pairs) = (pairs("predictions_model.csv"), pairs("predictions_classical.csv"));
+        assert_eq!(model_pairs.len(), 6);
+        assert_eq!(model_pairs, classical_pairs, "the baseline ran on the model's test pairs");
+        let figure = dir.join("epipolar.png");
+        let run = bin()
+            .args(["epipolar", "--pair", "2", "--weights"])
+            .arg(&checkpoint)
+            .arg("--data")
+            .arg(scene)
+            .arg("--out")
+            .arg(&figure)
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&run.stdout).into_owned();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        assert!(said.contains("SIFT + LMedS") && said.contains(&figure.display().to_string()), "{said}");
+        let image = image::open(&figure).unwrap();
+        assert_eq!(image.width(), 4 * 64 + 3 * 8, "four panels of the scene's 64-px images");
+        let refused = bin()
+            .args(["epipolar", "--pair", "9999", "--weights"])
+            .arg(&checkpoint)
+            .arg("--data")
+            .arg(scene)
+            .arg("--out")
+            .arg(dir.join("none.png"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&refused.stderr);
+        assert!(!refused.status.success() && err.contains("--pair 9999"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn the_classical_command_writes_its_table() {
         let scene = crate::train::tiny_scene();
         let out = std::env::temp_dir().join(format!("relmobnet-classical-{}", std::process::id()));

@@ -154,8 +154,8 @@ pub fn write_results_csv(path: &Path, results: &[ClassicalResult]) -> Result<()>
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use super::super::Estimate;
+    use super::*;
     use crate::pose::RelPose;
     use glam::{DQuat, DVec3};
 
