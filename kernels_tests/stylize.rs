@@ -136,5 +136,43 @@ fn stylize_restyles_every_test_image_and_keeps_the_labels() {
         &os(&dir.join("x")),
     ]);
     assert!(!ok && log.contains("not a valid safetensors file") && !log.contains("panicked"), "{log}");
+
+    // --height: every image restyled at that height, the width keeping the aspect ratio,
+    // recorded in the manifest; below the minimum side it is refused before any work.
+    let resized = dir.join("styled-h32");
+    let (ok, log) = run(&[
+        &f("--weights"),
+        &os(&weights),
+        &f("--data"),
+        &os(&scene),
+        &f("--out"),
+        &os(&resized),
+        &f("--height"),
+        &f("32"),
+    ]);
+    assert!(ok, "{log}");
+    let width = relmobnet::data::images::resized_width(40, 33, 32) as u32;
+    for frame in &source.test {
+        let b = image::open(resized.join(&frame.name)).unwrap();
+        assert_eq!((b.width(), b.height()), (width, 32), "{}", frame.name);
+    }
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(resized.join("stylize.json")).unwrap()).unwrap();
+    assert_eq!(manifest["height"], 32, "{manifest}");
+    let too_small = relmobnet::data::images::MIN_SIDE - 1;
+    let (ok, log) = run(&[
+        &f("--weights"),
+        &os(&weights),
+        &f("--data"),
+        &os(&scene),
+        &f("--out"),
+        &os(&dir.join("tiny")),
+        &f("--height"),
+        &f(&too_small.to_string()),
+    ]);
+    assert!(
+        !ok && log.contains("below the minimum") && !dir.join("tiny").exists() && !dir.join("tiny.partial").exists(),
+        "{log}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
