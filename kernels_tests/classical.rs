@@ -251,30 +251,25 @@ mod estimator {
         let (model_pairs, classical_pairs) = (pairs("predictions_model.csv"), pairs("predictions_classical.csv"));
         assert_eq!(model_pairs.len(), 6);
         assert_eq!(model_pairs, classical_pairs, "the baseline ran on the model's test pairs");
+        let epipolar = |pair: usize, figure: &Path| {
+            bin()
+                .args(["epipolar", "--pair", &pair.to_string(), "--weights"])
+                .arg(&checkpoint)
+                .arg("--data")
+                .arg(scene)
+                .arg("--out")
+                .arg(figure)
+                .output()
+                .unwrap()
+        };
         let figure = dir.join("epipolar.png");
-        let run = bin()
-            .args(["epipolar", "--pair", "2", "--weights"])
-            .arg(&checkpoint)
-            .arg("--data")
-            .arg(scene)
-            .arg("--out")
-            .arg(&figure)
-            .output()
-            .unwrap();
+        let run = epipolar(2, &figure);
         let said = String::from_utf8_lossy(&run.stdout).into_owned();
         assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
         assert!(said.contains("SIFT + LMedS") && said.contains(&figure.display().to_string()), "{said}");
         let image = image::open(&figure).unwrap();
         assert_eq!(image.width(), 4 * 64 + 3 * 8, "four panels of the scene's 64-px images");
-        let refused = bin()
-            .args(["epipolar", "--pair", "9999", "--weights"])
-            .arg(&checkpoint)
-            .arg("--data")
-            .arg(scene)
-            .arg("--out")
-            .arg(dir.join("none.png"))
-            .output()
-            .unwrap();
+        let refused = epipolar(9999, &dir.join("none.png"));
         let err = String::from_utf8_lossy(&refused.stderr);
         assert!(!refused.status.success() && err.contains("--pair 9999"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();

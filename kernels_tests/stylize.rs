@@ -139,17 +139,21 @@ fn stylize_restyles_every_test_image_and_keeps_the_labels() {
 
     // --height: every image restyled at that height, the width keeping the aspect ratio,
     // recorded in the manifest; below the minimum side it is refused before any work.
+    let at_height = |out: &Path, height: usize| {
+        let args = [
+            f("--weights"),
+            os(&weights),
+            f("--data"),
+            os(&scene),
+            f("--out"),
+            os(out),
+            f("--height"),
+            f(&height.to_string()),
+        ];
+        run(&args.iter().map(|a| a.as_os_str()).collect::<Vec<_>>())
+    };
     let resized = dir.join("styled-h32");
-    let (ok, log) = run(&[
-        &f("--weights"),
-        &os(&weights),
-        &f("--data"),
-        &os(&scene),
-        &f("--out"),
-        &os(&resized),
-        &f("--height"),
-        &f("32"),
-    ]);
+    let (ok, log) = at_height(&resized, 32);
     assert!(ok, "{log}");
     let width = relmobnet::data::images::resized_width(40, 33, 32) as u32;
     for frame in &source.test {
@@ -160,16 +164,7 @@ fn stylize_restyles_every_test_image_and_keeps_the_labels() {
         serde_json::from_str(&std::fs::read_to_string(resized.join("stylize.json")).unwrap()).unwrap();
     assert_eq!(manifest["height"], 32, "{manifest}");
     let too_small = relmobnet::data::images::MIN_SIDE - 1;
-    let (ok, log) = run(&[
-        &f("--weights"),
-        &os(&weights),
-        &f("--data"),
-        &os(&scene),
-        &f("--out"),
-        &os(&dir.join("tiny")),
-        &f("--height"),
-        &f(&too_small.to_string()),
-    ]);
+    let (ok, log) = at_height(&dir.join("tiny"), too_small);
     assert!(
         !ok && log.contains("below the minimum") && !dir.join("tiny").exists() && !dir.join("tiny.partial").exists(),
         "{log}"
