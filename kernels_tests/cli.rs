@@ -262,5 +262,24 @@ fn pretrain_renders_other_squares_runs_both_phases_and_writes_a_backbone_with_it
     let mut m = RelMobNet::new(gpu(), 1).unwrap();
     let report = weights::load(gpu(), &mut m, &out, weights::LoadScope::Backbone).unwrap();
     assert!(report.loaded > 0 && report.converted > 0, "stored as f16: {report:?}");
+    // --resume on the finished recipe: both phases resume at their end, no step runs again,
+    // and the backbone written again is the same tensors.
+    let first = tensors_of(&out);
+    let again = bin()
+        .args(args)
+        .arg("--out")
+        .arg(&out)
+        .arg("--scenes")
+        .arg(root.join("scenes"))
+        .arg("--runs")
+        .arg(root.join("runs"))
+        .arg("--resume")
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&again.stdout).into_owned() + &String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success(), "{log}");
+    assert_eq!(log.matches("resuming").count(), 2, "both phases resumed:\n{log}");
+    assert!(!log.contains("  step "), "a finished phase took steps again:\n{log}");
+    assert!(first == tensors_of(&out), "the resumed recipe wrote another backbone");
     std::fs::remove_dir_all(&root).unwrap();
 }
