@@ -229,18 +229,24 @@ fn pretrain_renders_other_squares_runs_both_phases_and_writes_a_backbone_with_it
     // The recipe at toy size: one generated square, 2 turning steps, 2 + 1 walking steps.
     let args =
         ["pretrain", "--worlds", "1", "--height", "32", "--turn-steps", "2", "--walk-steps", "2", "--test-pairs", "8"];
-    let run = bin()
-        .args(args)
-        .arg("--out")
-        .arg(&out)
-        .arg("--scenes")
-        .arg(root.join("scenes"))
-        .arg("--runs")
-        .arg(root.join("runs"))
-        .output()
-        .unwrap();
-    let log = String::from_utf8_lossy(&run.stdout).into_owned() + &String::from_utf8_lossy(&run.stderr);
-    assert!(run.status.success(), "{log}");
+    let pretrain = |resume: bool| {
+        let mut c = bin();
+        c.args(args)
+            .arg("--out")
+            .arg(&out)
+            .arg("--scenes")
+            .arg(root.join("scenes"))
+            .arg("--runs")
+            .arg(root.join("runs"));
+        if resume {
+            c.arg("--resume");
+        }
+        let run = c.output().unwrap();
+        let log = String::from_utf8_lossy(&run.stdout).into_owned() + &String::from_utf8_lossy(&run.stderr);
+        (run.status.success(), log)
+    };
+    let (ok, log) = pretrain(false);
+    assert!(ok, "{log}");
     for scene in ["turn1-56x32", "walk1-56x32"] {
         assert!(root.join("scenes").join(scene).join("dataset_test.txt").is_file(), "{scene} rendered: {log}");
     }
@@ -265,19 +271,8 @@ fn pretrain_renders_other_squares_runs_both_phases_and_writes_a_backbone_with_it
     // --resume on the finished recipe: both phases resume at their end, no step runs again,
     // and the backbone written again is the same tensors.
     let first = tensors_of(&out);
-    let again = bin()
-        .args(args)
-        .arg("--out")
-        .arg(&out)
-        .arg("--scenes")
-        .arg(root.join("scenes"))
-        .arg("--runs")
-        .arg(root.join("runs"))
-        .arg("--resume")
-        .output()
-        .unwrap();
-    let log = String::from_utf8_lossy(&again.stdout).into_owned() + &String::from_utf8_lossy(&again.stderr);
-    assert!(again.status.success(), "{log}");
+    let (ok, log) = pretrain(true);
+    assert!(ok, "{log}");
     assert_eq!(log.matches("resuming").count(), 2, "both phases resumed:\n{log}");
     assert!(!log.contains("  step "), "a finished phase took steps again:\n{log}");
     assert!(first == tensors_of(&out), "the resumed recipe wrote another backbone");
