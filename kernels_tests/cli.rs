@@ -146,6 +146,10 @@ fn a_run_aborted_at_any_write_point_resumes_to_the_same_weights() {
     let out = train("whole", false, None).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let whole = tensors_of(&runs.join("whole-two-stage/checkpoints/stage2.safetensors"));
+    // The report names the recipe above its table, once.
+    let results = std::fs::read_to_string(runs.join("whole-report/results.md")).unwrap();
+    assert!(results.starts_with("Fine-tuning departures from the paper's procedure: heads fitted"), "{results}");
+    assert_eq!(results.matches("Fine-tuning departures").count(), 1, "{results}");
     // A random step of the 12, and each point around the checkpoints; with the epochs the
     // resumed run must report having finished already.
     let step = 1 + (std::process::id() as usize * 7 + 3) % 12;

@@ -162,10 +162,10 @@ fn non_blocking_readback_completes_when_the_host_polls() {
     let x1 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
     let x2 = upload(&rng.uniform_vec(3 * 96 * 170, -1.0, 1.0), &[1, 3, 96, 170]);
     // Long work queued ahead of the pose: a forward pass over 8 pairs at the pose's own size
-    // (the pipelines it compiles are the prediction's), recorded and read back without waiting. The pose's readback lands behind it in the queue, and
-    // a mapping completes only when the device is polled: right after `predict_async`
-    // returns, with no poll in between, the pose cannot be there. (Were `predict_async` to
-    // wait for the GPU, it would be.)
+    // (the pipelines it compiles are the prediction's), read back without waiting. The pose's
+    // readback lands behind it in the queue, and a mapping completes only when the device is
+    // polled: right after `predict_async` returns, with no poll in between, the pose cannot
+    // be there. (Were `predict_async` to wait for the GPU, it would be.)
     let big = upload(&rng.uniform_vec(16 * 3 * 96 * 170, -1.0, 1.0), &[16, 3, 96, 170]);
     let ahead = model.forward_stacked(&big, Mode::Eval).unwrap().rotation.read_async().unwrap();
     let mut pending = model.predict_async(&x1, &x2).unwrap();

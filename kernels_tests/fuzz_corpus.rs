@@ -25,7 +25,8 @@ fn every_committed_fuzz_input_passes_its_harness() {
 
 #[test]
 fn the_weights_corpus_reaches_the_success_path_and_both_value_checks() {
-    use relmobnet::fuzzing::{check_weights, WeightsScope};
+    use relmobnet::fuzzing::check_weights;
+    use relmobnet::weights::LoadScope as WeightsScope;
     let seed = |name: &str| {
         std::fs::read(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/seeds/weights").join(name)).unwrap()
     };

@@ -11,7 +11,6 @@ use crate::data::colmap::{
     Scale,
 };
 use crate::data::pairs::{parse_plain, parse_rpnet, Pair};
-pub use crate::weights::LoadScope as WeightsScope;
 use crate::weights::{check_file, Checked, Expected, LoadScope};
 
 /// A harness: arbitrary bytes in, a panic only on a broken invariant.

@@ -260,8 +260,8 @@ pub fn worlds_label(worlds: &[u64]) -> String {
     parts.join(", ")
 }
 
-/// The commit of the source tree this binary was built from, "+dirty" when it had changes;
-/// "unknown" outside a git checkout.
+/// The commit the source tree this binary was built from is at when it runs (its git HEAD,
+/// "+dirty" with uncommitted changes to tracked files); "unknown" outside a git checkout.
 fn source_commit() -> String {
     let git = |args: &[&str]| {
         std::process::Command::new("git")

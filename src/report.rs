@@ -22,11 +22,7 @@ pub struct ClassicalReport {
 /// Runs the baseline on test pairs.
 pub fn classical_report(scenes: &[Scene], samples: &[Sample], options: &ClassicalOptions) -> Result<ClassicalReport> {
     let results = classical::evaluate(scenes, samples, options)?;
-    Ok(ClassicalReport {
-        label: format!("SIFT + {}{}", options.method.name(), if options.gates.is_some() { ", gated" } else { "" }),
-        summaries: classical::summarize(&results),
-        results,
-    })
+    Ok(ClassicalReport { label: options.label(), summaries: classical::summarize(&results), results })
 }
 
 /// The mean-pose baseline on the run's test pairs (the same sample the models saw), with
@@ -54,10 +50,11 @@ pub fn mean_pose_report(cfg: &TrainConfig) -> Result<(ModelReport, PairSet, Vec<
     Ok((report, test_set, scene_data))
 }
 
-/// The report folder: tables (Markdown, CSV), predictions, figures. Returns the Markdown
-/// tables and the figures written.
+/// The report folder: tables (Markdown, CSV), predictions, figures. `heading` (a paragraph,
+/// or empty) goes above the tables in results.md. Returns the Markdown and the figures written.
 pub fn write_report(
     out: &Path,
+    heading: &str,
     reports: &[ModelReport],
     classical: Option<&ClassicalReport>,
     units: &str,
@@ -71,7 +68,8 @@ pub fn write_report(
         rows.push((format!("{} (all pairs)", c.label), c.summaries.iter().map(|s| s.as_model_row()).collect()));
         extra_rotation.push((c.label.clone(), c.results.iter().map(|r| r.r_error_deg).collect::<Vec<f64>>()));
     }
-    let mut table = eval::table_markdown(&rows, units);
+    let mut table = if heading.is_empty() { String::new() } else { format!("{heading}\n\n") };
+    table.push_str(&eval::table_markdown(&rows, units));
     if let Some(c) = classical {
         table.push('\n');
         table.push_str(&classical::table_markdown(&c.label, &c.summaries));

@@ -351,10 +351,10 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     reports.push(baseline);
     let classical = classical_row(o, &scene_data, &test_set, &progress)?;
     let out = o.runs.join(format!("{}-report", o.base_name(&scenes)));
-    let (table, mut figures) = report::write_report(&out, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
     // The recipe heads the table: a reader must know which departures from the paper made it.
-    let table = format!("Fine-tuning departures from the paper's procedure: {}.\n\n{table}", cfg.departures.describe());
-    crate::fs::write_atomically(&out.join("results.md"), table.as_bytes())?;
+    let heading = format!("Fine-tuning departures from the paper's procedure: {}.", cfg.departures.describe());
+    let (table, mut figures) =
+        report::write_report(&out, &heading, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
     let styled = match o.data.is_empty() && !o.no_styles {
         true => {
             let blocks =

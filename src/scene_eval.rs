@@ -114,7 +114,7 @@ pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
         true => Some(report::classical_report(&scenes, &set.samples, &classical_options)?),
         false => None,
     };
-    let (table, _) = report::write_report(&args.out, &[model_report], classical.as_ref(), &units, &args.data)?;
+    let (table, _) = report::write_report(&args.out, "", &[model_report], classical.as_ref(), &units, &args.data)?;
     println!(
         "{} test pairs at height {height}, mean loss {loss:.4}, on {}\n\n{table}\nwritten to {}",
         set.samples.len(),

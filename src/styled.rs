@@ -82,11 +82,12 @@ fn same_pairs(original: &ModelReport, samples: &[crate::data::dataset::Sample], 
     if original.results.len() != samples.len() {
         return differs(format!("{} pairs against {}", samples.len(), original.results.len()));
     }
+    // The labels went through the same f64 arithmetic from the same files: equal up to the
+    // last bits, whatever a reordering of that arithmetic might change.
+    let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * (1.0 + x.abs()));
     for (i, (r, s)) in original.results.iter().zip(samples).enumerate() {
-        let rel = PairResult::new("", "", "", &s.rel, [0.0; 3], [1.0, 0.0, 0.0, 0.0]);
-        let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * (1.0 + x.abs()));
-        if r.name1 != s.name1 || r.name2 != s.name2 || !close(&r.t_true, &rel.t_true) || !close(&r.q_true, &rel.q_true)
-        {
+        let (t, q) = (s.rel.translation.to_array(), crate::pose::wxyz(s.rel.rotation));
+        if r.name1 != s.name1 || r.name2 != s.name2 || !close(&r.t_true, &t) || !close(&r.q_true, &q) {
             return differs(format!("pair {i}: {} → {} against {} → {}", s.name1, s.name2, r.name1, r.name2));
         }
     }

@@ -33,7 +33,7 @@ fn devices() -> &'static [Gpu] {
             .ok()
             .and_then(|s| s.parse().ok())
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-            .clamp(1, 4);
+            .clamp(1, MAX_DEVICES);
         let gpus: Vec<Gpu> = (0..count)
             .map(|_| {
                 let gpu = Gpu::new()
@@ -49,8 +49,11 @@ fn devices() -> &'static [Gpu] {
     })
 }
 
+/// At most this many devices, however many test threads.
+const MAX_DEVICES: usize = 4;
+
 /// Running tests per device.
-static HOLDERS: [AtomicUsize; 4] = [const { AtomicUsize::new(0) }; 4];
+static HOLDERS: [AtomicUsize; MAX_DEVICES] = [const { AtomicUsize::new(0) }; MAX_DEVICES];
 
 /// A test thread's hold on one device, released when the thread ends (the harness runs
 /// each test on its own thread).

@@ -96,6 +96,11 @@ impl Gates {
 }
 
 impl ClassicalOptions {
+    /// The baseline's row label: "SIFT + LMedS", ", gated" where the gates are on.
+    pub fn label(&self) -> String {
+        format!("SIFT + {}{}", self.method.name(), if self.gates.is_some() { ", gated" } else { "" })
+    }
+
     /// How the options read in a report's heading.
     pub fn describe(&self) -> String {
         let mut s = format!("SIFT (ratio {}) + {}", self.ratio, self.method.name());

@@ -56,6 +56,7 @@ fn summary_of(scene: &str, rs: &[&ClassicalResult]) -> ClassicalSummary {
     let mut r_all: Vec<f64> = rs.iter().map(|r| r.r_error_deg).collect();
     let mut r_solved: Vec<f64> = solved.iter().map(|r| r.r_error_deg).collect();
     let mut inliers: Vec<f64> = solved.iter().filter_map(|r| r.solved()).map(|e| e.inliers as f64).collect();
+    let (median_direction_all, no_direction) = eval::median_of_directions(rs.iter().map(|r| r.direction_error_deg));
     let n = rs.len().max(1) as f64;
     ClassicalSummary {
         scene: scene.into(),
@@ -64,10 +65,10 @@ fn summary_of(scene: &str, rs: &[&ClassicalResult]) -> ClassicalSummary {
         mean_r_all: r_all.iter().sum::<f64>() / n,
         r_under: R_THRESHOLDS.iter().map(|&t| r_all.iter().filter(|&&x| x <= t).count() as f64 / n).collect(),
         median_r_all: median(&mut r_all),
-        median_direction_all: eval::median_of_directions(rs.iter().map(|r| r.direction_error_deg)).0,
+        median_direction_all,
         median_r_solved: median(&mut r_solved),
         median_direction_solved: eval::median_of_directions(solved.iter().map(|r| r.direction_error_deg)).0,
-        no_direction: eval::median_of_directions(rs.iter().map(|r| r.direction_error_deg)).1,
+        no_direction,
         median_inliers: median(&mut inliers),
     }
 }
