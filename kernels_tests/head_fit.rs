@@ -54,17 +54,64 @@ fn cached_features_are_the_models_pooled_features() {
     }
 }
 
+/// The evaluation runs the backbone once per image and the heads on cached pair features: its
+/// predictions and loss are the pair-by-pair stacked forward's (1e-5 of their scale, as the
+/// features above), pair for pair, over a set whose pairs share frames.
+#[test]
+fn evaluation_by_frames_is_the_pairwise_forward() {
+    let set = tiny_pairs(10);
+    assert!(set.images.len() < 2 * set.samples.len(), "the pairs share no frame: nothing is reused");
+    // The shipped backbone: a random one's pooled features barely differ between images.
+    let mut model = RelMobNet::new(gpu(), 14).unwrap();
+    weights::load(gpu(), &mut model, std::path::Path::new(relmobnet::run::SHIPPED_BACKBONE), LoadScope::Backbone)
+        .unwrap();
+    let (results, loss) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
+    assert_eq!(results.len(), set.samples.len());
+    let idx: Vec<usize> = (0..set.samples.len()).collect();
+    let b = set.batch(&idx, LabelSet::MetricTranslation);
+    let _g = relmobnet::autograd::no_grad();
+    let x = Tensor::from_slice(gpu(), &b.images, b.dims).unwrap();
+    let out = model.forward_stacked(&x, Mode::Eval).unwrap();
+    let (t, q) = (out.translation.to_vec().unwrap(), out.rotation.to_vec().unwrap());
+    let n = set.samples.len();
+    let tt = Tensor::from_slice(gpu(), &b.t, [n, 3]).unwrap();
+    let tq = Tensor::from_slice(gpu(), &b.q, [n, 4]).unwrap();
+    let want_loss =
+        relmobnet::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq).unwrap().to_vec().unwrap()[0] as f64
+            / n as f64;
+    let scale = t.iter().chain(&q).fold(0f32, |a, v| a.max(v.abs())) as f64;
+    // Pairs must differ far beyond the tolerance, or a mix-up of pairs would pass.
+    let spread = (1..n).map(|k| (0..3).map(|i| (t[3 * k + i] - t[i]).abs()).fold(0f32, f32::max)).fold(0f32, f32::max);
+    assert!(spread as f64 > 1e3 * 1e-5 * scale, "predictions differ by {spread} across pairs (scale {scale})");
+    for (k, r) in results.iter().enumerate() {
+        let s = &set.samples[k];
+        assert_eq!((r.name1.as_str(), r.name2.as_str()), (s.name1.as_str(), s.name2.as_str()), "pair {k} out of order");
+        for i in 0..3 {
+            assert!((r.t_pred[i] - t[3 * k + i] as f64).abs() <= 1e-5 * scale, "pair {k} t[{i}]: {:?}", r.t_pred);
+        }
+        // q_pred is normalised (w ≥ 0): a raw error e moves it by at most 2e/‖q‖.
+        let raw = &q[4 * k..4 * k + 4];
+        let norm = raw.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+        let sign = if raw[0] < 0.0 { -1.0 } else { 1.0 };
+        for i in 0..4 {
+            let want = sign * raw[i] as f64 / norm;
+            assert!((r.q_pred[i] - want).abs() <= 2e-5 * scale / norm, "pair {k} q[{i}]: {} vs {want}", r.q_pred[i]);
+        }
+    }
+    assert!((loss - want_loss).abs() <= 1e-5 * want_loss.abs(), "loss {loss} vs {want_loss}");
+}
+
 /// A translation-only fit changes the translation head alone and lowers the loss on its pairs.
 #[test]
 fn a_translation_fit_moves_that_head_alone_and_lowers_the_loss() {
     let set = tiny_pairs(12);
     let mut model = RelMobNet::new(gpu(), 12).unwrap();
     let features = image_features(gpu(), &model, &set, 4).unwrap();
-    let (_, before) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation, 4).unwrap();
+    let (_, before) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
     let (q0, f0, t0) = (values(&mut model, "q_head."), values(&mut model, "features."), values(&mut model, "t_head."));
     let cfg = HeadFitConfig { pairs: 12, steps: 150, batch: 4, lr: 1e-2 };
     fit_heads(gpu(), &mut model, &set, &features, LabelSet::MetricTranslation, FitHeads::Translation, &cfg, 1).unwrap();
-    let (_, after) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation, 4).unwrap();
+    let (_, after) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
     assert_eq!(values(&mut model, "q_head."), q0, "the rotation head moved");
     assert_eq!(values(&mut model, "features."), f0, "the backbone moved");
     assert_ne!(values(&mut model, "t_head."), t0, "the translation head did not move");
@@ -106,7 +153,7 @@ fn a_runs_final_head_fit_changes_its_heads_and_nothing_else() {
         let _ = std::fs::remove_dir_all(&dir);
     }
     let set = tiny_pairs(12);
-    let loss = |m: &RelMobNet| train::evaluate(gpu(), m, &set, LabelSet::MetricTranslation, 4).unwrap().1;
+    let loss = |m: &RelMobNet| train::evaluate(gpu(), m, &set, LabelSet::MetricTranslation).unwrap().1;
     let (plain_loss, fitted_loss) = (loss(&models[0]), loss(&models[1]));
     let [a, b] = &mut models[..] else { unreachable!() };
     let stats = |m: &mut RelMobNet| {

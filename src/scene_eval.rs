@@ -104,7 +104,7 @@ pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
     } else {
         crate::pose::LabelSet::MetricTranslation
     };
-    let (results, loss) = train::evaluate(&gpu, &model, &set, labels, 8)?;
+    let (results, loss) = train::evaluate(&gpu, &model, &set, labels)?;
     let sums = eval::summarize(&results);
     let scene_units = info.translation_units.clone().unwrap_or_else(|| crate::pose::DEFAULT_UNITS.into());
     let units = labels.units(&scene_units).to_string();

@@ -48,7 +48,7 @@ pub fn evaluate_styles(
         let mut reports = Vec::new();
         for (label, checkpoint) in models {
             let (model, _) = crate::inference::load_model(gpu, checkpoint)?;
-            let (results, _) = crate::train::evaluate(gpu, &model, &set, LabelSet::MetricTranslation, cfg.micro_batch)?;
+            let (results, _) = crate::train::evaluate(gpu, &model, &set, LabelSet::MetricTranslation)?;
             reports.push(ModelReport {
                 label: label.clone(),
                 summaries: eval::summarize(&results),

@@ -22,6 +22,8 @@ LPFT = ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "2
 # Every training pair of the built-in scene (28 800): features of all 3 600 frames cost about
 # what 4 000 pairs' (~3 000 frames) do.
 ALL = ["--head-fit", "both", "--head-fit-pairs", "30000", "--head-fit-steps", "2000"]
+# The main job's default fits: the same pair-visits as LPFT's in a quarter of the steps.
+FAST = ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "500", "--head-fit-batch", "256"]
 LEVERS = {
     "paper": [],
     "adam-keep": ["--adam", "keep"],
@@ -39,8 +41,12 @@ LEVERS = {
     "lpft-ends-2k": ["--head-fit", "first+after", "--head-fit-pairs", "2000", "--head-fit-steps", "2000"],
     "lpft-ends-fast": ["--head-fit", "first+after", "--head-fit-pairs", "4000", "--head-fit-steps", "500",
                        "--head-fit-batch", "256"],
-    "lpft-fast": ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "500",
-                  "--head-fit-batch", "256"],
+    "lpft-fast": FAST,
+    "lpft-fast-s2bb0.1": FAST + ["--stage2-backbone-lr-scale", "0.1"],
+    "lpft-fast-s2bb0.3": FAST + ["--stage2-backbone-lr-scale", "0.3"],
+    "lpft-fast-wise0.5": FAST + ["--wise", "0.5"],
+    "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],
+    "lpft-fast-warm16": FAST + ["--warmup", "16"],
     "lpft-all": ALL,
     "lpft-all-refit": ALL + ["--switch", "refit"],
     "lpft-all-bb0.3": ALL + ["--backbone-lr-scale", "0.3"],

@@ -168,6 +168,10 @@ def add_arguments(ap):
     ap.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate of the heads (and backbone)")
     ap.add_argument("--stage2-lr", type=float, help="Adam's learning rate in stage 2 (default --lr, the paper's)")
     ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="the backbone's rate as a share of the heads'")
+    ap.add_argument("--stage2-backbone-lr-scale", type=float, help="the backbone's share of the heads' rate in "
+                    "stage 2 (default --backbone-lr-scale)")
+    ap.add_argument("--wise", type=float, help="before the final head fit, move the backbone back toward its start: "
+                    "w0 + ALPHA·(w - w0) (weight-space ensembling, WiSE-FT: Wortsman et al., CVPR 2022)")
     ap.add_argument("--freeze-blocks", type=int, default=0, help="features[0..K] take no steps (their batch norms "
                     "still normalise by batch statistics in training)")
     ap.add_argument("--l2sp", type=float, default=0.0, help="weight of the penalty (alpha/2)·||w - w0||² toward the "
@@ -222,21 +226,22 @@ def start_heads(model, a, train, first_t):
             model.t_head[2].bias.mul_(back)
 
 
-def optimizer(model, a, lr):
+def optimizer(model, a, lr, scale=None):
     frozen = {f"features.{k}." for k in range(a.freeze_blocks)}
     backbone = [p for n, p in model.named_parameters()
                 if n.startswith("features.") and not any(n.startswith(f) for f in frozen)]
     for n, p in model.named_parameters():
         p.requires_grad_(not any(n.startswith(f) for f in frozen))
     heads = [p for n, p in model.named_parameters() if not n.startswith("features.")]
+    scale = a.backbone_lr_scale if scale is None else scale
     groups = [{"params": heads, "lr": lr, "base": lr},
-              {"params": backbone, "lr": lr * a.backbone_lr_scale, "base": lr * a.backbone_lr_scale}]
+              {"params": backbone, "lr": lr * scale, "base": lr * scale}]
     return torch.optim.Adam(groups, lr=lr)
 
 
-def set_stage_lr(opt, a, lr):
+def set_stage_lr(opt, a, lr, scale):
     opt.param_groups[0]["base"] = lr
-    opt.param_groups[1]["base"] = lr * a.backbone_lr_scale
+    opt.param_groups[1]["base"] = lr * scale
 
 
 def warm(opt, a, step):
@@ -327,9 +332,10 @@ def main():
                     model.t_head[2].weight.mul_(scale)
                     model.t_head[2].bias.mul_(scale)
             lr = a.stage2_lr if a.stage2_lr is not None else a.lr
+            scale = a.stage2_backbone_lr_scale if a.stage2_backbone_lr_scale is not None else a.backbone_lr_scale
             if a.adam == "reset":
-                opt = optimizer(model, a, lr)
-            set_stage_lr(opt, a, lr)
+                opt = optimizer(model, a, lr, scale)
+            set_stage_lr(opt, a, lr, scale)
         if a.head_fit in ("before", "both") or (a.head_fit == "first+after" and si == 0):
             loss = head_fit(model, a, train, fit_set, fit_labels)
             print(f"stage {stage}: heads fitted on frozen features (loss {loss:.4f})")
@@ -359,6 +365,12 @@ def main():
             if step % a.eval_every == 0 or step == steps:
                 report(model, stage, step, running)
                 running = []
+    if a.wise is not None:
+        with torch.no_grad():
+            for n, p in model.named_parameters():
+                if n in start:
+                    p.copy_(start[n] + a.wise * (p - start[n]))
+        report(model, stages[-1][0], 0, [], f"wise-{a.wise}")
     if a.head_fit in ("after", "both", "first+after"):
         last_labels = fit_set.t if stages[-1][0] == 2 else fit_set.unit_t
         loss = head_fit(model, a, train, fit_set, last_labels)

@@ -5,35 +5,49 @@ use crate::data::dataset::PairSet;
 use crate::error::Result;
 use crate::eval::PairResult;
 use crate::gpu::Gpu;
-use crate::nn::{Mode, RelMobNet};
+use crate::nn::{Mode, RelMobNet, FEATURES};
 use crate::pose::LabelSet;
 use crate::tensor::Tensor;
+use crate::train::head_fit;
 
 /// Runs the model over a pair set in evaluation mode: per-pair results and the mean loss
-/// against `labels` (the loss kernel's, as in training).
-pub fn evaluate(
+/// against `labels` (the loss kernel's, as in training). The backbone runs once per image,
+/// not once per pair side ([`head_fit::image_features`]): in evaluation mode an image's
+/// features do not depend on its batch, and a test set's pairs share their frames (500 of the
+/// built-in scene's pairs use 494 frames, where a pair-by-pair pass runs 1 000 images).
+/// The heads then run on [`HEAD_BATCH`] pairs of cached features at a time.
+pub fn evaluate(gpu: &Gpu, model: &RelMobNet, set: &PairSet, labels: LabelSet) -> Result<(Vec<PairResult>, f64)> {
+    let features = head_fit::image_features(gpu, model, set, head_fit::FEATURE_BATCH)?;
+    evaluate_features(gpu, model, set, &features, labels)
+}
+
+/// Pairs the heads take at once in an evaluation: two [n, 1 920] · [1 920, 1 024] GEMMs, with
+/// one readback a batch.
+pub const HEAD_BATCH: usize = 256;
+
+/// [`evaluate`] on the per-image `features` of `set` ([`head_fit::image_features`]).
+pub fn evaluate_features(
     gpu: &Gpu,
     model: &RelMobNet,
     set: &PairSet,
+    features: &[f32],
     labels: LabelSet,
-    batch: usize,
 ) -> Result<(Vec<PairResult>, f64)> {
     let _g = crate::autograd::no_grad();
     let mut results = Vec::with_capacity(set.samples.len());
     let mut total_loss = 0.0;
     let idx: Vec<usize> = (0..set.samples.len()).collect();
-    for chunk in idx.chunks(batch.max(1)) {
-        let b = set.batch(chunk, labels);
-        let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
-        let tt = Tensor::from_slice(gpu, &b.t, [chunk.len(), 3])?;
-        let tq = Tensor::from_slice(gpu, &b.q, [chunk.len(), 4])?;
-        let out = model.forward_stacked(&x, Mode::Eval)?;
-        let loss = crate::ops::loss::pose_loss(&out.translation, &out.rotation, &tt, &tq)?;
-        // One readback a batch: [t of every pair | q of every pair | the batch's loss].
+    for chunk in idx.chunks(HEAD_BATCH) {
+        let (x, t, q) = head_fit::pair_batch(set, features, chunk, labels)?;
         let n = chunk.len();
+        let x = Tensor::from_slice(gpu, &x, [n, 2 * FEATURES])?;
+        let (tt, tq) = (Tensor::from_slice(gpu, &t, [n, 3])?, Tensor::from_slice(gpu, &q, [n, 4])?);
+        let (translation, rotation) = model.heads_forward(&x)?;
+        let loss = crate::ops::loss::pose_loss(&translation, &rotation, &tt, &tq)?;
+        // One readback a batch: [t of every pair | q of every pair | the batch's loss].
         let flat = crate::ops::layout::concat_batch(&[
-            &out.translation.reshape([3 * n])?,
-            &out.rotation.reshape([4 * n])?,
+            &translation.reshape([3 * n])?,
+            &rotation.reshape([4 * n])?,
             &loss.reshape([1])?,
         ])?;
         let values: Vec<f32> = flat.to_vec()?;

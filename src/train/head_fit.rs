@@ -169,7 +169,7 @@ pub fn fit_heads(
     let mut tail = Vec::new();
     for step in 0..cfg.steps {
         let idx = order.next(cfg.batch);
-        let (x, t, q) = pair_batch(set, features, &idx, labels);
+        let (x, t, q) = pair_batch(set, features, &idx, labels)?;
         let n = idx.len();
         let x = Tensor::from_slice(gpu, &x, [n, 2 * FEATURES])?;
         let (tt, tq) = (Tensor::from_slice(gpu, &t, [n, 3])?, Tensor::from_slice(gpu, &q, [n, 4])?);
@@ -194,8 +194,15 @@ pub fn fit_heads(
     Ok(mean)
 }
 
-/// The cached features of pairs `idx` side by side ([f(image 1), f(image 2)]) and their labels.
-fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+/// The cached features of pairs `idx` side by side ([f(image 1), f(image 2)]) and their labels;
+/// an error where `features` is not `FEATURES` values for each of the set's images.
+pub(crate) fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> Result<PairFeatures> {
+    if features.len() != set.images.len() * FEATURES {
+        return Err(Error::shape(
+            "pair features",
+            format!("{} cached features for {} images of {FEATURES}", features.len(), set.images.len()),
+        ));
+    }
     let (mut x, mut t, mut q) = (Vec::new(), Vec::new(), Vec::new());
     let of = |image: usize| &features[image * FEATURES..(image + 1) * FEATURES];
     for &i in idx {
@@ -206,8 +213,11 @@ fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) 
         t.extend_from_slice(&lt);
         q.extend_from_slice(&lq);
     }
-    (x, t, q)
+    Ok((x, t, q))
 }
+
+/// A batch of pair features [n, 2·FEATURES] with its translation [n, 3] and rotation [n, 4] labels.
+pub(crate) type PairFeatures = (Vec<f32>, Vec<f32>, Vec<f32>);
 
 /// Epochs of seeded shuffles, dealt out in batches (a batch never straddles two epochs).
 struct PairOrder {

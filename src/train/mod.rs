@@ -108,7 +108,7 @@ pub fn train_observed(
     if final_results.is_empty() {
         // Resumed a finished run: evaluate its final checkpoint.
         weights::load(gpu, &mut run.trainer.model, &final_checkpoint, LoadScope::Full)?;
-        final_results = evaluate(gpu, &run.trainer.model, &run.test_set, last.labels, cfg.micro_batch)?.0;
+        final_results = evaluate(gpu, &run.trainer.model, &run.test_set, last.labels)?.0;
     }
     let summaries = eval::summarize(&final_results);
     Ok(TrainOutcome {
@@ -289,7 +289,7 @@ impl Run<'_> {
         if let Some(done) = &self.last_eval {
             return Ok(done.clone());
         }
-        let done = evaluate(self.gpu, &self.trainer.model, &self.test_set, stage.labels, self.cfg.micro_batch)?;
+        let done = evaluate(self.gpu, &self.trainer.model, &self.test_set, stage.labels)?;
         self.last_eval = Some(done.clone());
         Ok(done)
     }
