@@ -37,3 +37,4 @@ mod stylize;
 mod synth;
 mod train;
 mod weights;
+mod wise;

@@ -168,6 +168,10 @@ pub struct RecipeOptions {
     /// Steps of linear learning-rate warm-up at each stage start.
     #[arg(long)]
     pub warmup: Option<usize>,
+    /// Before the final head fit, move the backbone to w0 + ALPHA·(w − w0) toward the one the
+    /// run started from (WiSE-FT; 1: as fine-tuned, the paper's).
+    #[arg(long, value_name = "ALPHA")]
+    pub wise: Option<f64>,
 }
 
 impl RecipeOptions {
@@ -192,6 +196,9 @@ impl RecipeOptions {
         d.head_fit_config.batch = self.head_fit_batch.unwrap_or(d.head_fit_config.batch);
         d.backbone_lr_scale = self.backbone_lr_scale.unwrap_or(d.backbone_lr_scale);
         d.warmup_steps = self.warmup.unwrap_or(d.warmup_steps);
+        if let Some(alpha) = self.wise {
+            d.wise = (alpha != 1.0).then_some(alpha);
+        }
         d
     }
 }

@@ -45,6 +45,8 @@ LEVERS = {
     "lpft-fast-s2bb0.1": FAST + ["--stage2-backbone-lr-scale", "0.1"],
     "lpft-fast-s2bb0.3": FAST + ["--stage2-backbone-lr-scale", "0.3"],
     "lpft-fast-wise0.5": FAST + ["--wise", "0.5"],
+    # One fine-tuning, four final fits: alpha 1 is lpft-fast itself.
+    "lpft-fast-wise": FAST + ["--wise", "0.3,0.5,0.7,1"],
     "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],
     "lpft-fast-warm16": FAST + ["--warmup", "16"],
     "lpft-all": ALL,
@@ -73,15 +75,24 @@ def table(out, levers, seeds):
     print("| lever | t ratio per seed | mean t | R ratio per seed | mean R |")
     print("|---|---|---:|---|---:|")
     for lever in levers:
-        finals = [rows(f"{out}/{lever}-s{s}.json") for s in seeds]
-        finals = [r[-1] for r in finals if r]
-        if not finals:
-            continue
-        t = [f["t_ratio"] for f in finals]
-        r = [f["r_ratio"] for f in finals]
-        sd = lambda v: f" (sd {statistics.stdev(v):.2f})" if len(v) > 1 else ""
-        print(f"| {lever} | {' / '.join(f'{v:.2f}' for v in t)} | {statistics.mean(t):.2f}{sd(t)} "
-              f"| {' / '.join(f'{v:.2f}' for v in r)} | {statistics.mean(r):.2f}{sd(r)} |")
+        runs = [rows(f"{out}/{lever}-s{s}.json") for s in seeds]
+        alphas = sorted({r["wise"] for run in runs for r in run if "wise" in r})
+        for alpha in alphas or [None]:
+            if alpha is None:
+                finals = [run[-1] for run in runs if run]
+            else:
+                finals = [[r for r in run if r.get("wise") == alpha and r["phase"] == "final-head-fit"] for run in runs]
+                finals = [f[-1] for f in finals if f]
+            if finals:
+                table_row(lever if alpha is None else f"{lever} (alpha {alpha:g})", finals)
+
+
+def table_row(lever, finals):
+    t = [f["t_ratio"] for f in finals]
+    r = [f["r_ratio"] for f in finals]
+    sd = lambda v: f" (sd {statistics.stdev(v):.2f})" if len(v) > 1 else ""
+    print(f"| {lever} | {' / '.join(f'{v:.2f}' for v in t)} | {statistics.mean(t):.2f}{sd(t)} "
+          f"| {' / '.join(f'{v:.2f}' for v in r)} | {statistics.mean(r):.2f}{sd(r)} |")
 
 
 def main():

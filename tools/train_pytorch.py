@@ -170,8 +170,9 @@ def add_arguments(ap):
     ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="the backbone's rate as a share of the heads'")
     ap.add_argument("--stage2-backbone-lr-scale", type=float, help="the backbone's share of the heads' rate in "
                     "stage 2 (default --backbone-lr-scale)")
-    ap.add_argument("--wise", type=float, help="before the final head fit, move the backbone back toward its start: "
-                    "w0 + ALPHA·(w - w0) (weight-space ensembling, WiSE-FT: Wortsman et al., CVPR 2022)")
+    ap.add_argument("--wise", help="before the final head fit, move the backbone back toward its start: "
+                    "w0 + ALPHA·(w - w0) (weight-space ensembling, WiSE-FT: Wortsman et al., CVPR 2022); a "
+                    "comma-separated list fits and reports each ALPHA from the same fine-tuned model")
     ap.add_argument("--freeze-blocks", type=int, default=0, help="features[0..K] take no steps (their batch norms "
                     "still normalise by batch statistics in training)")
     ap.add_argument("--l2sp", type=float, default=0.0, help="weight of the penalty (alpha/2)·||w - w0||² toward the "
@@ -259,6 +260,7 @@ class Reporter:
         self.a, self.train, self.test, self.baseline = a, train, test, baseline
         self.out = open(a.json_out, "w") if a.json_out else None
         self.start = time.time()
+        self.wise = None  # the WiSE-FT alpha of the rows being reported
         if self.out:
             # The run's own record of how it was made (weights/export_backbone.py reads it).
             self.out.write(json.dumps({"phase": "config", "argv": sys.argv[1:], "args": vars(a),
@@ -279,6 +281,8 @@ class Reporter:
                "train_loss": float(np.mean(running)) if running else float("nan"), "median_t": mt,
                "median_r_deg": mr, "baseline_t": self.baseline[0], "baseline_r_deg": self.baseline[1],
                "t_ratio": mt / self.baseline[0], "r_ratio": mr / self.baseline[1], "seconds": time.time() - self.start}
+        if self.wise is not None:
+            row["wise"] = self.wise
         print(json.dumps(row), flush=True)
         if self.out:
             self.out.write(json.dumps(row) + "\n")
@@ -290,6 +294,14 @@ def head_fit(model, a, train, fit_set, labels, heads=("t", "q")):
     the training pairs, the same sample)."""
     recalibrate(model, train, a.batch, a.recalibrate_pairs, a.seed)
     return fit_heads(model, fit_set, labels, a.head_fit_steps, a.head_fit_batch, a.lr, heads, a.seed)
+
+
+def final_head_fit(model, a, train, fit_set, stages, report):
+    if a.head_fit in ("after", "both", "first+after"):
+        last_labels = fit_set.t if stages[-1][0] == 2 else fit_set.unit_t
+        loss = head_fit(model, a, train, fit_set, last_labels)
+        print(f"final: heads fitted on the final frozen features (loss {loss:.4f})")
+        report(model, stages[-1][0], 0, [], "final-head-fit")
 
 
 def main():
@@ -365,17 +377,17 @@ def main():
             if step % a.eval_every == 0 or step == steps:
                 report(model, stage, step, running)
                 running = []
-    if a.wise is not None:
-        with torch.no_grad():
-            for n, p in model.named_parameters():
-                if n in start:
-                    p.copy_(start[n] + a.wise * (p - start[n]))
-        report(model, stages[-1][0], 0, [], f"wise-{a.wise}")
-    if a.head_fit in ("after", "both", "first+after"):
-        last_labels = fit_set.t if stages[-1][0] == 2 else fit_set.unit_t
-        loss = head_fit(model, a, train, fit_set, last_labels)
-        print(f"final: heads fitted on the final frozen features (loss {loss:.4f})")
-        report(model, stages[-1][0], 0, [], "final-head-fit")
+    fine_tuned = {k: v.clone() for k, v in model.state_dict().items()}
+    for alpha in [float(v) for v in a.wise.split(",")] if a.wise else [None]:
+        model.load_state_dict(fine_tuned)
+        if alpha is not None:
+            with torch.no_grad():
+                for n, p in model.named_parameters():
+                    if n in start:
+                        p.copy_(start[n] + alpha * (p - start[n]))
+            report.wise = alpha
+            report(model, stages[-1][0], 0, [], "wise")
+        final_head_fit(model, a, train, fit_set, stages, report)
     if a.save:
         recalibrate(model, train, a.batch, a.recalibrate_pairs, a.seed)
         torch.save(model.state_dict(), a.save)

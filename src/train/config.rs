@@ -61,6 +61,10 @@ pub struct Departures {
     pub backbone_lr_scale: f64,
     /// Steps of linear learning-rate warm-up at each stage start (0: none).
     pub warmup_steps: usize,
+    /// Before the final head fit, the backbone moved to w0 + α·(w − w0) toward the one the
+    /// run started from (WiSE-FT, [`super::wise`]); `None`: kept as fine-tuned.
+    #[serde(default)]
+    pub wise: Option<f64>,
 }
 
 impl Default for Departures {
@@ -73,6 +77,7 @@ impl Default for Departures {
             switch: StageSwitch::Rescale,
             backbone_lr_scale: 1.0,
             warmup_steps: 0,
+            wise: None,
         }
     }
 }
@@ -93,6 +98,7 @@ impl Departures {
             && self.switch == StageSwitch::Rescale
             && self.backbone_lr_scale == 1.0
             && self.warmup_steps == 0
+            && self.wise.is_none()
     }
 
     /// Every departure in words, for reports ("none" for the paper's procedure).
@@ -120,6 +126,11 @@ impl Departures {
         if self.warmup_steps > 0 {
             parts.push(format!("{}-step linear warm-up at each stage start", self.warmup_steps));
         }
+        if let Some(alpha) = self.wise {
+            parts.push(format!(
+                "backbone moved back toward the pretrained one before the final fit, w0 + {alpha}·(w − w0) (WiSE-FT)"
+            ));
+        }
         if parts.is_empty() {
             "none (the paper's procedure)".into()
         } else {
@@ -133,6 +144,16 @@ impl Departures {
                 "--backbone-lr-scale must be ≥ 0 (got {})",
                 self.backbone_lr_scale
             )));
+        }
+        if let Some(alpha) = self.wise {
+            if !(0.0..=1.0).contains(&alpha) {
+                return Err(Error::InvalidArgument(format!("--wise must be within 0 and 1 (got {alpha})")));
+            }
+            if !self.head_fit.after() {
+                return Err(Error::InvalidArgument(
+                    "--wise moves the backbone before the final head fit: it needs one (--head-fit after, both or first-and-last)".into(),
+                ));
+            }
         }
         if self.head_fit != HeadFitPlan::None || self.switch == StageSwitch::Refit {
             self.head_fit_config.validate()?;

@@ -16,6 +16,7 @@ mod prepare;
 pub mod progress;
 pub mod schedule;
 pub mod step;
+pub mod wise;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -356,6 +357,16 @@ impl Run<'_> {
     fn finish_stage(&mut self, si: usize, stage: &Stage, progress: &Progress) -> Result<Vec<PairResult>> {
         self.recalibrate(stage, progress)?;
         let last = si + 1 == self.cfg.stages().len();
+        if let (true, Some(alpha)) = (last, self.cfg.departures.wise) {
+            let mut start = wise::starting_model(self.gpu, &self.cfg)?;
+            let moved = wise::interpolate_backbone(&mut self.trainer.model, &mut start, alpha)?;
+            self.stats_fresh = false;
+            self.last_eval = None;
+            progress.line(&format!(
+                "stage {}: backbone moved back toward its start (WiSE-FT, alpha {alpha}: {moved} tensors)",
+                stage.id
+            ));
+        }
         if last && self.cfg.departures.head_fit.after() {
             self.fit_heads(stage, FitHeads::Both, progress)?;
         }
