@@ -150,33 +150,42 @@ fn a_run_aborted_at_any_write_point_resumes_to_the_same_weights() {
     let results = std::fs::read_to_string(runs.join("whole-report/results.md")).unwrap();
     assert!(results.starts_with("Fine-tuning departures from the paper's procedure: heads fitted"), "{results}");
     assert_eq!(results.matches("Fine-tuning departures").count(), 1, "{results}");
-    // A random step of the 12, and each point around the checkpoints; with the epochs the
-    // resumed run must report having finished already.
-    let step = 1 + (std::process::id() as usize * 7 + 3) % 12;
-    eprintln!("aborting at step {step}");
-    let after_step = match (step - 1) / 3 {
-        0 => None,
-        3 => Some("at stage 2 after 0 epochs".to_string()),
-        e => Some(format!("at stage 1 after {e} epochs")),
-    };
+    // Every write point (the steps are covered one by one in-process: train.rs), with the
+    // epoch the resumed run must report having finished, and the folder of the temporary file
+    // a "-temp" point leaves behind (checkpoints 1-3: stage 1's epochs, 4: its end, 5, 6: stage 2's).
     let cases = [
-        (format!("step:{step}"), after_step),
-        ("checkpoint-temp:2".to_string(), Some("at stage 1 after 1 epochs".to_string())),
-        ("checkpoint-renamed:2".to_string(), Some("at stage 1 after 2 epochs".to_string())),
-        ("checkpoint-pruned:3".to_string(), Some("at stage 1 after 3 epochs".to_string())),
+        ("checkpoint-temp:2", "at stage 1 after 1 epochs", Some("checkpoints")),
+        ("checkpoint-renamed:2", "at stage 1 after 2 epochs", None),
+        ("checkpoint-pruned:3", "at stage 1 after 3 epochs", None),
+        ("stage-checkpoint-temp:1", "at stage 1 after 3 epochs", Some("checkpoints")),
+        ("predictions-temp:2", "at stage 2 after 1 epochs", Some("")),
     ];
-    for (i, (spec, expected)) in cases.iter().enumerate() {
+    let covered: Vec<&str> = cases.iter().map(|c| c.0.split(':').next().unwrap()).collect();
+    for point in relmobnet::train::fail::POINTS.iter().filter(|p| **p != "step") {
+        assert!(covered.contains(point), "crash point {point} is not covered");
+    }
+    let temporaries = |dir: &std::path::Path| {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|f| f.contains(".tmp"))
+            .count()
+    };
+    for (i, &(spec, said, temp_in)) in cases.iter().enumerate() {
         let name = format!("abort{i}");
-        let out = train(&name, false, Some(spec.clone())).output().unwrap();
+        let out = train(&name, false, Some(spec.to_string())).output().unwrap();
         assert_eq!(out.status.signal(), Some(6), "{spec}: the run was not aborted ({:?})", out.status);
+        let (point, n) = spec.split_once(':').unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(&format!("aborting at {point} #{n}")), "{spec}: no abort message:\n{stderr}");
+        let dir = runs.join(format!("{name}-two-stage"));
+        if let Some(sub) = temp_in {
+            assert_eq!(temporaries(&dir.join(sub)), 1, "{spec}: the abort left no temporary file in {sub:?}");
+        }
         let out = train(&name, true, None).output().unwrap();
         let log = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{spec}: resume failed: {log}");
-        match expected {
-            None => assert!(!log.contains("resuming"), "{spec}: nothing was finished, nothing to resume:\n{log}"),
-            Some(said) => assert!(log.contains(said.as_str()), "{spec}: the resumed run should start {said}:\n{log}"),
-        }
-        let dir = runs.join(format!("{name}-two-stage"));
+        assert!(log.contains(said), "{spec}: the resumed run should start {said}:\n{log}");
         let resumed = tensors_of(&dir.join("checkpoints/stage2.safetensors"));
         assert_eq!(resumed.len(), whole.len());
         for ((n, a), (_, b)) in whole.iter().zip(&resumed) {
@@ -187,10 +196,11 @@ fn a_run_aborted_at_any_write_point_resumes_to_the_same_weights() {
             5,
             "{spec}: metrics.csv has a header and the 4 epochs"
         );
-        for e in std::fs::read_dir(dir.join("checkpoints")).unwrap() {
-            let file = e.unwrap().file_name().to_string_lossy().into_owned();
-            assert!(!file.contains(".tmp"), "{spec}: left behind: {file}");
-        }
+        assert_eq!(
+            temporaries(&dir.join("checkpoints")) + temporaries(&dir),
+            0,
+            "{spec}: a temporary file left behind"
+        );
     }
     std::fs::remove_dir_all(&runs).unwrap();
 }

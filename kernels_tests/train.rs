@@ -162,6 +162,32 @@ fn two_stage_training_starts_stage_two_from_stage_one_and_lowers_the_loss() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A run stopped after each of its steps in turn (as a kill after the step's submit would stop
+/// it), then resumed, skips exactly the epochs it had saved and ends with the uninterrupted
+/// run's weights: every step of 1 + 1 epochs of 3, the stage switch included.
+#[test]
+fn a_run_stopped_after_any_step_resumes_to_the_same_weights() {
+    let cfg = tiny_config("every-step", Schedule::TwoStage, 1, 1);
+    let whole = run_dir("every-step-whole");
+    assert_eq!(steps_of(&cfg, &whole, false), 6, "1 + 1 epochs of 3 steps");
+    let want = checkpoint_values(&whole.join("checkpoints/stage2.safetensors"));
+    for step in 1..=6 {
+        let dir = run_dir(&format!("every-step-{step}"));
+        let e = interrupted(&cfg, &dir, false, step);
+        assert!(matches!(e, relmobnet::Error::Interrupted(_)), "step {step}: {e}");
+        // An epoch is saved after its last step's record: stopping at step 3 loses epoch 1.
+        let saved_epochs = (step - 1) / 3;
+        assert_eq!(steps_of(&cfg, &dir, true), 6 - 3 * saved_epochs, "stopped after step {step}");
+        let got = checkpoint_values(&dir.join("checkpoints/stage2.safetensors"));
+        assert_eq!(got.len(), want.len());
+        for ((name, a), (_, b)) in want.iter().zip(&got) {
+            assert!(a == b, "stopped after step {step}: {name} differs after resuming");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let _ = std::fs::remove_dir_all(&whole);
+}
+
 #[test]
 fn a_run_interrupted_mid_epoch_and_resumed_ends_with_the_same_weights() {
     let cfg = tiny_config("resume", Schedule::TwoStage, 2, 1);

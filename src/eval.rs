@@ -201,6 +201,11 @@ pub fn mean_pose(train: &[RelPose]) -> RelPose {
 
 /// Per-pair predictions and errors as CSV.
 pub fn write_predictions_csv(path: &Path, results: &[PairResult]) -> Result<()> {
+    crate::fs::write_atomically(path, predictions_csv(results).as_bytes())
+}
+
+/// The text of [`write_predictions_csv`].
+pub fn predictions_csv(results: &[PairResult]) -> String {
     let mut s = String::from("scene,image1,image2,t_x,t_y,t_z,q_w,q_x,q_y,q_z,pred_t_x,pred_t_y,pred_t_z,pred_q_w,pred_q_x,pred_q_y,pred_q_z,t_error,r_error_deg,direction_error_deg\n");
     for r in results {
         let nums: Vec<String> = r
@@ -214,7 +219,7 @@ pub fn write_predictions_csv(path: &Path, results: &[PairResult]) -> Result<()> 
             .collect();
         let _ = writeln!(s, "{},{},{},{}", r.scene, r.name1, r.name2, nums.join(","));
     }
-    crate::fs::write_atomically(path, s.as_bytes())
+    s
 }
 
 /// A results table with one row per (model, scene): Markdown. A NaN translation figure

@@ -387,8 +387,18 @@ fn write_f16(
 
 /// Saves `model` to `path` (atomically) with its checkpoint metadata.
 pub fn save(model: &mut dyn Module, path: &Path, info: &CheckpointInfo) -> Result<()> {
+    save_then(model, path, info, || {})
+}
+
+/// [`save`], calling `before_rename` once the temporary file is complete (a crash point).
+pub fn save_then(
+    model: &mut dyn Module,
+    path: &Path,
+    info: &CheckpointInfo,
+    before_rename: impl FnOnce(),
+) -> Result<()> {
     let bytes = serialize(&state_bytes(model)?, info.to_metadata())?;
-    crate::fs::write_atomically(path, &bytes)
+    crate::fs::write_atomically_then(path, &bytes, before_rename)
 }
 
 #[cfg(test)]

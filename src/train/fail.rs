@@ -10,10 +10,15 @@ use crate::error::{Error, Result};
 /// Environment variable the command line reads to arm a crash point (tests only).
 pub const FAIL_AT_ENV: &str = "RELMOBNET_FAIL_AT";
 
-/// The points, in the order a run reaches them around each checkpoint.
-pub const POINTS: [&str; 4] = [
+/// The points: a step, a stage's end (its weights and predictions, before the training
+/// checkpoint), and the training checkpoint after each epoch and stage end, in that order.
+pub const POINTS: [&str; 6] = [
     // An optimizer step was recorded and submitted.
     "step",
+    // At a stage's end: its final weights are in their temporary file, not yet renamed.
+    "stage-checkpoint-temp",
+    // At a stage's end: its predictions are in their temporary file, not yet renamed.
+    "predictions-temp",
     // A checkpoint's bytes are in its temporary file (fsynced), not yet renamed.
     "checkpoint-temp",
     // The checkpoint is in place; older ones are not yet removed.

@@ -379,8 +379,14 @@ impl Run<'_> {
             stage.id, test_loss, all.median_t, all.median_r
         ));
         let info = checkpoint_info(cfg, stage);
-        weights::save(&mut self.trainer.model, &self.dir.stage_checkpoint(stage.id), &info)?;
-        eval::write_predictions_csv(&self.dir.predictions(stage.id), &results)?;
+        let model = &mut self.trainer.model;
+        weights::save_then(model, &self.dir.stage_checkpoint(stage.id), &info, || {
+            fail::point("stage-checkpoint-temp")
+        })?;
+        let predictions = eval::predictions_csv(&results);
+        crate::fs::write_atomically_then(&self.dir.predictions(stage.id), predictions.as_bytes(), || {
+            fail::point("predictions-temp")
+        })?;
         // The next stage starts from this (recalibrated) model; record that in the state too.
         self.state.stages_finished = si + 1;
         self.state.stage_index = si + 1;
