@@ -100,7 +100,7 @@ impl PairResult {
 }
 
 /// Summary of one scene (or "all").
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub scene: String,
     pub pairs: usize,

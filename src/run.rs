@@ -206,8 +206,15 @@ impl RecipeOptions {
 /// The default preset's departures from the paper's fine-tuning (docs/TRAINING.md, "The
 /// third round": each measured with the twin on three seeds, then on the engine).
 pub fn default_recipe() -> crate::train::Departures {
-    crate::train::Departures { head_fit: crate::train::HeadFitPlan::Both, ..crate::train::Departures::default() }
+    crate::train::Departures {
+        head_fit: crate::train::HeadFitPlan::Both,
+        wise: Some(DEFAULT_WISE_ALPHA),
+        ..crate::train::Departures::default()
+    }
 }
+
+/// The default recipe's WiSE-FT α: the twin's three seeds at 0.3 / 0.5 / 0.7 / 1 in docs/TRAINING.md.
+pub const DEFAULT_WISE_ALPHA: f64 = 0.5;
 
 /// The example's and `relmobnet train`'s arguments.
 #[derive(Parser, Clone, Debug)]
@@ -347,10 +354,11 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
     progress.line(&format!("adapter: {}", gpu.describe()));
     let scenes = if o.data.is_empty() { vec![default_scene(o.height(), &progress)?] } else { o.data.clone() };
-    let (mut reports, mut checkpoints) = (Vec::new(), Vec::new());
+    let (mut reports, mut checkpoints, mut first_fits) = (Vec::new(), Vec::new(), Vec::new());
     for &schedule in &schedules {
-        let (report, checkpoint) = train_schedule(&gpu, o, &scenes, schedule, &progress)?;
+        let (report, checkpoint, first_fit) = train_schedule(&gpu, o, &scenes, schedule, &progress)?;
         checkpoints.push((report.label.clone(), checkpoint));
+        first_fits.extend(first_fit.filter(|f| f.metric).map(|f| (report.label.clone(), f.summary)));
         reports.push(report);
     }
     let cfg = o.config(&scenes, *schedules.last().expect("at least one schedule"));
@@ -359,7 +367,15 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let classical = classical_row(o, &scene_data, &test_set, &progress)?;
     let out = o.runs.join(format!("{}-report", o.base_name(&scenes)));
     // The recipe heads the table: a reader must know which departures from the paper made it.
-    let heading = format!("Fine-tuning departures from the paper's procedure: {}.", cfg.departures.describe());
+    let mut heading = format!("Fine-tuning departures from the paper's procedure: {}.", cfg.departures.describe());
+    for (label, s) in &first_fits {
+        // What the fine-tuning has to beat: heads alone on the starting backbone's features.
+        heading.push_str(&format!(
+            "\n\nBefore any fine-tuning, the {label} run's heads fitted on the starting backbone's frozen \
+             features gave a median {:.3} {} / {:.2}° on the same test pairs.",
+            s.median_t, cfg.units, s.median_r
+        ));
+    }
     let (table, mut figures) =
         report::write_report(&out, &heading, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
     let styled = match o.data.is_empty() && !o.no_styles {
@@ -451,7 +467,7 @@ fn train_schedule(
     scenes: &[PathBuf],
     schedule: Schedule,
     progress: &Progress,
-) -> Result<(ModelReport, PathBuf)> {
+) -> Result<(ModelReport, PathBuf, Option<crate::train::checkpoint::FirstFit>)> {
     let cfg = o.config(scenes, schedule);
     let run_dir = o.runs.join(&cfg.name);
     progress.line(&format!("\n== {} → {}", cfg.name, run_dir.display()));
@@ -469,5 +485,5 @@ fn train_schedule(
         history: outcome.history,
         steps: outcome.steps,
     };
-    Ok((report, outcome.final_checkpoint))
+    Ok((report, outcome.final_checkpoint, outcome.first_fit))
 }

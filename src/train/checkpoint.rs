@@ -10,7 +10,7 @@ use super::config::TrainConfig;
 use super::fail;
 use super::schedule::{Stage, StageId};
 use crate::error::{Error, Result};
-use crate::eval::{EpochRecord, StepRecord};
+use crate::eval::{EpochRecord, StepRecord, Summary};
 use crate::fs::{io_err, write_atomically, write_atomically_then};
 use crate::gpu::Gpu;
 use crate::nn::{Module, RelMobNet};
@@ -34,6 +34,19 @@ pub struct RunState {
     /// Every finished step's loss terms (absent in older runs).
     #[serde(default)]
     pub steps: Vec<StepRecord>,
+    /// The test figures of the heads fitted before any fine-tuning (the run's first head fit).
+    #[serde(default)]
+    pub first_fit: Option<FirstFit>,
+}
+
+/// The test pairs under heads fitted on the starting backbone's frozen features, before any
+/// fine-tuning: what the fine-tuning has to beat.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FirstFit {
+    /// Over all the test pairs.
+    pub summary: Summary,
+    /// Whether the labels were metric (else unit translations: `median_t` is not in metres).
+    pub metric: bool,
 }
 
 /// Paths inside a run directory.

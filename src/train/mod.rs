@@ -34,7 +34,7 @@ use crate::eval::{self, EpochRecord, PairResult, StepRecord, Summary};
 use crate::gpu::Gpu;
 use crate::nn::RelMobNet;
 use crate::weights::{self, LoadScope};
-use checkpoint::{checkpoint_info, save_checkpoint, write_metrics, write_step_losses};
+use checkpoint::{checkpoint_info, save_checkpoint, write_metrics, write_step_losses, FirstFit};
 use head_fit::FitHeads;
 
 /// The result of a finished run.
@@ -47,6 +47,8 @@ pub struct TrainOutcome {
     pub history: Vec<EpochRecord>,
     /// Every step's loss terms.
     pub steps: Vec<StepRecord>,
+    /// The heads fitted before any fine-tuning, on the test pairs (runs that fit heads first).
+    pub first_fit: Option<FirstFit>,
     pub seconds: f64,
 }
 
@@ -119,6 +121,7 @@ pub fn train_observed(
         summaries,
         history: run.state.history,
         steps: run.state.steps,
+        first_fit: run.state.first_fit,
         seconds: start.elapsed().as_secs_f64(),
     })
 }
@@ -173,7 +176,26 @@ impl Run<'_> {
         }
         if self.cfg.departures.head_fit.before(si) {
             self.fit_heads(stage, FitHeads::Both, progress)?;
+            if si == 0 {
+                self.evaluate_first_fit(stage, progress)?;
+            }
         }
+        Ok(())
+    }
+
+    /// The test figures of the heads fitted on the starting backbone, kept in the run's state.
+    fn evaluate_first_fit(&mut self, stage: &Stage, progress: &Progress) -> Result<()> {
+        let (results, _) = self.test_evaluation(stage)?;
+        let summary = eval::summarize(&results).pop().expect("summaries end with the overall row");
+        let metric = stage.labels == crate::pose::LabelSet::MetricTranslation;
+        progress.line(&format!(
+            "stage {}: before fine-tuning, the fitted heads give a test median of {:.3} {} / {:.2}°",
+            stage.id,
+            summary.median_t,
+            stage.units(&self.cfg.units),
+            summary.median_r
+        ));
+        self.state.first_fit = Some(FirstFit { summary, metric });
         Ok(())
     }
 
