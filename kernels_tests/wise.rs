@@ -103,3 +103,21 @@ fn wise_needs_a_final_fit_and_an_alpha_within_0_and_1() {
     ok.validate().unwrap();
     assert!(!ok.is_paper() && ok.describe().contains("WiSE-FT"), "{}", ok.describe());
 }
+
+/// The default preset moves the backbone back (α 0.5) before its final fit; `--head-fit none`
+/// is the paper's procedure, WiSE-FT included; `--wise 1` is none; an explicit `--wise`
+/// without a final fit is refused.
+#[test]
+fn the_presets_wise_goes_with_its_final_fit() {
+    use relmobnet::run::{HeadFitOption, Preset, RecipeOptions, DEFAULT_WISE_ALPHA};
+    let default = RecipeOptions::default().departures(Preset::Default);
+    assert_eq!((default.head_fit, default.wise), (HeadFitPlan::Both, Some(DEFAULT_WISE_ALPHA)));
+    let none = RecipeOptions { head_fit: Some(HeadFitOption::None), ..Default::default() };
+    assert!(none.departures(Preset::Default).is_paper(), "{:?}", none.departures(Preset::Default));
+    let before = RecipeOptions { head_fit: Some(HeadFitOption::Before), ..Default::default() };
+    assert_eq!(before.departures(Preset::Default).wise, None);
+    assert_eq!(RecipeOptions { wise: Some(1.0), ..Default::default() }.departures(Preset::Default).wise, None);
+    let forced = RecipeOptions { head_fit: Some(HeadFitOption::None), wise: Some(0.5), ..Default::default() };
+    assert!(forced.departures(Preset::Default).validate().is_err());
+    assert!(RecipeOptions::default().departures(Preset::Paper).is_paper());
+}

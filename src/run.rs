@@ -196,8 +196,12 @@ impl RecipeOptions {
         d.head_fit_config.batch = self.head_fit_batch.unwrap_or(d.head_fit_config.batch);
         d.backbone_lr_scale = self.backbone_lr_scale.unwrap_or(d.backbone_lr_scale);
         d.warmup_steps = self.warmup.unwrap_or(d.warmup_steps);
-        if let Some(alpha) = self.wise {
-            d.wise = (alpha != 1.0).then_some(alpha);
+        match self.wise {
+            Some(alpha) => d.wise = (alpha != 1.0).then_some(alpha),
+            // The preset's WiSE-FT goes with its final fit: `--head-fit none` or `before` is
+            // the paper's end (an explicit `--wise` without a final fit stays an error).
+            None if !d.head_fit.after() => d.wise = None,
+            None => {}
         }
         d
     }
