@@ -7,8 +7,9 @@ circle) but tensor and autograd, no function longer than 120 lines, no file long
 A module is a file (`ops/conv.rs` is `ops::conv`, `gpu/mod.rs` is `gpu`). It imports every
 module it names by a `crate::` path — in code and in doc comments, since a doc link is a
 dependency a reader follows too — and, in a folder's `mod.rs`, every child it names by a
-relative path (`pool::BufferPool`). `super::` paths from a child to its own folder are the
-folder's private parts and do not count.
+relative path (`pool::BufferPool`), and in a child every sibling it names by `super::`
+(`super::config::TrainConfig`). `super::` paths to the folder's own items are its private
+parts and do not count.
 """
 import os
 import re
@@ -61,6 +62,13 @@ def graph():
     for m, f in mods.items():
         text = code_of(open(f).read())
         named = set(paths(text))
+        if "::" in m and not f.endswith("mod.rs"):
+            # `super::sibling` from a child names another child of its folder: a real import
+            # (the folder's own items through `super::` do not count, as the docstring says).
+            folder = m.rsplit("::", 1)[0]
+            for sibling in re.findall(r"(?<![:\w])super::([a-z_][a-z_0-9]*)", text):
+                if f"{folder}::{sibling}" in mods:
+                    named.add(f"{folder}::{sibling}")
         if f.endswith("mod.rs"):
             children = {c.split("::")[-1] for c in mods if c.startswith(m + "::") and c.count("::") == m.count("::") + 1}
             for c in children:

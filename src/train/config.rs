@@ -62,7 +62,7 @@ pub struct Departures {
     /// Steps of linear learning-rate warm-up at each stage start (0: none).
     pub warmup_steps: usize,
     /// Before the final head fit, the backbone moved to w0 + α·(w − w0) toward the one the
-    /// run started from (WiSE-FT, [`super::wise`]); `None`: kept as fine-tuned.
+    /// run started from (WiSE-FT, in `train::wise`); `None`: kept as fine-tuned.
     #[serde(default)]
     pub wise: Option<f64>,
 }
