@@ -33,12 +33,13 @@ pub fn evaluate_features(
     features: &[f32],
     labels: LabelSet,
 ) -> Result<(Vec<PairResult>, f64)> {
+    head_fit::check_features("evaluate_features", set, features)?;
     let _g = crate::autograd::no_grad();
     let mut results = Vec::with_capacity(set.samples.len());
     let mut total_loss = 0.0;
     let idx: Vec<usize> = (0..set.samples.len()).collect();
     for chunk in idx.chunks(HEAD_BATCH) {
-        let (x, t, q) = head_fit::pair_batch(set, features, chunk, labels)?;
+        let (x, t, q) = head_fit::pair_batch(set, features, chunk, labels);
         let n = chunk.len();
         let x = Tensor::from_slice(gpu, &x, [n, 2 * FEATURES])?;
         let (tt, tq) = (Tensor::from_slice(gpu, &t, [n, 3])?, Tensor::from_slice(gpu, &q, [n, 4])?);

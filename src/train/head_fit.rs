@@ -151,12 +151,7 @@ pub fn fit_heads(
     seed: u64,
 ) -> Result<f64> {
     cfg.validate()?;
-    if features.len() != set.images.len() * FEATURES {
-        return Err(Error::shape(
-            "fit_heads",
-            format!("{} cached features for {} images of {FEATURES}", features.len(), set.images.len()),
-        ));
-    }
+    check_features("fit_heads", set, features)?;
     let params: Vec<Tensor> = model
         .parameters()
         .into_iter()
@@ -169,7 +164,7 @@ pub fn fit_heads(
     let mut tail = Vec::new();
     for step in 0..cfg.steps {
         let idx = order.next(cfg.batch);
-        let (x, t, q) = pair_batch(set, features, &idx, labels)?;
+        let (x, t, q) = pair_batch(set, features, &idx, labels);
         let n = idx.len();
         let x = Tensor::from_slice(gpu, &x, [n, 2 * FEATURES])?;
         let (tt, tq) = (Tensor::from_slice(gpu, &t, [n, 3])?, Tensor::from_slice(gpu, &q, [n, 4])?);
@@ -194,15 +189,20 @@ pub fn fit_heads(
     Ok(mean)
 }
 
-/// The cached features of pairs `idx` side by side ([f(image 1), f(image 2)]) and their labels;
-/// an error where `features` is not `FEATURES` values for each of the set's images.
-pub(crate) fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> Result<PairFeatures> {
+/// An error naming `op` where `features` is not `FEATURES` values for each of the set's images.
+pub(crate) fn check_features(op: &'static str, set: &PairSet, features: &[f32]) -> Result<()> {
     if features.len() != set.images.len() * FEATURES {
         return Err(Error::shape(
-            "pair features",
+            op,
             format!("{} cached features for {} images of {FEATURES}", features.len(), set.images.len()),
         ));
     }
+    Ok(())
+}
+
+/// The cached features of pairs `idx` side by side ([f(image 1), f(image 2)]) and their labels
+/// (`features` checked by [`check_features`]).
+pub(crate) fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> PairFeatures {
     let (mut x, mut t, mut q) = (Vec::new(), Vec::new(), Vec::new());
     let of = |image: usize| &features[image * FEATURES..(image + 1) * FEATURES];
     for &i in idx {
@@ -213,7 +213,7 @@ pub(crate) fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels:
         t.extend_from_slice(&lt);
         q.extend_from_slice(&lq);
     }
-    Ok((x, t, q))
+    (x, t, q)
 }
 
 /// A batch of pair features [n, 2·FEATURES] with its translation [n, 3] and rotation [n, 4] labels.
