@@ -171,6 +171,15 @@ pub fn has_heads(path: &Path) -> Result<bool> {
     Ok(st.names().iter().any(|n| n.starts_with("t_head.") || n.starts_with("q_head.")))
 }
 
+/// Loads a file as training starts from it: a file with heads is a full model and must load
+/// as one ([`LoadScope::Full`]); only a backbone file (no heads: torchvision's features)
+/// leaves the heads as they are. Returns the report and whether the heads came from the file.
+pub fn load_start(gpu: &Gpu, model: &mut dyn Module, path: &Path) -> Result<(LoadReport, bool)> {
+    let full = has_heads(path)?;
+    let scope = if full { LoadScope::Full } else { LoadScope::Backbone };
+    Ok((load(gpu, model, path, scope)?, full))
+}
+
 /// What the model expects under one name.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Expected {

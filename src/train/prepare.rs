@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::fs::{io_err, require_empty_output};
 use crate::gpu::Gpu;
 use crate::nn::RelMobNet;
-use crate::weights::{self, LoadScope};
+use crate::weights;
 
 pub(super) fn prepare<'g>(
     gpu: &'g Gpu,
@@ -134,11 +134,7 @@ fn load_weights(gpu: &Gpu, cfg: &TrainConfig, model: &mut RelMobNet, progress: &
         progress.line(&format!("weights: torchvision's initialisation from seed {} (no --weights given)", cfg.seed));
         return Ok(false);
     };
-    // A file with heads is a full model and must load as one; only a backbone file (no
-    // heads: torchvision's features) starts new heads.
-    let full = weights::has_heads(path)?;
-    let scope = if full { LoadScope::Full } else { LoadScope::Backbone };
-    let report = weights::load(gpu, model, path, scope)?;
+    let (report, full) = weights::load_start(gpu, model, path)?;
     let ignored = if report.ignored.is_empty() {
         String::new()
     } else {

@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::gpu::Gpu;
 use crate::nn::{Module, RelMobNet, Slot};
 use crate::tensor::Tensor;
-use crate::weights::{self, LoadScope};
+use crate::weights;
 
 use super::config::TrainConfig;
 
@@ -19,8 +19,7 @@ use super::config::TrainConfig;
 pub fn starting_model(gpu: &Gpu, cfg: &TrainConfig) -> Result<RelMobNet> {
     let mut model = RelMobNet::new(gpu, cfg.seed)?;
     if let Some(path) = &cfg.weights {
-        let scope = if weights::has_heads(path)? { LoadScope::Full } else { LoadScope::Backbone };
-        weights::load(gpu, &mut model, path, scope)?;
+        weights::load_start(gpu, &mut model, path)?;
     }
     Ok(model)
 }
