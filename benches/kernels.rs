@@ -605,6 +605,31 @@ fn bench_adam(c: &mut Criterion) {
     group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
     group.throughput(Throughput::Bytes((values * 4 * 7) as u64));
     group.bench_function("step", |bench| bench.iter_custom(|iters| timed(iters, || adam.step(&refs, &grads).unwrap())));
+    // The update kernel alone over the same tensors: one element a thread against four.
+    use relmobnet::ops::adam::{update_with, AdamKernel, Update};
+    let hyper = Update {
+        beta2: 0.999,
+        one_minus_beta1: 0.1,
+        one_minus_beta2: 0.001,
+        eps: 1e-8,
+        weight_decay: 0.0,
+        step_size: 1e-3,
+        bias_correction2_sqrt: 0.5,
+    };
+    let zeros = |t: &Tensor| Tensor::from_slice(gpu(), &vec![0.0f32; t.numel()], t.shape().clone()).unwrap();
+    let moments: Vec<(Tensor, Tensor)> = params.iter().map(|t| (zeros(t), zeros(t))).collect();
+    let status = Tensor::from_slice(gpu(), &vec![0.0f32; params.len()], [params.len()]).unwrap();
+    for (name, kernel) in [("update_scalar", AdamKernel::Scalar), ("update_vec4", AdamKernel::Auto)] {
+        group.bench_function(name, |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    for (slot, (p, (m, v))) in params.iter().zip(&moments).enumerate() {
+                        update_with(kernel, &hyper, slot, grads.get(p).unwrap(), p, m, v, &status).unwrap();
+                    }
+                })
+            })
+        });
+    }
     group.finish();
 }
 

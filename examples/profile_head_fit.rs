@@ -1,5 +1,5 @@
-//! Times one step of the head fit (train::head_fit): both heads on a batch of 64 cached
-//! 1 920-feature pairs, the pose loss, backward and Adam on the heads alone, and prints
+//! Times one step of the head fit (train::head_fit): both heads on a batch of the recipe's
+//! size (256) of cached 1 920-feature pairs, the pose loss, backward and Adam on the heads alone, and prints
 //! where it goes per kernel: `cargo run --release --example profile_head_fit`.
 
 use relmobnet::nn::{Module, RelMobNet, FEATURES};
@@ -9,7 +9,7 @@ use relmobnet::{Gpu, Tensor};
 fn main() {
     let gpu = Gpu::new().unwrap();
     let mut model = RelMobNet::new(&gpu, 1).unwrap();
-    let n = 64;
+    let n = relmobnet::train::config::Departures::default().head_fit_config.batch;
     let mut rng = relmobnet::rng::Rng::new(1);
     let x = rng.uniform_vec(n * 2 * FEATURES, 0.0, 1.0);
     let (t, q) = (rng.uniform_vec(n * 3, -1.0, 1.0), rng.uniform_vec(n * 4, -1.0, 1.0));

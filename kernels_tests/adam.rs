@@ -72,7 +72,9 @@ fn adam_matches_pytorch_on_pytorch_gradients() {
 #[test]
 fn adam_flags_exactly_the_tensors_whose_gradient_is_not_finite() {
     let mut rng = rng("adam_nonfinite");
-    let sizes = [5usize, 130, 67, 1];
+    // 132 and 68 take the vec4 kernel (a NaN in the second lane of a vec4, an inf in the
+    // third), 5 and 1 the scalar one.
+    let sizes = [5usize, 132, 68, 1];
     let params: Vec<_> =
         sizes.iter().map(|&n| upload(&rng.uniform_vec(n, -1.0, 1.0), &[n]).requires_grad_leaf()).collect();
     let mut adam = Adam::new(AdamConfig::default()).unwrap();
@@ -100,5 +102,47 @@ fn adam_flags_exactly_the_tensors_whose_gradient_is_not_finite() {
     };
     assert_eq!(step(&[]), Vec::<usize>::new(), "finite gradients raise no flag");
     assert_eq!(step(&[(1, 97, f32::NAN), (2, 66, f32::INFINITY)]), vec![1, 2]);
+    assert_eq!(step(&[(0, 4, f32::NAN)]), vec![0], "the scalar kernel's flag");
     assert_eq!(step(&[(3, 0, f32::NEG_INFINITY)]), vec![3], "flags are cleared every step");
+}
+
+#[test]
+fn the_vec4_update_gives_the_scalar_updates_bits() {
+    // Both entry points do the same f32 operations per element, so parameters and moments
+    // must agree bit for bit; sizes are multiples of 4 (the vec4 kernel's domain), odd in
+    // vec4s, with weight decay on, over three steps from nonzero moments.
+    use relmobnet::ops::adam::{update_with, AdamKernel, Update};
+    let mut rng = rng("adam_vec4");
+    let hyper = |step: i32| Update {
+        beta2: 0.999,
+        one_minus_beta1: 0.1,
+        one_minus_beta2: 0.001,
+        eps: 1e-8,
+        weight_decay: 0.01,
+        step_size: (1e-3 / (1.0 - 0.9f64.powi(step))) as f32,
+        bias_correction2_sqrt: (1.0 - 0.999f64.powi(step)).sqrt() as f32,
+    };
+    for &n in &[4usize, 12, 1028, 4 * 257] {
+        let (p0, m0, v0) = (rng.uniform_vec(n, -1.0, 1.0), rng.normal_vec(n, 0.1), rng.uniform_vec(n, 0.0, 0.01));
+        let state = |kernel: AdamKernel, grads: &[Vec<f32>]| {
+            let (p, m, v) = (upload(&p0, &[n]), upload(&m0, &[n]), upload(&v0, &[n]));
+            let status = upload(&[0.0], &[1]);
+            gpu().profile_kernels(true).unwrap();
+            for (k, g) in grads.iter().enumerate() {
+                update_with(kernel, &hyper(k as i32 + 1), 0, &upload(g, &[n]), &p, &m, &v, &status).unwrap();
+            }
+            let ran: Vec<String> = gpu().profile_kernels(false).unwrap().into_iter().map(|r| r.0).collect();
+            let bits = |t: &relmobnet::Tensor| t.to_vec().unwrap().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            (ran, [bits(&p), bits(&m), bits(&v)])
+        };
+        let grads: Vec<Vec<f32>> = (0..3).map(|_| rng.normal_vec(n, 1.0)).collect();
+        let (ran_scalar, scalar) = state(AdamKernel::Scalar, &grads);
+        let (ran_auto, auto) = state(AdamKernel::Auto, &grads);
+        assert_eq!(ran_scalar, ["adam::step"], "n={n}");
+        assert_eq!(ran_auto, ["adam::step4"], "n={n}: the vec4 kernel did not run");
+        for (name, (a, b)) in ["param", "exp_avg", "exp_avg_sq"].iter().zip(scalar.iter().zip(&auto)) {
+            let first = a.iter().zip(b).position(|(x, y)| x != y);
+            assert!(first.is_none(), "n={n}: {name} differs first at {first:?}");
+        }
+    }
 }

@@ -9,7 +9,9 @@
 // A non-finite gradient element sets bit 0 of status[slot] (an integer atomic, so the result
 // is deterministic), which the trainer reads with the loss to stop naming the tensor.
 //
-// Threading: one thread per element.
+// Threading: `step` one thread per element; `step4` four consecutive elements per thread
+// through vec4 loads and stores (n a multiple of 4 and every binding 16-byte aligned: the
+// launcher's choice), the same arithmetic per element, so both give the same bits.
 // Bindings: 0 = Params, 1 = grad (read), 2 = param, 3 = m, 4 = v, 5 = status (read_write).
 
 struct Params {
@@ -51,4 +53,28 @@ fn step(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     v[i] = vi;
     let denom = sqrt(vi) / p.bias_correction2_sqrt + p.eps;
     param[i] = param[i] - p.step_size * (mi / denom);
+}
+
+// The same bindings seen as vec4s (step4 uses only these; p.n counts scalars).
+@group(0) @binding(1) var<storage, read> grad4: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read_write> param4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> m4: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> v4: array<vec4<f32>>;
+
+@compute @workgroup_size(WG)
+fn step4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+         @builtin(local_invocation_index) lid: u32) {
+    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    if (i >= p.n / 4u) { return; }
+    var g = grad4[i];
+    let exponents = bitcast<vec4<u32>>(g) & vec4<u32>(0x7f800000u);
+    if (any(exponents == vec4<u32>(0x7f800000u))) { atomicOr(&status[p.slot], 1u); }
+    if (p.weight_decay != 0.0) { g = g + p.weight_decay * param4[i]; }
+    let mo = m4[i];
+    let mi = mo + p.one_minus_beta1 * (g - mo);
+    let vi = p.beta2 * v4[i] + p.one_minus_beta2 * g * g;
+    m4[i] = mi;
+    v4[i] = vi;
+    let denom = sqrt(vi) / p.bias_correction2_sqrt + p.eps;
+    param4[i] = param4[i] - p.step_size * (mi / denom);
 }

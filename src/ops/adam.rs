@@ -1,6 +1,7 @@
 //! Adam's fused update kernel (adam.wgsl): one dispatch per parameter tensor updates the
-//! parameter and both moments, and flags a non-finite gradient. The optimizer's state
-//! machine (steps, bias corrections, moments per parameter) is the optimizer module.
+//! parameter and both moments (four elements a thread where the tensors allow), and flags a
+//! non-finite gradient. The optimizer's state machine (steps, bias corrections, moments per
+//! parameter) is the optimizer module.
 
 use crate::error::Result;
 use crate::gpu::{grid, KernelSpec, ShaderFamily};
@@ -33,6 +34,17 @@ crate::kernel_params! {
 }
 
 pub const STEP: KernelSpec = KernelSpec::new(&FAMILY, "step", &[R, RW, RW, RW, RW]);
+pub const STEP4: KernelSpec = KernelSpec::new(&FAMILY, "step4", &[R, RW, RW, RW, RW]);
+
+/// Which entry point an update uses: `Auto` takes `step4` wherever it applies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdamKernel {
+    /// One element a thread (any size and alignment).
+    Scalar,
+    /// Four elements a thread through vec4 accesses, where the size is a multiple of 4 and
+    /// every tensor starts on 16 bytes; otherwise `Scalar`.
+    Auto,
+}
 
 const WG: usize = 64;
 
@@ -59,6 +71,21 @@ pub fn update(
     exp_avg_sq: &Tensor,
     status: &Tensor,
 ) -> Result<()> {
+    update_with(AdamKernel::Auto, h, slot, grad, param, exp_avg, exp_avg_sq, status)
+}
+
+/// [`update`] with a chosen entry point (the benches and tests compare both).
+#[allow(clippy::too_many_arguments)]
+pub fn update_with(
+    kernel: AdamKernel,
+    h: &Update,
+    slot: usize,
+    grad: &Tensor,
+    param: &Tensor,
+    exp_avg: &Tensor,
+    exp_avg_sq: &Tensor,
+    status: &Tensor,
+) -> Result<()> {
     let params = Params {
         n: param.numel() as u32,
         slot: slot as u32,
@@ -72,11 +99,14 @@ pub fn update(
         bias_correction2_sqrt: h.bias_correction2_sqrt,
         _pad1: 0.0,
     };
+    let aligned = [grad, param, exp_avg, exp_avg_sq].iter().all(|t| t.buffer().1.is_multiple_of(16));
+    let vec4 = kernel == AdamKernel::Auto && param.numel().is_multiple_of(4) && aligned;
+    let (spec, per_thread) = if vec4 { (&STEP4, 4) } else { (&STEP, 1) };
     param.gpu().dispatch(
-        &STEP,
+        spec,
         &[ov::WG.set(WG)],
         &params,
         &[grad.binding(), param.binding(), exp_avg.binding(), exp_avg_sq.binding(), status.binding()],
-        grid(groups_for(param.numel(), WG)),
+        grid(groups_for(param.numel().div_ceil(per_thread), WG)),
     )
 }

@@ -29,6 +29,7 @@ pub static FAMILIES: &[&ShaderFamily] = &[
 /// All kernels (compute entry points).
 pub static KERNELS: &[KernelSpec] = &[
     adam::STEP,
+    adam::STEP4,
     batchnorm::STATS,
     batchnorm::FOLD,
     batchnorm::EVAL_STATS,
