@@ -25,6 +25,7 @@ mod memory;
 mod mlp;
 mod model;
 mod norm;
+mod odometry;
 mod pool;
 mod reduce;
 mod runtime;

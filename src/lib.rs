@@ -19,6 +19,7 @@ pub mod gpu;
 pub mod inference;
 pub mod memory;
 pub mod nn;
+pub mod odometry;
 pub mod ops;
 pub mod optim;
 pub mod plots;

@@ -45,6 +45,8 @@ LEVERS = {
     "lpft-fast-s2bb0.1": FAST + ["--stage2-backbone-lr-scale", "0.1"],
     "lpft-fast-s2bb0.3": FAST + ["--stage2-backbone-lr-scale", "0.3"],
     "lpft-fast-wise0.5": FAST + ["--wise", "0.5"],
+    # The main job's recipe with half as many steps again in stage 2 (where translation is learnt).
+    "lpft-fast-wise0.5-s2x96": FAST + ["--wise", "0.5", "--stage2-steps", "96"],
     # One fine-tuning, four final fits: alpha 1 is lpft-fast itself.
     "lpft-fast-wise": FAST + ["--wise", "0.3,0.5,0.7,1"],
     "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],

@@ -29,6 +29,10 @@ enum Command {
     /// The classical baseline alone: SIFT + LMedS (or RANSAC) relative pose on a scene's
     /// test pairs, through OpenCV (build with --features classical).
     Classical(relmobnet::scene_eval::ClassicalCommandArgs),
+    /// Visual odometry along a scene's test sequences: a model's relative poses of frames
+    /// K apart chained into trajectories (and SIFT + LMedS's with --classical), TUM files,
+    /// ATE / RPE / drift table and figures.
+    Odometry(relmobnet::odometry::command::OdometryArgs),
     /// Time a training step and a batched inference (pairs/s, GFLOP/s, dispatches, memory).
     Bench(relmobnet::bench::BenchArgs),
     /// List the GPU adapters wgpu finds (name, backend, type, driver), preferred first.
@@ -199,6 +203,9 @@ fn main() -> anyhow::Result<()> {
             relmobnet::bench::run(&args)?;
         }
         Command::Adapters { json } => print_adapters(json)?,
+        Command::Odometry(args) => {
+            relmobnet::odometry::command::odometry_command(&args)?;
+        }
         Command::Eval(args) => {
             relmobnet::scene_eval::evaluate_checkpoint(&args)?;
         }

@@ -86,7 +86,32 @@ impl PairSet {
     /// `height`. All images must have the same size after resizing.
     pub fn load(scenes: &[Scene], split: Split, height: usize, max_pairs: Option<usize>, seed: u64) -> Result<PairSet> {
         let (chosen, sources) = choose_pairs(scenes, split, max_pairs, seed)?;
-        let index = image_index(&chosen);
+        PairSet::of_chosen(scenes, split, &chosen, sources, height)
+    }
+
+    /// The given pairs (scene index, frames of its `split`) and their images at `height`,
+    /// in the given order (odometry's chains of consecutive frames).
+    pub fn of_pairs(scenes: &[Scene], split: Split, pairs: &[(usize, Pair)], height: usize) -> Result<PairSet> {
+        for &(si, p) in pairs {
+            let n = scenes.get(si).map(|s| split_frames(s, split).len()).unwrap_or(0);
+            if p.first >= n || p.second >= n {
+                return Err(Error::InvalidArgument(format!(
+                    "pair ({}, {}) of scene {si}: {n} {split:?} frames",
+                    p.first, p.second
+                )));
+            }
+        }
+        PairSet::of_chosen(scenes, split, pairs, vec![PairSource::Plain; scenes.len()], height)
+    }
+
+    fn of_chosen(
+        scenes: &[Scene],
+        split: Split,
+        chosen: &[(usize, Pair)],
+        sources: Vec<PairSource>,
+        height: usize,
+    ) -> Result<PairSet> {
+        let index = image_index(chosen);
         let mut order: Vec<((usize, usize), usize)> = index.iter().map(|(k, v)| (*k, *v)).collect();
         order.sort_by_key(|(_, v)| *v);
         let frame = |si: usize, f: usize| -> &Frame { &split_frames(&scenes[si], split)[f] };
@@ -105,7 +130,7 @@ impl PairSet {
                 }
             }
         }
-        let samples = samples_of(scenes, split, &chosen, &index);
+        let samples = samples_of(scenes, split, chosen, &index);
         Ok(PairSet {
             scene_names: scenes.iter().map(|s| s.name.clone()).collect(),
             frames: images.len(),
@@ -203,7 +228,7 @@ fn choose_pairs(
 }
 
 /// The distinct images of the chosen pairs, numbered in a fixed order.
-fn image_index(chosen: &Chosen) -> std::collections::BTreeMap<(usize, usize), usize> {
+fn image_index(chosen: &[(usize, Pair)]) -> std::collections::BTreeMap<(usize, usize), usize> {
     let mut index = std::collections::BTreeMap::new();
     for (si, p) in chosen {
         for f in [p.first, p.second] {
@@ -224,7 +249,7 @@ fn split_frames(scene: &Scene, split: Split) -> &[Frame] {
 fn samples_of(
     scenes: &[Scene],
     split: Split,
-    chosen: &Chosen,
+    chosen: &[(usize, Pair)],
     index: &std::collections::BTreeMap<(usize, usize), usize>,
 ) -> Vec<Sample> {
     chosen

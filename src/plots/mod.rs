@@ -12,6 +12,7 @@ use crate::eval::ModelReport;
 
 mod loss_curves;
 pub use loss_curves::loss_curves;
+pub mod trajectory;
 
 const FONT: &[u8] = include_bytes!("../../assets/DejaVuSansMono.ttf");
 

@@ -1,0 +1,198 @@
+//! `relmobnet odometry`, and the same output for the main job's report: per test sequence the
+//! TUM trajectories (truth, model, classical), the table (Markdown + CSV) and the figures,
+//! written into a temporary folder renamed into place, so the files always agree.
+
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+
+use super::{chains, table, tum, walks, world_poses, Walk, DEFAULT_STEP};
+use crate::classical::{self, ClassicalOptions};
+use crate::data::cambridge::Scene;
+use crate::error::{Error, Result};
+use crate::gpu::{Gpu, GpuOptions};
+use crate::nn::RelMobNet;
+use crate::weights::CheckpointInfo;
+
+/// `relmobnet odometry`'s options.
+#[derive(Args, Clone, Debug)]
+pub struct OdometryArgs {
+    /// The scene folder (Cambridge format) whose test sequences are walked.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// A metric RelMobNet checkpoint (stage 2 or one-stage).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Test sequences to walk, comma-separated (default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub sequences: Vec<String>,
+    /// Frames between consecutive poses; the default is the smallest gap of the pairs the
+    /// models train on (RPNet's rule pairs frames 6–20 apart).
+    #[arg(long, default_value_t = DEFAULT_STEP)]
+    pub step: usize,
+    /// Input height; default: the checkpoint's training height, else 270.
+    #[arg(long)]
+    pub height: Option<usize>,
+    /// Output folder (refused if it exists and is not empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also chain SIFT + LMedS (build with --features classical); its translation direction is
+    /// scaled by the true step length.
+    #[arg(long)]
+    pub classical: bool,
+    #[command(flatten)]
+    pub classical_options: crate::scene_eval::ClassicalArgs,
+    /// GPU adapter name (substring).
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+/// Runs the command: prints the table and where the files went; returns the rows.
+pub fn odometry_command(args: &OdometryArgs) -> Result<Vec<table::Row>> {
+    crate::fs::require_empty_output(&args.out, "choose another --out")?;
+    let options = args.classical_options.options()?;
+    if args.classical && !classical::AVAILABLE {
+        return Err(Error::InvalidArgument(format!("--classical: {}", classical::HOW_TO_ENABLE)));
+    }
+    let scene = Scene::open(&args.data, Default::default())?;
+    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
+    let units = check_model_fits(&args.weights, &info, &scene)?;
+    let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
+    let (md, rows) = odometry_report(
+        &gpu,
+        &model,
+        &scene,
+        &args.sequences,
+        args.step,
+        height,
+        args.classical.then_some(&options),
+        &units,
+        &args.out,
+    )?;
+    println!("{md}\nwritten to {}", args.out.display());
+    Ok(rows)
+}
+
+/// The translation units of `scene` (`units.txt`, else metres), refusing a model whose
+/// translations are unit vectors or in other units.
+pub fn check_model_fits(weights: &Path, info: &CheckpointInfo, scene: &Scene) -> Result<String> {
+    let units = scene_units(scene);
+    if info.label_set.as_deref() == Some(crate::pose::LabelSet::UnitTranslation.name()) {
+        return Err(Error::InvalidArgument(format!(
+            "{} predicts unit translations (a stage-1 checkpoint); odometry needs a metric model (stage 2 or one-stage)",
+            weights.display()
+        )));
+    }
+    if let Some(u) = info.translation_units.as_deref().filter(|u| *u != units) {
+        return Err(Error::InvalidArgument(format!(
+            "{} predicts translations in {u:?}, the scene {} is in {units:?}",
+            weights.display(),
+            scene.root.display()
+        )));
+    }
+    Ok(units)
+}
+
+fn scene_units(scene: &Scene) -> String {
+    std::fs::read_to_string(scene.root.join("units.txt"))
+        .map(|u| u.trim().to_string())
+        .unwrap_or_else(|_| crate::pose::DEFAULT_UNITS.to_string())
+}
+
+/// Walks the chains, writes the folder `out` (as one unit) and returns the Markdown table and
+/// the rows.
+#[allow(clippy::too_many_arguments)]
+pub fn odometry_report(
+    gpu: &Gpu,
+    model: &RelMobNet,
+    scene: &Scene,
+    sequences: &[String],
+    step: usize,
+    height: usize,
+    classical: Option<&ClassicalOptions>,
+    units: &str,
+    out: &Path,
+) -> Result<(String, Vec<table::Row>)> {
+    let chains = chains(scene, sequences, step)?;
+    let walks = walks(gpu, model, scene, &chains, height, classical)?;
+    let rows = table::rows(&walks)?;
+    let mut md = format!(
+        "Odometry along {} test sequences of {}, a pose every {step} frames, each chain started at the true \
+         first pose{}. ATE: camera centres after a similarity (sim.) or rigid alignment per sequence; RPE: \
+         per step; final drift: the last centre's distance from the true one over the path length.\n\n",
+        walks.len(),
+        scene.name,
+        if classical.is_some() {
+            "; SIFT + LMedS's directions scaled by the true step lengths, a failed step taken as no motion"
+        } else {
+            ""
+        }
+    );
+    md.push_str(&table::markdown(&rows, units));
+    write_folder(out, |dir| {
+        for w in &walks {
+            write_tum_files(dir, scene, w, step)?;
+        }
+        crate::fs::write_atomically(&dir.join("odometry.md"), md.as_bytes())?;
+        crate::fs::write_atomically(&dir.join("odometry.csv"), table::csv(&rows).as_bytes())?;
+        crate::plots::trajectory::top_down(&dir.join("trajectories.png"), &walks, units)?;
+        crate::plots::trajectory::rotation_along_walk(&dir.join("rotation_error_along_walk.png"), &walks)
+    })?;
+    Ok((md, rows))
+}
+
+/// `SEQUENCE_truth.tum`, `SEQUENCE_model.tum`, …: timestamps are the poses' frame positions.
+fn write_tum_files(dir: &Path, scene: &Scene, w: &Walk, step: usize) -> Result<()> {
+    let names = super::frame_names(scene, &w.chain);
+    let comment = |what: &str| {
+        format!(
+            "{what} of {}/{}, a pose every {step} frames ({} … {}); timestamp = frame position in the sequence",
+            scene.name,
+            w.chain.sequence,
+            names.first().unwrap_or(&""),
+            names.last().unwrap_or(&"")
+        )
+    };
+    let stamped = |poses: &[crate::pose::CameraPose]| -> Vec<tum::Stamped> {
+        world_poses(poses)
+            .into_iter()
+            .zip(&w.chain.positions)
+            .map(|(pose, &p)| tum::Stamped { time: p as f64, pose })
+            .collect()
+    };
+    let seq = &w.chain.sequence;
+    crate::fs::write_atomically(
+        &dir.join(format!("{seq}_truth.tum")),
+        tum::format(&comment("ground truth"), &stamped(&w.truth)).as_bytes(),
+    )?;
+    for t in &w.tracks {
+        let text = tum::format(&comment(&format!("{} estimate", t.estimator)), &stamped(&t.poses));
+        crate::fs::write_atomically(&dir.join(format!("{seq}_{}.tum", t.estimator)), text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Fills a temporary folder beside `out` with `fill`, then renames it to `out` (which must be
+/// absent or empty); on an error the temporary folder is removed and `out` untouched.
+pub fn write_folder(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    crate::fs::require_empty_output(out, "choose another output folder")?;
+    let name =
+        out.file_name().ok_or_else(|| Error::InvalidArgument(format!("{} is not a folder path", out.display())))?;
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(crate::fs::io_err(parent))?;
+    let tmp = parent.join(format!(".{}{}{}", name.to_string_lossy(), crate::fs::TEMP_MARK, std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(crate::fs::io_err(&tmp))?;
+    let result = fill(&tmp).and_then(|()| {
+        if out.exists() {
+            std::fs::remove_dir(out).map_err(crate::fs::io_err(out))?;
+        }
+        std::fs::rename(&tmp, out).map_err(crate::fs::io_err(out))?;
+        crate::fs::sync_dir(parent).map_err(crate::fs::io_err(parent))
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
