@@ -126,8 +126,9 @@ fn the_command_chains_the_models_own_pair_predictions() {
     let out = std::env::temp_dir().join(format!("relmobnet-odometry-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let (_, rows) =
-        relmobnet::odometry::command::odometry_report(gpu(), &model, &scene, &[], 6, 32, None, "m", &out).unwrap();
-    let chain = &odometry::chains(&scene, &[], 6).unwrap()[0];
+        relmobnet::odometry::command::odometry_report(gpu(), &[("model", &model)], &scene, &[], 6, 32, None, "m", &out)
+            .unwrap();
+    let chain = &odometry::chains(&scene, &[], 6).unwrap().chains[0];
     assert_eq!(chain.positions, vec![0, 6, 12, 18, 24]);
     let read = |who: &str| tum::read(&out.join(format!("{}_{who}.tum", chain.sequence))).unwrap();
     let (truth, estimate) = (read("truth"), read("model"));
@@ -164,10 +165,24 @@ fn the_command_chains_the_models_own_pair_predictions() {
     }
     // Bad input: an unknown sequence, a step longer than the walk; nothing is written.
     let bad = out.with_extension("bad");
-    for (seqs, step, needle) in [(vec!["seq99".to_string()], 6, "seq99"), (vec![], 26, "26 frames")] {
-        let e = relmobnet::odometry::command::odometry_report(gpu(), &model, &scene, &seqs, step, 32, None, "m", &bad)
-            .unwrap_err()
-            .to_string();
+    for (seqs, step, needle) in [
+        (vec!["seq99".to_string()], 6, "seq99"),
+        (vec![], 26, "seq3 (26 frames)"),
+        (vec!["seq3".into()], 26, "has 26 frames"),
+    ] {
+        let e = relmobnet::odometry::command::odometry_report(
+            gpu(),
+            &[("model", &model)],
+            &scene,
+            &seqs,
+            step,
+            32,
+            None,
+            "m",
+            &bad,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains(needle), "{e}");
         assert!(!bad.exists(), "{} written after: {e}", bad.display());
     }

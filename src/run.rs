@@ -269,14 +269,6 @@ fn default_scene(height: usize, progress: &Progress) -> Result<PathBuf> {
     Ok(dir)
 }
 
-/// Units of a scene's metric labels (`units.txt` beside the labels, else metres).
-fn scene_units(scenes: &[PathBuf]) -> String {
-    scenes
-        .iter()
-        .find_map(|s| std::fs::read_to_string(s.join("units.txt")).ok().map(|u| u.trim().to_string()))
-        .unwrap_or_else(|| crate::pose::DEFAULT_UNITS.into())
-}
-
 /// A schedule's name in run folders and reports.
 pub fn schedule_label(schedule: Schedule) -> &'static str {
     match schedule {
@@ -338,7 +330,9 @@ impl TrainOptions {
             max_test_pairs: self.test_pairs.or(if paper { None } else { Some(DEFAULT_TEST_PAIRS) }),
             recalibrate_bn: !self.no_recalibrate,
             recalibrate_pairs: self.recalibrate_pairs.or(if paper { None } else { Some(DEFAULT_RECALIBRATE_PAIRS) }),
-            units: scene_units(scenes),
+            units: scenes
+                .first()
+                .map_or_else(|| crate::pose::DEFAULT_UNITS.into(), |s| crate::data::cambridge::units_of(s)),
             departures: self.recipe.departures(self.preset),
         }
     }
@@ -393,8 +387,17 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
         }
         false => String::new(),
     };
+    let (odometry, odometry_figures) = crate::odometry::command::experiment_odometry(
+        &gpu,
+        &checkpoints,
+        &cfg.scenes[0],
+        cfg.height,
+        classical_options(o).as_ref(),
+        &out.join("odometry"),
+    )?;
+    figures.extend(odometry_figures);
     println!(
-        "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}{styled}",
+        "\nResults on the test pairs ({} test pairs, images {}×{}), adapter {}:\n\n{table}{styled}\n{odometry}",
         test_set.samples.len(),
         test_set.image_size().0,
         test_set.image_size().1,
@@ -415,22 +418,23 @@ fn classical_row(
     test_set: &PairSet,
     progress: &Progress,
 ) -> Result<Option<report::ClassicalReport>> {
-    if o.no_classical {
-        return Ok(None);
-    }
-    if !crate::classical::AVAILABLE {
+    if !o.no_classical && !crate::classical::AVAILABLE {
         progress.line(&format!("the report has no SIFT + LMedS row: {}", crate::classical::HOW_TO_ENABLE));
-        return Ok(None);
     }
+    let Some(options) = classical_options(o) else { return Ok(None) };
     let t = Instant::now();
-    let options = crate::classical::ClassicalOptions {
-        method: o.classical_method,
-        gates: o.classical_gated.then_some(crate::classical::Gates::STRICT),
-        ..Default::default()
-    };
     let c = report::classical_report(scenes, &test_set.samples, &options)?;
     progress.line(&format!("{} on {} test pairs in {:.1} s", c.label, c.results.len(), t.elapsed().as_secs_f64()));
     Ok(Some(c))
+}
+
+/// The classical baseline's options, unless asked not to run it or not built.
+fn classical_options(o: &TrainOptions) -> Option<crate::classical::ClassicalOptions> {
+    (!o.no_classical && crate::classical::AVAILABLE).then(|| crate::classical::ClassicalOptions {
+        method: o.classical_method,
+        gates: o.classical_gated.then_some(crate::classical::Gates::STRICT),
+        ..Default::default()
+    })
 }
 
 /// Every option and folder, before any work (rendering, opening the GPU).

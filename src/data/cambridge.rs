@@ -57,6 +57,13 @@ fn line_error(path: &Path, line: usize, message: impl std::fmt::Display) -> Erro
     Error::Format { path: path.to_path_buf(), message: format!("line {line}: {message}") }
 }
 
+/// Units of a scene folder's metric labels: `units.txt` beside the labels, else metres.
+pub fn units_of(root: &Path) -> String {
+    std::fs::read_to_string(root.join("units.txt"))
+        .map(|u| u.trim().to_string())
+        .unwrap_or_else(|_| crate::pose::DEFAULT_UNITS.to_string())
+}
+
 /// Rejects absolute paths and `..`: a label file may only name files inside its scene.
 pub fn check_relative(name: &str) -> std::result::Result<(), String> {
     let p = Path::new(name);

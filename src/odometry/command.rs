@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use super::{chains, table, tum, walks, world_poses, Walk, DEFAULT_STEP};
+use super::{chains, table, tum, walks, world_poses, Chains, Walk, DEFAULT_STEP};
 use crate::classical::{self, ClassicalOptions};
 use crate::data::cambridge::Scene;
 use crate::error::{Error, Result};
@@ -61,7 +61,7 @@ pub fn odometry_command(args: &OdometryArgs) -> Result<Vec<table::Row>> {
     let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
     let (md, rows) = odometry_report(
         &gpu,
-        &model,
+        &[(super::MODEL, &model)],
         &scene,
         &args.sequences,
         args.step,
@@ -77,7 +77,7 @@ pub fn odometry_command(args: &OdometryArgs) -> Result<Vec<table::Row>> {
 /// The translation units of `scene` (`units.txt`, else metres), refusing a model whose
 /// translations are unit vectors or in other units.
 pub fn check_model_fits(weights: &Path, info: &CheckpointInfo, scene: &Scene) -> Result<String> {
-    let units = scene_units(scene);
+    let units = crate::data::cambridge::units_of(&scene.root);
     if info.label_set.as_deref() == Some(crate::pose::LabelSet::UnitTranslation.name()) {
         return Err(Error::InvalidArgument(format!(
             "{} predicts unit translations (a stage-1 checkpoint); odometry needs a metric model (stage 2 or one-stage)",
@@ -94,18 +94,12 @@ pub fn check_model_fits(weights: &Path, info: &CheckpointInfo, scene: &Scene) ->
     Ok(units)
 }
 
-fn scene_units(scene: &Scene) -> String {
-    std::fs::read_to_string(scene.root.join("units.txt"))
-        .map(|u| u.trim().to_string())
-        .unwrap_or_else(|_| crate::pose::DEFAULT_UNITS.to_string())
-}
-
 /// Walks the chains, writes the folder `out` (as one unit) and returns the Markdown table and
 /// the rows.
 #[allow(clippy::too_many_arguments)]
 pub fn odometry_report(
     gpu: &Gpu,
-    model: &RelMobNet,
+    models: &[(&str, &RelMobNet)],
     scene: &Scene,
     sequences: &[String],
     step: usize,
@@ -114,8 +108,8 @@ pub fn odometry_report(
     units: &str,
     out: &Path,
 ) -> Result<(String, Vec<table::Row>)> {
-    let chains = chains(scene, sequences, step)?;
-    let walks = walks(gpu, model, scene, &chains, height, classical)?;
+    let Chains { chains, skipped } = chains(scene, sequences, step)?;
+    let walks = walks(gpu, models, scene, &chains, height, classical)?;
     let rows = table::rows(&walks)?;
     let mut md = format!(
         "Odometry along {} test sequences of {}, a pose every {step} frames, each chain started at the true \
@@ -129,6 +123,9 @@ pub fn odometry_report(
             ""
         }
     );
+    if !skipped.is_empty() {
+        md.push_str(&format!("Too short for two poses, not walked: {}.\n\n", skipped.join(", ")));
+    }
     md.push_str(&table::markdown(&rows, units));
     write_folder(out, |dir| {
         for w in &walks {
@@ -195,4 +192,31 @@ pub fn write_folder(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Resul
         let _ = std::fs::remove_dir_all(&tmp);
     }
     result
+}
+
+/// The main job's odometry: every metric model of the run (and the classical baseline, given
+/// its options) along the first scene's test walks, into `out`; the Markdown and the figures.
+pub fn experiment_odometry(
+    gpu: &Gpu,
+    checkpoints: &[(String, PathBuf)],
+    scene: &Path,
+    height: usize,
+    classical: Option<&ClassicalOptions>,
+    out: &Path,
+) -> Result<(String, Vec<PathBuf>)> {
+    let scene = Scene::open(scene, Default::default())?;
+    let mut models = Vec::new();
+    for (label, path) in checkpoints {
+        let (model, info) = crate::inference::load_model(gpu, path)?;
+        if check_model_fits(path, &info, &scene).is_ok() {
+            models.push((label.as_str(), model));
+        }
+    }
+    if models.is_empty() {
+        return Ok((String::new(), Vec::new()));
+    }
+    let named: Vec<(&str, &RelMobNet)> = models.iter().map(|(l, m)| (*l, m)).collect();
+    let units = crate::data::cambridge::units_of(&scene.root);
+    let (md, _) = odometry_report(gpu, &named, &scene, &[], DEFAULT_STEP, height, classical, &units, out)?;
+    Ok((md, vec![out.join("trajectories.png"), out.join("rotation_error_along_walk.png")]))
 }

@@ -40,9 +40,10 @@ impl Chain {
     }
 }
 
-/// The chains of the test sequences named (all when `wanted` is empty), in name order.
-/// Errors name a sequence that is unknown or too short for two poses at this step.
-pub fn chains(scene: &Scene, wanted: &[String], step: usize) -> Result<Vec<Chain>> {
+/// The chains of the test sequences named, in name order; when `wanted` is empty, of every
+/// test sequence long enough for two poses at this step (the others are skipped, named in
+/// [`Chains::skipped`]). Errors name a sequence that is unknown or, when named, too short.
+pub fn chains(scene: &Scene, wanted: &[String], step: usize) -> Result<Chains> {
     if step == 0 {
         return Err(Error::InvalidArgument("the odometry step must be at least one frame".into()));
     }
@@ -60,12 +61,16 @@ pub fn chains(scene: &Scene, wanted: &[String], step: usize) -> Result<Vec<Chain
             )));
         }
     }
-    let mut out = Vec::new();
+    let (mut out, mut skipped) = (Vec::new(), Vec::new());
     for (seq, mut idx) in by_seq {
         if !wanted.is_empty() && !wanted.iter().any(|w| w == seq) {
             continue;
         }
         idx.sort_by(|&a, &b| scene.test[a].name.cmp(&scene.test[b].name));
+        if idx.len() <= step && wanted.is_empty() {
+            skipped.push(format!("{seq} ({} frames)", idx.len()));
+            continue;
+        }
         if idx.len() <= step {
             return Err(Error::InvalidArgument(format!(
                 "{}: test sequence {seq} has {} frames, fewer than the two poses a step of {step} frames needs",
@@ -77,9 +82,21 @@ pub fn chains(scene: &Scene, wanted: &[String], step: usize) -> Result<Vec<Chain
         out.push(Chain { sequence: seq.to_string(), frames: positions.iter().map(|&p| idx[p]).collect(), positions });
     }
     if out.is_empty() {
-        return Err(Error::InvalidArgument(format!("{}: no test sequences", scene.root.display())));
+        return Err(Error::InvalidArgument(format!(
+            "{}: no test sequence has the two poses a step of {step} frames needs (skipped: {})",
+            scene.root.display(),
+            skipped.join(", ")
+        )));
     }
-    Ok(out)
+    Ok(Chains { chains: out, skipped })
+}
+
+/// The chains of a scene's test sequences, and those too short to walk.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Chains {
+    pub chains: Vec<Chain>,
+    /// "SEQUENCE (N frames)" for each sequence skipped as too short.
+    pub skipped: Vec<String>,
 }
 
 /// Camera poses from `start` by applying each relative pose in turn ([`pose::compose`]).
@@ -113,11 +130,11 @@ pub struct Walk {
 pub const MODEL: &str = "model";
 pub const CLASSICAL: &str = "sift-lmeds";
 
-/// Every chain's ground truth and the model's track (and the classical baseline's, given
-/// its options), the images at `height`.
+/// Every chain's ground truth and each named model's track (and the classical baseline's,
+/// given its options), the images at `height`.
 pub fn walks(
     gpu: &Gpu,
-    model: &RelMobNet,
+    models: &[(&str, &RelMobNet)],
     scene: &Scene,
     chains: &[Chain],
     height: usize,
@@ -125,14 +142,15 @@ pub fn walks(
 ) -> Result<Vec<Walk>> {
     let pairs: Vec<(usize, Pair)> = chains.iter().flat_map(|c| c.pairs()).map(|p| (0, p)).collect();
     let set = PairSet::of_pairs(std::slice::from_ref(scene), Split::Test, &pairs, height)?;
-    let (results, _) = crate::train::evaluate(gpu, model, &set, LabelSet::MetricTranslation)?;
-    let predicted: Vec<RelPose> = results
-        .iter()
-        .map(|r| RelPose {
+    let mut predicted: Vec<(&str, Vec<RelPose>)> = Vec::new();
+    for &(name, model) in models {
+        let (results, _) = crate::train::evaluate(gpu, model, &set, LabelSet::MetricTranslation)?;
+        let rel = results.iter().map(|r| RelPose {
             translation: glam::DVec3::from(r.t_pred),
             rotation: pose::quat_wxyz(r.q_pred[0], r.q_pred[1], r.q_pred[2], r.q_pred[3]),
-        })
-        .collect();
+        });
+        predicted.push((name, rel.collect()));
+    }
     let classical_steps = match classical {
         Some(options) => Some(classical_steps(scene, &set, options)?),
         None => None,
@@ -142,11 +160,14 @@ pub fn walks(
     for chain in chains {
         let truth: Vec<CameraPose> = chain.frames.iter().map(|&f| scene.test[f].pose).collect();
         let n = chain.frames.len() - 1;
-        let mut tracks = vec![Track {
-            estimator: MODEL.into(),
-            poses: compose_chain(truth[0], &predicted[at..at + n]),
-            failed_steps: 0,
-        }];
+        let mut tracks: Vec<Track> = predicted
+            .iter()
+            .map(|(name, p)| Track {
+                estimator: name.to_string(),
+                poses: compose_chain(truth[0], &p[at..at + n]),
+                failed_steps: 0,
+            })
+            .collect();
         if let Some(steps) = &classical_steps {
             let chosen = &steps[at..at + n];
             let rel: Vec<RelPose> = chosen.iter().map(|s| s.unwrap_or(IDENTITY)).collect();

@@ -145,6 +145,7 @@ pub fn rotation_along_walk(path: &Path, walks: &[Walk]) -> Result<()> {
             .x_desc("step along the walk")
             .y_desc("rotation error (°)")
             .x_labels(steps.min(20))
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(|e| plot_err(path, e))?;
