@@ -268,7 +268,8 @@ mod estimator {
         assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
         assert!(said.contains("SIFT + LMedS") && said.contains(&figure.display().to_string()), "{said}");
         let image = image::open(&figure).unwrap();
-        assert_eq!(image.width(), 4 * 64 + 3 * 8, "four panels of the scene's 64-px images");
+        // Two panels a row, the scene's 64-px images scaled up 8× (to at least 480 px).
+        assert_eq!(image.width(), 2 * 8 * 64 + 8, "two panels of the scene's 64-px images scaled up");
         let refused = epipolar(9999, &dir.join("none.png"));
         let err = String::from_utf8_lossy(&refused.stderr);
         assert!(!refused.status.success() && err.contains("--pair 9999"), "{err}");
@@ -335,12 +336,18 @@ fn builds_without_the_baseline_say_how_to_enable_it() {
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("--features classical"));
 }
 
+/// The figure's four panels: two rows of two, each row under a caption strip, 8 px gaps, the
+/// legend strip (22 px) at the bottom; `w` × `h` the panels' (scaled-up) size.
 fn panels(path: &Path, w: u32, h: u32) -> Vec<image::RgbImage> {
     let fig = image::open(path).unwrap().to_rgb8();
-    let strip = fig.height() - h;
-    assert_eq!(fig.width(), 4 * w + 3 * 8, "four panels of {w} px and three gaps");
-    assert!((12..=24).contains(&strip), "a caption strip above the panels");
-    (0..4).map(|i| image::imageops::crop_imm(&fig, i * (w + 8), strip, w, h).to_image()).collect()
+    assert!(w >= relmobnet::epipolar::MIN_PANEL_WIDTH, "panels drawn {w} px wide");
+    assert_eq!(fig.width(), 2 * w + 8, "two panels of {w} px and a gap a row");
+    let strip = (fig.height() - 22 - 2 * (h + 8)) / 2;
+    assert_eq!(fig.height(), 2 * (strip + h + 8) + 22, "two rows and the legend");
+    assert!((12..=24).contains(&strip), "a caption strip above each row");
+    (0..4)
+        .map(|i| image::imageops::crop_imm(&fig, (i % 2) * (w + 8), (i / 2) * (strip + h + 8) + strip, w, h).to_image())
+        .collect()
 }
 
 #[test]
@@ -364,8 +371,13 @@ fn the_epipolar_figure_has_four_panels() {
     let fig = dir.join("fig.png");
     let corners = relmobnet::epipolar::figure(&fig, &p1, &p2, &truth, Ok(&classical), &model, 10).unwrap();
     assert!(corners.len() >= 5, "keypoints found: {}", corners.len());
-    let p = panels(&fig, w, h);
-    assert_ne!(p[0], image::open(&p1).unwrap().to_rgb8(), "keypoints drawn on image 1");
+    // Panels are the images scaled up by a whole factor (160 px → 480).
+    let s = relmobnet::epipolar::panel_scale(w);
+    assert_eq!(s, 3);
+    let up = |img: &image::RgbImage| image::imageops::resize(img, w * s, h * s, image::imageops::FilterType::Triangle);
+    let image2 = up(&image2);
+    let p = panels(&fig, w * s, h * s);
+    assert_ne!(p[0], up(&image::open(&p1).unwrap().to_rgb8()), "keypoints drawn on image 1");
     for (i, name) in [(1, "ground truth"), (2, "classical"), (3, "model")] {
         assert_ne!(p[i], image2, "{name}: lines drawn on image 2");
     }
@@ -373,6 +385,6 @@ fn the_epipolar_figure_has_four_panels() {
     // Without a classical pose the third panel is image 2 dimmed, with no lines.
     relmobnet::epipolar::figure(&fig, &p1, &p2, &truth, Err("failed"), &model, 10).unwrap();
     let dimmed: Vec<u8> = image2.as_raw().iter().map(|v| 128 + v / 2).collect();
-    assert_eq!(panels(&fig, w, h)[2].as_raw(), &dimmed);
+    assert_eq!(panels(&fig, w * s, h * s)[2].as_raw(), &dimmed);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -73,6 +73,18 @@ fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
     }
 }
 
+/// Panels are drawn at least this wide (small images scaled up by a whole factor), so the
+/// lines and dots can be seen.
+pub const MIN_PANEL_WIDTH: u32 = 480;
+
+/// The whole factor a `width`-pixel image is scaled up by in the figure.
+pub fn panel_scale(width: u32) -> u32 {
+    MIN_PANEL_WIDTH.div_ceil(width.max(1)).max(1)
+}
+
+/// What the figure's legend says.
+pub const LEGEND: &str = "Dots: corners of image 1. Lines: each corner's epipolar line in image 2, same colour, from the panel's relative pose.";
+
 /// Draws the line a·x + b·y + c = 0 across the image, 2 px wide.
 fn draw_line(img: &mut RgbImage, l: DVec3, c: Rgb<u8>) {
     let (w, h) = (img.width() as f64, img.height() as f64);
@@ -98,10 +110,10 @@ fn draw_line(img: &mut RgbImage, l: DVec3, c: Rgb<u8>) {
     }
 }
 
-fn draw_dot(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>) {
-    for dy in -3i64..=3 {
-        for dx in -3i64..=3 {
-            if dx * dx + dy * dy <= 9 {
+fn draw_dot(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>, radius: i64) {
+    for dy in -radius..=radius {
+        for dx in -radius..=radius {
+            if dx * dx + dy * dy <= radius * radius {
                 put(img, p.0.round() as i64 + dx, p.1.round() as i64 + dy, c);
             }
         }
@@ -110,13 +122,23 @@ fn draw_dot(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>) {
 
 /// Image 2 with the epipolar lines of `corners` under `rel`, or dimmed without lines when
 /// there is no pose to draw.
-fn lines_panel(image2: &RgbImage, corners: &[(f64, f64)], rel: Option<&RelPose>, k: &glam::DMat3) -> RgbImage {
+/// `image2` is the scaled-up image (`scale` × the size `k` and `corners` refer to).
+fn lines_panel(
+    image2: &RgbImage,
+    corners: &[(f64, f64)],
+    rel: Option<&RelPose>,
+    k: &glam::DMat3,
+    scale: f64,
+) -> RgbImage {
     let mut panel = image2.clone();
     match rel {
         Some(rel) => {
             let f = pose::fundamental(rel, k, k);
             for (i, &p) in corners.iter().enumerate() {
-                draw_line(&mut panel, f * DVec3::new(p.0, p.1, 1.0), palette(i));
+                // The line in the scaled pixels x' = s·(x + ½) − ½: a·x' + b·y' + s·c + (a + b)(1 − s)/2 = 0.
+                let l = f * DVec3::new(p.0, p.1, 1.0);
+                let c = l.z * scale + (l.x + l.y) * (1.0 - scale) / 2.0;
+                draw_line(&mut panel, DVec3::new(l.x, l.y, c), palette(i));
             }
         }
         None => panel.pixels_mut().for_each(|p| p.0 = p.0.map(|v| 128 + v / 2)),
@@ -146,9 +168,13 @@ pub fn figure(
     let (w, h) = a.dimensions();
     let k = pose::intrinsics(w as f64, h as f64, CAMBRIDGE_FOV_DEG);
     let corners = harris_corners(&a, keypoints, (w.min(h) as f64 / 10.0).max(6.0));
-    let mut left = a.clone();
+    let s = panel_scale(w);
+    let up = |img: &RgbImage| image::imageops::resize(img, w * s, h * s, image::imageops::FilterType::Triangle);
+    let (sf, b_up) = (s as f64, up(&b));
+    let mut left = up(&a);
     for (i, &p) in corners.iter().enumerate() {
-        draw_dot(&mut left, p, palette(i));
+        // Pixel centres: x' + ½ = s·(x + ½).
+        draw_dot(&mut left, (sf * (p.0 + 0.5) - 0.5, sf * (p.1 + 0.5) - 0.5), palette(i), 2 + s as i64);
     }
     let classical_caption = match &classical {
         Ok(_) => "SIFT + LMedS".to_string(),
@@ -156,10 +182,10 @@ pub fn figure(
     };
     let panels = [
         ("image 1: keypoints".to_string(), left),
-        ("ground truth".to_string(), lines_panel(&b, &corners, Some(truth), &k)),
-        (classical_caption, lines_panel(&b, &corners, classical.ok(), &k)),
-        ("model".to_string(), lines_panel(&b, &corners, Some(predicted), &k)),
+        ("ground truth".to_string(), lines_panel(&b_up, &corners, Some(truth), &k, sf)),
+        (classical_caption, lines_panel(&b_up, &corners, classical.ok(), &k, sf)),
+        ("model".to_string(), lines_panel(&b_up, &corners, Some(predicted), &k, sf)),
     ];
-    crate::plots::save_png(path, &crate::plots::side_by_side(&panels)?)?;
+    crate::plots::save_png(path, &crate::plots::grid(&panels, 2, LEGEND)?)?;
     Ok(corners)
 }

@@ -137,6 +137,25 @@ pub fn side_by_side(panels: &[(String, image::RgbImage)]) -> Result<image::RgbIm
     Ok(out)
 }
 
+/// Panels of one size in rows of `cols` ([`side_by_side`] each, 8 px apart), with `legend`
+/// (when not empty) on a strip below them.
+pub fn grid(panels: &[(String, image::RgbImage)], cols: usize, legend: &str) -> Result<image::RgbImage> {
+    let rows: Vec<image::RgbImage> = panels.chunks(cols.max(1)).map(side_by_side).collect::<Result<_>>()?;
+    let width = rows.iter().map(|r| r.width()).max().unwrap_or(1);
+    let legend_h = if legend.is_empty() { 0 } else { 22 };
+    let height = rows.iter().map(|r| r.height() + 8).sum::<u32>() + legend_h;
+    let mut out = image::RgbImage::from_pixel(width, height, image::Rgb([255, 255, 255]));
+    let mut y = 0;
+    for r in &rows {
+        image::imageops::overlay(&mut out, r, 0, y as i64);
+        y += r.height() + 8;
+    }
+    if legend_h > 0 {
+        image::imageops::overlay(&mut out, &caption_strip(width, 18, &[(0, legend.to_string())])?, 0, y as i64);
+    }
+    Ok(out)
+}
+
 /// Writes an image as PNG, atomically.
 pub fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     let mut bytes = Vec::new();
