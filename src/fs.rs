@@ -37,6 +37,21 @@ pub fn write_atomically_then(path: &Path, bytes: &[u8], before_rename: impl FnOn
     result.map_err(io_err(path))
 }
 
+/// Makes a complete temporary file `tmp` (written by another library, e.g. a figure) durable and
+/// renames it to `path` in the same folder, as [`write_atomically`] does its own; on an error
+/// the temporary file is removed.
+pub fn rename_into_place(tmp: &Path, path: &Path) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let result = std::fs::File::open(tmp)
+        .and_then(|f| f.sync_all())
+        .and_then(|()| std::fs::rename(tmp, path))
+        .and_then(|()| sync_dir(dir));
+    if result.is_err() {
+        let _ = std::fs::remove_file(tmp);
+    }
+    result.map_err(io_err(path))
+}
+
 /// What marks the temporary files of [`write_atomically`] (`.NAME.tmpPID`).
 pub const TEMP_MARK: &str = ".tmp";
 

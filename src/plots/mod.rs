@@ -37,9 +37,9 @@ pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-/// Writes into a temporary file and renames it into place.
+/// Moves a figure plotters wrote to `tmp` into place, durably ([`crate::fs::rename_into_place`]).
 pub(crate) fn finish(tmp: &Path, path: &Path) -> Result<()> {
-    std::fs::rename(tmp, path).map_err(|source| Error::Io { path: path.to_path_buf(), source })
+    crate::fs::rename_into_place(tmp, path)
 }
 
 pub(crate) fn tmp_path(path: &Path) -> PathBuf {
