@@ -216,6 +216,10 @@ fn a_colmap_imported_scene_fine_tunes_a_trained_checkpoint_and_is_evaluated() {
         .args(["--schedules", "one-stage", "--name", "own", "--runs"])
         .arg(&runs));
     assert!(text.contains(&base.display().to_string()), "the fine-tuning loads the checkpoint:\n{text}");
+    // Its one 5-frame test sequence is too short for odometry at 6 frames a step: the report
+    // says so and the run still succeeds.
+    assert!(text.contains("No odometry") && text.contains("seq1 (5 frames)"), "{text}");
+    assert!(!runs.join("own-report/odometry").exists());
     let tuned = runs.join("own-one-stage/checkpoints/stageone.safetensors");
     let tuned_info = relmobnet::weights::read_info(&tuned).unwrap();
     assert_eq!(tuned_info.scenes.as_deref(), Some("own_scene"), "{tuned_info:?}");

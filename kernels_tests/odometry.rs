@@ -91,10 +91,13 @@ fn the_figures_match_hand_computed_values() {
     let rigid = Spread::of(&metrics::ate(&doubled, &square, AlignmentKind::Rigid).unwrap());
     assert!((rigid.rmse - 2f64.sqrt()).abs() < 1e-9, "{rigid:?}");
     assert!(Spread::of(&metrics::ate(&doubled, &square, AlignmentKind::Similarity).unwrap()).rmse < 1e-9);
-    assert!(
-        metrics::align(&[DVec3::ONE, DVec3::ONE], &[DVec3::ZERO, DVec3::X], AlignmentKind::Similarity).is_err(),
-        "a still estimate"
-    );
+    // An estimate that never moves (every step failed) is best put at the truth's centroid:
+    // each pose then errs by its distance from it (½ for two poses 1 apart).
+    let still = [at(5.0, 5.0, 0.0), at(5.0, 5.0, 0.0)];
+    for kind in [AlignmentKind::Similarity, AlignmentKind::Rigid] {
+        let e = metrics::ate(&still, &truth[..2], kind).unwrap();
+        assert!(e.iter().all(|v| (v - 0.5).abs() < 1e-12), "{kind:?}: {e:?}");
+    }
 }
 
 #[test]

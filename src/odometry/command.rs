@@ -195,7 +195,8 @@ pub fn write_folder(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Resul
 }
 
 /// The main job's odometry: every metric model of the run (and the classical baseline, given
-/// its options) along the first scene's test walks, into `out`; the Markdown and the figures.
+/// its options) along the first scene's test walks, into `out`; the Markdown and the figures
+/// (a line saying why there are none where no test sequence is long enough).
 pub fn experiment_odometry(
     gpu: &Gpu,
     checkpoints: &[(String, PathBuf)],
@@ -205,6 +206,11 @@ pub fn experiment_odometry(
     out: &Path,
 ) -> Result<(String, Vec<PathBuf>)> {
     let scene = Scene::open(scene, Default::default())?;
+    if let Err(e) = chains(&scene, &[], DEFAULT_STEP) {
+        // A scene whose test sequences are all too short (a small COLMAP import) has no
+        // odometry; the report says why instead of the run failing at its end.
+        return Ok((format!("No odometry: {e}\n"), Vec::new()));
+    }
     let mut models = Vec::new();
     for (label, path) in checkpoints {
         let (model, info) = crate::inference::load_model(gpu, path)?;

@@ -63,7 +63,8 @@ pub enum AlignmentKind {
     Rigid,
 }
 
-/// The transform of `kind` that minimises Σ‖truth_i − T(estimate_i)‖².
+/// The transform of `kind` that minimises Σ‖truth_i − T(estimate_i)‖² (for an estimate that
+/// never moves, the translation onto the truth's centroid).
 pub fn align(estimate: &[DVec3], truth: &[DVec3], kind: AlignmentKind) -> Result<Alignment> {
     if estimate.len() != truth.len() || estimate.len() < 2 {
         return Err(Error::InvalidArgument(format!(
@@ -76,7 +77,9 @@ pub fn align(estimate: &[DVec3], truth: &[DVec3], kind: AlignmentKind) -> Result
     let (mx, my) = (estimate.iter().sum::<DVec3>() / n, truth.iter().sum::<DVec3>() / n);
     let spread: f64 = estimate.iter().map(|x| (*x - mx).length_squared()).sum();
     if spread == 0.0 {
-        return Err(Error::InvalidArgument("aligning trajectories: the estimate does not move".into()));
+        // An estimate that never moves (every step failed): any rotation and scale fit it
+        // equally; the best transform puts it at the truth's centroid.
+        return Ok(Alignment { scale: 1.0, rotation: DQuat::IDENTITY, translation: my - mx });
     }
     let rotation = horn_rotation(estimate, truth, mx, my);
     let scale = match kind {
@@ -219,10 +222,11 @@ pub fn path_length(truth: &[WorldPose]) -> f64 {
 }
 
 /// The last estimated centre's distance from the true one, as a share of the path length
-/// (no alignment: both trajectories start at the same pose).
+/// (no alignment: both trajectories start at the same pose); NaN where the truth never moves.
 pub fn final_drift(estimate: &[WorldPose], truth: &[WorldPose]) -> f64 {
+    let length = path_length(truth);
     match (estimate.last(), truth.last()) {
-        (Some(e), Some(t)) => (e.centre - t.centre).length() / path_length(truth),
+        (Some(e), Some(t)) if length > 0.0 => (e.centre - t.centre).length() / length,
         _ => f64::NAN,
     }
 }
