@@ -8,3 +8,6 @@ cd "$(dirname "$0")/.."
 bash scripts/install_lavapipe.sh
 bash scripts/install_opencv.sh
 cargo test --release --features classical "$@"
+# The API docs build without a warning (unresolved or private links, stray HTML): about 80 s
+# on a fresh 2-core machine.
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps

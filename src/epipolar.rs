@@ -1,7 +1,7 @@
 //! The epipolar-line figure (the paper's Fig. 2): keypoints detected in image 1 (Harris
 //! corners), and their epipolar lines in image 2 from the ground-truth relative pose, from
 //! the classical SIFT + LMedS estimate and from the model's prediction, with
-//! F = K⁻ᵀ[t]ₓRK⁻¹ and the paper's approximate intrinsics (FOV 61.9°, principal point at the
+//! F = K⁻ᵀ\[t\]ₓRK⁻¹ and the paper's approximate intrinsics (FOV 61.9°, principal point at the
 //! centre), drawn in matching colours side by side under a caption each. No wgpu here.
 
 use std::path::Path;

@@ -132,7 +132,7 @@ fn expected_weights() -> Vec<(String, Expected)> {
     ]
 }
 
-/// The weights parser on fuzz bytes against [`expected_weights`].
+/// The weights parser on fuzz bytes against `expected_weights`.
 pub fn check_weights(data: &[u8], scope: LoadScope) -> crate::error::Result<Vec<Option<Checked>>> {
     check_file(Path::new("fuzz/weights.safetensors"), data, &expected_weights(), scope).map(|(values, _)| values)
 }

@@ -186,12 +186,12 @@ pub fn intrinsics(width: f64, height: f64, fov_deg: f64) -> DMat3 {
     DMat3::from_cols(DVec3::new(f, 0.0, 0.0), DVec3::new(0.0, f, 0.0), DVec3::new(width / 2.0, height / 2.0, 1.0))
 }
 
-/// [t]ₓ, the cross-product matrix.
+/// \[t\]ₓ, the cross-product matrix.
 pub fn skew(t: DVec3) -> DMat3 {
     DMat3::from_cols(DVec3::new(0.0, t.z, -t.y), DVec3::new(-t.z, 0.0, t.x), DVec3::new(t.y, -t.x, 0.0))
 }
 
-/// F = K₂⁻ᵀ [t]ₓ R K₁⁻¹ (paper eq. 4): x₂ᵀ F x₁ = 0 for corresponding pixels.
+/// F = K₂⁻ᵀ \[t\]ₓ R K₁⁻¹ (paper eq. 4): x₂ᵀ F x₁ = 0 for corresponding pixels.
 pub fn fundamental(rel: &RelPose, k1: &DMat3, k2: &DMat3) -> DMat3 {
     k2.inverse().transpose() * skew(rel.translation) * rel.rotation_matrix() * k1.inverse()
 }

@@ -89,7 +89,7 @@ pub struct AdapterSummary {
     pub software: bool,
 }
 
-/// Every adapter wgpu finds, in the order [`select_adapter`] prefers them.
+/// Every adapter wgpu finds, in the order `select_adapter` prefers them.
 pub fn list_adapters() -> Vec<AdapterSummary> {
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
     let mut adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));

@@ -15,7 +15,7 @@
 use super::Binding;
 use crate::error::{Error, Result};
 
-/// The mirrors' texel format (vec4<f32> per texel).
+/// The mirrors' texel format (`vec4<f32>` per texel).
 pub const FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 /// Texels per texture row; shaders index texel i at (i % ROW, i / ROW).
 pub const ROW: u32 = 4096;

@@ -1,5 +1,5 @@
 //! BatchNorm2d with PyTorch's semantics: training mode normalises with the biased batch
-//! variance (two passes, no E[x²] − E[x]² cancellation) and updates the running mean and the
+//! variance (two passes, no E\[x²\] − E\[x\]² cancellation) and updates the running mean and the
 //! unbiased running variance; evaluation mode uses the running statistics. Backward in both.
 
 use crate::autograd::{record, Backward, GradSink};
@@ -221,8 +221,8 @@ impl Backward for BatchNormBackward {
     }
 }
 
-/// `torch.nn.functional.batch_norm` on x [N, C, H, W] (or [N, C]) with affine γ, β [C] and
-/// running statistics [C], which training mode updates in place (when asked).
+/// `torch.nn.functional.batch_norm` on x [N, C, H, W] (or [N, C]) with affine γ, β \[C\] and
+/// running statistics \[C\], which training mode updates in place (when asked).
 #[allow(clippy::too_many_arguments)]
 pub fn batch_norm(
     x: &Tensor,

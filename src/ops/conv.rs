@@ -57,7 +57,7 @@ pub enum SmallPlanes {
     Transposes,
 }
 
-/// Pointwise forward: Y[n] = W·X[n] (+ bias) as one batched GEMM with the weight K-major.
+/// Pointwise forward: Y\[n\] = W·X\[n\] (+ bias) as one batched GEMM with the weight K-major.
 pub fn pointwise_forward(
     x: &Tensor,
     w: &Tensor,
@@ -128,7 +128,7 @@ fn per_image_gemm(rows: usize, depth: usize, hw: usize, images: usize) -> Gemm {
     }
 }
 
-/// Pointwise dX[n] = Wᵀ·G[n] (W [Cout, Cin] is already K-major for this product).
+/// Pointwise dX\[n\] = Wᵀ·G\[n\] (W [Cout, Cin] is already K-major for this product).
 pub fn pointwise_backward_input(
     g: &Tensor,
     w: &Tensor,
@@ -383,7 +383,7 @@ pub fn pointwise_kmajor_add_into(x: &Tensor, wt: &Tensor, bias: Option<&Tensor>,
     Ok(true)
 }
 
-/// 2-D convolution: x [N, Cin, H, W], weight [Cout, Cin/groups, k, k], optional bias [Cout].
+/// 2-D convolution: x [N, Cin, H, W], weight [Cout, Cin/groups, k, k], optional bias \[Cout\].
 pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<Tensor> {
     x.check_same_gpu(w, "conv2d")?;
     let s = ConvShape::new(x, w, bias, cfg)?;

@@ -1,4 +1,4 @@
-//! The weight gradient of a pointwise (1×1) convolution, dW = Σ_n G[n]·X[n]ᵀ, by the
+//! The weight gradient of a pointwise (1×1) convolution, dW = Σ_n G\[n\]·X\[n\]ᵀ, by the
 //! NT-dot kernel in place, per-image GEMMs, or transposes and a split-K vec4 GEMM.
 
 use crate::error::Result;
@@ -11,7 +11,7 @@ use crate::tensor::Tensor;
 /// K elements per partial product of the NT-dot weight gradient.
 const NT_DOT_CHUNK: usize = 512;
 
-/// Pointwise dW = Σ_n G[n]·X[n]ᵀ. Where H·W and both channel counts are multiples of 4: the
+/// Pointwise dW = Σ_n G\[n\]·X\[n\]ᵀ. Where H·W and both channel counts are multiples of 4: the
 /// NT-dot kernel on the operands in place, K split into chunks (`matmul_nchw::nt_dot_partials`).
 /// Otherwise, for large images: one scalar-tiled GEMM summed over the
 /// images (K = H·W per image, B read transposed). For small images (see [`FOLD_BELOW_PIXELS`])

@@ -63,7 +63,7 @@ pub struct ConvShape {
 }
 
 impl ConvShape {
-    /// Validates x [N, Cin, H, W], weight [Cout, Cin/groups, k, k] and bias [Cout].
+    /// Validates x [N, Cin, H, W], weight [Cout, Cin/groups, k, k] and bias \[Cout\].
     pub fn new(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) -> Result<ConvShape> {
         let (n, cin, h, wd) = match x.dims() {
             [n, c, h, w] => (*n, *c, *h, *w),

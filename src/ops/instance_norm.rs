@@ -37,7 +37,7 @@ pub struct Epilogue<'a> {
     pub residual: Option<&'a Tensor>,
 }
 
-/// y = epilogue(γ · (x − μ_nc) / √(σ²_nc + eps) + β) for x [N, C, H, W], γ and β [C].
+/// y = epilogue(γ · (x − μ_nc) / √(σ²_nc + eps) + β) for x [N, C, H, W], γ and β \[C\].
 pub fn instance_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32, epilogue: Epilogue) -> Result<Tensor> {
     crate::ops::inference_only("instance_norm", &[x, gamma, beta])?;
     let [n, c, h, w] = match x.dims() {

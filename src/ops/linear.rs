@@ -30,7 +30,7 @@ impl Backward for LinearBackward {
     }
 }
 
-/// `y = x·Wᵀ + b` with x [B, in], W [out, in] (PyTorch's layout) and b [out].
+/// `y = x·Wᵀ + b` with x [B, in], W [out, in] (PyTorch's layout) and b \[out\].
 pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     x.check_same_gpu(w, "linear")?;
     let (batch, fin) = dims2("linear", "input", x)?;

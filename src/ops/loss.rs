@@ -74,7 +74,7 @@ pub fn pose_distances(t_hat: &Tensor, q_hat: &Tensor, t: &Tensor, q: &Tensor) ->
     Ok(record(out, &[t_hat, q_hat, t, q], || Box::new(DistancesBackward)))
 }
 
-/// The loss: Σᵢ (‖t̂ᵢ − tᵢ‖₂ + ‖q̂ᵢ − qᵢ‖₂), shape [1].
+/// The loss: Σᵢ (‖t̂ᵢ − tᵢ‖₂ + ‖q̂ᵢ − qᵢ‖₂), shape \[1\].
 pub fn pose_loss(t_hat: &Tensor, q_hat: &Tensor, t: &Tensor, q: &Tensor) -> Result<Tensor> {
     reduce::sum(&pose_distances(t_hat, q_hat, t, q)?)
 }

@@ -178,7 +178,7 @@ pub struct Gemm {
     pub a_batch_stride: usize,
     pub b_batch_stride: usize,
     pub c_batch_stride: usize,
-    /// C = Σ_b op(A[b])·op(B[b]) into a single C (not supported by the vec4 kernel, which
+    /// C = Σ_b op(A\[b\])·op(B\[b\]) into a single C (not supported by the vec4 kernel, which
     /// then falls back to the scalar-tiled one).
     pub sum_batches: bool,
 }

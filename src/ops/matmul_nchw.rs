@@ -11,7 +11,7 @@ use crate::ops::matmul::{
 use crate::tensor::{expect_shape, Tensor};
 
 /// A pointwise convolution's product over a batch of images in NCHW, in place:
-/// C[img] (+)= A_kmajorᵀ · B[img] (+ bias per row) for B [images, k, plane] and
+/// C\[img\] (+)= A_kmajorᵀ · B\[img\] (+ bias per row) for B [images, k, plane] and
 /// C [images, m, plane], A stored K-major [k, m] (m a multiple of 4). The images are the
 /// columns of one product, so small planes fill the tiles without the transposes to
 /// [k, images·plane] and back: the vec4 kernel in planes mode where `plane` is a multiple
@@ -105,12 +105,12 @@ pub(crate) fn planes_grid(m: usize, col_tiles: usize, shape: (usize, usize), col
     Ok((gx as u32, gy as u32, 1))
 }
 
-/// Partial products of `gemm_nt_dot`: for each of `batch` pairs A[b] [m, k] and B[b] [n, k]
+/// Partial products of `gemm_nt_dot`: for each of `batch` pairs A\[b\] [m, k] and B\[b\] [n, k]
 /// (K contiguous; batch b at b·a_batch_stride and b·b_batch_stride), K split into chunks of
 /// `chunk`, written as [batch · ceil(k / chunk), m, n] into `partials` for a fixed-order sum.
 /// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4. `which`: `Tiled`
 /// reads through texel mirrors where the device has them, `TiledBuffers` / `TiledTexels`
-/// choose. A `bias` [n] is added to every row, in one chunk only (chunk ≥ k): a linear
+/// choose. A `bias` \[n\] is added to every row, in one chunk only (chunk ≥ k): a linear
 /// layer's x·Wᵀ + b.
 #[allow(clippy::too_many_arguments)]
 pub fn nt_dot_partials(

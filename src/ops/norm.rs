@@ -48,7 +48,7 @@ impl Backward for L2NormBackward {
     }
 }
 
-/// ‖x[r, :]‖₂ for every row: [rows, cols] → [rows].
+/// ‖x[r, :]‖₂ for every row: [rows, cols] → \[rows\].
 pub fn l2norm_rows(x: &Tensor) -> Result<Tensor> {
     let (rows, cols) = rows_cols(x)?;
     let out = Tensor::uninit(x.gpu(), [rows])?;
@@ -63,7 +63,7 @@ pub fn l2norm_rows(x: &Tensor) -> Result<Tensor> {
     Ok(record(out, &[x], || Box::new(L2NormBackward)))
 }
 
-/// The backward kernel: gx = g[r] · x / ‖x_r‖ (0 where the norm is 0).
+/// The backward kernel: gx = g\[r\] · x / ‖x_r‖ (0 where the norm is 0).
 pub fn l2norm_rows_backward(x: &Tensor, g: &Tensor, into: Option<&Tensor>) -> Result<Option<Tensor>> {
     let (rows, cols) = rows_cols(x)?;
     crate::tensor::expect_shape("l2norm_rows", "gradient", g, &[rows])?;

@@ -169,12 +169,12 @@ fn reduce_op(x: &Tensor, outer: usize, reduce: usize, inner: usize, scale: f32, 
     Ok(record(out, &[x], || Box::new(SumBackward { outer, reduce, inner, scale })))
 }
 
-/// Sum of all elements, as a one-element tensor of shape [1].
+/// Sum of all elements, as a one-element tensor of shape \[1\].
 pub fn sum(x: &Tensor) -> Result<Tensor> {
     reduce_op(x, 1, x.numel(), 1, 1.0, Shape::new(&[1]))
 }
 
-/// Mean of all elements, shape [1].
+/// Mean of all elements, shape \[1\].
 pub fn mean(x: &Tensor) -> Result<Tensor> {
     reduce_op(x, 1, x.numel(), 1, 1.0 / x.numel().max(1) as f32, Shape::new(&[1]))
 }

@@ -199,8 +199,8 @@ pub fn scale_channels_with(x: &Tensor, s: &Tensor, kernel: ScaleKernel) -> Resul
     Ok(record(y, &[x, s], || Box::new(ScaleBackward { kernel })))
 }
 
-/// The whole block: fc1 weight [S, C] (or torchvision's [S, C, 1, 1]), bias [S]; fc2 weight
-/// [C, S] (or [C, S, 1, 1]), bias [C].
+/// The whole block: fc1 weight [S, C] (or torchvision's [S, C, 1, 1]), bias \[S\]; fc2 weight
+/// [C, S] (or [C, S, 1, 1]), bias \[C\].
 pub fn squeeze_excite(x: &Tensor, fc1_w: &Tensor, fc1_b: &Tensor, fc2_w: &Tensor, fc2_b: &Tensor) -> Result<Tensor> {
     let (n, c, _) = plane_dims(x)?;
     let squeeze = fc1_w.dims()[0];
