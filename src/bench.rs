@@ -33,6 +33,9 @@ pub struct BenchArgs {
     /// own, and print the time per kernel (slowest first) and per kernel family.
     #[arg(long)]
     pub profile: bool,
+    /// With --profile, one row per kernel and workgroup grid (one per layer shape).
+    #[arg(long, requires = "profile")]
+    pub profile_grids: bool,
     #[arg(long)]
     pub adapter: Option<String>,
 }
@@ -113,8 +116,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         ("process_peak_rss_mib", peak_rss_mib().unwrap_or(f64::NAN)),
     ];
     let profiles = if args.profile {
-        // RELMOBNET_PROFILE_GRIDS=1 splits the rows by workgroup grid (one per layer shape).
-        if std::env::var_os("RELMOBNET_PROFILE_GRIDS").is_some() {
+        if args.profile_grids {
             gpu.set_profile_keys(crate::gpu::ProfileKeys::KernelAndGrid);
         }
         gpu.profile_kernels(true)?;
