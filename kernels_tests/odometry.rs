@@ -197,3 +197,23 @@ fn the_command_chains_the_models_own_pair_predictions() {
     assert!(leftovers.is_empty(), "temporary folders left: {leftovers:?}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn a_model_that_does_not_fit_the_scene_is_refused_naming_it() {
+    use relmobnet::odometry::command::check_model_fits;
+    use relmobnet::weights::CheckpointInfo;
+    let scene = relmobnet::data::cambridge::Scene::open(crate::train::tiny_scene(), Default::default()).unwrap();
+    let path = std::path::Path::new("stage1.safetensors");
+    let stage1 = CheckpointInfo { label_set: Some("unit-translation".into()), ..Default::default() };
+    let e = check_model_fits(path, &stage1, &scene).unwrap_err().to_string();
+    assert!(e.contains("stage1.safetensors") && e.contains("unit translations"), "{e}");
+    let other_units = CheckpointInfo { translation_units: Some("colmap".into()), ..Default::default() };
+    let e = check_model_fits(path, &other_units, &scene).unwrap_err().to_string();
+    assert!(e.contains("\"colmap\"") && e.contains("\"m\""), "{e}");
+    let metric = CheckpointInfo {
+        label_set: Some("metric-translation".into()),
+        translation_units: Some("m".into()),
+        ..Default::default()
+    };
+    assert_eq!(check_model_fits(path, &metric, &scene).unwrap(), "m");
+}
