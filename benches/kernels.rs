@@ -606,8 +606,8 @@ fn bench_adam(c: &mut Criterion) {
     group.throughput(Throughput::Bytes((values * 4 * 7) as u64));
     group.bench_function("step", |bench| bench.iter_custom(|iters| timed(iters, || adam.step(&refs, &grads).unwrap())));
     // The update kernel alone over the same tensors: one element a thread against four.
-    use relmobnet::ops::adam::{update_with, AdamKernel, Update};
-    let hyper = Update {
+    use relmobnet::ops::adam::{update, AdamKernel, Update};
+    let hyper = |kernel| Update {
         beta2: 0.999,
         one_minus_beta1: 0.1,
         one_minus_beta2: 0.001,
@@ -615,6 +615,7 @@ fn bench_adam(c: &mut Criterion) {
         weight_decay: 0.0,
         step_size: 1e-3,
         bias_correction2_sqrt: 0.5,
+        kernel,
     };
     let zeros = |t: &Tensor| Tensor::from_slice(gpu(), &vec![0.0f32; t.numel()], t.shape().clone()).unwrap();
     let moments: Vec<(Tensor, Tensor)> = params.iter().map(|t| (zeros(t), zeros(t))).collect();
@@ -624,7 +625,7 @@ fn bench_adam(c: &mut Criterion) {
             bench.iter_custom(|iters| {
                 timed(iters, || {
                     for (slot, (p, (m, v))) in params.iter().zip(&moments).enumerate() {
-                        update_with(kernel, &hyper, slot, grads.get(p).unwrap(), p, m, v, &status).unwrap();
+                        update(&hyper(kernel), slot, grads.get(p).unwrap(), p, m, v, &status).unwrap();
                     }
                 })
             })

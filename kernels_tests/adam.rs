@@ -111,9 +111,9 @@ fn the_vec4_update_gives_the_scalar_updates_bits() {
     // Both entry points do the same f32 operations per element, so parameters and moments
     // must agree bit for bit; sizes are multiples of 4 (the vec4 kernel's domain), odd in
     // vec4s, with weight decay on, over three steps from nonzero moments.
-    use relmobnet::ops::adam::{update_with, AdamKernel, Update};
+    use relmobnet::ops::adam::{update, AdamKernel, Update};
     let mut rng = rng("adam_vec4");
-    let hyper = |step: i32| Update {
+    let hyper = |step: i32, kernel| Update {
         beta2: 0.999,
         one_minus_beta1: 0.1,
         one_minus_beta2: 0.001,
@@ -121,6 +121,7 @@ fn the_vec4_update_gives_the_scalar_updates_bits() {
         weight_decay: 0.01,
         step_size: (1e-3 / (1.0 - 0.9f64.powi(step))) as f32,
         bias_correction2_sqrt: (1.0 - 0.999f64.powi(step)).sqrt() as f32,
+        kernel,
     };
     for &n in &[4usize, 12, 1028, 4 * 257] {
         let (p0, m0, v0) = (rng.uniform_vec(n, -1.0, 1.0), rng.normal_vec(n, 0.1), rng.uniform_vec(n, 0.0, 0.01));
@@ -129,7 +130,7 @@ fn the_vec4_update_gives_the_scalar_updates_bits() {
             let status = upload(&[0.0], &[1]);
             gpu().profile_kernels(true).unwrap();
             for (k, g) in grads.iter().enumerate() {
-                update_with(kernel, &hyper(k as i32 + 1), 0, &upload(g, &[n]), &p, &m, &v, &status).unwrap();
+                update(&hyper(k as i32 + 1, kernel), 0, &upload(g, &[n]), &p, &m, &v, &status).unwrap();
             }
             let ran: Vec<String> = gpu().profile_kernels(false).unwrap().into_iter().map(|r| r.0).collect();
             let bits = |t: &relmobnet::Tensor| t.to_vec().unwrap().iter().map(|x| x.to_bits()).collect::<Vec<_>>();

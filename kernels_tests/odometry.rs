@@ -122,6 +122,15 @@ fn tum_files_round_trip_and_bad_lines_name_their_line() {
     }
 }
 
+/// The model alone along `seqs` of `scene` at a step of `step` frames, height 32, in metres.
+fn walking<'a>(
+    scene: &'a relmobnet::data::cambridge::Scene,
+    seqs: &'a [String],
+    step: usize,
+) -> relmobnet::odometry::command::Walking<'a> {
+    relmobnet::odometry::command::Walking { scene, sequences: seqs, step, height: 32, classical: None, units: "m" }
+}
+
 #[test]
 fn the_command_chains_the_models_own_pair_predictions() {
     let scene = relmobnet::data::cambridge::Scene::open(crate::train::tiny_scene(), Default::default()).unwrap();
@@ -129,7 +138,7 @@ fn the_command_chains_the_models_own_pair_predictions() {
     let out = std::env::temp_dir().join(format!("relmobnet-odometry-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let (_, rows) =
-        relmobnet::odometry::command::odometry_report(gpu(), &[("model", &model)], &scene, &[], 6, 32, None, "m", &out)
+        relmobnet::odometry::command::odometry_report(gpu(), &[("model", &model)], &walking(&scene, &[], 6), &out)
             .unwrap();
     let chain = &odometry::chains(&scene, &[], 6).unwrap().chains[0];
     assert_eq!(chain.positions, vec![0, 6, 12, 18, 24]);
@@ -176,12 +185,7 @@ fn the_command_chains_the_models_own_pair_predictions() {
         let e = relmobnet::odometry::command::odometry_report(
             gpu(),
             &[("model", &model)],
-            &scene,
-            &seqs,
-            step,
-            32,
-            None,
-            "m",
+            &walking(&scene, &seqs, step),
             &bad,
         )
         .unwrap_err()

@@ -117,6 +117,7 @@ impl Adam {
                 weight_decay: c.weight_decay as f32,
                 step_size: (c.lr * rate_scales.get(slot).copied().unwrap_or(1.0) / bc1) as f32,
                 bias_correction2_sqrt: bc2.sqrt() as f32,
+                kernel: crate::ops::adam::AdamKernel::Auto,
             };
             update(&hyper, slot, g, p, &s.exp_avg, &s.exp_avg_sq, &status)?;
         }

@@ -59,17 +59,15 @@ pub fn odometry_command(args: &OdometryArgs) -> Result<Vec<table::Row>> {
     let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
     let units = check_model_fits(&args.weights, &info, &scene)?;
     let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
-    let (md, rows) = odometry_report(
-        &gpu,
-        &[(super::MODEL, &model)],
-        &scene,
-        &args.sequences,
-        args.step,
+    let walking = Walking {
+        scene: &scene,
+        sequences: &args.sequences,
+        step: args.step,
         height,
-        args.classical.then_some(&options),
-        &units,
-        &args.out,
-    )?;
+        classical: args.classical.then_some(&options),
+        units: &units,
+    };
+    let (md, rows) = odometry_report(&gpu, &[(super::MODEL, &model)], &walking, &args.out)?;
     println!("{md}\nwritten to {}", args.out.display());
     Ok(rows)
 }
@@ -94,20 +92,30 @@ pub fn check_model_fits(weights: &Path, info: &CheckpointInfo, scene: &Scene) ->
     Ok(units)
 }
 
+/// What an odometry report walks, and how.
+pub struct Walking<'a> {
+    pub scene: &'a Scene,
+    /// Test sequences to walk (all that are long enough when empty).
+    pub sequences: &'a [String],
+    /// Frames between consecutive poses.
+    pub step: usize,
+    /// The models' input height.
+    pub height: usize,
+    /// The classical chain's options, if it is walked too.
+    pub classical: Option<&'a ClassicalOptions>,
+    /// The translations' units, for the table.
+    pub units: &'a str,
+}
+
 /// Walks the chains, writes the folder `out` (as one unit) and returns the Markdown table and
 /// the rows.
-#[allow(clippy::too_many_arguments)]
 pub fn odometry_report(
     gpu: &Gpu,
     models: &[(&str, &RelMobNet)],
-    scene: &Scene,
-    sequences: &[String],
-    step: usize,
-    height: usize,
-    classical: Option<&ClassicalOptions>,
-    units: &str,
+    walking: &Walking,
     out: &Path,
 ) -> Result<(String, Vec<table::Row>)> {
+    let Walking { scene, sequences, step, height, classical, units } = *walking;
     let Chains { chains, skipped } = chains(scene, sequences, step)?;
     let walks = walks(gpu, models, scene, &chains, height, classical)?;
     let rows = table::rows(&walks)?;
@@ -223,6 +231,7 @@ pub fn experiment_odometry(
     }
     let named: Vec<(&str, &RelMobNet)> = models.iter().map(|(l, m)| (*l, m)).collect();
     let units = crate::data::cambridge::units_of(&scene.root);
-    let (md, _) = odometry_report(gpu, &named, &scene, &[], DEFAULT_STEP, height, classical, &units, out)?;
+    let walking = Walking { scene: &scene, sequences: &[], step: DEFAULT_STEP, height, classical, units: &units };
+    let (md, _) = odometry_report(gpu, &named, &walking, out)?;
     Ok((md, vec![out.join("trajectories.png"), out.join("rotation_error_along_walk.png")]))
 }

@@ -58,26 +58,13 @@ pub struct Update {
     pub weight_decay: f32,
     pub step_size: f32,
     pub bias_correction2_sqrt: f32,
+    /// Which entry point (the optimizer's is `Auto`; the benches and tests compare both).
+    pub kernel: AdamKernel,
 }
 
-/// Records one update of `param` from `grad`; `status[slot]` is set when `grad` has a
-/// non-finite element.
+/// Records one update of `param` from `grad` with `h.kernel`'s entry point; `status[slot]` is
+/// set when `grad` has a non-finite element.
 pub fn update(
-    h: &Update,
-    slot: usize,
-    grad: &Tensor,
-    param: &Tensor,
-    exp_avg: &Tensor,
-    exp_avg_sq: &Tensor,
-    status: &Tensor,
-) -> Result<()> {
-    update_with(AdamKernel::Auto, h, slot, grad, param, exp_avg, exp_avg_sq, status)
-}
-
-/// [`update`] with a chosen entry point (the benches and tests compare both).
-#[allow(clippy::too_many_arguments)]
-pub fn update_with(
-    kernel: AdamKernel,
     h: &Update,
     slot: usize,
     grad: &Tensor,
@@ -100,7 +87,7 @@ pub fn update_with(
         _pad1: 0.0,
     };
     let aligned = [grad, param, exp_avg, exp_avg_sq].iter().all(|t| t.buffer().1.is_multiple_of(16));
-    let vec4 = kernel == AdamKernel::Auto && param.numel().is_multiple_of(4) && aligned;
+    let vec4 = h.kernel == AdamKernel::Auto && param.numel().is_multiple_of(4) && aligned;
     let (spec, per_thread) = if vec4 { (&STEP4, 4) } else { (&STEP, 1) };
     param.gpu().dispatch(
         spec,
