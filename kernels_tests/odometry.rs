@@ -27,6 +27,8 @@ fn composing_the_true_relative_poses_reproduces_the_trajectory() {
     let steps: Vec<_> = truth.windows(2).map(|w| pose::relative(&w[0], &w[1])).collect();
     let chained = odometry::compose_chain(truth[0], &steps);
     assert_eq!(chained.len(), truth.len());
+    // f64 throughout: 40 compositions of centres ~10 m accumulate ~1e-14 m of rounding, so
+    // 1e-9 m (the bar) and 1e-6° leave room only for a wrong formula.
     for (i, (a, b)) in chained.iter().zip(&truth).enumerate() {
         assert!((a.centre - b.centre).length() < 1e-9, "pose {i}: centre {} vs {}", a.centre, b.centre);
         let angle = pose::rotation_error_deg(pose::wxyz(a.rotation), pose::wxyz(b.rotation));
@@ -43,6 +45,7 @@ fn a_trajectory_aligned_with_its_transformed_self_has_no_error() {
     let mut rng = rng("odometry_align");
     let truth = metrics_poses(&random_walk(&mut rng, 12));
     let moved: Vec<WorldPose> = truth.iter().map(|p| WorldPose { centre: similarity(p.centre), ..*p }).collect();
+    // The Jacobi sweeps converge to ~1e-15 relative: 1e-9 m on positions of ~10 m is rounding.
     let sim = metrics::ate(&moved, &truth, AlignmentKind::Similarity).unwrap();
     assert!(Spread::of(&sim).rmse < 1e-9, "similarity ATE {:?}", Spread::of(&sim));
     let a = metrics::align(
@@ -159,6 +162,9 @@ fn the_command_chains_the_models_own_pair_predictions() {
         };
         expected.push(pose::compose(expected.last().unwrap(), &rel));
     }
+    // The command evaluates pairs in batches from cached per-image features, `predict` one pair
+    // at a time: the same f32 network with another summation order (~1e-6 relative), composed
+    // over four steps; 1e-4 relative still catches a wrong or reordered pair (metres off).
     for (i, (e, got)) in expected.iter().zip(&estimate).enumerate() {
         let d = (e.centre - got.pose.centre).length();
         assert!(d < 1e-4 * (1.0 + e.centre.length()), "pose {i}: {} vs {} (off by {d})", e.centre, got.pose.centre);
@@ -169,6 +175,8 @@ fn the_command_chains_the_models_own_pair_predictions() {
         &truth.iter().map(|s| s.pose).collect::<Vec<_>>(),
     )
     .unwrap();
+    // The TUM files round-trip bit for bit, so the figures recomputed from them are the table's;
+    // 1e-6 relative is the check script's bound against evo.
     let row = rows.iter().find(|r| r.sequence == chain.sequence).unwrap();
     assert!((row.rpe_translation.rmse - Spread::of(&t).rmse).abs() < 1e-6 * (1.0 + Spread::of(&t).rmse), "{row:?}");
     assert_eq!(rows.last().unwrap().sequence, "all");

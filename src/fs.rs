@@ -52,6 +52,31 @@ pub fn rename_into_place(tmp: &Path, path: &Path) -> Result<()> {
     result.map_err(io_err(path))
 }
 
+/// Fills a temporary folder beside `out` with `fill`, then renames it to `out` (which must be
+/// absent or empty), so a set of files that must agree appears whole or not at all; on an error
+/// the temporary folder is removed and `out` untouched.
+pub fn write_folder_atomically(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    require_empty_output(out, "choose another output folder")?;
+    let name =
+        out.file_name().ok_or_else(|| Error::InvalidArgument(format!("{} is not a folder path", out.display())))?;
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    let tmp = parent.join(format!(".{}{}{}", name.to_string_lossy(), TEMP_MARK, std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
+    let result = fill(&tmp).and_then(|()| {
+        if out.exists() {
+            std::fs::remove_dir(out).map_err(io_err(out))?;
+        }
+        std::fs::rename(&tmp, out).map_err(io_err(out))?;
+        sync_dir(parent).map_err(io_err(parent))
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
 /// What marks the temporary files of [`write_atomically`] (`.NAME.tmpPID`).
 pub const TEMP_MARK: &str = ".tmp";
 
@@ -91,4 +116,33 @@ pub fn require_empty_output(path: &Path, hint: &str) -> Result<()> {
         return Err(Error::InvalidArgument(format!("{} exists and is not empty; {hint}", path.display())));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::write_folder_atomically;
+
+    /// A folder written as one unit appears whole, and a failure half-way leaves neither it
+    /// nor its temporary folder behind; a non-empty folder is never overwritten.
+    #[test]
+    fn a_folder_appears_whole_or_not_at_all() {
+        let root = std::env::temp_dir().join(format!("relmobnet-fs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        let out = root.join("out");
+        let failed = write_folder_atomically(&out, |dir| {
+            std::fs::write(dir.join("a.txt"), "first half").unwrap();
+            Err(crate::error::Error::InvalidArgument("the second half failed".into()))
+        });
+        assert!(failed.is_err());
+        let left: Vec<_> = std::fs::read_dir(&root).unwrap().flatten().map(|e| e.file_name()).collect();
+        assert!(left.is_empty(), "left behind after a failure: {left:?}");
+        write_folder_atomically(&out, |dir| std::fs::write(dir.join("a.txt"), "whole").map_err(super::io_err(dir)))
+            .unwrap();
+        assert_eq!(std::fs::read_to_string(out.join("a.txt")).unwrap(), "whole");
+        let again = write_folder_atomically(&out, |_| Ok(())).unwrap_err().to_string();
+        assert!(again.contains("not empty"), "{again}");
+        assert_eq!(std::fs::read_dir(&root).unwrap().count(), 1, "only the finished folder");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 }

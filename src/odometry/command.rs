@@ -1,6 +1,7 @@
 //! `relmobnet odometry`, and the same output for the main job's report: per test sequence the
 //! TUM trajectories (truth, model, classical), the table (Markdown + CSV) and the figures,
-//! written into a temporary folder renamed into place, so the files always agree.
+//! written into a temporary folder renamed into place (`fs::write_folder_atomically`), so the
+//! files always agree.
 
 use std::path::{Path, PathBuf};
 
@@ -135,7 +136,7 @@ pub fn odometry_report(
         md.push_str(&format!("Too short for two poses, not walked: {}.\n\n", skipped.join(", ")));
     }
     md.push_str(&table::markdown(&rows, units));
-    write_folder(out, |dir| {
+    crate::fs::write_folder_atomically(out, |dir| {
         for w in &walks {
             write_tum_files(dir, scene, w, step)?;
         }
@@ -176,30 +177,6 @@ fn write_tum_files(dir: &Path, scene: &Scene, w: &Walk, step: usize) -> Result<(
         crate::fs::write_atomically(&dir.join(format!("{seq}_{}.tum", t.estimator)), text.as_bytes())?;
     }
     Ok(())
-}
-
-/// Fills a temporary folder beside `out` with `fill`, then renames it to `out` (which must be
-/// absent or empty); on an error the temporary folder is removed and `out` untouched.
-pub fn write_folder(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    crate::fs::require_empty_output(out, "choose another output folder")?;
-    let name =
-        out.file_name().ok_or_else(|| Error::InvalidArgument(format!("{} is not a folder path", out.display())))?;
-    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).map_err(crate::fs::io_err(parent))?;
-    let tmp = parent.join(format!(".{}{}{}", name.to_string_lossy(), crate::fs::TEMP_MARK, std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(crate::fs::io_err(&tmp))?;
-    let result = fill(&tmp).and_then(|()| {
-        if out.exists() {
-            std::fs::remove_dir(out).map_err(crate::fs::io_err(out))?;
-        }
-        std::fs::rename(&tmp, out).map_err(crate::fs::io_err(out))?;
-        crate::fs::sync_dir(parent).map_err(crate::fs::io_err(parent))
-    });
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result
 }
 
 /// The main job's odometry: every metric model of the run (and the classical baseline, given
