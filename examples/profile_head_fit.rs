@@ -1,6 +1,6 @@
 //! Times one step of the head fit (train::head_fit): both heads on a batch of the recipe's
 //! size (256) of cached 1 920-feature pairs, the pose loss, backward and Adam on the heads alone, and prints
-//! where it goes per kernel: `cargo run --release --example profile_head_fit`.
+//! where it goes per kernel: `cargo run --release --example profile_head_fit [BATCH]`.
 
 use relmobnet::nn::{Module, RelMobNet, FEATURES};
 use relmobnet::optim::{Adam, AdamConfig};
@@ -9,7 +9,11 @@ use relmobnet::{Gpu, Tensor};
 fn main() {
     let gpu = Gpu::new().unwrap();
     let mut model = RelMobNet::new(&gpu, 1).unwrap();
-    let n = relmobnet::train::config::Departures::default().head_fit_config.batch;
+    let recipe = relmobnet::train::config::Departures::default().head_fit_config.batch;
+    let n = match std::env::args().nth(1) {
+        Some(arg) => arg.parse().unwrap_or_else(|_| panic!("BATCH must be a number of pairs, got {arg:?}")),
+        None => recipe,
+    };
     let mut rng = relmobnet::rng::Rng::new(1);
     let x = rng.uniform_vec(n * 2 * FEATURES, 0.0, 1.0);
     let (t, q) = (rng.uniform_vec(n * 3, -1.0, 1.0), rng.uniform_vec(n * 4, -1.0, 1.0));
@@ -35,7 +39,10 @@ fn main() {
         step(&mut adam);
     }
     gpu.synchronize().unwrap();
-    println!("head-fit step: {:.2} ms (100 steps, submitted back to back)", s.elapsed().as_secs_f64() * 10.0);
+    println!(
+        "head-fit step at {n} pairs: {:.2} ms (100 steps, submitted back to back)",
+        s.elapsed().as_secs_f64() * 10.0
+    );
     gpu.profile_kernels(true).unwrap();
     for _ in 0..20 {
         step(&mut adam);

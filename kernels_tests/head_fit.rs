@@ -109,7 +109,7 @@ fn a_translation_fit_moves_that_head_alone_and_lowers_the_loss() {
     let features = image_features(gpu(), &model, &set, 4).unwrap();
     let (_, before) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
     let (q0, f0, t0) = (values(&mut model, "q_head."), values(&mut model, "features."), values(&mut model, "t_head."));
-    let cfg = HeadFitConfig { pairs: 12, steps: 150, batch: 4, lr: 1e-2 };
+    let cfg = HeadFitConfig { pairs: Some(12), steps: 150, batch: 4, lr: 1e-2 };
     fit_heads(gpu(), &mut model, &set, &features, LabelSet::MetricTranslation, FitHeads::Translation, &cfg, 1).unwrap();
     let (_, after) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
     assert_eq!(values(&mut model, "q_head."), q0, "the rotation head moved");
@@ -125,7 +125,7 @@ fn a_translation_fit_moves_that_head_alone_and_lowers_the_loss() {
 fn features_of_another_set_are_refused() {
     let set = tiny_pairs(6);
     let mut model = RelMobNet::new(gpu(), 13).unwrap();
-    let cfg = HeadFitConfig { pairs: 6, steps: 1, batch: 2, lr: 1e-3 };
+    let cfg = HeadFitConfig { pairs: Some(6), steps: 1, batch: 2, lr: 1e-3 };
     let err = fit_heads(gpu(), &mut model, &set, &[0.0; 10], LabelSet::UnitTranslation, FitHeads::Both, &cfg, 1)
         .unwrap_err()
         .to_string();
@@ -133,18 +133,23 @@ fn features_of_another_set_are_refused() {
 }
 
 /// The same run with and without a final head fit: identical backbones (the fit touches no
-/// backbone weight and no statistic), other heads, and a lower loss on the training pairs.
+/// backbone weight and no statistic), other heads, and a lower loss on the training pairs;
+/// and with a final fit of its own (every training pair, other steps): the same backbone
+/// again, other heads than the first fit's.
 #[test]
 fn a_runs_final_head_fit_changes_its_heads_and_nothing_else() {
     let plain = tiny_config("fit-plain", Schedule::TwoStage, 1, 1);
     let mut fitted = tiny_config("fit-after", Schedule::TwoStage, 1, 1);
     fitted.departures = Departures {
         head_fit: HeadFitPlan::After,
-        head_fit_config: HeadFitConfig { pairs: 12, steps: 150, batch: 4, lr: 1e-2 },
+        head_fit_config: HeadFitConfig { pairs: Some(12), steps: 150, batch: 4, lr: 1e-2 },
         ..Departures::default()
     };
+    let mut own_final = fitted.clone();
+    own_final.name = "fit-after-all".into();
+    own_final.departures.final_fit = Some(HeadFitConfig { pairs: None, steps: 120, batch: 4, lr: 1e-2 });
     let mut models = Vec::new();
-    for cfg in [&plain, &fitted] {
+    for cfg in [&plain, &fitted, &own_final] {
         let dir = run_dir(&cfg.name);
         train::train(gpu(), cfg, &dir, false, &mut Progress::new(true)).unwrap();
         let mut m = RelMobNet::new(gpu(), 0).unwrap();
@@ -155,7 +160,9 @@ fn a_runs_final_head_fit_changes_its_heads_and_nothing_else() {
     let set = tiny_pairs(12);
     let loss = |m: &RelMobNet| train::evaluate(gpu(), m, &set, LabelSet::MetricTranslation).unwrap().1;
     let (plain_loss, fitted_loss) = (loss(&models[0]), loss(&models[1]));
-    let [a, b] = &mut models[..] else { unreachable!() };
+    let [a, b, c] = &mut models[..] else { unreachable!() };
+    assert_eq!(values(b, "features."), values(c, "features."), "the final fit's options moved the backbone");
+    assert_ne!(values(b, "t_head."), values(c, "t_head."), "the final fit's own options were not used");
     let stats = |m: &mut RelMobNet| {
         m.features.batch_norms_mut().iter().flat_map(|bn| bn.running_mean.to_vec().unwrap()).collect::<Vec<f32>>()
     };

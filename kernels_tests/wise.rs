@@ -63,7 +63,7 @@ fn a_run_with_alpha_zero_ends_on_its_starting_backbone() {
         let mut cfg = tiny_config(name, Schedule::TwoStage, 1, 1);
         cfg.departures = Departures {
             head_fit: HeadFitPlan::After,
-            head_fit_config: HeadFitConfig { pairs: 12, steps: 20, batch: 4, lr: 1e-2 },
+            head_fit_config: HeadFitConfig { pairs: Some(12), steps: 20, batch: 4, lr: 1e-2 },
             wise,
             ..Departures::default()
         };
@@ -87,7 +87,7 @@ fn a_run_with_alpha_zero_ends_on_its_starting_backbone() {
 /// `--wise` outside [0, 1], or without a final head fit to follow it, is refused by name.
 #[test]
 fn wise_needs_a_final_fit_and_an_alpha_within_0_and_1() {
-    let fit = HeadFitConfig { pairs: 12, steps: 20, batch: 4, lr: 1e-2 };
+    let fit = HeadFitConfig { pairs: Some(12), steps: 20, batch: 4, lr: 1e-2 };
     let cases = [
         (HeadFitPlan::After, 1.5, "within 0 and 1"),
         (HeadFitPlan::After, f64::NAN, "within 0 and 1"),

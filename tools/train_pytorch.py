@@ -94,6 +94,7 @@ class Split:
         pairs = pairs[:max_pairs]
         used = sorted({i for p in pairs for i in p})
         slot = {f: k for k, f in enumerate(used)}
+        self.names = [frames[f][0] for f in used]
         self.images = torch.stack([load_image(frames[f][0], height) for f in used])
         self.first = torch.tensor([slot[a] for a, _ in pairs])
         self.second = torch.tensor([slot[b] for _, b in pairs])

@@ -56,6 +56,10 @@ pub enum StageSwitch {
 pub struct Departures {
     pub head_fit: HeadFitPlan,
     pub head_fit_config: super::head_fit::HeadFitConfig,
+    /// The fit on the final features, where it differs from the others (`None`: the same as
+    /// `head_fit_config`): the reported model's heads, so worth more pairs and steps.
+    #[serde(default)]
+    pub final_fit: Option<super::head_fit::HeadFitConfig>,
     pub switch: StageSwitch,
     /// The backbone's learning rate as a share of the heads' (discriminative rates).
     pub backbone_lr_scale: f64,
@@ -73,7 +77,8 @@ impl Default for Departures {
             head_fit: HeadFitPlan::None,
             // 500 steps of 256 pairs: the same 128 000 pair-visits as 2 000 of 64 in a quarter of
             // the Adam steps, where Adam over the heads is a fit's largest cost (docs/TRAINING.md).
-            head_fit_config: super::head_fit::HeadFitConfig { pairs: 4000, steps: 500, batch: 256, lr: 1e-3 },
+            head_fit_config: super::head_fit::HeadFitConfig { pairs: Some(4000), steps: 500, batch: 256, lr: 1e-3 },
+            final_fit: None,
             switch: StageSwitch::Rescale,
             backbone_lr_scale: 1.0,
             warmup_steps: 0,
@@ -83,6 +88,11 @@ impl Default for Departures {
 }
 
 impl Departures {
+    /// How the fit on the final features runs.
+    pub fn final_fit_config(&self) -> super::head_fit::HeadFitConfig {
+        self.final_fit.unwrap_or(self.head_fit_config)
+    }
+
     /// The learning-rate factor of a stage's step `step` (from 0): linear from 1/warmup to 1.
     pub fn warmup_factor(&self, step: usize) -> f64 {
         if self.warmup_steps == 0 {
@@ -104,8 +114,10 @@ impl Departures {
     /// Every departure in words, for reports ("none" for the paper's procedure).
     pub fn describe(&self) -> String {
         let mut parts = Vec::new();
-        let f = &self.head_fit_config;
-        let fit = format!("{} pairs, {} Adam steps of {} at lr {}", f.pairs, f.steps, f.batch, f.lr);
+        let mut fit = self.head_fit_config.describe();
+        if self.head_fit.after() && self.final_fit_config() != self.head_fit_config {
+            fit = format!("{fit}; the final fit {}", self.final_fit_config().describe());
+        }
         match self.head_fit {
             HeadFitPlan::None => {}
             HeadFitPlan::Before => parts.push(format!("heads fitted on frozen features before each stage ({fit})")),
@@ -157,6 +169,9 @@ impl Departures {
         }
         if self.head_fit != HeadFitPlan::None || self.switch == StageSwitch::Refit {
             self.head_fit_config.validate()?;
+        }
+        if self.head_fit.after() {
+            self.final_fit_config().validate()?;
         }
         Ok(())
     }

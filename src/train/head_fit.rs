@@ -21,8 +21,9 @@ use crate::tensor::Tensor;
 /// How a head fit runs.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HeadFitConfig {
-    /// Training pairs the fit sees (a seeded sample of the split, the training pairs among them).
-    pub pairs: usize,
+    /// Training pairs the fit sees (a seeded sample of the split, the training pairs among
+    /// them); `None`: every training pair.
+    pub pairs: Option<usize>,
     /// Adam steps.
     pub steps: usize,
     /// Pairs per step.
@@ -32,8 +33,14 @@ pub struct HeadFitConfig {
 }
 
 impl HeadFitConfig {
+    /// The fit in words: "4000 pairs, 500 Adam steps of 256 at lr 0.001".
+    pub fn describe(&self) -> String {
+        let pairs = self.pairs.map_or("every training pair".to_string(), |n| format!("{n} pairs"));
+        format!("{pairs}, {} Adam steps of {} at lr {}", self.steps, self.batch, self.lr)
+    }
+
     pub fn validate(&self) -> Result<()> {
-        if self.pairs == 0 || self.steps == 0 || self.batch == 0 || !(self.lr > 0.0 && self.lr.is_finite()) {
+        if self.pairs == Some(0) || self.steps == 0 || self.batch == 0 || !(self.lr > 0.0 && self.lr.is_finite()) {
             return Err(Error::InvalidArgument(format!(
                 "a head fit needs positive pairs, steps, batch and learning rate (got {self:?})"
             )));

@@ -135,6 +135,8 @@ pub(crate) struct Run<'g> {
     test_set: PairSet,
     /// The pairs the head fits see (None when the run fits no heads).
     fit_set: Option<PairSet>,
+    /// The pairs the fit on the final features sees, where they are not `fit_set`'s.
+    final_fit_set: Option<PairSet>,
     trainer: Trainer,
     state: RunState,
     /// Whether the heads came from a checkpoint (a full model), not from initialisation.
@@ -162,7 +164,7 @@ impl Run<'_> {
                 stage.id
             ));
         } else if si > 0 && self.cfg.departures.switch == StageSwitch::Refit {
-            self.fit_heads(stage, FitHeads::Translation, progress)?;
+            self.fit_heads(stage, FitHeads::Translation, false, progress)?;
         } else if si > 0 {
             let (_, _, prev_len) = self.train_set.label_means(stages[si - 1].labels);
             let scale = if prev_len > 1e-12 && t_len > 1e-12 { t_len / prev_len } else { 1.0 };
@@ -175,7 +177,7 @@ impl Run<'_> {
             }
         }
         if self.cfg.departures.head_fit.before(si) {
-            self.fit_heads(stage, FitHeads::Both, progress)?;
+            self.fit_heads(stage, FitHeads::Both, false, progress)?;
             if si == 0 {
                 self.evaluate_first_fit(stage, progress)?;
             }
@@ -199,16 +201,19 @@ impl Run<'_> {
         Ok(())
     }
 
-    /// Fits heads on the frozen features of the fit set, under the recalibrated statistics
-    /// the evaluation uses.
-    fn fit_heads(&mut self, stage: &Stage, which: FitHeads, progress: &Progress) -> Result<()> {
+    /// Fits heads on the frozen features of the fit set (the final fit's where `last`), under
+    /// the recalibrated statistics the evaluation uses.
+    fn fit_heads(&mut self, stage: &Stage, which: FitHeads, last: bool, progress: &Progress) -> Result<()> {
         let t = Instant::now();
         self.recalibrate(stage, progress)?;
-        let set =
-            self.fit_set.as_ref().ok_or_else(|| Error::InvalidArgument("a head fit needs its pair set".into()))?;
+        let own = if last { self.final_fit_set.as_ref() } else { None };
+        let set = own
+            .or(self.fit_set.as_ref())
+            .ok_or_else(|| Error::InvalidArgument("a head fit needs its pair set".into()))?;
         let model = &mut self.trainer.model;
         let (features, source) = head_fit::cached_image_features(self.gpu, model, set, self.cfg.height)?;
-        let cfg = &self.cfg.departures.head_fit_config;
+        let d = &self.cfg.departures;
+        let cfg = &if last { d.final_fit_config() } else { d.head_fit_config };
         let loss = head_fit::fit_heads(self.gpu, model, set, &features[..], stage.labels, which, cfg, self.cfg.seed)?;
         self.last_eval = None;
         let heads = if which == FitHeads::Both { "heads" } else { "translation head" };
@@ -390,7 +395,7 @@ impl Run<'_> {
             ));
         }
         if last && self.cfg.departures.head_fit.after() {
-            self.fit_heads(stage, FitHeads::Both, progress)?;
+            self.fit_heads(stage, FitHeads::Both, true, progress)?;
         }
         let (results, test_loss) = self.test_evaluation(stage)?;
         let cfg = &self.cfg;

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use super::checkpoint::{load_checkpoint, read_json, write_json, RunDir, RunState};
 use super::config::TrainConfig;
+use super::head_fit::HeadFitConfig;
 use super::step::Trainer;
 use super::{Progress, Run};
 use crate::data::dataset::{PairSet, Split};
@@ -36,7 +37,12 @@ pub(super) fn prepare<'g>(
         require_empty_output(run_dir, "choose another --name or pass --resume")?;
     }
     let (train_set, test_set) = load_data(cfg, progress)?;
-    let fit_set = load_fit_set(cfg, progress)?;
+    let fit_set = load_fit_set(cfg, &cfg.departures.head_fit_config, "head fits", progress)?;
+    let d = &cfg.departures;
+    let final_fit_set = match d.head_fit.after() && d.final_fit_config().pairs != d.head_fit_config.pairs {
+        true => load_fit_set(cfg, &d.final_fit_config(), "the final fit", progress)?,
+        false => None,
+    };
     let (w, h) = train_set.image_size();
     let model = RelMobNet::new(gpu, cfg.seed)?;
     let mut trainer = Trainer::new(model, cfg.lr)?;
@@ -82,6 +88,7 @@ pub(super) fn prepare<'g>(
         train_set,
         test_set,
         fit_set,
+        final_fit_set,
         trainer,
         state,
         head_loaded,
@@ -113,17 +120,18 @@ fn load_data(cfg: &TrainConfig, progress: &Progress) -> Result<(PairSet, PairSet
     Ok((train_set, test_set))
 }
 
-/// The pairs the head fits see, when the run fits heads: a seeded sample of the training
-/// split that holds the training pairs (the same shuffle, taken further).
-fn load_fit_set(cfg: &TrainConfig, progress: &Progress) -> Result<Option<PairSet>> {
+/// The pairs a head fit with `fit` sees, when the run fits heads: a seeded sample of the
+/// training split that holds the training pairs (the same shuffle, taken further), or all of
+/// the split's pairs.
+fn load_fit_set(cfg: &TrainConfig, fit: &HeadFitConfig, what: &str, progress: &Progress) -> Result<Option<PairSet>> {
     let d = &cfg.departures;
     if d.head_fit == super::config::HeadFitPlan::None && d.switch == super::config::StageSwitch::Rescale {
         return Ok(None);
     }
     let scenes = crate::data::dataset::open_scenes(&cfg.scenes)?;
-    let pairs = d.head_fit_config.pairs.max(cfg.max_train_pairs.unwrap_or(0));
-    let set = PairSet::load(&scenes, Split::Train, cfg.height, Some(pairs), cfg.seed)?;
-    progress.line(&format!("head fits: {} training pairs ({} frames)", set.samples.len(), set.frames));
+    let pairs = fit.pairs.map(|n| n.max(cfg.max_train_pairs.unwrap_or(0)));
+    let set = PairSet::load(&scenes, Split::Train, cfg.height, pairs, cfg.seed)?;
+    progress.line(&format!("{what}: {} training pairs ({} frames)", set.samples.len(), set.frames));
     Ok(Some(set))
 }
 

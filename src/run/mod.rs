@@ -14,6 +14,9 @@ use crate::gpu::{Gpu, GpuOptions};
 use crate::report;
 use crate::train::{self, Progress, Schedule, TrainConfig};
 
+mod recipe;
+pub use recipe::{default_recipe, HeadFitOption, RecipeOptions, SwitchOption, DEFAULT_FINAL_FIT, DEFAULT_WISE_ALPHA};
+
 /// Settings bundles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Preset {
@@ -117,108 +120,6 @@ pub struct TrainOptions {
     #[command(flatten)]
     pub recipe: RecipeOptions,
 }
-
-/// When the heads are fitted on frozen features.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum HeadFitOption {
-    /// Never: the paper's procedure.
-    None,
-    /// Before each stage fine-tunes.
-    Before,
-    /// Once, on the final features.
-    After,
-    /// Before each stage and at the end.
-    Both,
-    /// Before the first stage and at the end (not at the stage switch).
-    FirstAndLast,
-}
-
-/// The translation head at the stage switch.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum SwitchOption {
-    /// Multiplied by the ratio of the labels' mean lengths.
-    Rescale,
-    /// Fitted to the metric labels on frozen features.
-    Refit,
-}
-
-/// Fine-tuning departures from the paper's procedure (docs/TRAINING.md measures each). The
-/// default preset uses DEFAULT_RECIPE's; `--preset paper` none.
-#[derive(Args, Clone, Debug, Default)]
-pub struct RecipeOptions {
-    /// Fit the heads on frozen features (linear probing) before each stage, after the last
-    /// one, both, or never (`none`: the paper's start).
-    #[arg(long, value_enum)]
-    pub head_fit: Option<HeadFitOption>,
-    /// Training pairs the head fits see.
-    #[arg(long)]
-    pub head_fit_pairs: Option<usize>,
-    /// Adam steps of each head fit.
-    #[arg(long)]
-    pub head_fit_steps: Option<usize>,
-    /// Pairs per step of a head fit.
-    #[arg(long)]
-    pub head_fit_batch: Option<usize>,
-    /// The translation head at the switch to metric labels: rescaled, or refitted on frozen features.
-    #[arg(long, value_enum)]
-    pub switch: Option<SwitchOption>,
-    /// The backbone's learning rate as a share of the heads' (1: the paper's single rate).
-    #[arg(long)]
-    pub backbone_lr_scale: Option<f64>,
-    /// Steps of linear learning-rate warm-up at each stage start.
-    #[arg(long)]
-    pub warmup: Option<usize>,
-    /// Before the final head fit, move the backbone to w0 + ALPHA·(w − w0) toward the one the
-    /// run started from (WiSE-FT; 1: as fine-tuned, the paper's).
-    #[arg(long, value_name = "ALPHA")]
-    pub wise: Option<f64>,
-}
-
-impl RecipeOptions {
-    /// The departures these options give on top of a preset's.
-    pub fn departures(&self, preset: Preset) -> crate::train::Departures {
-        use crate::train::{HeadFitPlan, StageSwitch};
-        let mut d = if preset == Preset::Paper { crate::train::Departures::default() } else { default_recipe() };
-        if let Some(h) = self.head_fit {
-            d.head_fit = match h {
-                HeadFitOption::None => HeadFitPlan::None,
-                HeadFitOption::Before => HeadFitPlan::Before,
-                HeadFitOption::After => HeadFitPlan::After,
-                HeadFitOption::Both => HeadFitPlan::Both,
-                HeadFitOption::FirstAndLast => HeadFitPlan::FirstAndLast,
-            };
-        }
-        if let Some(s) = self.switch {
-            d.switch = if s == SwitchOption::Refit { StageSwitch::Refit } else { StageSwitch::Rescale };
-        }
-        d.head_fit_config.pairs = self.head_fit_pairs.unwrap_or(d.head_fit_config.pairs);
-        d.head_fit_config.steps = self.head_fit_steps.unwrap_or(d.head_fit_config.steps);
-        d.head_fit_config.batch = self.head_fit_batch.unwrap_or(d.head_fit_config.batch);
-        d.backbone_lr_scale = self.backbone_lr_scale.unwrap_or(d.backbone_lr_scale);
-        d.warmup_steps = self.warmup.unwrap_or(d.warmup_steps);
-        match self.wise {
-            Some(alpha) => d.wise = (alpha != 1.0).then_some(alpha),
-            // The preset's WiSE-FT goes with its final fit: `--head-fit none` or `before` is
-            // the paper's end (an explicit `--wise` without a final fit stays an error).
-            None if !d.head_fit.after() => d.wise = None,
-            None => {}
-        }
-        d
-    }
-}
-
-/// The default preset's departures from the paper's fine-tuning (docs/TRAINING.md, "The
-/// third round": each measured with the twin on three seeds, then on the engine).
-pub fn default_recipe() -> crate::train::Departures {
-    crate::train::Departures {
-        head_fit: crate::train::HeadFitPlan::Both,
-        wise: Some(DEFAULT_WISE_ALPHA),
-        ..crate::train::Departures::default()
-    }
-}
-
-/// The default recipe's WiSE-FT α: the twin's three seeds at 0.3 / 0.5 / 0.7 / 1 in docs/TRAINING.md.
-pub const DEFAULT_WISE_ALPHA: f64 = 0.5;
 
 /// The example's and `relmobnet train`'s arguments.
 #[derive(Parser, Clone, Debug)]
