@@ -47,6 +47,9 @@ LEVERS = {
     "lpft-fast-wise0.5": FAST + ["--wise", "0.5"],
     # The main job's recipe with half as many steps again in stage 2 (where translation is learnt).
     "lpft-fast-wise0.5-s2x96": FAST + ["--wise", "0.5", "--stage2-steps", "96"],
+    # The main job's recipe with its final fit on every training pair, 2 000 steps at 2e-3.
+    "lpft-fast-wise0.5-final": FAST + ["--wise", "0.5", "--final-fit-pairs", "0", "--final-fit-steps", "2000",
+                                       "--final-fit-lr", "2e-3"],
     # One fine-tuning, four final fits: alpha 1 is lpft-fast itself.
     "lpft-fast-wise": FAST + ["--wise", "0.3,0.5,0.7,1"],
     "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],

@@ -186,6 +186,11 @@ def add_arguments(ap):
     ap.add_argument("--head-fit-pairs", type=int, default=4000, help="training pairs the head fits use")
     ap.add_argument("--head-fit-steps", type=int, default=2000, help="Adam steps of each head fit")
     ap.add_argument("--head-fit-batch", type=int, default=64)
+    ap.add_argument("--final-fit-pairs", type=int, help="training pairs the fit on the final features uses "
+                    "(default --head-fit-pairs; 0: every training pair)")
+    ap.add_argument("--final-fit-steps", type=int, help="Adam steps of the fit on the final features (default "
+                    "--head-fit-steps)")
+    ap.add_argument("--final-fit-lr", type=float, help="Adam's rate in the fit on the final features (default --lr)")
     ap.add_argument("--switch", choices=("rescale", "refit"), default="rescale", help="at the stage switch: rescale "
                     "the translation head (the paper's procedure here) or refit it to the metric labels on frozen features")
     ap.add_argument("--one-stage", action="store_true", help="the one-stage ablation: metric translations for --steps")
@@ -290,17 +295,17 @@ class Reporter:
             self.out.flush()
 
 
-def head_fit(model, a, train, fit_set, labels, heads=("t", "q")):
+def head_fit(model, a, train, fit_set, labels, heads=("t", "q"), steps=None, lr=None):
     """Fits heads on the features under the statistics the evaluation uses (recalibrated over
     the training pairs, the same sample)."""
     recalibrate(model, train, a.batch, a.recalibrate_pairs, a.seed)
-    return fit_heads(model, fit_set, labels, a.head_fit_steps, a.head_fit_batch, a.lr, heads, a.seed)
+    return fit_heads(model, fit_set, labels, steps or a.head_fit_steps, a.head_fit_batch, lr or a.lr, heads, a.seed)
 
 
 def final_head_fit(model, a, train, fit_set, stages, report):
     if a.head_fit in ("after", "both", "first+after"):
         last_labels = fit_set.t if stages[-1][0] == 2 else fit_set.unit_t
-        loss = head_fit(model, a, train, fit_set, last_labels)
+        loss = head_fit(model, a, train, fit_set, last_labels, steps=a.final_fit_steps, lr=a.final_fit_lr)
         print(f"final: heads fitted on the final frozen features (loss {loss:.4f})")
         report(model, stages[-1][0], 0, [], "final-head-fit")
 
@@ -312,11 +317,14 @@ def main():
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     rng = random.Random(a.seed)
-    fit_pairs = max(a.train_pairs, a.head_fit_pairs) if a.head_fit != "none" or a.switch == "refit" else a.train_pairs
+    final_pairs = a.head_fit_pairs if a.final_fit_pairs is None else (a.final_fit_pairs or 10**9)
+    fits = a.head_fit != "none" or a.switch == "refit"
+    fit_pairs = max(a.train_pairs, a.head_fit_pairs, final_pairs) if fits else a.train_pairs
     pool = Split(a.scene, "dataset_train.txt", a.height, fit_pairs, rng, a.max_rotation_deg)
     test = Split(a.scene, "dataset_test.txt", a.height, a.test_pairs, rng, a.max_rotation_deg)
     train = pool.head(a.train_pairs)
     fit_set = pool.head(a.head_fit_pairs)
+    final_fit_set = pool.head(final_pairs)
     base_t, base_q = errors(train.t.mean(0).expand_as(test.t), train.q.mean(0).expand_as(test.q), test.t, test.q)
     baseline = (base_t.median().item(), base_q.median().item())
     print(f"{len(train)} training pairs ({len(fit_set)} for head fits), {len(test)} test pairs; "
@@ -388,7 +396,7 @@ def main():
                         p.copy_(start[n] + alpha * (p - start[n]))
             report.wise = alpha
             report(model, stages[-1][0], 0, [], "wise")
-        final_head_fit(model, a, train, fit_set, stages, report)
+        final_head_fit(model, a, train, final_fit_set, stages, report)
     if a.save:
         recalibrate(model, train, a.batch, a.recalibrate_pairs, a.seed)
         torch.save(model.state_dict(), a.save)
