@@ -12,6 +12,7 @@ use std::time::Duration;
 use criterion::{BenchmarkId, Criterion, Throughput};
 use relmobnet::ops::elementwise::{self, Activation, FusedActivation, Launch};
 use relmobnet::ops::matmul::{Bias, Gemm, GemmKernel};
+use relmobnet::ops::matmul_nchw::NtDot;
 use relmobnet::ops::peak;
 use relmobnet::Tensor;
 
@@ -683,25 +684,41 @@ fn bench_linear(c: &mut Criterion) {
     group.bench_function("nt_dot", |bench| {
         bench.iter_custom(|iters| {
             timed(iters, || {
-                let (sa, sb) = (batch * fin, fout * fin);
-                relmobnet::ops::matmul_nchw::nt_dot_partials(
-                    &x,
-                    &w,
-                    Some(&b),
-                    &out,
-                    batch,
-                    fout,
-                    fin,
-                    1,
-                    sa,
-                    sb,
-                    fin,
-                    GemmKernel::Tiled,
-                )
-                .unwrap();
+                let one_step = NtDot { two_steps: false, ..NtDot::single(batch, fout, fin) };
+                one_step.run(&x, &w, Some(&b), &out, GemmKernel::Tiled).unwrap();
             })
         })
     });
+    group.bench_function("nt_dot_two_steps", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                NtDot::single(batch, fout, fin).run(&x, &w, Some(&b), &out, GemmKernel::Tiled).unwrap();
+            })
+        })
+    });
+    group.finish();
+    bench_head_fit_linear(c);
+}
+
+/// A head fit's first layer (256 pairs of 1 920 features → 128, `train::head_fit`): the
+/// NT-dot kernel's one-step loop beside the two-step one.
+fn bench_head_fit_linear(c: &mut Criterion) {
+    let (batch, fin, fout) = (256, 1920, 128);
+    let (x, w, b) = (random(batch * fin, 4), random(fout * fin, 5), random(fout, 6));
+    let (x, w) = (x.reshape([batch, fin]).unwrap(), w.reshape([fout, fin]).unwrap());
+    let out = Tensor::zeros(gpu(), [batch, fout]).unwrap();
+    let mut group = c.benchmark_group("linear/head_fit_256x1920to128");
+    group.sample_size(10);
+    for (name, two_steps) in [("nt_dot", false), ("nt_dot_two_steps", true)] {
+        let product = NtDot { two_steps, ..NtDot::single(batch, fout, fin) };
+        group.bench_function(name, |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    product.run(&x, &w, Some(&b), &out, GemmKernel::Tiled).unwrap();
+                })
+            })
+        });
+    }
     group.finish();
 }
 

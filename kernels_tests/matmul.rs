@@ -420,3 +420,67 @@ fn texel_mirrors_are_reused_until_their_buffer_is_written() {
     assert_eq!(copies() - before, 2, "a submit forgets every mirror");
     assert_close("after the submit", &c4.to_vec().unwrap(), &want_new, 2e-6, 1e-5);
 }
+
+/// The NT-dot kernel's two-step loop (each accumulator written once per two k steps) against
+/// the one-step loop it replaced and an f64 reference: the same bits (the sums run in the same
+/// order), on partials poisoned with NaN first, with chunks of an odd number of vec4 steps
+/// (the two-step loop's remainder), several batches, and a linear layer's one chunk with a
+/// bias; through texel mirrors and storage buffers.
+#[test]
+fn nt_dot_two_step_loop_gives_the_one_step_bits() {
+    let mut rng = rng("nt_dot_two_steps");
+    // (m, n, k, batch, chunk): 5 + 4 vec4 steps per chunk; one step; 481 in one chunk.
+    let cases = [(8usize, 12usize, 36usize, 3usize, 20usize), (4, 4, 4, 1, 4), (12, 8, 1924, 1, 1924)];
+    on_both_load_paths(|| {
+        for &(m, n, k, batch, chunk) in &cases {
+            let a = rng.uniform_vec(batch * m * k, -1.0, 1.0);
+            let b = rng.uniform_vec(batch * n * k, -1.0, 1.0);
+            let bias = (chunk >= k).then(|| rng.uniform_vec(n, -1.0, 1.0));
+            let chunks = k.div_ceil(chunk);
+            let mut outs = Vec::new();
+            for two_steps in [false, true] {
+                let product = matmul_nchw::NtDot {
+                    m,
+                    n,
+                    k,
+                    batch,
+                    a_batch_stride: m * k,
+                    b_batch_stride: n * k,
+                    chunk,
+                    two_steps,
+                };
+                let partials = upload(&vec![f32::NAN; batch * chunks * m * n], &[batch * chunks * m * n]);
+                let bias_t = bias.as_ref().map(|v| upload(v, &[n]));
+                let count = product
+                    .run(
+                        &upload(&a, &[a.len()]),
+                        &upload(&b, &[b.len()]),
+                        bias_t.as_ref(),
+                        &partials,
+                        GemmKernel::Tiled,
+                    )
+                    .unwrap();
+                assert_eq!(count, batch * chunks);
+                outs.push(partials.to_vec().unwrap());
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&outs[0]), bits(&outs[1]), "{m}x{n}x{k}, batch {batch}, chunk {chunk}: the loops differ");
+            let mut want = vec![0.0f64; batch * chunks * m * n];
+            for (p, out) in want.chunks_mut(m * n).enumerate() {
+                let (bi, j) = (p / chunks, p % chunks);
+                for (r, c) in (0..m).flat_map(|r| (0..n).map(move |c| (r, c))) {
+                    let ks = j * chunk..((j + 1) * chunk).min(k);
+                    let dot: f64 = ks.map(|kk| a[(bi * m + r) * k + kk] as f64 * b[(bi * n + c) * k + kk] as f64).sum();
+                    out[r * n + c] = dot + bias.as_ref().map_or(0.0, |v| v[c] as f64);
+                }
+            }
+            assert_close(
+                &format!("nt_dot {m}x{n}x{k} batch {batch} chunk {chunk}"),
+                &outs[1],
+                &want,
+                dot_tolerance(chunk),
+                1e-4,
+            );
+        }
+    });
+}

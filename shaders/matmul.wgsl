@@ -554,6 +554,27 @@ fn nt_step(t: ptr<function, NtTile>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>
     (*t).c30 = fma(x3, y0, (*t).c30); (*t).c31 = fma(x3, y1, (*t).c31); (*t).c32 = fma(x3, y2, (*t).c32); (*t).c33 = fma(x3, y3, (*t).c33);
 }
 
+// Two k steps of the block (x*, y* then x*b, y*b), each accumulator written once: lavapipe
+// masks every write to a variable carried by a loop, so nt_step's 16 writes per step cost
+// about what its FMAs do; here they are 16 per two steps, and the sums keep nt_step's order
+// (the same bits).
+fn nt_step2(t: ptr<function, NtTile>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>,
+            y0: vec4<f32>, y1: vec4<f32>, y2: vec4<f32>, y3: vec4<f32>,
+            x0b: vec4<f32>, x1b: vec4<f32>, x2b: vec4<f32>, x3b: vec4<f32>,
+            y0b: vec4<f32>, y1b: vec4<f32>, y2b: vec4<f32>, y3b: vec4<f32>) {
+    (*t).c00 = fma(x0b, y0b, fma(x0, y0, (*t).c00)); (*t).c01 = fma(x0b, y1b, fma(x0, y1, (*t).c01));
+    (*t).c02 = fma(x0b, y2b, fma(x0, y2, (*t).c02)); (*t).c03 = fma(x0b, y3b, fma(x0, y3, (*t).c03));
+    (*t).c10 = fma(x1b, y0b, fma(x1, y0, (*t).c10)); (*t).c11 = fma(x1b, y1b, fma(x1, y1, (*t).c11));
+    (*t).c12 = fma(x1b, y2b, fma(x1, y2, (*t).c12)); (*t).c13 = fma(x1b, y3b, fma(x1, y3, (*t).c13));
+    (*t).c20 = fma(x2b, y0b, fma(x2, y0, (*t).c20)); (*t).c21 = fma(x2b, y1b, fma(x2, y1, (*t).c21));
+    (*t).c22 = fma(x2b, y2b, fma(x2, y2, (*t).c22)); (*t).c23 = fma(x2b, y3b, fma(x2, y3, (*t).c23));
+    (*t).c30 = fma(x3b, y0b, fma(x3, y0, (*t).c30)); (*t).c31 = fma(x3b, y1b, fma(x3, y1, (*t).c31));
+    (*t).c32 = fma(x3b, y2b, fma(x3, y2, (*t).c32)); (*t).c33 = fma(x3b, y3b, fma(x3, y3, (*t).c33));
+}
+
+// gemm_nt_dot's loop takes two k steps an iteration (nt_step2) where NT_K2.
+override NT_K2: bool = false;
+
 // With bias_mode 1 (one value per column n: a linear layer's product in one chunk, which the
 // launcher checks) the bias is added to every row.
 fn nt_store(ix: NtIndex, t: ptr<function, NtTile>) {
@@ -577,7 +598,17 @@ fn gemm_nt_dot(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     let b0 = ix.b0;
     let kq = ix.kq;
     var t: NtTile;
-    for (var q = ix.q0; q < ix.q1; q++) {
+    var q = ix.q0;
+    if (NT_K2) {
+        for (; q + 1u < ix.q1; q += 2u) {
+            let r = q + 1u;
+            nt_step2(&t, a4[a0 + q], a4[a0 + kq + q], a4[a0 + 2u * kq + q], a4[a0 + 3u * kq + q],
+                     b4[b0 + q], b4[b0 + kq + q], b4[b0 + 2u * kq + q], b4[b0 + 3u * kq + q],
+                     a4[a0 + r], a4[a0 + kq + r], a4[a0 + 2u * kq + r], a4[a0 + 3u * kq + r],
+                     b4[b0 + r], b4[b0 + kq + r], b4[b0 + 2u * kq + r], b4[b0 + 3u * kq + r]);
+        }
+    }
+    for (; q < ix.q1; q++) {
         nt_step(&t, a4[a0 + q], a4[a0 + kq + q], a4[a0 + 2u * kq + q], a4[a0 + 3u * kq + q],
                 b4[b0 + q], b4[b0 + kq + q], b4[b0 + 2u * kq + q], b4[b0 + 3u * kq + q]);
     }
@@ -594,7 +625,17 @@ fn gemm_nt_dot_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
     let b0 = ix.b0;
     let kq = ix.kq;
     var t: NtTile;
-    for (var q = ix.q0; q < ix.q1; q++) {
+    var q = ix.q0;
+    if (NT_K2) {
+        for (; q + 1u < ix.q1; q += 2u) {
+            let r = q + 1u;
+            nt_step2(&t, a_texel(a0 + q), a_texel(a0 + kq + q), a_texel(a0 + 2u * kq + q), a_texel(a0 + 3u * kq + q),
+                     b_texel(b0 + q), b_texel(b0 + kq + q), b_texel(b0 + 2u * kq + q), b_texel(b0 + 3u * kq + q),
+                     a_texel(a0 + r), a_texel(a0 + kq + r), a_texel(a0 + 2u * kq + r), a_texel(a0 + 3u * kq + r),
+                     b_texel(b0 + r), b_texel(b0 + kq + r), b_texel(b0 + 2u * kq + r), b_texel(b0 + 3u * kq + r));
+        }
+    }
+    for (; q < ix.q1; q++) {
         nt_step(&t, a_texel(a0 + q), a_texel(a0 + kq + q), a_texel(a0 + 2u * kq + q), a_texel(a0 + 3u * kq + q),
                 b_texel(b0 + q), b_texel(b0 + kq + q), b_texel(b0 + 2u * kq + q), b_texel(b0 + 3u * kq + q));
     }

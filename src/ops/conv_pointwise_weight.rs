@@ -12,7 +12,7 @@ use crate::tensor::Tensor;
 const NT_DOT_CHUNK: usize = 512;
 
 /// Pointwise dW = Σ_n G\[n\]·X\[n\]ᵀ. Where H·W and both channel counts are multiples of 4: the
-/// NT-dot kernel on the operands in place, K split into chunks (`matmul_nchw::nt_dot_partials`).
+/// NT-dot kernel on the operands in place, K split into chunks (`matmul_nchw::NtDot`).
 /// Otherwise, for large images: one scalar-tiled GEMM summed over the
 /// images (K = H·W per image, B read transposed). For small images (see [`FOLD_BELOW_PIXELS`])
 /// both operands are first transposed to pixel-major rows ([N·H·W, C], NHWC), which makes
@@ -69,9 +69,17 @@ pub fn pointwise_backward_weight_with(
         let partials = Tensor::uninit(g.gpu(), [s.n * hw.div_ceil(chunk), pair])?;
         let loads = if kernel == WeightGradKernel::NtDotBuffers { GemmKernel::TiledBuffers } else { GemmKernel::Tiled };
         let strides = (s.cout * hw, s.cin * hw);
-        let count = matmul_nchw::nt_dot_partials(
-            g, x, None, &partials, s.cout, s.cin, hw, s.n, strides.0, strides.1, chunk, loads,
-        )?;
+        let product = matmul_nchw::NtDot {
+            m: s.cout,
+            n: s.cin,
+            k: hw,
+            batch: s.n,
+            a_batch_stride: strides.0,
+            b_batch_stride: strides.1,
+            chunk,
+            two_steps: true,
+        };
+        let count = product.run(g, x, None, &partials, loads)?;
         let into_flat = into.map(|t| t.reshape([pair])).transpose()?;
         return reduce::sum_axis_into(&partials, 1, count, pair, 1.0, into_flat.as_ref())?
             .map(|t| t.reshape([s.cout, s.cin, 1, 1]))

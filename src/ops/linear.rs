@@ -61,9 +61,7 @@ fn linear_forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, out: &Tensor, dims
     let (batch, fin, fout) = dims;
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
     if [batch, fin, fout].iter().all(|&d| d > 0 && d % 4 == 0) && [x, w, out].into_iter().chain(b).all(aligned) {
-        let (a_stride, b_stride) = (batch * fin, fout * fin);
-        let which = GemmKernel::Tiled;
-        matmul_nchw::nt_dot_partials(x, w, b, out, batch, fout, fin, 1, a_stride, b_stride, fin, which)?;
+        matmul_nchw::NtDot::single(batch, fout, fin).run(x, w, b, out, GemmKernel::Tiled)?;
         return Ok(());
     }
     let bias = b.map_or(Bias::None, Bias::PerColumn);

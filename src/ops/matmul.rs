@@ -12,7 +12,7 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
     "matmul",
     include_str!("../../shaders/matmul.wgsl"),
     Params,
-    [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::PLANE_K2, ov::TRANS_A, ov::TRANS_B, ov::ACT]
+    [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::PLANE_K2, ov::NT_K2, ov::TRANS_A, ov::TRANS_B, ov::ACT]
 );
 
 /// The family's override constants.
@@ -23,6 +23,7 @@ pub mod ov {
     pub const TILED_ROWS: Override<u32> = Override::<u32>::new("TILED_ROWS");
     pub const PLANE: Override<u32> = Override::<u32>::new("PLANE");
     pub const PLANE_K2: Override<bool> = Override::<bool>::new("PLANE_K2");
+    pub const NT_K2: Override<bool> = Override::<bool>::new("NT_K2");
     pub const TRANS_A: Override<bool> = Override::<bool>::new("TRANS_A");
     pub const TRANS_B: Override<bool> = Override::<bool>::new("TRANS_B");
     pub const ACT: Override<u32> = Override::<u32>::new("ACT");

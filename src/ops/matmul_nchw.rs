@@ -1,6 +1,6 @@
 //! GEMM launchers that read a batch of NCHW activations in place: `gemm_planes` (a
 //! pointwise convolution's forward and input gradient over small images) and
-//! `nt_dot_partials` (its weight gradient). Kernels in shaders/matmul.wgsl.
+//! `NtDot` (its weight gradient, and a linear layer's product). Kernels in shaders/matmul.wgsl.
 
 use crate::error::{Error, Result};
 use crate::ops::elementwise::FusedActivation;
@@ -107,71 +107,87 @@ pub(crate) fn planes_grid(m: usize, col_tiles: usize, shape: (usize, usize), col
 
 /// Partial products of `gemm_nt_dot`: for each of `batch` pairs A\[b\] [m, k] and B\[b\] [n, k]
 /// (K contiguous; batch b at b·a_batch_stride and b·b_batch_stride), K split into chunks of
-/// `chunk`, written as [batch · ceil(k / chunk), m, n] into `partials` for a fixed-order sum.
-/// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4. `which`: `Tiled`
-/// reads through texel mirrors where the device has them, `TiledBuffers` / `TiledTexels`
-/// choose. A `bias` \[n\] is added to every row, in one chunk only (chunk ≥ k): a linear
-/// layer's x·Wᵀ + b.
-#[allow(clippy::too_many_arguments)]
-pub fn nt_dot_partials(
-    a: &Tensor,
-    b: &Tensor,
-    bias: Option<&Tensor>,
-    partials: &Tensor,
-    m: usize,
-    n: usize,
-    k: usize,
-    batch: usize,
-    a_batch_stride: usize,
-    b_batch_stride: usize,
-    chunk: usize,
-    which: GemmKernel,
-) -> Result<usize> {
-    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
-    if [m, n, k, chunk, a_batch_stride, b_batch_stride].iter().any(|v| v % 4 != 0)
-        || chunk == 0
-        || !aligned(a)
-        || !aligned(b)
-        || !aligned(partials)
-    {
-        return Err(Error::InvalidArgument(format!(
-            "gemm_nt_dot needs multiples of 4 and 16-byte offsets: m {m}, n {n}, k {k}, chunk {chunk}"
-        )));
+/// `chunk`, written as [batch · ceil(k / chunk), m, n] into the partials for a fixed-order sum.
+/// Needs m, n, k, chunk, the strides and the offsets to be multiples of 4.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NtDot {
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+    pub batch: usize,
+    pub a_batch_stride: usize,
+    pub b_batch_stride: usize,
+    pub chunk: usize,
+    /// Two k steps per loop iteration, each accumulator written once (the `NT_K2` loop): the
+    /// default; `false` is the one-step loop it replaced, kept for the benchmark beside it.
+    pub two_steps: bool,
+}
+
+impl NtDot {
+    /// One product of A [m, k] and B [n, k] in one chunk: a linear layer's x·Wᵀ.
+    pub fn single(m: usize, n: usize, k: usize) -> NtDot {
+        NtDot { m, n, k, batch: 1, a_batch_stride: m * k, b_batch_stride: n * k, chunk: k, two_steps: true }
     }
-    if let Some(t) = bias {
-        expect_shape("gemm_nt_dot", "bias", t, &[n])?;
-        if chunk < k || !aligned(t) {
+
+    /// Writes the partials; returns how many [m, n] partials there are. `which`: `Tiled` reads
+    /// through texel mirrors where the device has them, `TiledBuffers` / `TiledTexels`
+    /// choose. A `bias` \[n\] is added to every row, in one chunk only (chunk ≥ k): a linear
+    /// layer's x·Wᵀ + b.
+    pub fn run(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        bias: Option<&Tensor>,
+        partials: &Tensor,
+        which: GemmKernel,
+    ) -> Result<usize> {
+        let NtDot { m, n, k, batch, a_batch_stride, b_batch_stride, chunk, two_steps } = *self;
+        let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
+        if [m, n, k, chunk, a_batch_stride, b_batch_stride].iter().any(|v| v % 4 != 0)
+            || chunk == 0
+            || !aligned(a)
+            || !aligned(b)
+            || !aligned(partials)
+        {
             return Err(Error::InvalidArgument(format!(
-                "gemm_nt_dot adds a bias in one chunk from a 16-byte offset: chunk {chunk}, k {k}"
+                "gemm_nt_dot needs multiples of 4 and 16-byte offsets: m {m}, n {n}, k {k}, chunk {chunk}"
             )));
         }
+        if let Some(t) = bias {
+            expect_shape("gemm_nt_dot", "bias", t, &[n])?;
+            if chunk < k || !aligned(t) {
+                return Err(Error::InvalidArgument(format!(
+                    "gemm_nt_dot adds a bias in one chunk from a 16-byte offset: chunk {chunk}, k {k}"
+                )));
+            }
+        }
+        let chunks = k.div_ceil(chunk);
+        let count = batch * chunks;
+        if partials.numel() < count * m * n
+            || a.numel() < (batch - 1) * a_batch_stride + m * k
+            || b.numel() < (batch - 1) * b_batch_stride + n * k
+        {
+            return Err(Error::shape("gemm_nt_dot", format!("operands too small for {batch}×({m}×{k})·({n}×{k})ᵀ")));
+        }
+        let params = Params {
+            m: m as u32,
+            n: n as u32,
+            k: k as u32,
+            batch: batch as u32,
+            a_batch_stride: a_batch_stride as u32,
+            b_batch_stride: b_batch_stride as u32,
+            c_batch_stride: 0,
+            accumulate: 0,
+            bias_mode: if bias.is_some() { 1 } else { 0 },
+            sum_batches: 0,
+            chunk: chunk as u32,
+            _pad: 0,
+        };
+        let y = count.min(65_535);
+        let groups = ((m / 4 * (n / 4)).div_ceil(64) as u32, y as u32, count.div_ceil(y) as u32);
+        let spec = if use_texels(a, b, which) { &GEMM_NT_DOT_TEXELS } else { &GEMM_NT_DOT };
+        let bindings = [a.binding(), b.binding(), bias.unwrap_or(a).binding(), partials.binding()];
+        a.gpu().dispatch(spec, &[ov::NT_K2.set(two_steps)], &params, &bindings, groups)?;
+        Ok(count)
     }
-    let chunks = k.div_ceil(chunk);
-    let count = batch * chunks;
-    if partials.numel() < count * m * n
-        || a.numel() < (batch - 1) * a_batch_stride + m * k
-        || b.numel() < (batch - 1) * b_batch_stride + n * k
-    {
-        return Err(Error::shape("gemm_nt_dot", format!("operands too small for {batch}×({m}×{k})·({n}×{k})ᵀ")));
-    }
-    let params = Params {
-        m: m as u32,
-        n: n as u32,
-        k: k as u32,
-        batch: batch as u32,
-        a_batch_stride: a_batch_stride as u32,
-        b_batch_stride: b_batch_stride as u32,
-        c_batch_stride: 0,
-        accumulate: 0,
-        bias_mode: if bias.is_some() { 1 } else { 0 },
-        sum_batches: 0,
-        chunk: chunk as u32,
-        _pad: 0,
-    };
-    let y = count.min(65_535);
-    let groups = ((m / 4 * (n / 4)).div_ceil(64) as u32, y as u32, count.div_ceil(y) as u32);
-    let spec = if use_texels(a, b, which) { &GEMM_NT_DOT_TEXELS } else { &GEMM_NT_DOT };
-    let bindings = [a.binding(), b.binding(), bias.unwrap_or(a).binding(), partials.binding()];
-    a.gpu().dispatch(spec, &[], &params, &bindings, groups)?;
-    Ok(count)
 }
