@@ -665,60 +665,53 @@ fn bench_heads_and_loss(c: &mut Criterion) {
     group.finish();
 }
 
-/// The squeeze-excite's first FC at inference (16 images, 672 → 168): the NT-dot kernel that
-/// `linear` takes on multiples of 4, beside the tiled GEMM with B transposed it replaced.
-fn bench_linear(c: &mut Criterion) {
-    let (batch, fin, fout) = (16, 672, 168);
-    let (x, w, b) = (random(batch * fin, 1), random(fout * fin, 2), random(fout, 3));
+/// A linear layer's operands: x [batch, fin], W [fout, fin], b [fout] and an output.
+fn linear_operands(batch: usize, fin: usize, fout: usize, seed: u64) -> [Tensor; 4] {
+    let (x, w, b) = (random(batch * fin, seed), random(fout * fin, seed + 1), random(fout, seed + 2));
     let (x, w) = (x.reshape([batch, fin]).unwrap(), w.reshape([fout, fin]).unwrap());
-    let out = Tensor::zeros(gpu(), [batch, fout]).unwrap();
-    let mut group = c.benchmark_group("linear/se_fc_16x672to168");
-    group.bench_function("tiled_scalar", |bench| {
-        bench.iter_custom(|iters| {
-            timed(iters, || {
-                let g = Gemm::new(batch, fout, fin, false, true);
-                g.run(&x, &w, Bias::PerColumn(&b), &out, false, GemmKernel::Tiled).unwrap()
-            })
-        })
-    });
-    group.bench_function("nt_dot", |bench| {
-        bench.iter_custom(|iters| {
-            timed(iters, || {
-                let one_step = NtDot { two_steps: false, ..NtDot::single(batch, fout, fin) };
-                one_step.run(&x, &w, Some(&b), &out, GemmKernel::Tiled).unwrap();
-            })
-        })
-    });
-    group.bench_function("nt_dot_two_steps", |bench| {
-        bench.iter_custom(|iters| {
-            timed(iters, || {
-                NtDot::single(batch, fout, fin).run(&x, &w, Some(&b), &out, GemmKernel::Tiled).unwrap();
-            })
-        })
-    });
-    group.finish();
-    bench_head_fit_linear(c);
+    [x, w, b, Tensor::zeros(gpu(), [batch, fout]).unwrap()]
 }
 
-/// A head fit's first layer (256 pairs of 1 920 features → 128, `train::head_fit`): the
-/// NT-dot kernel's one-step loop beside the two-step one.
-fn bench_head_fit_linear(c: &mut Criterion) {
-    let (batch, fin, fout) = (256, 1920, 128);
-    let (x, w, b) = (random(batch * fin, 4), random(fout * fin, 5), random(fout, 6));
-    let (x, w) = (x.reshape([batch, fin]).unwrap(), w.reshape([fout, fin]).unwrap());
-    let out = Tensor::zeros(gpu(), [batch, fout]).unwrap();
-    let mut group = c.benchmark_group("linear/head_fit_256x1920to128");
-    group.sample_size(10);
+/// The NT-dot kernel's one-step loop (`nt_dot`) beside the two-step one it became.
+fn bench_nt_dot_loops(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, ops: &[Tensor; 4]) {
+    let [x, w, b, out] = ops;
+    let (batch, fin, fout) = (x.dims()[0], x.dims()[1], w.dims()[0]);
     for (name, two_steps) in [("nt_dot", false), ("nt_dot_two_steps", true)] {
         let product = NtDot { two_steps, ..NtDot::single(batch, fout, fin) };
         group.bench_function(name, |bench| {
             bench.iter_custom(|iters| {
                 timed(iters, || {
-                    product.run(&x, &w, Some(&b), &out, GemmKernel::Tiled).unwrap();
+                    product.run(x, w, Some(b), out, GemmKernel::Tiled).unwrap();
                 })
             })
         });
     }
+}
+
+/// The squeeze-excite's first FC at inference (16 images, 672 → 168): the NT-dot kernel that
+/// `linear` takes on multiples of 4, beside the tiled GEMM with B transposed it replaced.
+fn bench_linear(c: &mut Criterion) {
+    let (batch, fin, fout) = (16, 672, 168);
+    let ops = linear_operands(batch, fin, fout, 1);
+    let [x, w, b, out] = &ops;
+    let mut group = c.benchmark_group("linear/se_fc_16x672to168");
+    group.bench_function("tiled_scalar", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let g = Gemm::new(batch, fout, fin, false, true);
+                g.run(x, w, Bias::PerColumn(b), out, false, GemmKernel::Tiled).unwrap()
+            })
+        })
+    });
+    bench_nt_dot_loops(&mut group, &ops);
+    group.finish();
+}
+
+/// A head fit's first layer (256 pairs of 1 920 features → 128, `train::head_fit`).
+fn bench_head_fit_linear(c: &mut Criterion) {
+    let mut group = c.benchmark_group("linear/head_fit_256x1920to128");
+    group.sample_size(10);
+    bench_nt_dot_loops(&mut group, &linear_operands(256, 1920, 128, 4));
     group.finish();
 }
 
@@ -739,6 +732,7 @@ fn main() {
     bench_adam(&mut c);
     bench_heads_and_loss(&mut c);
     bench_linear(&mut c);
+    bench_head_fit_linear(&mut c);
     c.final_summary();
     if std::env::args().all(|a| a != "--list") {
         summary();

@@ -474,6 +474,8 @@ fn nt_dot_two_step_loop_gives_the_one_step_bits() {
                     out[r * n + c] = dot + bias.as_ref().map_or(0.0, |v| v[c] as f64);
                 }
             }
+            // Each partial sums `chunk` f32 products: the suite's dot-product bound (dot_tolerance),
+            // and 1e-4 absolute for partials near zero, as the other GEMM tests take.
             assert_close(
                 &format!("nt_dot {m}x{n}x{k} batch {batch} chunk {chunk}"),
                 &outs[1],
