@@ -172,7 +172,7 @@ fn summary() {
 use relmobnet::ops::batchnorm::{self, BatchNormMode};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
 use relmobnet::ops::variants;
-use relmobnet::ops::{conv_dense, conv_depthwise, linear, loss, pool, squeeze_excite};
+use relmobnet::ops::{conv_dense, conv_depthwise, layout, linear, loss, pool, squeeze_excite};
 
 fn layer_group<'a>(
     c: &'a mut Criterion,
@@ -711,7 +711,20 @@ fn bench_linear(c: &mut Criterion) {
 fn bench_head_fit_linear(c: &mut Criterion) {
     let mut group = c.benchmark_group("linear/head_fit_256x1920to128");
     group.sample_size(10);
-    bench_nt_dot_loops(&mut group, &linear_operands(256, 1920, 128, 4));
+    let ops = linear_operands(256, 1920, 128, 4);
+    bench_nt_dot_loops(&mut group, &ops);
+    // The same product on K-major operands (xᵀ [1 920, 256], Wᵀ [1 920, 128]): the tiled vec4
+    // kernel, which needs A and B with K outermost.
+    let [x, w, b, out] = &ops;
+    let (x_t, w_t) = (layout::transpose2d(x).unwrap(), layout::transpose2d(w).unwrap());
+    group.bench_function("tiled_k_major", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let g = Gemm::new(256, 128, 1920, true, false);
+                g.run(&x_t, &w_t, Bias::PerColumn(b), out, false, GemmKernel::Tiled).unwrap()
+            })
+        })
+    });
     group.finish();
 }
 

@@ -200,3 +200,41 @@ fn features_are_reused_only_for_the_same_backbone() {
     assert_eq!(s4, FeatureSource::Reused, "the first pass was dropped after two others");
     assert!(std::sync::Arc::ptr_eq(&back, &first));
 }
+
+/// The fits' K-major layout (first-layer weights and features transposed, the tiled kernel)
+/// is the model's row layout (`linear`, the NT-dot kernel) up to summation order: from the
+/// same model over the same batches, both heads end within 1e-3 of the rows' movement, for a
+/// both-heads fit and a translation-only one (whose rotation head keeps its bits in both), on
+/// batches of 5 (not a multiple of 4: the scalar fallback) and 8 (the vec4 kernel).
+#[test]
+fn the_k_major_fit_is_the_row_fit() {
+    use relmobnet::train::head_fit::fit_heads_in;
+    use relmobnet::train::head_fitter::FitLayout;
+    let set = tiny_pairs(12);
+    let features = crate::common::rng("k_major_fit").uniform_vec(set.images.len() * FEATURES, 0.0, 1.0);
+    for (which, batch) in [(FitHeads::Both, 5), (FitHeads::Both, 8), (FitHeads::Translation, 8)] {
+        let cfg = HeadFitConfig { pairs: None, steps: 30, batch, lr: 1e-3 };
+        let fitted = |layout| {
+            let mut model = RelMobNet::new(gpu(), 21).unwrap();
+            let start = values(&mut model, "");
+            let loss =
+                fit_heads_in(gpu(), &mut model, &set, (&features, LabelSet::MetricTranslation), which, &cfg, 3, layout)
+                    .unwrap();
+            (start, values(&mut model, ""), loss)
+        };
+        let (start, rows, rows_loss) = fitted(FitLayout::Rows);
+        let (_, k_major, k_loss) = fitted(FitLayout::KMajor);
+        for (((name, s), (_, r)), (_, k)) in start.iter().zip(&rows).zip(&k_major) {
+            let moved: f64 = s.iter().zip(r).map(|(s, r)| ((r - s) as f64).powi(2)).sum::<f64>().sqrt();
+            let apart: f64 = r.iter().zip(k).map(|(r, k)| ((r - k) as f64).powi(2)).sum::<f64>().sqrt();
+            let trained = name.starts_with("t_head.") || (which == FitHeads::Both && name.starts_with("q_head."));
+            if trained {
+                assert!(moved > 0.0, "{which:?}, batch {batch}: {name} did not move");
+                assert!(apart <= 1e-3 * moved, "{which:?}, batch {batch}: {name} {apart:.3e} apart, moved {moved:.3e}");
+            } else {
+                assert_eq!((r, k), (s, s), "{which:?}, batch {batch}: {name} moved");
+            }
+        }
+        assert!((rows_loss - k_loss).abs() <= 1e-4 * rows_loss, "loss {rows_loss} vs {k_loss}");
+    }
+}

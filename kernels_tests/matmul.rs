@@ -486,3 +486,69 @@ fn nt_dot_two_step_loop_gives_the_one_step_bits() {
         }
     });
 }
+
+/// `linear_k_major` (xᵀ and Wᵀ stored K-major) against the f64 linear of the untransposed
+/// operands, with its weight and bias gradients against the analytic f64 ones, outputs poisoned:
+/// batches that are and are not multiples of 4 (the vec4 kernel and the scalar fallback), and
+/// the head fit's [256, 1 920] → 128. Tolerances as `linear`'s (K = in for y, K = batch for dW).
+#[test]
+fn linear_k_major_matches_the_linear_reference_and_its_gradients() {
+    let mut rng = rng("linear_k_major");
+    for (batch, fin, fout) in [(1usize, 1usize, 1usize), (5, 9, 3), (12, 68, 8), (7, 16, 4), (256, 1920, 128)] {
+        let x = rng.uniform_vec(batch * fin, 0.0, 1.0);
+        let w = rng.uniform_vec(fout * fin, -0.5, 0.5);
+        let b = rng.uniform_vec(fout, -1.0, 1.0);
+        let g = rng.uniform_vec(batch * fout, -1.0, 1.0);
+        let (x64, w64, g64) = (f64s(&x), f64s(&w), f64s(&g));
+        let xt = upload(&x, &[batch, fin]);
+        let x_t = upload(&f32s(&transpose(&x64, batch, fin)), &[fin, batch]);
+        let w_t = upload(&f32s(&transpose(&w64, fout, fin)), &[fin, fout]).requires_grad_leaf();
+        let bt = upload(&b, &[fout]).requires_grad_leaf();
+        let y = linear::linear_k_major(&xt, &x_t, &w_t, Some(&bt)).unwrap();
+        let want = reference::linear(&x64, &w64, Some(&f64s(&b)), batch, fin, fout);
+        let what = format!("linear_k_major {batch}x{fin}->{fout}");
+        assert_close(&what, &y.to_vec().unwrap(), &want, dot_tolerance(fin), 2e-4);
+        let loss = reduce::sum(&relmobnet::ops::elementwise::mul(&y, &upload(&g, &[batch, fout])).unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        // dWᵀ = xᵀ·g, db = Σ_rows g.
+        let dw_t = reference::gemm(&x64, &g64, fin, fout, batch, true, false);
+        let db = reduce::reference::sum_axis(&g64, 1, batch, fout);
+        assert_close(
+            &format!("{what} dWᵀ"),
+            &grads.get(&w_t).unwrap().to_vec().unwrap(),
+            &dw_t,
+            dot_tolerance(batch),
+            1e-4,
+        );
+        assert_close(
+            &format!("{what} db"),
+            &grads.get(&bt).unwrap().to_vec().unwrap(),
+            &db,
+            dot_tolerance(batch),
+            1e-4,
+        );
+    }
+}
+
+/// `linear_k_major` refuses an input that asks for a gradient and a transposed input of
+/// another shape, naming it.
+#[test]
+fn linear_k_major_refuses_what_it_cannot_do() {
+    let x = upload(&[0.0; 6], &[2, 3]);
+    let w_t = upload(&[0.0; 12], &[3, 4]);
+    let e = linear::linear_k_major(&x, &upload(&[0.0; 6], &[2, 3]), &w_t, None).unwrap_err().to_string();
+    assert!(e.contains("transposed input") && e.contains("[2, 3]"), "{e}");
+    let x_t = upload(&[0.0; 6], &[3, 2]);
+    let e = linear::linear_k_major(&x.requires_grad_leaf(), &x_t, &w_t, None).unwrap_err().to_string();
+    assert!(e.contains("no gradient for its input"), "{e}");
+    assert!(linear::linear_k_major(&x, &x_t, &w_t, None).is_ok());
+}
+
+/// `x` [rows, cols] transposed.
+fn transpose(x: &[f64], rows: usize, cols: usize) -> Vec<f64> {
+    (0..cols * rows).map(|i| x[(i % rows) * cols + i / rows]).collect()
+}
+
+fn f32s(x: &[f64]) -> Vec<f32> {
+    x.iter().map(|&v| v as f32).collect()
+}

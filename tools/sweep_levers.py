@@ -50,6 +50,9 @@ LEVERS = {
     # The main job's recipe with its final fit on every training pair, 2 000 steps at 2e-3.
     "lpft-fast-wise0.5-final": FAST + ["--wise", "0.5", "--final-fit-pairs", "0", "--final-fit-steps", "2000",
                                        "--final-fit-lr", "2e-3"],
+    # The same with every batch-norm recalibration over 200 pairs instead of 400 (a time lever).
+    "lpft-fast-wise0.5-final-recal200": FAST + ["--wise", "0.5", "--final-fit-pairs", "0", "--final-fit-steps",
+                                                "2000", "--final-fit-lr", "2e-3", "--recalibrate-pairs", "200"],
     # One fine-tuning, four final fits: alpha 1 is lpft-fast itself.
     "lpft-fast-wise": FAST + ["--wise", "0.3,0.5,0.7,1"],
     "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],

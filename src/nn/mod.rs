@@ -11,7 +11,7 @@ pub use mobilenet::{
     backbone_shapes, make_divisible, BackboneShapes, BlockConfig, BlockShape, InvertedResidual, MobileNetV3Large,
     MOBILENET_V3_LARGE,
 };
-pub use relmobnet::{PendingPose, RelMobNet, RelativePose, FEATURES};
+pub use relmobnet::{PendingPose, PoseHead, RelMobNet, RelativePose, FEATURES};
 pub use transformer_net::{detect_layout, ChannelOrder, TransformerNet, Upsampling};
 
 use std::sync::atomic::AtomicI64;

@@ -67,3 +67,64 @@ fn linear_forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, out: &Tensor, dims
     let bias = b.map_or(Bias::None, Bias::PerColumn);
     Gemm::new(batch, fout, fin, false, true).run(x, w, bias, out, false, GemmKernel::Tiled)
 }
+
+struct LinearKMajorBackward {
+    /// The input [B, in] itself: the weight gradient's A operand, K-major for that product.
+    x: Tensor,
+    has_bias: bool,
+}
+impl Backward for LinearKMajorBackward {
+    fn name(&self) -> &'static str {
+        "linear_k_major"
+    }
+    fn backward(&self, inputs: &[Tensor], g: &Tensor, grads: &mut GradSink) -> Result<()> {
+        let w_t = &inputs[1];
+        let (fin, fout) = (w_t.dims()[0], w_t.dims()[1]);
+        let batch = self.x.dims()[0];
+        // dWᵀ [in, out] = xᵀ · g: x stored [B, in] and g [B, out] both have K = B outermost.
+        grads.accumulate_with(w_t, |into| product(&self.x, g, Gemm::new(fin, fout, batch, true, false), into))?;
+        if self.has_bias {
+            let b = &inputs[2];
+            grads.accumulate_with(b, |into| reduce::sum_axis_into(g, 1, batch, fout, 1.0, into))?;
+        }
+        Ok(())
+    }
+}
+
+/// `y = x·W + b` (`linear` with its weight stored transposed) from K-major operands, for an
+/// input built on the host that needs no gradient (the head fit's cached features): `x_t` is
+/// xᵀ [in, B], `w_t` is W stored [in, out] (`linear`'s weight transposed) and `x` [B, in]
+/// the same input untransposed, for the weight gradient. Both products then have K outermost
+/// in both operands, the tiled vec4 kernel's layout, which runs the head fit's
+/// [256, 1 920]·[1 920, 128] product at 2.5× the NT-dot kernel `linear` takes (PERFORMANCE.md,
+/// thirteenth round). The caller guarantees that `x_t` is `x` transposed.
+pub fn linear_k_major(x: &Tensor, x_t: &Tensor, w_t: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
+    x.check_same_gpu(w_t, "linear_k_major")?;
+    x.check_same_gpu(x_t, "linear_k_major")?;
+    let (batch, fin) = dims2("linear_k_major", "input", x)?;
+    expect_shape("linear_k_major", "transposed input", x_t, &[fin, batch])?;
+    let (win, fout) = dims2("linear_k_major", "transposed weight", w_t)?;
+    if fin != win {
+        return Err(Error::shape(
+            "linear_k_major",
+            format!("input {} has {fin} features but weight {} expects {win}", x.shape(), w_t.shape()),
+        ));
+    }
+    if x.requires_grad() || x_t.requires_grad() {
+        return Err(Error::InvalidArgument(
+            "linear_k_major computes no gradient for its input: pass an input that needs none".into(),
+        ));
+    }
+    if let Some(b) = b {
+        expect_shape("linear_k_major", "bias", b, &[fout])?;
+    }
+    let out = Tensor::uninit(x.gpu(), [batch, fout])?;
+    let bias = b.map_or(Bias::None, Bias::PerColumn);
+    Gemm::new(batch, fout, fin, true, false).run(x_t, w_t, bias, &out, false, GemmKernel::Tiled)?;
+    let mut inputs = vec![x_t, w_t];
+    if let Some(b) = b {
+        inputs.push(b);
+    }
+    let x = x.clone();
+    Ok(record(out, &inputs, || Box::new(LinearKMajorBackward { x, has_bias: b.is_some() })))
+}

@@ -9,11 +9,12 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use super::head_fitter::{FitHeads, PairFeatures};
+use super::head_fitter::{FitLayout, HeadFitter};
 use crate::data::dataset::PairSet;
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
-use crate::nn::{Mode, Module, RelMobNet, FEATURES};
-use crate::optim::{Adam, AdamConfig};
+use crate::nn::{Mode, RelMobNet, FEATURES};
 use crate::pose::LabelSet;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -47,14 +48,6 @@ impl HeadFitConfig {
         }
         Ok(())
     }
-}
-
-/// Which heads a fit moves (the other keeps its weights).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FitHeads {
-    Both,
-    /// The translation head alone (the stage switch: the rotation labels do not change).
-    Translation,
 }
 
 /// The pooled backbone features of every image of `set`, in evaluation mode under the model's
@@ -147,6 +140,7 @@ fn fingerprint(model: &mut RelMobNet, set: &PairSet, height: usize) -> Result<u6
 /// Fits `which` heads of `model` on the cached `features` of `set`'s images ([`image_features`])
 /// against `labels`, from their current weights, with a fresh Adam. Returns the mean loss per
 /// pair over the last steps (up to 50).
+#[allow(clippy::too_many_arguments)]
 pub fn fit_heads(
     gpu: &Gpu,
     model: &mut RelMobNet,
@@ -157,33 +151,36 @@ pub fn fit_heads(
     cfg: &HeadFitConfig,
     seed: u64,
 ) -> Result<f64> {
+    fit_heads_in(gpu, model, set, (features, labels), which, cfg, seed, FitLayout::KMajor)
+}
+
+/// [`fit_heads`] in a given layout (tests and benchmarks compare the two).
+#[doc(hidden)]
+#[allow(clippy::too_many_arguments)]
+pub fn fit_heads_in(
+    gpu: &Gpu,
+    model: &mut RelMobNet,
+    set: &PairSet,
+    (features, labels): (&[f32], LabelSet),
+    which: FitHeads,
+    cfg: &HeadFitConfig,
+    seed: u64,
+    layout: FitLayout,
+) -> Result<f64> {
     cfg.validate()?;
     check_features("fit_heads", set, features)?;
-    let params: Vec<Tensor> = model
-        .parameters()
-        .into_iter()
-        .filter(|(name, _)| name.starts_with("t_head.") || (which == FitHeads::Both && name.starts_with("q_head.")))
-        .map(|(_, t)| t)
-        .collect();
-    let refs: Vec<&Tensor> = params.iter().collect();
-    let mut adam = Adam::new(AdamConfig { lr: cfg.lr, ..AdamConfig::default() })?;
+    let mut fitter = HeadFitter::new(model, which, cfg.lr, layout)?;
     let mut order = PairOrder::new(set.samples.len(), seed);
     let mut tail = Vec::new();
     for step in 0..cfg.steps {
         let idx = order.next(cfg.batch);
-        let (x, t, q) = pair_batch(set, features, &idx, labels);
-        let n = idx.len();
-        let x = Tensor::from_slice(gpu, &x, [n, 2 * FEATURES])?;
-        let (tt, tq) = (Tensor::from_slice(gpu, &t, [n, 3])?, Tensor::from_slice(gpu, &q, [n, 4])?);
-        let (t_hat, q_hat) = model.heads_forward(&x)?;
-        let loss = crate::ops::loss::pose_loss(&t_hat, &q_hat, &tt, &tq)?;
-        let grads = loss.backward()?;
-        adam.step(&refs, &grads)?;
+        let loss = fitter.step(gpu, model, &pair_batch(set, features, &idx, labels))?;
         gpu.submit()?;
         if step + 50 >= cfg.steps {
-            tail.push((loss.read_async()?, n));
+            tail.push((loss.read_async()?, idx.len()));
         }
     }
+    fitter.finish(model)?;
     let (mut sum, mut pairs) = (0.0, 0usize);
     for (read, n) in tail {
         sum += bytemuck::pod_read_unaligned::<f32>(&read.wait()?[..4]) as f64;
@@ -209,7 +206,7 @@ pub(crate) fn check_features(op: &'static str, set: &PairSet, features: &[f32]) 
 
 /// The cached features of pairs `idx` side by side ([f(image 1), f(image 2)]) and their labels
 /// (`features` checked by [`check_features`]).
-pub(crate) fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> PairFeatures {
+pub fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> PairFeatures {
     let (mut x, mut t, mut q) = (Vec::new(), Vec::new(), Vec::new());
     let of = |image: usize| &features[image * FEATURES..(image + 1) * FEATURES];
     for &i in idx {
@@ -222,9 +219,6 @@ pub(crate) fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels:
     }
     (x, t, q)
 }
-
-/// A batch of pair features [n, 2·FEATURES] with its translation [n, 3] and rotation [n, 4] labels.
-pub(crate) type PairFeatures = (Vec<f32>, Vec<f32>, Vec<f32>);
 
 /// Epochs of seeded shuffles, dealt out in batches (a batch never straddles two epochs).
 struct PairOrder {

@@ -12,6 +12,7 @@ pub mod config;
 pub mod evaluate;
 pub mod fail;
 pub mod head_fit;
+pub mod head_fitter;
 mod prepare;
 pub mod progress;
 pub mod schedule;
