@@ -238,3 +238,43 @@ fn the_k_major_fit_is_the_row_fit() {
         assert!((rows_loss - k_loss).abs() <= 1e-4 * rows_loss, "loss {rows_loss} vs {k_loss}");
     }
 }
+
+/// A recalibration is reused only for the same backbone parameters over the same sample: the
+/// second call on an unchanged backbone runs no kernel (on a device of its own, whose dispatch
+/// count nothing else moves) and restores the first call's statistics bit for bit over
+/// statistics overwritten in between; a changed weight or another sample seed runs it again.
+#[test]
+fn a_recalibration_is_reused_only_for_the_same_backbone_and_sample() {
+    use relmobnet::train::evaluate::recalibrate_batch_norm_reusing;
+    use relmobnet::train::head_fit::FeatureSource as Source;
+    let gpu = relmobnet::Gpu::new().unwrap();
+    let set = tiny_pairs(6);
+    let mut model = RelMobNet::new(&gpu, 15).unwrap();
+    let stats = |model: &mut RelMobNet| values_of_buffers(model);
+    let (used, first) = recalibrate_batch_norm_reusing(&gpu, &mut model, &set, Some(4), 2, 1).unwrap();
+    assert_eq!((used, first), (4, Source::Computed));
+    let recalibrated = stats(&mut model);
+    for bn in model.features.batch_norms_mut() {
+        bn.running_mean = Tensor::full(&gpu, bn.running_mean.shape().clone(), 5.0).unwrap();
+    }
+    let before = gpu.recorder_stats().dispatches;
+    let (_, second) = recalibrate_batch_norm_reusing(&gpu, &mut model, &set, Some(4), 2, 1).unwrap();
+    assert_eq!(second, Source::Reused);
+    assert_eq!(gpu.recorder_stats().dispatches, before, "a reused recalibration ran kernels");
+    assert_eq!(stats(&mut model), recalibrated, "the reused statistics are not the first call's");
+    let (_, other_sample) = recalibrate_batch_norm_reusing(&gpu, &mut model, &set, Some(4), 2, 2).unwrap();
+    assert_eq!(other_sample, Source::Computed, "another sample seed reused the statistics");
+    let w = &mut model.features.stem.conv.weight;
+    let mut v = w.to_vec().unwrap();
+    v[0] += 0.5;
+    *w = Tensor::from_slice(&gpu, &v, w.shape().clone()).unwrap().requires_grad_leaf();
+    let (_, moved) = recalibrate_batch_norm_reusing(&gpu, &mut model, &set, Some(4), 2, 1).unwrap();
+    assert_eq!(moved, Source::Computed, "a changed weight reused the statistics");
+    assert_ne!(stats(&mut model), recalibrated, "a changed stem weight must change the statistics");
+}
+
+/// Every batch norm's running mean and variance.
+fn values_of_buffers(model: &mut RelMobNet) -> Vec<Vec<f32>> {
+    let bns = model.features.batch_norms_mut();
+    bns.into_iter().flat_map(|bn| [bn.running_mean.to_vec().unwrap(), bn.running_var.to_vec().unwrap()]).collect()
+}

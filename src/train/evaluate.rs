@@ -9,6 +9,7 @@ use crate::nn::{Mode, RelMobNet, FEATURES};
 use crate::pose::LabelSet;
 use crate::tensor::Tensor;
 use crate::train::head_fit;
+use crate::train::reuse::{Fingerprint, Kept, Source};
 
 /// Runs the model over a pair set in evaluation mode: per-pair results and the mean loss
 /// against `labels` (the loss kernel's, as in training). The backbone runs once per image,
@@ -117,6 +118,55 @@ pub fn recalibrate_batch_norm(
         bn.momentum = m;
     }
     Ok(sample.len())
+}
+
+/// Each batch norm's statistics after a recalibration: running mean, running variance and
+/// batches tracked.
+type Statistics = std::sync::Arc<Vec<(Vec<f32>, Vec<f32>, i64)>>;
+
+thread_local! {
+    /// An experiment's runs recalibrate its pretrained backbone once each at their start.
+    static LAST_RECALIBRATIONS: std::cell::RefCell<Kept<Statistics>> = const { std::cell::RefCell::new(Kept::new(2)) };
+}
+
+/// [`recalibrate_batch_norm`], or the statistics it gave when this thread last recalibrated
+/// the same backbone (its parameters, bit for bit: the statistics it holds are reset anyway)
+/// over the same sample of the same pairs at the same image size in the same batches
+/// (`train::reuse`). Returns the pairs used and whether the backbone ran.
+pub fn recalibrate_batch_norm_reusing(
+    gpu: &Gpu,
+    model: &mut RelMobNet,
+    train: &PairSet,
+    pairs: Option<usize>,
+    batch: usize,
+    seed: u64,
+) -> Result<(usize, Source)> {
+    let sample = recalibration_sample(train.samples.len(), pairs, seed);
+    let mut h = Fingerprint::new();
+    h.eat_backbone(model, false)?;
+    for &i in &sample {
+        let s = &train.samples[i];
+        h.eat(format!("{}/{}/{};", train.scene_names[s.scene], s.name1, s.name2).as_bytes());
+    }
+    let (w, height) = train.image_size();
+    h.eat(&[w as u64, height as u64, batch as u64].map(u64::to_le_bytes).concat());
+    let key = h.finish();
+    if let Some(stats) = LAST_RECALIBRATIONS.with_borrow(|kept| kept.find(key)) {
+        for (bn, (mean, var, tracked)) in model.features.batch_norms_mut().into_iter().zip(stats.iter()) {
+            bn.running_mean = Tensor::from_slice(gpu, mean, bn.running_mean.shape().clone())?;
+            bn.running_var = Tensor::from_slice(gpu, var, bn.running_var.shape().clone())?;
+            bn.num_batches_tracked.store(*tracked, std::sync::atomic::Ordering::Relaxed);
+        }
+        return Ok((sample.len(), Source::Reused));
+    }
+    let used = recalibrate_batch_norm(gpu, model, train, pairs, batch, seed)?;
+    let mut stats = Vec::new();
+    for bn in model.features.batch_norms_mut() {
+        let tracked = bn.num_batches_tracked.load(std::sync::atomic::Ordering::Relaxed);
+        stats.push((bn.running_mean.to_vec()?, bn.running_var.to_vec()?, tracked));
+    }
+    LAST_RECALIBRATIONS.with_borrow_mut(|kept| kept.keep(key, std::sync::Arc::new(stats)));
+    Ok((used, Source::Computed))
 }
 
 #[cfg(test)]

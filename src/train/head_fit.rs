@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 pub use super::head_fitter::{FitHeads, PairFeatures};
 use super::head_fitter::{FitLayout, HeadFitter};
+use super::reuse::{Fingerprint, Kept};
 use crate::data::dataset::PairSet;
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
@@ -71,27 +72,22 @@ pub fn image_features(gpu: &Gpu, model: &RelMobNet, set: &PairSet, batch: usize)
 /// keeps no activations for a backward pass, and small planes fill the GPU better in bulk.
 pub const FEATURE_BATCH: usize = 32;
 
-/// Feature passes a thread keeps (12 MB each for the built-in scene's 4 000 fit pairs): an
-/// experiment's two-stage run makes three before the one-stage run asks for its first again.
-const KEPT_FEATURES: usize = 4;
+/// Feature passes a thread keeps (12–14 MB each for the built-in scene's fit sets, 2 MB for its
+/// test set): an experiment's two-stage run makes seven before the one-stage run asks for its
+/// first two again (the fit set's and the test set's under the pretrained backbone).
+const KEPT_FEATURES: usize = 8;
 
 thread_local! {
-    /// This thread's last feature passes, newest last, with the fingerprint of what each came from.
-    static LAST_FEATURES: std::cell::RefCell<Vec<(u64, std::sync::Arc<Vec<f32>>)>> =
-        const { std::cell::RefCell::new(Vec::new()) };
+    static LAST_FEATURES: std::cell::RefCell<Kept<std::sync::Arc<Vec<f32>>>> =
+        const { std::cell::RefCell::new(Kept::new(KEPT_FEATURES)) };
 }
 
-/// Whether [`cached_image_features`] ran the backbone or reused the last features.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FeatureSource {
-    Computed,
-    Reused,
-}
+/// Whether [`cached_image_features`] ran the backbone or reused kept features.
+pub use super::reuse::Source as FeatureSource;
 
-/// [`image_features`] of a fit set, reused when one of this thread's last KEPT_FEATURES calls
-/// saw the same backbone (weights and statistics, bit for bit) over the same pairs at the same height: the
-/// two-stage and the one-stage runs of an experiment both start from the pretrained backbone
-/// with the same recalibration, and a pass over the fit set costs a minute on a CPU.
+/// [`image_features`] of a pair set, reused when one of this thread's last KEPT_FEATURES calls
+/// saw the same backbone (weights and statistics, bit for bit) over the same pairs at the same
+/// height (`train::reuse`).
 pub fn cached_image_features(
     gpu: &Gpu,
     model: &mut RelMobNet,
@@ -99,42 +95,24 @@ pub fn cached_image_features(
     height: usize,
 ) -> Result<(std::sync::Arc<Vec<f32>>, FeatureSource)> {
     let key = fingerprint(model, set, height)?;
-    let hit = LAST_FEATURES.with_borrow(|kept| kept.iter().find(|(k, _)| *k == key).map(|(_, f)| f.clone()));
-    if let Some(features) = hit {
+    if let Some(features) = LAST_FEATURES.with_borrow(|kept| kept.find(key)) {
         return Ok((features, FeatureSource::Reused));
     }
     let features = std::sync::Arc::new(image_features(gpu, model, set, FEATURE_BATCH)?);
-    LAST_FEATURES.with_borrow_mut(|kept| {
-        if kept.len() == KEPT_FEATURES {
-            kept.remove(0);
-        }
-        kept.push((key, features.clone()));
-    });
+    LAST_FEATURES.with_borrow_mut(|kept| kept.keep(key, features.clone()));
     Ok((features, FeatureSource::Computed))
 }
 
-/// FNV-1a over the backbone's parameters and buffers (their bits), the pairs' images and the
-/// input height: equal fingerprints, equal features.
+/// The backbone's parameters and buffers (their bits), the pairs' images and the input
+/// height: equal fingerprints, equal features.
 fn fingerprint(model: &mut RelMobNet, set: &PairSet, height: usize) -> Result<u64> {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    let mut eat = |bytes: &[u8]| {
-        for b in bytes {
-            h = (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3);
-        }
-    };
-    let mut tensors = Vec::new();
-    crate::nn::Module::visit(&mut model.features, "features", &mut |_, slot| match slot {
-        crate::nn::Slot::Param(t) | crate::nn::Slot::Buffer(t) => tensors.push(t.clone()),
-        crate::nn::Slot::Counter(_) => {}
-    });
-    for t in tensors {
-        eat(bytemuck::cast_slice(&t.to_vec()?));
-    }
+    let mut h = Fingerprint::new();
+    h.eat_backbone(model, true)?;
     for s in &set.samples {
-        eat(format!("{}/{}/{};", set.scene_names[s.scene], s.name1, s.name2).as_bytes());
+        h.eat(format!("{}/{}/{};", set.scene_names[s.scene], s.name1, s.name2).as_bytes());
     }
-    eat(&(height as u64).to_le_bytes());
-    Ok(h)
+    h.eat(&(height as u64).to_le_bytes());
+    Ok(h.finish())
 }
 
 /// Fits `which` heads of `model` on the cached `features` of `set`'s images ([`image_features`])

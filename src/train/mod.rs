@@ -15,6 +15,7 @@ pub mod head_fit;
 pub mod head_fitter;
 mod prepare;
 pub mod progress;
+mod reuse;
 pub mod schedule;
 pub mod step;
 pub mod wise;
@@ -318,7 +319,11 @@ impl Run<'_> {
         if let Some(done) = &self.last_eval {
             return Ok(done.clone());
         }
-        let done = evaluate(self.gpu, &self.trainer.model, &self.test_set, stage.labels)?;
+        // Through the kept feature passes: the one-stage run's first evaluation sees the
+        // two-stage run's first backbone.
+        let model = &mut self.trainer.model;
+        let (features, _) = head_fit::cached_image_features(self.gpu, model, &self.test_set, self.cfg.height)?;
+        let done = evaluate::evaluate_features(self.gpu, model, &self.test_set, &features, stage.labels)?;
         self.last_eval = Some(done.clone());
         Ok(done)
     }
@@ -364,7 +369,7 @@ impl Run<'_> {
         }
         let t = Instant::now();
         let (model, set) = (&mut self.trainer.model, &self.train_set);
-        let pairs = recalibrate_batch_norm(
+        let (pairs, source) = evaluate::recalibrate_batch_norm_reusing(
             self.gpu,
             model,
             set,
@@ -373,8 +378,9 @@ impl Run<'_> {
             self.cfg.seed,
         )?;
         self.stats_fresh = true;
+        let reused = if source == reuse::Source::Reused { ", statistics reused" } else { "" };
         progress.line(&format!(
-            "stage {}: batch-norm statistics recalibrated over {pairs} training pairs ({:.0} s)",
+            "stage {}: batch-norm statistics recalibrated over {pairs} training pairs ({:.0} s{reused})",
             stage.id,
             t.elapsed().as_secs_f64()
         ));
