@@ -183,7 +183,7 @@ pub(crate) fn check_features(op: &'static str, set: &PairSet, features: &[f32]) 
 }
 
 /// The cached features of pairs `idx` side by side ([f(image 1), f(image 2)]) and their labels
-/// (`features` checked by [`check_features`]).
+/// (`features` holding `FEATURES` values for each of the set's images).
 pub fn pair_batch(set: &PairSet, features: &[f32], idx: &[usize], labels: LabelSet) -> PairFeatures {
     let (mut x, mut t, mut q) = (Vec::new(), Vec::new(), Vec::new());
     let of = |image: usize| &features[image * FEATURES..(image + 1) * FEATURES];
