@@ -242,7 +242,8 @@ fn the_k_major_fit_is_the_row_fit() {
 /// A recalibration is reused only for the same backbone parameters over the same sample: the
 /// second call on an unchanged backbone runs no kernel (on a device of its own, whose dispatch
 /// count nothing else moves) and restores the first call's statistics bit for bit over
-/// statistics overwritten in between; a changed weight or another sample seed runs it again.
+/// statistics overwritten in between, still after four others (a two-stage run's); a changed
+/// weight or another sample seed runs it again.
 #[test]
 fn a_recalibration_is_reused_only_for_the_same_backbone_and_sample() {
     use relmobnet::train::evaluate::recalibrate_batch_norm_reusing;
@@ -264,6 +265,12 @@ fn a_recalibration_is_reused_only_for_the_same_backbone_and_sample() {
     assert_eq!(stats(&mut model), recalibrated, "the reused statistics are not the first call's");
     let (_, other_sample) = recalibrate_batch_norm_reusing(&gpu, &mut model, &set, Some(4), 2, 2).unwrap();
     assert_eq!(other_sample, Source::Computed, "another sample seed reused the statistics");
+    // A two-stage run recalibrates four times more before the one-stage run's start repeats its first.
+    for seed in 3..6 {
+        recalibrate_batch_norm_reusing(&gpu, &mut model, &set, Some(4), 2, seed).unwrap();
+    }
+    let (_, after_a_run) = recalibrate_batch_norm_reusing(&gpu, &mut model, &set, Some(4), 2, 1).unwrap();
+    assert_eq!(after_a_run, Source::Reused, "the first recalibration was dropped after four others");
     let w = &mut model.features.stem.conv.weight;
     let mut v = w.to_vec().unwrap();
     v[0] += 0.5;

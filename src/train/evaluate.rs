@@ -124,9 +124,12 @@ pub fn recalibrate_batch_norm(
 /// batches tracked.
 type Statistics = std::sync::Arc<Vec<(Vec<f32>, Vec<f32>, i64)>>;
 
+/// Recalibrations a thread keeps (about 120 KB each): an experiment's two-stage run makes four
+/// (two stage ends, the WiSE-FT backbone, its start) before the one-stage run asks for the first again.
+const KEPT_RECALIBRATIONS: usize = 6;
+
 thread_local! {
-    /// An experiment's runs recalibrate its pretrained backbone once each at their start.
-    static LAST_RECALIBRATIONS: std::cell::RefCell<Kept<Statistics>> = const { std::cell::RefCell::new(Kept::new(2)) };
+    static LAST_RECALIBRATIONS: std::cell::RefCell<Kept<Statistics>> = const { std::cell::RefCell::new(Kept::new(KEPT_RECALIBRATIONS)) };
 }
 
 /// [`recalibrate_batch_norm`], or the statistics it gave when this thread last recalibrated
