@@ -15,7 +15,11 @@ use crate::report;
 use crate::train::{self, Progress, Schedule, TrainConfig};
 
 mod recipe;
+mod shipped;
 pub use recipe::{default_recipe, HeadFitOption, RecipeOptions, SwitchOption, DEFAULT_FINAL_FIT, DEFAULT_WISE_ALPHA};
+/// The pretrained backbone the default preset fine-tunes (weights/README.md says how it was
+/// made and how to make it again with `relmobnet pretrain`), and where a run finds it.
+pub use shipped::{shipped_backbone_from, SHIPPED_BACKBONE, SHIPPED_BACKBONE_IN_CHECKOUT};
 
 /// Settings bundles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -143,10 +147,6 @@ pub const DEFAULT_TEST_PAIRS: usize = 500;
 /// measured against all pairs).
 pub const DEFAULT_RECALIBRATE_PAIRS: usize = 400;
 
-/// The pretrained backbone the default preset fine-tunes (weights/README.md says how it was
-/// made and how to make it again with `relmobnet pretrain`).
-pub const SHIPPED_BACKBONE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/relmobnet_backbone.safetensors");
-
 /// Where the built-in scene lives at a training height: `data/synth-WxH`.
 pub fn synth_dir(height: usize) -> PathBuf {
     crate::data::synth::default_dir(height)
@@ -213,7 +213,7 @@ impl TrainOptions {
             Some(p) if p.as_os_str() == "none" => None,
             Some(p) => Some(p.clone()),
             None if paper => None,
-            None => Some(PathBuf::from(SHIPPED_BACKBONE)),
+            None => Some(working_dir().and_then(|d| shipped_backbone_from(&d)).unwrap_or(SHIPPED_BACKBONE.into())),
         };
         TrainConfig {
             name: format!("{}-{}", self.base_name(scenes), schedule_label(schedule)),
@@ -353,6 +353,10 @@ fn check_options(o: &TrainOptions, schedules: &[Schedule]) -> Result<()> {
         let cfg = o.config(&placeholder, schedule);
         cfg.validate()?;
         if let Some(w) = cfg.weights.as_ref().filter(|w| !w.is_file()) {
+            if o.weights.is_none() {
+                let cwd = working_dir().unwrap_or_default();
+                return Err(Error::InvalidArgument(shipped::missing_shipped_backbone(&cwd)));
+            }
             return Err(Error::InvalidArgument(format!(
                 "--weights {}: no such file (pass another file, or `--weights none` to train from a random initialisation)",
                 w.display()
@@ -395,4 +399,9 @@ fn train_schedule(
         steps: outcome.steps,
     };
     Ok((report, outcome.final_checkpoint, outcome.first_fit))
+}
+
+/// The working directory, where the shipped backbone is looked for first.
+fn working_dir() -> Option<PathBuf> {
+    std::env::current_dir().ok()
 }
