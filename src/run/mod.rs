@@ -30,7 +30,7 @@ pub enum Preset {
     /// fine-tuning recipe of `default_recipe` (heads fitted on frozen features).
     Default,
     /// The default preset's recipe run 6× as long: 3 + 3 epochs of LONG_TRAIN_PAIRS pairs
-    /// (384 steps a stage; about an hour here, minutes on a GPU), to see where the curves go.
+    /// (384 steps a stage; about half an hour a model here, minutes on a GPU), to see where the curves go.
     Long,
     /// The paper's settings and procedure: height 270, batch 64, 30 + 20 epochs, every pair,
     /// new heads fine-tuned at lr 1e-3 in both stages, no departure (for real GPUs).
