@@ -97,6 +97,12 @@ pub fn recalibrate_batch_norm(
     seed: u64,
 ) -> Result<usize> {
     let sample = recalibration_sample(train.samples.len(), pairs, seed);
+    recalibrate_over(gpu, model, train, &sample, batch)?;
+    Ok(sample.len())
+}
+
+/// [`recalibrate_batch_norm`] over the pairs `sample` of `train`, in batches of `batch`.
+fn recalibrate_over(gpu: &Gpu, model: &mut RelMobNet, train: &PairSet, sample: &[usize], batch: usize) -> Result<()> {
     let mut saved = Vec::new();
     for bn in model.features.batch_norms_mut() {
         let c = bn.running_mean.numel();
@@ -117,7 +123,7 @@ pub fn recalibrate_batch_norm(
     for (bn, m) in model.features.batch_norms_mut().into_iter().zip(saved) {
         bn.momentum = m;
     }
-    Ok(sample.len())
+    Ok(())
 }
 
 /// Each batch norm's statistics after a recalibration: running mean, running variance and
@@ -162,14 +168,14 @@ pub fn recalibrate_batch_norm_reusing(
         }
         return Ok((sample.len(), Source::Reused));
     }
-    let used = recalibrate_batch_norm(gpu, model, train, pairs, batch, seed)?;
+    recalibrate_over(gpu, model, train, &sample, batch)?;
     let mut stats = Vec::new();
     for bn in model.features.batch_norms_mut() {
         let tracked = bn.num_batches_tracked.load(std::sync::atomic::Ordering::Relaxed);
         stats.push((bn.running_mean.to_vec()?, bn.running_var.to_vec()?, tracked));
     }
     LAST_RECALIBRATIONS.with_borrow_mut(|kept| kept.keep(key, std::sync::Arc::new(stats)));
-    Ok((used, Source::Computed))
+    Ok((sample.len(), Source::Computed))
 }
 
 #[cfg(test)]
