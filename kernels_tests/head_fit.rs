@@ -205,7 +205,11 @@ fn features_are_reused_only_for_the_same_backbone() {
 /// is the model's row layout (`linear`, the NT-dot kernel) up to summation order: from the
 /// same model over the same batches, both heads end within 1e-3 of the rows' movement, for a
 /// both-heads fit and a translation-only one (whose rotation head keeps its bits in both), on
-/// batches of 5 (not a multiple of 4: the scalar fallback) and 8 (the vec4 kernel).
+/// batches of 5 (not a multiple of 4: the scalar fallback) and 8 (the vec4 kernel). Why 1e-3:
+/// a 1 920-term f32 sum rounds at ~1e-6 of its terms, which Adam's normalised steps let grow
+/// from step to step (over 500 steps to a few per cent, no more than a one-ulp change of the
+/// features gives: docs/TRAINING.md); 30 steps stay far below 1e-3, while a wrong or missing
+/// gradient moves a parameter by whole steps.
 #[test]
 fn the_k_major_fit_is_the_row_fit() {
     use relmobnet::train::head_fit::fit_heads_in;

@@ -153,10 +153,7 @@ pub fn recalibrate_batch_norm_reusing(
     let sample = recalibration_sample(train.samples.len(), pairs, seed);
     let mut h = Fingerprint::new();
     h.eat_backbone(model, false)?;
-    for &i in &sample {
-        let s = &train.samples[i];
-        h.eat(format!("{}/{}/{};", train.scene_names[s.scene], s.name1, s.name2).as_bytes());
-    }
+    h.eat_pairs(train, sample.iter().copied());
     let (w, height) = train.image_size();
     h.eat(&[w as u64, height as u64, batch as u64].map(u64::to_le_bytes).concat());
     let key = h.finish();

@@ -108,9 +108,7 @@ pub fn cached_image_features(
 fn fingerprint(model: &mut RelMobNet, set: &PairSet, height: usize) -> Result<u64> {
     let mut h = Fingerprint::new();
     h.eat_backbone(model, true)?;
-    for s in &set.samples {
-        h.eat(format!("{}/{}/{};", set.scene_names[s.scene], s.name1, s.name2).as_bytes());
-    }
+    h.eat_pairs(set, 0..set.samples.len());
     h.eat(&(height as u64).to_le_bytes());
     Ok(h.finish())
 }

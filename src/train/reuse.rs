@@ -4,6 +4,7 @@
 //! start from the pretrained backbone with the same recalibration sample, and each such pass
 //! costs seconds to a minute on a CPU.
 
+use crate::data::dataset::PairSet;
 use crate::error::Result;
 use crate::nn::{Module, RelMobNet, Slot};
 
@@ -40,6 +41,14 @@ impl Fingerprint {
             self.eat(bytemuck::cast_slice(&t.to_vec()?));
         }
         Ok(())
+    }
+
+    /// The pairs `indices` of `set`, in that order, by scene and frame names.
+    pub(crate) fn eat_pairs(&mut self, set: &PairSet, indices: impl IntoIterator<Item = usize>) {
+        for i in indices {
+            let s = &set.samples[i];
+            self.eat(format!("{}/{}/{};", set.scene_names[s.scene], s.name1, s.name2).as_bytes());
+        }
     }
 
     pub(crate) fn finish(&self) -> u64 {
