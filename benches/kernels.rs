@@ -305,13 +305,19 @@ fn bench_stem(c: &mut Criterion) {
 }
 
 fn bench_pointwise(c: &mut Criterion) {
-    for (name, cin, cout, h, w) in [
-        ("16to64_135x240", 16, 64, 135, 240),
-        ("40to120_34x60", 40, 120, 34, 60),
-        ("80to200_17x30", 80, 200, 17, 30),
-        ("160to960_9x15", 160, 960, 9, 15),
+    // (name, images, cin, cout, h, w): the 480×270 model's layers at 8 images, then the main
+    // job's late stages (170×96: 6×11 and 3×6 planes) at its training step's 16 images.
+    for (name, n, cin, cout, h, w) in [
+        ("16to64_135x240", 8, 16, 64, 135, 240),
+        ("40to120_34x60", 8, 40, 120, 34, 60),
+        ("80to200_17x30", 8, 80, 200, 17, 30),
+        ("160to960_9x15", 8, 160, 960, 9, 15),
+        ("112to672_6x11_16img", 16, 112, 672, 6, 11),
+        ("672to112_6x11_16img", 16, 672, 112, 6, 11),
+        ("160to960_3x6_16img", 16, 160, 960, 3, 6),
+        ("960to160_3x6_16img", 16, 960, 160, 3, 6),
     ] {
-        let b = conv_bench(8, cin, cout, h, w, 1, 1, 1);
+        let b = conv_bench(n, cin, cout, h, w, 1, 1, 1);
         let mut group = layer_group(c, &format!("conv_pointwise/{name}"), b.flops());
         if h * w < conv::FOLD_BELOW_PIXELS {
             // Small planes: the images as columns of one product, by transposes or in place.

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Runs the test suite on a fresh Debian/Ubuntu machine that has the Rust toolchain:
 # installs lavapipe (software Vulkan) when no Mesa >= 24 Vulkan driver is present and
-# OpenCV + clang for the classical baseline, then runs every test in release mode with the
+# OpenCV and a C++ compiler for the classical baseline, then runs every test in release mode with the
 # `classical` feature.
 set -euo pipefail
 cd "$(dirname "$0")/.."

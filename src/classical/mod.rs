@@ -22,6 +22,8 @@ use crate::error::{Error, Result};
 use crate::pose::{self, RelPose};
 
 #[cfg(feature = "classical")]
+mod opencv_ffi;
+#[cfg(feature = "classical")]
 mod opencv_pose;
 mod report;
 pub use report::*;
@@ -31,7 +33,7 @@ pub const AVAILABLE: bool = cfg!(feature = "classical");
 
 /// How to build with the baseline, for the messages of builds without it.
 pub const HOW_TO_ENABLE: &str = "the SIFT + LMedS baseline needs OpenCV: install it with \
-`bash scripts/install_opencv.sh` (libopencv-dev, clang, libclang-dev) and build with \
+`bash scripts/install_opencv.sh` (libopencv-dev, pkg-config, g++) and build with \
 `--features classical` (scripts/train.sh and scripts/test.sh do both)";
 
 /// The robust estimator of the essential matrix.
