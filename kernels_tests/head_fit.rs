@@ -289,3 +289,47 @@ fn values_of_buffers(model: &mut RelMobNet) -> Vec<Vec<f32>> {
     let bns = model.features.batch_norms_mut();
     bns.into_iter().flat_map(|bn| [bn.running_mean.to_vec().unwrap(), bn.running_var.to_vec().unwrap()]).collect()
 }
+
+/// A feature pass folds each layer's batch norm once (`nn::keep_folds`) where a plain loop of
+/// evaluation-mode forwards folds it every batch, gives the plain loop's bits, and keeps
+/// nothing afterwards: a statistic changed after the pass changes the next pass's features.
+#[test]
+fn a_feature_pass_folds_each_batch_norm_once_with_the_same_bits() {
+    let set = tiny_pairs(6);
+    let mut model = RelMobNet::new(gpu(), 12).unwrap();
+    let batch = 2;
+    let batches = set.images.len().div_ceil(batch);
+    assert!(batches >= 3, "{} images", set.images.len());
+    let (w, h) = set.image_size();
+    let plain = |model: &RelMobNet| -> (Vec<f32>, u64) {
+        let _g = relmobnet::autograd::no_grad();
+        let before = relmobnet::nn::fold_counts().1;
+        let mut out = Vec::new();
+        for chunk in set.images.chunks(batch) {
+            let x: Vec<f32> = chunk.iter().flat_map(|im| im.data.iter().copied()).collect();
+            let x = Tensor::from_slice(gpu(), &x, [chunk.len(), 3, h, w]).unwrap();
+            let f = model.features.forward(&x, Mode::Eval).unwrap();
+            out.extend(relmobnet::ops::pool::adaptive_avg_pool2d(&f, 1, 1).unwrap().to_vec().unwrap());
+        }
+        (out, relmobnet::nn::fold_counts().1 - before)
+    };
+    let (want, plain_folds) = plain(&model);
+    let layers = plain_folds / batches as u64;
+    assert_eq!(plain_folds, layers * batches as u64);
+    assert!(layers >= 40, "{layers} folded layers a forward");
+
+    let before = relmobnet::nn::fold_counts().1;
+    let got = image_features(gpu(), &model, &set, batch).unwrap();
+    assert_eq!(relmobnet::nn::fold_counts(), (0, before + layers), "one fold a layer, none kept after");
+    assert!(want == got, "the kept folds change the features");
+
+    let mut var = None;
+    model.visit("", &mut |name, slot| {
+        if let (true, relmobnet::nn::Slot::Buffer(t)) = (name == "features.16.1.running_var", slot) {
+            var = Some(t.clone());
+        }
+    });
+    relmobnet::tensor::fill(&var.expect("the last layer's running variance"), 4.0).unwrap();
+    let changed = image_features(gpu(), &model, &set, batch).unwrap();
+    assert!(changed != got, "a pass after the statistics changed reused the old folds");
+}

@@ -3,6 +3,7 @@
 
 use std::sync::atomic::{AtomicI64, Ordering};
 
+use super::fold_cache::{folded, FoldLayout};
 use super::{join, Mode, Module, Slot};
 use crate::error::Result;
 use crate::gpu::Gpu;
@@ -215,15 +216,7 @@ impl ConvBnAct {
                 let (wt, b) = self.fold_kmajor()?;
                 return conv::pointwise_kmajor_activation(x, &wt, Some(&b), self.activation);
             }
-            let bn = &self.bn;
-            let (w, b) = crate::ops::batchnorm_fold::fold_into_conv(
-                &self.conv.weight,
-                &bn.weight,
-                &bn.bias,
-                &bn.running_mean,
-                &bn.running_var,
-                bn.eps,
-            )?;
+            let (w, b) = self.fold_plain()?;
             if crate::ops::elementwise::FusedActivation::of(self.activation).is_ok() {
                 // ... and the activation applied where the convolution stores its outputs.
                 return conv::conv2d_activation(x, &w, Some(&b), self.conv.config, self.activation);
@@ -265,11 +258,24 @@ impl ConvBnAct {
         self.conv.weight.dims()[2..] == [1, 1] && c.stride == 1 && c.padding == 0 && c.groups == 1
     }
 
-    /// The batch norm folded into the pointwise weight, written K-major [Cin, Cout].
+    /// The batch norm folded into the pointwise weight, written K-major [Cin, Cout] (kept
+    /// across calls inside `nn::keep_folds`).
     fn fold_kmajor(&self) -> Result<(Tensor, Tensor)> {
         let bn = &self.bn;
         let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
-        crate::ops::batchnorm_fold::fold_into_pointwise_kmajor(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
+        folded(w, FoldLayout::KMajor, || {
+            crate::ops::batchnorm_fold::fold_into_pointwise_kmajor(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
+        })
+    }
+
+    /// The batch norm folded into the convolution's weight in its own layout (kept as
+    /// [`ConvBnAct::fold_kmajor`]'s).
+    fn fold_plain(&self) -> Result<(Tensor, Tensor)> {
+        let bn = &self.bn;
+        let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
+        folded(w, FoldLayout::Plain, || {
+            crate::ops::batchnorm_fold::fold_into_conv(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
+        })
     }
 }
 

@@ -1,11 +1,15 @@
 //! Layers built from ops, with named parameters and buffers in PyTorch's `state_dict`
 //! naming, so torchvision weights load as they are and PyTorch can load what we save.
 
+mod fold_cache;
 mod layers;
 mod mobilenet;
 mod relmobnet;
 mod transformer_net;
 
+#[doc(hidden)]
+pub use fold_cache::fold_counts;
+pub use fold_cache::{keep_folds, KeepFolds};
 pub use layers::{BatchNorm2d, Conv2d, ConvBnAct, Linear};
 pub use mobilenet::{
     backbone_shapes, make_divisible, BackboneShapes, BlockConfig, BlockShape, InvertedResidual, MobileNetV3Large,

@@ -55,6 +55,8 @@ impl HeadFitConfig {
 /// current running statistics: `FEATURES` values per image, in `set.images` order.
 pub fn image_features(gpu: &Gpu, model: &RelMobNet, set: &PairSet, batch: usize) -> Result<Vec<f32>> {
     let _g = crate::autograd::no_grad();
+    // The model does not change during the pass: each layer folds its batch norm once.
+    let _folds = crate::nn::keep_folds();
     let (w, h) = set.image_size();
     let mut out = Vec::with_capacity(set.images.len() * FEATURES);
     for chunk in set.images.chunks(batch.max(1)) {

@@ -1,0 +1,57 @@
+//! Inference benchmarks at the main job's shape (170×96): a feature pass as the training
+//! recipe runs it (`train::head_fit::image_features`: batches of 32 images through the
+//! backbone, pooled, read back), with each layer's batch norm folded every batch (a plain
+//! loop of evaluation-mode forwards) and once for the pass (`nn::keep_folds`).
+//!
+//! `cargo bench --bench inference`
+
+use std::time::Duration;
+
+use criterion::{Criterion, Throughput};
+use relmobnet::nn::{keep_folds, Mode, RelMobNet};
+use relmobnet::Tensor;
+
+mod common;
+use common::*;
+
+const IMAGES: usize = 96;
+const BATCH: usize = 32;
+const HEIGHT: usize = 96;
+const WIDTH: usize = 170;
+
+/// The pass over `batches`, each read back as the recipe's does.
+fn feature_pass(model: &RelMobNet, batches: &[Tensor]) {
+    let _g = relmobnet::autograd::no_grad();
+    for x in batches {
+        let f = model.features.forward(x, Mode::Eval).unwrap();
+        drop(relmobnet::ops::pool::adaptive_avg_pool2d(&f, 1, 1).unwrap().to_vec().unwrap());
+    }
+}
+
+fn bench_feature_pass(c: &mut Criterion) {
+    let model = RelMobNet::new(gpu(), 0).unwrap();
+    let batches: Vec<Tensor> = (0..IMAGES / BATCH)
+        .map(|i| random(BATCH * 3 * HEIGHT * WIDTH, 40 + i as u64).reshape([BATCH, 3, HEIGHT, WIDTH]).unwrap())
+        .collect();
+    let mut group = c.benchmark_group(format!("inference/feature_pass_{IMAGES}x{WIDTH}x{HEIGHT}_b{BATCH}"));
+    group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(6));
+    group.throughput(Throughput::Elements(IMAGES as u64));
+    group.bench_function("fold_every_batch", |bench| {
+        bench.iter_custom(|iters| timed(iters, || feature_pass(&model, &batches)))
+    });
+    group.bench_function("keep_folds", |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let _folds = keep_folds();
+                feature_pass(&model, &batches)
+            })
+        })
+    });
+    group.finish();
+}
+
+fn main() {
+    let mut c = Criterion::default().configure_from_args();
+    bench_feature_pass(&mut c);
+    c.final_summary();
+}
