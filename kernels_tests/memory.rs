@@ -53,3 +53,23 @@ fn a_run_that_will_not_fit_is_refused_before_its_directory_appears() {
     assert!(!run.join("big-two-stage").exists(), "a refused run leaves no directory");
     assert!(check_training_fits(Some(u64::MAX), 270, 480, 64, 5_500_000).is_ok());
 }
+
+/// The command line's tuning variables reach the device's options (`GpuOptions::from_env`),
+/// and a value that is neither 0 nor 1, or not a size, is refused with the variable's name.
+#[test]
+fn the_tuning_variables_are_the_command_lines_and_bad_values_are_named() {
+    let bench = |var: &str, value: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relmobnet"))
+            .args(["bench", "--height", "32", "--width", "48", "--batch", "1", "--steps", "1"])
+            .env(var, value)
+            .output()
+            .unwrap()
+    };
+    for (var, value) in [("RELMOBNET_TEXELS", "yes"), ("RELMOBNET_MEMORY_LIMIT", "lots")] {
+        let out = bench(var, value);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(&format!("{var}={value:?}")), "{var}: {err}");
+    }
+    let opts = relmobnet::GpuOptions::default();
+    assert_eq!((opts.texels, opts.memory_limit), (None, None), "an embedding application's defaults read nothing");
+}

@@ -64,7 +64,7 @@ pub fn backbone_macs(height: usize, width: usize) -> f64 {
 
 /// Runs the benchmark and prints the figures.
 pub fn run(args: &BenchArgs) -> Result<()> {
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
     let mut trainer = Trainer::new(RelMobNet::new(&gpu, 1)?, 1e-3)?;
     let (b, h, w) = (args.batch, args.height, args.width);
     let batch = [Batch {

@@ -7,8 +7,9 @@ use crate::error::{Error, Result};
 use crate::gpu::Gpu;
 use crate::nn::backbone_shapes;
 
-/// Environment variable that caps the memory a run may use (bytes, or with a K/M/G suffix),
-/// for shared machines; without it the host's available memory is the cap on CPU adapters.
+/// Environment variable with which the command line caps the memory a run may use (bytes, or
+/// with a K/M/G suffix), for shared machines (`GpuOptions::from_env` reads it into
+/// `GpuOptions::memory_limit`); without it the host's available memory is the cap on CPU adapters.
 pub const MEMORY_LIMIT_ENV: &str = "RELMOBNET_MEMORY_LIMIT";
 
 /// Floats of the tensors one image's forward pass keeps for the backward pass: every
@@ -74,14 +75,12 @@ pub fn host_available_bytes() -> Option<u64> {
     Some(kib * 1024)
 }
 
-/// The memory a run on `gpu` may use: the `RELMOBNET_MEMORY_LIMIT` cap, else on a CPU adapter
-/// the host's available memory; `None` where it is unknown (a discrete GPU reports running
-/// out of memory as an error, so no guess is made).
+/// The memory a run on `gpu` may use: the device's `GpuOptions::memory_limit`, else on a CPU
+/// adapter the host's available memory; `None` where it is unknown (a discrete GPU reports
+/// running out of memory as an error, so no guess is made).
 pub fn memory_budget(gpu: &Gpu) -> Result<Option<u64>> {
-    if let Ok(v) = std::env::var(MEMORY_LIMIT_ENV) {
-        return parse_bytes(&v).map(Some).ok_or_else(|| {
-            Error::InvalidArgument(format!("{MEMORY_LIMIT_ENV}={v:?}: expected bytes, e.g. 6000000000 or 6G"))
-        });
+    if let Some(limit) = gpu.memory_limit() {
+        return Ok(Some(limit));
     }
     let cpu = gpu.adapter_info().map(|i| i.device_type == wgpu::DeviceType::Cpu).unwrap_or(false);
     Ok(if cpu { host_available_bytes() } else { None })

@@ -164,7 +164,7 @@ pub fn pretrain(args: &PretrainArgs) -> Result<PathBuf> {
     let [(turn_cfg, turn), (walk_cfg, walk)] = pretrain_configs(args);
     turn_cfg.validate()?;
     walk_cfg.validate()?;
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
     progress.line(&format!("adapter: {}", gpu.describe()));
     render_missing(&turn, &progress)?;
     render_missing(&walk, &progress)?;

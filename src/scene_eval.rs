@@ -94,7 +94,7 @@ pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
     if args.classical && !classical::AVAILABLE {
         return Err(Error::InvalidArgument(format!("--classical: {}", classical::HOW_TO_ENABLE)));
     }
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
     let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
     let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
     let scenes = open_scenes(&args.data)?;
@@ -151,7 +151,7 @@ pub struct EpipolarArgs {
 /// the baseline and it solves the pair.
 pub fn epipolar_figure(args: &EpipolarArgs) -> Result<()> {
     let classical_options = args.classical_options.options()?;
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
     let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
     let height = info.input_height.unwrap_or(crate::inference::DEFAULT_HEIGHT);
     let scenes = open_scenes(std::slice::from_ref(&args.data))?;

@@ -175,7 +175,7 @@ pub fn stylize(a: &StylizeArgs) -> Result<StylizeSummary> {
         }
     }
     let weights_bytes = std::fs::read(&a.weights).map_err(crate::fs::io_err(&a.weights))?;
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: a.adapter.clone(), ..Default::default() })?;
+    let gpu = Gpu::with_options(&GpuOptions::from_env(a.adapter.clone())?)?;
     let net = load_network(&gpu, &a.weights)?;
     let partial = open_partial(a, &manifest(a, &weights_bytes))?;
     for f in COPIED.iter().filter(|f| a.data.join(f).is_file()) {

@@ -164,7 +164,7 @@ fn synth(a: SynthArgs) -> anyhow::Result<()> {
 }
 
 fn open_gpu(adapter: &Option<String>) -> anyhow::Result<Gpu> {
-    Ok(Gpu::with_options(&GpuOptions { adapter_name: adapter.clone(), ..Default::default() })?)
+    Ok(Gpu::with_options(&GpuOptions::from_env(adapter.clone())?)?)
 }
 
 /// `relmobnet adapters`: one line per adapter, or one JSON array.

@@ -21,6 +21,41 @@ pub struct GpuOptions {
     /// Request `wgpu::Limits::default()` and no optional features instead of the adapter's
     /// own limits: what a browser or a conservative GPU would offer (portability testing).
     pub portable_limits: bool,
+    /// Read large operands through texel mirrors (`gpu::texels`). `None`: on for CPU
+    /// adapters that support them, off elsewhere.
+    pub texels: Option<bool>,
+    /// The memory a training run on this device may use, in bytes (checked before it starts:
+    /// `memory::memory_budget`). `None`: the host's available memory on a CPU adapter, no
+    /// check on a GPU (which reports running out as an error).
+    pub memory_limit: Option<u64>,
+}
+
+impl GpuOptions {
+    /// The command line's options: the adapter it names (else `RELMOBNET_ADAPTER`, read when
+    /// the adapter is chosen), and the two tuning variables a user can set for any command,
+    /// `RELMOBNET_TEXELS` (`0` or `1`) and `RELMOBNET_MEMORY_LIMIT` (bytes, or with a K/M/G
+    /// suffix). The library reads them nowhere else: an embedding application sets the fields.
+    pub fn from_env(adapter_name: Option<String>) -> Result<GpuOptions> {
+        let var = |name: &str| std::env::var(name).ok().filter(|v| !v.trim().is_empty());
+        let texels = match var(super::texels::TEXELS_ENV).as_deref().map(str::trim) {
+            None => None,
+            Some("0") => Some(false),
+            Some("1") => Some(true),
+            Some(v) => {
+                return Err(Error::InvalidArgument(format!("{}={v:?}: expected 0 or 1", super::texels::TEXELS_ENV)))
+            }
+        };
+        let memory_limit = match var(crate::memory::MEMORY_LIMIT_ENV) {
+            None => None,
+            Some(v) => Some(crate::memory::parse_bytes(&v).ok_or_else(|| {
+                Error::InvalidArgument(format!(
+                    "{}={v:?}: expected bytes, e.g. 6000000000 or 6G",
+                    crate::memory::MEMORY_LIMIT_ENV
+                ))
+            })?),
+        };
+        Ok(GpuOptions { adapter_name, portable_limits: false, texels, memory_limit })
+    }
 }
 
 fn preference(device_type: wgpu::DeviceType) -> u8 {

@@ -86,6 +86,8 @@ struct GpuInner {
     /// kernels with a texel variant use it (see `texels`).
     texels_supported: bool,
     texels_on: AtomicBool,
+    /// The memory a training run may use (`GpuOptions::memory_limit`).
+    memory_limit: Option<u64>,
     /// Pointwise GEMMs write the batch-norm statistics of their output (`ops::conv_stats`).
     gemm_statistics_on: AtomicBool,
     /// Per-kernel synchronised timings while profiling (`None` when off).
@@ -148,8 +150,11 @@ impl Gpu {
             }
         });
         let texels = texels::adapter_supports(&adapter);
-        let gpu = Gpu::assemble(device, queue, Some(info.clone()), fault, texels);
-        gpu.inner.texels_on.store(texels && texels::default_on(Some(info.device_type)), Ordering::Relaxed);
+        let gpu = Gpu::assemble(device, queue, Some(info.clone()), fault, texels, options.memory_limit);
+        match options.texels {
+            Some(on) => gpu.set_texels(on)?,
+            None => gpu.set_texels(texels && texels::default_on(Some(info.device_type)))?,
+        }
         Ok(gpu)
     }
 
@@ -159,7 +164,7 @@ impl Gpu {
     /// Texel mirrors stay off (`gpu::texels`: a software-adapter optimisation, and the host
     /// adapter's format support is unknown here).
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
-        Gpu::assemble(device, queue, None, Arc::new(Mutex::new(None)), false)
+        Gpu::assemble(device, queue, None, Arc::new(Mutex::new(None)), false, None)
     }
 
     fn assemble(
@@ -168,6 +173,7 @@ impl Gpu {
         adapter_info: Option<wgpu::AdapterInfo>,
         fault: Arc<Mutex<Option<Fault>>>,
         texels_supported: bool,
+        memory_limit: Option<u64>,
     ) -> Gpu {
         let limits = device.limits();
         let features = device.features();
@@ -186,6 +192,7 @@ impl Gpu {
                 poison_outputs: AtomicBool::new(false),
                 texels_supported,
                 texels_on: AtomicBool::new(false),
+                memory_limit,
                 gemm_statistics_on: AtomicBool::new(true),
                 profile: Mutex::new(None),
                 profile_keys: Mutex::new(ProfileKeys::Kernel),
@@ -246,6 +253,11 @@ impl Gpu {
     /// (on by default for CPU adapters that support them; see `gpu::texels`).
     pub fn texels(&self) -> bool {
         self.inner.texels_on.load(Ordering::Relaxed)
+    }
+
+    /// The cap on a training run's memory the options gave (`GpuOptions::memory_limit`).
+    pub fn memory_limit(&self) -> Option<u64> {
+        self.inner.memory_limit
     }
 
     /// Turns texel mirrors on or off (benchmarks compare the two); an error where the

@@ -20,7 +20,8 @@ pub const FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 /// Texels per texture row; shaders index texel i at (i % ROW, i / ROW).
 pub const ROW: u32 = 4096;
 const ROW_BYTES: u64 = ROW as u64 * 16;
-/// `RELMOBNET_TEXELS=0` or `=1` turns the mirrors off or on whatever the adapter.
+/// `RELMOBNET_TEXELS=0` or `=1` turns the mirrors off or on whatever the adapter, for the
+/// command line (`GpuOptions::from_env`).
 pub const TEXELS_ENV: &str = "RELMOBNET_TEXELS";
 
 /// Texture rows a range of `bytes` needs.
@@ -42,13 +43,9 @@ pub(crate) fn adapter_supports(adapter: &wgpu::Adapter) -> bool {
         && f.flags.contains(wgpu::TextureFormatFeatureFlags::STORAGE_READ_ONLY)
 }
 
-/// The default: on for CPU adapters, unless `RELMOBNET_TEXELS` says otherwise.
+/// The default where the options do not choose: on for CPU adapters.
 pub(crate) fn default_on(device_type: Option<wgpu::DeviceType>) -> bool {
-    match std::env::var(TEXELS_ENV).as_deref() {
-        Ok("0") => false,
-        Ok("1") => true,
-        _ => device_type == Some(wgpu::DeviceType::Cpu),
-    }
+    device_type == Some(wgpu::DeviceType::Cpu)
 }
 
 struct Mirror {

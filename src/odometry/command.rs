@@ -56,7 +56,7 @@ pub fn odometry_command(args: &OdometryArgs) -> Result<Vec<table::Row>> {
         return Err(Error::InvalidArgument(format!("--classical: {}", classical::HOW_TO_ENABLE)));
     }
     let scene = Scene::open(&args.data, Default::default())?;
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: args.adapter.clone(), ..Default::default() })?;
+    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
     let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
     let units = check_model_fits(&args.weights, &info, &scene)?;
     let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);

@@ -250,7 +250,7 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
         Schedules::OneStage => vec![Schedule::OneStage],
     };
     check_options(o, &schedules)?;
-    let gpu = Gpu::with_options(&GpuOptions { adapter_name: o.adapter.clone(), ..Default::default() })?;
+    let gpu = Gpu::with_options(&GpuOptions::from_env(o.adapter.clone())?)?;
     progress.line(&format!("adapter: {}", gpu.describe()));
     let scenes = if o.data.is_empty() { vec![default_scene(o.height(), &progress)?] } else { o.data.clone() };
     let (mut reports, mut checkpoints, mut first_fits) = (Vec::new(), Vec::new(), Vec::new());
