@@ -7,10 +7,7 @@ use crate::error::{Error, Result};
 use crate::gpu::Gpu;
 use crate::nn::backbone_shapes;
 
-/// Environment variable with which the command line caps the memory a run may use (bytes, or
-/// with a K/M/G suffix), for shared machines (`GpuOptions::from_env` reads it into
-/// `GpuOptions::memory_limit`); without it the host's available memory is the cap on CPU adapters.
-pub const MEMORY_LIMIT_ENV: &str = "RELMOBNET_MEMORY_LIMIT";
+pub use crate::gpu::{parse_bytes, MEMORY_LIMIT_ENV};
 
 /// Floats of the tensors one image's forward pass keeps for the backward pass: every
 /// convolution output, every batch-norm output (fused with its activation where one
@@ -46,25 +43,6 @@ pub fn saved_floats_per_image(height: usize, width: usize) -> f64 {
 pub fn training_step_bytes(height: usize, width: usize, micro_batch: usize, param_floats: usize) -> u64 {
     let activations = saved_floats_per_image(height, width) * (2 * micro_batch) as f64 * 4.0;
     (activations * 1.5 * 1.06 + param_floats as f64 * 4.0 * 4.0) as u64
-}
-
-/// Parses "123", "512K", "8G" (binary units).
-pub fn parse_bytes(text: &str) -> Option<u64> {
-    let t = text.trim();
-    let (digits, unit) = match t.char_indices().find(|(_, c)| !c.is_ascii_digit()) {
-        Some((i, _)) => (&t[..i], t[i..].trim()),
-        None => (t, ""),
-    };
-    let n: u64 = digits.parse().ok()?;
-    let shift = match unit.to_ascii_uppercase().trim_end_matches(['B', 'I']) {
-        "" => 0,
-        "K" => 10,
-        "M" => 20,
-        "G" => 30,
-        "T" => 40,
-        _ => return None,
-    };
-    n.checked_mul(1u64 << shift)
 }
 
 /// The host's available memory (`MemAvailable` in /proc/meminfo), where the OS reports it.

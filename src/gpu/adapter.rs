@@ -5,6 +5,11 @@ use crate::error::{Error, Result};
 /// Environment variable that picks an adapter by a substring of its name (CI and the CLI).
 pub const ADAPTER_ENV: &str = "RELMOBNET_ADAPTER";
 
+/// Environment variable with which the command line caps the memory a run may use (bytes, or
+/// with a K/M/G suffix), for shared machines (`GpuOptions::from_env` reads it into
+/// `GpuOptions::memory_limit`); without it the host's available memory is the cap on CPU adapters.
+pub const MEMORY_LIMIT_ENV: &str = "RELMOBNET_MEMORY_LIMIT";
+
 /// How to install a software adapter when none is found.
 pub const INSTALL_HINT: &str = "No GPU adapter found. On Debian or Ubuntu install Mesa's software Vulkan driver \
 (lavapipe): `bash scripts/install_lavapipe.sh` (on Debian 12 it adds bookworm-backports and runs \
@@ -45,13 +50,10 @@ impl GpuOptions {
                 return Err(Error::InvalidArgument(format!("{}={v:?}: expected 0 or 1", super::texels::TEXELS_ENV)))
             }
         };
-        let memory_limit = match var(crate::memory::MEMORY_LIMIT_ENV) {
+        let memory_limit = match var(MEMORY_LIMIT_ENV) {
             None => None,
-            Some(v) => Some(crate::memory::parse_bytes(&v).ok_or_else(|| {
-                Error::InvalidArgument(format!(
-                    "{}={v:?}: expected bytes, e.g. 6000000000 or 6G",
-                    crate::memory::MEMORY_LIMIT_ENV
-                ))
+            Some(v) => Some(parse_bytes(&v).ok_or_else(|| {
+                Error::InvalidArgument(format!("{}={v:?}: expected bytes, e.g. 6000000000 or 6G", MEMORY_LIMIT_ENV))
             })?),
         };
         Ok(GpuOptions { adapter_name, portable_limits: false, texels, memory_limit })
@@ -142,4 +144,23 @@ pub fn list_adapters() -> Vec<AdapterSummary> {
             }
         })
         .collect()
+}
+
+/// Parses "123", "512K", "8G" (binary units).
+pub fn parse_bytes(text: &str) -> Option<u64> {
+    let t = text.trim();
+    let (digits, unit) = match t.char_indices().find(|(_, c)| !c.is_ascii_digit()) {
+        Some((i, _)) => (&t[..i], t[i..].trim()),
+        None => (t, ""),
+    };
+    let n: u64 = digits.parse().ok()?;
+    let shift = match unit.to_ascii_uppercase().trim_end_matches(['B', 'I']) {
+        "" => 0,
+        "K" => 10,
+        "M" => 20,
+        "G" => 30,
+        "T" => 40,
+        _ => return None,
+    };
+    n.checked_mul(1u64 << shift)
 }

@@ -15,7 +15,9 @@ pub mod texels;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-pub use adapter::{list_adapters, AdapterSummary, GpuOptions, ADAPTER_ENV, INSTALL_HINT};
+pub use adapter::{
+    list_adapters, parse_bytes, AdapterSummary, GpuOptions, ADAPTER_ENV, INSTALL_HINT, MEMORY_LIMIT_ENV,
+};
 pub use kernels::{
     Access, KernelParams, KernelSpec, Override, OverrideDecl, OverrideValue, ParamField, ParamScalar, Scalar,
     ShaderFamily, WG,
