@@ -120,10 +120,6 @@ fn activate_grad(z: f32) -> f32 {
     return 1.0;
 }
 
-fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
-
 // The layer's plane size and channel count, specialised per layer shape: the passes index
 // the tensor flat and divide only by these constants (a multiply and shift; division by a
 // uniform value is scalarised on CPU SIMD), so small planes fill every SIMD lane.

@@ -38,16 +38,8 @@ struct Params {
 
 override WG: u32 = 64u;
 
-// ACT: an activation applied to every stored output (inference's convolution + activation,
-// one pass over the activations fewer): 0 none, 1 ReLU, 2 hard-swish x·relu6(x + 3)/6, the
-// codes of batchnorm.wgsl's ACT_* (FusedActivation in src/ops/elementwise.rs).
-override ACT: u32 = 0u;
+// ACT and act(): lib/activation.wgsl.
 
-fn act(v: f32) -> f32 {
-    if (ACT == 1u) { return max(v, 0.0); }
-    if (ACT == 2u) { return v * clamp(v + 3.0, 0.0, 6.0) / 6.0; }
-    return v;
-}
 const MAX_TAPS: u32 = 49u;  // kernels up to 7×7 in backward_weight
 const CO_TILE: u32 = 8u;
 
@@ -61,10 +53,6 @@ const CO_TILE: u32 = 8u;
 @group(0) @binding(3) var<storage, read_write> grad_out: array<f32>;
 
 var<workgroup> partial: array<f32, 3136>; // WG (≤ 64) × MAX_TAPS
-
-fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
 
 fn w_index(co: u32, ci: u32, ky: u32, kx: u32) -> u32 {
     return ((co * p.cin + ci) * p.k + ky) * p.k + kx;

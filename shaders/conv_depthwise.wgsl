@@ -44,16 +44,8 @@ struct Params {
 
 override WG: u32 = 64u;
 
-// ACT: an activation applied to every stored output (inference's convolution + activation,
-// one pass over the activations fewer): 0 none, 1 ReLU, 2 hard-swish x·relu6(x + 3)/6, the
-// codes of batchnorm.wgsl's ACT_* (FusedActivation in src/ops/elementwise.rs).
-override ACT: u32 = 0u;
+// ACT and act(): lib/activation.wgsl.
 
-fn act(v: f32) -> f32 {
-    if (ACT == 1u) { return max(v, 0.0); }
-    if (ACT == 2u) { return v * clamp(v + 3.0, 0.0, 6.0) / 6.0; }
-    return v;
-}
 const MAX_TAPS: u32 = 25u;   // kernels up to 5×5 in backward_weight
 // Outputs per item of backward_weight: 4, 8 or 16, its window (W_TILE − 1)·stride + k ≤
 // MAX_FWD_WINDOW inputs (launcher-checked).
@@ -70,10 +62,6 @@ override W_TILE: u32 = 4u;
 @group(0) @binding(3) var<storage, read_write> grad_out: array<f32>;
 
 var<workgroup> partial: array<f32, 1600>; // WG (≤ 64) × MAX_TAPS
-
-fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
 
 @compute @workgroup_size(WG)
 fn forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,

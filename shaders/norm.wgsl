@@ -21,10 +21,6 @@ override WG: u32 = 64u;
 @group(0) @binding(2) var<storage, read> g: array<f32>;
 @group(0) @binding(3) var<storage, read_write> gx: array<f32>;
 
-fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
-
 fn row_norm(r: u32) -> f32 {
     var s = 0.0;
     for (var c = 0u; c < p.cols; c++) {

@@ -34,10 +34,6 @@ override WG: u32 = 64u;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read_write> y: array<f32>;
 
-fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
-
 // The mirrored index of i in [0, n) for i in [−(n − 1), 2n − 2].
 fn reflect(i: i32, n: u32) -> u32 {
     var j = abs(i);

@@ -28,10 +28,6 @@ override WG: u32 = 64u;
 
 var<workgroup> partial: array<f32, WG>;
 
-fn linear_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
-
 // The plane size, an override constant: the per-element passes divide only by it (a multiply
 // and shift; division by a uniform value is scalarised on CPU SIMD).
 override HW: u32 = 1u;

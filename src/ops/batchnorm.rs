@@ -12,7 +12,7 @@ use crate::tensor::{expect_shape, Tensor};
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "batchnorm",
-    include_str!("../../shaders/batchnorm.wgsl"),
+    concat!(include_str!("../../shaders/batchnorm.wgsl"), include_str!("../../shaders/lib/index.wgsl")),
     Params,
     [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS, ov::FOLD_KMAJOR, ov::PARTS]
 );

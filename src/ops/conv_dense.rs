@@ -12,7 +12,12 @@ use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_dense",
-    concat!(include_str!("../../shaders/conv_dense.wgsl"), include_str!("../../shaders/lib/texel_window.wgsl")),
+    concat!(
+        include_str!("../../shaders/conv_dense.wgsl"),
+        include_str!("../../shaders/lib/texel_window.wgsl"),
+        include_str!("../../shaders/lib/activation.wgsl"),
+        include_str!("../../shaders/lib/index.wgsl")
+    ),
     Params,
     [ov::WG, ov::ACT, ov::KSIZE, ov::STRIDE, ov::TILES_PER_ROW, ov::OUT_H, ov::CO_GROUPS, ov::WIN_SHIFT]
 );

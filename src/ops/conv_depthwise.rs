@@ -10,7 +10,12 @@ use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_depthwise",
-    concat!(include_str!("../../shaders/conv_depthwise.wgsl"), include_str!("../../shaders/lib/texel_window.wgsl")),
+    concat!(
+        include_str!("../../shaders/conv_depthwise.wgsl"),
+        include_str!("../../shaders/lib/texel_window.wgsl"),
+        include_str!("../../shaders/lib/activation.wgsl"),
+        include_str!("../../shaders/lib/index.wgsl")
+    ),
     Params,
     [
         ov::WG,

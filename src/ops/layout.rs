@@ -10,7 +10,7 @@ use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "layout",
-    include_str!("../../shaders/layout.wgsl"),
+    concat!(include_str!("../../shaders/layout.wgsl"), include_str!("../../shaders/lib/index.wgsl")),
     Params,
     [ov::WG, ov::T_ROWS, ov::T_COLS]
 );

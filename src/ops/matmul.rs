@@ -10,7 +10,7 @@ use crate::tensor::{expect_shape, Tensor};
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "matmul",
-    include_str!("../../shaders/matmul.wgsl"),
+    concat!(include_str!("../../shaders/matmul.wgsl"), include_str!("../../shaders/lib/activation.wgsl")),
     Params,
     [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::PLANE_K2, ov::NT_K2, ov::TRANS_A, ov::TRANS_B, ov::ACT]
 );

@@ -7,8 +7,12 @@ use crate::ops::output::{write_or_accumulate, Fresh};
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub static FAMILY: ShaderFamily =
-    crate::shader_family!("norm", include_str!("../../shaders/norm.wgsl"), Params, [ov::WG]);
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "norm",
+    concat!(include_str!("../../shaders/norm.wgsl"), include_str!("../../shaders/lib/index.wgsl")),
+    Params,
+    [ov::WG]
+);
 
 /// The family's override constants.
 pub mod ov {

@@ -6,8 +6,12 @@ use crate::gpu::{grid, KernelSpec, ShaderFamily};
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub static FAMILY: ShaderFamily =
-    crate::shader_family!("pool", include_str!("../../shaders/pool.wgsl"), Params, [ov::WG, ov::HW]);
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "pool",
+    concat!(include_str!("../../shaders/pool.wgsl"), include_str!("../../shaders/lib/index.wgsl")),
+    Params,
+    [ov::WG, ov::HW]
+);
 
 /// The family's override constants.
 pub mod ov {

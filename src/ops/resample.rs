@@ -8,8 +8,12 @@ use crate::gpu::{grid, KernelSpec, ShaderFamily};
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::Tensor;
 
-pub static FAMILY: ShaderFamily =
-    crate::shader_family!("resample", include_str!("../../shaders/resample.wgsl"), Params, [ov::WG]);
+pub static FAMILY: ShaderFamily = crate::shader_family!(
+    "resample",
+    concat!(include_str!("../../shaders/resample.wgsl"), include_str!("../../shaders/lib/index.wgsl")),
+    Params,
+    [ov::WG]
+);
 
 /// The family's override constants.
 pub mod ov {

@@ -11,7 +11,7 @@ use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "squeeze_excite",
-    include_str!("../../shaders/squeeze_excite.wgsl"),
+    concat!(include_str!("../../shaders/squeeze_excite.wgsl"), include_str!("../../shaders/lib/index.wgsl")),
     Params,
     [ov::WG, ov::HW]
 );
