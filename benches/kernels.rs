@@ -228,8 +228,14 @@ fn bench_depthwise(c: &mut Criterion) {
     for (name, n, ch, h, w, k, stride) in shapes {
         let b = conv_bench(n, ch, ch, h, w, k, stride, ch);
         let mut group = layer_group(c, &format!("conv_depthwise/{name}"), b.flops());
-        use conv_depthwise::Variant;
-        for v in [Variant::Direct, Variant::Tiled, Variant::Tiled8, Variant::Tiled8Texels, Variant::Tiled16Texels] {
+        use conv_depthwise::DepthwiseForwardKernel;
+        for v in [
+            DepthwiseForwardKernel::Direct,
+            DepthwiseForwardKernel::Tiled,
+            DepthwiseForwardKernel::Tiled8,
+            DepthwiseForwardKernel::Tiled8Texels,
+            DepthwiseForwardKernel::Tiled16Texels,
+        ] {
             let label = format!("{v:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
                 bench.iter_custom(|iters| {
@@ -264,7 +270,10 @@ fn bench_depthwise(c: &mut Criterion) {
         group.bench_function("forward_backward/tiled", |bench| {
             bench.iter_custom(|iters| {
                 timed(iters, || {
-                    drop(conv_depthwise::forward(&b.x, &b.w, None, &b.s, conv_depthwise::Variant::Tiled).unwrap());
+                    drop(
+                        conv_depthwise::forward(&b.x, &b.w, None, &b.s, conv_depthwise::DepthwiseForwardKernel::Tiled)
+                            .unwrap(),
+                    );
                     drop(conv_depthwise::backward_input(&b.dy, &b.w, &b.s, None).unwrap());
                     drop(conv_depthwise::backward_weight(&b.dy, &b.x, &b.s, None).unwrap());
                 })
@@ -278,10 +287,10 @@ fn bench_stem(c: &mut Criterion) {
     let b = conv_bench(8, 3, 16, 270, 480, 3, 2, 1);
     let mut group = layer_group(c, "conv_dense/stem_3to16_270x480", b.flops());
     for v in [
-        conv_dense::Variant::Direct,
-        conv_dense::Variant::Tiled,
-        conv_dense::Variant::Rows,
-        conv_dense::Variant::RowsTexels,
+        conv_dense::DenseForwardKernel::Direct,
+        conv_dense::DenseForwardKernel::Tiled,
+        conv_dense::DenseForwardKernel::Rows,
+        conv_dense::DenseForwardKernel::RowsTexels,
     ] {
         let label = format!("{v:?}").to_lowercase();
         group.bench_function(format!("forward/{label}"), |bench| {
@@ -321,7 +330,7 @@ fn bench_pointwise(c: &mut Criterion) {
         let mut group = layer_group(c, &format!("conv_pointwise/{name}"), b.flops());
         if h * w < conv::FOLD_BELOW_PIXELS {
             // Small planes: the images as columns of one product, by transposes or in place.
-            for small in [conv::SmallPlanes::Transposes, conv::SmallPlanes::InPlace] {
+            for small in [conv::SmallPlanesKernel::Transposes, conv::SmallPlanesKernel::InPlace] {
                 let label = format!("{small:?}").to_lowercase();
                 group.bench_function(format!("forward_small_planes/{label}"), |bench| {
                     bench.iter_custom(|iters| {
@@ -358,9 +367,11 @@ fn bench_pointwise(c: &mut Criterion) {
                 })
             });
         }
-        for kernel in
-            [conv::WeightGradKernel::Gemm, conv::WeightGradKernel::NtDotBuffers, conv::WeightGradKernel::NtDot]
-        {
+        for kernel in [
+            conv::PointwiseWeightGradKernel::Gemm,
+            conv::PointwiseWeightGradKernel::NtDotBuffers,
+            conv::PointwiseWeightGradKernel::NtDot,
+        ] {
             let label = format!("{kernel:?}").to_lowercase();
             group.bench_function(format!("backward_weight/{label}"), |bench| {
                 bench.iter_custom(|iters| {
@@ -384,7 +395,7 @@ fn bench_pointwise(c: &mut Criterion) {
 }
 
 fn bench_batchnorm(c: &mut Criterion) {
-    use relmobnet::ops::batchnorm::Passes;
+    use relmobnet::ops::batchnorm::BatchNormPassKernel;
     // 17×30: planes that are not whole vec4s (the reductions stay scalar there).
     for (name, ch, h, w) in [("c64_135x240", 64, 135, 240), ("c120_34x60", 120, 34, 60), ("c672_17x30", 672, 17, 30)] {
         let x = random(8 * ch * h * w, 21).reshape([8, ch, h, w]).unwrap();
@@ -398,8 +409,8 @@ fn bench_batchnorm(c: &mut Criterion) {
         let mode = BatchNormMode::Train { factor: 0.01, update_running: true };
         let xg = x.requires_grad_leaf();
         // The scalar passes (one value per access) beside the vec4 ones.
-        for passes in [Passes::Scalar, Passes::Auto] {
-            let label = if passes == Passes::Scalar { "scalar" } else { "vec4" };
+        for passes in [BatchNormPassKernel::Scalar, BatchNormPassKernel::Auto] {
+            let label = if passes == BatchNormPassKernel::Scalar { "scalar" } else { "vec4" };
             let bn =
                 |x: &Tensor, mode| batchnorm::batch_norm_with(x, &gamma, &beta, &rm, &rv, mode, 1e-3, None, passes);
             group.bench_function(format!("train_forward/{label}"), |bench| {

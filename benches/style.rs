@@ -9,9 +9,9 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput};
 use relmobnet::nn::{ChannelOrder, TransformerNet, Upsampling};
 use relmobnet::ops::conv::{Conv2dConfig, ConvShape};
-use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedForward};
+use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedConvKernel};
 use relmobnet::ops::elementwise::FusedActivation;
-use relmobnet::ops::variants::{dense_forward_with, DenseForward};
+use relmobnet::ops::variants::{dense_forward_with, DenseConvKernel};
 
 fn group<'a>(
     c: &'a mut Criterion,
@@ -34,7 +34,7 @@ fn bench_dense(c: &mut Criterion) {
         let wt = random(cout * cin * k * k, 2).reshape([cout, cin, k, k]).unwrap();
         let s = ConvShape::new(&x, &wt, None, Conv2dConfig { stride: 1, padding: 0, groups: 1 }).unwrap();
         let mut g = group(c, &format!("style_conv/{name}"), 2 * cout * s.oh * s.ow * cin * k * k);
-        for v in [DenseForward::Direct, DenseForward::Tiled, DenseForward::Rows, DenseForward::Im2colGemm] {
+        for v in [DenseConvKernel::Direct, DenseConvKernel::Tiled, DenseConvKernel::Rows, DenseConvKernel::Im2colGemm] {
             g.bench_function(format!("forward/{v:?}").to_lowercase(), |b| {
                 b.iter_custom(|iters| {
                     timed(iters, || drop(dense_forward_with(&x, &wt, None, &s, v, FusedActivation::None).unwrap()))
@@ -52,7 +52,7 @@ fn bench_transposed(c: &mut Criterion) {
         let wt = random(cin * cout * 9, 4).reshape([cin, cout, 3, 3]).unwrap();
         let cfg = ConvTranspose2dConfig { stride: 2, padding: 1, output_padding: 1 };
         let mut g = group(c, &format!("style_conv_transpose/{name}"), 2 * cin * cout * 9 * h * w);
-        for v in [TransposedForward::Gather, TransposedForward::Im2colGemm] {
+        for v in [TransposedConvKernel::Gather, TransposedConvKernel::Im2colGemm] {
             g.bench_function(format!("forward/{v:?}").to_lowercase(), |b| {
                 b.iter_custom(|iters| {
                     timed(iters, || drop(conv_transpose::conv_transpose2d_with(&x, &wt, None, cfg, v).unwrap()))

@@ -4,7 +4,7 @@
 //! Tolerances: normalised outputs are O(1) and each is a few f32 operations on statistics
 //! that are sums of M terms: rel L2 1e-5; gradients sum M terms: `dot_tolerance(M)`.
 
-use relmobnet::ops::batchnorm::{self, reference, BatchNormMode, Passes};
+use relmobnet::ops::batchnorm::{self, reference, BatchNormMode, BatchNormPassKernel};
 use relmobnet::ops::{elementwise, reduce};
 
 use crate::common::*;
@@ -15,12 +15,20 @@ const MOMENTUM: f32 = 0.01;
 /// One case on both kernel sets: the vec4 passes where the shape allows them, and the scalar
 /// twins.
 fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmobnet::rng::Rng) {
-    for passes in [Passes::Auto, Passes::Scalar] {
+    for passes in [BatchNormPassKernel::Auto, BatchNormPassKernel::Scalar] {
         run_case_with(n, c, h, w, offset, rng, passes);
     }
 }
 
-fn run_case_with(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmobnet::rng::Rng, passes: Passes) {
+fn run_case_with(
+    n: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    offset: f64,
+    rng: &mut relmobnet::rng::Rng,
+    passes: BatchNormPassKernel,
+) {
     let hw = h * w;
     let x: Vec<f32> = (0..n * c * hw).map(|_| (offset + rng.range(-2.0, 2.0)) as f32).collect();
     let gamma = rng.uniform_vec(c, 0.5, 1.5);
@@ -172,7 +180,7 @@ fn vec4_passes_give_the_scalar_passes_values_bit_for_bit() {
                 let grads = reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap().backward().unwrap();
                 (y.to_vec().unwrap(), grads.get(&xt).unwrap().to_vec().unwrap())
             };
-            let (vec4, scalar) = (run(Passes::Auto), run(Passes::Scalar));
+            let (vec4, scalar) = (run(BatchNormPassKernel::Auto), run(BatchNormPassKernel::Scalar));
             let label = format!("{n}x{c}x{h}x{w} {act:?}");
             assert!(vec4.0.iter().all(|v| v.is_finite()), "{label}: a forward output was not written");
             assert_eq!(bits(&vec4.0), bits(&scalar.0), "{label}: forward");
@@ -326,8 +334,9 @@ fn inference_folds_batch_norm_into_the_convolution() {
 fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
     use relmobnet::ops::elementwise::{reference as act_ref, Activation};
     let mut rng = rng("batchnorm_activation");
-    for (act, passes) in
-        [Activation::Relu, Activation::Hardswish].into_iter().flat_map(|a| [(a, Passes::Auto), (a, Passes::Scalar)])
+    for (act, passes) in [Activation::Relu, Activation::Hardswish]
+        .into_iter()
+        .flat_map(|a| [(a, BatchNormPassKernel::Auto), (a, BatchNormPassKernel::Scalar)])
     {
         // The last two shapes take the vec4 passes under Auto (a plane ends inside a vec4 in
         // the first of them).

@@ -5,7 +5,7 @@
 
 use relmobnet::ops::conv::{self, reference, Conv2dConfig, ConvPath, ConvShape};
 use relmobnet::ops::elementwise::{Activation, FusedActivation};
-use relmobnet::ops::variants::{self, DenseForward};
+use relmobnet::ops::variants::{self, DenseConvKernel};
 use relmobnet::ops::{conv_dense, conv_depthwise, elementwise, reduce};
 use relmobnet::Tensor;
 
@@ -168,8 +168,14 @@ fn forward_variants_agree_with_reference() {
         let wt = upload(&w, &[9, 1, k, k]);
         let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), None, &s);
-        use conv_depthwise::Variant;
-        for v in [Variant::Direct, Variant::Tiled, Variant::Tiled8, Variant::Tiled8Texels, Variant::Tiled16Texels] {
+        use conv_depthwise::DepthwiseForwardKernel;
+        for v in [
+            DepthwiseForwardKernel::Direct,
+            DepthwiseForwardKernel::Tiled,
+            DepthwiseForwardKernel::Tiled8,
+            DepthwiseForwardKernel::Tiled8Texels,
+            DepthwiseForwardKernel::Tiled16Texels,
+        ] {
             let y = conv_depthwise::forward(&xt, &wt, None, &s, v).unwrap();
             assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
         }
@@ -185,11 +191,11 @@ fn forward_variants_agree_with_reference() {
         let s = ConvShape::new(&xt, &wt, Some(&bt), cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), Some(&f64s(&b)), &s);
         for v in [
-            DenseForward::Direct,
-            DenseForward::Tiled,
-            DenseForward::Rows,
-            DenseForward::RowsTexels,
-            DenseForward::Im2colGemm,
+            DenseConvKernel::Direct,
+            DenseConvKernel::Tiled,
+            DenseConvKernel::Rows,
+            DenseConvKernel::RowsTexels,
+            DenseConvKernel::Im2colGemm,
         ] {
             let y = variants::dense_forward_with(&xt, &wt, Some(&bt), &s, v, FusedActivation::None).unwrap();
             let label = format!("dense {v:?} cout={cout} k={k} s={stride} p={padding}");
@@ -230,9 +236,15 @@ fn stem_forward_through_texels_matches_reference() {
         let want: Vec<f64> =
             reference::conv2d(&f64s(&x), &f64s(&wv), Some(&f64s(&b)), &s).into_iter().map(hardswish).collect();
         gpu.profile_kernels(true).unwrap();
-        let y =
-            variants::dense_forward_with(&xt, &wt, Some(&bt), &s, DenseForward::RowsTexels, FusedActivation::Hardswish)
-                .unwrap();
+        let y = variants::dense_forward_with(
+            &xt,
+            &wt,
+            Some(&bt),
+            &s,
+            DenseConvKernel::RowsTexels,
+            FusedActivation::Hardswish,
+        )
+        .unwrap();
         let ran = gpu.profile_kernels(false).unwrap();
         assert!(
             ran.iter().any(|(kernel, _, _)| kernel == "conv_dense::forward_rows_texels"),
@@ -249,7 +261,7 @@ fn pointwise_weight_gradient_kernels_match_reference() {
     // them, and with storage-buffer loads) and by the GEMM route, fresh outputs: planes
     // whose K = H·W splits into several chunks with a partial last one (2·900 pixels), and
     // a small plane folded to NHWC by the GEMM route.
-    use variants::WeightGradKernel as Kernel;
+    use variants::PointwiseWeightGradKernel as Kernel;
     let mut rng = rng("conv_pointwise_dw");
     // Planes not a multiple of 4 (510, 135, 1035), which the NT-dot kernels leave to the
     // GEMM route.
@@ -432,12 +444,12 @@ fn dense_forward_kernel_is_chosen_by_shape() {
     // The MobileNetV3 stem (16 output channels) takes the row-tiled kernel, through texel
     // mirrors where the device has them (and on the storage-buffer device not).
     on_both_load_paths(|| {
-        let rows = if gpu().texels() { DenseForward::RowsTexels } else { DenseForward::Rows };
-        assert_eq!(DenseForward::choose(gpu(), &shape(2, 3, 16, 16, 3)), rows);
-        assert_eq!(DenseForward::choose(gpu(), &shape(1, 32, 16, 3, 9)), DenseForward::Direct);
-        assert_eq!(DenseForward::choose(gpu(), &shape(1, 128, 16, 128, 3)), DenseForward::Im2colGemm);
+        let rows = if gpu().texels() { DenseConvKernel::RowsTexels } else { DenseConvKernel::Rows };
+        assert_eq!(DenseConvKernel::choose(gpu(), &shape(2, 3, 16, 16, 3)), rows);
+        assert_eq!(DenseConvKernel::choose(gpu(), &shape(1, 32, 16, 3, 9)), DenseConvKernel::Direct);
+        assert_eq!(DenseConvKernel::choose(gpu(), &shape(1, 128, 16, 128, 3)), DenseConvKernel::Im2colGemm);
         // Patches over the 256 MiB budget: 2 · 32 · 81 · 200² floats = 830 MB.
-        assert_eq!(DenseForward::choose(gpu(), &shape(2, 32, 200, 32, 9)), rows);
+        assert_eq!(DenseConvKernel::choose(gpu(), &shape(2, 32, 200, 32, 9)), rows);
     });
 }
 

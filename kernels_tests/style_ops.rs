@@ -12,7 +12,7 @@
 //!   (dot_tolerance; the GEMM's extra products are exact zeros).
 
 use relmobnet::autograd;
-use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedForward};
+use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedConvKernel};
 use relmobnet::ops::instance_norm::{self, Epilogue};
 use relmobnet::ops::resample;
 
@@ -127,7 +127,7 @@ fn conv_transpose_matches_the_scatter_reference() {
             cfg,
         );
         let (xt, wtt) = (upload(&x, &[n, cin, h, w]), upload(&wt, &[cin, cout, k, k]));
-        for v in [TransposedForward::Gather, TransposedForward::Im2colGemm] {
+        for v in [TransposedConvKernel::Gather, TransposedConvKernel::Im2colGemm] {
             let y = conv_transpose::conv_transpose2d_with(&xt, &wtt, bias.then_some(&bt), cfg, v).unwrap();
             assert_eq!(y.dims(), &[n, cout, oh, ow]);
             let label = format!("conv_transpose {v:?} {n}x{cin}x{h}x{w} -> {cout} k{k} s{s} p{p} op{op} bias={bias}");

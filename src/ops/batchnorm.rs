@@ -64,8 +64,8 @@ const PER_THREAD: usize = 8;
 /// Which kernels make the passes over the activations.
 #[doc(hidden)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum Passes {
-    /// Four values per storage-buffer access where the tensor allows it (`Passes::width`),
+pub enum BatchNormPassKernel {
+    /// Four values per storage-buffer access where the tensor allows it (`BatchNormPassKernel::width`),
     /// else one.
     #[default]
     Auto,
@@ -80,11 +80,11 @@ enum Width {
     Four,
 }
 
-impl Passes {
+impl BatchNormPassKernel {
     /// The passes read vec4s when the tensor is whole vec4s of at most two planes each
     /// (N·C·HW a multiple of 4, HW ≥ 4) and every operand is 16-byte aligned.
     fn width(self, d: &Dims, operands: &[&Tensor]) -> Width {
-        let fits = self == Passes::Auto
+        let fits = self == BatchNormPassKernel::Auto
             && d.hw >= 4
             && (d.n * d.c * d.hw).is_multiple_of(4)
             && operands.iter().all(|t| t.buffer().1.is_multiple_of(16));
@@ -160,7 +160,7 @@ struct BatchNormBackward {
     eps: f32,
     /// The fused activation's code (0 none).
     activation: u32,
-    passes: Passes,
+    passes: BatchNormPassKernel,
 }
 
 impl Backward for BatchNormBackward {
@@ -249,7 +249,7 @@ pub fn batch_norm_activation(
     eps: f32,
     activation: Option<Activation>,
 ) -> Result<Tensor> {
-    batch_norm_with(x, gamma, beta, running_mean, running_var, mode, eps, activation, Passes::Auto)
+    batch_norm_with(x, gamma, beta, running_mean, running_var, mode, eps, activation, BatchNormPassKernel::Auto)
 }
 
 /// [`batch_norm_activation`] with the choice of kernels for the passes over the activations
@@ -265,7 +265,7 @@ pub fn batch_norm_with(
     mode: BatchNormMode,
     eps: f32,
     activation: Option<Activation>,
-    passes: Passes,
+    passes: BatchNormPassKernel,
 ) -> Result<Tensor> {
     batch_norm_from(x, [gamma, beta, running_mean, running_var], mode, eps, activation, passes, None)
 }
@@ -286,7 +286,7 @@ pub fn batch_norm_activation_from_partials(
     activation: Option<Activation>,
 ) -> Result<Tensor> {
     let params = [gamma, beta, running_mean, running_var];
-    batch_norm_from(x, params, mode, eps, activation, Passes::Auto, Some(partials))
+    batch_norm_from(x, params, mode, eps, activation, BatchNormPassKernel::Auto, Some(partials))
 }
 
 /// The forward of [`batch_norm_with`], the training statistics from a pass over x or from
@@ -297,7 +297,7 @@ fn batch_norm_from(
     mode: BatchNormMode,
     eps: f32,
     activation: Option<Activation>,
-    passes: Passes,
+    passes: BatchNormPassKernel,
     partials: Option<&ChannelPartials>,
 ) -> Result<Tensor> {
     let activation_code = FusedActivation::of(activation)? as u32;

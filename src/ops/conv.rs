@@ -9,7 +9,7 @@ use crate::ops::matmul::{Bias, Gemm, GemmKernel};
 use crate::ops::{conv_dense, conv_depthwise, layout, matmul_nchw, reduce};
 
 pub use crate::ops::conv_pointwise_weight::{
-    pointwise_backward_weight, pointwise_backward_weight_with, WeightGradKernel,
+    pointwise_backward_weight, pointwise_backward_weight_with, PointwiseWeightGradKernel,
 };
 pub use crate::ops::conv_shape::{output_size, Conv2dConfig, ConvPath, ConvShape, FOLD_BELOW_PIXELS};
 use crate::ops::output::{add_or_return, write_or_accumulate, Fresh};
@@ -49,7 +49,7 @@ fn folded_gemm(
 /// How a pointwise convolution over small planes (see [`FOLD_BELOW_PIXELS`]) puts its images
 /// into one product (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum SmallPlanes {
+pub enum SmallPlanesKernel {
     /// `gemm_planes` reads and writes NCHW in place, the images as columns of one product.
     #[default]
     InPlace,
@@ -65,7 +65,7 @@ pub fn pointwise_forward(
     s: &ConvShape,
     which: GemmKernel,
 ) -> Result<Tensor> {
-    pointwise_forward_with(x, w, bias, s, which, SmallPlanes::default(), FusedActivation::None)
+    pointwise_forward_with(x, w, bias, s, which, SmallPlanesKernel::default(), FusedActivation::None)
 }
 
 #[doc(hidden)]
@@ -77,7 +77,7 @@ pub fn pointwise_forward_with(
     bias: Option<&Tensor>,
     s: &ConvShape,
     which: GemmKernel,
-    small: SmallPlanes,
+    small: SmallPlanesKernel,
     act: FusedActivation,
 ) -> Result<Tensor> {
     let wt = layout::transpose2d(&w.reshape([s.cout, s.cin])?)?;
@@ -91,12 +91,12 @@ fn pointwise_forward_kmajor(
     bias: Option<&Tensor>,
     s: &ConvShape,
     which: GemmKernel,
-    small: SmallPlanes,
+    small: SmallPlanesKernel,
     act: FusedActivation,
 ) -> Result<Tensor> {
     let hw = s.h * s.w;
     if folds(s) && which != GemmKernel::Naive {
-        if small == SmallPlanes::InPlace && s.cout.is_multiple_of(4) {
+        if small == SmallPlanesKernel::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
             matmul_nchw::gemm_planes(wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act, which)?;
             return Ok(y);
@@ -135,7 +135,7 @@ pub fn pointwise_backward_input(
     s: &ConvShape,
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
-    pointwise_backward_input_with(g, w, s, into, SmallPlanes::default())
+    pointwise_backward_input_with(g, w, s, into, SmallPlanesKernel::default())
 }
 
 #[doc(hidden)]
@@ -145,10 +145,10 @@ pub fn pointwise_backward_input_with(
     w: &Tensor,
     s: &ConvShape,
     into: Option<&Tensor>,
-    small: SmallPlanes,
+    small: SmallPlanesKernel,
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
-    if folds(s) && small == SmallPlanes::InPlace && s.cin.is_multiple_of(4) {
+    if folds(s) && small == SmallPlanesKernel::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
         return write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
             matmul_nchw::gemm_planes(
@@ -230,7 +230,7 @@ impl Backward for Conv2dBackward {
 #[doc(hidden)]
 /// The forward kernels of a dense convolution (benchmarks and tests compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DenseForward {
+pub enum DenseConvKernel {
     Direct,
     /// 8 output channels per thread (`conv_dense::forward_tiled`).
     Tiled,
@@ -244,22 +244,22 @@ pub enum DenseForward {
     Im2colGemm,
 }
 
-impl DenseForward {
+impl DenseConvKernel {
     /// im2col + GEMM where the GEMM has rows and depth to fill its tiles (Cout ≥ 32, Cin·k² ≥
     /// 64) and the patches fit (`resample::patches_fit`); the direct kernel
     /// below 8 output channels (the tiled ones compute 8 and keep fewer); the row-tiled
     /// kernel otherwise (the MobileNetV3 stem, 16 output channels), through texel mirrors where
     /// the device has them.
-    pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> DenseForward {
+    pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> DenseConvKernel {
         let patches = s.n * s.cin * s.k * s.k * s.oh * s.ow;
         if s.cout >= 32 && s.cin * s.k * s.k >= 64 && crate::ops::resample::patches_fit(gpu, patches) {
-            DenseForward::Im2colGemm
+            DenseConvKernel::Im2colGemm
         } else if s.cout < 8 {
-            DenseForward::Direct
+            DenseConvKernel::Direct
         } else if gpu.texels() {
-            DenseForward::RowsTexels
+            DenseConvKernel::RowsTexels
         } else {
-            DenseForward::Rows
+            DenseConvKernel::Rows
         }
     }
 }
@@ -271,20 +271,22 @@ pub fn dense_forward_with(
     w: &Tensor,
     bias: Option<&Tensor>,
     s: &ConvShape,
-    which: DenseForward,
+    which: DenseConvKernel,
     act: FusedActivation,
 ) -> Result<Tensor> {
     match which {
-        DenseForward::Direct => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Direct, act),
-        DenseForward::Tiled => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Tiled, act),
-        DenseForward::Rows => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::Rows, act),
-        DenseForward::RowsTexels => conv_dense::forward_act(x, w, bias, s, conv_dense::Variant::RowsTexels, act),
-        DenseForward::Im2colGemm => {
+        DenseConvKernel::Direct => conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::Direct, act),
+        DenseConvKernel::Tiled => conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::Tiled, act),
+        DenseConvKernel::Rows => conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::Rows, act),
+        DenseConvKernel::RowsTexels => {
+            conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::RowsTexels, act)
+        }
+        DenseConvKernel::Im2colGemm => {
             let depth = s.cin * s.k * s.k;
             let patches = crate::ops::resample::im2col(x, s)?;
             let ps = ConvShape::pointwise(s.n, depth, s.oh, s.ow, s.cout);
             let w_rows = w.reshape([s.cout, depth, 1, 1])?;
-            pointwise_forward_with(&patches, &w_rows, bias, &ps, GemmKernel::Tiled, SmallPlanes::default(), act)
+            pointwise_forward_with(&patches, &w_rows, bias, &ps, GemmKernel::Tiled, SmallPlanesKernel::default(), act)
         }
     }
 }
@@ -298,11 +300,18 @@ fn forward_kernels(
     act: FusedActivation,
 ) -> Result<Tensor> {
     match s.path {
-        ConvPath::Pointwise => pointwise_forward_with(x, w, bias, s, GemmKernel::Tiled, SmallPlanes::default(), act),
-        ConvPath::Depthwise => {
-            conv_depthwise::forward_act(x, w, bias, s, conv_depthwise::Variant::default_for(x.gpu()), act)
+        ConvPath::Pointwise => {
+            pointwise_forward_with(x, w, bias, s, GemmKernel::Tiled, SmallPlanesKernel::default(), act)
         }
-        ConvPath::Dense => dense_forward_with(x, w, bias, s, DenseForward::choose(x.gpu(), s), act),
+        ConvPath::Depthwise => conv_depthwise::forward_act(
+            x,
+            w,
+            bias,
+            s,
+            conv_depthwise::DepthwiseForwardKernel::default_for(x.gpu()),
+            act,
+        ),
+        ConvPath::Dense => dense_forward_with(x, w, bias, s, DenseConvKernel::choose(x.gpu(), s), act),
     }
 }
 
@@ -334,7 +343,7 @@ pub fn pointwise_kmajor_activation(
 ) -> Result<Tensor> {
     let s = kmajor_shape("pointwise_kmajor_activation", x, wt, bias, &[])?;
     let act = FusedActivation::of(activation)?;
-    pointwise_forward_kmajor(x, wt, bias, &s, GemmKernel::Tiled, SmallPlanes::default(), act)
+    pointwise_forward_kmajor(x, wt, bias, &s, GemmKernel::Tiled, SmallPlanesKernel::default(), act)
 }
 
 /// The pointwise shape of x and a K-major weight, the operands checked (inference only).

@@ -71,7 +71,7 @@ const MAX_ROW_WINDOW: usize = 16;
 #[doc(hidden)]
 /// Forward kernel variant.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Variant {
+pub enum DenseForwardKernel {
     /// One thread per output.
     Direct,
     /// One thread per position and 8 output channels.
@@ -106,7 +106,13 @@ fn overrides() -> [crate::gpu::OverrideValue; 1] {
     [ov::WG.set(WG)]
 }
 
-pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, variant: Variant) -> Result<Tensor> {
+pub fn forward(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    variant: DenseForwardKernel,
+) -> Result<Tensor> {
     forward_act(x, w, bias, s, variant, FusedActivation::None)
 }
 
@@ -116,7 +122,7 @@ pub fn forward_act(
     w: &Tensor,
     bias: Option<&Tensor>,
     s: &ConvShape,
-    variant: Variant,
+    variant: DenseForwardKernel,
     act: FusedActivation,
 ) -> Result<Tensor> {
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
@@ -124,10 +130,10 @@ pub fn forward_act(
     let p = params(s, bias.is_some(), false);
     let positions = s.n * s.oh * s.ow;
     let groups = s.cout.div_ceil(CO_TILE);
-    let rows =
-        matches!(variant, Variant::Rows | Variant::RowsTexels) && (ROW_TILE - 1) * s.cfg.stride + s.k <= MAX_ROW_WINDOW;
+    let rows = matches!(variant, DenseForwardKernel::Rows | DenseForwardKernel::RowsTexels)
+        && (ROW_TILE - 1) * s.cfg.stride + s.k <= MAX_ROW_WINDOW;
     // The K-major weights [Cin·k², Cout]: a tap's output channels side by side in texels.
-    let w_kmajor = if rows && variant == Variant::RowsTexels && rows_texels_apply(x, s) {
+    let w_kmajor = if rows && variant == DenseForwardKernel::RowsTexels && rows_texels_apply(x, s) {
         let wk = crate::ops::layout::transpose2d(&w.reshape([s.cout, s.cin * s.k * s.k])?)?;
         x.gpu().texels_fit(&wk.binding()).then_some(wk)
     } else {
@@ -148,8 +154,10 @@ pub fn forward_act(
             let spec = if w_kmajor.is_some() { FORWARD_ROWS_TEXELS } else { FORWARD_ROWS };
             (spec, s.n * groups * s.oh * tiles)
         }
-        Variant::Tiled | Variant::Rows | Variant::RowsTexels => (FORWARD_TILED, positions * groups),
-        Variant::Direct => (FORWARD, positions * s.cout),
+        DenseForwardKernel::Tiled | DenseForwardKernel::Rows | DenseForwardKernel::RowsTexels => {
+            (FORWARD_TILED, positions * groups)
+        }
+        DenseForwardKernel::Direct => (FORWARD, positions * s.cout),
     };
     x.gpu().dispatch(
         &spec,
@@ -184,7 +192,7 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
 /// The weight-gradient kernels of a dense convolution (benchmarks and tests compare them).
 #[doc(hidden)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum WeightGradient {
+pub enum DenseWeightGradKernel {
     /// One workgroup per (co, ci) pair, one position per thread step, any kernel up to 7×7.
     PerPair,
     /// The depthwise weight gradient's 4-wide tiles with constant tap loops, per pair
@@ -195,7 +203,7 @@ pub enum WeightGradient {
     ChannelGroups,
 }
 
-impl WeightGradient {
+impl DenseWeightGradKernel {
     pub fn choose(s: &ConvShape) -> Self {
         if crate::ops::conv_depthwise::weight_gradient_fits(s.k, s.cfg.stride) {
             Self::ChannelGroups
@@ -206,7 +214,7 @@ impl WeightGradient {
 }
 
 pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    backward_weight_with(g, x, s, into, WeightGradient::choose(s))
+    backward_weight_with(g, x, s, into, DenseWeightGradKernel::choose(s))
 }
 
 /// [`backward_weight`] on a chosen kernel.
@@ -215,10 +223,10 @@ pub fn backward_weight_with(
     x: &Tensor,
     s: &ConvShape,
     into: Option<&Tensor>,
-    kernel: WeightGradient,
+    kernel: DenseWeightGradKernel,
 ) -> Result<Option<Tensor>> {
-    if kernel != WeightGradient::PerPair {
-        let groups = kernel == WeightGradient::ChannelGroups;
+    if kernel != DenseWeightGradKernel::PerPair {
+        let groups = kernel == DenseWeightGradKernel::ChannelGroups;
         return crate::ops::conv_depthwise::dense_weight_gradient(g, x, s, into, groups);
     }
     if s.k * s.k > MAX_TAPS {

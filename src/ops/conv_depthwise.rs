@@ -115,7 +115,7 @@ pub const DENSE_CO_TILE: usize = 4;
 #[doc(hidden)]
 /// Forward kernel variant.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Variant {
+pub enum DepthwiseForwardKernel {
     /// One thread per output.
     Direct,
     /// Four outputs of a row per thread, the input window reused from registers.
@@ -131,26 +131,28 @@ pub enum Variant {
     Tiled16Texels,
 }
 
-impl Variant {
+impl DepthwiseForwardKernel {
     /// Outputs per thread of the tiled variants for a k-wide kernel at `stride`.
     fn tile(self, stride: usize, k: usize) -> usize {
         match self {
-            Variant::Tiled16Texels if window_fits(16, stride, k) => 16,
-            Variant::Tiled8 | Variant::Tiled8Texels | Variant::Tiled16Texels => 8,
+            DepthwiseForwardKernel::Tiled16Texels if window_fits(16, stride, k) => 16,
+            DepthwiseForwardKernel::Tiled8
+            | DepthwiseForwardKernel::Tiled8Texels
+            | DepthwiseForwardKernel::Tiled16Texels => 8,
             _ => TILE,
         }
     }
 
     fn texels(self) -> bool {
-        matches!(self, Variant::Tiled8Texels | Variant::Tiled16Texels)
+        matches!(self, DepthwiseForwardKernel::Tiled8Texels | DepthwiseForwardKernel::Tiled16Texels)
     }
 
     /// The default: texels where the device has them on, else `Tiled8`.
-    pub fn default_for(gpu: &crate::Gpu) -> Variant {
+    pub fn default_for(gpu: &crate::Gpu) -> DepthwiseForwardKernel {
         if gpu.texels() {
-            Variant::Tiled16Texels
+            DepthwiseForwardKernel::Tiled16Texels
         } else {
-            Variant::Tiled8
+            DepthwiseForwardKernel::Tiled8
         }
     }
 }
@@ -198,7 +200,13 @@ fn overrides() -> [crate::gpu::OverrideValue; 1] {
 
 /// y = depthwise(x, w) (+ bias); the tiled variant falls back to direct for windows that do
 /// not fit its registers.
-pub fn forward(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, variant: Variant) -> Result<Tensor> {
+pub fn forward(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    s: &ConvShape,
+    variant: DepthwiseForwardKernel,
+) -> Result<Tensor> {
     forward_act(x, w, bias, s, variant, FusedActivation::None)
 }
 
@@ -208,14 +216,14 @@ pub fn forward_act(
     w: &Tensor,
     bias: Option<&Tensor>,
     s: &ConvShape,
-    variant: Variant,
+    variant: DepthwiseForwardKernel,
     act: FusedActivation,
 ) -> Result<Tensor> {
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let b: Binding = bias.unwrap_or(w).binding();
     let p = params(s, bias.is_some(), false);
     let tile = variant.tile(s.cfg.stride, s.k);
-    let tiled = variant != Variant::Direct && window_fits(tile, s.cfg.stride, s.k);
+    let tiled = variant != DepthwiseForwardKernel::Direct && window_fits(tile, s.cfg.stride, s.k);
     let (spec, threads) = if tiled {
         (tiled_spec(x, w, variant.texels()), s.n * s.cin * s.oh * s.ow.div_ceil(tile))
     } else {

@@ -25,13 +25,13 @@ pub fn pointwise_backward_weight(
     s: &ConvShape,
     into: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
-    pointwise_backward_weight_with(g, x, s, into, WeightGradKernel::NtDot)
+    pointwise_backward_weight_with(g, x, s, into, PointwiseWeightGradKernel::NtDot)
 }
 
 #[doc(hidden)]
 /// Kernel of the pointwise weight gradient (benchmarks compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum WeightGradKernel {
+pub enum PointwiseWeightGradKernel {
     /// `gemm_nt_dot` on the operands in place where the sizes allow, else `Gemm`; through
     /// texel mirrors where the device has them on.
     NtDot,
@@ -48,11 +48,11 @@ pub fn pointwise_backward_weight_with(
     x: &Tensor,
     s: &ConvShape,
     into: Option<&Tensor>,
-    kernel: WeightGradKernel,
+    kernel: PointwiseWeightGradKernel,
 ) -> Result<Option<Tensor>> {
     let hw = s.h * s.w;
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
-    if kernel != WeightGradKernel::Gemm
+    if kernel != PointwiseWeightGradKernel::Gemm
         && hw.is_multiple_of(4)
         && s.cout.is_multiple_of(4)
         && s.cin.is_multiple_of(4)
@@ -67,7 +67,11 @@ pub fn pointwise_backward_weight_with(
         let min_chunk = (s.n * hw * pair).div_ceil(16 << 20);
         let chunk = hw.min(NT_DOT_CHUNK.max(min_chunk)).next_multiple_of(4);
         let partials = Tensor::uninit(g.gpu(), [s.n * hw.div_ceil(chunk), pair])?;
-        let loads = if kernel == WeightGradKernel::NtDotBuffers { GemmKernel::TiledBuffers } else { GemmKernel::Tiled };
+        let loads = if kernel == PointwiseWeightGradKernel::NtDotBuffers {
+            GemmKernel::TiledBuffers
+        } else {
+            GemmKernel::Tiled
+        };
         let strides = (s.cout * hw, s.cin * hw);
         let product = matmul_nchw::NtDot {
             m: s.cout,

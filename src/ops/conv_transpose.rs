@@ -73,7 +73,7 @@ fn checked_shape(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: ConvTranspo
 #[doc(hidden)]
 /// The kernels of a transposed convolution (benchmarks and tests compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TransposedForward {
+pub enum TransposedConvKernel {
     /// One thread per output, a loop over the inputs that reach it.
     Gather,
     /// The patches of every output (zeros where stride does not divide) and the pointwise
@@ -81,16 +81,16 @@ pub enum TransposedForward {
     Im2colGemm,
 }
 
-impl TransposedForward {
+impl TransposedConvKernel {
     /// The GEMM where its rows pay for the patches (≥ 64 output channels: 1.5× at 128 → 64 on
     /// lavapipe, no gain at 64 → 32, benches/style.rs) and the patches fit
     /// (`resample::patches_fit`); the gather otherwise.
-    pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> TransposedForward {
+    pub fn choose(gpu: &crate::gpu::Gpu, s: &ConvShape) -> TransposedConvKernel {
         let patches = s.n * s.cout * s.k * s.k * s.h * s.w;
         if s.cin >= 64 && s.cout * s.k * s.k >= 64 && crate::ops::resample::patches_fit(gpu, patches) {
-            TransposedForward::Im2colGemm
+            TransposedConvKernel::Im2colGemm
         } else {
-            TransposedForward::Gather
+            TransposedConvKernel::Gather
         }
     }
 }
@@ -100,7 +100,7 @@ impl TransposedForward {
 pub fn conv_transpose2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: ConvTranspose2dConfig) -> Result<Tensor> {
     crate::ops::inference_only("conv_transpose2d", &[x, w])?;
     let s = checked_shape(x, w, bias, cfg)?;
-    run(x, w, bias, &s, TransposedForward::choose(x.gpu(), &s))
+    run(x, w, bias, &s, TransposedConvKernel::choose(x.gpu(), &s))
 }
 
 #[doc(hidden)]
@@ -110,16 +110,16 @@ pub fn conv_transpose2d_with(
     w: &Tensor,
     bias: Option<&Tensor>,
     cfg: ConvTranspose2dConfig,
-    which: TransposedForward,
+    which: TransposedConvKernel,
 ) -> Result<Tensor> {
     crate::ops::inference_only("conv_transpose2d", &[x, w])?;
     run(x, w, bias, &checked_shape(x, w, bias, cfg)?, which)
 }
 
-fn run(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, which: TransposedForward) -> Result<Tensor> {
+fn run(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, which: TransposedConvKernel) -> Result<Tensor> {
     match which {
-        TransposedForward::Gather => crate::ops::conv_dense::transposed_forward(x, w, bias, s),
-        TransposedForward::Im2colGemm => {
+        TransposedConvKernel::Gather => crate::ops::conv_dense::transposed_forward(x, w, bias, s),
+        TransposedConvKernel::Im2colGemm => {
             // Here s.cout is the input's channels, s.cin the output's (see checked_shape).
             let depth = s.cout * s.k * s.k;
             let patches = crate::ops::resample::im2col_transposed(x, s)?;

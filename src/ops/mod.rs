@@ -44,13 +44,13 @@ pub(crate) use output::grad_out;
 pub mod variants {
     pub use super::conv::{
         dense_forward_with, pointwise_backward_input_with, pointwise_backward_weight_with, pointwise_forward_with,
-        DenseForward, SmallPlanes, WeightGradKernel,
+        DenseConvKernel, PointwiseWeightGradKernel, SmallPlanesKernel,
     };
     pub use super::conv_dense::{
-        backward_weight_with as dense_backward_weight_with, Variant as DenseVariant,
-        WeightGradient as DenseWeightGradient,
+        backward_weight_with as dense_backward_weight_with, DenseForwardKernel,
+        DenseWeightGradKernel as DenseWeightGradient,
     };
-    pub use super::conv_depthwise::Variant as DepthwiseVariant;
+    pub use super::conv_depthwise::DepthwiseForwardKernel;
     pub use super::elementwise::activation_with;
     pub use super::matmul::GemmKernel;
     pub use super::pool::{global_pool_backward_with, PoolBackwardKernel};
