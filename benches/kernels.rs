@@ -169,7 +169,7 @@ fn summary() {
 
 // ---- MobileNetV3-Large layers at 270×480, batch 8 ----
 
-use relmobnet::ops::batchnorm::{self, BatchNormMode};
+use relmobnet::ops::batchnorm::{self, BatchNormMode, BatchNormParams};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
 use relmobnet::ops::variants;
 use relmobnet::ops::{conv_dense, conv_depthwise, layout, linear, loss, pool, squeeze_excite};
@@ -411,8 +411,15 @@ fn bench_batchnorm(c: &mut Criterion) {
         // The scalar passes (one value per access) beside the vec4 ones.
         for passes in [BatchNormPassKernel::Scalar, BatchNormPassKernel::Auto] {
             let label = if passes == BatchNormPassKernel::Scalar { "scalar" } else { "vec4" };
-            let bn =
-                |x: &Tensor, mode| batchnorm::batch_norm_with(x, &gamma, &beta, &rm, &rv, mode, 1e-3, None, passes);
+            let bn = |x: &Tensor, mode| {
+                batchnorm::batch_norm_with(
+                    x,
+                    BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm, running_var: &rv, eps: 1e-3 },
+                    mode,
+                    None,
+                    passes,
+                )
+            };
             group.bench_function(format!("train_forward/{label}"), |bench| {
                 bench.iter_custom(|iters| timed(iters, || drop(bn(&x, mode).unwrap())))
             });
@@ -437,9 +444,32 @@ fn bench_batchnorm(c: &mut Criterion) {
                     timed(iters, || {
                         let y = if fused {
                             let act = Some(Activation::Hardswish);
-                            batchnorm::batch_norm_activation(&xg, &gamma, &beta, &rm, &rv, mode, 1e-3, act).unwrap()
+                            batchnorm::batch_norm_activation(
+                                &xg,
+                                BatchNormParams {
+                                    gamma: &gamma,
+                                    beta: &beta,
+                                    running_mean: &rm,
+                                    running_var: &rv,
+                                    eps: 1e-3,
+                                },
+                                mode,
+                                act,
+                            )
+                            .unwrap()
                         } else {
-                            let z = batchnorm::batch_norm(&xg, &gamma, &beta, &rm, &rv, mode, 1e-3).unwrap();
+                            let z = batchnorm::batch_norm(
+                                &xg,
+                                BatchNormParams {
+                                    gamma: &gamma,
+                                    beta: &beta,
+                                    running_mean: &rm,
+                                    running_var: &rv,
+                                    eps: 1e-3,
+                                },
+                                mode,
+                            )
+                            .unwrap();
                             elementwise::activation(&z, Activation::Hardswish).unwrap()
                         };
                         let loss = relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap();

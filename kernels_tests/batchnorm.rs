@@ -4,7 +4,7 @@
 //! Tolerances: normalised outputs are O(1) and each is a few f32 operations on statistics
 //! that are sums of M terms: rel L2 1e-5; gradients sum M terms: `dot_tolerance(M)`.
 
-use relmobnet::ops::batchnorm::{self, reference, BatchNormMode, BatchNormPassKernel};
+use relmobnet::ops::batchnorm::{self, reference, BatchNormMode, BatchNormParams, BatchNormPassKernel};
 use relmobnet::ops::{elementwise, reduce};
 
 use crate::common::*;
@@ -42,7 +42,14 @@ fn run_case_with(
     let label = format!("bn {n}x{c}x{h}x{w} offset {offset} {passes:?}");
 
     let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: true };
-    let y = batchnorm::batch_norm_with(&xt, &gt, &bt, &rm, &rv, mode, EPS as f32, None, passes).unwrap();
+    let y = batchnorm::batch_norm_with(
+        &xt,
+        BatchNormParams { gamma: &gt, beta: &bt, running_mean: &rm, running_var: &rv, eps: EPS as f32 },
+        mode,
+        None,
+        passes,
+    )
+    .unwrap();
     let x64 = f64s(&x);
     let st = reference::stats(&x64, n, c, hw);
     let want = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
@@ -107,8 +114,14 @@ fn run_case_with(
 
     // Evaluation mode: the running statistics, which must stay as they are.
     let before = (rm.to_vec().unwrap(), rv.to_vec().unwrap());
-    let ye =
-        batchnorm::batch_norm_with(&xt, &gt, &bt, &rm, &rv, BatchNormMode::Eval, EPS as f32, None, passes).unwrap();
+    let ye = batchnorm::batch_norm_with(
+        &xt,
+        BatchNormParams { gamma: &gt, beta: &bt, running_mean: &rm, running_var: &rv, eps: EPS as f32 },
+        BatchNormMode::Eval,
+        None,
+        passes,
+    )
+    .unwrap();
     let run_stats: Vec<(f64, f64)> = before.0.iter().zip(&before.1).map(|(a, b)| (*a as f64, *b as f64)).collect();
     let want_e = reference::normalize(&x64, &run_stats, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
     assert_close(&format!("{label} eval forward"), &ye.to_vec().unwrap(), &want_e, 1e-5, 1e-5 * (offset + 1.0) * 10.0);
@@ -174,9 +187,14 @@ fn vec4_passes_give_the_scalar_passes_values_bit_for_bit() {
             let rv = upload(&rng.uniform_vec(c, 0.5, 1.5), &[c]);
             let run = |passes| {
                 let xt = upload(&x, &[n, c, h, w]).requires_grad_leaf();
-                let y =
-                    batchnorm::batch_norm_with(&xt, &gamma, &beta, &rm, &rv, BatchNormMode::Eval, 1e-3, act, passes)
-                        .unwrap();
+                let y = batchnorm::batch_norm_with(
+                    &xt,
+                    BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm, running_var: &rv, eps: 1e-3 },
+                    BatchNormMode::Eval,
+                    act,
+                    passes,
+                )
+                .unwrap();
                 let grads = reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap().backward().unwrap();
                 (y.to_vec().unwrap(), grads.get(&xt).unwrap().to_vec().unwrap())
             };
@@ -213,9 +231,12 @@ fn batchnorm_reference_gradient_matches_finite_differences() {
 fn batchnorm_training_needs_more_than_one_value() {
     let x = upload(&[1.0, 2.0], &[1, 2, 1, 1]);
     let p = upload(&[1.0, 1.0], &[2]);
-    let e =
-        batchnorm::batch_norm(&x, &p, &p, &p, &p, BatchNormMode::Train { factor: 0.1, update_running: false }, 1e-3)
-            .unwrap_err();
+    let e = batchnorm::batch_norm(
+        &x,
+        BatchNormParams { gamma: &p, beta: &p, running_mean: &p, running_var: &p, eps: 1e-3 },
+        BatchNormMode::Train { factor: 0.1, update_running: false },
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("more than 1 value"), "{e}");
 }
 
@@ -230,12 +251,8 @@ fn batchnorm_matches_pytorch_fixtures() {
     let (rm, rv) = (f.tensor("running_mean_before"), f.tensor("running_var_before"));
     let y = batchnorm::batch_norm(
         &x,
-        &gamma,
-        &beta,
-        &rm,
-        &rv,
+        BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm, running_var: &rv, eps: 1e-3 },
         BatchNormMode::Train { factor: 0.01, update_running: true },
-        1e-3,
     )
     .unwrap();
     assert_close("bn train output", &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-4);
@@ -258,7 +275,12 @@ fn batchnorm_matches_pytorch_fixtures() {
     let gamma = f.tensor("weight").requires_grad_leaf();
     let beta = f.tensor("bias").requires_grad_leaf();
     let (rm, rv) = (f.tensor("running_mean"), f.tensor("running_var"));
-    let y = batchnorm::batch_norm(&x, &gamma, &beta, &rm, &rv, BatchNormMode::Eval, 1e-3).unwrap();
+    let y = batchnorm::batch_norm(
+        &x,
+        BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm, running_var: &rv, eps: 1e-3 },
+        BatchNormMode::Eval,
+    )
+    .unwrap();
     assert_close("bn eval output", &y.to_vec().unwrap(), &f.f64("output"), 1e-5, 1e-4);
     let grads = reduce::sum(&elementwise::mul(&y, &f.tensor("grad_output")).unwrap()).unwrap().backward().unwrap();
     assert_close("bn eval grad_input", &grads.get(&x).unwrap().to_vec().unwrap(), &f.f64("grad_input"), 1e-5, 1e-4);
@@ -351,7 +373,14 @@ fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
             let bt = upload(&beta, &[c]).requires_grad_leaf();
             let (rm, rv) = (upload(&vec![0.0; c], &[c]), upload(&vec![1.0; c], &[c]));
             let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: true };
-            let y = batchnorm::batch_norm_with(&xt, &gt, &bt, &rm, &rv, mode, EPS as f32, Some(act), passes).unwrap();
+            let y = batchnorm::batch_norm_with(
+                &xt,
+                BatchNormParams { gamma: &gt, beta: &bt, running_mean: &rm, running_var: &rv, eps: EPS as f32 },
+                mode,
+                Some(act),
+                passes,
+            )
+            .unwrap();
             let x64 = f64s(&x);
             let st = reference::stats(&x64, n, c, hw);
             let z = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
@@ -377,8 +406,13 @@ fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
     let x = upload(&[1.0, 2.0, 3.0, 4.0], &[2, 2]);
     let (one, zero) = (upload(&[1.0, 1.0], &[2]), upload(&[0.0, 0.0], &[2]));
     let mode = BatchNormMode::Train { factor: MOMENTUM, update_running: false };
-    assert!(batchnorm::batch_norm_activation(&x, &one, &zero, &zero, &one, mode, 1e-3, Some(Activation::Hardsigmoid))
-        .is_err());
+    assert!(batchnorm::batch_norm_activation(
+        &x,
+        BatchNormParams { gamma: &one, beta: &zero, running_mean: &zero, running_var: &one, eps: 1e-3 },
+        mode,
+        Some(Activation::Hardsigmoid)
+    )
+    .is_err());
 }
 
 #[test]

@@ -7,7 +7,7 @@
 //! plus 3e-7·max |mean|/σ over the channels: the f32 mean (and the shift β − mean·scale) round
 //! by ≈ 6e-8·|mean|, which is 6e-8·|mean|/σ of a normalised value, twice, times γ ≤ 1.5.
 
-use relmobnet::ops::batchnorm::{self, reference, BatchNormMode};
+use relmobnet::ops::batchnorm::{self, reference, BatchNormMode, BatchNormParams};
 use relmobnet::ops::conv::{self, Conv2dConfig};
 use relmobnet::ops::elementwise::Activation;
 use relmobnet::{Gpu, Tensor};
@@ -60,7 +60,11 @@ fn batch_norm_from_gemm_statistics_matches_the_reference() {
         let (y, partials) = conv::conv2d_with_stats(&xt, &wt, cfg).unwrap().expect("a statistics kernel applies");
         let act = Some(Activation::Hardswish);
         let z = batchnorm::batch_norm_activation_from_partials(
-            &y, &partials, &gamma, &beta, &rm, &rv, mode, EPS as f32, act,
+            &y,
+            &partials,
+            BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm, running_var: &rv, eps: EPS as f32 },
+            mode,
+            act,
         )
         .unwrap();
         let ran: Vec<String> = gpu.profile_kernels(false).unwrap().into_iter().map(|r| r.0).collect();
@@ -102,7 +106,13 @@ fn batch_norm_from_gemm_statistics_matches_the_reference() {
 
         // Beside the statistics pass over y: the same result within the same tolerance.
         let (rm2, rv2) = running(&gpu);
-        let z2 = batchnorm::batch_norm_activation(&y, &gamma, &beta, &rm2, &rv2, mode, EPS as f32, act).unwrap();
+        let z2 = batchnorm::batch_norm_activation(
+            &y,
+            BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm2, running_var: &rv2, eps: EPS as f32 },
+            mode,
+            act,
+        )
+        .unwrap();
         let z2 = f64s(&z2.to_vec().unwrap());
         assert_close(&format!("{label} against the pass"), &z.to_vec().unwrap(), &z2, tol, 10.0 * tol);
     }
@@ -134,6 +144,12 @@ fn gemm_statistics_apply_only_where_a_statistics_kernel_exists() {
     let other = Tensor::zeros(&gpu, [2, 8, 7, 5]).unwrap();
     let c = Tensor::zeros(&gpu, [8]).unwrap();
     let mode = BatchNormMode::Train { factor: 0.1, update_running: true };
-    let err = batchnorm::batch_norm_activation_from_partials(&other, &partials, &c, &c, &c, &c, mode, 1e-3, None);
+    let err = batchnorm::batch_norm_activation_from_partials(
+        &other,
+        &partials,
+        BatchNormParams { gamma: &c, beta: &c, running_mean: &c, running_var: &c, eps: 1e-3 },
+        mode,
+        None,
+    );
     assert!(err.is_err(), "partial statistics of another shape were accepted");
 }

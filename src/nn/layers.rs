@@ -7,7 +7,7 @@ use super::fold_cache::{folded, FoldLayout};
 use super::{join, Mode, Module, Slot};
 use crate::error::Result;
 use crate::gpu::Gpu;
-use crate::ops::batchnorm::{self, BatchNormMode};
+use crate::ops::batchnorm::{self, BatchNormMode, BatchNormParams};
 use crate::ops::conv::{self, Conv2dConfig};
 use crate::ops::elementwise::{self, Activation};
 use crate::ops::linear;
@@ -71,6 +71,17 @@ pub struct BatchNorm2d {
 }
 
 impl BatchNorm2d {
+    /// The layer's state as the batch norm ops take it.
+    pub fn params(&self) -> BatchNormParams<'_> {
+        BatchNormParams {
+            gamma: &self.weight,
+            beta: &self.bias,
+            running_mean: &self.running_mean,
+            running_var: &self.running_var,
+            eps: self.eps,
+        }
+    }
+
     /// Weight 1, bias 0, running mean 0, running variance 1 (PyTorch and torchvision).
     pub fn new(gpu: &Gpu, channels: usize, eps: f32, momentum: Option<f32>) -> Result<BatchNorm2d> {
         Ok(BatchNorm2d {
@@ -94,16 +105,7 @@ impl BatchNorm2d {
             Mode::Train => self.count_training_batch(),
             Mode::Eval => BatchNormMode::Eval,
         };
-        batchnorm::batch_norm_activation(
-            x,
-            &self.weight,
-            &self.bias,
-            &self.running_mean,
-            &self.running_var,
-            bn_mode,
-            self.eps,
-            activation,
-        )
+        batchnorm::batch_norm_activation(x, self.params(), bn_mode, activation)
     }
 
     /// [`BatchNorm2d::forward_activation`] in training mode, the batch statistics merged
@@ -115,17 +117,7 @@ impl BatchNorm2d {
         activation: Option<Activation>,
     ) -> Result<Tensor> {
         let bn_mode = self.count_training_batch();
-        batchnorm::batch_norm_activation_from_partials(
-            x,
-            partials,
-            &self.weight,
-            &self.bias,
-            &self.running_mean,
-            &self.running_var,
-            bn_mode,
-            self.eps,
-            activation,
-        )
+        batchnorm::batch_norm_activation_from_partials(x, partials, self.params(), bn_mode, activation)
     }
 
     /// A training batch: counted, and the running statistics' update factor for it.

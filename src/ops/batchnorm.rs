@@ -221,85 +221,70 @@ impl Backward for BatchNormBackward {
     }
 }
 
-/// `torch.nn.functional.batch_norm` on x [N, C, H, W] (or [N, C]) with affine γ, β \[C\] and
-/// running statistics \[C\], which training mode updates in place (when asked).
-#[allow(clippy::too_many_arguments)]
-pub fn batch_norm(
-    x: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    running_mean: &Tensor,
-    running_var: &Tensor,
-    mode: BatchNormMode,
-    eps: f32,
-) -> Result<Tensor> {
-    batch_norm_activation(x, gamma, beta, running_mean, running_var, mode, eps, None)
+/// A batch norm layer's state as the functions below take it: affine γ, β \[C\], the running
+/// statistics \[C\] (training mode updates them in place, when its mode asks) and ε.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchNormParams<'a> {
+    pub gamma: &'a Tensor,
+    pub beta: &'a Tensor,
+    pub running_mean: &'a Tensor,
+    pub running_var: &'a Tensor,
+    pub eps: f32,
+}
+
+/// `torch.nn.functional.batch_norm` on x [N, C, H, W] (or [N, C]).
+pub fn batch_norm(x: &Tensor, p: BatchNormParams<'_>, mode: BatchNormMode) -> Result<Tensor> {
+    batch_norm_activation(x, p, mode, None)
 }
 
 /// [`batch_norm`] followed by `activation` (ReLU or hard-swish) in the same passes, forward
 /// and backward: the normalised values are recomputed from x in the backward, never stored.
-#[allow(clippy::too_many_arguments)]
 pub fn batch_norm_activation(
     x: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    running_mean: &Tensor,
-    running_var: &Tensor,
+    p: BatchNormParams<'_>,
     mode: BatchNormMode,
-    eps: f32,
     activation: Option<Activation>,
 ) -> Result<Tensor> {
-    batch_norm_with(x, gamma, beta, running_mean, running_var, mode, eps, activation, BatchNormPassKernel::Auto)
+    batch_norm_with(x, p, mode, activation, BatchNormPassKernel::Auto)
 }
 
 /// [`batch_norm_activation`] with the choice of kernels for the passes over the activations
 /// (tests and benchmarks).
 #[doc(hidden)]
-#[allow(clippy::too_many_arguments)]
 pub fn batch_norm_with(
     x: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    running_mean: &Tensor,
-    running_var: &Tensor,
+    p: BatchNormParams<'_>,
     mode: BatchNormMode,
-    eps: f32,
     activation: Option<Activation>,
     passes: BatchNormPassKernel,
 ) -> Result<Tensor> {
-    batch_norm_from(x, [gamma, beta, running_mean, running_var], mode, eps, activation, passes, None)
+    batch_norm_from(x, p, mode, activation, passes, None)
 }
 
 /// [`batch_norm_activation`] in training mode with the batch statistics merged from the
 /// partial statistics the convolution that produced x wrote beside it
 /// ([`crate::ops::conv_stats`]) instead of a pass over x.
-#[allow(clippy::too_many_arguments)]
 pub fn batch_norm_activation_from_partials(
     x: &Tensor,
     partials: &ChannelPartials,
-    gamma: &Tensor,
-    beta: &Tensor,
-    running_mean: &Tensor,
-    running_var: &Tensor,
+    p: BatchNormParams<'_>,
     mode: BatchNormMode,
-    eps: f32,
     activation: Option<Activation>,
 ) -> Result<Tensor> {
-    let params = [gamma, beta, running_mean, running_var];
-    batch_norm_from(x, params, mode, eps, activation, BatchNormPassKernel::Auto, Some(partials))
+    batch_norm_from(x, p, mode, activation, BatchNormPassKernel::Auto, Some(partials))
 }
 
 /// The forward of [`batch_norm_with`], the training statistics from a pass over x or from
 /// `partials`.
 fn batch_norm_from(
     x: &Tensor,
-    [gamma, beta, running_mean, running_var]: [&Tensor; 4],
+    p: BatchNormParams<'_>,
     mode: BatchNormMode,
-    eps: f32,
     activation: Option<Activation>,
     passes: BatchNormPassKernel,
     partials: Option<&ChannelPartials>,
 ) -> Result<Tensor> {
+    let BatchNormParams { gamma, beta, running_mean, running_var, eps } = p;
     let activation_code = FusedActivation::of(activation)? as u32;
     let d = dims(x)?;
     for (what, t) in [("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)] {
