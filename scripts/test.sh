@@ -2,12 +2,12 @@
 # Runs the test suite on a fresh Debian/Ubuntu machine that has the Rust toolchain:
 # installs lavapipe (software Vulkan) when no Mesa >= 24 Vulkan driver is present and
 # OpenCV and a C++ compiler for the classical baseline, then runs every test in release mode with the
-# `classical` feature.
+# `classical` feature (and `fault-injection`, the kill tests' crash points).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install_lavapipe.sh
 bash scripts/install_opencv.sh
-cargo test --release --features classical "$@"
+cargo test --release --features classical,fault-injection "$@"
 # The API docs build without a warning (unresolved or private links, stray HTML): about 80 s
 # on a fresh 2-core machine.
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps
