@@ -187,22 +187,41 @@ fn f32_to_f16(v: f32) -> u16 {
     sign | rounded as u16
 }
 
-#[test]
-fn the_shipped_backbone_loads_and_says_how_it_was_made() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/relmobnet_backbone.safetensors");
+/// A backbone file in weights/: its metadata meets the pretraining contract, it holds no heads,
+/// every backbone tensor loads from it, stored as f16. Returns the metadata.
+fn check_backbone_file(file: &str) -> std::collections::HashMap<String, String> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights").join(file);
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap_or_default();
     let meta: std::collections::HashMap<String, String> = meta.into_iter().collect();
-    relmobnet::pretrain::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{e}: {meta:?}"));
-    assert!(meta["relmobnet.pretraining.data"].starts_with("worlds 1-4"), "pretrained on the four generated squares");
-    assert_eq!(path, std::path::Path::new(relmobnet::run::SHIPPED_BACKBONE), "the file the default preset fine-tunes");
-    assert!(!weights::has_heads(&path).unwrap(), "a backbone: the pose heads start afresh");
+    relmobnet::pretrain::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{file}: {e}: {meta:?}"));
+    assert!(
+        meta["relmobnet.pretraining.data"].starts_with("worlds 1-4"),
+        "{file}: pretrained on the four generated squares"
+    );
+    assert!(!weights::has_heads(&path).unwrap(), "{file}: a backbone: the pose heads start afresh");
     let mut m = RelMobNet::new(gpu(), 1).unwrap();
     let report = weights::load(gpu(), &mut m, &path, LoadScope::Backbone).unwrap();
     let features = weights::state_bytes(&mut m).unwrap().iter().filter(|(n, ..)| n.starts_with("features.")).count();
-    assert_eq!(report.loaded, features, "every backbone tensor comes from the file");
-    assert!(report.converted > 0, "stored as f16");
+    assert_eq!(report.loaded, features, "{file}: every backbone tensor comes from the file");
+    assert!(report.converted > 0, "{file}: stored as f16");
+    meta
+}
+
+#[test]
+fn the_shipped_backbone_loads_and_says_how_it_was_made() {
+    check_backbone_file("relmobnet_backbone.safetensors");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/relmobnet_backbone.safetensors");
+    assert_eq!(path, std::path::Path::new(relmobnet::run::SHIPPED_BACKBONE), "the file the default preset fine-tunes");
+}
+
+/// The backbone `relmobnet pretrain` made, shipped beside the twin-made one, says so.
+#[test]
+fn the_engines_own_backbone_loads_and_names_the_engine_and_its_command() {
+    let meta = check_backbone_file("relmobnet_backbone_engine.safetensors");
+    assert_eq!(meta["relmobnet.pretraining.source"], "relmobnet pretrain (this engine)");
+    assert!(meta["relmobnet.pretraining.command"].starts_with("relmobnet pretrain "), "{meta:?}");
 }
 
 #[test]
