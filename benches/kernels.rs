@@ -229,13 +229,7 @@ fn bench_depthwise(c: &mut Criterion) {
         let b = conv_bench(n, ch, ch, h, w, k, stride, ch);
         let mut group = layer_group(c, &format!("conv_depthwise/{name}"), b.flops());
         use conv_depthwise::DepthwiseForwardKernel;
-        for v in [
-            DepthwiseForwardKernel::Direct,
-            DepthwiseForwardKernel::Tiled,
-            DepthwiseForwardKernel::Tiled8,
-            DepthwiseForwardKernel::Tiled8Texels,
-            DepthwiseForwardKernel::Tiled16Texels,
-        ] {
+        for v in DepthwiseForwardKernel::ALL {
             let label = format!("{v:?}").to_lowercase();
             group.bench_function(format!("forward/{label}"), |bench| {
                 bench.iter_custom(|iters| {
@@ -437,6 +431,7 @@ fn bench_batchnorm(c: &mut Criterion) {
             });
         }
         // Batch norm then hard-swish in training: two ops, or one fused op.
+        let params = BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm, running_var: &rv, eps: 1e-3 };
         for fused in [false, true] {
             let label = if fused { "fused" } else { "separate" };
             group.bench_function(format!("train_hardswish_forward_backward/{label}"), |bench| {
@@ -444,32 +439,9 @@ fn bench_batchnorm(c: &mut Criterion) {
                     timed(iters, || {
                         let y = if fused {
                             let act = Some(Activation::Hardswish);
-                            batchnorm::batch_norm_activation(
-                                &xg,
-                                BatchNormParams {
-                                    gamma: &gamma,
-                                    beta: &beta,
-                                    running_mean: &rm,
-                                    running_var: &rv,
-                                    eps: 1e-3,
-                                },
-                                mode,
-                                act,
-                            )
-                            .unwrap()
+                            batchnorm::batch_norm_activation(&xg, params, mode, act).unwrap()
                         } else {
-                            let z = batchnorm::batch_norm(
-                                &xg,
-                                BatchNormParams {
-                                    gamma: &gamma,
-                                    beta: &beta,
-                                    running_mean: &rm,
-                                    running_var: &rv,
-                                    eps: 1e-3,
-                                },
-                                mode,
-                            )
-                            .unwrap();
+                            let z = batchnorm::batch_norm(&xg, params, mode).unwrap();
                             elementwise::activation(&z, Activation::Hardswish).unwrap()
                         };
                         let loss = relmobnet::ops::reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap();

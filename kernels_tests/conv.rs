@@ -169,13 +169,7 @@ fn forward_variants_agree_with_reference() {
         let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
         let want = reference::conv2d(&f64s(&x), &f64s(&w), None, &s);
         use conv_depthwise::DepthwiseForwardKernel;
-        for v in [
-            DepthwiseForwardKernel::Direct,
-            DepthwiseForwardKernel::Tiled,
-            DepthwiseForwardKernel::Tiled8,
-            DepthwiseForwardKernel::Tiled8Texels,
-            DepthwiseForwardKernel::Tiled16Texels,
-        ] {
+        for v in DepthwiseForwardKernel::ALL {
             let y = conv_depthwise::forward(&xt, &wt, None, &s, v).unwrap();
             assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
         }

@@ -132,6 +132,15 @@ pub enum DepthwiseForwardKernel {
 }
 
 impl DepthwiseForwardKernel {
+    /// Every variant, simplest first (tests and benchmarks compare them all).
+    pub const ALL: [DepthwiseForwardKernel; 5] = [
+        DepthwiseForwardKernel::Direct,
+        DepthwiseForwardKernel::Tiled,
+        DepthwiseForwardKernel::Tiled8,
+        DepthwiseForwardKernel::Tiled8Texels,
+        DepthwiseForwardKernel::Tiled16Texels,
+    ];
+
     /// Outputs per thread of the tiled variants for a k-wide kernel at `stride`.
     fn tile(self, stride: usize, k: usize) -> usize {
         match self {
