@@ -333,3 +333,18 @@ fn a_feature_pass_folds_each_batch_norm_once_with_the_same_bits() {
     let changed = image_features(gpu(), &model, &set, batch).unwrap();
     assert!(changed != got, "a pass after the statistics changed reused the old folds");
 }
+
+/// Tensor ids are per context: two fresh devices number their models' weights alike, and one
+/// `keep_folds` scope spanning passes on both must keep their folds apart.
+#[test]
+fn kept_folds_of_two_devices_do_not_mix() {
+    let set = tiny_pairs(2);
+    let gpus = [relmobnet::Gpu::new().unwrap(), relmobnet::Gpu::new().unwrap()];
+    let models = [RelMobNet::new(&gpus[0], 21).unwrap(), RelMobNet::new(&gpus[1], 22).unwrap()];
+    let plain: Vec<Vec<f32>> = (0..2).map(|i| image_features(&gpus[i], &models[i], &set, 4).unwrap()).collect();
+    assert!(plain[0] != plain[1], "the two models differ");
+    let _outer = relmobnet::nn::keep_folds();
+    for i in 0..2 {
+        assert!(image_features(&gpus[i], &models[i], &set, 4).unwrap() == plain[i], "device {i} got another's folds");
+    }
+}

@@ -207,6 +207,11 @@ impl Gpu {
         &self.inner.device
     }
 
+    /// Identifies this context among others in the process (tensor ids are per context).
+    pub(crate) fn context_id(&self) -> usize {
+        Arc::as_ptr(&self.inner) as usize
+    }
+
     pub fn queue(&self) -> &wgpu::Queue {
         &self.inner.queue
     }

@@ -22,7 +22,8 @@ pub(crate) enum FoldLayout {
 struct Kept {
     /// Open guards on this thread (scopes nest; the outermost one clears).
     depth: usize,
-    folds: HashMap<(u64, FoldLayout), (Tensor, Tensor)>,
+    /// Keyed by the weight's context and id (ids are per context) and the fold's layout.
+    folds: HashMap<(usize, u64, FoldLayout), (Tensor, Tensor)>,
     /// Folds made on this thread, kept or not (tests count them).
     made: u64,
 }
@@ -66,7 +67,7 @@ pub(crate) fn folded(
     layout: FoldLayout,
     fold: impl FnOnce() -> Result<(Tensor, Tensor)>,
 ) -> Result<(Tensor, Tensor)> {
-    let key = (weight.id(), layout);
+    let key = (weight.gpu().context_id(), weight.id(), layout);
     let (open, kept) = KEPT.with(|k| {
         let k = k.borrow();
         (k.depth > 0, k.folds.get(&key).cloned())
