@@ -11,7 +11,7 @@
 use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
-    let args = relmobnet::run::ExperimentArgs::parse();
-    relmobnet::run::experiment(&args)?;
+    let args = relmobnet::commands::train::ExperimentArgs::parse();
+    relmobnet::commands::train::experiment(&args)?;
     Ok(())
 }

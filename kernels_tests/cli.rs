@@ -93,7 +93,7 @@ fn train_refuses_out_of_range_options_before_any_work() {
             std::fs::read_dir(&runs).into_iter().flatten().flatten().any(|e| e.path().join("checkpoints").exists());
         assert!(!trained, "{args:?} was refused only after a run started");
     }
-    assert!(!relmobnet::run::synth_dir(96).with_extension("partial").exists());
+    assert!(!relmobnet::commands::train::synth_dir(96).with_extension("partial").exists());
     let _ = std::fs::remove_dir_all(&runs);
 }
 
@@ -274,9 +274,9 @@ fn pretrain_renders_other_squares_runs_both_phases_and_writes_a_backbone_with_it
     assert!(cfg["weights"].as_str().unwrap().ends_with("pretrain-turn/backbone.safetensors"), "{cfg}");
     assert_eq!(cfg["scenes"].as_array().unwrap().len(), 2, "walks and turns: {cfg}");
     assert!(!weights::has_heads(&out).unwrap(), "a backbone");
-    let meta = relmobnet::pretrain::pretraining_metadata(&out).unwrap();
+    let meta = relmobnet::weights::pretraining::pretraining_metadata(&out).unwrap();
     // The same contract as the shipped backbone's (kernels_tests/weights.rs).
-    relmobnet::pretrain::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{e}: {meta:?}"));
+    relmobnet::weights::pretraining::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{e}: {meta:?}"));
     assert!(meta["relmobnet.pretraining.data"].starts_with("worlds 1:"), "{meta:?}");
     assert!(meta["relmobnet.pretraining.command"].contains("--turn-steps 2 --walk-steps 2"), "{meta:?}");
     let mut m = RelMobNet::new(gpu(), 1).unwrap();

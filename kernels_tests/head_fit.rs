@@ -63,8 +63,13 @@ fn evaluation_by_frames_is_the_pairwise_forward() {
     assert!(set.images.len() < 2 * set.samples.len(), "the pairs share no frame: nothing is reused");
     // The shipped backbone: a random one's pooled features barely differ between images.
     let mut model = RelMobNet::new(gpu(), 14).unwrap();
-    weights::load(gpu(), &mut model, std::path::Path::new(relmobnet::run::SHIPPED_BACKBONE), LoadScope::Backbone)
-        .unwrap();
+    weights::load(
+        gpu(),
+        &mut model,
+        std::path::Path::new(relmobnet::commands::train::SHIPPED_BACKBONE),
+        LoadScope::Backbone,
+    )
+    .unwrap();
     let (results, loss) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
     assert_eq!(results.len(), set.samples.len());
     let idx: Vec<usize> = (0..set.samples.len()).collect();

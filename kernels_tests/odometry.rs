@@ -130,8 +130,8 @@ fn walking<'a>(
     scene: &'a relmobnet::data::cambridge::Scene,
     seqs: &'a [String],
     step: usize,
-) -> relmobnet::odometry::command::Walking<'a> {
-    relmobnet::odometry::command::Walking { scene, sequences: seqs, step, height: 32, classical: None, units: "m" }
+) -> relmobnet::odometry::report::Walking<'a> {
+    relmobnet::odometry::report::Walking { scene, sequences: seqs, step, height: 32, classical: None, units: "m" }
 }
 
 #[test]
@@ -141,7 +141,7 @@ fn the_command_chains_the_models_own_pair_predictions() {
     let out = std::env::temp_dir().join(format!("relmobnet-odometry-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let (_, rows) =
-        relmobnet::odometry::command::odometry_report(gpu(), &[("model", &model)], &walking(&scene, &[], 6), &out)
+        relmobnet::odometry::report::odometry_report(gpu(), &[("model", &model)], &walking(&scene, &[], 6), &out)
             .unwrap();
     let chain = &odometry::chains(&scene, &[], 6).unwrap().chains[0];
     assert_eq!(chain.positions, vec![0, 6, 12, 18, 24]);
@@ -190,7 +190,7 @@ fn the_command_chains_the_models_own_pair_predictions() {
         (vec![], 26, "seq3 (26 frames)"),
         (vec!["seq3".into()], 26, "has 26 frames"),
     ] {
-        let e = relmobnet::odometry::command::odometry_report(
+        let e = relmobnet::odometry::report::odometry_report(
             gpu(),
             &[("model", &model)],
             &walking(&scene, &seqs, step),
@@ -212,7 +212,7 @@ fn the_command_chains_the_models_own_pair_predictions() {
 
 #[test]
 fn a_model_that_does_not_fit_the_scene_is_refused_naming_it() {
-    use relmobnet::odometry::command::check_model_fits;
+    use relmobnet::odometry::report::check_model_fits;
     use relmobnet::weights::CheckpointInfo;
     let scene = relmobnet::data::cambridge::Scene::open(crate::train::tiny_scene(), Default::default()).unwrap();
     let path = std::path::Path::new("stage1.safetensors");

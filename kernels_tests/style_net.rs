@@ -96,14 +96,14 @@ fn loading_detects_the_layout_and_reads_the_channel_order() {
     for (tag, layout) in LAYOUTS {
         let path = dir.join(format!("{tag}.safetensors"));
         save(&mut fixture_net(layout, ChannelOrder::Rgb), &path, &[("channel_order", "rgb")]);
-        let net = relmobnet::stylize::load_network(gpu(), &path).unwrap();
+        let net = relmobnet::weights::load_style_network(gpu(), &path).unwrap();
         assert_eq!((net.upsampling, net.channel_order), (layout, ChannelOrder::Rgb), "{tag}");
         let y = net.forward(&f.tensor("input")).unwrap();
         assert_close(&format!("loaded {tag}"), &y.to_vec().unwrap(), &f.f64(&format!("{tag}.output")), 1e-4, 1e-3);
         // Without metadata each layout gets its source's order.
         save(&mut fixture_net(layout, ChannelOrder::Rgb), &path, &[]);
         let default = if layout == Upsampling::Transposed { ChannelOrder::Bgr } else { ChannelOrder::Rgb };
-        assert_eq!(relmobnet::stylize::load_network(gpu(), &path).unwrap().channel_order, default, "{tag}");
+        assert_eq!(relmobnet::weights::load_style_network(gpu(), &path).unwrap().channel_order, default, "{tag}");
     }
     // A RelMobNet-like file is refused with the converter named; a bad order is named.
     let path = dir.join("other.safetensors");
@@ -113,10 +113,10 @@ fn loading_detects_the_layout_and_reads_the_channel_order() {
     )
     .unwrap();
     std::fs::write(&path, bytes).unwrap();
-    let err = relmobnet::stylize::load_network(gpu(), &path).err().unwrap().to_string();
+    let err = relmobnet::weights::load_style_network(gpu(), &path).err().unwrap().to_string();
     assert!(err.contains("convert_fast_neural_style.py") && err.contains("other.safetensors"), "{err}");
     save(&mut fixture_net(Upsampling::NearestConv, ChannelOrder::Rgb), &path, &[("channel_order", "grb")]);
-    let err = relmobnet::stylize::load_network(gpu(), &path).err().unwrap().to_string();
+    let err = relmobnet::weights::load_style_network(gpu(), &path).err().unwrap().to_string();
     assert!(err.contains("\"grb\""), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

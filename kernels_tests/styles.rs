@@ -6,7 +6,7 @@ use std::path::Path;
 
 use relmobnet::data::synth::{self, Style, SynthConfig, World};
 use relmobnet::eval::{self, ModelReport, PairResult};
-use relmobnet::styled::{write_styled, StyledBlock};
+use relmobnet::report::styled::{write_styled, StyledBlock};
 
 fn config(style: Style) -> SynthConfig {
     SynthConfig {

@@ -195,7 +195,7 @@ fn check_backbone_file(file: &str) -> std::collections::HashMap<String, String> 
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap_or_default();
     let meta: std::collections::HashMap<String, String> = meta.into_iter().collect();
-    relmobnet::pretrain::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{file}: {e}: {meta:?}"));
+    relmobnet::weights::pretraining::check_backbone_metadata(&meta).unwrap_or_else(|e| panic!("{file}: {e}: {meta:?}"));
     assert!(
         meta["relmobnet.pretraining.data"].starts_with("worlds 1-4"),
         "{file}: pretrained on the four generated squares"
@@ -213,7 +213,11 @@ fn check_backbone_file(file: &str) -> std::collections::HashMap<String, String> 
 fn the_shipped_backbone_loads_and_says_how_it_was_made() {
     check_backbone_file("relmobnet_backbone.safetensors");
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/relmobnet_backbone.safetensors");
-    assert_eq!(path, std::path::Path::new(relmobnet::run::SHIPPED_BACKBONE), "the file the default preset fine-tunes");
+    assert_eq!(
+        path,
+        std::path::Path::new(relmobnet::commands::train::SHIPPED_BACKBONE),
+        "the file the default preset fine-tunes"
+    );
 }
 
 /// The backbone `relmobnet pretrain` made, shipped beside the twin-made one, says so.
@@ -238,7 +242,10 @@ fn f16_files_hold_the_model_rounded_to_nearest_and_the_backbone_file_only_its_fe
     assert!(features < original.len());
     assert_eq!(weights::save_backbone_f16(&mut m, &backbone, meta).unwrap(), features);
     assert!(weights::has_heads(&full).unwrap() && !weights::has_heads(&backbone).unwrap());
-    assert_eq!(relmobnet::pretrain::pretraining_metadata(&full).unwrap()["relmobnet.pretraining.steps"], "7");
+    assert_eq!(
+        relmobnet::weights::pretraining::pretraining_metadata(&full).unwrap()["relmobnet.pretraining.steps"],
+        "7"
+    );
     // Loaded into another model: every float is the original rounded to f16 (nearest, ties
     // to even: half's conversion), every counter the same.
     let mut other = RelMobNet::new(gpu(), 4).unwrap();

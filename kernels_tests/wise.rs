@@ -109,7 +109,7 @@ fn wise_needs_a_final_fit_and_an_alpha_within_0_and_1() {
 /// without a final fit is refused.
 #[test]
 fn the_presets_wise_goes_with_its_final_fit() {
-    use relmobnet::run::{HeadFitOption, Preset, RecipeOptions, DEFAULT_WISE_ALPHA};
+    use relmobnet::commands::train::{HeadFitOption, Preset, RecipeOptions, DEFAULT_WISE_ALPHA};
     let default = RecipeOptions::default().departures(Preset::Default);
     assert_eq!((default.head_fit, default.wise), (HeadFitPlan::Both, Some(DEFAULT_WISE_ALPHA)));
     let none = RecipeOptions { head_fit: Some(HeadFitOption::None), ..Default::default() };

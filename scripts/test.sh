@@ -11,3 +11,6 @@ cargo test --release --features classical,fault-injection "$@"
 # The API docs build without a warning (unresolved or private links, stray HTML): about 80 s
 # on a fresh 2-core machine.
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps
+# The engine builds without the command line (what an embedding application gets with
+# `default-features = false`): no clap in the library proper.
+cargo check --lib --no-default-features

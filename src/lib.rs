@@ -43,8 +43,9 @@
 //! ```
 
 pub mod autograd;
-pub mod bench;
 pub mod classical;
+#[cfg(feature = "cli")]
+pub mod commands;
 pub mod data;
 pub mod epipolar;
 pub mod error;
@@ -62,13 +63,8 @@ pub mod optim;
 pub mod plots;
 pub mod pose;
 pub mod preprocess;
-pub mod pretrain;
 pub mod report;
 pub mod rng;
-pub mod run;
-pub mod scene_eval;
-pub mod styled;
-pub mod stylize;
 pub mod tensor;
 pub mod train;
 pub mod weights;

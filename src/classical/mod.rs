@@ -12,7 +12,6 @@
 
 use std::path::PathBuf;
 
-use clap::ValueEnum;
 use glam::{DMat3, DQuat, DVec3};
 use rayon::prelude::*;
 
@@ -37,7 +36,8 @@ pub const HOW_TO_ENABLE: &str = "the SIFT + LMedS baseline needs OpenCV: install
 `--features classical` (scripts/train.sh and scripts/test.sh do both)";
 
 /// The robust estimator of the essential matrix.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Robust {
     /// Least median of squares (the paper's): no inlier threshold to choose.
     Lmeds,

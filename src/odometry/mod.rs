@@ -3,8 +3,8 @@
 //! into camera poses from the first frame's true pose, against the ground truth, with the
 //! TUM benchmark's figures ([`metrics`]) and trajectories in its file format ([`tum`]).
 
-pub mod command;
 pub mod metrics;
+pub mod report;
 pub mod table;
 pub mod tum;
 

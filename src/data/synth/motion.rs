@@ -8,7 +8,8 @@ use crate::pose::CameraPose;
 use crate::rng::Rng;
 
 /// How the camera moves along a sequence.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Motion {
     /// Hand-held walks that turn as Cambridge Landmarks' do (the default data; docs/DATA.md
     /// compares their pair statistics with RPNet's real pairs).

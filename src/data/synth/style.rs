@@ -3,8 +3,6 @@
 //! invariance test of the paper's Table 2 (which restyles its test sets with
 //! fast-neural-style; these need no weights).
 
-use clap::ValueEnum;
-
 use super::World;
 
 /// A square's look: light and the colours of its air and sky. [`Look::default`] is the
@@ -39,7 +37,8 @@ impl Default for Look {
 }
 
 /// The styles `relmobnet synth --style` renders.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Style {
     /// The square as it is.
     Original,

@@ -7,7 +7,7 @@
 //! names with the run in the file's metadata.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Args;
@@ -124,7 +124,7 @@ fn phase_config(
         max_train_pairs: Some(pairs),
         max_test_pairs: Some(args.test_pairs),
         recalibrate_bn: true,
-        recalibrate_pairs: Some(crate::run::DEFAULT_RECALIBRATE_PAIRS),
+        recalibrate_pairs: Some(super::train::DEFAULT_RECALIBRATE_PAIRS),
         units: crate::pose::DEFAULT_UNITS.into(),
         departures: crate::train::Departures::default(),
     }
@@ -286,36 +286,6 @@ fn source_commit() -> String {
     }
 }
 
-/// The metadata every backbone this project ships or `relmobnet pretrain` writes must carry:
-/// where it came from, the command, the data (generated worlds, never world 0), the steps,
-/// the time, the held-out results and the commit. The error names what is missing.
-pub fn check_backbone_metadata(meta: &HashMap<String, String>) -> std::result::Result<(), String> {
-    for key in ["source", "command", "data", "steps", "seconds", "heldout", "commit"] {
-        let k = format!("relmobnet.pretraining.{key}");
-        if meta.get(&k).is_none_or(|v| v.trim().is_empty()) {
-            return Err(format!("{k} is missing"));
-        }
-    }
-    let data = &meta["relmobnet.pretraining.data"];
-    let listed = data
-        .strip_prefix("worlds ")
-        .map(|rest| {
-            rest.split(|c: char| !(c.is_ascii_digit() || c == '-' || c == ',' || c == ' ')).next().unwrap_or("")
-        })
-        .ok_or_else(|| format!("the data does not begin by naming its worlds: {data}"))?;
-    let names_world_0 = listed.split([',', '-', ' ']).any(|w| w.trim() == "0");
-    if listed.trim().is_empty() || names_world_0 || !data.contains("never the built-in square, world 0") {
-        return Err(format!("the data must be generated worlds, never world 0: {data}"));
-    }
-    Ok(())
-}
-
-/// The `relmobnet.pretraining.*` metadata of a file (empty for other weights).
-pub fn pretraining_metadata(path: &Path) -> Result<HashMap<String, String>> {
-    let meta = crate::weights::read_metadata(path)?;
-    Ok(meta.into_iter().filter(|(k, _)| k.starts_with("relmobnet.pretraining.")).collect())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -325,24 +295,5 @@ mod tests {
         assert_eq!(worlds_label(&[1, 2, 3, 4]), "1-4");
         assert_eq!(worlds_label(&[4, 1, 2, 7, 9, 8]), "1-2, 4, 7-9");
         assert_eq!(worlds_label(&[3]), "3");
-    }
-
-    #[test]
-    fn the_metadata_contract_names_what_is_missing_or_wrong() {
-        let full = |data: &str| -> HashMap<String, String> {
-            ["source", "command", "steps", "seconds", "heldout", "commit"]
-                .iter()
-                .map(|k| (format!("relmobnet.pretraining.{k}"), "x".to_string()))
-                .chain([("relmobnet.pretraining.data".to_string(), data.to_string())])
-                .collect()
-        };
-        let good = "worlds 1-4: turning (never the built-in square, world 0)";
-        assert_eq!(check_backbone_metadata(&full(good)), Ok(()));
-        let mut no_commit = full(good);
-        no_commit.remove("relmobnet.pretraining.commit");
-        assert!(check_backbone_metadata(&no_commit).unwrap_err().contains("commit"));
-        for bad in ["worlds 0-4: (never the built-in square, world 0)", "worlds 1-4: walks", "squares 1-4"] {
-            assert!(check_backbone_metadata(&full(bad)).is_err(), "{bad}");
-        }
     }
 }

@@ -279,16 +279,21 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
         report::write_report(&out, &heading, &reports, classical.as_ref(), &cfg.units, &cfg.scenes)?;
     let styled = match o.data.is_empty() && !o.no_styles {
         true => {
-            let blocks =
-                crate::styled::evaluate_styles(&gpu, &checkpoints, &reports[reports.len() - 1], &cfg, &progress)?;
+            let blocks = crate::report::styled::evaluate_styles(
+                &gpu,
+                &checkpoints,
+                &reports[reports.len() - 1],
+                &cfg,
+                &progress,
+            )?;
             let (styled, styled_figures) =
-                crate::styled::write_styled(&out, &scenes[0], &reports, &blocks, &cfg.units)?;
+                crate::report::styled::write_styled(&out, &scenes[0], &reports, &blocks, &cfg.units)?;
             figures.extend(styled_figures);
             format!("\nTexture invariance (styled.md):\n\n{styled}")
         }
         false => String::new(),
     };
-    let (odometry, odometry_figures) = crate::odometry::command::experiment_odometry(
+    let (odometry, odometry_figures) = crate::odometry::report::experiment_odometry(
         &gpu,
         &checkpoints,
         &cfg.scenes[0],

@@ -1,77 +1,17 @@
-//! `relmobnet odometry`, and the same output for the main job's report: per test sequence the
+//! The odometry report, for `relmobnet odometry` and the main job alike: per test sequence the
 //! TUM trajectories (truth, model, classical), the table (Markdown + CSV) and the figures,
 //! written into a temporary folder renamed into place (`fs::write_folder_atomically`), so the
 //! files always agree.
 
 use std::path::{Path, PathBuf};
 
-use clap::Args;
-
 use super::{chains, table, tum, walks, world_poses, Chains, Walk, DEFAULT_STEP};
-use crate::classical::{self, ClassicalOptions};
+use crate::classical::ClassicalOptions;
 use crate::data::cambridge::Scene;
 use crate::error::{Error, Result};
-use crate::gpu::{Gpu, GpuOptions};
+use crate::gpu::Gpu;
 use crate::nn::RelMobNet;
 use crate::weights::CheckpointInfo;
-
-/// `relmobnet odometry`'s options.
-#[derive(Args, Clone, Debug)]
-pub struct OdometryArgs {
-    /// The scene folder (Cambridge format) whose test sequences are walked.
-    #[arg(long)]
-    pub data: PathBuf,
-    /// A metric RelMobNet checkpoint (stage 2 or one-stage).
-    #[arg(long)]
-    pub weights: PathBuf,
-    /// Test sequences to walk, comma-separated (default: all).
-    #[arg(long, value_delimiter = ',')]
-    pub sequences: Vec<String>,
-    /// Frames between consecutive poses; the default is the smallest gap of the pairs the
-    /// models train on (RPNet's rule pairs frames 6–20 apart).
-    #[arg(long, default_value_t = DEFAULT_STEP)]
-    pub step: usize,
-    /// Input height; default: the checkpoint's training height, else 270.
-    #[arg(long)]
-    pub height: Option<usize>,
-    /// Output folder (refused if it exists and is not empty).
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Also chain SIFT + LMedS (build with --features classical); its translation direction is
-    /// scaled by the true step length.
-    #[arg(long)]
-    pub classical: bool,
-    #[command(flatten)]
-    pub classical_options: crate::scene_eval::ClassicalArgs,
-    /// GPU adapter name (substring).
-    #[arg(long)]
-    pub adapter: Option<String>,
-}
-
-/// Runs the command: prints the table and where the files went; returns the rows.
-pub fn odometry_command(args: &OdometryArgs) -> Result<Vec<table::Row>> {
-    crate::fs::require_empty_output(&args.out, "choose another --out")?;
-    let options = args.classical_options.options()?;
-    if args.classical && !classical::AVAILABLE {
-        return Err(Error::InvalidArgument(format!("--classical: {}", classical::HOW_TO_ENABLE)));
-    }
-    let scene = Scene::open(&args.data, Default::default())?;
-    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
-    let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
-    let units = check_model_fits(&args.weights, &info, &scene)?;
-    let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
-    let walking = Walking {
-        scene: &scene,
-        sequences: &args.sequences,
-        step: args.step,
-        height,
-        classical: args.classical.then_some(&options),
-        units: &units,
-    };
-    let (md, rows) = odometry_report(&gpu, &[(super::MODEL, &model)], &walking, &args.out)?;
-    println!("{md}\nwritten to {}", args.out.display());
-    Ok(rows)
-}
 
 /// The translation units of `scene` (`units.txt`, else metres), refusing a model whose
 /// translations are unit vectors or in other units.

@@ -2,6 +2,11 @@
 //! torchvision MobileNetV3-Large backbones (their `classifier.*` ignored), f16/bf16 files
 //! converted on load, every problem of a file reported in one error, and atomic saves.
 
+pub mod pretraining;
+mod style_net;
+
+pub use style_net::load_style_network;
+
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::sync::atomic::Ordering;

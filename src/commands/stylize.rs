@@ -14,7 +14,7 @@ use crate::data::cambridge::{ReadOptions, Scene};
 use crate::data::images;
 use crate::error::{Error, Result};
 use crate::gpu::{Gpu, GpuOptions};
-use crate::nn::{detect_layout, ChannelOrder, TransformerNet, Upsampling};
+use crate::nn::TransformerNet;
 
 /// Files copied unchanged: the labels and every pair list a scene may carry.
 const COPIED: &[&str] = &[
@@ -54,30 +54,6 @@ pub struct StylizeSummary {
     pub written: usize,
     /// Images an interrupted run with the same settings had already written.
     pub resumed: usize,
-}
-
-/// A converted style network: the layout from the file's names, the channel order from its
-/// `channel_order` metadata (else the layout's own: BGR for rrmina's, RGB for
-/// pytorch/examples'), every tensor checked by name and shape.
-pub fn load_network(gpu: &Gpu, path: &Path) -> Result<TransformerNet> {
-    let bytes = std::fs::read(path).map_err(crate::fs::io_err(path))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| Error::Format {
-        path: path.to_path_buf(),
-        message: format!("not a valid safetensors file: {e}"),
-    })?;
-    let upsampling = detect_layout(path, &st.names())?;
-    let meta = crate::weights::read_metadata(path)?;
-    let channel_order = match meta.get("channel_order") {
-        Some(v) => ChannelOrder::parse(v).ok_or_else(|| Error::Format {
-            path: path.to_path_buf(),
-            message: format!("metadata channel_order = {v:?}; expected \"rgb\" or \"bgr\""),
-        })?,
-        None if upsampling == Upsampling::Transposed => ChannelOrder::Bgr,
-        None => ChannelOrder::Rgb,
-    };
-    let mut net = TransformerNet::new(gpu, upsampling, channel_order)?;
-    crate::weights::load(gpu, &mut net, path, crate::weights::LoadScope::Full)?;
-    Ok(net)
 }
 
 /// The settings a partial output was made with; a resume needs the same.
@@ -176,7 +152,7 @@ pub fn stylize(a: &StylizeArgs) -> Result<StylizeSummary> {
     }
     let weights_bytes = std::fs::read(&a.weights).map_err(crate::fs::io_err(&a.weights))?;
     let gpu = Gpu::with_options(&GpuOptions::from_env(a.adapter.clone())?)?;
-    let net = load_network(&gpu, &a.weights)?;
+    let net = crate::weights::load_style_network(&gpu, &a.weights)?;
     let partial = open_partial(a, &manifest(a, &weights_bytes))?;
     for f in COPIED.iter().filter(|f| a.data.join(f).is_file()) {
         let bytes = std::fs::read(a.data.join(f)).map_err(crate::fs::io_err(&a.data.join(f)))?;
@@ -202,4 +178,15 @@ pub fn stylize(a: &StylizeArgs) -> Result<StylizeSummary> {
     }
     std::fs::rename(&partial, &a.out).map_err(crate::fs::io_err(&a.out))?;
     Ok(summary)
+}
+
+/// `relmobnet stylize`: restyles and says what it wrote.
+pub fn run(a: &StylizeArgs) -> Result<()> {
+    let s = stylize(a)?;
+    let resumed = match s.resumed {
+        0 => String::new(),
+        n => format!(" ({n} already there from an interrupted run)"),
+    };
+    println!("wrote {} restyled test images{resumed} to {}", s.written, a.out.display());
+    Ok(())
 }

@@ -1,6 +1,9 @@
 //! A report folder: the models' table with the mean-pose baseline and the classical SIFT +
 //! LMedS row, the baseline's own table, per-pair CSVs, the figures and the four-panel
-//! epipolar figure. No wgpu here.
+//! epipolar figure (no wgpu in this file); [`styled`], the texture-invariance block, which
+//! evaluates the models on the styled test sets before it writes.
+
+pub mod styled;
 
 use std::path::{Path, PathBuf};
 
