@@ -11,8 +11,8 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use relmobnet::ops::elementwise::{self, Activation, FusedActivation, Launch};
+use relmobnet::ops::matmul::nchw::NtDot;
 use relmobnet::ops::matmul::{Bias, Gemm, GemmKernel};
-use relmobnet::ops::matmul_nchw::NtDot;
 use relmobnet::ops::peak;
 use relmobnet::Tensor;
 
@@ -171,8 +171,10 @@ fn summary() {
 
 use relmobnet::ops::batchnorm::{self, BatchNormMode, BatchNormParams};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
+use relmobnet::ops::conv::{dense as conv_dense, depthwise as conv_depthwise};
+use relmobnet::ops::matmul::linear;
 use relmobnet::ops::variants;
-use relmobnet::ops::{conv_dense, conv_depthwise, layout, linear, loss, pool, squeeze_excite};
+use relmobnet::ops::{layout, loss, pool, squeeze_excite};
 
 fn layer_group<'a>(
     c: &'a mut Criterion,
@@ -455,7 +457,7 @@ fn bench_batchnorm(c: &mut Criterion) {
 }
 
 /// Training forward of a pointwise conv-BN-activation layer: the batch statistics from a
-/// pass over the convolution's output, or from its GEMM's epilogue (`conv_stats`), on the
+/// pass over the convolution's output, or from its GEMM's epilogue (`ops::matmul::stats`), on the
 /// per-image GEMM (34×60) and the planes kernel (17×30).
 fn bench_conv_bn_train(c: &mut Criterion) {
     use relmobnet::nn::{ConvBnAct, Mode};
@@ -500,7 +502,7 @@ fn bench_conv_bn_eval(c: &mut Criterion) {
                 timed(iters, || {
                     let _g = relmobnet::autograd::no_grad();
                     let bn = &layer.bn;
-                    let (w, b) = relmobnet::ops::batchnorm_fold::fold_into_conv(
+                    let (w, b) = relmobnet::ops::batchnorm::fold::fold_into_conv(
                         &layer.conv.weight,
                         &bn.weight,
                         &bn.bias,

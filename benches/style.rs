@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput};
 use relmobnet::nn::{ChannelOrder, TransformerNet, Upsampling};
+use relmobnet::ops::conv::transpose::{self as conv_transpose, ConvTranspose2dConfig, TransposedConvKernel};
 use relmobnet::ops::conv::{Conv2dConfig, ConvShape};
-use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedConvKernel};
 use relmobnet::ops::elementwise::FusedActivation;
 use relmobnet::ops::variants::{dense_forward_with, DenseConvKernel};
 

@@ -4,7 +4,8 @@
 
 use std::time::Instant;
 
-use relmobnet::ops::{elementwise, linear, matmul, reduce};
+use relmobnet::ops::matmul::{self, linear};
+use relmobnet::ops::{elementwise, reduce};
 use relmobnet::optim::{Adam, AdamConfig};
 use relmobnet::rng::Rng;
 use relmobnet::{Gpu, Tensor};

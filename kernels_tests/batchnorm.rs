@@ -419,7 +419,7 @@ fn batch_norm_with_a_fused_activation_matches_the_unfused_reference() {
 fn the_k_major_fold_is_the_transposed_fold() {
     // fold_into_pointwise_kmajor writes the same values as fold_into_conv, transposed to
     // [Cin, Cout] (bit for bit: the same product per weight), and refuses a 3×3 weight.
-    use relmobnet::ops::batchnorm_fold::{fold_into_conv, fold_into_pointwise_kmajor};
+    use relmobnet::ops::batchnorm::fold::{fold_into_conv, fold_into_pointwise_kmajor};
     let mut rng = rng("batchnorm_fold_kmajor");
     let (cout, cin) = (13, 7);
     let w = upload(&rng.uniform_vec(cout * cin, -1.0, 1.0), &[cout, cin, 1, 1]);

@@ -4,9 +4,10 @@
 //! products in one output (Cin/groups·k² for y and dx, N·OH·OW for dw).
 
 use relmobnet::ops::conv::{self, reference, Conv2dConfig, ConvPath, ConvShape};
+use relmobnet::ops::conv::{dense as conv_dense, depthwise as conv_depthwise};
 use relmobnet::ops::elementwise::{Activation, FusedActivation};
 use relmobnet::ops::variants::{self, DenseConvKernel};
-use relmobnet::ops::{conv_dense, conv_depthwise, elementwise, reduce};
+use relmobnet::ops::{elementwise, reduce};
 use relmobnet::Tensor;
 
 use crate::common::*;

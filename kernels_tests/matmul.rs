@@ -6,8 +6,8 @@
 
 use relmobnet::ops::elementwise::FusedActivation;
 use relmobnet::ops::matmul::{self, reference, Bias, Gemm, GemmKernel};
+use relmobnet::ops::matmul::{linear, nchw as matmul_nchw};
 use relmobnet::ops::reduce;
-use relmobnet::ops::{linear, matmul_nchw};
 use relmobnet::Tensor;
 
 use crate::common::*;

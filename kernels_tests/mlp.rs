@@ -7,7 +7,8 @@
 //! loss is compared at every step within 1 % relative (the observed gap is far smaller) and
 //! the final weights within rel L2 1e-2.
 
-use relmobnet::ops::{elementwise, linear, matmul, reduce};
+use relmobnet::ops::matmul::{self, linear};
+use relmobnet::ops::{elementwise, reduce};
 use relmobnet::optim::{reference as adam_ref, Adam, AdamConfig};
 use relmobnet::rng::Rng;
 use relmobnet::Tensor;

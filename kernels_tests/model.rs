@@ -226,8 +226,8 @@ fn texel_mirrors_change_no_value_of_a_training_step() {
     // The same model, inputs and loss on a device with texel mirrors (on a CPU adapter) and
     // on one with storage-buffer loads only: the texel kernels read the same values and sum
     // in the same order, so the loss and every gradient agree bit for bit. The batch-norm
-    // statistics from the GEMM (`conv_stats`, texel kernels only, another summation order:
-    // tested in conv_stats.rs and by the PyTorch fixtures) are off on both. (Where the
+    // statistics from the GEMM (`ops::matmul::stats`, texel kernels only, another summation order:
+    // tested in matmul_stats.rs and by the PyTorch fixtures) are off on both. (Where the
     // adapter is a GPU both runs take the buffer path and agree trivially.)
     let cpu = gpu().adapter_info().is_some_and(|i| i.device_type == relmobnet::wgpu::DeviceType::Cpu);
     assert!(!cpu || gpu().texels(), "a CPU adapter reads through texel mirrors by default");

@@ -3,7 +3,8 @@
 
 use relmobnet::autograd::Grads;
 use relmobnet::gpu::Binding;
-use relmobnet::ops::{elementwise, linear, loss, reduce};
+use relmobnet::ops::matmul::linear;
+use relmobnet::ops::{elementwise, loss, reduce};
 use relmobnet::optim::{Adam, AdamConfig};
 use relmobnet::rng::Rng;
 use relmobnet::{Gpu, GpuOptions, Tensor};

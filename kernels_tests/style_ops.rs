@@ -12,7 +12,7 @@
 //!   (dot_tolerance; the GEMM's extra products are exact zeros).
 
 use relmobnet::autograd;
-use relmobnet::ops::conv_transpose::{self, ConvTranspose2dConfig, TransposedConvKernel};
+use relmobnet::ops::conv::transpose::{self as conv_transpose, ConvTranspose2dConfig, TransposedConvKernel};
 use relmobnet::ops::instance_norm::{self, Epilogue};
 use relmobnet::ops::resample;
 

@@ -90,7 +90,7 @@ struct GpuInner {
     texels_on: AtomicBool,
     /// The memory a training run may use (`GpuOptions::memory_limit`).
     memory_limit: Option<u64>,
-    /// Pointwise GEMMs write the batch-norm statistics of their output (`ops::conv_stats`).
+    /// Pointwise GEMMs write the batch-norm statistics of their output (`ops::matmul::stats`).
     gemm_statistics_on: AtomicBool,
     /// Per-kernel synchronised timings while profiling (`None` when off).
     profile: Mutex<Option<KernelProfile>>,
@@ -281,7 +281,7 @@ impl Gpu {
     }
 
     /// Whether a training-mode batch norm after a pointwise convolution takes its statistics
-    /// from the convolution's GEMM (`ops::conv_stats`, where a statistics kernel applies)
+    /// from the convolution's GEMM (`ops::matmul::stats`, where a statistics kernel applies)
     /// instead of a pass over the activations; on by default.
     pub fn gemm_statistics(&self) -> bool {
         self.inner.gemm_statistics_on.load(Ordering::Relaxed)

@@ -10,7 +10,7 @@ use crate::gpu::Gpu;
 use crate::ops::batchnorm::{self, BatchNormMode, BatchNormParams};
 use crate::ops::conv::{self, Conv2dConfig};
 use crate::ops::elementwise::{self, Activation};
-use crate::ops::linear;
+use crate::ops::matmul::linear;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 
@@ -256,7 +256,7 @@ impl ConvBnAct {
         let bn = &self.bn;
         let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
         folded(w, FoldLayout::KMajor, || {
-            crate::ops::batchnorm_fold::fold_into_pointwise_kmajor(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
+            crate::ops::batchnorm::fold::fold_into_pointwise_kmajor(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
         })
     }
 
@@ -266,7 +266,7 @@ impl ConvBnAct {
         let bn = &self.bn;
         let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
         folded(w, FoldLayout::Plain, || {
-            crate::ops::batchnorm_fold::fold_into_conv(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
+            crate::ops::batchnorm::fold::fold_into_conv(w, g, b, &bn.running_mean, &bn.running_var, bn.eps)
         })
     }
 }

@@ -15,8 +15,8 @@
 use super::{join, Module, Slot};
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
+use crate::ops::conv::transpose::{self as conv_transpose, ConvTranspose2dConfig};
 use crate::ops::conv::{self, Conv2dConfig};
-use crate::ops::conv_transpose::{self, ConvTranspose2dConfig};
 use crate::ops::instance_norm::{self, Epilogue};
 use crate::ops::resample;
 use crate::tensor::Tensor;

@@ -4,22 +4,13 @@
 
 pub mod adam;
 pub mod batchnorm;
-pub mod batchnorm_fold;
 pub mod conv;
-pub mod conv_dense;
-pub mod conv_depthwise;
-pub mod conv_pointwise_weight;
-pub mod conv_shape;
-pub mod conv_stats;
-pub mod conv_transpose;
 pub mod elementwise;
 pub mod frame;
 pub mod instance_norm;
 pub mod layout;
-pub mod linear;
 pub mod loss;
 pub mod matmul;
-pub mod matmul_nchw;
 pub mod norm;
 pub mod output;
 pub mod peak;
@@ -42,15 +33,15 @@ pub(crate) use output::grad_out;
 /// choice of each op; not part of the engine's API.
 #[doc(hidden)]
 pub mod variants {
+    pub use super::conv::dense::{
+        backward_weight_with as dense_backward_weight_with, DenseForwardKernel,
+        DenseWeightGradKernel as DenseWeightGradient,
+    };
+    pub use super::conv::depthwise::DepthwiseForwardKernel;
     pub use super::conv::{
         dense_forward_with, pointwise_backward_input_with, pointwise_backward_weight_with, pointwise_forward_with,
         DenseConvKernel, PointwiseWeightGradKernel, SmallPlanesKernel,
     };
-    pub use super::conv_dense::{
-        backward_weight_with as dense_backward_weight_with, DenseForwardKernel,
-        DenseWeightGradKernel as DenseWeightGradient,
-    };
-    pub use super::conv_depthwise::DepthwiseForwardKernel;
     pub use super::elementwise::activation_with;
     pub use super::matmul::GemmKernel;
     pub use super::pool::{global_pool_backward_with, PoolBackwardKernel};

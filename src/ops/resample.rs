@@ -117,17 +117,17 @@ pub fn patches_fit(gpu: &crate::gpu::Gpu, floats: usize) -> bool {
 
 /// The patches of convolution `s` (zero padding, any stride) as [N, Cin·k², OH, OW]: the
 /// right-hand side of the convolution as one GEMM per image.
-pub fn im2col(x: &Tensor, s: &crate::ops::conv_shape::ConvShape) -> Result<Tensor> {
+pub fn im2col(x: &Tensor, s: &crate::ops::conv::shape::ConvShape) -> Result<Tensor> {
     launch(&IM2COL, x, [s.n, s.cin, s.h, s.w], (s.oh, s.ow), patch_settings(s))
 }
 
 /// The patches of the transposed convolution whose gather is `s`'s input gradient (`s.cout`
 /// channels at `s.oh` × `s.ow` in, `s.h` × `s.w` out) as [N, Cout·k², H, W].
-pub fn im2col_transposed(x: &Tensor, s: &crate::ops::conv_shape::ConvShape) -> Result<Tensor> {
+pub fn im2col_transposed(x: &Tensor, s: &crate::ops::conv::shape::ConvShape) -> Result<Tensor> {
     launch(&IM2COL_TRANSPOSED, x, [s.n, s.cout, s.oh, s.ow], (s.h, s.w), patch_settings(s))
 }
 
-fn patch_settings(s: &crate::ops::conv_shape::ConvShape) -> Settings {
+fn patch_settings(s: &crate::ops::conv::shape::ConvShape) -> Settings {
     Settings { pad: s.cfg.padding, scale: 0, k: s.k, stride: s.cfg.stride }
 }
 

@@ -6,7 +6,8 @@
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::gpu::{grid, KernelSpec, ShaderFamily};
-use crate::ops::{elementwise, groups_for, linear, pool, R, RW};
+use crate::ops::matmul::linear;
+use crate::ops::{elementwise, groups_for, pool, R, RW};
 use crate::tensor::Tensor;
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(

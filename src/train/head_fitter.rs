@@ -12,7 +12,8 @@ use crate::autograd::no_grad;
 use crate::error::Result;
 use crate::gpu::Gpu;
 use crate::nn::{PoseHead, RelMobNet, FEATURES};
-use crate::ops::{elementwise, layout, linear};
+use crate::ops::matmul::linear;
+use crate::ops::{elementwise, layout};
 use crate::optim::{Adam, AdamConfig};
 use crate::tensor::Tensor;
 

@@ -3,8 +3,8 @@
 //! input-gradient gather with a bias (`conv_dense::transposed_forward`).
 
 use crate::error::{Error, Result};
+use crate::ops::conv::shape::{ConvPath, ConvShape};
 use crate::ops::conv::Conv2dConfig;
-use crate::ops::conv_shape::{ConvPath, ConvShape};
 use crate::tensor::Tensor;
 
 /// Stride, zero padding and output padding of a transposed convolution.
@@ -118,7 +118,7 @@ pub fn conv_transpose2d_with(
 
 fn run(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, s: &ConvShape, which: TransposedConvKernel) -> Result<Tensor> {
     match which {
-        TransposedConvKernel::Gather => crate::ops::conv_dense::transposed_forward(x, w, bias, s),
+        TransposedConvKernel::Gather => crate::ops::conv::dense::transposed_forward(x, w, bias, s),
         TransposedConvKernel::Im2colGemm => {
             // Here s.cout is the input's channels, s.cin the output's (see checked_shape).
             let depth = s.cout * s.k * s.k;

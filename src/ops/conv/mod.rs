@@ -2,18 +2,23 @@
 //! shape to one of three kernels: pointwise 1×1 (the GEMM, batched over images), depthwise
 //! (groups = channels) and dense (groups = 1, e.g. the stem). Each path has its backward.
 
+pub mod dense;
+pub mod depthwise;
+pub mod pointwise_weight;
+pub mod shape;
+pub mod transpose;
+
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::ops::elementwise::{Activation, FusedActivation};
+use crate::ops::matmul::nchw;
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
-use crate::ops::{conv_dense, conv_depthwise, layout, matmul_nchw, reduce};
+use crate::ops::{layout, reduce};
 
-pub use crate::ops::conv_pointwise_weight::{
-    pointwise_backward_weight, pointwise_backward_weight_with, PointwiseWeightGradKernel,
-};
-pub use crate::ops::conv_shape::{output_size, Conv2dConfig, ConvPath, ConvShape, FOLD_BELOW_PIXELS};
 use crate::ops::output::{add_or_return, write_or_accumulate, Fresh};
 use crate::tensor::Tensor;
+pub use pointwise_weight::{pointwise_backward_weight, pointwise_backward_weight_with, PointwiseWeightGradKernel};
+pub use shape::{output_size, Conv2dConfig, ConvPath, ConvShape, FOLD_BELOW_PIXELS};
 
 fn folds(s: &ConvShape) -> bool {
     let hw = s.h * s.w;
@@ -98,7 +103,7 @@ fn pointwise_forward_kmajor(
     if folds(s) && which != GemmKernel::Naive {
         if small == SmallPlanesKernel::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-            matmul_nchw::gemm_planes(wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act, which)?;
+            nchw::gemm_planes(wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act, which)?;
             return Ok(y);
         }
         let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
@@ -151,7 +156,7 @@ pub fn pointwise_backward_input_with(
     if folds(s) && small == SmallPlanesKernel::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
         return write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
-            matmul_nchw::gemm_planes(
+            nchw::gemm_planes(
                 &wk,
                 g,
                 None,
@@ -212,13 +217,13 @@ impl Backward for Conv2dBackward {
         let s = &self.shape;
         grads.accumulate_with(x, |into| match s.path {
             ConvPath::Pointwise => pointwise_backward_input(g, w, s, into),
-            ConvPath::Depthwise => conv_depthwise::backward_input(g, w, s, into),
-            ConvPath::Dense => conv_dense::backward_input(g, w, s, into),
+            ConvPath::Depthwise => depthwise::backward_input(g, w, s, into),
+            ConvPath::Dense => dense::backward_input(g, w, s, into),
         })?;
         grads.accumulate_with(w, |into| match s.path {
             ConvPath::Pointwise => pointwise_backward_weight(g, x, s, into),
-            ConvPath::Depthwise => conv_depthwise::backward_weight(g, x, s, into),
-            ConvPath::Dense => conv_dense::backward_weight(g, x, s, into),
+            ConvPath::Depthwise => depthwise::backward_weight(g, x, s, into),
+            ConvPath::Dense => dense::backward_weight(g, x, s, into),
         })?;
         if self.has_bias {
             grads.accumulate_with(&inputs[2], |into| bias_backward(g, s, into))?;
@@ -232,11 +237,11 @@ impl Backward for Conv2dBackward {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DenseConvKernel {
     Direct,
-    /// 8 output channels per thread (`conv_dense::forward_tiled`).
+    /// 8 output channels per thread (`dense::forward_tiled`).
     Tiled,
-    /// 4 outputs of a row × 8 output channels per thread (`conv_dense::forward_rows`).
+    /// 4 outputs of a row × 8 output channels per thread (`dense::forward_rows`).
     Rows,
-    /// `Rows` through texel mirrors, the weights K-major (`conv_dense::forward_rows_texels`;
+    /// `Rows` through texel mirrors, the weights K-major (`dense::forward_rows_texels`;
     /// `Rows` where that does not apply).
     RowsTexels,
     /// im2col into [N, Cin·k², OH, OW], then the pointwise GEMM with the weight as
@@ -275,12 +280,10 @@ pub fn dense_forward_with(
     act: FusedActivation,
 ) -> Result<Tensor> {
     match which {
-        DenseConvKernel::Direct => conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::Direct, act),
-        DenseConvKernel::Tiled => conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::Tiled, act),
-        DenseConvKernel::Rows => conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::Rows, act),
-        DenseConvKernel::RowsTexels => {
-            conv_dense::forward_act(x, w, bias, s, conv_dense::DenseForwardKernel::RowsTexels, act)
-        }
+        DenseConvKernel::Direct => dense::forward_act(x, w, bias, s, dense::DenseForwardKernel::Direct, act),
+        DenseConvKernel::Tiled => dense::forward_act(x, w, bias, s, dense::DenseForwardKernel::Tiled, act),
+        DenseConvKernel::Rows => dense::forward_act(x, w, bias, s, dense::DenseForwardKernel::Rows, act),
+        DenseConvKernel::RowsTexels => dense::forward_act(x, w, bias, s, dense::DenseForwardKernel::RowsTexels, act),
         DenseConvKernel::Im2colGemm => {
             let depth = s.cin * s.k * s.k;
             let patches = crate::ops::resample::im2col(x, s)?;
@@ -303,14 +306,9 @@ fn forward_kernels(
         ConvPath::Pointwise => {
             pointwise_forward_with(x, w, bias, s, GemmKernel::Tiled, SmallPlanesKernel::default(), act)
         }
-        ConvPath::Depthwise => conv_depthwise::forward_act(
-            x,
-            w,
-            bias,
-            s,
-            conv_depthwise::DepthwiseForwardKernel::default_for(x.gpu()),
-            act,
-        ),
+        ConvPath::Depthwise => {
+            depthwise::forward_act(x, w, bias, s, depthwise::DepthwiseForwardKernel::default_for(x.gpu()), act)
+        }
         ConvPath::Dense => dense_forward_with(x, w, bias, s, DenseConvKernel::choose(x.gpu(), s), act),
     }
 }
@@ -333,7 +331,7 @@ pub fn conv2d_activation(
 }
 
 /// The pointwise convolution of x [N, Cin, H, W] by the K-major weight wt [Cin, Cout] (a
-/// folded batch norm's `batchnorm_fold::fold_into_pointwise_kmajor`), `activation` applied where
+/// folded batch norm's `batchnorm::fold::fold_into_pointwise_kmajor`), `activation` applied where
 /// the GEMM stores: inference only, no transpose of the weight.
 pub fn pointwise_kmajor_activation(
     x: &Tensor,
@@ -384,7 +382,7 @@ pub fn pointwise_kmajor_add_into(x: &Tensor, wt: &Tensor, bias: Option<&Tensor>,
     let hw = s.h * s.w;
     if folds(&s) {
         let none = FusedActivation::None;
-        matmul_nchw::gemm_planes(wt, x, bias, into, s.cout, s.cin, hw, s.n, true, none, GemmKernel::Tiled)?;
+        nchw::gemm_planes(wt, x, bias, into, s.cout, s.cin, hw, s.n, true, none, GemmKernel::Tiled)?;
         return Ok(true);
     }
     let g = per_image_gemm(s.cout, s.cin, hw, s.n);
@@ -407,15 +405,15 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, cfg: Conv2dConfig) 
 /// [`conv2d`] of a pointwise convolution without bias whose GEMM also writes each output
 /// channel's partial statistics, for the training-mode batch norm after it
 /// (`batchnorm::batch_norm_activation_from_partials`): one pass over the activations fewer.
-/// None where no such kernel applies (`conv_stats`); the caller then runs [`conv2d`].
+/// None where no such kernel applies (`matmul::stats`); the caller then runs [`conv2d`].
 pub fn conv2d_with_stats(
     x: &Tensor,
     w: &Tensor,
     cfg: Conv2dConfig,
-) -> Result<Option<(Tensor, crate::ops::conv_stats::ChannelPartials)>> {
+) -> Result<Option<(Tensor, crate::ops::matmul::stats::ChannelPartials)>> {
     x.check_same_gpu(w, "conv2d")?;
     let s = ConvShape::new(x, w, None, cfg)?;
-    let Some((y, partials)) = crate::ops::conv_stats::pointwise_forward(x, w, &s)? else { return Ok(None) };
+    let Some((y, partials)) = crate::ops::matmul::stats::pointwise_forward(x, w, &s)? else { return Ok(None) };
     Ok(Some((record(y, &[x, w], || Box::new(Conv2dBackward { shape: s, has_bias: false })), partials)))
 }
 

@@ -6,9 +6,9 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::KernelSpec;
-use crate::ops::conv_shape::{ConvShape, FOLD_BELOW_PIXELS};
+use crate::ops::conv::shape::{ConvShape, FOLD_BELOW_PIXELS};
+use crate::ops::matmul::nchw::{planes_grid, PLANE_K2_FROM};
 use crate::ops::matmul::{ov, tile_shape, tiled_groups, Params, FAMILY};
-use crate::ops::matmul_nchw::{planes_grid, PLANE_K2_FROM};
 use crate::ops::{layout, R, RW, T};
 use crate::tensor::Tensor;
 

@@ -2,17 +2,18 @@
 //! NT-dot kernel in place, per-image GEMMs, or transposes and a split-K vec4 GEMM.
 
 use crate::error::Result;
-use crate::ops::conv_shape::{ConvShape, FOLD_BELOW_PIXELS};
+use crate::ops::conv::shape::{ConvShape, FOLD_BELOW_PIXELS};
+use crate::ops::matmul::nchw;
 use crate::ops::matmul::{self, Bias, Gemm, GemmKernel};
 use crate::ops::output::add_or_return;
-use crate::ops::{layout, matmul_nchw, reduce};
+use crate::ops::{layout, reduce};
 use crate::tensor::Tensor;
 
 /// K elements per partial product of the NT-dot weight gradient.
 const NT_DOT_CHUNK: usize = 512;
 
 /// Pointwise dW = Σ_n G\[n\]·X\[n\]ᵀ. Where H·W and both channel counts are multiples of 4: the
-/// NT-dot kernel on the operands in place, K split into chunks (`matmul_nchw::NtDot`).
+/// NT-dot kernel on the operands in place, K split into chunks (`nchw::NtDot`).
 /// Otherwise, for large images: one scalar-tiled GEMM summed over the
 /// images (K = H·W per image, B read transposed). For small images (see [`FOLD_BELOW_PIXELS`])
 /// both operands are first transposed to pixel-major rows ([N·H·W, C], NHWC), which makes
@@ -73,7 +74,7 @@ pub fn pointwise_backward_weight_with(
             GemmKernel::Tiled
         };
         let strides = (s.cout * hw, s.cin * hw);
-        let product = matmul_nchw::NtDot {
+        let product = nchw::NtDot {
             m: s.cout,
             n: s.cin,
             k: hw,

@@ -2,17 +2,19 @@
 //! variance (two passes, no E\[x²\] − E\[x\]² cancellation) and updates the running mean and the
 //! unbiased running variance; evaluation mode uses the running statistics. Backward in both.
 
+pub mod fold;
+
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::gpu::{grid, KernelSpec, ShaderFamily};
-pub use crate::ops::conv_stats::ChannelPartials;
 use crate::ops::elementwise::Activation;
+pub use crate::ops::matmul::stats::ChannelPartials;
 use crate::ops::{groups_for, R, RW};
 use crate::tensor::{expect_shape, Tensor};
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "batchnorm",
-    concat!(include_str!("../../shaders/batchnorm.wgsl"), include_str!("../../shaders/lib/index.wgsl")),
+    concat!(include_str!("../../../shaders/batchnorm.wgsl"), include_str!("../../../shaders/lib/index.wgsl")),
     Params,
     [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS, ov::FOLD_KMAJOR, ov::PARTS]
 );
@@ -263,7 +265,7 @@ pub fn batch_norm_with(
 
 /// [`batch_norm_activation`] in training mode with the batch statistics merged from the
 /// partial statistics the convolution that produced x wrote beside it
-/// ([`crate::ops::conv_stats`]) instead of a pass over x.
+/// ([`crate::ops::matmul::stats`]) instead of a pass over x.
 pub fn batch_norm_activation_from_partials(
     x: &Tensor,
     partials: &ChannelPartials,

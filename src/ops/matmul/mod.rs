@@ -1,5 +1,9 @@
 //! GEMM (naive and register-tiled) and `matmul` with backward; `linear` is in ops::linear.
 
+pub mod linear;
+pub mod nchw;
+pub mod stats;
+
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::gpu::{KernelSpec, ShaderFamily};
@@ -10,7 +14,7 @@ use crate::tensor::{expect_shape, Tensor};
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "matmul",
-    concat!(include_str!("../../shaders/matmul.wgsl"), include_str!("../../shaders/lib/activation.wgsl")),
+    concat!(include_str!("../../../shaders/matmul.wgsl"), include_str!("../../../shaders/lib/activation.wgsl")),
     Params,
     [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::PLANE_K2, ov::NT_K2, ov::TRANS_A, ov::TRANS_B, ov::ACT]
 );

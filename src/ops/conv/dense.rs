@@ -5,7 +5,7 @@
 
 use crate::error::Result;
 use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
-use crate::ops::conv_shape::ConvShape;
+use crate::ops::conv::shape::ConvShape;
 use crate::ops::elementwise::FusedActivation;
 use crate::ops::{groups_for, R, RW, T};
 use crate::tensor::Tensor;
@@ -13,10 +13,10 @@ use crate::tensor::Tensor;
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_dense",
     concat!(
-        include_str!("../../shaders/conv_dense.wgsl"),
-        include_str!("../../shaders/lib/texel_window.wgsl"),
-        include_str!("../../shaders/lib/activation.wgsl"),
-        include_str!("../../shaders/lib/index.wgsl")
+        include_str!("../../../shaders/conv_dense.wgsl"),
+        include_str!("../../../shaders/lib/texel_window.wgsl"),
+        include_str!("../../../shaders/lib/activation.wgsl"),
+        include_str!("../../../shaders/lib/index.wgsl")
     ),
     Params,
     [ov::WG, ov::ACT, ov::KSIZE, ov::STRIDE, ov::TILES_PER_ROW, ov::OUT_H, ov::CO_GROUPS, ov::WIN_SHIFT]
@@ -32,7 +32,7 @@ pub mod ov {
     pub const TILES_PER_ROW: Override<u32> = Override::<u32>::new("TILES_PER_ROW");
     pub const OUT_H: Override<u32> = Override::<u32>::new("OUT_H");
     pub const CO_GROUPS: Override<u32> = Override::<u32>::new("CO_GROUPS");
-    pub use crate::ops::conv_depthwise::ov::WIN_SHIFT;
+    pub use crate::ops::conv::depthwise::ov::WIN_SHIFT;
 }
 
 crate::kernel_params! {
@@ -150,7 +150,7 @@ pub fn forward_act(
                 ov::OUT_H.set(s.oh),
                 ov::CO_GROUPS.set(groups),
             ]);
-            overrides.push(ov::WIN_SHIFT.set(crate::ops::conv_depthwise::window_shift(s.w, s.cfg.padding)));
+            overrides.push(ov::WIN_SHIFT.set(crate::ops::conv::depthwise::window_shift(s.w, s.cfg.padding)));
             let spec = if w_kmajor.is_some() { FORWARD_ROWS_TEXELS } else { FORWARD_ROWS };
             (spec, s.n * groups * s.oh * tiles)
         }
@@ -205,7 +205,7 @@ pub enum DenseWeightGradKernel {
 
 impl DenseWeightGradKernel {
     pub fn choose(s: &ConvShape) -> Self {
-        if crate::ops::conv_depthwise::weight_gradient_fits(s.k, s.cfg.stride) {
+        if crate::ops::conv::depthwise::weight_gradient_fits(s.k, s.cfg.stride) {
             Self::ChannelGroups
         } else {
             Self::PerPair
@@ -227,7 +227,7 @@ pub fn backward_weight_with(
 ) -> Result<Option<Tensor>> {
     if kernel != DenseWeightGradKernel::PerPair {
         let groups = kernel == DenseWeightGradKernel::ChannelGroups;
-        return crate::ops::conv_depthwise::dense_weight_gradient(g, x, s, into, groups);
+        return crate::ops::conv::depthwise::dense_weight_gradient(g, x, s, into, groups);
     }
     if s.k * s.k > MAX_TAPS {
         return Err(crate::Error::InvalidArgument(format!(

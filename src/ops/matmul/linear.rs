@@ -1,10 +1,11 @@
 //! `linear` (torch.nn.functional.linear: y = x·Wᵀ + b) with backward, on the NT-dot kernel
 //! where the shapes allow it and the tiled GEMM otherwise.
 
+use super::nchw;
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::ops::matmul::{dims2, product, Bias, Gemm, GemmKernel};
-use crate::ops::{matmul_nchw, reduce};
+use crate::ops::reduce;
 use crate::tensor::{expect_shape, Tensor};
 
 struct LinearBackward {
@@ -61,7 +62,7 @@ fn linear_forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, out: &Tensor, dims
     let (batch, fin, fout) = dims;
     let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
     if [batch, fin, fout].iter().all(|&d| d > 0 && d % 4 == 0) && [x, w, out].into_iter().chain(b).all(aligned) {
-        matmul_nchw::NtDot::single(batch, fout, fin).run(x, w, b, out, GemmKernel::Tiled)?;
+        nchw::NtDot::single(batch, fout, fin).run(x, w, b, out, GemmKernel::Tiled)?;
         return Ok(());
     }
     let bias = b.map_or(Bias::None, Bias::PerColumn);

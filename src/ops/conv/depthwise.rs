@@ -3,7 +3,7 @@
 
 use crate::error::Result;
 use crate::gpu::{grid, Binding, KernelSpec, ShaderFamily};
-use crate::ops::conv_shape::ConvShape;
+use crate::ops::conv::shape::ConvShape;
 use crate::ops::elementwise::FusedActivation;
 use crate::ops::{groups_for, R, RW, T};
 use crate::tensor::Tensor;
@@ -11,10 +11,10 @@ use crate::tensor::Tensor;
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_depthwise",
     concat!(
-        include_str!("../../shaders/conv_depthwise.wgsl"),
-        include_str!("../../shaders/lib/texel_window.wgsl"),
-        include_str!("../../shaders/lib/activation.wgsl"),
-        include_str!("../../shaders/lib/index.wgsl")
+        include_str!("../../../shaders/conv_depthwise.wgsl"),
+        include_str!("../../../shaders/lib/texel_window.wgsl"),
+        include_str!("../../../shaders/lib/activation.wgsl"),
+        include_str!("../../../shaders/lib/index.wgsl")
     ),
     Params,
     [
