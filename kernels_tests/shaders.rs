@@ -158,36 +158,65 @@ fn check_kernel(spec: &KernelSpec, module: &naga::Module, info: &naga::valid::Mo
     problems
 }
 
+/// The WGSL files of a family: `shaders/NAME.wgsl`, or every file of `shaders/NAME/` (a family
+/// split by job), by path.
+fn family_files(dir: &std::path::Path, name: &str) -> Vec<(String, String)> {
+    let single = dir.join(format!("{name}.wgsl"));
+    if single.is_file() {
+        return vec![(format!("shaders/{name}.wgsl"), std::fs::read_to_string(single).unwrap())];
+    }
+    let mut files: Vec<(String, String)> = std::fs::read_dir(dir.join(name))
+        .unwrap_or_else(|e| panic!("{name}: neither shaders/{name}.wgsl nor shaders/{name}/: {e}"))
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "wgsl"))
+        .map(|p| {
+            (
+                format!("shaders/{name}/{}", p.file_name().unwrap().to_string_lossy()),
+                std::fs::read_to_string(&p).unwrap(),
+            )
+        })
+        .collect();
+    files.sort();
+    files
+}
+
 #[test]
 fn every_shader_file_is_a_registered_family() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    // A family is a file shaders/NAME.wgsl or a folder shaders/NAME/ of files; lib/ holds snippets.
     let on_disk: BTreeSet<String> = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".wgsl"))
-        .map(|n| n.trim_end_matches(".wgsl").to_string())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            match e.path().is_dir() {
+                true => (name != "lib").then_some(name),
+                false => name.strip_suffix(".wgsl").map(str::to_string),
+            }
+        })
         .collect();
     let registered: BTreeSet<String> = FAMILIES.iter().map(|f| f.name.to_string()).collect();
     assert_eq!(on_disk, registered, "shaders/ and ops::registry::FAMILIES must list the same families");
-    // A family's source is its file, then any of the snippets in shaders/lib/ it appends.
+    // A family's source is its file (or its folder's files, each once, in the order its launcher
+    // lists them), then any of the snippets in shaders/lib/ it appends.
     let snippets: Vec<String> = std::fs::read_dir(dir.join("lib"))
         .unwrap()
         .map(|e| std::fs::read_to_string(e.unwrap().path()).unwrap())
         .collect();
     let mut appended = vec![0; snippets.len()];
     for f in FAMILIES {
-        let on_file = std::fs::read_to_string(dir.join(format!("{}.wgsl", f.name))).unwrap();
-        let mut rest = f
-            .source
-            .strip_prefix(on_file.as_str())
-            .unwrap_or_else(|| panic!("{}: the embedded source does not start with shaders/{}.wgsl", f.name, f.name));
+        let mut own = family_files(&dir, f.name);
+        let mut rest = f.source;
+        while !own.is_empty() {
+            let i = own.iter().position(|(_, text)| rest.starts_with(text.as_str())).unwrap_or_else(|| {
+                let left: Vec<&str> = own.iter().map(|(path, _)| path.as_str()).collect();
+                panic!("{}: the embedded source does not go on with one of {left:?}", f.name)
+            });
+            rest = &rest[own.remove(i).1.len()..];
+        }
         while !rest.is_empty() {
             let i = snippets.iter().position(|s| rest.starts_with(s.as_str())).unwrap_or_else(|| {
-                panic!(
-                    "{}: the embedded source goes on past shaders/{}.wgsl with no snippet of shaders/lib/",
-                    f.name, f.name
-                )
+                panic!("{}: the embedded source goes on past its own files with no snippet of shaders/lib/", f.name)
             });
             rest = &rest[snippets[i].len()..];
             appended[i] += 1;
@@ -253,7 +282,7 @@ fn batch_norm_activation_codes_match_the_shader() {
             .constants
             .iter()
             .find(|(_, c)| c.name.as_deref() == Some(name))
-            .unwrap_or_else(|| panic!("batchnorm.wgsl has no const {name}"));
+            .unwrap_or_else(|| panic!("the batchnorm family has no const {name}"));
         match module.global_expressions[c.init] {
             naga::Expression::Literal(naga::Literal::U32(v)) => v,
             ref other => panic!("{name} is {other:?}, not a u32 literal"),

@@ -86,7 +86,34 @@ fn stylize_restyles_every_test_image_and_keeps_the_labels() {
     );
     assert_eq!(std::fs::read_to_string(out.join("stylize.json")).unwrap(), manifest);
 
-    // Every test image restyled at its own size; labels and pair list byte for byte.
+    let source = assert_restyled_like(&scene, &out, &dir);
+
+    // The finished folder is refused; a partial made with other settings is named.
+    let (ok, log) = run(&refs);
+    assert!(!ok && log.contains("exists and is not empty"), "{log}");
+    std::fs::rename(&out, &partial).unwrap();
+    std::fs::write(partial.join("stylize.json"), "{}").unwrap();
+    let other = [f("--weights"), os(&weights), f("--data"), os(&scene), f("--out"), os(&out)];
+    let (ok, log) = run(&other.iter().map(|a| a.as_os_str()).collect::<Vec<_>>());
+    assert!(!ok && log.contains("styled.partial holds an unfinished restyle with other settings"), "{log}");
+    // Weights that are not a style network are refused with the converter named.
+    let (ok, log) = run(&[
+        &f("--weights"),
+        &os(&scene.join("dataset_test.txt")),
+        &f("--data"),
+        &os(&scene),
+        &f("--out"),
+        &os(&dir.join("x")),
+    ]);
+    assert!(!ok && log.contains("not a valid safetensors file") && !log.contains("panicked"), "{log}");
+
+    restyles_at_a_height(&weights, &scene, &dir, &source);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Every test image restyled at its own size, the labels and pair list byte for byte, no
+/// training image written, and `eval` running on the output as it is; returns the source scene.
+fn assert_restyled_like(scene: &Path, out: &Path, dir: &Path) -> Scene {
     let source = Scene::open(&scene, ReadOptions::default()).unwrap();
     let styled = Scene::open(&out, ReadOptions::default()).unwrap();
     assert_eq!(styled.test.len(), 6);
@@ -118,27 +145,14 @@ fn stylize_restyles_every_test_image_and_keeps_the_labels() {
     assert!(ev.status.success(), "{}", String::from_utf8_lossy(&ev.stderr));
     assert!(dir.join("eval").read_dir().unwrap().next().is_some(), "eval wrote its report");
 
-    // The finished folder is refused; a partial made with other settings is named.
-    let (ok, log) = run(&refs);
-    assert!(!ok && log.contains("exists and is not empty"), "{log}");
-    std::fs::rename(&out, &partial).unwrap();
-    std::fs::write(partial.join("stylize.json"), "{}").unwrap();
-    let other = [f("--weights"), os(&weights), f("--data"), os(&scene), f("--out"), os(&out)];
-    let (ok, log) = run(&other.iter().map(|a| a.as_os_str()).collect::<Vec<_>>());
-    assert!(!ok && log.contains("styled.partial holds an unfinished restyle with other settings"), "{log}");
-    // Weights that are not a style network are refused with the converter named.
-    let (ok, log) = run(&[
-        &f("--weights"),
-        &os(&scene.join("dataset_test.txt")),
-        &f("--data"),
-        &os(&scene),
-        &f("--out"),
-        &os(&dir.join("x")),
-    ]);
-    assert!(!ok && log.contains("not a valid safetensors file") && !log.contains("panicked"), "{log}");
+    source
+}
 
-    // --height: every image restyled at that height, the width keeping the aspect ratio,
-    // recorded in the manifest; below the minimum side it is refused before any work.
+/// --height: every image restyled at that height, the width keeping the aspect ratio,
+/// recorded in the manifest; below the minimum side refused before any work.
+fn restyles_at_a_height(weights: &Path, scene: &Path, dir: &Path, source: &Scene) {
+    let f = |s: &str| std::ffi::OsString::from(s);
+    let os = |p: &Path| p.as_os_str().to_owned();
     let at_height = |out: &Path, height: usize| {
         let args = [
             f("--weights"),
@@ -169,5 +183,4 @@ fn stylize_restyles_every_test_image_and_keeps_the_labels() {
         !ok && log.contains("below the minimum") && !dir.join("tiny").exists() && !dir.join("tiny.partial").exists(),
         "{log}"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }

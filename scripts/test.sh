@@ -7,6 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install_lavapipe.sh
 bash scripts/install_opencv.sh
+# The house rules (import circles, function and file lengths): a second, before any build.
+python3 tools/check_structure.py
 cargo test --release --features classical,fault-injection "$@"
 # The API docs build without a warning (unresolved or private links, stray HTML): about 80 s
 # on a fresh 2-core machine.

@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
-"""Checks the house rules of src/: no two modules that import each other (directly or round a
-circle) but tensor and autograd, no function longer than 120 lines, no file longer than 500.
+"""Checks the house rules: in src/ no two modules that import each other (directly or round a
+circle) but tensor and autograd; in src/, shaders/, kernels_tests/, benches/ and examples/ no
+function longer than 120 lines and no file longer than 500.
 
     python3 tools/check_structure.py        (exit 1 and a list of offences otherwise)
 
@@ -15,7 +16,10 @@ import os
 import re
 import sys
 
-SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
+ROOT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+SRC = os.path.join(ROOT, "src")
+# Where the size rules hold, and the files they read there.
+SIZED = [("src", ".rs"), ("shaders", ".wgsl"), ("kernels_tests", ".rs"), ("benches", ".rs"), ("examples", ".rs")]
 MAX_FN, MAX_FILE = 120, 500
 # tensor and autograd are one unit split over two files: a Tensor carries its tape node.
 ALLOWED = [{"tensor", "autograd"}]
@@ -28,11 +32,16 @@ def module_of(path):
     return "::".join(rel) or "crate"
 
 
-def files():
-    for root, _, names in os.walk(SRC):
-        for n in names:
-            if n.endswith(".rs"):
+def files(top=SRC, ext=".rs"):
+    for root, _, names in os.walk(top):
+        for n in sorted(names):
+            if n.endswith(ext):
                 yield os.path.join(root, n)
+
+
+def sized_files():
+    for folder, ext in SIZED:
+        yield from files(os.path.join(ROOT, folder), ext)
 
 
 def code_of(text):
@@ -136,7 +145,7 @@ def long_functions(path, lines):
                     break
                 j += 1
             if j - start + 1 > MAX_FN:
-                out.append(f"{os.path.relpath(path, SRC)}:{start + 1}: fn {m.group(6)} is {j - start + 1} lines (> {MAX_FN})")
+                out.append(f"{os.path.relpath(path, ROOT)}:{start + 1}: fn {m.group(6)} is {j - start + 1} lines (> {MAX_FN})")
             i = start + 1
         else:
             i += 1
@@ -148,10 +157,10 @@ def main():
     for comp in circles(graph()):
         if comp not in ALLOWED:
             problems.append("modules that import each other: " + " <-> ".join(sorted(comp)))
-    for f in files():
+    for f in sized_files():
         lines = open(f).read().splitlines()
         if len(lines) > MAX_FILE:
-            problems.append(f"{os.path.relpath(f, SRC)}: {len(lines)} lines (> {MAX_FILE})")
+            problems.append(f"{os.path.relpath(f, ROOT)}: {len(lines)} lines (> {MAX_FILE})")
         problems += long_functions(f, lines)
     for p in problems:
         print(p)

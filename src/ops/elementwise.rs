@@ -99,7 +99,7 @@ pub enum Activation {
 }
 
 /// An activation fused into the kernel that produces its input, as its code: batch norm's
-/// `Params.activation` (`ACT_NONE`, `ACT_RELU`, `ACT_HARDSWISH` in batchnorm.wgsl) and the
+/// `Params.activation` (`ACT_NONE`, `ACT_RELU`, `ACT_HARDSWISH` in shaders/batchnorm/per_value.wgsl) and the
 /// `ACT` override of the convolution kernels (matmul, conv_depthwise, conv_dense).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u32)]

@@ -14,7 +14,11 @@ use crate::tensor::{expect_shape, Tensor};
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "batchnorm",
-    concat!(include_str!("../../../shaders/batchnorm.wgsl"), include_str!("../../../shaders/lib/index.wgsl")),
+    concat!(
+        include_str!("../../../shaders/batchnorm/per_value.wgsl"),
+        include_str!("../../../shaders/batchnorm/per_vec4.wgsl"),
+        include_str!("../../../shaders/lib/index.wgsl")
+    ),
     Params,
     [ov::WG, ov::PER_THREAD, ov::HW, ov::CHANNELS, ov::FOLD_KMAJOR, ov::PARTS]
 );
@@ -31,7 +35,7 @@ pub mod ov {
 }
 
 crate::kernel_params! {
-    /// Mirrors `Params` in batchnorm.wgsl.
+    /// Mirrors `Params` in shaders/batchnorm/per_value.wgsl.
     pub struct Params {
         pub n: u32,
         pub c: u32,

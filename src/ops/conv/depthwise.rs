@@ -11,7 +11,9 @@ use crate::tensor::Tensor;
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "conv_depthwise",
     concat!(
-        include_str!("../../../shaders/conv_depthwise.wgsl"),
+        include_str!("../../../shaders/conv_depthwise/forward.wgsl"),
+        include_str!("../../../shaders/conv_depthwise/backward_input.wgsl"),
+        include_str!("../../../shaders/conv_depthwise/backward_weight.wgsl"),
         include_str!("../../../shaders/lib/texel_window.wgsl"),
         include_str!("../../../shaders/lib/activation.wgsl"),
         include_str!("../../../shaders/lib/index.wgsl")
@@ -70,7 +72,7 @@ pub(crate) fn window_shift(width: usize, pad: usize) -> usize {
 }
 
 crate::kernel_params! {
-    /// Mirrors `Params` in conv_depthwise.wgsl.
+    /// Mirrors `Params` in shaders/conv_depthwise/forward.wgsl.
     pub struct Params {
         pub n: u32,
         pub c: u32,

@@ -14,7 +14,14 @@ use crate::tensor::{expect_shape, Tensor};
 
 pub static FAMILY: ShaderFamily = crate::shader_family!(
     "matmul",
-    concat!(include_str!("../../../shaders/matmul.wgsl"), include_str!("../../../shaders/lib/activation.wgsl")),
+    concat!(
+        // The family's source, split by job (shaders/matmul/), then the shared snippet.
+        include_str!("../../../shaders/matmul/gemm.wgsl"),
+        include_str!("../../../shaders/matmul/tiled.wgsl"),
+        include_str!("../../../shaders/matmul/nt_dot.wgsl"),
+        include_str!("../../../shaders/matmul/planes.wgsl"),
+        include_str!("../../../shaders/lib/activation.wgsl")
+    ),
     Params,
     [ov::PLANE4, ov::TILED_COLS, ov::TILED_ROWS, ov::PLANE, ov::PLANE_K2, ov::NT_K2, ov::TRANS_A, ov::TRANS_B, ov::ACT]
 );
@@ -34,7 +41,7 @@ pub mod ov {
 }
 
 crate::kernel_params! {
-    /// Mirrors `Params` in matmul.wgsl.
+    /// Mirrors `Params` in shaders/matmul/gemm.wgsl.
     pub struct Params {
         pub m: u32,
         pub n: u32,
@@ -171,7 +178,7 @@ pub enum Bias<'a> {
     PerRow(&'a Tensor),
 }
 
-/// A batched GEMM problem; see matmul.wgsl for the layout conventions.
+/// A batched GEMM problem; see shaders/matmul/gemm.wgsl for the layout conventions.
 #[derive(Clone, Copy, Debug)]
 pub struct Gemm {
     pub m: usize,
@@ -379,7 +386,7 @@ pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
 
 /// f64 references.
 pub mod reference {
-    /// C = op(A)·op(B) for row-major matrices (see matmul.wgsl for the layouts).
+    /// C = op(A)·op(B) for row-major matrices (see shaders/matmul/gemm.wgsl for the layouts).
     #[allow(clippy::too_many_arguments)]
     pub fn gemm(a: &[f64], b: &[f64], m: usize, n: usize, k: usize, trans_a: bool, trans_b: bool) -> Vec<f64> {
         let mut c = vec![0.0; m * n];

@@ -1,6 +1,6 @@
 //! GEMM launchers that read a batch of NCHW activations in place: `gemm_planes` (a
 //! pointwise convolution's forward and input gradient over small images) and
-//! `NtDot` (its weight gradient, and a linear layer's product). Kernels in shaders/matmul.wgsl.
+//! `NtDot` (its weight gradient, and a linear layer's product). Kernels in shaders/matmul/ (nt_dot.wgsl, planes.wgsl).
 
 use crate::error::{Error, Result};
 use crate::ops::elementwise::FusedActivation;

@@ -1,7 +1,7 @@
 //! A pointwise convolution whose GEMM also writes the batch-norm statistics of its output:
 //! per output channel, (count, mean, M2) of the values each thread stored, so the
 //! training-mode batch norm after it merges those (`batchnorm::stats_merge`) instead of
-//! reading the activations once more. Kernels: matmul.wgsl's `gemm_tiled_texels_stats` and
+//! reading the activations once more. Kernels: shaders/matmul/'s `gemm_tiled_texels_stats` and
 //! `gemm_planes_texels_stats`, the texel GEMMs with the statistics in their epilogue.
 
 use crate::error::{Error, Result};
