@@ -4,14 +4,10 @@
 
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
-    if std::env::var_os("CARGO_FEATURE_CLASSICAL").is_none() {
-        return;
-    }
+    // Cargo builds this script with the package's features as cfg, as it does the crate.
+    #[cfg(feature = "classical")]
     build_opencv_shim();
 }
-
-#[cfg(not(feature = "classical"))]
-fn build_opencv_shim() {}
 
 #[cfg(feature = "classical")]
 fn build_opencv_shim() {

@@ -312,7 +312,7 @@ fn inference_folds_batch_norm_into_the_convolution() {
         (1, 3, 7, 9, 13, 3, 2, 1),
     ] {
         let mut layer =
-            ConvBnAct::new(gpu(), &mut rng, cin, cout, k, stride, groups, Some(Activation::Hardswish)).unwrap();
+            ConvBnAct::new(gpu(), &mut rng, (cin, cout), k, stride, groups, Some(Activation::Hardswish)).unwrap();
         let mean = rng.uniform_vec(cout, -0.5, 0.5);
         let var = rng.uniform_vec(cout, 0.2, 2.0);
         let gamma = rng.uniform_vec(cout, 0.5, 1.5);

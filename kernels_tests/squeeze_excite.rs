@@ -38,17 +38,13 @@ fn scale_channels_forward_and_backward() {
     }
 }
 
-/// f64 reference of the block: returns y.
+/// f64 reference of the block (fc1 = (w1, b1), fc2 = (w2, b2); x [n, c, hw], sq hidden
+/// channels): returns y.
 fn se_reference(
     x: &[f64],
-    w1: &[f64],
-    b1: &[f64],
-    w2: &[f64],
-    b2: &[f64],
-    n: usize,
-    c: usize,
-    hw: usize,
-    sq: usize,
+    (w1, b1): (&[f64], &[f64]),
+    (w2, b2): (&[f64], &[f64]),
+    [n, c, hw, sq]: [usize; 4],
 ) -> Vec<f64> {
     let mut y = vec![0.0; x.len()];
     for i in 0..n {
@@ -82,14 +78,14 @@ fn squeeze_excite_block_matches_reference_and_finite_differences() {
         (t(&x, &[n, c, h, w]), t(&w1, &[sq, c, 1, 1]), t(&b1, &[sq]), t(&w2, &[c, sq, 1, 1]), t(&b2, &[c]));
     let y = squeeze_excite(&xt, &w1t, &b1t, &w2t, &b2t).unwrap();
     let (x64, w164, b164, w264, b264) = (f64s(&x), f64s(&w1), f64s(&b1), f64s(&w2), f64s(&b2));
-    let want = se_reference(&x64, &w164, &b164, &w264, &b264, n, c, hw, sq);
+    let want = se_reference(&x64, (&w164, &b164), (&w264, &b264), [n, c, hw, sq]);
     assert_close("squeeze_excite", &y.to_vec().unwrap(), &want, 1e-5, 1e-5);
 
     let dy = rng.uniform_vec(x.len(), -1.0, 1.0);
     let dy64 = f64s(&dy);
     let grads = reduce::sum(&elementwise::mul(&y, &upload(&dy, y.dims())).unwrap()).unwrap().backward().unwrap();
     let loss = |xv: &[f64], a: &[f64], b: &[f64], cc: &[f64], d: &[f64]| {
-        se_reference(xv, a, b, cc, d, n, c, hw, sq).iter().zip(&dy64).map(|(p, q)| p * q).sum::<f64>()
+        se_reference(xv, (a, b), (cc, d), [n, c, hw, sq]).iter().zip(&dy64).map(|(p, q)| p * q).sum::<f64>()
     };
     let checks: [(&str, &relmobnet::Tensor, Vec<f64>); 5] = [
         ("dx", &xt, finite_diff(|v| loss(v, &w164, &b164, &w264, &b264), &x64, 1e-6)),

@@ -114,8 +114,8 @@ fn stylize_restyles_every_test_image_and_keeps_the_labels() {
 /// Every test image restyled at its own size, the labels and pair list byte for byte, no
 /// training image written, and `eval` running on the output as it is; returns the source scene.
 fn assert_restyled_like(scene: &Path, out: &Path, dir: &Path) -> Scene {
-    let source = Scene::open(&scene, ReadOptions::default()).unwrap();
-    let styled = Scene::open(&out, ReadOptions::default()).unwrap();
+    let source = Scene::open(scene, ReadOptions::default()).unwrap();
+    let styled = Scene::open(out, ReadOptions::default()).unwrap();
     assert_eq!(styled.test.len(), 6);
     for frame in &source.test[1..] {
         let a = image::open(source.image_path(frame)).unwrap().to_rgb8();
@@ -137,7 +137,7 @@ fn assert_restyled_like(scene: &Path, out: &Path, dir: &Path) -> Scene {
         .args(["eval", "--height", "33", "--weights"])
         .arg(&ckpt)
         .arg("--data")
-        .arg(&out)
+        .arg(out)
         .arg("--out")
         .arg(dir.join("eval"))
         .output()
@@ -156,9 +156,9 @@ fn restyles_at_a_height(weights: &Path, scene: &Path, dir: &Path, source: &Scene
     let at_height = |out: &Path, height: usize| {
         let args = [
             f("--weights"),
-            os(&weights),
+            os(weights),
             f("--data"),
-            os(&scene),
+            os(scene),
             f("--out"),
             os(out),
             f("--height"),

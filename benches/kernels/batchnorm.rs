@@ -86,7 +86,7 @@ pub fn bench_conv_bn_train(c: &mut Criterion) {
     for (name, cin, cout, h, w) in
         [("pointwise_40to120_34x60", 40, 120, 34, 60), ("pointwise_80to200_17x30", 80, 200, 17, 30)]
     {
-        let layer = ConvBnAct::new(gpu(), &mut rng, cin, cout, 1, 1, 1, Some(Activation::Hardswish)).unwrap();
+        let layer = ConvBnAct::new(gpu(), &mut rng, (cin, cout), 1, 1, 1, Some(Activation::Hardswish)).unwrap();
         let x = random(16 * cin * h * w, 34).reshape([16, cin, h, w]).unwrap();
         let mut group = c.benchmark_group(format!("conv_bn_train/{name}"));
         group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
@@ -110,7 +110,7 @@ pub fn bench_conv_bn_eval(c: &mut Criterion) {
     for (name, cin, cout, h, w, k, groups) in
         [("pointwise_40to120_34x60", 40, 120, 34, 60, 1, 1), ("depthwise_72_68x120", 72, 72, 68, 120, 3, 72)]
     {
-        let layer = ConvBnAct::new(gpu(), &mut rng, cin, cout, k, 1, groups, Some(Activation::Hardswish)).unwrap();
+        let layer = ConvBnAct::new(gpu(), &mut rng, (cin, cout), k, 1, groups, Some(Activation::Hardswish)).unwrap();
         let x = random(8 * cin * h * w, 32).reshape([8, cin, h, w]).unwrap();
         let mut group = c.benchmark_group(format!("conv_bn_eval/{name}"));
         group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));

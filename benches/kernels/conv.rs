@@ -31,16 +31,8 @@ struct ConvBench {
     s: ConvShape,
 }
 
-fn conv_bench(
-    n: usize,
-    cin: usize,
-    cout: usize,
-    h: usize,
-    w: usize,
-    k: usize,
-    stride: usize,
-    groups: usize,
-) -> ConvBench {
+/// Random input [n, cin, h, w], weights to `cout` channels and an output gradient.
+fn conv_bench([n, cin, h, w]: [usize; 4], cout: usize, k: usize, stride: usize, groups: usize) -> ConvBench {
     let x = random(n * cin * h * w, 11).reshape([n, cin, h, w]).unwrap();
     let wt = random(cout * cin / groups * k * k, 12).reshape([cout, cin / groups, k, k]).unwrap();
     let s = ConvShape::new(&x, &wt, None, Conv2dConfig { stride, padding: k / 2, groups }).unwrap();
@@ -65,7 +57,7 @@ pub fn bench_depthwise(c: &mut Criterion) {
         ("k5_s1_c960_9x15", 8, 960, 9, 15, 5, 1),
     ];
     for (name, n, ch, h, w, k, stride) in shapes {
-        let b = conv_bench(n, ch, ch, h, w, k, stride, ch);
+        let b = conv_bench([n, ch, h, w], ch, k, stride, ch);
         let mut group = layer_group(c, &format!("conv_depthwise/{name}"), b.flops());
         use conv_depthwise::DepthwiseForwardKernel;
         for v in DepthwiseForwardKernel::ALL {
@@ -117,7 +109,7 @@ pub fn bench_depthwise(c: &mut Criterion) {
 }
 
 pub fn bench_stem(c: &mut Criterion) {
-    let b = conv_bench(8, 3, 16, 270, 480, 3, 2, 1);
+    let b = conv_bench([8, 3, 270, 480], 16, 3, 2, 1);
     let mut group = layer_group(c, "conv_dense/stem_3to16_270x480", b.flops());
     for v in [
         conv_dense::DenseForwardKernel::Direct,
@@ -159,7 +151,7 @@ pub fn bench_pointwise(c: &mut Criterion) {
         ("160to960_3x6_16img", 16, 160, 960, 3, 6),
         ("960to160_3x6_16img", 16, 960, 160, 3, 6),
     ] {
-        let b = conv_bench(n, cin, cout, h, w, 1, 1, 1);
+        let b = conv_bench([n, cin, h, w], cout, 1, 1, 1);
         let mut group = layer_group(c, &format!("conv_pointwise/{name}"), b.flops());
         if h * w < conv::FOLD_BELOW_PIXELS {
             // Small planes: the images as columns of one product, by transposes or in place.

@@ -95,6 +95,7 @@ fn batched_case(rng: &mut relmobnet::rng::Rng, m: usize, n: usize, k: usize, bat
         b_batch_stride: k * n,
         c_batch_stride: m * n,
         sum_batches: false,
+        act: FusedActivation::None,
     };
     for which in kernels_for(g.vec4_compatible(&at, &bt, &at)) {
         for (mode, bias) in [(1, Bias::PerColumn(&bct)), (2, Bias::PerRow(&brt))] {
@@ -151,6 +152,7 @@ fn gemm_summed_over_batches() {
             b_batch_stride: n * k,
             c_batch_stride: 0,
             sum_batches: true,
+            act: FusedActivation::None,
         };
         for which in KERNELS {
             let c = upload(&start, &[m * n]);
@@ -181,11 +183,13 @@ fn fused_activation_refuses_to_accumulate() {
     let (a, c) = (upload(&[0.5; 16], &[4, 4]), upload(&[0.0; 16], &[4, 4]));
     let relu = FusedActivation::Relu;
     let g = Gemm::new(4, 4, 4, true, false);
-    let e = g.run_act(&a, &a, Bias::None, &c, true, GemmKernel::Tiled, relu).unwrap_err().to_string();
+    let e = g.with_activation(relu).run(&a, &a, Bias::None, &c, true, GemmKernel::Tiled).unwrap_err().to_string();
     assert!(e.contains("cannot accumulate"), "{e}");
-    g.run_act(&a, &a, Bias::None, &c, false, GemmKernel::Tiled, relu).unwrap();
-    let e =
-        matmul_nchw::gemm_planes(&a, &a, None, &c, 4, 4, 4, 1, true, relu, GemmKernel::Tiled).unwrap_err().to_string();
+    g.with_activation(relu).run(&a, &a, Bias::None, &c, false, GemmKernel::Tiled).unwrap();
+    let e = matmul_nchw::PlanesGemm { m: 4, k: 4, plane: 4, images: 1, act: relu }
+        .run(&a, &a, None, &c, true, GemmKernel::Tiled)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("cannot accumulate"), "{e}");
 }
 
@@ -248,20 +252,9 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
             } else {
                 Tensor::full(gpu(), [images, m, plane], f32::NAN).unwrap()
             };
-            matmul_nchw::gemm_planes(
-                &at,
-                &bt,
-                with_bias.then_some(&biast),
-                &c,
-                m,
-                k,
-                plane,
-                images,
-                accumulate,
-                FusedActivation::None,
-                which,
-            )
-            .unwrap();
+            matmul_nchw::PlanesGemm { m, k, plane, images, act: FusedActivation::None }
+                .run(&at, &bt, with_bias.then_some(&biast), &c, accumulate, which)
+                .unwrap();
             let mut want = Vec::with_capacity(images * m * plane);
             for img in 0..images {
                 let bi = &b[img * k * plane..(img + 1) * k * plane];
@@ -286,20 +279,16 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
         }
     }
     // M must be a multiple of 4 (vec4 loads of A): a clear error, not a wrong result.
-    let e = matmul_nchw::gemm_planes(
-        &upload(&[0.0; 6], &[2, 3]),
-        &upload(&[0.0; 4], &[1, 2, 2]),
-        None,
-        &upload(&[0.0; 12], &[1, 3, 4]),
-        3,
-        2,
-        4,
-        1,
-        false,
-        FusedActivation::None,
-        GemmKernel::Tiled,
-    )
-    .unwrap_err();
+    let e = matmul_nchw::PlanesGemm { m: 3, k: 2, plane: 4, images: 1, act: FusedActivation::None }
+        .run(
+            &upload(&[0.0; 6], &[2, 3]),
+            &upload(&[0.0; 4], &[1, 2, 2]),
+            None,
+            &upload(&[0.0; 12], &[1, 3, 4]),
+            false,
+            GemmKernel::Tiled,
+        )
+        .unwrap_err();
     assert!(e.to_string().contains("multiple of 4"), "{e}");
 }
 

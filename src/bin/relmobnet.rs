@@ -17,10 +17,10 @@ struct Cli {
 enum Command {
     /// Train two-stage and/or one-stage models and evaluate them (the main job; without
     /// --data on the built-in synthetic scene).
-    Train(train::ExperimentArgs),
+    Train(Box<train::ExperimentArgs>),
     /// Pretrain the backbone the default preset fine-tunes, on generated squares other than
     /// the built-in one (renders them once), and write it as f16 safetensors.
-    Pretrain(pretrain::PretrainArgs),
+    Pretrain(Box<pretrain::PretrainArgs>),
     /// Evaluate a checkpoint on the test pairs of one or more scenes: table, per-pair CSV, figures.
     Eval(eval::EvalArgs),
     /// Draw keypoints of a test pair's first image and their epipolar lines in the second,

@@ -180,12 +180,12 @@ pub const BN_EPS: f32 = 0.001;
 pub const BN_MOMENTUM: f32 = 0.01;
 
 impl ConvBnAct {
-    #[allow(clippy::too_many_arguments)]
+    /// A k×k convolution from `cin` to `cout` channels ('same' padding), its batch norm and
+    /// activation.
     pub fn new(
         gpu: &Gpu,
         rng: &mut Rng,
-        cin: usize,
-        cout: usize,
+        (cin, cout): (usize, usize),
         k: usize,
         stride: usize,
         groups: usize,

@@ -130,11 +130,11 @@ impl InvertedResidual {
     pub fn new(gpu: &Gpu, rng: &mut Rng, c: BlockConfig) -> Result<InvertedResidual> {
         let act = if c.hardswish { Activation::Hardswish } else { Activation::Relu };
         let expand = if c.expanded != c.input {
-            Some(ConvBnAct::new(gpu, rng, c.input, c.expanded, 1, 1, 1, Some(act))?)
+            Some(ConvBnAct::new(gpu, rng, (c.input, c.expanded), 1, 1, 1, Some(act))?)
         } else {
             None
         };
-        let depthwise = ConvBnAct::new(gpu, rng, c.expanded, c.expanded, c.kernel, c.stride, c.expanded, Some(act))?;
+        let depthwise = ConvBnAct::new(gpu, rng, (c.expanded, c.expanded), c.kernel, c.stride, c.expanded, Some(act))?;
         let se = if c.squeeze_excite {
             let squeeze = make_divisible(c.expanded as f64 / 4.0, 8);
             let one = crate::ops::conv::Conv2dConfig::default();
@@ -145,7 +145,7 @@ impl InvertedResidual {
         } else {
             None
         };
-        let project = ConvBnAct::new(gpu, rng, c.expanded, c.output, 1, 1, 1, None)?;
+        let project = ConvBnAct::new(gpu, rng, (c.expanded, c.output), 1, 1, 1, None)?;
         Ok(InvertedResidual { config: c, expand, depthwise, se, project })
     }
 
@@ -227,10 +227,10 @@ impl MobileNetV3Large {
     /// torchvision's initialisation from a seed: conv weights Kaiming-normal (fan-out),
     /// BatchNorm weight 1 and bias 0, SE biases 0.
     pub fn new(gpu: &Gpu, rng: &mut Rng) -> Result<MobileNetV3Large> {
-        let stem = ConvBnAct::new(gpu, rng, 3, 16, 3, 2, 1, Some(Activation::Hardswish))?;
+        let stem = ConvBnAct::new(gpu, rng, (3, 16), 3, 2, 1, Some(Activation::Hardswish))?;
         let blocks =
             MOBILENET_V3_LARGE.iter().map(|c| InvertedResidual::new(gpu, rng, *c)).collect::<Result<Vec<_>>>()?;
-        let last = ConvBnAct::new(gpu, rng, 160, LAST_CHANNELS, 1, 1, 1, Some(Activation::Hardswish))?;
+        let last = ConvBnAct::new(gpu, rng, (160, LAST_CHANNELS), 1, 1, 1, Some(Activation::Hardswish))?;
         Ok(MobileNetV3Large { stem, blocks, last })
     }
 

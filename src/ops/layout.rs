@@ -45,16 +45,18 @@ pub const TRANSPOSE_BATCHED4: KernelSpec = KernelSpec::new(&FAMILY, "transpose_b
 
 const WG: usize = 64;
 
-fn launch(
-    spec: &KernelSpec,
-    src: &Tensor,
-    dst: &Tensor,
+/// The columns a launch moves: in each of `outer` rows of `whole` columns, the `part` columns
+/// from `offset` (a transpose reads `outer` × `part` and ignores the rest).
+#[derive(Clone, Copy)]
+struct Block {
     outer: usize,
     part: usize,
     whole: usize,
     offset: usize,
-    acc: bool,
-) -> Result<()> {
+}
+
+fn launch(spec: &KernelSpec, src: &Tensor, dst: &Tensor, block: Block, acc: bool) -> Result<()> {
+    let Block { outer, part, whole, offset } = block;
     let params = Params {
         outer: outer as u32,
         part_cols: part as u32,
@@ -88,7 +90,7 @@ impl Backward for ConcatBackward {
         for (x, &part) in inputs.iter().zip(&self.parts) {
             grads.accumulate_with(x, |into| {
                 write_or_accumulate(into, x.gpu(), x.shape().clone(), Fresh::Uninit, |d, accumulate| {
-                    launch(&EXTRACT, g, d, self.outer, part, self.whole, offset, accumulate)
+                    launch(&EXTRACT, g, d, Block { outer: self.outer, part, whole: self.whole, offset }, accumulate)
                 })
             })?;
             offset += part;
@@ -124,7 +126,7 @@ pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
     let parts: Vec<usize> = xs.iter().map(|x| x.numel() / outer.max(1)).collect();
     let mut offset = 0;
     for (x, &part) in xs.iter().zip(&parts) {
-        launch(&INSERT, x, &out, outer, part, whole, offset, false)?;
+        launch(&INSERT, x, &out, Block { outer, part, whole, offset }, false)?;
         offset += part;
     }
     Ok(record(out, xs, || Box::new(ConcatBackward { parts, whole, outer })))
@@ -138,7 +140,7 @@ pub fn transpose2d(x: &Tensor) -> Result<Tensor> {
         _ => return Err(Error::shape("transpose2d", format!("expected a matrix, got {}", x.shape()))),
     };
     let out = Tensor::uninit(x.gpu(), [cols, rows])?;
-    launch(&TRANSPOSE, x, &out, rows, cols, 0, 0, false)?;
+    launch(&TRANSPOSE, x, &out, Block { outer: rows, part: cols, whole: 0, offset: 0 }, false)?;
     Ok(out)
 }
 
@@ -164,7 +166,7 @@ pub fn concat_batch(xs: &[&Tensor]) -> Result<Tensor> {
     let parts: Vec<usize> = xs.iter().map(|x| x.numel()).collect();
     let mut offset = 0;
     for (x, &part) in xs.iter().zip(&parts) {
-        launch(&INSERT, x, &out, 1, part, whole, offset, false)?;
+        launch(&INSERT, x, &out, Block { outer: 1, part, whole, offset }, false)?;
         offset += part;
     }
     Ok(record(out, xs, || Box::new(ConcatBackward { parts, whole, outer: 1 })))
@@ -185,7 +187,7 @@ impl Backward for SliceRowsBackward {
         let (part, offset) = (self.rows * row, self.start * row);
         grads.accumulate_with(x, |into| {
             write_or_accumulate(into, x.gpu(), x.shape().clone(), Fresh::Zeroed, |d, accumulate| {
-                launch(&INSERT, g, d, 1, part, x.numel(), offset, accumulate)
+                launch(&INSERT, g, d, Block { outer: 1, part, whole: x.numel(), offset }, accumulate)
             })
         })
     }
@@ -201,7 +203,7 @@ pub fn slice_rows(x: &Tensor, start: usize, rows: usize) -> Result<Tensor> {
     let mut shape = x.dims().to_vec();
     shape[0] = rows;
     let out = Tensor::uninit(x.gpu(), shape)?;
-    launch(&EXTRACT, x, &out, 1, rows * row, x.numel(), start * row, false)?;
+    launch(&EXTRACT, x, &out, Block { outer: 1, part: rows * row, whole: x.numel(), offset: start * row }, false)?;
     Ok(record(out, &[x], || Box::new(SliceRowsBackward { start, rows })))
 }
 

@@ -391,7 +391,6 @@ pub mod reference {
     }
 
     /// Training-mode gradients (dx, dγ, dβ) of Σ dy ∘ batch_norm(x).
-    #[allow(clippy::too_many_arguments)]
     pub fn backward_train(
         x: &[f64],
         dy: &[f64],

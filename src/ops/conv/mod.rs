@@ -25,28 +25,18 @@ fn folds(s: &ConvShape) -> bool {
     s.n > 1 && (hw < FOLD_BELOW_PIXELS || !hw.is_multiple_of(4))
 }
 
-/// C = A·B over the folded layout: A K-major [K, M] (M = rows of C), B [K, N·HW].
-#[allow(clippy::too_many_arguments)]
+/// C = act(A·B) over the folded layout: A K-major [K, M] (M = rows of C), B [K, cols = N·HW].
 fn folded_gemm(
     a_kmajor: &Tensor,
     b_folded: &Tensor,
-    m: usize,
-    k: usize,
-    cols: usize,
+    (m, k, cols): (usize, usize, usize),
     bias: Option<&Tensor>,
     which: GemmKernel,
     act: FusedActivation,
 ) -> Result<Tensor> {
     let c = Tensor::uninit(a_kmajor.gpu(), [m, cols])?;
-    Gemm::new(m, cols, k, true, false).run_act(
-        a_kmajor,
-        b_folded,
-        bias.map_or(Bias::None, Bias::PerRow),
-        &c,
-        false,
-        which,
-        act,
-    )?;
+    let gemm = Gemm::new(m, cols, k, true, false).with_activation(act);
+    gemm.run(a_kmajor, b_folded, bias.map_or(Bias::None, Bias::PerRow), &c, false, which)?;
     Ok(c)
 }
 
@@ -103,16 +93,16 @@ fn pointwise_forward_kmajor(
     if folds(s) && which != GemmKernel::Naive {
         if small == SmallPlanesKernel::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-            nchw::gemm_planes(wt, x, bias, &y, s.cout, s.cin, hw, s.n, false, act, which)?;
+            nchw::PlanesGemm { m: s.cout, k: s.cin, plane: hw, images: s.n, act }.run(wt, x, bias, &y, false, which)?;
             return Ok(y);
         }
         let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
-        let yf = folded_gemm(wt, &xf, s.cout, s.cin, s.n * hw, bias, which, act)?;
+        let yf = folded_gemm(wt, &xf, (s.cout, s.cin, s.n * hw), bias, which, act)?;
         return layout::swap01(&yf, s.cout, s.n, hw, &s.output_dims());
     }
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let g = per_image_gemm(s.cout, s.cin, hw, s.n);
-    g.run_act(wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which, act)?;
+    g.with_activation(act).run(wt, x, bias.map_or(Bias::None, Bias::PerRow), &y, false, which)?;
     Ok(y)
 }
 
@@ -130,6 +120,7 @@ fn per_image_gemm(rows: usize, depth: usize, hw: usize, images: usize) -> Gemm {
         b_batch_stride: depth * hw,
         c_batch_stride: rows * hw,
         sum_batches: false,
+        act: FusedActivation::None,
     }
 }
 
@@ -156,17 +147,12 @@ pub fn pointwise_backward_input_with(
     if folds(s) && small == SmallPlanesKernel::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
         return write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
-            nchw::gemm_planes(
+            nchw::PlanesGemm { m: s.cin, k: s.cout, plane: hw, images: s.n, act: FusedActivation::None }.run(
                 &wk,
                 g,
                 None,
                 dx,
-                s.cin,
-                s.cout,
-                hw,
-                s.n,
                 accumulate,
-                FusedActivation::None,
                 GemmKernel::Tiled,
             )
         });
@@ -176,9 +162,7 @@ pub fn pointwise_backward_input_with(
         let dxf = folded_gemm(
             &w.reshape([s.cout, s.cin])?,
             &gf,
-            s.cin,
-            s.cout,
-            s.n * hw,
+            (s.cin, s.cout, s.n * hw),
             None,
             GemmKernel::Tiled,
             FusedActivation::None,
@@ -382,7 +366,14 @@ pub fn pointwise_kmajor_add_into(x: &Tensor, wt: &Tensor, bias: Option<&Tensor>,
     let hw = s.h * s.w;
     if folds(&s) {
         let none = FusedActivation::None;
-        nchw::gemm_planes(wt, x, bias, into, s.cout, s.cin, hw, s.n, true, none, GemmKernel::Tiled)?;
+        nchw::PlanesGemm { m: s.cout, k: s.cin, plane: hw, images: s.n, act: none }.run(
+            wt,
+            x,
+            bias,
+            into,
+            true,
+            GemmKernel::Tiled,
+        )?;
         return Ok(true);
     }
     let g = per_image_gemm(s.cout, s.cin, hw, s.n);

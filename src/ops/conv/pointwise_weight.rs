@@ -3,6 +3,7 @@
 
 use crate::error::Result;
 use crate::ops::conv::shape::{ConvShape, FOLD_BELOW_PIXELS};
+use crate::ops::elementwise::FusedActivation;
 use crate::ops::matmul::nchw;
 use crate::ops::matmul::{self, Bias, Gemm, GemmKernel};
 use crate::ops::output::add_or_return;
@@ -104,6 +105,7 @@ pub fn pointwise_backward_weight_with(
             b_batch_stride: s.cin * hw,
             c_batch_stride: s.cout * s.cin,
             sum_batches: false,
+            act: FusedActivation::None,
         };
         let partial = Tensor::uninit(g.gpu(), [s.n, s.cout * s.cin])?;
         gemm.run(g, x, Bias::None, &partial, false, GemmKernel::Tiled)?;
@@ -153,6 +155,7 @@ fn small_planes_weight_gradient(
         b_batch_stride: kc * n,
         c_batch_stride: m * n,
         sum_batches: false,
+        act: FusedActivation::None,
     };
     let partial = Tensor::uninit(g.gpu(), [splits, m * n])?;
     gemm.run(a, b, Bias::None, &partial, false, GemmKernel::Tiled)?;

@@ -136,7 +136,6 @@ pub mod reference {
 
     /// Scatter form (each input spreads into the outputs it touches), in f64: independent of
     /// the kernel's gather. x [n, cin, h, w], w [cin, cout, k, k].
-    #[allow(clippy::too_many_arguments)]
     pub fn conv_transpose2d(
         x: &[f64],
         w: &[f64],

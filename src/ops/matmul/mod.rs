@@ -193,6 +193,8 @@ pub struct Gemm {
     /// C = Σ_b op(A\[b\])·op(B\[b\]) into a single C (not supported by the vec4 kernel, which
     /// then falls back to the scalar-tiled one).
     pub sum_batches: bool,
+    /// Applied to every stored value (not with `accumulate`): [`Gemm::with_activation`].
+    pub act: FusedActivation,
 }
 
 impl Gemm {
@@ -209,7 +211,13 @@ impl Gemm {
             b_batch_stride: 0,
             c_batch_stride: m * n,
             sum_batches: false,
+            act: FusedActivation::None,
         }
+    }
+
+    /// The same product with `act` applied to every value it stores.
+    pub fn with_activation(self, act: FusedActivation) -> Gemm {
+        Gemm { act, ..self }
     }
 
     /// Whether the vec4 kernel applies: A stored K-major ([K, M]), B stored [K, N], every row
@@ -229,7 +237,8 @@ impl Gemm {
             && aligned(c)
     }
 
-    /// Records C (+)= op(A)·op(B) (+ bias). Element counts are checked against the strides.
+    /// Records C (+)= act(op(A)·op(B) (+ bias)). Element counts are checked against the
+    /// strides; an activation with `accumulate` is refused.
     pub fn run(
         &self,
         a: &Tensor,
@@ -239,21 +248,7 @@ impl Gemm {
         accumulate: bool,
         which: GemmKernel,
     ) -> Result<()> {
-        self.run_act(a, b, bias, c, accumulate, which, FusedActivation::None)
-    }
-
-    /// [`Gemm::run`] with `act` applied to every stored value (not with `accumulate`).
-    #[allow(clippy::too_many_arguments)]
-    pub fn run_act(
-        &self,
-        a: &Tensor,
-        b: &Tensor,
-        bias: Bias<'_>,
-        c: &Tensor,
-        accumulate: bool,
-        which: GemmKernel,
-        act: FusedActivation,
-    ) -> Result<()> {
+        let act = self.act;
         refuse_act_with_accumulate("gemm", act, accumulate)?;
         let need = |stride: usize, per: usize| {
             if self.batch == 0 {
@@ -387,7 +382,6 @@ pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
 /// f64 references.
 pub mod reference {
     /// C = op(A)·op(B) for row-major matrices (see shaders/matmul/gemm.wgsl for the layouts).
-    #[allow(clippy::too_many_arguments)]
     pub fn gemm(a: &[f64], b: &[f64], m: usize, n: usize, k: usize, trans_a: bool, trans_b: bool) -> Vec<f64> {
         let mut c = vec![0.0; m * n];
         for i in 0..m {

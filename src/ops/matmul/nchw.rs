@@ -11,84 +11,96 @@ use crate::ops::matmul::{
 use crate::tensor::{expect_shape, Tensor};
 
 /// A pointwise convolution's product over a batch of images in NCHW, in place:
-/// C\[img\] (+)= A_kmajorᵀ · B\[img\] (+ bias per row) for B [images, k, plane] and
+/// C\[img\] (+)= act(A_kmajorᵀ · B\[img\] (+ bias per row)) for B [images, k, plane] and
 /// C [images, m, plane], A stored K-major [k, m] (m a multiple of 4). The images are the
 /// columns of one product, so small planes fill the tiles without the transposes to
 /// [k, images·plane] and back: the vec4 kernel in planes mode where `plane` is a multiple
 /// of 4, else `gemm_planes` (column-by-column loads and stores).
-#[allow(clippy::too_many_arguments)]
-pub fn gemm_planes(
-    a_kmajor: &Tensor,
-    b: &Tensor,
-    bias: Option<&Tensor>,
-    c: &Tensor,
-    m: usize,
-    k: usize,
-    plane: usize,
-    images: usize,
-    accumulate: bool,
-    act: FusedActivation,
-    which: GemmKernel,
-) -> Result<()> {
-    refuse_act_with_accumulate("gemm_planes", act, accumulate)?;
-    let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
-    if !m.is_multiple_of(4) || !aligned(a_kmajor) {
-        return Err(Error::InvalidArgument(format!(
-            "gemm_planes needs m a multiple of 4 and a 16-byte aligned A, got m {m}"
-        )));
-    }
-    let cols = images * plane;
-    for (name, t, need) in [("A", a_kmajor, k * m), ("B", b, cols * k), ("C", c, cols * m)] {
-        if t.numel() != need {
-            return Err(Error::shape(
-                "gemm_planes",
-                format!("{name} has shape {} ({} elements), the product needs {need}", t.shape(), t.numel()),
-            ));
+#[derive(Clone, Copy, Debug)]
+pub struct PlanesGemm {
+    /// Rows of C (output channels).
+    pub m: usize,
+    /// The products' depth (input channels).
+    pub k: usize,
+    /// Pixels of one image's plane (H·W).
+    pub plane: usize,
+    pub images: usize,
+    /// Applied to every stored value (not with `accumulate`).
+    pub act: FusedActivation,
+}
+
+impl PlanesGemm {
+    /// Records the product into `c` (adding to it with `accumulate`).
+    pub fn run(
+        &self,
+        a_kmajor: &Tensor,
+        b: &Tensor,
+        bias: Option<&Tensor>,
+        c: &Tensor,
+        accumulate: bool,
+        which: GemmKernel,
+    ) -> Result<()> {
+        let PlanesGemm { m, k, plane, images, act } = *self;
+        refuse_act_with_accumulate("gemm_planes", act, accumulate)?;
+        let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
+        if !m.is_multiple_of(4) || !aligned(a_kmajor) {
+            return Err(Error::InvalidArgument(format!(
+                "gemm_planes needs m a multiple of 4 and a 16-byte aligned A, got m {m}"
+            )));
         }
+        let cols = images * plane;
+        for (name, t, need) in [("A", a_kmajor, k * m), ("B", b, cols * k), ("C", c, cols * m)] {
+            if t.numel() != need {
+                return Err(Error::shape(
+                    "gemm_planes",
+                    format!("{name} has shape {} ({} elements), the product needs {need}", t.shape(), t.numel()),
+                ));
+            }
+        }
+        if let Some(t) = bias {
+            expect_shape("gemm_planes", "bias", t, &[m])?;
+        }
+        if cols == 0 || m == 0 {
+            return Ok(());
+        }
+        if cols * m.max(k) > u32::MAX as usize {
+            return Err(Error::Limit("gemm_planes: operands above 2^32 elements are not supported".into()));
+        }
+        let params = Params {
+            m: m as u32,
+            n: cols as u32,
+            k: k as u32,
+            batch: 1,
+            accumulate: accumulate as u32,
+            bias_mode: if bias.is_some() { 2 } else { 0 },
+            ..Params::default()
+        };
+        let bindings = [a_kmajor.binding(), b.binding(), bias.unwrap_or(a_kmajor).binding(), c.binding()];
+        let gpu = a_kmajor.gpu();
+        if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
+            // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
+            let (tc, tr) = tile_shape(m, cols.div_ceil(16));
+            let groups = planes_grid(m, cols.div_ceil(16), (tc, tr), cols)?;
+            let overrides =
+                [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4), ov::ACT.set(act as usize)];
+            return gpu.dispatch(vec4_spec(a_kmajor, b, which), &overrides, &params, &bindings, groups);
+        }
+        // The texel kernel's column tiles of 16 pixels stay inside one image (gemm_planes_texels);
+        // the buffer kernel's run on across images.
+        let texels = use_texels(a_kmajor, b, which);
+        let col_tiles = if texels { images * plane.div_ceil(16) } else { cols.div_ceil(16) };
+        let (tc, tr) = tile_shape(m, col_tiles);
+        let groups = planes_grid(m, col_tiles, (tc, tr), cols)?;
+        let overrides = [
+            ov::TILED_COLS.set(tc),
+            ov::TILED_ROWS.set(tr),
+            ov::PLANE.set(plane),
+            ov::PLANE_K2.set(plane >= PLANE_K2_FROM),
+            ov::ACT.set(act as usize),
+        ];
+        let spec = if texels { &GEMM_PLANES_TEXELS } else { &GEMM_PLANES };
+        gpu.dispatch(spec, &overrides, &params, &bindings, groups)
     }
-    if let Some(t) = bias {
-        expect_shape("gemm_planes", "bias", t, &[m])?;
-    }
-    if cols == 0 || m == 0 {
-        return Ok(());
-    }
-    if cols * m.max(k) > u32::MAX as usize {
-        return Err(Error::Limit("gemm_planes: operands above 2^32 elements are not supported".into()));
-    }
-    let params = Params {
-        m: m as u32,
-        n: cols as u32,
-        k: k as u32,
-        batch: 1,
-        accumulate: accumulate as u32,
-        bias_mode: if bias.is_some() { 2 } else { 0 },
-        ..Params::default()
-    };
-    let bindings = [a_kmajor.binding(), b.binding(), bias.unwrap_or(a_kmajor).binding(), c.binding()];
-    let gpu = a_kmajor.gpu();
-    if plane.is_multiple_of(4) && aligned(b) && aligned(c) {
-        // Groups of 4 columns stay inside one image: the vec4 kernel in planes mode.
-        let (tc, tr) = tile_shape(m, cols.div_ceil(16));
-        let groups = planes_grid(m, cols.div_ceil(16), (tc, tr), cols)?;
-        let overrides =
-            [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE4.set(plane / 4), ov::ACT.set(act as usize)];
-        return gpu.dispatch(vec4_spec(a_kmajor, b, which), &overrides, &params, &bindings, groups);
-    }
-    // The texel kernel's column tiles of 16 pixels stay inside one image (gemm_planes_texels);
-    // the buffer kernel's run on across images.
-    let texels = use_texels(a_kmajor, b, which);
-    let col_tiles = if texels { images * plane.div_ceil(16) } else { cols.div_ceil(16) };
-    let (tc, tr) = tile_shape(m, col_tiles);
-    let groups = planes_grid(m, col_tiles, (tc, tr), cols)?;
-    let overrides = [
-        ov::TILED_COLS.set(tc),
-        ov::TILED_ROWS.set(tr),
-        ov::PLANE.set(plane),
-        ov::PLANE_K2.set(plane >= PLANE_K2_FROM),
-        ov::ACT.set(act as usize),
-    ];
-    let spec = if texels { &GEMM_PLANES_TEXELS } else { &GEMM_PLANES };
-    gpu.dispatch(spec, &overrides, &params, &bindings, groups)
 }
 
 /// Planes from which `gemm_planes_texels` takes two k steps per loop iteration: measured
