@@ -11,16 +11,49 @@ struct RawMatches {
     _opaque: [u8; 0],
 }
 
+// The shim's structs (opencv_shim.cpp says what each field holds), field for field.
+#[repr(C)]
+struct RawImage {
+    pixels: *const u8,
+    width: c_int,
+    height: c_int,
+}
+
+#[repr(C)]
+struct RawPoints {
+    first: *const f64,
+    second: *const f64,
+    n: usize,
+}
+
+#[repr(C)]
+struct RawRobust {
+    method: c_int,
+    probability: f64,
+    threshold: f64,
+    max_iters: c_int,
+}
+
+#[repr(C)]
+struct RawEssentials {
+    essentials: *mut f64,
+    capacity: usize,
+    count: *mut usize,
+    mask: *mut u8,
+}
+
+#[repr(C)]
+struct RawPose {
+    rotation: *mut f64,
+    translation: *mut f64,
+    good: *mut c_int,
+}
+
 extern "C" {
     fn rmn_set_rng_seed(seed: c_int, err: *mut c_char, err_len: usize) -> c_int;
-    #[allow(clippy::too_many_arguments)]
     fn rmn_sift_ratio_matches(
-        image1: *const u8,
-        width1: c_int,
-        height1: c_int,
-        image2: *const u8,
-        width2: c_int,
-        height2: c_int,
+        image1: *const RawImage,
+        image2: *const RawImage,
         ratio: f64,
         out: *mut *mut RawMatches,
         err: *mut c_char,
@@ -30,34 +63,20 @@ extern "C" {
     fn rmn_matches_first(m: *const RawMatches) -> *const f64;
     fn rmn_matches_second(m: *const RawMatches) -> *const f64;
     fn rmn_matches_free(m: *mut RawMatches);
-    #[allow(clippy::too_many_arguments)]
     fn rmn_find_essential(
-        first: *const f64,
-        second: *const f64,
-        n: usize,
+        points: *const RawPoints,
         intrinsics: *const f64,
-        method: c_int,
-        probability: f64,
-        threshold: f64,
-        max_iters: c_int,
-        essentials: *mut f64,
-        capacity: usize,
-        count: *mut usize,
-        mask: *mut u8,
+        robust: *const RawRobust,
+        out: *const RawEssentials,
         err: *mut c_char,
         err_len: usize,
     ) -> c_int;
-    #[allow(clippy::too_many_arguments)]
     fn rmn_recover_pose(
         essential: *const f64,
-        first: *const f64,
-        second: *const f64,
-        n: usize,
+        points: *const RawPoints,
         intrinsics: *const f64,
         mask: *mut u8,
-        rotation: *mut f64,
-        translation: *mut f64,
-        good: *mut c_int,
+        out: *const RawPose,
         err: *mut c_char,
         err_len: usize,
     ) -> c_int;
@@ -105,20 +124,25 @@ impl Matches {
     }
 }
 
-fn dims(image: &image::GrayImage) -> Result<(c_int, c_int)> {
+/// The shim's view of an image (borrowing its pixels).
+fn raw_image(image: &image::GrayImage) -> Result<RawImage> {
     let to = |v: u32| c_int::try_from(v).map_err(|_| Error::InvalidArgument(format!("an image side of {v} pixels")));
-    Ok((to(image.width())?, to(image.height())?))
+    Ok(RawImage { pixels: image.as_ptr(), width: to(image.width())?, height: to(image.height())? })
+}
+
+/// The shim's view of the matches (borrowing them).
+fn raw_points(matches: &Matches) -> RawPoints {
+    RawPoints { first: matches.first.as_ptr(), second: matches.second.as_ptr(), n: matches.len() }
 }
 
 /// SIFT (OpenCV's defaults) on both images, brute-force L2 2-NN matching, Lowe's ratio test.
 pub fn sift_ratio_matches(image1: &image::GrayImage, image2: &image::GrayImage, ratio: f64) -> Result<Matches> {
-    let ((w1, h1), (w2, h2)) = (dims(image1)?, dims(image2)?);
+    let (a, b) = (raw_image(image1)?, raw_image(image2)?);
     let mut raw: *mut RawMatches = std::ptr::null_mut();
     // SAFETY: the pixel slices hold width·height bytes each and outlive the call; the shim
     // only reads them.
-    let status = checked("SIFT matching", |err, len| unsafe {
-        rmn_sift_ratio_matches(image1.as_ptr(), w1, h1, image2.as_ptr(), w2, h2, ratio, &mut raw, err, len)
-    });
+    let status =
+        checked("SIFT matching", |err, len| unsafe { rmn_sift_ratio_matches(&a, &b, ratio, &mut raw, err, len) });
     if raw.is_null() {
         status?;
         return Err(Error::InvalidArgument("OpenCV SIFT matching returned nothing".into()));
@@ -147,24 +171,16 @@ pub fn find_essential(
     let n = matches.len();
     let mut essentials = vec![0.0; 9 * MAX_ESSENTIALS];
     let (mut count, mut mask) = (0usize, vec![0u8; n]);
+    let robust = RawRobust { method, probability, threshold, max_iters };
+    let out = RawEssentials {
+        essentials: essentials.as_mut_ptr(),
+        capacity: MAX_ESSENTIALS,
+        count: &mut count,
+        mask: mask.as_mut_ptr(),
+    };
     // SAFETY: every pointer is valid for the lengths passed (n points, 10 candidates, n bytes).
     checked("essential matrix", |err, len| unsafe {
-        rmn_find_essential(
-            matches.first.as_ptr(),
-            matches.second.as_ptr(),
-            n,
-            intrinsics.as_ptr(),
-            method,
-            probability,
-            threshold,
-            max_iters,
-            essentials.as_mut_ptr(),
-            MAX_ESSENTIALS,
-            &mut count,
-            mask.as_mut_ptr(),
-            err,
-            len,
-        )
+        rmn_find_essential(&raw_points(matches), intrinsics.as_ptr(), &robust, &out, err, len)
     })?;
     let candidates = essentials.chunks_exact(9).take(count).map(|c| c.try_into().expect("chunks of 9")).collect();
     Ok((candidates, mask))
@@ -183,18 +199,15 @@ pub fn recover_pose(
         return Err(Error::InvalidArgument(format!("recoverPose: a mask of {} for {n} matches", mask.len())));
     }
     let (mut rotation, mut translation, mut good) = ([0.0; 9], [0.0; 3], 0 as c_int);
+    let out = RawPose { rotation: rotation.as_mut_ptr(), translation: translation.as_mut_ptr(), good: &mut good };
     // SAFETY: every pointer is valid for the lengths passed (n points, n mask bytes, 9 + 3 outputs).
     checked("recovering the pose", |err, len| unsafe {
         rmn_recover_pose(
             essential.as_ptr(),
-            matches.first.as_ptr(),
-            matches.second.as_ptr(),
-            n,
+            &raw_points(matches),
             intrinsics.as_ptr(),
             mask.as_mut_ptr(),
-            rotation.as_mut_ptr(),
-            translation.as_mut_ptr(),
-            &mut good,
+            &out,
             err,
             len,
         )
@@ -211,9 +224,11 @@ mod tests {
         // A negative image side: cv::Mat's constructor asserts, which OpenCV throws as an
         // exception the shim must catch and hand back (an uncaught one aborts the process).
         let pixels = [0u8; 16];
+        let bad = RawImage { pixels: pixels.as_ptr(), width: 4, height: -1 };
+        let good = RawImage { pixels: pixels.as_ptr(), width: 4, height: 4 };
         let mut raw: *mut RawMatches = std::ptr::null_mut();
         let e = checked("SIFT matching", |err, len| unsafe {
-            rmn_sift_ratio_matches(pixels.as_ptr(), 4, -1, pixels.as_ptr(), 4, 4, 0.8, &mut raw, err, len)
+            rmn_sift_ratio_matches(&bad, &good, 0.8, &mut raw, err, len)
         })
         .unwrap_err()
         .to_string();

@@ -58,17 +58,55 @@ struct rmn_matches {
     std::vector<double> second;  // x, y in image 2
 };
 
+// An 8-bit gray image, row-major, read only.
+struct rmn_image {
+    const uint8_t* pixels;
+    int width;
+    int height;
+};
+
+// n point pairs, x and y interleaved: first[2i..2i+2] <-> second[2i..2i+2].
+struct rmn_points {
+    const double* first;
+    const double* second;
+    size_t n;
+};
+
+// findEssentialMat's robust estimator and its settings.
+struct rmn_robust {
+    int method;
+    double probability;
+    double threshold;
+    int max_iters;
+};
+
+// Where findEssentialMat's results go: up to `capacity` row-major 3x3 candidates, their count,
+// the estimator's inlier mask (n bytes).
+struct rmn_essentials {
+    double* essentials;
+    size_t capacity;
+    size_t* count;
+    uint8_t* mask;
+};
+
+// Where recoverPose's results go: R row-major (9), t (3), how many matches were in front.
+struct rmn_pose {
+    double* rotation;
+    double* translation;
+    int* good;
+};
+
 int rmn_set_rng_seed(int seed, char* err, size_t err_len) {
     return guarded(err, err_len, [&] { cv::setRNGSeed(seed); });
 }
 
-int rmn_sift_ratio_matches(const uint8_t* image1, int width1, int height1, const uint8_t* image2, int width2,
-                           int height2, double ratio, rmn_matches** out, char* err, size_t err_len) {
+int rmn_sift_ratio_matches(const rmn_image* image1, const rmn_image* image2, double ratio, rmn_matches** out,
+                           char* err, size_t err_len) {
     *out = nullptr;
     return guarded(err, err_len, [&] {
         // The pixels are only read: wrapping them needs no copy.
-        cv::Mat m1(height1, width1, CV_8UC1, const_cast<uint8_t*>(image1));
-        cv::Mat m2(height2, width2, CV_8UC1, const_cast<uint8_t*>(image2));
+        cv::Mat m1(image1->height, image1->width, CV_8UC1, const_cast<uint8_t*>(image1->pixels));
+        cv::Mat m2(image2->height, image2->width, CV_8UC1, const_cast<uint8_t*>(image2->pixels));
         std::vector<cv::KeyPoint> k1, k2;
         cv::Mat d1, d2;
         sift(m1, k1, d1);
@@ -98,18 +136,19 @@ const double* rmn_matches_second(const rmn_matches* m) { return m->second.data()
 
 void rmn_matches_free(rmn_matches* m) { delete m; }
 
-// findEssentialMat over n point pairs (x, y interleaved) and the row-major intrinsics: up to
-// `capacity` 3×3 candidates written row-major into `essentials` (their count in `count`), the
-// estimator's inlier mask (n bytes) into `mask`.
-int rmn_find_essential(const double* first, const double* second, size_t n, const double* intrinsics, int method,
-                       double probability, double threshold, int max_iters, double* essentials, size_t capacity,
-                       size_t* count, uint8_t* mask, char* err, size_t err_len) {
+// findEssentialMat over the point pairs and the row-major intrinsics, into `out`.
+int rmn_find_essential(const rmn_points* pts, const double* intrinsics, const rmn_robust* robust,
+                       const rmn_essentials* out, char* err, size_t err_len) {
+    const size_t n = pts->n, capacity = out->capacity;
+    double* essentials = out->essentials;
+    size_t* count = out->count;
+    uint8_t* mask = out->mask;
     *count = 0;
     return guarded(err, err_len, [&] {
         cv::Mat k(3, 3, CV_64F, const_cast<double*>(intrinsics));
         cv::Mat robust_mask;
-        cv::Mat e = cv::findEssentialMat(points(first, n), points(second, n), k, method, probability, threshold,
-                                         max_iters, robust_mask);
+        cv::Mat e = cv::findEssentialMat(points(pts->first, n), points(pts->second, n), k, robust->method,
+                                         robust->probability, robust->threshold, robust->max_iters, robust_mask);
         const size_t found = e.empty() ? 0 : static_cast<size_t>(e.rows / 3);
         *count = found < capacity ? found : capacity;
         for (size_t i = 0; i < *count; ++i)
@@ -123,19 +162,19 @@ int rmn_find_essential(const double* first, const double* second, size_t n, cons
 
 // recoverPose for one row-major essential matrix, over the matches `mask` marks (n bytes,
 // updated to the matches in front of both cameras): R row-major, t, and how many were in front.
-int rmn_recover_pose(const double* essential, const double* first, const double* second, size_t n,
-                     const double* intrinsics, uint8_t* mask, double* rotation, double* translation, int* good,
-                     char* err, size_t err_len) {
-    *good = 0;
+int rmn_recover_pose(const double* essential, const rmn_points* pts, const double* intrinsics, uint8_t* mask,
+                     const rmn_pose* out, char* err, size_t err_len) {
+    const size_t n = pts->n;
+    *out->good = 0;
     return guarded(err, err_len, [&] {
         cv::Mat e(3, 3, CV_64F, const_cast<double*>(essential));
         cv::Mat k(3, 3, CV_64F, const_cast<double*>(intrinsics));
         cv::Mat inliers(static_cast<int>(n), 1, CV_8U, mask);
         cv::Mat r, t;
-        *good = cv::recoverPose(e, points(first, n), points(second, n), k, r, t, inliers);
+        *out->good = cv::recoverPose(e, points(pts->first, n), points(pts->second, n), k, r, t, inliers);
         for (int i = 0; i < 3; ++i) {
-            for (int j = 0; j < 3; ++j) rotation[3 * i + j] = r.at<double>(i, j);
-            translation[i] = t.at<double>(i, 0);
+            for (int j = 0; j < 3; ++j) out->rotation[3 * i + j] = r.at<double>(i, j);
+            out->translation[i] = t.at<double>(i, 0);
         }
     });
 }
