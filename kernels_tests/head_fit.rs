@@ -115,7 +115,8 @@ fn a_translation_fit_moves_that_head_alone_and_lowers_the_loss() {
     let (_, before) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
     let (q0, f0, t0) = (values(&mut model, "q_head."), values(&mut model, "features."), values(&mut model, "t_head."));
     let cfg = HeadFitConfig { pairs: Some(12), steps: 150, batch: 4, lr: 1e-2 };
-    fit_heads(gpu(), &mut model, &set, &features, LabelSet::MetricTranslation, FitHeads::Translation, &cfg, 1).unwrap();
+    fit_heads(gpu(), &mut model, &set, (&features, LabelSet::MetricTranslation), FitHeads::Translation, &cfg, 1)
+        .unwrap();
     let (_, after) = train::evaluate(gpu(), &model, &set, LabelSet::MetricTranslation).unwrap();
     assert_eq!(values(&mut model, "q_head."), q0, "the rotation head moved");
     assert_eq!(values(&mut model, "features."), f0, "the backbone moved");
@@ -131,7 +132,7 @@ fn features_of_another_set_are_refused() {
     let set = tiny_pairs(6);
     let mut model = RelMobNet::new(gpu(), 13).unwrap();
     let cfg = HeadFitConfig { pairs: Some(6), steps: 1, batch: 2, lr: 1e-3 };
-    let err = fit_heads(gpu(), &mut model, &set, &[0.0; 10], LabelSet::UnitTranslation, FitHeads::Both, &cfg, 1)
+    let err = fit_heads(gpu(), &mut model, &set, (&[0.0; 10], LabelSet::UnitTranslation), FitHeads::Both, &cfg, 1)
         .unwrap_err()
         .to_string();
     assert!(err.contains("10 cached features") && err.contains(&format!("{} images", set.images.len())), "{err}");
@@ -226,9 +227,16 @@ fn the_k_major_fit_is_the_row_fit() {
         let fitted = |layout| {
             let mut model = RelMobNet::new(gpu(), 21).unwrap();
             let start = values(&mut model, "");
-            let loss =
-                fit_heads_in(gpu(), &mut model, &set, (&features, LabelSet::MetricTranslation), which, &cfg, 3, layout)
-                    .unwrap();
+            let loss = fit_heads_in(
+                gpu(),
+                &mut model,
+                &set,
+                (&features, LabelSet::MetricTranslation),
+                (which, layout),
+                &cfg,
+                3,
+            )
+            .unwrap();
             (start, values(&mut model, ""), loss)
         };
         let (start, rows, rows_loss) = fitted(FitLayout::Rows);

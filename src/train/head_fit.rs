@@ -118,24 +118,7 @@ fn fingerprint(model: &mut RelMobNet, set: &PairSet, height: usize) -> Result<u6
 /// Fits `which` heads of `model` on the cached `features` of `set`'s images ([`image_features`])
 /// against `labels`, from their current weights, with a fresh Adam. Returns the mean loss per
 /// pair over the last steps (up to 50).
-#[allow(clippy::too_many_arguments)]
 pub fn fit_heads(
-    gpu: &Gpu,
-    model: &mut RelMobNet,
-    set: &PairSet,
-    features: &[f32],
-    labels: LabelSet,
-    which: FitHeads,
-    cfg: &HeadFitConfig,
-    seed: u64,
-) -> Result<f64> {
-    fit_heads_in(gpu, model, set, (features, labels), which, cfg, seed, FitLayout::KMajor)
-}
-
-/// [`fit_heads`] in a given layout (tests and benchmarks compare the two).
-#[doc(hidden)]
-#[allow(clippy::too_many_arguments)]
-pub fn fit_heads_in(
     gpu: &Gpu,
     model: &mut RelMobNet,
     set: &PairSet,
@@ -143,7 +126,20 @@ pub fn fit_heads_in(
     which: FitHeads,
     cfg: &HeadFitConfig,
     seed: u64,
-    layout: FitLayout,
+) -> Result<f64> {
+    fit_heads_in(gpu, model, set, (features, labels), (which, FitLayout::KMajor), cfg, seed)
+}
+
+/// [`fit_heads`] in a given layout (tests and benchmarks compare the two).
+#[doc(hidden)]
+pub fn fit_heads_in(
+    gpu: &Gpu,
+    model: &mut RelMobNet,
+    set: &PairSet,
+    (features, labels): (&[f32], LabelSet),
+    (which, layout): (FitHeads, FitLayout),
+    cfg: &HeadFitConfig,
+    seed: u64,
 ) -> Result<f64> {
     cfg.validate()?;
     check_features("fit_heads", set, features)?;

@@ -216,7 +216,7 @@ impl Run<'_> {
         let (features, source) = head_fit::cached_image_features(self.gpu, model, set, self.cfg.height)?;
         let d = &self.cfg.departures;
         let cfg = &if last { d.final_fit_config() } else { d.head_fit_config };
-        let loss = head_fit::fit_heads(self.gpu, model, set, &features[..], stage.labels, which, cfg, self.cfg.seed)?;
+        let loss = head_fit::fit_heads(self.gpu, model, set, (&features[..], stage.labels), which, cfg, self.cfg.seed)?;
         self.last_eval = None;
         let heads = if which == FitHeads::Both { "heads" } else { "translation head" };
         let reused = if source == head_fit::FeatureSource::Reused { ", features reused" } else { "" };
