@@ -12,10 +12,10 @@ use crate::common::*;
 const EPS: f64 = 1e-3;
 const MOMENTUM: f32 = 0.01;
 
-/// One case on both kernel sets: the vec4 passes where the shape allows them, and the scalar
-/// twins.
+/// One case on every kernel set: the vec4 passes where the shape allows them (with the default
+/// reductions, narrow on small channels, and with wide ones), and the scalar twins.
 fn run_case(n: usize, c: usize, h: usize, w: usize, offset: f64, rng: &mut relmobnet::rng::Rng) {
-    for passes in [BatchNormPassKernel::Auto, BatchNormPassKernel::Scalar] {
+    for passes in [BatchNormPassKernel::Auto, BatchNormPassKernel::WideReductions, BatchNormPassKernel::Scalar] {
         run_case_with(n, c, h, w, offset, rng, passes);
     }
 }
@@ -439,4 +439,44 @@ fn the_k_major_fold_is_the_transposed_fold() {
     let w3 = upload(&vec![0.0; cout * 9], &[cout, 1, 3, 3]);
     let e = fold_into_pointwise_kmajor(&w3, g, b, m, v, 1e-3).unwrap_err().to_string();
     assert!(e.contains("[13, 1, 3, 3]"), "{e}");
+}
+
+/// The per-channel reductions run on 8 threads a channel below 8 192 values and on 64 above
+/// (`BatchNormPassKernel::Auto`), and on 64 always with `WideReductions`. Which tree ran shows
+/// in how dβ = Σ dy rounds on an input made for it: dy = 2²⁴ at slot 0, 1 at slot 8 and −2²⁴ at
+/// slot 16 of one channel's vec4s (component 0), zero elsewhere. The 8-thread tree adds slots
+/// 0, 8, 16 in one thread, in order: (2²⁴ + 1) rounds to 2²⁴ and the 1 is lost (dβ = 0). The
+/// 64-thread tree gives each slot its own thread and adds 0 + 16 before 8 (dβ = 1, exact).
+#[test]
+fn the_reductions_run_narrow_below_the_threshold_and_wide_above_it() {
+    let big = 16_777_216.0f32; // 2²⁴
+    let mut rng = rng("bn_narrow");
+    // dβ and dx of one channel of h×w values: the same x for every kernel set.
+    let run = |(h, w): (usize, usize), x: &[f32], passes: BatchNormPassKernel| -> (Vec<u32>, Vec<u32>) {
+        let x = upload(x, &[1, 1, h, w]).requires_grad_leaf();
+        let gamma = upload(&[1.0], &[1]).requires_grad_leaf();
+        let beta = upload(&[0.0], &[1]).requires_grad_leaf();
+        let (rm, rv) = (upload(&[0.0], &[1]), upload(&[1.0], &[1]));
+        let mut dy = vec![0.0f32; h * w];
+        (dy[0], dy[32], dy[64]) = (big, 1.0, -big);
+        let params = BatchNormParams { gamma: &gamma, beta: &beta, running_mean: &rm, running_var: &rv, eps: 1e-3 };
+        let mode = BatchNormMode::Train { factor: 0.1, update_running: false };
+        let y = batchnorm::batch_norm_with(&x, params, mode, None, passes).unwrap();
+        let dy = upload(&dy, &[1, 1, h, w]);
+        let grads = reduce::sum(&elementwise::mul(&y, &dy).unwrap()).unwrap().backward().unwrap();
+        (bits(&grads.get(&beta).unwrap().to_vec().unwrap()), bits(&grads.get(&x).unwrap().to_vec().unwrap()))
+    };
+    // 16×16 = 256 values: narrow by default.
+    let x = rng.uniform_vec(256, -1.0, 1.0);
+    assert_eq!(run((16, 16), &x, BatchNormPassKernel::Auto).0, bits(&[0.0]), "the 8-thread tree");
+    assert_eq!(run((16, 16), &x, BatchNormPassKernel::WideReductions).0, bits(&[1.0]), "the 64-thread tree");
+    // 64×128 = 8 192 values: wide by default, the same bits as the wide variant's.
+    let x = rng.uniform_vec(8192, -1.0, 1.0);
+    let auto = run((64, 128), &x, BatchNormPassKernel::Auto);
+    assert_eq!(auto.0, bits(&[1.0]), "the 64-thread tree at the threshold");
+    assert_eq!(
+        auto,
+        run((64, 128), &x, BatchNormPassKernel::WideReductions),
+        "above the threshold the default is the wide tree"
+    );
 }

@@ -13,9 +13,16 @@ use crate::common::*;
 
 pub fn bench_batchnorm(c: &mut Criterion) {
     use relmobnet::ops::batchnorm::BatchNormPassKernel;
-    // 17×30: planes that are not whole vec4s (the reductions stay scalar there).
-    for (name, ch, h, w) in [("c64_135x240", 64, 135, 240), ("c120_34x60", 120, 34, 60), ("c672_17x30", 672, 17, 30)] {
-        let x = random(8 * ch * h * w, 21).reshape([8, ch, h, w]).unwrap();
+    // 17×30: planes that are not whole vec4s (the reductions stay scalar there). The last two:
+    // the main job's late stages at 170×96 (16 images), where the reductions run narrow.
+    for (name, n, ch, h, w) in [
+        ("c64_135x240", 8, 64, 135, 240),
+        ("c120_34x60", 8, 120, 34, 60),
+        ("c672_17x30", 8, 672, 17, 30),
+        ("c480_6x11_16img", 16, 480, 6, 11),
+        ("c960_3x6_16img", 16, 960, 3, 6),
+    ] {
+        let x = random(n * ch * h * w, 21).reshape([n, ch, h, w]).unwrap();
         let gamma = random(ch, 22).requires_grad_leaf();
         let beta = random(ch, 23).requires_grad_leaf();
         let (rm, rv) = (Tensor::zeros(gpu(), [ch]).unwrap(), Tensor::full(gpu(), [ch], 1.0).unwrap());
@@ -25,9 +32,14 @@ pub fn bench_batchnorm(c: &mut Criterion) {
         group.throughput(Throughput::Bytes((x.numel() * 4 * 2) as u64));
         let mode = BatchNormMode::Train { factor: 0.01, update_running: true };
         let xg = x.requires_grad_leaf();
-        // The scalar passes (one value per access) beside the vec4 ones.
-        for passes in [BatchNormPassKernel::Scalar, BatchNormPassKernel::Auto] {
-            let label = if passes == BatchNormPassKernel::Scalar { "scalar" } else { "vec4" };
+        // The scalar passes (one value per access) beside the vec4 ones, with the reductions on
+        // 64 threads a channel (wide) and as the default chooses (narrow below 8 192 values).
+        for passes in [BatchNormPassKernel::Scalar, BatchNormPassKernel::WideReductions, BatchNormPassKernel::Auto] {
+            let label = match passes {
+                BatchNormPassKernel::Scalar => "scalar",
+                BatchNormPassKernel::WideReductions => "vec4_wide",
+                BatchNormPassKernel::Auto => "vec4",
+            };
             let bn = |x: &Tensor, mode| {
                 batchnorm::batch_norm_with(
                     x,

@@ -66,16 +66,25 @@ pub const BACKWARD_INPUT4: KernelSpec = KernelSpec::new(&FAMILY, "backward_input
 pub(crate) const WG: usize = 64;
 /// Elements per thread of the per-element passes (PER_THREAD in the shader).
 const PER_THREAD: usize = 8;
+/// Below this many values a channel, a per-channel reduction (statistics, the backward's sums,
+/// the merge of partial statistics) runs on NARROW_WG threads instead of WG: at the late
+/// stages' 6×11 and 3×6 planes a 64-thread workgroup holds one or two values a thread and
+/// pays six barrier rounds for them, where lavapipe runs the 8 threads as one SIMD group.
+const NARROW_BELOW: usize = 8192;
+const NARROW_WG: usize = 8;
 
 /// Which kernels make the passes over the activations.
 #[doc(hidden)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum BatchNormPassKernel {
     /// Four values per storage-buffer access where the tensor allows it (`BatchNormPassKernel::width`),
-    /// else one.
+    /// else one; per-channel reductions on NARROW_WG threads below NARROW_BELOW values a channel.
     #[default]
     Auto,
-    /// One value per access: the twin the vec4 kernels are tested against.
+    /// [`BatchNormPassKernel::Auto`]'s passes with every reduction on WG threads (the
+    /// benchmarks' twin of the narrow reductions).
+    WideReductions,
+    /// One value per access, reductions on WG threads: the twin the vec4 kernels are tested against.
     Scalar,
 }
 
@@ -90,7 +99,7 @@ impl BatchNormPassKernel {
     /// The passes read vec4s when the tensor is whole vec4s of at most two planes each
     /// (N·C·HW a multiple of 4, HW ≥ 4) and every operand is 16-byte aligned.
     fn width(self, d: &Dims, operands: &[&Tensor]) -> Width {
-        let fits = self == BatchNormPassKernel::Auto
+        let fits = self != BatchNormPassKernel::Scalar
             && d.hw >= 4
             && (d.n * d.c * d.hw).is_multiple_of(4)
             && operands.iter().all(|t| t.buffer().1.is_multiple_of(16));
@@ -98,6 +107,15 @@ impl BatchNormPassKernel {
             Width::Four
         } else {
             Width::One
+        }
+    }
+
+    /// Threads a workgroup for a per-channel reduction over `values` values a channel.
+    fn reduction_wg(self, values: usize) -> usize {
+        if self == BatchNormPassKernel::Auto && values < NARROW_BELOW {
+            NARROW_WG
+        } else {
+            WG
         }
     }
 }
@@ -156,7 +174,12 @@ pub use crate::ops::elementwise::FusedActivation;
 
 /// The passes over the activations, specialised to the layer's plane size and channels.
 fn shape_overrides(d: &Dims) -> [crate::gpu::OverrideValue; 3] {
-    [ov::WG.set(WG), ov::HW.set(d.hw), ov::CHANNELS.set(d.c)]
+    reduction_overrides(d, WG)
+}
+
+/// A per-channel reduction's overrides: `wg` threads a workgroup (one workgroup a channel).
+fn reduction_overrides(d: &Dims, wg: usize) -> [crate::gpu::OverrideValue; 3] {
+    [ov::WG.set(wg), ov::HW.set(d.hw), ov::CHANNELS.set(d.c)]
 }
 
 struct BatchNormBackward {
@@ -186,7 +209,7 @@ impl Backward for BatchNormBackward {
         let width = self.passes.width(&d, &[g, x]);
         gpu.dispatch(
             if width == Width::Four { &BACKWARD_REDUCE4 } else { &BACKWARD_REDUCE },
-            &shape_overrides(&d),
+            &reduction_overrides(&d, self.passes.reduction_wg(d.n * d.hw)),
             &p,
             &[
                 g.binding(),
@@ -316,14 +339,15 @@ fn batch_norm_from(
             match partials {
                 Some(parts) => {
                     parts.check(x)?;
-                    let overrides = [ov::WG.set(WG), ov::PARTS.set(parts.parts)];
+                    let overrides = [ov::WG.set(passes.reduction_wg(parts.parts)), ov::PARTS.set(parts.parts)];
                     let bindings = [parts.tensor.binding(), outputs[0], outputs[1], outputs[2]];
                     gpu.dispatch(&STATS_MERGE, &overrides, &p, &bindings, grid(d.c as u32))?;
                 }
                 None => {
                     let stats = if passes.width(&d, &[x]) == Width::Four { &STATS4 } else { &STATS };
                     let bindings = [x.binding(), outputs[0], outputs[1], outputs[2]];
-                    gpu.dispatch(stats, &shape_overrides(&d), &p, &bindings, grid(d.c as u32))?;
+                    let overrides = reduction_overrides(&d, passes.reduction_wg(d.n * d.hw));
+                    gpu.dispatch(stats, &overrides, &p, &bindings, grid(d.c as u32))?;
                 }
             }
             true
