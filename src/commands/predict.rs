@@ -18,7 +18,7 @@ pub struct PredictArgs {
     /// Default: the height the checkpoint was trained at, else 270.
     #[arg(long)]
     pub height: Option<usize>,
-    /// Print one JSON object {"translation":[x,y,z],"rotation":[w,x,y,z]}.
+    /// Print one JSON object `{"translation":[x,y,z],"rotation":[w,x,y,z]}`.
     #[arg(long)]
     pub json: bool,
     /// GPU adapter name (substring); default RELMOBNET_ADAPTER, then the best available.

@@ -130,7 +130,7 @@ mod tile_shape_tests {
 
     #[test]
     fn the_shape_launches_the_fewest_threads_ties_going_to_more_rows() {
-        // The shapes the kernel tests rely on (kernels_tests/matmul.rs SHAPES).
+        // The shapes the kernel tests rely on (kernels_tests/matmul/mod.rs SHAPES).
         assert_eq!(tile_shape(24, 3), (8, 8));
         assert_eq!(tile_shape(68, 9), (16, 4));
         assert_eq!(tile_shape(16, 65), (32, 2));
