@@ -55,6 +55,9 @@ pub fn bench_depthwise(c: &mut Criterion) {
         ("k3_s1_c72_68x120", 8, 72, 68, 120, 3, 1),
         ("k5_s2_c72_68x120", 8, 72, 68, 120, 5, 2),
         ("k5_s1_c960_9x15", 8, 960, 9, 15, 5, 1),
+        // The main job's late stages at 170×96 (16 images): narrow weight-gradient workgroups.
+        ("k3_s1_c480_6x11_16img", 16, 480, 6, 11, 3, 1),
+        ("k5_s1_c960_3x6_16img", 16, 960, 3, 6, 5, 1),
     ];
     for (name, n, ch, h, w, k, stride) in shapes {
         let b = conv_bench([n, ch, h, w], ch, k, stride, ch);
@@ -71,14 +74,17 @@ pub fn bench_depthwise(c: &mut Criterion) {
         // The weight gradient and the input gradient reading storage buffers or texel mirrors.
         for texels in [false, true] {
             let label = if texels { "texels" } else { "buffers" };
-            // Items of at most 8 outputs beside the default (16 where they fit).
-            for wide in [false, true] {
+            // Items of at most 8 outputs, and 64 threads for every channel, beside the default
+            // (16 where they fit, 8 threads a channel below NARROW_ITEMS items).
+            for (wide, narrow) in [(false, true), (true, false), (true, true)] {
                 let items = if wide { "" } else { "_items8" };
-                group.bench_function(format!("backward_weight/{label}{items}"), |bench| {
+                let threads = if narrow { "" } else { "_wg64" };
+                group.bench_function(format!("backward_weight/{label}{items}{threads}"), |bench| {
                     with_texels(texels, || {
                         bench.iter_custom(|iters| {
                             timed(iters, || {
-                                drop(conv_depthwise::backward_weight_with(&b.dy, &b.x, &b.s, None, wide).unwrap())
+                                let dw = conv_depthwise::backward_weight_with(&b.dy, &b.x, &b.s, None, (wide, narrow));
+                                drop(dw.unwrap())
                             })
                         })
                     })

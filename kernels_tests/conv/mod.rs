@@ -101,12 +101,39 @@ fn depthwise_conv_forward_and_backward() {
             (1, 9, 9, 20, 5, 1),
             (2, 4, 11, 16, 3, 2),
             (1, 3, 6, 24, 5, 2),
+            // 512 items a channel or more: the weight gradient on 64 threads a channel (below,
+            // as in every case above, on 8).
+            (4, 3, 40, 40, 3, 1),
+            (2, 5, 66, 30, 5, 1),
         ] {
             check(&Case { n, cin: c, cout: c, h, w, k, stride, pad: k / 2, groups: c, bias: false }, &mut rng);
         }
         let case = Case { n: 3, cin: 7, cout: 7, h: 10, w: 11, k: 3, stride: 1, pad: 1, groups: 7, bias: true };
         check(&case, &mut rng);
     });
+}
+
+/// The depthwise weight gradient at the main job's late-stage shapes (16 images at 6×11 and
+/// 3×6, 3×3 and 5×5) on 8 threads a channel (the default below `NARROW_ITEMS` items) and on
+/// 64 (the twin), both against the f64 reference. Tolerance: `dot_tolerance(N·OH·OW)`.
+#[test]
+fn depthwise_weight_gradient_on_narrow_and_wide_workgroups() {
+    let mut rng = rng("conv_depthwise_narrow");
+    for (n, c, h, w, k) in [(16, 6, 6, 11, 3), (16, 5, 3, 6, 5), (3, 4, 9, 13, 5)] {
+        let cfg = Conv2dConfig { stride: 1, padding: k / 2, groups: c };
+        let x = rng.uniform_vec(n * c * h * w, -1.0, 1.0);
+        let wt = rng.uniform_vec(c * k * k, -0.5, 0.5);
+        let (xt, wtt) = (upload(&x, &[n, c, h, w]), upload(&wt, &[c, 1, k, k]));
+        let s = ConvShape::new(&xt, &wtt, None, cfg).unwrap();
+        let dy = rng.uniform_vec(n * c * s.oh * s.ow, -1.0, 1.0);
+        let (_, want, _) = reference::conv2d_backward(&f64s(&x), &f64s(&wt), &f64s(&dy), &s);
+        let dyt = upload(&dy, &s.output_dims());
+        for narrow in [true, false] {
+            let dw = conv_depthwise::backward_weight_with(&dyt, &xt, &s, None, (true, narrow)).unwrap().expect("fresh");
+            let label = format!("dw {n}x{c}x{h}x{w} k={k} narrow {narrow}");
+            assert_close(&label, &dw.to_vec().unwrap(), &want, dot_tolerance(n * s.oh * s.ow), 1e-3);
+        }
+    }
 }
 
 #[test]

@@ -100,9 +100,10 @@ fn w_reduce_store(c: u32, lid: u32, acc: ptr<function, array<f32, MAX_TAPS>>) {
         }
         workgroupBarrier();
     }
-    if (lid < taps) {
-        let o = c * taps + lid;
-        let v = partial[lid * WG];
+    // A workgroup narrower than the taps (8 threads, 9 or 25 taps) stores several each.
+    for (var t = lid; t < taps; t += WG) {
+        let o = c * taps + t;
+        let v = partial[t * WG];
         if (p.accumulate != 0u) { grad_out[o] = grad_out[o] + v; } else { grad_out[o] = v; }
     }
 }

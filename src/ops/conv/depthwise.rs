@@ -340,21 +340,28 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
 
 /// dw (one workgroup per channel), into a new tensor or added into `into`.
 pub fn backward_weight(g: &Tensor, x: &Tensor, s: &ConvShape, into: Option<&Tensor>) -> Result<Option<Tensor>> {
-    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise { wide: true })
+    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise { wide: true, narrow: true })
 }
 
 #[doc(hidden)]
 /// [`backward_weight`] with items of at most 8 outputs (`wide` false): the twin the items of
-/// 16 are measured against.
+/// 16 are measured against; `narrow` false: every channel on WG threads, the twin of the
+/// narrow workgroups small channels get ([`NARROW_ITEMS`]).
 pub fn backward_weight_with(
     g: &Tensor,
     x: &Tensor,
     s: &ConvShape,
     into: Option<&Tensor>,
-    wide: bool,
+    (wide, narrow): (bool, bool),
 ) -> Result<Option<Tensor>> {
-    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise { wide })
+    tap_weight_gradient(g, x, s, into, TapPairs::Depthwise { wide, narrow })
 }
+
+/// Below this many items (W_TILE outputs of one row) a channel, the depthwise weight gradient
+/// runs on NARROW_WG threads a channel instead of WG: at the late stages' 6×11 and 3×6 planes
+/// 64 threads hold one or two items each and pay six barrier rounds over every tap for them.
+pub const NARROW_ITEMS: usize = 512;
+const NARROW_WG: usize = 8;
 
 /// Whether [`backward_weight`]'s tiles hold a `k`×`k` kernel at `stride`.
 pub fn weight_gradient_fits(k: usize, stride: usize) -> bool {
@@ -397,8 +404,9 @@ pub fn dense_weight_gradient(
 /// Which channels a weight-gradient workgroup correlates.
 #[derive(Clone, Copy, PartialEq)]
 enum TapPairs {
-    /// Channel c of dy with channel c of x; `wide`: items of 16 outputs where they fit.
-    Depthwise { wide: bool },
+    /// Channel c of dy with channel c of x; `wide`: items of 16 outputs where they fit;
+    /// `narrow`: NARROW_WG threads a channel below NARROW_ITEMS items.
+    Depthwise { wide: bool, narrow: bool },
     /// One (co, ci) pair.
     Dense,
     /// x's channel ci with DENSE_CO_TILE channels of dy (texel mirrors only).
@@ -437,15 +445,22 @@ fn tap_weight_gradient(
         _ if reads_texels(g, x) => &BACKWARD_WEIGHT_TEXELS,
         _ => &BACKWARD_WEIGHT,
     };
+    let (wide, narrow) = match pairs {
+        TapPairs::Depthwise { wide, narrow } => (wide, narrow),
+        _ => (false, false),
+    };
+    let w_tile = weight_gradient_tile(s.k, s.cfg.stride, s.ow, wide);
+    let items = s.n * s.oh * s.ow.div_ceil(w_tile);
+    let wg = if narrow && items < NARROW_ITEMS { NARROW_WG } else { WG };
     g.gpu().dispatch(
         spec,
         &[
-            ov::WG.set(WG),
+            ov::WG.set(wg),
             ov::STRIDE.set(s.cfg.stride),
             ov::KSIZE.set(s.k),
             ov::OUT_H.set(s.oh),
             ov::DENSE_CIN.set(if let TapPairs::Depthwise { .. } = pairs { 0 } else { s.cin }),
-            ov::W_TILE.set(weight_gradient_tile(s.k, s.cfg.stride, s.ow, pairs == TapPairs::Depthwise { wide: true })),
+            ov::W_TILE.set(w_tile),
             ov::CO_TILE.set(DENSE_CO_TILE),
         ],
         &p,
