@@ -209,9 +209,13 @@ fn check_backbone_file(file: &str) -> std::collections::HashMap<String, String> 
     meta
 }
 
+/// The shipped backbone, the one the default preset fine-tunes, is the engine's own: made by
+/// `relmobnet pretrain`, and its metadata says so.
 #[test]
-fn the_shipped_backbone_loads_and_says_how_it_was_made() {
-    check_backbone_file("relmobnet_backbone.safetensors");
+fn the_shipped_backbone_is_the_engines_own_and_says_how_it_was_made() {
+    let meta = check_backbone_file("relmobnet_backbone.safetensors");
+    assert_eq!(meta["relmobnet.pretraining.source"], "relmobnet pretrain (this engine)");
+    assert!(meta["relmobnet.pretraining.command"].starts_with("relmobnet pretrain "), "{meta:?}");
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/relmobnet_backbone.safetensors");
     assert_eq!(
         path,
@@ -220,12 +224,12 @@ fn the_shipped_backbone_loads_and_says_how_it_was_made() {
     );
 }
 
-/// The backbone `relmobnet pretrain` made, shipped beside the twin-made one, says so.
+/// The twin-made backbone (tools/train_pytorch.py, the same recipe), kept beside it for the
+/// research that used it, meets the same contract and names the twin.
 #[test]
-fn the_engines_own_backbone_loads_and_names_the_engine_and_its_command() {
-    let meta = check_backbone_file("relmobnet_backbone_engine.safetensors");
-    assert_eq!(meta["relmobnet.pretraining.source"], "relmobnet pretrain (this engine)");
-    assert!(meta["relmobnet.pretraining.command"].starts_with("relmobnet pretrain "), "{meta:?}");
+fn the_twin_made_backbone_loads_and_names_the_twin() {
+    let meta = check_backbone_file("relmobnet_backbone_twin.safetensors");
+    assert!(meta["relmobnet.pretraining.source"].starts_with("tools/train_pytorch.py"), "{meta:?}");
 }
 
 #[test]

@@ -16,7 +16,7 @@ import statistics
 import subprocess
 import sys
 
-COMMON = ["--init", "weights/relmobnet_backbone.safetensors", "--steps", "64", "--eval-every", "64",
+COMMON = ["--init", "weights/relmobnet_backbone_twin.safetensors", "--steps", "64", "--eval-every", "64",
           "--train-pairs", "512", "--test-pairs", "500", "--recalibrate-pairs", "400"]
 LPFT = ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "2000"]
 # Every training pair of the built-in scene (28 800): features of all 3 600 frames cost about
