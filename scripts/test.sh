@@ -8,6 +8,13 @@ cd "$(dirname "$0")/.."
 bash scripts/install_lavapipe.sh
 bash scripts/install_opencv.sh
 # The house rules (import circles, function and file lengths): a second, before any build.
+if ! command -v python3 >/dev/null 2>&1; then
+    echo "test: installing python3-minimal for tools/check_structure.py"
+    SUDO=""
+    if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends python3-minimal >/dev/null
+fi
 python3 tools/check_structure.py
 cargo test --release --features classical,fault-injection "$@"
 # The API docs build without a warning (unresolved or private links, stray HTML): about 80 s
