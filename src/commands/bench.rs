@@ -9,7 +9,6 @@ use clap::Args;
 
 use crate::data::dataset::Batch;
 use crate::error::Result;
-use crate::gpu::{Gpu, GpuOptions};
 use crate::nn::{backbone_shapes, Mode, RelMobNet};
 use crate::tensor::Tensor;
 use crate::train::Trainer;
@@ -64,7 +63,7 @@ pub fn backbone_macs(height: usize, width: usize) -> f64 {
 
 /// Runs the benchmark and prints the figures.
 pub fn run(args: &BenchArgs) -> Result<()> {
-    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
+    let gpu = super::open_gpu(&args.adapter)?;
     let mut trainer = Trainer::new(RelMobNet::new(&gpu, 1)?, 1e-3)?;
     let (b, h, w) = (args.batch, args.height, args.width);
     let batch = [Batch {

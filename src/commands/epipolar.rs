@@ -9,7 +9,6 @@ use super::classical::ClassicalArgs;
 use crate::classical::{self, ClassicalOptions};
 use crate::data::dataset::{open_scenes, PairSet, Split};
 use crate::error::{Error, Result};
-use crate::gpu::{Gpu, GpuOptions};
 
 /// `relmobnet epipolar`: the epipolar figure for one test pair of a scene.
 #[derive(Args, Clone, Debug)]
@@ -38,7 +37,7 @@ pub struct EpipolarArgs {
 /// the baseline and it solves the pair.
 pub fn epipolar_figure(args: &EpipolarArgs) -> Result<()> {
     let classical_options = args.classical_options.options()?;
-    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
+    let gpu = super::open_gpu(&args.adapter)?;
     let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
     let height = info.input_height.unwrap_or(crate::inference::DEFAULT_HEIGHT);
     let scenes = open_scenes(std::slice::from_ref(&args.data))?;

@@ -10,7 +10,6 @@ use crate::classical;
 use crate::data::dataset::{open_scenes, PairSet, Split};
 use crate::error::{Error, Result};
 use crate::eval::{self, ModelReport, Summary};
-use crate::gpu::{Gpu, GpuOptions};
 use crate::report;
 use crate::train::{self, test_sample_seed};
 
@@ -55,7 +54,7 @@ pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<Vec<Summary>> {
     if args.classical && !classical::AVAILABLE {
         return Err(Error::InvalidArgument(format!("--classical: {}", classical::HOW_TO_ENABLE)));
     }
-    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
+    let gpu = super::open_gpu(&args.adapter)?;
     let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
     let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);
     let scenes = open_scenes(&args.data)?;

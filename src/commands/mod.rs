@@ -15,3 +15,9 @@ pub mod pretrain;
 pub mod stylize;
 pub mod synth;
 pub mod train;
+
+/// The device a subcommand runs on: its `--adapter`, else the environment's choice and tuning
+/// ([`crate::GpuOptions::from_env`]).
+pub(crate) fn open_gpu(adapter: &Option<String>) -> crate::Result<crate::Gpu> {
+    crate::Gpu::with_options(&crate::GpuOptions::from_env(adapter.clone())?)
+}

@@ -9,7 +9,6 @@ use super::classical::ClassicalArgs;
 use crate::classical;
 use crate::data::cambridge::Scene;
 use crate::error::{Error, Result};
-use crate::gpu::{Gpu, GpuOptions};
 use crate::odometry::report::{check_model_fits, odometry_report, Walking};
 use crate::odometry::{table, DEFAULT_STEP, MODEL};
 
@@ -54,7 +53,7 @@ pub fn odometry_command(args: &OdometryArgs) -> Result<Vec<table::Row>> {
         return Err(Error::InvalidArgument(format!("--classical: {}", classical::HOW_TO_ENABLE)));
     }
     let scene = Scene::open(&args.data, Default::default())?;
-    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
+    let gpu = super::open_gpu(&args.adapter)?;
     let (model, info) = crate::inference::load_model(&gpu, &args.weights)?;
     let units = check_model_fits(&args.weights, &info, &scene)?;
     let height = args.height.or(info.input_height).unwrap_or(crate::inference::DEFAULT_HEIGHT);

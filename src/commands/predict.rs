@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use crate::gpu::{Gpu, GpuOptions};
 use crate::inference;
 
 /// `relmobnet predict`'s options.
@@ -30,7 +29,7 @@ pub struct PredictArgs {
 
 /// Loads the checkpoint, predicts, prints the pose (text or JSON).
 pub fn predict(a: &PredictArgs) -> anyhow::Result<()> {
-    let gpu = Gpu::with_options(&GpuOptions::from_env(a.adapter.clone())?)?;
+    let gpu = super::open_gpu(&a.adapter)?;
     let (model, info) =
         inference::load_model(&gpu, &a.weights).with_context(|| format!("loading weights {}", a.weights.display()))?;
     let height = a.height.or(info.input_height).unwrap_or(inference::DEFAULT_HEIGHT);

@@ -16,7 +16,7 @@ use clap::ValueEnum;
 
 use crate::data::synth::{write_scene_once, Motion, SynthConfig};
 use crate::error::{Error, Result};
-use crate::gpu::{Gpu, GpuOptions};
+use crate::gpu::Gpu;
 use crate::train::{self, Progress, Schedule, TrainConfig};
 
 /// `relmobnet pretrain`'s options. The defaults are the recipe of the shipped model.
@@ -164,7 +164,7 @@ pub fn pretrain(args: &PretrainArgs) -> Result<PathBuf> {
     let [(turn_cfg, turn), (walk_cfg, walk)] = pretrain_configs(args);
     turn_cfg.validate()?;
     walk_cfg.validate()?;
-    let gpu = Gpu::with_options(&GpuOptions::from_env(args.adapter.clone())?)?;
+    let gpu = super::open_gpu(&args.adapter)?;
     progress.line(&format!("adapter: {}", gpu.describe()));
     render_missing(&turn, &progress)?;
     render_missing(&walk, &progress)?;

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use crate::data::cambridge::{ReadOptions, Scene};
 use crate::data::images;
 use crate::error::{Error, Result};
-use crate::gpu::{Gpu, GpuOptions};
+use crate::gpu::Gpu;
 use crate::nn::TransformerNet;
 
 /// Files copied unchanged: the labels and every pair list a scene may carry.
@@ -151,7 +151,7 @@ pub fn stylize(a: &StylizeArgs) -> Result<StylizeSummary> {
         }
     }
     let weights_bytes = std::fs::read(&a.weights).map_err(crate::fs::io_err(&a.weights))?;
-    let gpu = Gpu::with_options(&GpuOptions::from_env(a.adapter.clone())?)?;
+    let gpu = super::open_gpu(&a.adapter)?;
     let net = crate::weights::load_style_network(&gpu, &a.weights)?;
     let partial = open_partial(a, &manifest(a, &weights_bytes))?;
     for f in COPIED.iter().filter(|f| a.data.join(f).is_file()) {

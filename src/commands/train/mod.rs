@@ -10,7 +10,7 @@ use clap::{Args, Parser, ValueEnum};
 use crate::data::dataset::PairSet;
 use crate::error::{Error, Result};
 use crate::eval::ModelReport;
-use crate::gpu::{Gpu, GpuOptions};
+use crate::gpu::Gpu;
 use crate::report;
 use crate::train::{self, Progress, Schedule, TrainConfig};
 
@@ -250,7 +250,7 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
         Schedules::OneStage => vec![Schedule::OneStage],
     };
     check_options(o, &schedules)?;
-    let gpu = Gpu::with_options(&GpuOptions::from_env(o.adapter.clone())?)?;
+    let gpu = crate::commands::open_gpu(&o.adapter)?;
     progress.line(&format!("adapter: {}", gpu.describe()));
     let scenes = if o.data.is_empty() { vec![default_scene(o.height(), &progress)?] } else { o.data.clone() };
     let (mut reports, mut checkpoints, mut first_fits) = (Vec::new(), Vec::new(), Vec::new());
