@@ -169,6 +169,28 @@ fn pointwise_conv_forward_and_backward() {
     });
 }
 
+/// The forward tile fitted to the row: the narrowest of 4, 8, 12, 16 outputs a thread that
+/// needs no more threads a row than the widest whose window fits.
+#[test]
+fn depthwise_tiles_are_fitted_to_the_row() {
+    // (outputs a row, stride, kernel, tile)
+    for (ow, stride, k, want) in [
+        (6, 1, 5, 8),
+        (11, 1, 3, 12),
+        (22, 1, 3, 12),
+        (13, 1, 3, 16),
+        (43, 1, 3, 16),
+        (85, 2, 3, 16),
+        (3, 1, 3, 4),
+        (20, 1, 5, 12),
+        (11, 2, 5, 12),
+        // A 7×7 stride-3 window fits 8 outputs at most: an 11-output row takes two of 8.
+        (11, 3, 7, 8),
+    ] {
+        assert_eq!(conv_depthwise::row_fitted_tile(ow, stride, k), want, "ow {ow} stride {stride} k {k}");
+    }
+}
+
 #[test]
 fn conv_paths_are_chosen_by_shape() {
     let x = upload(&[0.0; 2 * 8 * 5 * 5], &[2, 8, 5, 5]);
@@ -189,21 +211,29 @@ fn conv_paths_are_chosen_by_shape() {
 #[test]
 fn forward_variants_agree_with_reference() {
     let mut rng = rng("conv_variants");
-    let x = rng.uniform_vec(2 * 9 * 13 * 14, -1.0, 1.0);
-    let xt = upload(&x, &[2, 9, 13, 14]);
-    // (7, 3): a window over 24 inputs, where the 8-wide tiles fall back to the direct kernel.
-    for &(k, stride) in &[(3usize, 1usize), (3, 2), (5, 1), (5, 2), (7, 3)] {
-        let cfg = Conv2dConfig { stride, padding: k / 2, groups: 9 };
-        let w = rng.uniform_vec(9 * k * k, -0.5, 0.5);
-        let wt = upload(&w, &[9, 1, k, k]);
-        let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
-        let want = reference::conv2d(&f64s(&x), &f64s(&w), None, &s);
-        use conv_depthwise::DepthwiseForwardKernel;
-        for v in DepthwiseForwardKernel::ALL {
-            let y = conv_depthwise::forward(&xt, &wt, None, &s, v).unwrap();
-            assert_close(&format!("depthwise {v:?} k={k} s={stride}"), &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
+    // Rows of 14, 11 and 22 inputs: at stride 1 the row-fitted tiles are 16, 12 and two of
+    // 12; at stride 2 (7, 6 and 11 outputs) 8, 8 and 12.
+    for dims in [[2usize, 9, 13, 14], [3, 5, 6, 11], [2, 3, 5, 22]] {
+        let c = dims[1];
+        let x = rng.uniform_vec(dims.iter().product(), -1.0, 1.0);
+        let xt = upload(&x, &dims);
+        // (7, 3): a window over 24 inputs, where the 8-wide tiles fall back to the direct kernel.
+        for &(k, stride) in &[(3usize, 1usize), (3, 2), (5, 1), (5, 2), (7, 3)] {
+            let cfg = Conv2dConfig { stride, padding: k / 2, groups: c };
+            let w = rng.uniform_vec(c * k * k, -0.5, 0.5);
+            let wt = upload(&w, &[c, 1, k, k]);
+            let s = ConvShape::new(&xt, &wt, None, cfg).unwrap();
+            let want = reference::conv2d(&f64s(&x), &f64s(&w), None, &s);
+            use conv_depthwise::DepthwiseForwardKernel;
+            for v in DepthwiseForwardKernel::ALL {
+                let y = conv_depthwise::forward(&xt, &wt, None, &s, v).unwrap();
+                let label = format!("depthwise {v:?} {dims:?} k={k} s={stride}");
+                assert_close(&label, &y.to_vec().unwrap(), &want, 2e-6, 1e-5);
+            }
         }
     }
+    let x = rng.uniform_vec(2 * 9 * 13 * 14, -1.0, 1.0);
+    let xt = upload(&x, &[2, 9, 13, 14]);
     // Dense: (cout, k, stride, padding); the second fills more than one GEMM tile row, the
     // last has a row window over 16 inputs (the row-tiled kernel falls back to the tiled one).
     for &(cout, k, stride, padding) in &[(11usize, 3usize, 2usize, 1usize), (37, 5, 1, 2), (3, 3, 1, 0), (5, 7, 4, 3)] {

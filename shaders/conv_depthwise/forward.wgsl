@@ -96,9 +96,10 @@ override FLIP: bool = false;
 override TILES_PER_ROW: u32 = 1u;
 override OUT_H: u32 = 1u;
 override CHANNELS: u32 = 1u;
-// Outputs per thread in forward_tiled (4, 8 or 16): 8 and 16 load each kernel row's window
-// once for that many outputs. The window holds (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW
-// inputs (launcher-checked; the constant is in shaders/lib/texel_window.wgsl).
+// Outputs per thread in forward_tiled (4, 8, 12 or 16): the wider load each kernel row's
+// window once for that many outputs; 12 fits an 11-pixel row in one tile. The window holds
+// (FWD_TILE − 1)·stride + k ≤ MAX_FWD_WINDOW inputs (launcher-checked; the constant is in
+// shaders/lib/texel_window.wgsl).
 override FWD_TILE: u32 = 4u;
 const MAX_FWD_TAPS: u32 = 49u; // kernels up to 7×7 (launcher-checked)
 
@@ -170,10 +171,8 @@ fn row_taps(taps: ptr<function, array<f32, MAX_FWD_TAPS>>, ky: u32, win: ptr<fun
         let wv = (*taps)[tap];
         (*acc).q0 += wv * win4(win, 0u, kx);
         if (FWD_TILE >= 8u) { (*acc).q1 += wv * win4(win, 1u, kx); }
-        if (FWD_TILE == 16u) {
-            (*acc).q2 += wv * win4(win, 2u, kx);
-            (*acc).q3 += wv * win4(win, 3u, kx);
-        }
+        if (FWD_TILE >= 12u) { (*acc).q2 += wv * win4(win, 2u, kx); }
+        if (FWD_TILE == 16u) { (*acc).q3 += wv * win4(win, 3u, kx); }
     }
 }
 
@@ -187,10 +186,8 @@ fn tile_store(at: TileAt, acc: FwdAcc) {
     let y0 = at.row_index * p.ow + at.ox0;
     store_tile4(y0, at.ox0, acc.q0);
     if (FWD_TILE >= 8u) { store_tile4(y0 + 4u, at.ox0 + 4u, acc.q1); }
-    if (FWD_TILE == 16u) {
-        store_tile4(y0 + 8u, at.ox0 + 8u, acc.q2);
-        store_tile4(y0 + 12u, at.ox0 + 12u, acc.q3);
-    }
+    if (FWD_TILE >= 12u) { store_tile4(y0 + 8u, at.ox0 + 8u, acc.q2); }
+    if (FWD_TILE == 16u) { store_tile4(y0 + 12u, at.ox0 + 12u, acc.q3); }
 }
 
 @compute @workgroup_size(WG)

@@ -131,21 +131,28 @@ pub enum DepthwiseForwardKernel {
     /// a 3×3 stride-1 row's 16 outputs from 6 texels instead of twice 4 (strides 1 and 2 up
     /// to 5×5).
     Tiled16Texels,
+    /// The texel kernel with its outputs per thread fitted to the row ([`row_fitted_tile`]):
+    /// an 11-pixel row in one tile of 12 and a 6-pixel row in one of 8, where 16 would compute
+    /// 5 or 10 outputs only to discard them.
+    RowFitTexels,
 }
 
 impl DepthwiseForwardKernel {
     /// Every variant, simplest first (tests and benchmarks compare them all).
-    pub const ALL: [DepthwiseForwardKernel; 5] = [
+    pub const ALL: [DepthwiseForwardKernel; 6] = [
         DepthwiseForwardKernel::Direct,
         DepthwiseForwardKernel::Tiled,
         DepthwiseForwardKernel::Tiled8,
         DepthwiseForwardKernel::Tiled8Texels,
         DepthwiseForwardKernel::Tiled16Texels,
+        DepthwiseForwardKernel::RowFitTexels,
     ];
 
-    /// Outputs per thread of the tiled variants for a k-wide kernel at `stride`.
-    fn tile(self, stride: usize, k: usize) -> usize {
+    /// Outputs per thread of the tiled variants for a k-wide kernel at `stride` on output
+    /// rows `ow` wide.
+    fn tile(self, stride: usize, k: usize, ow: usize) -> usize {
         match self {
+            DepthwiseForwardKernel::RowFitTexels => row_fitted_tile(ow, stride, k),
             DepthwiseForwardKernel::Tiled16Texels if window_fits(16, stride, k) => 16,
             DepthwiseForwardKernel::Tiled8
             | DepthwiseForwardKernel::Tiled8Texels
@@ -155,13 +162,18 @@ impl DepthwiseForwardKernel {
     }
 
     fn texels(self) -> bool {
-        matches!(self, DepthwiseForwardKernel::Tiled8Texels | DepthwiseForwardKernel::Tiled16Texels)
+        matches!(
+            self,
+            DepthwiseForwardKernel::Tiled8Texels
+                | DepthwiseForwardKernel::Tiled16Texels
+                | DepthwiseForwardKernel::RowFitTexels
+        )
     }
 
     /// The default: texels where the device has them on, else `Tiled8`.
     pub fn default_for(gpu: &crate::Gpu) -> DepthwiseForwardKernel {
         if gpu.texels() {
-            DepthwiseForwardKernel::Tiled16Texels
+            DepthwiseForwardKernel::RowFitTexels
         } else {
             DepthwiseForwardKernel::Tiled8
         }
@@ -187,6 +199,19 @@ const MAX_FWD_TAPS: usize = 49;
 fn window_fits(tile: usize, stride: usize, k: usize) -> bool {
     (tile - 1) * stride + k <= MAX_FWD_WINDOW && k * k <= MAX_FWD_TAPS
 }
+
+/// `forward_tiled`'s outputs per thread for rows of `ow` outputs: the narrowest of 4, 8, 12
+/// and 16 that covers a row in as few threads as the widest whose window fits, so a thread
+/// computes no more outputs past the row's end than it must (a 6-pixel row: one tile of 8,
+/// not of 16; an 11-pixel row: one of 12; 22: two of 12; 43: three of 16).
+pub fn row_fitted_tile(ow: usize, stride: usize, k: usize) -> usize {
+    let fitting = || FWD_TILES.into_iter().filter(|&t| window_fits(t, stride, k));
+    let Some(widest) = fitting().last() else { return TILE };
+    fitting().find(|&t| ow.div_ceil(t) == ow.div_ceil(widest)).unwrap_or(widest)
+}
+
+/// The widths `forward_tiled` is specialised for (its FWD_TILE), narrowest first.
+const FWD_TILES: [usize; 4] = [4, 8, 12, 16];
 
 fn params(s: &ConvShape, has_bias: bool, accumulate: bool) -> Params {
     Params {
@@ -233,7 +258,7 @@ pub fn forward_act(
     let y = Tensor::uninit(x.gpu(), s.output_dims())?;
     let b: Binding = bias.unwrap_or(w).binding();
     let p = params(s, bias.is_some(), false);
-    let tile = variant.tile(s.cfg.stride, s.k);
+    let tile = variant.tile(s.cfg.stride, s.k, s.ow);
     let tiled = variant != DepthwiseForwardKernel::Direct && window_fits(tile, s.cfg.stride, s.k);
     let (spec, threads) = if tiled {
         (tiled_spec(x, w, variant.texels()), s.n * s.cin * s.oh * s.ow.div_ceil(tile))
@@ -288,9 +313,9 @@ pub fn backward_input(g: &Tensor, w: &Tensor, s: &ConvShape, into: Option<&Tenso
         let mut p = params(s, false, into.is_some());
         (p.h, p.w, p.oh, p.ow) = (s.oh as u32, s.ow as u32, s.h as u32, s.w as u32);
         p.pad = (s.k - 1 - s.cfg.padding) as u32;
-        // 16 outputs per thread through texel mirrors (as the forward's default), else 4.
+        // Tiles fitted to the row through texel mirrors (as the forward's default), else 4.
         let texels = g.gpu().texels();
-        let tile = if texels && window_fits(16, 1, s.k) { 16 } else { TILE };
+        let tile = if texels { row_fitted_tile(s.w, 1, s.k) } else { TILE };
         let threads = s.n * s.cin * s.h * s.w.div_ceil(tile);
         let mut specialised = tiled_overrides(s.k, 1, s.w, s.h, s.cin, true, tile);
         specialised.push(ov::WIN_SHIFT.set(window_shift(s.ow, p.pad as usize)));
