@@ -7,8 +7,9 @@ use criterion::{Criterion, Throughput};
 use relmobnet::ops::conv::{self, Conv2dConfig, ConvShape};
 use relmobnet::ops::conv::{dense as conv_dense, depthwise as conv_depthwise};
 use relmobnet::ops::elementwise::FusedActivation;
+use relmobnet::ops::matmul::nchw::{PlaneTile, PlanesGemm};
 use relmobnet::ops::matmul::GemmKernel;
-use relmobnet::ops::variants;
+use relmobnet::ops::{layout, variants};
 use relmobnet::Tensor;
 
 use crate::common::*;
@@ -144,6 +145,21 @@ pub fn bench_stem(c: &mut Criterion) {
     group.finish();
 }
 
+/// The texel planes GEMM (a forward in place, no bias) with its two thread tiles side by side.
+fn bench_plane_tiles(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, b: &ConvBench) {
+    let s = &b.s;
+    let wk = layout::transpose2d(&b.w.reshape([s.cout, s.cin]).unwrap()).unwrap();
+    let y = Tensor::zeros(gpu(), s.output_dims()).unwrap();
+    for tile in [PlaneTile::Wide, PlaneTile::Tall] {
+        let gemm = PlanesGemm { m: s.cout, k: s.cin, plane: s.h * s.w, images: s.n, act: FusedActivation::None, tile };
+        group.bench_function(format!("planes_texels_tile/{tile:?}").to_lowercase(), |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || gemm.run(&wk, &b.x, None, &y, false, GemmKernel::TiledTexels).unwrap())
+            })
+        });
+    }
+}
+
 pub fn bench_pointwise(c: &mut Criterion) {
     // (name, images, cin, cout, h, w): the 480×270 model's layers at 8 images, then the main
     // job's late stages (170×96: 6×11 and 3×6 planes) at its training step's 16 images.
@@ -159,6 +175,9 @@ pub fn bench_pointwise(c: &mut Criterion) {
     ] {
         let b = conv_bench([n, cin, h, w], cout, 1, 1, 1);
         let mut group = layer_group(c, &format!("conv_pointwise/{name}"), b.flops());
+        if h * w < conv::FOLD_BELOW_PIXELS && !(h * w).is_multiple_of(4) {
+            bench_plane_tiles(&mut group, &b);
+        }
         if h * w < conv::FOLD_BELOW_PIXELS {
             // Small planes: the images as columns of one product, by transposes or in place.
             for small in [conv::SmallPlanesKernel::Transposes, conv::SmallPlanesKernel::InPlace] {

@@ -7,7 +7,7 @@
 mod linear;
 
 use relmobnet::ops::elementwise::FusedActivation;
-use relmobnet::ops::matmul::nchw as matmul_nchw;
+use relmobnet::ops::matmul::nchw::{self as matmul_nchw, PlaneTile};
 use relmobnet::ops::matmul::{self, reference, Bias, Gemm, GemmKernel};
 use relmobnet::ops::reduce;
 use relmobnet::Tensor;
@@ -186,7 +186,7 @@ fn fused_activation_refuses_to_accumulate() {
     let e = g.with_activation(relu).run(&a, &a, Bias::None, &c, true, GemmKernel::Tiled).unwrap_err().to_string();
     assert!(e.contains("cannot accumulate"), "{e}");
     g.with_activation(relu).run(&a, &a, Bias::None, &c, false, GemmKernel::Tiled).unwrap();
-    let e = matmul_nchw::PlanesGemm { m: 4, k: 4, plane: 4, images: 1, act: relu }
+    let e = matmul_nchw::PlanesGemm { m: 4, k: 4, plane: 4, images: 1, act: relu, tile: PlaneTile::Auto }
         .run(&a, &a, None, &c, true, GemmKernel::Tiled)
         .unwrap_err()
         .to_string();
@@ -226,7 +226,8 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
     // C[img] = A_kmajorᵀ·B[img] (+ bias per row) (+ C) for B [images, K, plane] and
     // C [images, M, plane]: planes that are and are not multiples of 4 (column groups then
     // span two images), M not a multiple of 8 (partial thread rows) and columns that do not
-    // fill the last tile. Output poisoned with NaN where not accumulating.
+    // fill the last tile; the texel kernel with both thread tiles (8 × 16 and 16 × 8: M not a
+    // multiple of 16 either). Output poisoned with NaN where not accumulating.
     let mut rng = rng("gemm_planes");
     for &(m, k, plane, images) in &[
         (4usize, 1usize, 1usize, 1usize),
@@ -244,15 +245,20 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
         let bias = rng.uniform_vec(m, -1.0, 1.0);
         let start = rng.uniform_vec(images * m * plane, -1.0, 1.0);
         let (at, bt, biast) = (upload(&a, &[k, m]), upload(&b, &[images, k, plane]), upload(&bias, &[m]));
-        for (which, (with_bias, accumulate)) in
-            VEC4_LOADS.into_iter().flat_map(|w| [(false, false), (true, false), (false, true)].map(|c| (w, c)))
+        let kernels = [
+            (GemmKernel::TiledBuffers, PlaneTile::Auto),
+            (GemmKernel::TiledTexels, PlaneTile::Wide),
+            (GemmKernel::TiledTexels, PlaneTile::Tall),
+        ];
+        for ((which, tile), (with_bias, accumulate)) in
+            kernels.into_iter().flat_map(|w| [(false, false), (true, false), (false, true)].map(|c| (w, c)))
         {
             let c = if accumulate {
                 upload(&start, &[images, m, plane])
             } else {
                 Tensor::full(gpu(), [images, m, plane], f32::NAN).unwrap()
             };
-            matmul_nchw::PlanesGemm { m, k, plane, images, act: FusedActivation::None }
+            matmul_nchw::PlanesGemm { m, k, plane, images, act: FusedActivation::None, tile }
                 .run(&at, &bt, with_bias.then_some(&biast), &c, accumulate, which)
                 .unwrap();
             let mut want = Vec::with_capacity(images * m * plane);
@@ -273,22 +279,23 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
                 }
             }
             let label = format!(
-                "gemm_planes {which:?} m={m} k={k} plane={plane} images={images} bias={with_bias} acc={accumulate}"
+                "gemm_planes {which:?} {tile:?} m={m} k={k} plane={plane} images={images} bias={with_bias} acc={accumulate}"
             );
             assert_close(&label, &c.to_vec().unwrap(), &want, 2e-6, 1e-4);
         }
     }
     // M must be a multiple of 4 (vec4 loads of A): a clear error, not a wrong result.
-    let e = matmul_nchw::PlanesGemm { m: 3, k: 2, plane: 4, images: 1, act: FusedActivation::None }
-        .run(
-            &upload(&[0.0; 6], &[2, 3]),
-            &upload(&[0.0; 4], &[1, 2, 2]),
-            None,
-            &upload(&[0.0; 12], &[1, 3, 4]),
-            false,
-            GemmKernel::Tiled,
-        )
-        .unwrap_err();
+    let e =
+        matmul_nchw::PlanesGemm { m: 3, k: 2, plane: 4, images: 1, act: FusedActivation::None, tile: PlaneTile::Auto }
+            .run(
+                &upload(&[0.0; 6], &[2, 3]),
+                &upload(&[0.0; 4], &[1, 2, 2]),
+                None,
+                &upload(&[0.0; 12], &[1, 3, 4]),
+                false,
+                GemmKernel::Tiled,
+            )
+            .unwrap_err();
     assert!(e.to_string().contains("multiple of 4"), "{e}");
 }
 

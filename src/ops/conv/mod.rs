@@ -11,7 +11,7 @@ pub mod transpose;
 use crate::autograd::{record, Backward, GradSink};
 use crate::error::{Error, Result};
 use crate::ops::elementwise::{Activation, FusedActivation};
-use crate::ops::matmul::nchw;
+use crate::ops::matmul::nchw::{self, PlaneTile};
 use crate::ops::matmul::{Bias, Gemm, GemmKernel};
 use crate::ops::{layout, reduce};
 
@@ -93,7 +93,8 @@ fn pointwise_forward_kmajor(
     if folds(s) && which != GemmKernel::Naive {
         if small == SmallPlanesKernel::InPlace && s.cout.is_multiple_of(4) {
             let y = Tensor::uninit(x.gpu(), s.output_dims())?;
-            nchw::PlanesGemm { m: s.cout, k: s.cin, plane: hw, images: s.n, act }.run(wt, x, bias, &y, false, which)?;
+            nchw::PlanesGemm { m: s.cout, k: s.cin, plane: hw, images: s.n, act, tile: PlaneTile::Auto }
+                .run(wt, x, bias, &y, false, which)?;
             return Ok(y);
         }
         let xf = layout::swap01(x, s.n, s.cin, hw, &[s.cin, s.n * hw])?;
@@ -147,14 +148,15 @@ pub fn pointwise_backward_input_with(
     if folds(s) && small == SmallPlanesKernel::InPlace && s.cin.is_multiple_of(4) {
         let wk = w.reshape([s.cout, s.cin])?;
         return write_or_accumulate(into, g.gpu(), [s.n, s.cin, s.h, s.w], Fresh::Uninit, |dx, accumulate| {
-            nchw::PlanesGemm { m: s.cin, k: s.cout, plane: hw, images: s.n, act: FusedActivation::None }.run(
-                &wk,
-                g,
-                None,
-                dx,
-                accumulate,
-                GemmKernel::Tiled,
-            )
+            nchw::PlanesGemm {
+                m: s.cin,
+                k: s.cout,
+                plane: hw,
+                images: s.n,
+                act: FusedActivation::None,
+                tile: PlaneTile::Auto,
+            }
+            .run(&wk, g, None, dx, accumulate, GemmKernel::Tiled)
         });
     }
     if folds(s) {
@@ -366,7 +368,7 @@ pub fn pointwise_kmajor_add_into(x: &Tensor, wt: &Tensor, bias: Option<&Tensor>,
     let hw = s.h * s.w;
     if folds(&s) {
         let none = FusedActivation::None;
-        nchw::PlanesGemm { m: s.cout, k: s.cin, plane: hw, images: s.n, act: none }.run(
+        nchw::PlanesGemm { m: s.cout, k: s.cin, plane: hw, images: s.n, act: none, tile: PlaneTile::Auto }.run(
             wt,
             x,
             bias,

@@ -20,6 +20,7 @@ pub static FAMILY: ShaderFamily = crate::shader_family!(
         include_str!("../../../shaders/matmul/tiled.wgsl"),
         include_str!("../../../shaders/matmul/nt_dot.wgsl"),
         include_str!("../../../shaders/matmul/planes.wgsl"),
+        include_str!("../../../shaders/matmul/planes_tall.wgsl"),
         include_str!("../../../shaders/lib/activation.wgsl")
     ),
     Params,
@@ -66,6 +67,7 @@ pub const GEMM_PLANES: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes", &[R,
 pub const GEMM_TILED_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled_texels", &[T, T, R, RW]);
 pub const GEMM_NT_DOT_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_nt_dot_texels", &[T, T, R, RW]);
 pub const GEMM_PLANES_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes_texels", &[T, T, R, RW]);
+pub const GEMM_PLANES_TALL_TEXELS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_planes_tall_texels", &[T, T, R, RW]);
 
 /// Whether a vec4 kernel reads A and B through texel mirrors (`gpu::texels`): where the
 /// device has them on and both operands fit, unless `which` says otherwise.

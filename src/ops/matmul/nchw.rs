@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use crate::ops::elementwise::FusedActivation;
 use crate::ops::matmul::{
     ov, refuse_act_with_accumulate, tile_shape, tiled_groups, use_texels, vec4_spec, GemmKernel, Params, GEMM_NT_DOT,
-    GEMM_NT_DOT_TEXELS, GEMM_PLANES, GEMM_PLANES_TEXELS,
+    GEMM_NT_DOT_TEXELS, GEMM_PLANES, GEMM_PLANES_TALL_TEXELS, GEMM_PLANES_TEXELS,
 };
 use crate::tensor::{expect_shape, Tensor};
 
@@ -27,6 +27,47 @@ pub struct PlanesGemm {
     pub images: usize,
     /// Applied to every stored value (not with `accumulate`).
     pub act: FusedActivation,
+    /// The texel kernel's thread tile.
+    pub tile: PlaneTile,
+}
+
+/// The thread tile of the texel planes kernel: 8 rows × 16 pixels of one image, or 16 rows ×
+/// 8 pixels (`gemm_planes_tall_texels`), the same loads and FMAs a k step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PlaneTile {
+    /// Tall where 16-pixel tiles would compute at least a tenth more columns than 8-pixel
+    /// ones ([`tall_tiles_pay`]): the 3×6 and 6×11 planes of a 96×170 input.
+    #[default]
+    Auto,
+    /// 8 rows × 16 pixels (tests and benchmarks).
+    Wide,
+    /// 16 rows × 8 pixels (tests and benchmarks).
+    Tall,
+}
+
+impl PlaneTile {
+    /// Whether the tall tile runs on planes of `plane` pixels.
+    pub fn tall(self, plane: usize) -> bool {
+        match self {
+            PlaneTile::Auto => tall_tiles_pay(plane),
+            PlaneTile::Wide => false,
+            PlaneTile::Tall => true,
+        }
+    }
+}
+
+/// Whether 16-pixel column tiles compute at least 10 % more columns of a `plane`-pixel image
+/// than 8-pixel ones (18 pixels: 32 against 24; 66: 80 against 72; 135: 144 against 136, no).
+pub fn tall_tiles_pay(plane: usize) -> bool {
+    10 * 16 * plane.div_ceil(16) >= 11 * 8 * plane.div_ceil(8)
+}
+
+/// The grid and the (cols, rows) workgroup shape of the tall tile (16 rows a thread row):
+/// `tile_shape` on m counted in pairs of 8-row groups.
+pub(crate) fn tall_grid(m: usize, col_tiles: usize, cols: usize) -> Result<((u32, u32, u32), (usize, usize))> {
+    let m16 = m.div_ceil(16) * 8;
+    let shape = tile_shape(m16, col_tiles);
+    Ok((planes_grid(m16, col_tiles, shape, cols)?, shape))
 }
 
 impl PlanesGemm {
@@ -40,7 +81,7 @@ impl PlanesGemm {
         accumulate: bool,
         which: GemmKernel,
     ) -> Result<()> {
-        let PlanesGemm { m, k, plane, images, act } = *self;
+        let PlanesGemm { m, k, plane, images, act, tile } = *self;
         refuse_act_with_accumulate("gemm_planes", act, accumulate)?;
         let aligned = |t: &Tensor| t.buffer().1.is_multiple_of(16);
         if !m.is_multiple_of(4) || !aligned(a_kmajor) {
@@ -88,6 +129,12 @@ impl PlanesGemm {
         // The texel kernel's column tiles of 16 pixels stay inside one image (gemm_planes_texels);
         // the buffer kernel's run on across images.
         let texels = use_texels(a_kmajor, b, which);
+        if texels && tile.tall(plane) {
+            let (groups, (tc, tr)) = tall_grid(m, images * plane.div_ceil(8), cols)?;
+            let overrides =
+                [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane), ov::ACT.set(act as usize)];
+            return gpu.dispatch(&GEMM_PLANES_TALL_TEXELS, &overrides, &params, &bindings, groups);
+        }
         let col_tiles = if texels { images * plane.div_ceil(16) } else { cols.div_ceil(16) };
         let (tc, tr) = tile_shape(m, col_tiles);
         let groups = planes_grid(m, col_tiles, (tc, tr), cols)?;
