@@ -4,7 +4,7 @@
 // against 80. A k step loads as many texels as the wide tile's (4 of A for 16 rows, 3 of B
 // for 8 pixels and their shift) for as many FMAs (16 × 8), so the work a thread does per
 // stored value falls with the unused columns. Each output is the same k-ordered sum of fmas
-// as in gemm_planes_texels (the same bits); only the statistics' partials group differently.
+// as in gemm_planes_texels (the same bits). No statistics twin: see src/ops/matmul/stats.rs.
 struct TallTile {
     c0_0: vec4<f32>,
     c0_1: vec4<f32>,
@@ -156,30 +156,6 @@ fn tall_store(at: TallAt, t: ptr<function, TallTile>) {
     plane_store_run(at.row0 + 15u, base, count, (*t).c15_0, (*t).c15_1, z, z);
 }
 
-// The tile's 16 rows of statistics at thread column q (its 8 pixels below the plane's end).
-fn tall_stats(at: TallAt, t: ptr<function, TallTile>) {
-    let parts = at.images * at.tiles;
-    let end = min(PLANE, at.p0 + 8u);
-    let z = vec4<f32>(0.0);
-    let o = at.tile + at.row0 * parts;
-    if (at.row0 + 0u < p.m) { stats_out[o + 0u * parts] = row_stats(at.p0, end, (*t).c0_0, (*t).c0_1, z, z); }
-    if (at.row0 + 1u < p.m) { stats_out[o + 1u * parts] = row_stats(at.p0, end, (*t).c1_0, (*t).c1_1, z, z); }
-    if (at.row0 + 2u < p.m) { stats_out[o + 2u * parts] = row_stats(at.p0, end, (*t).c2_0, (*t).c2_1, z, z); }
-    if (at.row0 + 3u < p.m) { stats_out[o + 3u * parts] = row_stats(at.p0, end, (*t).c3_0, (*t).c3_1, z, z); }
-    if (at.row0 + 4u < p.m) { stats_out[o + 4u * parts] = row_stats(at.p0, end, (*t).c4_0, (*t).c4_1, z, z); }
-    if (at.row0 + 5u < p.m) { stats_out[o + 5u * parts] = row_stats(at.p0, end, (*t).c5_0, (*t).c5_1, z, z); }
-    if (at.row0 + 6u < p.m) { stats_out[o + 6u * parts] = row_stats(at.p0, end, (*t).c6_0, (*t).c6_1, z, z); }
-    if (at.row0 + 7u < p.m) { stats_out[o + 7u * parts] = row_stats(at.p0, end, (*t).c7_0, (*t).c7_1, z, z); }
-    if (at.row0 + 8u < p.m) { stats_out[o + 8u * parts] = row_stats(at.p0, end, (*t).c8_0, (*t).c8_1, z, z); }
-    if (at.row0 + 9u < p.m) { stats_out[o + 9u * parts] = row_stats(at.p0, end, (*t).c9_0, (*t).c9_1, z, z); }
-    if (at.row0 + 10u < p.m) { stats_out[o + 10u * parts] = row_stats(at.p0, end, (*t).c10_0, (*t).c10_1, z, z); }
-    if (at.row0 + 11u < p.m) { stats_out[o + 11u * parts] = row_stats(at.p0, end, (*t).c11_0, (*t).c11_1, z, z); }
-    if (at.row0 + 12u < p.m) { stats_out[o + 12u * parts] = row_stats(at.p0, end, (*t).c12_0, (*t).c12_1, z, z); }
-    if (at.row0 + 13u < p.m) { stats_out[o + 13u * parts] = row_stats(at.p0, end, (*t).c13_0, (*t).c13_1, z, z); }
-    if (at.row0 + 14u < p.m) { stats_out[o + 14u * parts] = row_stats(at.p0, end, (*t).c14_0, (*t).c14_1, z, z); }
-    if (at.row0 + 15u < p.m) { stats_out[o + 15u * parts] = row_stats(at.p0, end, (*t).c15_0, (*t).c15_1, z, z); }
-}
-
 @compute @workgroup_size(TILED_COLS, TILED_ROWS)
 fn gemm_planes_tall_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let at = tall_at(wid, lid);
@@ -189,14 +165,3 @@ fn gemm_planes_tall_texels(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local
     tall_store(at, &t);
 }
 
-// gemm_planes_tall_texels and the statistics (see gemm_tiled_texels_stats): thread column
-// q = the column tile, P = images · ⌈PLANE/8⌉.
-@compute @workgroup_size(TILED_COLS, TILED_ROWS)
-fn gemm_planes_tall_texels_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let at = tall_at(wid, lid);
-    var t: TallTile;
-    tall_products(at, &t);
-    if (at.tile >= at.images * at.tiles) { return; }
-    tall_store(at, &t);
-    tall_stats(at, &t);
-}

@@ -88,7 +88,6 @@ pub static KERNELS: &[KernelSpec] = &[
     matmul::GEMM_PLANES_TALL_TEXELS,
     matmul::stats::GEMM_TILED_TEXELS_STATS,
     matmul::stats::GEMM_PLANES_TEXELS_STATS,
-    matmul::stats::GEMM_PLANES_TALL_TEXELS_STATS,
     matmul::GEMM_NT_DOT_TEXELS,
     norm::FORWARD,
     norm::BACKWARD,

@@ -1,14 +1,16 @@
 //! A pointwise convolution whose GEMM also writes the batch-norm statistics of its output:
 //! per output channel, (count, mean, M2) of the values each thread stored, so the
 //! training-mode batch norm after it merges those (`batchnorm::stats_merge`) instead of
-//! reading the activations once more. Kernels: shaders/matmul/'s `gemm_tiled_texels_stats`,
-//! `gemm_planes_texels_stats` and `gemm_planes_tall_texels_stats`, the texel GEMMs with the
-//! statistics in their epilogue.
+//! reading the activations once more. Kernels: shaders/matmul/'s `gemm_tiled_texels_stats` and
+//! `gemm_planes_texels_stats`, the texel GEMMs with the statistics in their epilogue. (The
+//! statistics keep the planes kernel's wide tile on every plane: the tall tile would group a
+//! channel's partial sums by 8 pixels instead of 16, a training run's rounding with them, for
+//! about 1 % of a 170×96 step.)
 
 use crate::error::{Error, Result};
 use crate::gpu::KernelSpec;
 use crate::ops::conv::shape::{ConvShape, FOLD_BELOW_PIXELS};
-use crate::ops::matmul::nchw::{planes_grid, tall_grid, tall_tiles_pay, PLANE_K2_FROM};
+use crate::ops::matmul::nchw::{planes_grid, PLANE_K2_FROM};
 use crate::ops::matmul::{ov, tile_shape, tiled_groups, Params, FAMILY};
 use crate::ops::{layout, R, RW, T};
 use crate::tensor::Tensor;
@@ -16,8 +18,6 @@ use crate::tensor::Tensor;
 pub const GEMM_TILED_TEXELS_STATS: KernelSpec = KernelSpec::new(&FAMILY, "gemm_tiled_texels_stats", &[T, T, R, RW, RW]);
 pub const GEMM_PLANES_TEXELS_STATS: KernelSpec =
     KernelSpec::new(&FAMILY, "gemm_planes_texels_stats", &[T, T, R, RW, RW]);
-pub const GEMM_PLANES_TALL_TEXELS_STATS: KernelSpec =
-    KernelSpec::new(&FAMILY, "gemm_planes_tall_texels_stats", &[T, T, R, RW, RW]);
 
 /// Partial statistics of a convolution's output, [channels, parts, 4]: for each channel,
 /// `parts` (count, mean, M2, −) of disjoint sets of its values that together cover them.
@@ -111,13 +111,6 @@ pub(crate) fn pointwise_forward(x: &Tensor, w: &Tensor, s: &ConvShape) -> Result
                 planes_grid(s.cout, cols.div_ceil(16), (tc, tr), cols)?,
                 cols.div_ceil(16),
             )
-        }
-        Route::PlanesTexels if tall_tiles_pay(hw) => {
-            let col_tiles = images * hw.div_ceil(8);
-            params.n = (images * hw) as u32;
-            let (groups, (tc, tr)) = tall_grid(s.cout, col_tiles, images * hw)?;
-            let overrides = vec![ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(hw)];
-            (&GEMM_PLANES_TALL_TEXELS_STATS, overrides, groups, col_tiles)
         }
         Route::PlanesTexels => {
             let col_tiles = images * hw.div_ceil(16);
