@@ -104,6 +104,11 @@ fn mlp_training_lowers_the_loss_tenfold_and_tracks_the_cpu_reference() {
     let (first, last) = (losses[0], *losses.last().unwrap());
     eprintln!("MLP loss: step 1 {first:.5}, step 100 {:.5}, step 300 {last:.6} on {}", losses[99], g.describe());
     assert!(last * 10.0 <= first, "loss fell from {first} to {last}: less than tenfold");
-    assert_close("final W1", &params[0].to_vec().unwrap(), &cpu.w1, 1e-2, 1e-2);
-    assert_close("final W2", &params[2].to_vec().unwrap(), &cpu.w2, 1e-2, 1e-2);
+    // The weights track the reference as a whole (relative L2 1e-2). Element by element the
+    // bound is 5·lr: Adam moves every parameter by up to lr a step whatever its gradient's
+    // size, so near the minimum, where a gradient is mostly rounding, f32 and f64 can step
+    // one element in opposite directions for a while (seen: 1.6·lr after 300 steps).
+    let per_element = 5.0 * config.lr as f64;
+    assert_close("final W1", &params[0].to_vec().unwrap(), &cpu.w1, 1e-2, per_element);
+    assert_close("final W2", &params[2].to_vec().unwrap(), &cpu.w2, 1e-2, per_element);
 }

@@ -206,7 +206,7 @@ fn window_fits(tile: usize, stride: usize, k: usize) -> bool {
 /// not of 16; an 11-pixel row: one of 12; 22: two of 12; 43: three of 16).
 pub fn row_fitted_tile(ow: usize, stride: usize, k: usize) -> usize {
     let fitting = || FWD_TILES.into_iter().filter(|&t| window_fits(t, stride, k));
-    let Some(widest) = fitting().last() else { return TILE };
+    let Some(widest) = fitting().next_back() else { return TILE };
     fitting().find(|&t| ow.div_ceil(t) == ow.div_ceil(widest)).unwrap_or(widest)
 }
 

@@ -62,12 +62,18 @@ pub fn tall_tiles_pay(plane: usize) -> bool {
     10 * 16 * plane.div_ceil(16) >= 11 * 8 * plane.div_ceil(8)
 }
 
-/// The grid and the (cols, rows) workgroup shape of the tall tile (16 rows a thread row):
-/// `tile_shape` on m counted in pairs of 8-row groups.
-pub(crate) fn tall_grid(m: usize, col_tiles: usize, cols: usize) -> Result<((u32, u32, u32), (usize, usize))> {
+/// A dispatch's workgroup grid and its (cols, rows) workgroup shape.
+struct GridShape {
+    groups: (u32, u32, u32),
+    shape: (usize, usize),
+}
+
+/// The grid and workgroup shape of the tall tile (16 rows a thread row): `tile_shape` on m
+/// counted in pairs of 8-row groups.
+fn tall_grid(m: usize, col_tiles: usize, cols: usize) -> Result<GridShape> {
     let m16 = m.div_ceil(16) * 8;
     let shape = tile_shape(m16, col_tiles);
-    Ok((planes_grid(m16, col_tiles, shape, cols)?, shape))
+    Ok(GridShape { groups: planes_grid(m16, col_tiles, shape, cols)?, shape })
 }
 
 impl PlanesGemm {
@@ -130,7 +136,7 @@ impl PlanesGemm {
         // the buffer kernel's run on across images.
         let texels = use_texels(a_kmajor, b, which);
         if texels && tile.tall(plane) {
-            let (groups, (tc, tr)) = tall_grid(m, images * plane.div_ceil(8), cols)?;
+            let GridShape { groups, shape: (tc, tr) } = tall_grid(m, images * plane.div_ceil(8), cols)?;
             let overrides =
                 [ov::TILED_COLS.set(tc), ov::TILED_ROWS.set(tr), ov::PLANE.set(plane), ov::ACT.set(act as usize)];
             return gpu.dispatch(&GEMM_PLANES_TALL_TEXELS, &overrides, &params, &bindings, groups);
