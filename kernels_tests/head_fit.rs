@@ -361,3 +361,42 @@ fn kept_folds_of_two_devices_do_not_mix() {
         assert!(image_features(&gpus[i], &models[i], &set, 4).unwrap() == plain[i], "device {i} got another's folds");
     }
 }
+
+/// The frozen-backbone schedule takes no step: no step or epoch recorded, the checkpoint's
+/// backbone parameters the starting model's bit for bit, its heads fitted: a lower loss on the
+/// training pairs than the run's starting heads (at the label means) on the same backbone and
+/// (recalibrated) statistics. Without a final fit the schedule is refused before any work.
+#[test]
+fn the_frozen_schedule_fits_heads_on_the_untouched_backbone() {
+    let mut cfg = tiny_config("frozen", Schedule::FrozenBackbone, 1, 1);
+    cfg.departures = Departures {
+        head_fit: HeadFitPlan::After,
+        head_fit_config: HeadFitConfig { pairs: Some(12), steps: 150, batch: 4, lr: 1e-2 },
+        ..Departures::default()
+    };
+    let dir = run_dir(&cfg.name);
+    let outcome = train::train(gpu(), &cfg, &dir, false, &mut Progress::new(true)).unwrap();
+    assert!(outcome.steps.is_empty(), "{} steps taken", outcome.steps.len());
+    assert!(outcome.history.is_empty(), "{} epochs recorded", outcome.history.len());
+    let mut fitted = RelMobNet::new(gpu(), 0).unwrap();
+    weights::load(gpu(), &mut fitted, &outcome.final_checkpoint, LoadScope::Full).unwrap();
+    let mut start = RelMobNet::new(gpu(), cfg.seed).unwrap();
+    assert_eq!(values(&mut start, "features."), values(&mut fitted, "features."), "the backbone moved");
+    let set = PairSet::load(&open_scenes(&[tiny_scene()]).unwrap(), Split::Train, 32, Some(12), cfg.seed).unwrap();
+    let (t, q, _) = set.label_means(LabelSet::MetricTranslation);
+    start.start_heads_at(t, q).unwrap();
+    train::recalibrate_batch_norm(gpu(), &mut start, &set, cfg.recalibrate_pairs, cfg.micro_batch, cfg.seed).unwrap();
+    assert_eq!(values_of_buffers(&mut start), values_of_buffers(&mut fitted), "other batch-norm statistics");
+    assert_ne!(values(&mut start, "q_head."), values(&mut fitted, "q_head."), "the heads were not fitted");
+    let loss = |m: &RelMobNet| train::evaluate(gpu(), m, &set, LabelSet::MetricTranslation).unwrap().1;
+    let (start_loss, fitted_loss) = (loss(&start), loss(&fitted));
+    assert!(fitted_loss < start_loss, "training-pair loss {start_loss} at the start, {fitted_loss} fitted");
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let mut paper = tiny_config("frozen-paper", Schedule::FrozenBackbone, 1, 1);
+    paper.departures = Departures::default();
+    let dir = run_dir(&paper.name);
+    let err = train::train(gpu(), &paper, &dir, false, &mut Progress::new(true)).unwrap_err().to_string();
+    assert!(err.contains("frozen-backbone schedule"), "{err}");
+    assert!(!dir.exists(), "a refused run left {}", dir.display());
+}

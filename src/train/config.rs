@@ -13,6 +13,9 @@ pub enum Schedule {
     OneStage,
     /// Stage 1 (unit translations) for `stage1_epochs`, no stage 2.
     FirstStageOnly,
+    /// No fine-tuning: the heads fitted on the starting backbone's frozen features of the
+    /// metric labels with the final fit's settings (a linear probe; what fine-tuning must beat).
+    FrozenBackbone,
 }
 
 /// When the heads are fitted on frozen features ([`super::head_fit`]).
@@ -234,7 +237,12 @@ impl TrainConfig {
                 self.batch, self.micro_batch
             ));
         }
-        if self.stage1_epochs + self.stage2_epochs == 0
+        if self.schedule == Schedule::FrozenBackbone && !self.departures.head_fit.after() {
+            return bad("the frozen-backbone schedule fits the heads on the final features: it needs a head-fit plan \
+                 with a final fit (--head-fit both, after or first-and-last), not the paper's procedure"
+                .into());
+        }
+        if (self.schedule != Schedule::FrozenBackbone && self.stage1_epochs + self.stage2_epochs == 0)
             || (self.schedule == Schedule::TwoStage && (self.stage1_epochs == 0 || self.stage2_epochs == 0))
             || (self.schedule == Schedule::FirstStageOnly && self.stage1_epochs == 0)
         {

@@ -178,7 +178,8 @@ impl Run<'_> {
                 ));
             }
         }
-        if self.cfg.departures.head_fit.before(si) {
+        // A stage with no epochs leaves the backbone as it is: its heads are fitted once, at its end.
+        if self.cfg.departures.head_fit.before(si) && stage.epochs > 0 {
             self.fit_heads(stage, FitHeads::Both, false, progress)?;
             if si == 0 {
                 self.evaluate_first_fit(stage, progress)?;
@@ -391,7 +392,9 @@ impl Run<'_> {
     fn finish_stage(&mut self, si: usize, stage: &Stage, progress: &Progress) -> Result<Vec<PairResult>> {
         self.recalibrate(stage, progress)?;
         let last = si + 1 == self.cfg.stages().len();
-        if let (true, Some(alpha)) = (last, self.cfg.departures.wise) {
+        // WiSE-FT interpolates toward the start: nothing to do where no step was taken.
+        let fine_tuned = stage.epochs > 0 || si > 0;
+        if let (true, true, Some(alpha)) = (last, fine_tuned, self.cfg.departures.wise) {
             let mut start = wise::starting_model(self.gpu, &self.cfg)?;
             let moved = wise::interpolate_backbone(&mut self.trainer.model, &mut start, alpha)?;
             self.stats_fresh = false;

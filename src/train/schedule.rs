@@ -12,6 +12,8 @@ pub enum StageId {
     First,
     Second,
     Only,
+    /// The frozen-backbone schedule's one stage: no epochs, the heads fitted at its end.
+    Frozen,
 }
 
 impl StageId {
@@ -20,6 +22,7 @@ impl StageId {
             StageId::First => "1",
             StageId::Second => "2",
             StageId::Only => "one",
+            StageId::Frozen => "frozen",
         }
     }
 }
@@ -60,6 +63,9 @@ impl TrainConfig {
                 labels: LabelSet::MetricTranslation,
                 epochs: self.stage1_epochs + self.stage2_epochs,
             }],
+            Schedule::FrozenBackbone => {
+                vec![Stage { id: StageId::Frozen, labels: LabelSet::MetricTranslation, epochs: 0 }]
+            }
         }
     }
 }

@@ -44,6 +44,30 @@ pub enum Schedules {
     Both,
     TwoStage,
     OneStage,
+    /// No fine-tuning: heads fitted on the starting backbone's frozen features with the final
+    /// fit's settings (the comparison a fine-tuned model must beat).
+    Frozen,
+}
+
+impl Schedules {
+    /// The schedules a `--schedules` list names, in its order, each once.
+    pub fn expand(list: &[Schedules]) -> Vec<Schedule> {
+        let mut out = Vec::new();
+        for s in list {
+            let named: &[Schedule] = match s {
+                Schedules::Both => &[Schedule::TwoStage, Schedule::OneStage],
+                Schedules::TwoStage => &[Schedule::TwoStage],
+                Schedules::OneStage => &[Schedule::OneStage],
+                Schedules::Frozen => &[Schedule::FrozenBackbone],
+            };
+            for &schedule in named {
+                if !out.contains(&schedule) {
+                    out.push(schedule);
+                }
+            }
+        }
+        out
+    }
 }
 
 /// Training options shared by `relmobnet train` and the train_cambridge example.
@@ -131,9 +155,9 @@ pub struct TrainOptions {
 pub struct ExperimentArgs {
     #[command(flatten)]
     pub train: TrainOptions,
-    /// Which schedules to train.
-    #[arg(long, value_enum, default_value_t = Schedules::Both)]
-    pub schedules: Schedules,
+    /// Which schedules to train, comma-separated (e.g. `two-stage,frozen`).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "both")]
+    pub schedules: Vec<Schedules>,
 }
 
 /// The default preset's training pairs: 1 + 1 epochs of this many pairs is
@@ -176,6 +200,7 @@ pub fn schedule_label(schedule: Schedule) -> &'static str {
         Schedule::TwoStage => "two-stage",
         Schedule::OneStage => "one-stage",
         Schedule::FirstStageOnly => "stage-1",
+        Schedule::FrozenBackbone => "frozen",
     }
 }
 
@@ -244,11 +269,7 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let start = Instant::now();
     let o = &args.train;
     let progress = Progress::new(false);
-    let schedules: Vec<Schedule> = match args.schedules {
-        Schedules::Both => vec![Schedule::TwoStage, Schedule::OneStage],
-        Schedules::TwoStage => vec![Schedule::TwoStage],
-        Schedules::OneStage => vec![Schedule::OneStage],
-    };
+    let schedules = Schedules::expand(&args.schedules);
     check_options(o, &schedules)?;
     let gpu = crate::commands::open_gpu(&o.adapter)?;
     progress.line(&format!("adapter: {}", gpu.describe()));
@@ -267,6 +288,13 @@ pub fn experiment(args: &ExperimentArgs) -> Result<Vec<ModelReport>> {
     let out = o.runs.join(format!("{}-report", o.base_name(&scenes)));
     // The recipe heads the table: a reader must know which departures from the paper made it.
     let mut heading = format!("Fine-tuning departures from the paper's procedure: {}.", cfg.departures.describe());
+    if schedules.contains(&Schedule::FrozenBackbone) {
+        heading.push_str(&format!(
+            "\n\nThe frozen row is not fine-tuned: its heads are fitted on the starting backbone's frozen features \
+             ({}), under batch-norm statistics recalibrated as the others'.",
+            cfg.departures.final_fit_config().describe()
+        ));
+    }
     for (label, s) in &first_fits {
         // What the fine-tuning has to beat: heads alone on the starting backbone's features.
         heading.push_str(&format!(
@@ -409,4 +437,21 @@ fn train_schedule(
 /// The working directory, where the shipped backbone is looked for first.
 fn working_dir() -> Option<PathBuf> {
     std::env::current_dir().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `--schedules` list names each schedule once, in the order first named.
+    #[test]
+    fn a_schedule_list_expands_in_order_without_repeats() {
+        let list = [Schedules::Frozen, Schedules::Both, Schedules::TwoStage];
+        let want = vec![Schedule::FrozenBackbone, Schedule::TwoStage, Schedule::OneStage];
+        assert_eq!(Schedules::expand(&list), want);
+        let parsed = ExperimentArgs::try_parse_from(["train_cambridge", "--schedules", "two-stage,frozen"]).unwrap();
+        assert_eq!(Schedules::expand(&parsed.schedules), vec![Schedule::TwoStage, Schedule::FrozenBackbone]);
+        let default = ExperimentArgs::try_parse_from(["train_cambridge"]).unwrap();
+        assert_eq!(Schedules::expand(&default.schedules), vec![Schedule::TwoStage, Schedule::OneStage]);
+    }
 }
