@@ -2,6 +2,8 @@
 # Side by side with PyTorch on the same CPU: runs `relmobnet bench --json` and
 # tools/bench_pytorch.py --json alternately ROUNDS times per shape and prints the median
 # ratio ours ÷ PyTorch (pairs/s) against PyTorch's default NCHW and its best configuration.
+# Inference is compared with the batch norms folded into the convolutions once on both sides
+# (fixed weights); the per-round lines add ours folding per batch against PyTorch unfolded.
 # Run it on a quiet machine (any other load skews both sides).
 #   scripts/bench_compare.sh [ROUNDS] [PYTHON]      (PYTHON: one with torch, torchvision, safetensors)
 # Shapes: 270×480 batch 8 and 135×240 batch 32, as in docs/PERFORMANCE.md, and the main job's
@@ -49,10 +51,11 @@ for h, w, b in shapes:
     ours = [json.load(open(f"{out}/ours-{h}-{r}.json")) for r in range(1, rounds + 1)]
     torch = [json.load(open(f"{out}/torch-{h}-{r}.json")) for r in range(1, rounds + 1)]
     cells = []
-    for ok, tk in (("train_pairs_per_s", "train"), ("inference_pairs_per_s", "inference")):
+    # Inference on both sides with the batch norms folded once (weights fixed).
+    for ok, tk in (("train_pairs_per_s", "train"), ("inference_pairs_per_s", "inference_folded")):
         mine = [o[ok] for o in ours]
         nchw = [t[f"nchw_{tk}"] for t in torch]
-        best = [t[f"best_{tk}"] for t in torch]
+        best = [t[f"best_{tk.removesuffix('_folded')}"] for t in torch]
         ratio_nchw = statistics.median(m / n for m, n in zip(mine, nchw))
         ratio_best = statistics.median(m / n for m, n in zip(mine, best))
         cells += [f"{statistics.median(mine):.2f}", f"{statistics.median(nchw):.2f}", f"{ratio_nchw:.3f}",
@@ -60,8 +63,10 @@ for h, w, b in shapes:
     print(f"| {w}×{h} b{b} | " + " | ".join(cells) + " |")
     spread.append(f"{w}×{h} b{b} per-round ratios to NCHW: training "
                   + ", ".join(f"{o['train_pairs_per_s'] / t['nchw_train']:.3f}" for o, t in zip(ours, torch))
-                  + "; inference "
-                  + ", ".join(f"{o['inference_pairs_per_s'] / t['nchw_inference']:.3f}" for o, t in zip(ours, torch)))
+                  + "; inference (folded once) "
+                  + ", ".join(f"{o['inference_pairs_per_s'] / t['nchw_inference_folded']:.3f}" for o, t in zip(ours, torch))
+                  + "; inference folding per batch against PyTorch's unfolded "
+                  + ", ".join(f"{o['inference_refolding_pairs_per_s'] / t['nchw_inference']:.3f}" for o, t in zip(ours, torch)))
     rss = (statistics.median(o["process_peak_rss_mib"] for o in ours), statistics.median(t["peak_rss_mib"] for t in torch))
     memory.append(f"peak RSS at {w}×{h} b{b}: ours {rss[0]:.0f} MiB, PyTorch {rss[1]:.0f} MiB (its four configurations in one process)")
 print("\n" + "\n".join(spread))

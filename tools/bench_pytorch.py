@@ -6,7 +6,9 @@ on the CPU, for a side-by-side comparison (PyTorch optional for users).
 
 On the CPU: runs with 1 and 2 threads, NCHW and channels-last, and prints pairs/s for each
 (--json: one JSON object with every configuration and the best NCHW and best overall
-figures). With --device cuda: NCHW and channels-last on the GPU, synchronised around the
+figures). Inference is timed twice: the model as trained (`inference`) and with every batch
+norm folded into its convolution once (`inference_folded`, torch.fx's `fuse`), as a model
+whose weights no longer change is run (and as `relmobnet bench` times its own). With --device cuda: NCHW and channels-last on the GPU, synchronised around the
 timed steps.
 """
 
@@ -16,6 +18,7 @@ import resource
 import time
 
 import torch
+import torch.fx.experimental.optimization as fx_optimization
 
 from make_model_fixtures import RelMobNet, pose_loss
 
@@ -45,8 +48,17 @@ def bench(height, width, batch, steps, threads, channels_last, device="cpu"):
         with torch.no_grad():
             model(x1, x2)
 
+    folded = None
+
+    def infer_folded():
+        nonlocal folded
+        if folded is None:  # once: the weights do not change between inference batches
+            folded = fx_optimization.fuse(model.eval())
+        with torch.no_grad():
+            folded(x1, x2)
+
     out = {}
-    for name, fn in (("train", step), ("inference", infer)):
+    for name, fn in (("train", step), ("inference", infer), ("inference_folded", infer_folded)):
         fn()
         sync()
         start = time.perf_counter()
@@ -79,7 +91,8 @@ def main():
             threads_text = f"{threads} thread(s)" if a.device == "cpu" else "cuda"
             configs[name] = r
             if not a.json:
-                print(f"  {threads_text} {layout:<13} train {r['train']:.2f} pairs/s   inference {r['inference']:.2f} pairs/s")
+                print(f"  {threads_text} {layout:<13} train {r['train']:.2f} pairs/s   inference {r['inference']:.2f} pairs/s"
+                      f"   folded {r['inference_folded']:.2f} pairs/s")
     if a.json:
         best = lambda key, names: max(configs[n][key] for n in names)
         nchw = [n for n in configs if n.endswith("NCHW")]
@@ -88,7 +101,9 @@ def main():
             "cuda_device": torch.cuda.get_device_name(0) if a.device == "cuda" else None, "height": a.height, "width": a.width, "batch": a.batch,
             "configs": configs,
             "nchw_train": best("train", nchw), "nchw_inference": best("inference", nchw),
-            "best_train": best("train", configs), "best_inference": best("inference", configs),
+            "nchw_inference_folded": best("inference_folded", nchw),
+            "best_train": best("train", configs),
+            "best_inference": max(best("inference", configs), best("inference_folded", configs)),
             # Peak resident memory of the process over all four configurations (Linux: KiB).
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         }))

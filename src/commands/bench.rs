@@ -1,5 +1,6 @@
 //! `relmobnet bench`: a training step (both branches, loss, backward, Adam) and a batched
-//! inference timed after warm-up with the device synchronised, with the model's FLOP count,
+//! inference (its batch norms folded once, as for fixed weights; and folding per batch, named
+//! apart) timed after warm-up with the device synchronised, with the model's FLOP count,
 //! submits, passes and dispatches per step, allocations after warm-up and the pool's
 //! high-water mark.
 
@@ -90,12 +91,20 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         out.translation.to_vec()?;
         Ok(())
     };
-    infer(&trainer)?;
-    let start = Instant::now();
-    for _ in 0..args.steps {
+    // Inference with the weights fixed, as the evaluation passes and a deployed model run it:
+    // each batch norm folded into its convolution once (`nn::keep_folds`); and, named apart,
+    // folding again for every batch (what a caller outside such a scope pays).
+    let time_inference = |keep_folds: bool| -> Result<f64> {
+        let _folds = keep_folds.then(crate::nn::keep_folds);
         infer(&trainer)?;
-    }
-    let infer_s = start.elapsed().as_secs_f64() / args.steps as f64;
+        let start = Instant::now();
+        for _ in 0..args.steps {
+            infer(&trainer)?;
+        }
+        Ok(start.elapsed().as_secs_f64() / args.steps as f64)
+    };
+    let infer_s = time_inference(true)?;
+    let refold_s = time_inference(false)?;
     // Training ≈ 3× the forward arithmetic (forward, input and weight gradients).
     let fwd_flops = 2.0 * backbone_macs(h, w) * (2 * b) as f64;
     let figures = [
@@ -104,6 +113,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         ("train_gflops", 3.0 * fwd_flops / train_s / 1e9),
         ("inference_pairs_per_s", b as f64 / infer_s),
         ("inference_gflops", fwd_flops / infer_s / 1e9),
+        ("inference_refolding_pairs_per_s", b as f64 / refold_s),
         ("submits_per_step", (rec1.submits - rec0.submits) as f64 / n as f64),
         ("passes_per_step", (rec1.compute_passes - rec0.compute_passes) as f64 / n as f64),
         ("dispatches_per_step", (rec1.dispatches - rec0.dispatches) as f64 / n as f64),
@@ -121,6 +131,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         gpu.profile_kernels(true)?;
         step(&mut trainer)?;
         let train = gpu.profile_kernels(true)?;
+        let _folds = crate::nn::keep_folds();
+        infer(&trainer)?; // folds, outside the profile
+        gpu.profile_kernels(true)?;
         infer(&trainer)?;
         let inference = gpu.profile_kernels(false)?;
         vec![("training step", train), ("inference", inference)]
