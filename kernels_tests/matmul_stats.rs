@@ -40,9 +40,11 @@ fn batch_norm_from_gemm_statistics_matches_the_reference() {
         (2, 40, 36, 17, 30, 0.0, "matmul::gemm_planes_texels_stats"),
         (3, 9, 12, 7, 9, 300.0, "matmul::gemm_planes_texels_stats"),
         // 3×6 and 6×11 planes, where the plain GEMM takes the tall tile and the statistics
-        // keep the wide one (src/ops/matmul/stats.rs).
+        // keep the wide one (src/ops/matmul/stats.rs); odd and even depths (with an
+        // odd one, every other image's rows start half a texel off).
         (3, 12, 20, 3, 6, 0.0, "matmul::gemm_planes_texels_stats"),
         (2, 9, 36, 6, 11, 300.0, "matmul::gemm_planes_texels_stats"),
+        (2, 10, 36, 6, 11, 300.0, "matmul::gemm_planes_texels_stats"),
         (2, 12, 20, 32, 36, 300.0, "matmul::gemm_tiled_texels_stats"),
     ];
     for (n, cin, cout, h, w, offset, kernel) in cases {

@@ -50,6 +50,10 @@ LEVERS = {
     # The main job's recipe with its final fit on every training pair, 2 000 steps at 2e-3.
     "lpft-fast-wise0.5-final": FAST + ["--wise", "0.5", "--final-fit-pairs", "0", "--final-fit-steps", "2000",
                                        "--final-fit-lr", "2e-3"],
+    # The main job's recipe with stage 2's backbone at 0.3 of the heads' rate, and (alpha 0) the
+    # final fit on the untouched starting backbone: the frozen comparison, paired within the run.
+    "lpft-fast-wise0.5-final-s2bb0.3": FAST + ["--wise", "0,0.5", "--final-fit-pairs", "0", "--final-fit-steps",
+                                               "2000", "--final-fit-lr", "2e-3", "--stage2-backbone-lr-scale", "0.3"],
     # The same with every batch-norm recalibration over 200 pairs instead of 400 (a time lever).
     "lpft-fast-wise0.5-final-recal200": FAST + ["--wise", "0.5", "--final-fit-pairs", "0", "--final-fit-steps",
                                                 "2000", "--final-fit-lr", "2e-3", "--recalibrate-pairs", "200"],

@@ -232,7 +232,10 @@ fn gemm_planes_reads_and_writes_nchw_in_place() {
     for &(m, k, plane, images) in &[
         (4usize, 1usize, 1usize, 1usize),
         (12, 7, 18, 3),
+        (12, 8, 18, 3),
         (20, 33, 66, 5),
+        (20, 34, 66, 5),
+        (24, 6, 510, 2),
         (64, 9, 13, 7),
         (40, 16, 264, 2),
         (8, 5, 20, 3),
