@@ -1,14 +1,15 @@
 //! Inference benchmarks at the main job's shape (170×96): a feature pass as the training
 //! recipe runs it (`train::head_fit::image_features`: batches of 32 images through the
 //! backbone, pooled, read back), with each layer's batch norm folded every batch (a plain
-//! loop of evaluation-mode forwards) and once for the pass (`nn::keep_folds`).
+//! loop of evaluation-mode forwards) and once for the pass (`nn::keep_folds`); and, folds
+//! kept, with the late stages in NCHW against channel-major (`nn::LateStages`).
 //!
 //! `cargo bench --bench inference`
 
 use std::time::Duration;
 
 use criterion::{Criterion, Throughput};
-use relmobnet::nn::{keep_folds, Mode, RelMobNet};
+use relmobnet::nn::{keep_folds, LateStages, Mode, RelMobNet};
 use relmobnet::Tensor;
 
 mod common;
@@ -20,10 +21,10 @@ const HEIGHT: usize = 96;
 const WIDTH: usize = 170;
 
 /// The pass over `batches`, each read back as the recipe's does.
-fn feature_pass(model: &RelMobNet, batches: &[Tensor]) {
+fn feature_pass(model: &RelMobNet, batches: &[Tensor], late: LateStages) {
     let _g = relmobnet::autograd::no_grad();
     for x in batches {
-        let f = model.features.forward(x, Mode::Eval).unwrap();
+        let f = model.features.forward_with(x, Mode::Eval, late).unwrap();
         drop(relmobnet::ops::pool::adaptive_avg_pool2d(&f, 1, 1).unwrap().to_vec().unwrap());
     }
 }
@@ -37,16 +38,18 @@ fn bench_feature_pass(c: &mut Criterion) {
     group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(6));
     group.throughput(Throughput::Elements(IMAGES as u64));
     group.bench_function("fold_every_batch", |bench| {
-        bench.iter_custom(|iters| timed(iters, || feature_pass(&model, &batches)))
+        bench.iter_custom(|iters| timed(iters, || feature_pass(&model, &batches, LateStages::Auto)))
     });
-    group.bench_function("keep_folds", |bench| {
-        bench.iter_custom(|iters| {
-            timed(iters, || {
-                let _folds = keep_folds();
-                feature_pass(&model, &batches)
+    for (label, late) in [("keep_folds/late_nchw", LateStages::Nchw), ("keep_folds", LateStages::Auto)] {
+        group.bench_function(label, |bench| {
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    let _folds = keep_folds();
+                    feature_pass(&model, &batches, late)
+                })
             })
-        })
-    });
+        });
+    }
     group.finish();
 }
 

@@ -294,3 +294,32 @@ fn inference_adds_the_projection_into_the_skip_connection_in_place() {
         assert_eq!(y.to_vec().unwrap(), want);
     }
 }
+
+/// Inference of the late stages channel-major ([C, N, H, W], `nn::channel_major`) computes
+/// the NCHW path's features bit for bit: the fixture model (random weights and running
+/// statistics, so every folded batch norm is far from the identity) at the main job's 96×170
+/// (blocks 6–14 channel-major: 6×11 and 3×6 planes) with 4 images (N·H·W a multiple of 4:
+/// the vec4 GEMM) and 3 (the scalar-column path), and at 97×65 (from the 2×4… planes on).
+/// That the path ran is counted: one repeated depthwise fold per channel-major block.
+#[test]
+fn channel_major_late_stages_give_the_nchw_features_bit_for_bit() {
+    use relmobnet::nn::{backbone_shapes, fold_counts, LateStages};
+    let model = fixture_model();
+    let mut rng = rng("channel_major");
+    let _g = relmobnet::autograd::no_grad();
+    for (n, h, w) in [(4usize, 96usize, 170usize), (3, 96, 170), (2, 65, 97)] {
+        let x = upload(&rng.uniform_vec(n * 3 * h * w, -2.0, 2.0), &[n, 3, h, w]);
+        let made = || fold_counts().1;
+        let before = made();
+        let nchw = model.features.forward_with(&x, Mode::Eval, LateStages::Nchw).unwrap().to_vec().unwrap();
+        let nchw_folds = made() - before;
+        let before = made();
+        let auto = model.features.forward_with(&x, Mode::Eval, LateStages::Auto).unwrap().to_vec().unwrap();
+        let late_blocks = backbone_shapes(h, w).blocks.iter().skip_while(|b| (b.oh * b.ow) % 4 == 0).count();
+        assert!(late_blocks > 0, "{h}×{w} has no late stage to test");
+        assert_eq!(made() - before, nchw_folds + late_blocks as u64, "{n}×{h}×{w}: the channel-major path did not run");
+        assert_eq!(auto.len(), nchw.len());
+        let differ = auto.iter().zip(&nchw).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "{n}×{h}×{w}: {differ} of {} features differ", auto.len());
+    }
+}

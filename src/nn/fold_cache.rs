@@ -11,11 +11,14 @@ use std::marker::PhantomData;
 use crate::error::Result;
 use crate::tensor::Tensor;
 
-/// Which fold of a weight: plain (the convolution's own layout) or K-major (a pointwise one's).
+/// Which fold of a weight: plain (the convolution's own layout), K-major (a pointwise one's),
+/// or a depthwise one's with each channel repeated for this many images (channel-major
+/// inference, `channel_major.rs`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub(crate) enum FoldLayout {
     Plain,
     KMajor,
+    RepeatedPerImage(usize),
 }
 
 #[derive(Default)]

@@ -252,7 +252,7 @@ impl ConvBnAct {
 
     /// The batch norm folded into the pointwise weight, written K-major [Cin, Cout] (kept
     /// across calls inside `nn::keep_folds`).
-    fn fold_kmajor(&self) -> Result<(Tensor, Tensor)> {
+    pub(super) fn fold_kmajor(&self) -> Result<(Tensor, Tensor)> {
         let bn = &self.bn;
         let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
         folded(w, FoldLayout::KMajor, || {
@@ -262,7 +262,7 @@ impl ConvBnAct {
 
     /// The batch norm folded into the convolution's weight in its own layout (kept as
     /// [`ConvBnAct::fold_kmajor`]'s).
-    fn fold_plain(&self) -> Result<(Tensor, Tensor)> {
+    pub(super) fn fold_plain(&self) -> Result<(Tensor, Tensor)> {
         let bn = &self.bn;
         let (w, g, b) = (&self.conv.weight, &bn.weight, &bn.bias);
         folded(w, FoldLayout::Plain, || {

@@ -220,6 +220,18 @@ pub struct MobileNetV3Large {
     pub last: ConvBnAct,
 }
 
+/// How inference runs the stages whose planes are not whole texels (`forward_with`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LateStages {
+    /// Channel-major ([C, N, H, W], `channel_major.rs`) in evaluation mode without autograd
+    /// for more than one image, from the first block whose output plane is not a multiple of
+    /// 4 pixels; else NCHW.
+    #[default]
+    Auto,
+    /// NCHW throughout (the layout the channel-major path is tested against).
+    Nchw,
+}
+
 /// The smallest input side torchvision's model accepts (five stride-2 stages).
 pub const MIN_INPUT: usize = 32;
 
@@ -236,6 +248,11 @@ impl MobileNetV3Large {
 
     /// x [N, 3, H, W] → features [N, 960, H', W'].
     pub fn forward(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        self.forward_with(x, mode, LateStages::Auto)
+    }
+
+    /// [`MobileNetV3Large::forward`] with the late stages' layout chosen (tests, benchmarks).
+    pub fn forward_with(&self, x: &Tensor, mode: Mode, late: LateStages) -> Result<Tensor> {
         match x.dims() {
             [_, 3, h, w] if *h >= MIN_INPUT && *w >= MIN_INPUT => {}
             _ => {
@@ -245,11 +262,30 @@ impl MobileNetV3Large {
                 ))
             }
         }
+        let inference = mode == Mode::Eval && !crate::autograd::grad_enabled();
+        let from = match late {
+            LateStages::Auto if inference && x.dims()[0] > 1 => self.first_unaligned_block(x.dims()[2], x.dims()[3]),
+            _ => self.blocks.len(),
+        };
         let mut y = self.stem.forward(x, mode)?;
-        for b in &self.blocks {
+        for b in &self.blocks[..from] {
             y = b.forward_owned(y, mode)?;
         }
-        self.last.forward(&y, mode)
+        if from == self.blocks.len() {
+            return self.last.forward(&y, mode);
+        }
+        let mut y = super::channel_major::to_channel_major(&y)?;
+        for b in &self.blocks[from..] {
+            y = b.forward_channel_major(y)?;
+        }
+        super::channel_major::to_nchw(&self.last.forward_channel_major(&y)?)
+    }
+
+    /// The first block whose output plane is not a whole number of texels (6×11 at a 96×170
+    /// input; 17×30 at 270×480): from there on inference runs channel-major.
+    fn first_unaligned_block(&self, height: usize, width: usize) -> usize {
+        let shapes = backbone_shapes(height, width);
+        shapes.blocks.iter().position(|b| !(b.oh * b.ow).is_multiple_of(4)).unwrap_or(self.blocks.len())
     }
 
     /// Every BatchNorm layer, for recalibration and momentum changes.

@@ -1,6 +1,7 @@
 //! Layers built from ops, with named parameters and buffers in PyTorch's `state_dict`
 //! naming, so torchvision weights load as they are and PyTorch can load what we save.
 
+mod channel_major;
 mod fold_cache;
 mod layers;
 mod mobilenet;
@@ -12,8 +13,8 @@ pub use fold_cache::fold_counts;
 pub use fold_cache::{keep_folds, KeepFolds};
 pub use layers::{BatchNorm2d, Conv2d, ConvBnAct, Linear};
 pub use mobilenet::{
-    backbone_shapes, make_divisible, BackboneShapes, BlockConfig, BlockShape, InvertedResidual, MobileNetV3Large,
-    MOBILENET_V3_LARGE,
+    backbone_shapes, make_divisible, BackboneShapes, BlockConfig, BlockShape, InvertedResidual, LateStages,
+    MobileNetV3Large, MOBILENET_V3_LARGE,
 };
 pub use relmobnet::{PendingPose, PoseHead, RelMobNet, RelativePose, FEATURES};
 pub use transformer_net::{detect_layout, ChannelOrder, TransformerNet, Upsampling};
