@@ -12,8 +12,7 @@
 //! Evaluation mode without autograd only (`MobileNetV3Large::forward` decides).
 
 use super::fold_cache::{folded, FoldLayout};
-use super::layers::ConvBnAct;
-use super::mobilenet::{InvertedResidual, SqueezeExcite};
+use super::layers::{Conv2d, ConvBnAct};
 use crate::error::Result;
 use crate::ops::conv::{self, Conv2dConfig};
 use crate::ops::matmul::linear;
@@ -109,42 +108,18 @@ impl ConvBnAct {
     }
 }
 
-impl SqueezeExcite {
-    /// Squeeze-excite over a channel-major [C, N, H, W] tensor: each plane pooled, the two
-    /// layers on the [N, C] means (as in NCHW), each plane scaled by its image's factor.
-    fn forward_channel_major(&self, x: &Tensor) -> Result<Tensor> {
-        let &[c, n, _, _] = x.dims() else { unreachable!("a backbone activation is 4-D") };
-        let (b1, b2) = (self.fc1.bias.as_ref(), self.fc2.bias.as_ref());
-        let squeeze = self.fc1.weight.dims()[0];
-        let w1 = self.fc1.weight.reshape([squeeze, c])?;
-        let w2 = self.fc2.weight.reshape([c, squeeze])?;
-        let planes = as_planes(x)?;
-        let means = pool::adaptive_avg_pool2d(&planes, 1, 1)?.reshape([c, n])?;
-        let pooled = layout::transpose2d(&means)?;
-        let hidden = elementwise::relu(&linear::linear(&pooled, &w1, b1)?)?;
-        let scale = elementwise::hardsigmoid(&linear::linear(&hidden, &w2, b2)?)?;
-        let scale = layout::transpose2d(&scale)?.reshape([1, c * n])?;
-        squeeze_excite::scale_channels(&planes, &scale)?.reshape(x.shape().clone())
-    }
-}
-
-impl InvertedResidual {
-    /// The block over a channel-major [C, N, H, W] tensor (inference).
-    pub(super) fn forward_channel_major(&self, x: Tensor) -> Result<Tensor> {
-        let mut y = match &self.expand {
-            Some(e) => e.forward_channel_major(&x)?,
-            None => x.clone(),
-        };
-        y = self.depthwise.depthwise_channel_major(&y)?;
-        if let Some(se) = &self.se {
-            y = se.forward_channel_major(&y)?;
-        }
-        if !self.has_residual() {
-            return self.project.forward_channel_major(&y);
-        }
-        if x.is_sole_owner() && self.project.add_into_channel_major(&y, &x)? {
-            return Ok(x);
-        }
-        elementwise::add(&self.project.forward_channel_major(&y)?, &x)
-    }
+/// Squeeze-excite over a channel-major [C, N, H, W] tensor: each plane pooled, the two
+/// layers on the [N, C] means (as in NCHW), each plane scaled by its image's factor.
+pub(super) fn squeeze_excite(x: &Tensor, fc1: &Conv2d, fc2: &Conv2d) -> Result<Tensor> {
+    let &[c, n, _, _] = x.dims() else { unreachable!("a backbone activation is 4-D") };
+    let squeeze = fc1.weight.dims()[0];
+    let w1 = fc1.weight.reshape([squeeze, c])?;
+    let w2 = fc2.weight.reshape([c, squeeze])?;
+    let planes = as_planes(x)?;
+    let means = pool::adaptive_avg_pool2d(&planes, 1, 1)?.reshape([c, n])?;
+    let pooled = layout::transpose2d(&means)?;
+    let hidden = elementwise::relu(&linear::linear(&pooled, &w1, fc1.bias.as_ref())?)?;
+    let scale = elementwise::hardsigmoid(&linear::linear(&hidden, &w2, fc2.bias.as_ref())?)?;
+    let scale = layout::transpose2d(&scale)?.reshape([1, c * n])?;
+    squeeze_excite::scale_channels(&planes, &scale)?.reshape(x.shape().clone())
 }

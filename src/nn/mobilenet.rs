@@ -2,6 +2,7 @@
 //! (width 1.0, no dilation): the stem, fifteen inverted-residual blocks, and the 1×1 conv
 //! 160 → 960. Any input of at least 32×32 works; the aspect ratio is kept.
 
+use super::channel_major;
 use super::layers::ConvBnAct;
 use super::{join, Mode, Module, Slot};
 use crate::error::{Error, Result};
@@ -178,6 +179,25 @@ impl InvertedResidual {
     }
 
     /// Expansion, depthwise convolution and squeeze-excite: the projection's input.
+    /// The block over a channel-major [C, N, H, W] tensor (inference, `channel_major.rs`).
+    pub(super) fn forward_channel_major(&self, x: Tensor) -> Result<Tensor> {
+        let mut y = match &self.expand {
+            Some(e) => e.forward_channel_major(&x)?,
+            None => x.clone(),
+        };
+        y = self.depthwise.depthwise_channel_major(&y)?;
+        if let Some(se) = &self.se {
+            y = channel_major::squeeze_excite(&y, &se.fc1, &se.fc2)?;
+        }
+        if !self.has_residual() {
+            return self.project.forward_channel_major(&y);
+        }
+        if x.is_sole_owner() && self.project.add_into_channel_major(&y, &x)? {
+            return Ok(x);
+        }
+        elementwise::add(&self.project.forward_channel_major(&y)?, &x)
+    }
+
     fn forward_to_projection(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
         let mut y = match &self.expand {
             Some(e) => e.forward(x, mode)?,
@@ -274,11 +294,11 @@ impl MobileNetV3Large {
         if from == self.blocks.len() {
             return self.last.forward(&y, mode);
         }
-        let mut y = super::channel_major::to_channel_major(&y)?;
+        let mut y = channel_major::to_channel_major(&y)?;
         for b in &self.blocks[from..] {
             y = b.forward_channel_major(y)?;
         }
-        super::channel_major::to_nchw(&self.last.forward_channel_major(&y)?)
+        channel_major::to_nchw(&self.last.forward_channel_major(&y)?)
     }
 
     /// The first block whose output plane is not a whole number of texels (6×11 at a 96×170
