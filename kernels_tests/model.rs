@@ -299,7 +299,8 @@ fn inference_adds_the_projection_into_the_skip_connection_in_place() {
 /// the NCHW path's features bit for bit: the fixture model (random weights and running
 /// statistics, so every folded batch norm is far from the identity) at the main job's 96×170
 /// (blocks 6–14 channel-major: 6×11 and 3×6 planes) with 4 images (N·H·W a multiple of 4:
-/// the vec4 GEMM) and 3 (the scalar-column path), and at 97×65 (from the 2×4… planes on).
+/// the vec4 GEMM) and 3 (the scalar-column path), at 97×65 (from the 2×4… planes on), and at
+/// 35×33, channel-major from block 0 (17×18) on (a block without expansion, every SE block).
 /// That the path ran is counted: one repeated depthwise fold per channel-major block.
 #[test]
 fn channel_major_late_stages_give_the_nchw_features_bit_for_bit() {
@@ -307,7 +308,7 @@ fn channel_major_late_stages_give_the_nchw_features_bit_for_bit() {
     let model = fixture_model();
     let mut rng = rng("channel_major");
     let _g = relmobnet::autograd::no_grad();
-    for (n, h, w) in [(4usize, 96usize, 170usize), (3, 96, 170), (2, 65, 97)] {
+    for (n, h, w) in [(4usize, 96usize, 170usize), (3, 96, 170), (2, 65, 97), (2, 33, 35)] {
         let x = upload(&rng.uniform_vec(n * 3 * h * w, -2.0, 2.0), &[n, 3, h, w]);
         let made = || fold_counts().1;
         let before = made();
