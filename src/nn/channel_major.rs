@@ -2,7 +2,7 @@
 //!
 //! In NCHW a pointwise convolution over N images of a 3×6 or 6×11 plane is N short products
 //! side by side, whose rows start anywhere in a texel (18 and 66 pixels are not multiples of
-//! 4): the planes GEMM shifts every k step's loads and leaves a third (3×6) or a tenth (6×11)
+//! 4): the planes GEMM shifts every k step's loads and leaves a quarter (3×6) or a tenth (6×11)
 //! of its column tiles empty. Channel-major, the same convolution is one product over N·H·W
 //! contiguous columns, `[Cout, Cin] · [Cin, N·H·W]`, with full tiles and aligned loads. The
 //! depthwise convolution sees [1, C·N, H, W] (one plane per image and channel, as in NCHW)
