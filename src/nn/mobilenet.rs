@@ -178,7 +178,6 @@ impl InvertedResidual {
         elementwise::add(&y, &x)
     }
 
-    /// Expansion, depthwise convolution and squeeze-excite: the projection's input.
     /// The block over a channel-major [C, N, H, W] tensor (inference, `channel_major.rs`).
     pub(super) fn forward_channel_major(&self, x: Tensor) -> Result<Tensor> {
         let mut y = match &self.expand {
@@ -198,6 +197,7 @@ impl InvertedResidual {
         elementwise::add(&self.project.forward_channel_major(&y)?, &x)
     }
 
+    /// Expansion, depthwise convolution and squeeze-excite: the projection's input.
     fn forward_to_projection(&self, x: &Tensor, mode: Mode) -> Result<Tensor> {
         let mut y = match &self.expand {
             Some(e) => e.forward(x, mode)?,
