@@ -57,6 +57,14 @@ LEVERS = {
     # The same with every batch-norm recalibration over 200 pairs instead of 400 (a time lever).
     "lpft-fast-wise0.5-final-recal200": FAST + ["--wise", "0.5", "--final-fit-pairs", "0", "--final-fit-steps",
                                                 "2000", "--final-fit-lr", "2e-3", "--recalibrate-pairs", "200"],
+    # The main job's recipe on the engine's shipped backbone (the one the engine fine-tunes), with
+    # the frozen comparison (alpha 0) from the same run; then the same with the fitted rotation
+    # head kept fixed through the fine-tuning.
+    "ship-final": FAST + ["--init", "weights/relmobnet_backbone.safetensors", "--wise", "0,0.5",
+                          "--final-fit-pairs", "0", "--final-fit-steps", "2000", "--final-fit-lr", "2e-3"],
+    "ship-final-qfix": FAST + ["--init", "weights/relmobnet_backbone.safetensors", "--wise", "0,0.5",
+                               "--final-fit-pairs", "0", "--final-fit-steps", "2000", "--final-fit-lr", "2e-3",
+                               "--fixed-rotation-head"],
     # One fine-tuning, four final fits: alpha 1 is lpft-fast itself.
     "lpft-fast-wise": FAST + ["--wise", "0.3,0.5,0.7,1"],
     "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],

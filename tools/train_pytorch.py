@@ -14,7 +14,8 @@ The fine-tuning levers of docs/TRAINING.md (each off by default, which is the pa
 procedure): heads fitted on frozen features before each stage and at the end (--head-fit,
 tools/head_fit.py), the translation head refitted to the metric labels at the stage switch
 instead of rescaled (--switch refit), a lower backbone rate (--backbone-lr-scale), frozen
-early blocks (--freeze-blocks), a penalty toward the starting backbone (--l2sp), a warm-up
+early blocks (--freeze-blocks), a rotation head that keeps its fitted weights through the
+fine-tuning (--fixed-rotation-head), a penalty toward the starting backbone (--l2sp), a warm-up
 at each stage start (--warmup), Adam's moments reset or kept at the switch (--adam).
 """
 
@@ -176,6 +177,9 @@ def add_arguments(ap):
                     "comma-separated list fits and reports each ALPHA from the same fine-tuned model")
     ap.add_argument("--freeze-blocks", type=int, default=0, help="features[0..K] take no steps (their batch norms "
                     "still normalise by batch statistics in training)")
+    ap.add_argument("--fixed-rotation-head", action="store_true", help="the rotation head takes no fine-tuning "
+                    "step (the head fits still fit it): its fitted readout stays fixed while the backbone moves, so "
+                    "the rotation term pulls the features back toward what it reads")
     ap.add_argument("--l2sp", type=float, default=0.0, help="weight of the penalty (alpha/2)·||w - w0||² toward the "
                     "starting backbone (L2-SP: Li et al., ICML 2018), summed over the backbone's weights")
     ap.add_argument("--warmup", type=int, default=0, help="steps of linear learning-rate warm-up at each stage start")
@@ -239,7 +243,8 @@ def optimizer(model, a, lr, scale=None):
                 if n.startswith("features.") and not any(n.startswith(f) for f in frozen)]
     for n, p in model.named_parameters():
         p.requires_grad_(not any(n.startswith(f) for f in frozen))
-    heads = [p for n, p in model.named_parameters() if not n.startswith("features.")]
+    heads = [p for n, p in model.named_parameters()
+             if not n.startswith("features.") and not (a.fixed_rotation_head and n.startswith("q_head."))]
     scale = a.backbone_lr_scale if scale is None else scale
     groups = [{"params": heads, "lr": lr, "base": lr},
               {"params": backbone, "lr": lr * scale, "base": lr * scale}]
