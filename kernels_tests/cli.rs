@@ -125,10 +125,13 @@ fn a_run_aborted_at_any_write_point_resumes_to_the_same_weights() {
             "12",
             "--test-pairs",
             "6",
-            // The default recipe's head fits, small: the write points come after them too.
+            // The default recipe's head fits, small: the write points come after them too. The
+            // final fit too (its default 2 000 steps made each of the eleven runs a minute long).
             "--head-fit-pairs",
             "12",
             "--head-fit-steps",
+            "20",
+            "--final-fit-steps",
             "20",
         ]);
         c.args(["--stage1-epochs", "3", "--stage2-epochs", "1", "--schedules", "two-stage", "--name", name])

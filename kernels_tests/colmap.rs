@@ -197,7 +197,8 @@ fn a_colmap_imported_scene_fine_tunes_a_trained_checkpoint_and_is_evaluated() {
     // A checkpoint trained (briefly) on the built-in renderer's scene...
     let runs = dir.join("runs");
     let common =
-        ["--height", "32", "--batch", "4", "--stage1-epochs", "1", "--stage2-epochs", "1", "--head-fit-steps", "10"];
+        // The head fits small, the final one too (its default is 2 000 steps).
+        ["--height", "32", "--batch", "4", "--stage1-epochs", "1", "--stage2-epochs", "1", "--head-fit-steps", "10", "--final-fit-steps", "10"];
     run(bin()
         .args(["train", "--data"])
         .arg(crate::train::tiny_scene())
