@@ -53,9 +53,8 @@ fn run_case_with(
     let x64 = f64s(&x);
     let st = reference::stats(&x64, n, c, hw);
     let want = reference::normalize(&x64, &st, &f64s(&gamma), &f64s(&beta), c, hw, EPS);
-    // With a large mean, x itself carries f32 rounding of ≈ offset·2⁻²⁴; relative to the
-    // O(1) deviations that is offset·6e-8.
-    let tol = 1e-5 + offset * 1e-7;
+    // With a large mean the f32 mean itself is off: every normalised value shifts by its error.
+    let tol = 1e-5 + mean_rounding(offset, n * hw);
     assert_close(&format!("{label} train forward"), &y.to_vec().unwrap(), &want, tol, 10.0 * tol);
     let m = (n * hw) as f64;
     let want_rm: Vec<f64> =
@@ -72,7 +71,7 @@ fn run_case_with(
     let loss = reduce::sum(&elementwise::mul(&y, &upload(&dy, &[n, c, h, w])).unwrap()).unwrap();
     let grads = loss.backward().unwrap();
     let (dx, dgamma, dbeta) = reference::backward_train(&x64, &f64s(&dy), &f64s(&gamma), n, c, hw, EPS);
-    let gtol = dot_tolerance(n * hw) + offset * 1e-7;
+    let gtol = dot_tolerance(n * hw) + mean_rounding(offset, n * hw);
     assert_close(&format!("{label} dx"), &grads.get(&xt).unwrap().to_vec().unwrap(), &dx, 10.0 * gtol, 1e-4);
     // dγ and dβ are per-channel sums of k = n·h·w unit-scale terms (dy·x̂ and dy) that can
     // cancel to nearly zero, where a relative error means nothing: judge each against the
@@ -157,6 +156,19 @@ fn batchnorm_small_and_odd_sizes() {
 fn batchnorm_reduces_far_beyond_one_workgroup() {
     let mut rng = rng("batchnorm_large");
     run_case(8, 3, 135, 240, 0.0, &mut rng);
+}
+
+/// How far a channel's f32 mean of `values` values near `offset` (spread O(1)) can sit from
+/// the exact one. Each accumulator lane (at most 8 threads × 4 components, the narrow
+/// reduction's) updates its running mean about values / 32 times at magnitude |offset|, each
+/// update rounding by at most half an ulp there, ≤ |offset|·2⁻²³ counted generously, and
+/// independently: a walk of standard deviation |offset|·2⁻²³/√12 per step; six of its standard
+/// deviations bound it (the lanes' means, merged, are averages of such walks). At 1 000 and
+/// 2 046 values: 1.6e-3, where a wrong statistic is off by O(1). (The earlier offset·1e-7,
+/// 1.6 ulp of 1 000, was exceeded by the 8-thread reductions' 64-update chains: 1.3e-4 seen.)
+fn mean_rounding(offset: f64, values: usize) -> f64 {
+    let steps = values.div_ceil(32) as f64;
+    6.0 * offset.abs() * f32::EPSILON as f64 / 12f64.sqrt() * steps.sqrt()
 }
 
 #[test]

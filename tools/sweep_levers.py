@@ -59,7 +59,7 @@ LEVERS = {
                                                 "2000", "--final-fit-lr", "2e-3", "--recalibrate-pairs", "200"],
     # The main job's recipe on the engine's shipped backbone (the one the engine fine-tunes), with
     # the frozen comparison (alpha 0) from the same run; then the same with the fitted rotation
-    # head kept fixed through the fine-tuning.
+    # head kept fixed through the fine-tuning. (Their --init follows COMMON's, and the last one given wins.)
     "ship-final": FAST + ["--init", "weights/relmobnet_backbone.safetensors", "--wise", "0,0.5",
                           "--final-fit-pairs", "0", "--final-fit-steps", "2000", "--final-fit-lr", "2e-3"],
     "ship-final-qfix": FAST + ["--init", "weights/relmobnet_backbone.safetensors", "--wise", "0,0.5",

@@ -375,7 +375,9 @@ def main():
             i, order = order[: a.batch], order[a.batch :]
             warm(opt, a, step)
             model.train()
-            opt.zero_grad()
+            # The model's, not the optimizer's: a head kept out of the optimizer (--fixed-rotation-head)
+            # must not carry its gradients from step to step either.
+            model.zero_grad()
             th, qh, _ = model(train.images[train.first[i]], train.images[train.second[i]])
             loss = pose_loss(th, qh, labels[i], train.q[i]) / a.batch
             total = loss + 0.5 * a.l2sp * l2sp_penalty(model, start) if a.l2sp else loss
