@@ -15,6 +15,7 @@ mod device_check;
 mod elementwise;
 mod embedding;
 mod fixtures;
+mod freeze;
 mod fuzz_corpus;
 mod head_fit;
 mod layout;

@@ -62,7 +62,7 @@ pub fn run_dir(name: &str) -> PathBuf {
 }
 
 /// Every parameter and buffer of a checkpoint, by name.
-fn checkpoint_values(path: &Path) -> Vec<(String, Vec<f32>)> {
+pub fn checkpoint_values(path: &Path) -> Vec<(String, Vec<f32>)> {
     let mut m = RelMobNet::new(gpu(), 0).unwrap();
     weights::load(gpu(), &mut m, path, LoadScope::Full).unwrap();
     let mut slots = Vec::new();
@@ -83,7 +83,7 @@ fn fingerprint(model: &mut RelMobNet) -> f64 {
 }
 
 /// Runs (or resumes) to the end and counts the steps this call took.
-fn steps_of(cfg: &TrainConfig, dir: &Path, resume: bool) -> usize {
+pub fn steps_of(cfg: &TrainConfig, dir: &Path, resume: bool) -> usize {
     let mut steps = 0;
     train::train_observed(gpu(), cfg, dir, resume, &mut Progress::new(true), &mut |event| {
         if let TrainEvent::StepSubmitted { steps: n } = event {
@@ -96,7 +96,7 @@ fn steps_of(cfg: &TrainConfig, dir: &Path, resume: bool) -> usize {
 }
 
 /// Runs (or resumes) and stops after `after` steps of this call, as a kill would.
-fn interrupted(cfg: &TrainConfig, dir: &Path, resume: bool, after: usize) -> relmobnet::Error {
+pub fn interrupted(cfg: &TrainConfig, dir: &Path, resume: bool, after: usize) -> relmobnet::Error {
     train::train_observed(gpu(), cfg, dir, resume, &mut Progress::new(true), &mut |event| match event {
         TrainEvent::StepSubmitted { steps } if steps == after => {
             Err(relmobnet::Error::Interrupted(format!("stopped after {steps} steps")))

@@ -24,6 +24,9 @@ LPFT = ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "2
 ALL = ["--head-fit", "both", "--head-fit-pairs", "30000", "--head-fit-steps", "2000"]
 # The main job's default fits: the same pair-visits as LPFT's in a quarter of the steps.
 FAST = ["--head-fit", "both", "--head-fit-pairs", "4000", "--head-fit-steps", "500", "--head-fit-batch", "256"]
+# The main job's recipe from the engine's shipped backbone, with the frozen comparison (alpha 0).
+SHIP = FAST + ["--init", "weights/relmobnet_backbone.safetensors", "--wise", "0,0.5", "--final-fit-pairs", "0",
+               "--final-fit-steps", "2000", "--final-fit-lr", "2e-3"]
 LEVERS = {
     "paper": [],
     "adam-keep": ["--adam", "keep"],
@@ -65,6 +68,13 @@ LEVERS = {
     "ship-final-qfix": FAST + ["--init", "weights/relmobnet_backbone.safetensors", "--wise", "0,0.5",
                                "--final-fit-pairs", "0", "--final-fit-steps", "2000", "--final-fit-lr", "2e-3",
                                "--fixed-rotation-head"],
+    # The same with the stem and blocks 1-7 (features[0..8]) frozen under fixed statistics (their
+    # outputs then a function of the image alone: cacheable), at 64 and 128 steps a stage; and the
+    # unfrozen recipe at 128 steps a stage.
+    "ship-final-f8": SHIP + ["--freeze-blocks", "8", "--frozen-bn", "fixed"],
+    "ship-final-f8-128": SHIP + ["--freeze-blocks", "8", "--frozen-bn", "fixed", "--steps", "128",
+                                 "--eval-every", "128"],
+    "ship-final-128": SHIP + ["--steps", "128", "--eval-every", "128"],
     # One fine-tuning, four final fits: alpha 1 is lpft-fast itself.
     "lpft-fast-wise": FAST + ["--wise", "0.3,0.5,0.7,1"],
     "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],

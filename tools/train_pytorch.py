@@ -125,19 +125,35 @@ def errors(t_hat, q_hat, t, q):
 def recalibrate(model, train, batch, pairs=None, seed=0):
     """Batch-norm statistics as a cumulative average over `pairs` training pairs drawn
     uniformly at random (seeded), in mixed batches."""
+    fixed = fixed_modules(model)
     for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
+        if isinstance(m, torch.nn.BatchNorm2d) and m not in fixed:
             m.reset_running_stats()
             m.momentum = None
-    model.train()
+    train_mode(model)
     pick = torch.randperm(len(train), generator=torch.Generator().manual_seed(seed))[: pairs or len(train)]
     with torch.no_grad():
         for s in range(0, len(pick), batch):
             i = pick[s : s + batch]
             model(train.images[train.first[i]], train.images[train.second[i]])
     for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
+        if isinstance(m, torch.nn.BatchNorm2d) and m not in fixed:
             m.momentum = 0.01
+    # Frozen blocks normalised by fixed statistics keep the ones this first sample gave them.
+    model.fixed_blocks = getattr(model, "eval_frozen_blocks", 0)
+
+
+def fixed_modules(model):
+    """The batch norms of the frozen blocks once their statistics are fixed (--frozen-bn fixed)."""
+    return {m for k in range(getattr(model, "fixed_blocks", 0)) for m in model.features[k].modules()}
+
+
+def train_mode(model):
+    """Training mode, but the frozen blocks with fixed statistics normalise by them: their outputs
+    then depend on the image alone (what makes them cacheable)."""
+    model.train()
+    for k in range(getattr(model, "fixed_blocks", 0)):
+        model.features[k].eval()
 
 
 def evaluate(model, test, batch):
@@ -177,6 +193,8 @@ def add_arguments(ap):
                     "comma-separated list fits and reports each ALPHA from the same fine-tuned model")
     ap.add_argument("--freeze-blocks", type=int, default=0, help="features[0..K] take no steps (their batch norms "
                     "still normalise by batch statistics in training)")
+    ap.add_argument("--frozen-bn", choices=("batch", "fixed"), default="batch", help="the frozen blocks' batch "
+                    "norms in training: batch statistics, or the statistics of the first recalibration, kept")
     ap.add_argument("--fixed-rotation-head", action="store_true", help="the rotation head takes no fine-tuning "
                     "step (the head fits still fit it): its fitted readout stays fixed while the backbone moves, so "
                     "the rotation term pulls the features back toward what it reads")
@@ -337,6 +355,7 @@ def main():
     report = Reporter(a, train, test, baseline)
 
     model = RelMobNet()
+    model.eval_frozen_blocks = a.freeze_blocks if a.frozen_bn == "fixed" else 0
     if a.init:
         load_init(model, a.init)
     first_t = train.t if a.one_stage else train.unit_t
@@ -374,7 +393,7 @@ def main():
                 order = torch.cat([order, torch.randperm(len(train), generator=gen)])
             i, order = order[: a.batch], order[a.batch :]
             warm(opt, a, step)
-            model.train()
+            train_mode(model)
             # The model's, not the optimizer's: a head kept out of the optimizer (--fixed-rotation-head)
             # must not carry its gradients from step to step either.
             model.zero_grad()

@@ -238,6 +238,11 @@ pub struct MobileNetV3Large {
     pub stem: ConvBnAct,
     pub blocks: Vec<InvertedResidual>,
     pub last: ConvBnAct,
+    /// `features.0` up to `features.{fixed_prefix - 1}` (the stem is `features.0`, block i is
+    /// `features.i`) run in evaluation mode without autograd in a training-mode forward too:
+    /// they take no gradient and normalise by their running statistics, so their weights and
+    /// statistics stay as they are and their output depends on the image alone. 0: none.
+    pub fixed_prefix: usize,
 }
 
 /// How inference runs the stages whose planes are not whole texels (`forward_with`).
@@ -252,6 +257,10 @@ pub enum LateStages {
     Nchw,
 }
 
+/// The most `features.*` entries a fixed prefix can hold: the stem and every block (the last
+/// 1×1 conv, `features.16`, always trains).
+pub const FIXABLE: usize = 1 + MOBILENET_V3_LARGE.len();
+
 /// The smallest input side torchvision's model accepts (five stride-2 stages).
 pub const MIN_INPUT: usize = 32;
 
@@ -263,7 +272,7 @@ impl MobileNetV3Large {
         let blocks =
             MOBILENET_V3_LARGE.iter().map(|c| InvertedResidual::new(gpu, rng, *c)).collect::<Result<Vec<_>>>()?;
         let last = ConvBnAct::new(gpu, rng, (160, LAST_CHANNELS), 1, 1, 1, Some(Activation::Hardswish))?;
-        Ok(MobileNetV3Large { stem, blocks, last })
+        Ok(MobileNetV3Large { stem, blocks, last, fixed_prefix: 0 })
     }
 
     /// x [N, 3, H, W] → features [N, 960, H', W'].
@@ -287,8 +296,11 @@ impl MobileNetV3Large {
             LateStages::Auto if inference && x.dims()[0] > 1 => self.first_unaligned_block(x.dims()[2], x.dims()[3]),
             _ => self.blocks.len(),
         };
-        let mut y = self.stem.forward(x, mode)?;
-        for b in &self.blocks[..from] {
+        let (mut y, skip) = match (mode, self.fixed_prefix.min(FIXABLE)) {
+            (Mode::Train, k) if k > 0 => (self.fixed_forward(x, k)?, k - 1),
+            _ => (self.stem.forward(x, mode)?, 0),
+        };
+        for b in &self.blocks[skip..from] {
             y = b.forward_owned(y, mode)?;
         }
         if from == self.blocks.len() {
@@ -299,6 +311,34 @@ impl MobileNetV3Large {
             y = b.forward_channel_major(y)?;
         }
         channel_major::to_nchw(&self.last.forward_channel_major(&y)?)
+    }
+
+    /// `features.0..k` in evaluation mode, recording no autograd graph: the input of `features.k`.
+    fn fixed_forward(&self, x: &Tensor, k: usize) -> Result<Tensor> {
+        let _g = crate::autograd::no_grad();
+        let mut y = self.stem.forward(x, Mode::Eval)?;
+        for b in &self.blocks[..k - 1] {
+            y = b.forward_owned(y, Mode::Eval)?;
+        }
+        Ok(y)
+    }
+
+    /// The batch norms outside the fixed prefix: the ones training and recalibration move.
+    pub fn trained_batch_norms_mut(&mut self) -> Vec<&mut super::BatchNorm2d> {
+        let fixed = self.fixed_prefix.min(FIXABLE);
+        let mut v = Vec::new();
+        if fixed == 0 {
+            v.push(&mut self.stem.bn);
+        }
+        for b in self.blocks.iter_mut().skip(fixed.saturating_sub(1)) {
+            if let Some(e) = &mut b.expand {
+                v.push(&mut e.bn);
+            }
+            v.push(&mut b.depthwise.bn);
+            v.push(&mut b.project.bn);
+        }
+        v.push(&mut self.last.bn);
+        v
     }
 
     /// The first block whose output plane is not a whole number of texels (6×11 at a 96×170

@@ -14,7 +14,7 @@ pub use fold_cache::{keep_folds, KeepFolds};
 pub use layers::{BatchNorm2d, Conv2d, ConvBnAct, Linear};
 pub use mobilenet::{
     backbone_shapes, make_divisible, BackboneShapes, BlockConfig, BlockShape, InvertedResidual, LateStages,
-    MobileNetV3Large, MOBILENET_V3_LARGE,
+    MobileNetV3Large, FIXABLE, MOBILENET_V3_LARGE,
 };
 pub use relmobnet::{PendingPose, PoseHead, RelMobNet, RelativePose, FEATURES};
 pub use transformer_net::{detect_layout, ChannelOrder, TransformerNet, Upsampling};

@@ -72,6 +72,12 @@ pub struct Departures {
     /// run started from (WiSE-FT, in `train::wise`); `None`: kept as fine-tuned.
     #[serde(default)]
     pub wise: Option<f64>,
+    /// `features.0` to `features.{K-1}` (the stem, then blocks 1 to K − 1) frozen from the
+    /// first fine-tuning step: no gradient, and batch norms normalising by the statistics they
+    /// hold then (the run's first recalibration where the heads are fitted first), which later
+    /// recalibrations keep (`MobileNetV3Large::fixed_prefix`). 0: none, the paper's.
+    #[serde(default)]
+    pub freeze_blocks: usize,
 }
 
 impl Default for Departures {
@@ -86,6 +92,7 @@ impl Default for Departures {
             backbone_lr_scale: 1.0,
             warmup_steps: 0,
             wise: None,
+            freeze_blocks: 0,
         }
     }
 }
@@ -112,6 +119,7 @@ impl Departures {
             && self.backbone_lr_scale == 1.0
             && self.warmup_steps == 0
             && self.wise.is_none()
+            && self.freeze_blocks == 0
     }
 
     /// Every departure in words, for reports ("none" for the paper's procedure).
@@ -146,6 +154,12 @@ impl Departures {
                 "backbone moved back toward the pretrained one before the final fit, w0 + {alpha}·(w − w0) (WiSE-FT)"
             ));
         }
+        if self.freeze_blocks > 0 {
+            parts.push(format!(
+                "{} frozen from the first step, on their statistics then",
+                frozen_layers(self.freeze_blocks)
+            ));
+        }
         if parts.is_empty() {
             "none (the paper's procedure)".into()
         } else {
@@ -170,6 +184,14 @@ impl Departures {
                 ));
             }
         }
+        if self.freeze_blocks > crate::nn::FIXABLE {
+            return Err(Error::InvalidArgument(format!(
+                "--freeze-blocks {} is more than the stem and the {} blocks ({}; features.16 always trains)",
+                self.freeze_blocks,
+                crate::nn::FIXABLE - 1,
+                crate::nn::FIXABLE
+            )));
+        }
         if self.head_fit != HeadFitPlan::None || self.switch == StageSwitch::Refit {
             self.head_fit_config.validate()?;
         }
@@ -177,6 +199,16 @@ impl Departures {
             self.final_fit_config().validate()?;
         }
         Ok(())
+    }
+}
+
+/// `features.0..k` in words: "the stem", "the stem and block 1", "the stem and blocks 1–7".
+fn frozen_layers(k: usize) -> String {
+    match k {
+        0 => "nothing".into(),
+        1 => "the stem (features.0)".into(),
+        2 => "the stem and block 1 (features.0–1)".into(),
+        k => format!("the stem and blocks 1–{} (features.0–{})", k - 1, k - 1),
     }
 }
 

@@ -88,6 +88,8 @@ pub fn recalibration_sample(set_len: usize, pairs: Option<usize>, seed: u64) -> 
 /// Recomputes every batch-norm running statistic over a random sample of `pairs` training
 /// pairs ([`recalibration_sample`]; all when `None`) as a cumulative average (PyTorch's
 /// momentum = None), then restores the layers' momentum. Returns the number of pairs used.
+/// The backbone's fixed prefix (`MobileNetV3Large::fixed_prefix`) keeps its statistics: the
+/// layers after it are recalibrated on what it gives under them.
 pub fn recalibrate_batch_norm(
     gpu: &Gpu,
     model: &mut RelMobNet,
@@ -104,7 +106,7 @@ pub fn recalibrate_batch_norm(
 /// [`recalibrate_batch_norm`] over the pairs `sample` of `train`, in batches of `batch`.
 fn recalibrate_over(gpu: &Gpu, model: &mut RelMobNet, train: &PairSet, sample: &[usize], batch: usize) -> Result<()> {
     let mut saved = Vec::new();
-    for bn in model.features.batch_norms_mut() {
+    for bn in model.features.trained_batch_norms_mut() {
         let c = bn.running_mean.numel();
         bn.running_mean = Tensor::from_slice(gpu, &vec![0.0; c], [c])?;
         bn.running_var = Tensor::from_slice(gpu, &vec![1.0; c], [c])?;
@@ -120,7 +122,7 @@ fn recalibrate_over(gpu: &Gpu, model: &mut RelMobNet, train: &PairSet, sample: &
             gpu.submit()?;
         }
     }
-    for (bn, m) in model.features.batch_norms_mut().into_iter().zip(saved) {
+    for (bn, m) in model.features.trained_batch_norms_mut().into_iter().zip(saved) {
         bn.momentum = m;
     }
     Ok(())
@@ -152,7 +154,10 @@ pub fn recalibrate_batch_norm_reusing(
 ) -> Result<(usize, Source)> {
     let sample = recalibration_sample(train.samples.len(), pairs, seed);
     let mut h = Fingerprint::new();
-    h.eat_backbone(model, false)?;
+    // A fixed prefix's statistics are an input of the recalibration, not reset by it.
+    let fixed = model.features.fixed_prefix;
+    h.eat_backbone(model, fixed > 0)?;
+    h.eat(&(fixed as u64).to_le_bytes());
     h.eat_pairs(train, sample.iter().copied());
     let (w, height) = train.image_size();
     h.eat(&[w as u64, height as u64, batch as u64].map(u64::to_le_bytes).concat());

@@ -185,6 +185,10 @@ impl Run<'_> {
                 self.evaluate_first_fit(stage, progress)?;
             }
         }
+        // From the first step on, on the statistics it holds now (the first fit's recalibration).
+        if stage.epochs > 0 {
+            self.trainer.model.features.fixed_prefix = self.cfg.departures.freeze_blocks;
+        }
         Ok(())
     }
 

@@ -70,6 +70,8 @@ pub(super) fn prepare<'g>(
     let mut state = RunState::default();
     if let Some((_, path)) = &latest {
         state = load_checkpoint(gpu, path, &mut trainer.model, &mut trainer.adam)?;
+        // Every checkpoint comes after a first step: the frozen layers' statistics are the file's.
+        trainer.model.features.fixed_prefix = cfg.departures.freeze_blocks;
         progress.line(&format!(
             "resuming {} from {} at stage {} after {} epochs",
             run_dir.display(),

@@ -70,6 +70,10 @@ pub struct RecipeOptions {
     /// run started from (WiSE-FT; 1: as fine-tuned, the paper's).
     #[arg(long, value_name = "ALPHA")]
     pub wise: Option<f64>,
+    /// Freeze features.0 to features.K-1 (the stem and blocks 1 to K-1) from the first
+    /// fine-tuning step: no gradient, batch norms on the statistics they hold then (0: none).
+    #[arg(long, value_name = "K")]
+    pub freeze_blocks: Option<usize>,
 }
 
 impl RecipeOptions {
@@ -101,6 +105,7 @@ impl RecipeOptions {
         d.final_fit = (last != d.head_fit_config).then_some(last);
         d.backbone_lr_scale = self.backbone_lr_scale.unwrap_or(d.backbone_lr_scale);
         d.warmup_steps = self.warmup.unwrap_or(d.warmup_steps);
+        d.freeze_blocks = self.freeze_blocks.unwrap_or(d.freeze_blocks);
         match self.wise {
             Some(alpha) => d.wise = (alpha != 1.0).then_some(alpha),
             // The preset's WiSE-FT goes with its final fit: `--head-fit none` or `before` is

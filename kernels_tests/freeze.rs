@@ -1,0 +1,158 @@
+//! Frozen early blocks (`--freeze-blocks K`, `MobileNetV3Large::fixed_prefix`): features.0..K
+//! take no gradient and normalise by the statistics they held at the first step, which the
+//! recalibrations after it keep; the layers after them train and recalibrate as before.
+
+use relmobnet::autograd::Grads;
+use relmobnet::data::dataset::{open_scenes, PairSet, Split};
+use relmobnet::nn::{Mode, Module, RelMobNet, Slot};
+use relmobnet::tensor::Tensor;
+use relmobnet::train::head_fit::HeadFitConfig;
+use relmobnet::train::wise::starting_model;
+use relmobnet::train::{self, recalibrate_batch_norm, Departures, HeadFitPlan, Progress, Schedule};
+use relmobnet::weights::{self, LoadScope};
+
+use crate::common::gpu;
+use crate::train::{checkpoint_values, interrupted, run_dir, steps_of, tiny_config};
+
+/// The `features.*` index of a tensor name ("features.7.block.0.0.weight" → 7); None for the heads.
+fn feature_index(name: &str) -> Option<usize> {
+    name.strip_prefix("features.")?.split('.').next()?.parse().ok()
+}
+
+/// Every parameter (`params`) or statistic buffer of a model, by name.
+fn tensors(model: &mut RelMobNet, params: bool) -> Vec<(String, Vec<f32>)> {
+    let mut out = Vec::new();
+    model.visit("", &mut |name, slot| match slot {
+        Slot::Param(t) if params => out.push((name, t.to_vec().unwrap())),
+        Slot::Buffer(t) if !params => out.push((name, t.to_vec().unwrap())),
+        _ => {}
+    });
+    out
+}
+
+/// Splits `tensors` into those of features.0..k and the rest.
+fn split_at_block(tensors: Vec<(String, Vec<f32>)>, k: usize) -> (Vec<(String, Vec<f32>)>, Vec<(String, Vec<f32>)>) {
+    tensors.into_iter().partition(|(n, _)| feature_index(n).is_some_and(|i| i < k))
+}
+
+/// One training-mode forward and backward with features.0..8 fixed: no gradient reaches a
+/// parameter of the prefix and its statistics do not move; every later layer gets gradients
+/// and its batch norms count the batch.
+#[test]
+fn a_fixed_prefix_takes_no_gradient_and_keeps_its_statistics() {
+    let mut model = RelMobNet::new(gpu(), 3).unwrap();
+    model.features.fixed_prefix = 8;
+    let buffers = tensors(&mut model, false);
+    let mut rng = relmobnet::rng::Rng::new(11);
+    let x: Vec<f32> = (0..4 * 3 * 40 * 48).map(|_| rng.normal() as f32).collect();
+    let x = Tensor::from_slice(gpu(), &x, [4, 3, 40, 48]).unwrap();
+    let out = model.forward_stacked(&x, Mode::Train).unwrap();
+    let tt = Tensor::from_slice(gpu(), &[0.3f32, -0.2, 0.9, 0.1, 0.5, -0.7], [2, 3]).unwrap();
+    let tq = Tensor::from_slice(gpu(), &[1.0f32, 0.0, 0.0, 0.0, 0.9, 0.1, -0.2, 0.3], [2, 4]).unwrap();
+    let d = relmobnet::ops::loss::pose_distances(&out.translation, &out.rotation, &tt, &tq).unwrap();
+    let mut grads = Grads::new();
+    relmobnet::ops::reduce::sum(&d).unwrap().backward_into(&mut grads).unwrap();
+    let params = model.parameters();
+    let (fixed, trained): (Vec<_>, Vec<_>) = params.iter().partition(|(n, _)| feature_index(n).is_some_and(|i| i < 8));
+    assert!(!fixed.is_empty() && !trained.is_empty());
+    for (name, p) in &fixed {
+        assert!(grads.get(p).is_none(), "{name} is in the fixed prefix and got a gradient");
+    }
+    for (name, p) in &trained {
+        let g = grads.get(p).unwrap_or_else(|| panic!("{name} trains and got no gradient"));
+        assert!(g.to_vec().unwrap().iter().any(|v| *v != 0.0), "{name}: an all-zero gradient");
+    }
+    let (fixed_before, trained_before) = split_at_block(buffers, 8);
+    let (fixed_after, trained_after) = split_at_block(tensors(&mut model, false), 8);
+    assert_eq!(fixed_after, fixed_before, "a training-mode forward moved the fixed prefix's statistics");
+    for ((name, now), (_, was)) in trained_after.iter().zip(&trained_before) {
+        assert_ne!(now, was, "{name}: a trained batch norm's statistics did not move");
+    }
+}
+
+/// A two-stage run with `freeze_blocks: 8`, heads fitted first and WiSE-FT: its final model's
+/// features.0..8 are the starting weights bit for bit, on the statistics of the run's first
+/// recalibration (the same sample, recomputed here on the starting model), though the run
+/// recalibrates four times more; features.8 onwards moved in weights and statistics.
+#[test]
+fn a_run_with_frozen_blocks_ends_with_them_as_its_first_recalibration_left_them() {
+    let mut cfg = tiny_config("freeze8", Schedule::TwoStage, 1, 1);
+    cfg.departures = Departures {
+        head_fit: HeadFitPlan::Both,
+        head_fit_config: HeadFitConfig { pairs: Some(12), steps: 5, batch: 4, lr: 1e-3 },
+        wise: Some(0.5),
+        freeze_blocks: 8,
+        ..Departures::default()
+    };
+    let dir = run_dir("freeze8");
+    train::train(gpu(), &cfg, &dir, false, &mut Progress::new(true)).unwrap();
+    let mut end = RelMobNet::new(gpu(), 0).unwrap();
+    weights::load(gpu(), &mut end, &dir.join("checkpoints/stage2.safetensors"), LoadScope::Full).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let mut start = starting_model(gpu(), &cfg).unwrap();
+    let scenes = open_scenes(&cfg.scenes).unwrap();
+    let train_set = PairSet::load(&scenes, Split::Train, cfg.height, cfg.max_train_pairs, cfg.seed).unwrap();
+    recalibrate_batch_norm(gpu(), &mut start, &train_set, cfg.recalibrate_pairs, cfg.micro_batch, cfg.seed).unwrap();
+
+    let (fixed_end, trained_end) = split_at_block(tensors(&mut end, true), 8);
+    let (fixed_start, trained_start) = split_at_block(tensors(&mut start, true), 8);
+    assert_eq!(fixed_end, fixed_start, "a frozen block's weights moved");
+    let moved = |a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]| {
+        a.iter().zip(b).filter(|((n, x), (_, y))| n.starts_with("features.") && x != y).count()
+    };
+    assert!(moved(&trained_end, &trained_start) > 0, "no later backbone weight moved: the run did not train");
+
+    let (fixed_end, trained_end) = split_at_block(tensors(&mut end, false), 8);
+    let (fixed_start, trained_start) = split_at_block(tensors(&mut start, false), 8);
+    assert!(!fixed_start.is_empty());
+    assert_eq!(fixed_end, fixed_start, "the frozen blocks' statistics are not the first recalibration's");
+    assert_eq!(
+        moved(&trained_end, &trained_start),
+        trained_start.len(),
+        "a later batch norm kept the first recalibration's statistics"
+    );
+}
+
+/// The departure is named in reports, makes the run not the paper's, and more blocks than the
+/// backbone has are refused by name.
+#[test]
+fn frozen_blocks_are_a_named_departure_within_the_backbone() {
+    let d = Departures { freeze_blocks: 8, ..Departures::default() };
+    assert!(!d.is_paper());
+    assert!(d.describe().contains("the stem and blocks 1–7 (features.0–7) frozen"), "{}", d.describe());
+    assert!(d.validate().is_ok());
+    let all = Departures { freeze_blocks: relmobnet::nn::FIXABLE, ..Departures::default() };
+    assert!(all.validate().is_ok());
+    let e = Departures { freeze_blocks: relmobnet::nn::FIXABLE + 1, ..Departures::default() }.validate().unwrap_err();
+    assert!(e.to_string().contains("--freeze-blocks 17"), "{e}");
+}
+
+/// A frozen run stopped in stage 1's second epoch and resumed from its checkpoint ends on the
+/// uninterrupted run's weights and statistics: the resumed model freezes the same blocks
+/// (had it trained them, or recalibrated their statistics, the two would differ).
+#[test]
+fn a_frozen_run_resumed_mid_stage_ends_with_the_same_weights() {
+    let mut cfg = tiny_config("freeze-resume", Schedule::TwoStage, 2, 1);
+    cfg.departures = Departures {
+        head_fit: HeadFitPlan::Before,
+        head_fit_config: HeadFitConfig { pairs: Some(12), steps: 5, batch: 4, lr: 1e-3 },
+        freeze_blocks: 5,
+        ..Departures::default()
+    };
+    let (a, b) = (run_dir("freeze-whole"), run_dir("freeze-stopped"));
+    assert_eq!(steps_of(&cfg, &a, false), 9, "2 + 1 epochs of 3 steps");
+    let e = interrupted(&cfg, &b, false, 5);
+    assert!(matches!(e, relmobnet::Error::Interrupted(_)), "{e}");
+    assert_eq!(steps_of(&cfg, &b, true), 6, "the resumed run did not start after its saved epoch");
+    let (wa, wb) = (
+        checkpoint_values(&a.join("checkpoints/stage2.safetensors")),
+        checkpoint_values(&b.join("checkpoints/stage2.safetensors")),
+    );
+    assert_eq!(wa.len(), wb.len());
+    for ((name, va), (_, vb)) in wa.iter().zip(&wb) {
+        assert!(va == vb, "{name} differs after resuming");
+    }
+    std::fs::remove_dir_all(&a).unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
+}
