@@ -156,3 +156,80 @@ fn a_frozen_run_resumed_mid_stage_ends_with_the_same_weights() {
     std::fs::remove_dir_all(&a).unwrap();
     std::fs::remove_dir_all(&b).unwrap();
 }
+
+/// Feature passes of a model with a fixed prefix run from its kept outputs per frame
+/// (`train::prefix_cache`): the pooled features are the whole evaluation-mode forward's (1e-5 of
+/// their scale: the prefix ran in batches of another size, whose GEMMs may tile and sum in
+/// another order), every frame is kept once, and a second pass computes no prefix output.
+#[test]
+fn feature_passes_after_a_fixed_prefix_are_the_whole_forwards() {
+    use relmobnet::train::head_fit::{cached_image_features, image_features};
+    use relmobnet::train::prefix_cache::kept_frames;
+    let set = crate::head_fit::tiny_pairs(10);
+    let mut model = RelMobNet::new(gpu(), 13).unwrap();
+    let whole = image_features(gpu(), &model, &set, 32).unwrap();
+    model.features.fixed_prefix = 6;
+    let (after_prefix, _) = cached_image_features(gpu(), &mut model, &set, 32).unwrap();
+    let scale = whole.iter().fold(0f32, |a, v| a.max(v.abs()));
+    let err = whole.iter().zip(after_prefix.iter()).fold(0f32, |a, (w, g)| a.max((w - g).abs()));
+    assert!(scale > 0.0 && err <= 1e-5 * scale, "error {err} (scale {scale})");
+    assert_eq!(kept_frames(), set.images.len(), "not every frame's prefix output was kept");
+    // Another backbone after the prefix (its last layer moved): the features change, the kept
+    // prefix outputs serve them, and none is added.
+    let w = &mut model.features.last.conv.weight;
+    let moved: Vec<f32> = w.to_vec().unwrap().iter().map(|v| v * 1.5).collect();
+    *w = Tensor::from_slice(gpu(), &moved, w.shape().clone()).unwrap();
+    let (again, _) = cached_image_features(gpu(), &mut model, &set, 32).unwrap();
+    assert_ne!(&again[..], &after_prefix[..], "the pass did not run the layers after the prefix");
+    assert_eq!(kept_frames(), set.images.len());
+}
+
+/// A recalibration of a model with a fixed prefix runs the layers after it on the kept prefix
+/// outputs: the statistics are those of training-mode forwards of the whole images through the
+/// same model (1e-5 relative, as above), and the prefix's own statistics do not move.
+#[test]
+fn a_recalibration_after_a_fixed_prefix_is_the_whole_forwards() {
+    let set = crate::head_fit::tiny_pairs(8);
+    let build = || {
+        let mut m = RelMobNet::new(gpu(), 17).unwrap();
+        m.features.fixed_prefix = 5;
+        m
+    };
+    let mut cached = build();
+    recalibrate_batch_norm(gpu(), &mut cached, &set, None, 4, 3).unwrap();
+    // The same sample and batches through whole-image forwards (the prefix then runs per batch).
+    let mut whole = build();
+    let sample = relmobnet::train::recalibration_sample(set.samples.len(), None, 3);
+    for bn in whole.features.trained_batch_norms_mut() {
+        let c = bn.running_mean.numel();
+        bn.running_mean = Tensor::from_slice(gpu(), &vec![0.0; c], [c]).unwrap();
+        bn.running_var = Tensor::from_slice(gpu(), &vec![1.0; c], [c]).unwrap();
+        bn.num_batches_tracked.store(0, std::sync::atomic::Ordering::Relaxed);
+        bn.momentum = None;
+    }
+    {
+        let _g = relmobnet::autograd::no_grad();
+        for chunk in sample.chunks(4) {
+            let b = set.batch(chunk, relmobnet::pose::LabelSet::MetricTranslation);
+            whole.features.forward(&Tensor::from_slice(gpu(), &b.images, b.dims).unwrap(), Mode::Train).unwrap();
+        }
+    }
+    let start = build_stats(&mut build());
+    let (a, b) = (build_stats(&mut cached), build_stats(&mut whole));
+    for (((name, x), (_, y)), (_, s)) in a.iter().zip(&b).zip(&start) {
+        let prefix = feature_index(name).is_some_and(|i| i < 5);
+        if prefix {
+            assert_eq!(x, s, "{name}: a fixed statistic moved");
+            continue;
+        }
+        assert_ne!(x, s, "{name}: not recalibrated");
+        let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+        let err = x.iter().zip(y).fold(0f32, |m, (p, q)| m.max((p - q).abs()));
+        assert!(err <= 1e-5 * scale, "{name}: error {err} (scale {scale})");
+    }
+}
+
+/// Every batch-norm statistic, by name.
+fn build_stats(model: &mut RelMobNet) -> Vec<(String, Vec<f32>)> {
+    tensors(model, false)
+}

@@ -13,7 +13,7 @@ use relmobnet::Tensor;
 use crate::common::gpu;
 use crate::train::{run_dir, tiny_config, tiny_scene};
 
-fn tiny_pairs(n: usize) -> PairSet {
+pub fn tiny_pairs(n: usize) -> PairSet {
     let scenes = open_scenes(&[tiny_scene()]).unwrap();
     PairSet::load(&scenes, Split::Train, 32, Some(n), 3).unwrap()
 }

@@ -32,7 +32,11 @@ fn the_backbone_moves_to_the_interpolation_and_nothing_else_does() {
         let (w, buffers) = (tensors(&mut model, true), tensors(&mut model, false));
         let moved = interpolate_backbone(&mut model, &mut start, alpha).unwrap();
         let after = tensors(&mut model, true);
-        assert_eq!(moved, w.iter().filter(|(n, _)| n.starts_with("features.")).count());
+        // Tensors equal at both ends (batch-norm weights and biases at their initial 1 and 0)
+        // stay as they are: only the others count as moved.
+        let differ = w.iter().zip(&w0).filter(|((n, a), (_, b))| n.starts_with("features.") && a != b).count();
+        assert!(differ > 0);
+        assert_eq!(moved, differ);
         assert_eq!(tensors(&mut model, false), buffers, "alpha {alpha}: a buffer moved");
         for (((name, now), (_, was)), (_, from)) in after.iter().zip(&w).zip(&w0) {
             if !name.starts_with("features.") {

@@ -75,6 +75,9 @@ LEVERS = {
     "ship-final-f8-128": SHIP + ["--freeze-blocks", "8", "--frozen-bn", "fixed", "--steps", "128",
                                  "--eval-every", "128"],
     "ship-final-128": SHIP + ["--steps", "128", "--eval-every", "128"],
+    # The frozen-blocks recipe as the engine runs it: 128 steps a stage over 1 024 training pairs.
+    "ship-final-f8-p1024": SHIP + ["--freeze-blocks", "8", "--frozen-bn", "fixed", "--steps", "128",
+                                   "--eval-every", "128", "--train-pairs", "1024"],
     # One fine-tuning, four final fits: alpha 1 is lpft-fast itself.
     "lpft-fast-wise": FAST + ["--wise", "0.3,0.5,0.7,1"],
     "lpft-fast-freeze12": FAST + ["--freeze-blocks", "13"],

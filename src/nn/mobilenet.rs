@@ -291,16 +291,46 @@ impl MobileNetV3Large {
                 ))
             }
         }
+        let (y, next) = match (mode, self.fixed_prefix.min(FIXABLE)) {
+            (Mode::Train, k) if k > 0 => (self.prefix_forward(x)?, k),
+            _ => (self.stem.forward(x, mode)?, 1),
+        };
+        self.forward_rest(y, next, mode, late)
+    }
+
+    /// The backbone from `features.k` on (1 ≤ k ≤ FIXABLE), x being that layer's input (what
+    /// `features.0..k` gave, e.g. a fixed prefix's kept output): the whole forward's values
+    /// from there.
+    pub fn forward_from(&self, k: usize, x: &Tensor, mode: Mode) -> Result<Tensor> {
+        let channels = match k {
+            1..=15 => self.blocks[k - 1].config.input,
+            16 => self.blocks[14].config.output,
+            _ => return Err(Error::shape("MobileNetV3Large", format!("forward_from: no layer features.{k}"))),
+        };
+        match x.dims() {
+            [_, c, h, w] if *c == channels && *h > 0 && *w > 0 => {}
+            _ => {
+                return Err(Error::shape(
+                    "MobileNetV3Large",
+                    format!("features.{k} takes [N, {channels}, H, W], got {}", x.shape()),
+                ))
+            }
+        }
+        self.forward_rest(x.clone(), k, mode, LateStages::Auto)
+    }
+
+    /// `features.k..` on y, the input of `features.k`: NCHW, then channel-major from the first
+    /// block whose output plane is not a whole number of texels at inference (`LateStages`).
+    fn forward_rest(&self, mut y: Tensor, k: usize, mode: Mode, late: LateStages) -> Result<Tensor> {
+        let first = k - 1;
         let inference = mode == Mode::Eval && !crate::autograd::grad_enabled();
         let from = match late {
-            LateStages::Auto if inference && x.dims()[0] > 1 => self.first_unaligned_block(x.dims()[2], x.dims()[3]),
+            LateStages::Auto if inference && y.dims()[0] > 1 => {
+                self.first_unaligned_block(first, y.dims()[2], y.dims()[3]).max(first)
+            }
             _ => self.blocks.len(),
         };
-        let (mut y, skip) = match (mode, self.fixed_prefix.min(FIXABLE)) {
-            (Mode::Train, k) if k > 0 => (self.fixed_forward(x, k)?, k - 1),
-            _ => (self.stem.forward(x, mode)?, 0),
-        };
-        for b in &self.blocks[skip..from] {
+        for b in self.blocks.iter().take(from).skip(first) {
             y = b.forward_owned(y, mode)?;
         }
         if from == self.blocks.len() {
@@ -313,8 +343,13 @@ impl MobileNetV3Large {
         channel_major::to_nchw(&self.last.forward_channel_major(&y)?)
     }
 
-    /// `features.0..k` in evaluation mode, recording no autograd graph: the input of `features.k`.
-    fn fixed_forward(&self, x: &Tensor, k: usize) -> Result<Tensor> {
+    /// The fixed prefix `features.0..K` (K = `fixed_prefix`, at least 1) on images x, in
+    /// evaluation mode, recording no autograd graph: the input of `features.K`.
+    pub fn prefix_forward(&self, x: &Tensor) -> Result<Tensor> {
+        let k = self.fixed_prefix.min(FIXABLE);
+        if k == 0 {
+            return Err(Error::InvalidArgument("prefix_forward: the backbone has no fixed prefix".into()));
+        }
         let _g = crate::autograd::no_grad();
         let mut y = self.stem.forward(x, Mode::Eval)?;
         for b in &self.blocks[..k - 1] {
@@ -341,11 +376,19 @@ impl MobileNetV3Large {
         v
     }
 
-    /// The first block whose output plane is not a whole number of texels (6×11 at a 96×170
-    /// input; 17×30 at 270×480): from there on inference runs channel-major.
-    fn first_unaligned_block(&self, height: usize, width: usize) -> usize {
-        let shapes = backbone_shapes(height, width);
-        shapes.blocks.iter().position(|b| !(b.oh * b.ow).is_multiple_of(4)).unwrap_or(self.blocks.len())
+    /// The first block from `first` on whose output plane is not a whole number of texels,
+    /// `h`×`w` being block `first`'s input (6×11 is block 7's output at a 96×170 input; 17×30 at
+    /// 270×480): from there on inference runs channel-major.
+    fn first_unaligned_block(&self, first: usize, mut h: usize, mut w: usize) -> usize {
+        for (j, b) in self.blocks.iter().enumerate().skip(first) {
+            let c = b.config;
+            let out = |n: usize| crate::ops::conv::output_size(n, c.kernel, c.stride, c.kernel / 2).unwrap_or(1);
+            (h, w) = (out(h), out(w));
+            if !(h * w).is_multiple_of(4) {
+                return j;
+            }
+        }
+        self.blocks.len()
     }
 
     /// Every BatchNorm layer, for recalibration and momentum changes.

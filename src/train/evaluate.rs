@@ -115,10 +115,20 @@ fn recalibrate_over(gpu: &Gpu, model: &mut RelMobNet, train: &PairSet, sample: &
     }
     {
         let _g = crate::autograd::no_grad();
+        let k = model.features.fixed_prefix;
         for chunk in sample.chunks(batch.max(1)) {
-            let b = train.batch(chunk, LabelSet::MetricTranslation);
-            let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
-            model.features.forward(&x, Mode::Train)?;
+            if k > 0 {
+                // Image-1s then image-2s, as a training batch stacks them.
+                let (first, second): (Vec<usize>, Vec<usize>) =
+                    chunk.iter().map(|&i| (train.samples[i].image1, train.samples[i].image2)).unzip();
+                let images = [first, second].concat();
+                let x = super::prefix_cache::prefix_outputs(gpu, model, train, &images)?;
+                model.features.forward_from(k, &x, Mode::Train)?;
+            } else {
+                let b = train.batch(chunk, LabelSet::MetricTranslation);
+                let x = Tensor::from_slice(gpu, &b.images, b.dims)?;
+                model.features.forward(&x, Mode::Train)?;
+            }
             gpu.submit()?;
         }
     }
@@ -163,7 +173,9 @@ pub fn recalibrate_batch_norm_reusing(
     h.eat(&[w as u64, height as u64, batch as u64].map(u64::to_le_bytes).concat());
     let key = h.finish();
     if let Some(stats) = LAST_RECALIBRATIONS.with_borrow(|kept| kept.find(key)) {
-        for (bn, (mean, var, tracked)) in model.features.batch_norms_mut().into_iter().zip(stats.iter()) {
+        // The fixed prefix's statistics are in the key, so only the layers after it are restored
+        // (new tensors there would also be another prefix to `prefix_cache`).
+        for (bn, (mean, var, tracked)) in model.features.trained_batch_norms_mut().into_iter().zip(stats.iter()) {
             bn.running_mean = Tensor::from_slice(gpu, mean, bn.running_mean.shape().clone())?;
             bn.running_var = Tensor::from_slice(gpu, var, bn.running_var.shape().clone())?;
             bn.num_batches_tracked.store(*tracked, std::sync::atomic::Ordering::Relaxed);
@@ -172,7 +184,7 @@ pub fn recalibrate_batch_norm_reusing(
     }
     recalibrate_over(gpu, model, train, &sample, batch)?;
     let mut stats = Vec::new();
-    for bn in model.features.batch_norms_mut() {
+    for bn in model.features.trained_batch_norms_mut() {
         let tracked = bn.num_batches_tracked.load(std::sync::atomic::Ordering::Relaxed);
         stats.push((bn.running_mean.to_vec()?, bn.running_var.to_vec()?, tracked));
     }

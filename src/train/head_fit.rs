@@ -70,6 +70,22 @@ pub fn image_features(gpu: &Gpu, model: &RelMobNet, set: &PairSet, batch: usize)
     Ok(out)
 }
 
+/// [`image_features`] of a model whose backbone has a fixed prefix: its kept outputs per frame
+/// (`prefix_cache`), then the backbone from there; the same values.
+fn image_features_after_prefix(gpu: &Gpu, model: &mut RelMobNet, set: &PairSet, batch: usize) -> Result<Vec<f32>> {
+    let _g = crate::autograd::no_grad();
+    let _folds = crate::nn::keep_folds();
+    let k = model.features.fixed_prefix;
+    let mut out = Vec::with_capacity(set.images.len() * FEATURES);
+    let images: Vec<usize> = (0..set.images.len()).collect();
+    for chunk in images.chunks(batch.max(1)) {
+        let x = super::prefix_cache::prefix_outputs(gpu, model, set, chunk)?;
+        let f = model.features.forward_from(k, &x, Mode::Eval)?;
+        out.extend(crate::ops::pool::adaptive_avg_pool2d(&f, 1, 1)?.to_vec()?);
+    }
+    Ok(out)
+}
+
 /// Images a feature pass runs at once: more than a training micro-batch, since evaluation
 /// keeps no activations for a backward pass, and small planes fill the GPU better in bulk.
 pub const FEATURE_BATCH: usize = 32;
@@ -100,7 +116,10 @@ pub fn cached_image_features(
     if let Some(features) = LAST_FEATURES.with_borrow(|kept| kept.find(key)) {
         return Ok((features, FeatureSource::Reused));
     }
-    let features = std::sync::Arc::new(image_features(gpu, model, set, FEATURE_BATCH)?);
+    let features = std::sync::Arc::new(match model.features.fixed_prefix {
+        0 => image_features(gpu, model, set, FEATURE_BATCH)?,
+        _ => image_features_after_prefix(gpu, model, set, FEATURE_BATCH)?,
+    });
     LAST_FEATURES.with_borrow_mut(|kept| kept.keep(key, features.clone()));
     Ok((features, FeatureSource::Computed))
 }

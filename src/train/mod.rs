@@ -13,6 +13,7 @@ pub mod evaluate;
 pub mod fail;
 pub mod head_fit;
 pub mod head_fitter;
+pub mod prefix_cache;
 mod prepare;
 pub mod progress;
 mod reuse;

@@ -24,8 +24,8 @@ pub fn starting_model(gpu: &Gpu, cfg: &TrainConfig) -> Result<RelMobNet> {
     Ok(model)
 }
 
-/// Moves every backbone parameter of `model` to w0 + alpha·(w − w0), w0 being `start`'s.
-/// Returns the number of tensors moved.
+/// Moves every backbone parameter of `model` to w0 + alpha·(w − w0), w0 being `start`'s; one
+/// equal to its start stays the same tensor. Returns the number of tensors moved.
 pub fn interpolate_backbone(model: &mut RelMobNet, start: &mut RelMobNet, alpha: f64) -> Result<usize> {
     let mut from = Vec::new();
     start.features.visit("features", &mut |name, slot| {
@@ -46,6 +46,7 @@ pub fn interpolate_backbone(model: &mut RelMobNet, start: &mut RelMobNet, alpha:
             from.len()
         )));
     }
+    let mut changed = 0;
     for ((name, w), (start_name, w0)) in moved.iter_mut().zip(&from) {
         if *name != *start_name || w.dims() != w0.dims() {
             return Err(Error::InvalidArgument(format!(
@@ -55,10 +56,15 @@ pub fn interpolate_backbone(model: &mut RelMobNet, start: &mut RelMobNet, alpha:
             )));
         }
         let (now, then) = (w.to_vec()?, w0.to_vec()?);
+        if now == then {
+            // Not moved by the fine-tuning (a frozen block): kept as the same tensor.
+            continue;
+        }
         let mixed: Vec<f32> =
             now.iter().zip(&then).map(|(&w, &w0)| (w0 as f64 + alpha * (w as f64 - w0 as f64)) as f32).collect();
         let mixed = Tensor::from_slice(w.gpu(), &mixed, w.shape().clone())?;
         **w = if w.requires_grad() { mixed.requires_grad_leaf() } else { mixed };
+        changed += 1;
     }
-    Ok(moved.len())
+    Ok(changed)
 }
