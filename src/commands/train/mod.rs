@@ -16,7 +16,10 @@ use crate::train::{self, Progress, Schedule, TrainConfig};
 
 mod recipe;
 mod shipped;
-pub use recipe::{default_recipe, HeadFitOption, RecipeOptions, SwitchOption, DEFAULT_FINAL_FIT, DEFAULT_WISE_ALPHA};
+pub use recipe::{
+    default_recipe, HeadFitOption, RecipeOptions, SwitchOption, DEFAULT_FINAL_FIT, DEFAULT_FREEZE_BLOCKS,
+    DEFAULT_WISE_ALPHA,
+};
 /// The pretrained backbone the default preset fine-tunes (weights/README.md says how it was
 /// made and how to make it again with `relmobnet pretrain`), and where a run finds it.
 pub use shipped::{shipped_backbone_from, SHIPPED_BACKBONE, SHIPPED_BACKBONE_IN_CHECKOUT};
@@ -29,7 +32,7 @@ pub enum Preset {
     /// training pairs, DEFAULT_TEST_PAIRS test pairs from held-out walks, and the
     /// fine-tuning recipe of `default_recipe` (heads fitted on frozen features).
     Default,
-    /// The default preset's recipe run 6× as long: 3 + 3 epochs of LONG_TRAIN_PAIRS pairs
+    /// The default preset's recipe run 3× as long: 3 + 3 epochs of LONG_TRAIN_PAIRS pairs
     /// (384 steps a stage; about half an hour a model here, minutes on a GPU), to see where the curves go.
     Long,
     /// The paper's settings and procedure: height 270, batch 64, 30 + 20 epochs, every pair,
@@ -161,8 +164,8 @@ pub struct ExperimentArgs {
 }
 
 /// The default preset's training pairs: 1 + 1 epochs of this many pairs is
-/// DEFAULT_TRAIN_PAIRS / 8 steps a stage.
-pub const DEFAULT_TRAIN_PAIRS: usize = 512;
+/// DEFAULT_TRAIN_PAIRS / 8 = 128 steps a stage (the frozen early blocks buy the steps).
+pub const DEFAULT_TRAIN_PAIRS: usize = 1024;
 /// The long preset's training pairs (3 + 3 epochs of them: 384 steps a stage).
 pub const LONG_TRAIN_PAIRS: usize = 1024;
 /// The default preset's test pairs (a seeded sample of the held-out walks' pairs).

@@ -105,7 +105,12 @@ impl RecipeOptions {
         d.final_fit = (last != d.head_fit_config).then_some(last);
         d.backbone_lr_scale = self.backbone_lr_scale.unwrap_or(d.backbone_lr_scale);
         d.warmup_steps = self.warmup.unwrap_or(d.warmup_steps);
-        d.freeze_blocks = self.freeze_blocks.unwrap_or(d.freeze_blocks);
+        // `--head-fit none` is the paper's procedure, frozen blocks included, unless they are named.
+        d.freeze_blocks = match self.freeze_blocks {
+            Some(k) => k,
+            None if d.head_fit == HeadFitPlan::None => 0,
+            None => d.freeze_blocks,
+        };
         match self.wise {
             Some(alpha) => d.wise = (alpha != 1.0).then_some(alpha),
             // The preset's WiSE-FT goes with its final fit: `--head-fit none` or `before` is
@@ -124,9 +129,16 @@ pub fn default_recipe() -> crate::train::Departures {
         head_fit: crate::train::HeadFitPlan::Both,
         final_fit: Some(DEFAULT_FINAL_FIT),
         wise: Some(DEFAULT_WISE_ALPHA),
+        freeze_blocks: DEFAULT_FREEZE_BLOCKS,
         ..crate::train::Departures::default()
     }
 }
+
+/// The default recipe's frozen prefix: the stem and blocks 1–7 (`features.0..8`, every layer
+/// above 1/16 of the input's resolution). Fine-tuning then moves only the late blocks, keeps
+/// the early ones' rotation features, and trains 1.4–1.6× faster a step; the engine's three
+/// seeds in docs/TRAINING.md ("Frozen early blocks").
+pub const DEFAULT_FREEZE_BLOCKS: usize = 8;
 
 /// The default recipe's WiSE-FT α: the twin's three seeds at 0.3 / 0.5 / 0.7 / 1 in docs/TRAINING.md.
 pub const DEFAULT_WISE_ALPHA: f64 = 0.5;
@@ -180,5 +192,18 @@ mod tests {
         assert_eq!(d.final_fit_config(), d.head_fit_config);
         assert_eq!(d.head_fit_config.pairs, None);
         assert!(d.describe().contains("every training pair"), "{}", d.describe());
+    }
+
+    /// The default recipe freezes features.0..8; `--head-fit none` is the paper's procedure with
+    /// no frozen block unless `--freeze-blocks` names them; the paper preset freezes none.
+    #[test]
+    fn the_default_freezes_the_early_blocks_and_the_papers_start_none() {
+        assert_eq!(options(&[]).departures(Preset::Default).freeze_blocks, DEFAULT_FREEZE_BLOCKS);
+        assert_eq!(options(&[]).departures(Preset::Paper).freeze_blocks, 0);
+        let paper_start = options(&["--head-fit", "none"]).departures(Preset::Default);
+        assert!(paper_start.is_paper(), "{}", paper_start.describe());
+        let named = options(&["--head-fit", "none", "--freeze-blocks", "5"]).departures(Preset::Default);
+        assert_eq!(named.freeze_blocks, 5);
+        assert_eq!(options(&["--freeze-blocks", "0"]).departures(Preset::Default).freeze_blocks, 0);
     }
 }
