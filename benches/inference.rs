@@ -2,7 +2,9 @@
 //! recipe runs it (`train::head_fit::image_features`: batches of 32 images through the
 //! backbone, pooled, read back), with each layer's batch norm folded every batch (a plain
 //! loop of evaluation-mode forwards) and once for the pass (`nn::keep_folds`); and, folds
-//! kept, with the late stages in NCHW against channel-major (`nn::LateStages`).
+//! kept, with the late stages in NCHW against channel-major (`nn::LateStages`); and from the
+//! kept outputs of a frozen features.0..8 (`train::prefix_cache`: uploaded from the host, then
+//! the backbone from features.8 on), as the default recipe's passes after its first step run.
 //!
 //! `cargo bench --bench inference`
 
@@ -50,8 +52,35 @@ fn bench_feature_pass(c: &mut Criterion) {
             })
         });
     }
+    // The default recipe's frozen prefix: its outputs made once, kept on the host.
+    let mut frozen = RelMobNet::new(gpu(), 0).unwrap();
+    frozen.features.fixed_prefix = FROZEN;
+    let kept: Vec<(Vec<f32>, [usize; 4])> = batches
+        .iter()
+        .map(|x| {
+            let y = frozen.features.prefix_forward(x).unwrap();
+            let d = y.dims();
+            (y.to_vec().unwrap(), [d[0], d[1], d[2], d[3]])
+        })
+        .collect();
+    group.bench_function(format!("keep_folds/from_kept_features_{FROZEN}"), |bench| {
+        bench.iter_custom(|iters| {
+            timed(iters, || {
+                let _g = relmobnet::autograd::no_grad();
+                let _folds = keep_folds();
+                for (values, dims) in &kept {
+                    let x = Tensor::from_slice(gpu(), values, *dims).unwrap();
+                    let f = frozen.features.forward_from(FROZEN, &x, Mode::Eval).unwrap();
+                    drop(relmobnet::ops::pool::adaptive_avg_pool2d(&f, 1, 1).unwrap().to_vec().unwrap());
+                }
+            })
+        })
+    });
     group.finish();
 }
+
+/// The default recipe's frozen blocks (`--freeze-blocks 8`).
+const FROZEN: usize = 8;
 
 fn main() {
     let mut c = Criterion::default().configure_from_args();

@@ -44,8 +44,8 @@ fn a_fixed_prefix_takes_no_gradient_and_keeps_its_statistics() {
     model.features.fixed_prefix = 8;
     let buffers = tensors(&mut model, false);
     let mut rng = relmobnet::rng::Rng::new(11);
-    let x: Vec<f32> = (0..4 * 3 * 40 * 48).map(|_| rng.normal() as f32).collect();
-    let x = Tensor::from_slice(gpu(), &x, [4, 3, 40, 48]).unwrap();
+    let x: Vec<f32> = (0..4 * 3 * 64 * 96).map(|_| rng.normal() as f32).collect();
+    let x = Tensor::from_slice(gpu(), &x, [4, 3, 64, 96]).unwrap();
     let out = model.forward_stacked(&x, Mode::Train).unwrap();
     let tt = Tensor::from_slice(gpu(), &[0.3f32, -0.2, 0.9, 0.1, 0.5, -0.7], [2, 3]).unwrap();
     let tq = Tensor::from_slice(gpu(), &[1.0f32, 0.0, 0.0, 0.0, 0.9, 0.1, -0.2, 0.3], [2, 4]).unwrap();

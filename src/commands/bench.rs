@@ -38,6 +38,10 @@ pub struct BenchArgs {
     pub profile_grids: bool,
     #[arg(long)]
     pub adapter: Option<String>,
+    /// Time the training step with features.0..K frozen, as the default recipe trains
+    /// (`--freeze-blocks` of `train`); train_gflops still counts the whole model's arithmetic.
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub freeze_blocks: usize,
 }
 
 /// Multiply-accumulates of one MobileNetV3-Large features forward on one image (convolutions
@@ -66,6 +70,14 @@ pub fn backbone_macs(height: usize, width: usize) -> f64 {
 pub fn run(args: &BenchArgs) -> Result<()> {
     let gpu = super::open_gpu(&args.adapter)?;
     let mut trainer = Trainer::new(RelMobNet::new(&gpu, 1)?, 1e-3)?;
+    if args.freeze_blocks > crate::nn::FIXABLE {
+        return Err(crate::error::Error::InvalidArgument(format!(
+            "--freeze-blocks {} is more than the stem and the {} blocks",
+            args.freeze_blocks,
+            crate::nn::FIXABLE - 1
+        )));
+    }
+    trainer.model.features.fixed_prefix = args.freeze_blocks;
     let (b, h, w) = (args.batch, args.height, args.width);
     let batch = [Batch {
         images: crate::rng::Rng::new(3).uniform_vec(2 * b * 3 * h * w, -1.0, 1.0),
