@@ -4,7 +4,7 @@
 
 use relmobnet::autograd::Grads;
 use relmobnet::data::dataset::{open_scenes, PairSet, Split};
-use relmobnet::nn::{Mode, Module, RelMobNet, Slot};
+use relmobnet::nn::{Mode, Module, RelMobNet};
 use relmobnet::tensor::Tensor;
 use relmobnet::train::head_fit::HeadFitConfig;
 use relmobnet::train::wise::starting_model;
@@ -13,21 +13,11 @@ use relmobnet::weights::{self, LoadScope};
 
 use crate::common::gpu;
 use crate::train::{checkpoint_values, interrupted, run_dir, steps_of, tiny_config};
+use crate::wise::tensors;
 
 /// The `features.*` index of a tensor name ("features.7.block.0.0.weight" → 7); None for the heads.
 fn feature_index(name: &str) -> Option<usize> {
     name.strip_prefix("features.")?.split('.').next()?.parse().ok()
-}
-
-/// Every parameter (`params`) or statistic buffer of a model, by name.
-fn tensors(model: &mut RelMobNet, params: bool) -> Vec<(String, Vec<f32>)> {
-    let mut out = Vec::new();
-    model.visit("", &mut |name, slot| match slot {
-        Slot::Param(t) if params => out.push((name, t.to_vec().unwrap())),
-        Slot::Buffer(t) if !params => out.push((name, t.to_vec().unwrap())),
-        _ => {}
-    });
-    out
 }
 
 /// Splits `tensors` into those of features.0..k and the rest.

@@ -11,7 +11,7 @@ use crate::common::gpu;
 use crate::train::{run_dir, tiny_config};
 
 /// Every parameter (`params`) or buffer of a model, by name.
-fn tensors(model: &mut RelMobNet, params: bool) -> Vec<(String, Vec<f32>)> {
+pub fn tensors(model: &mut RelMobNet, params: bool) -> Vec<(String, Vec<f32>)> {
     let mut out = Vec::new();
     model.visit("", &mut |name, slot| match slot {
         Slot::Param(t) if params => out.push((name, t.to_vec().unwrap())),

@@ -68,12 +68,12 @@ fn prefix_key(model: &mut RelMobNet, gpu: &Gpu) -> Result<u64> {
     Ok(key)
 }
 
-/// Each image of `set` named by the first pair that uses it: (scene, frame name).
-fn frame_names(set: &PairSet) -> Vec<Option<(String, String)>> {
+/// Each image of `set` named by the first pair that uses it: (scene index, frame name).
+fn frame_names(set: &PairSet) -> Vec<Option<(usize, &str)>> {
     let mut names = vec![None; set.images.len()];
     for s in &set.samples {
         for (image, name) in [(s.image1, &s.name1), (s.image2, &s.name2)] {
-            names[image].get_or_insert_with(|| (set.scene_names[s.scene].clone(), name.clone()));
+            names[image].get_or_insert((s.scene, name.as_str()));
         }
     }
     names
@@ -86,8 +86,10 @@ pub fn prefix_outputs(gpu: &Gpu, model: &mut RelMobNet, set: &PairSet, images: &
     let key = prefix_key(model, gpu)?;
     let names = frame_names(set);
     // An image no pair names has no key: computed, never kept.
-    let frame =
-        |i: usize| names[i].clone().map(|(scene, name)| (scene, name, set.images[i].width, set.images[i].height));
+    let frame = |i: usize| {
+        let (scene, name) = names[i]?;
+        Some((set.scene_names[scene].clone(), name.to_string(), set.images[i].width, set.images[i].height))
+    };
     let mut found: Vec<Option<Arc<Vec<f32>>>> = KEPT.with_borrow(|kept| match kept {
         Some(k) if k.key == key => images.iter().map(|&i| frame(i).and_then(|f| k.frames.get(&f).cloned())).collect(),
         _ => vec![None; images.len()],
