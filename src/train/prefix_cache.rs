@@ -94,49 +94,53 @@ pub fn prefix_outputs(gpu: &Gpu, model: &mut RelMobNet, set: &PairSet, images: &
         Some(k) if k.key == key => images.iter().map(|&i| frame(i).and_then(|f| k.frames.get(&f).cloned())).collect(),
         _ => vec![None; images.len()],
     });
+    let dims = prefix_dims(model, set);
     let missing: Vec<usize> = (0..images.len()).filter(|&j| found[j].is_none()).collect();
-    let mut dims = None;
     for chunk in missing.chunks(PREFIX_BATCH) {
-        let (outputs, d) = run_prefix(gpu, model, set, &chunk.iter().map(|&j| images[j]).collect::<Vec<_>>())?;
-        dims = Some(d);
+        let outputs = run_prefix(gpu, model, set, &chunk.iter().map(|&j| images[j]).collect::<Vec<_>>(), dims)?;
         for (&j, out) in chunk.iter().zip(outputs) {
             found[j] = Some(keep(key, frame(images[j]), out));
         }
     }
-    let dims = match dims {
-        Some(d) => d,
-        None => prefix_dims(model, set)?,
-    };
     let mut x = Vec::with_capacity(images.len() * dims.iter().product::<usize>());
     found.iter().for_each(|f| x.extend_from_slice(f.as_ref().expect("every frame found or computed")));
     Tensor::from_slice(gpu, &x, [images.len(), dims[0], dims[1], dims[2]])
 }
 
-/// The prefix over `images` of `set`: one output per image and the [C, h, w] of each.
-fn run_prefix(gpu: &Gpu, model: &RelMobNet, set: &PairSet, images: &[usize]) -> Result<(Vec<Vec<f32>>, [usize; 3])> {
+/// The prefix over `images` of `set`: one output of `dims` ([C, h, w]) per image.
+fn run_prefix(
+    gpu: &Gpu,
+    model: &RelMobNet,
+    set: &PairSet,
+    images: &[usize],
+    dims: [usize; 3],
+) -> Result<Vec<Vec<f32>>> {
     let _g = crate::autograd::no_grad();
     let (w, h) = set.image_size();
     let mut x = Vec::with_capacity(images.len() * 3 * w * h);
     images.iter().for_each(|&i| x.extend_from_slice(&set.images[i].data));
     let x = Tensor::from_slice(gpu, &x, [images.len(), 3, h, w])?;
     let y = model.features.prefix_forward(&x)?;
-    let d = [y.dims()[1], y.dims()[2], y.dims()[3]];
-    let values = y.to_vec()?;
-    Ok((values.chunks(d.iter().product()).map(<[f32]>::to_vec).collect(), d))
+    if y.dims()[1..] != dims {
+        return Err(crate::error::Error::shape(
+            "prefix_cache",
+            format!("the prefix gave {}, its shape walk [_, {}, {}, {}]", y.shape(), dims[0], dims[1], dims[2]),
+        ));
+    }
+    Ok(y.to_vec()?.chunks(dims.iter().product()).map(<[f32]>::to_vec).collect())
 }
 
 /// [C, h, w] of the prefix's output at `set`'s image size (a shape walk, no pass).
-fn prefix_dims(model: &RelMobNet, set: &PairSet) -> Result<[usize; 3]> {
+fn prefix_dims(model: &RelMobNet, set: &PairSet) -> [usize; 3] {
     let (w, h) = set.image_size();
     let shapes = crate::nn::backbone_shapes(h, w);
-    let k = model.features.fixed_prefix;
-    Ok(match k {
+    match model.features.fixed_prefix.min(crate::nn::FIXABLE) {
         1 => [16, shapes.stem.0, shapes.stem.1],
         k => {
             let b = &shapes.blocks[k - 2];
             [b.config.output, b.oh, b.ow]
         }
-    })
+    }
 }
 
 /// Keeps `out` for `frame` under `key` (dropping another prefix's outputs), within the budget.
